@@ -42,7 +42,7 @@ class CarGeometry:
     """Tyre width (cosmetic)."""
 
     @classmethod
-    def from_params(cls, params) -> "CarGeometry":
+    def from_params(cls, params) -> CarGeometry:
         """Build from a :class:`core.params.VehicleParams` (or anything with the same fields)."""
         return cls(
             cog_to_front_m=float(params.cog_to_front_m),

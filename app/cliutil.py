@@ -234,7 +234,7 @@ class Progress:
         self._last = -math.inf
         self._drawn = False
 
-    def __enter__(self) -> "Progress":
+    def __enter__(self) -> Progress:
         self._draw(force=True)
         return self
 

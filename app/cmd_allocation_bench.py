@@ -108,10 +108,10 @@ def run(args) -> int:
     me, mx = s["mean_error"], s["max_error"]
     text = "\n".join([
         f"{alloc.name} ({res.backend}) on {ref.label}, case {args.case}: {s['n_samples']} samples",
-        f"  error, % of max|F*_k|   Fx      Fy      Mz",
+        "  error, % of max|F*_k|   Fx      Fy      Mz",
         f"    mean               {me['fx']:6.2f}  {me['fy']:6.2f}  {me['mz']:6.2f}",
         f"    max                {mx['fx']:6.2f}  {mx['fy']:6.2f}  {mx['mz']:6.2f}",
-        f"  error, % of m g      Fx      Fy",
+        "  error, % of m g      Fx      Fy",
         f"    mean               {s['mean_error_mg']['fx']:6.2f}  {s['mean_error_mg']['fy']:6.2f}",
         f"    max                {s['max_error_mg']['fx']:6.2f}  {s['max_error_mg']['fy']:6.2f}",
         f"  solve time: median {s['solve_us_median']:.0f} us, p99 {s['solve_us_p99']:.0f} us, "

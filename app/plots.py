@@ -15,8 +15,8 @@ overlay read as pairs (optimal vs causal, say). Figures:
 from __future__ import annotations
 
 import html
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 import plotly.graph_objects as go

@@ -36,10 +36,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from _docsection import write_section as replace_doc_section  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
+
 from core.allocation import TyreInverter, make_allocator  # noqa: E402
 from core.allocation.evaluation import lap_reference, make_case  # noqa: E402
 from core.params import load_vehicle  # noqa: E402
-from _docsection import write_section as replace_doc_section  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 
 CONFIGS = [("pinv-qp", "daqp"), ("pinv-qp", "osqp"), ("qp6", "daqp"), ("qp6", "osqp"), ("qp12", "daqp"),
            ("qp12", "osqp"), ("socp", "clarabel"), ("causal", "-")]
@@ -57,7 +58,9 @@ def machine() -> dict:
                 break
     except OSError:
         pass
-    import casadi, clarabel, daqp, osqp  # noqa: E401
+    import casadi  # noqa: E401
+    import clarabel
+    import osqp
 
     vers = {"python": platform.python_version(), "numpy": np.__version__, "casadi": casadi.__version__,
             "osqp": osqp.__version__, "clarabel": clarabel.__version__}

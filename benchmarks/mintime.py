@@ -34,9 +34,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from _docsection import write_section as replace_doc_section  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
+
 from core.mintime import MinTimeProblem, Scenario  # noqa: E402
 from core.mintime import problem as _problem  # noqa: E402
-from _docsection import write_section as replace_doc_section  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 
 BEGIN, END = "<!-- mintime:begin -->", "<!-- mintime:end -->"
 TARGETS_S = {("hairpin-5", "cold"): 0.3, ("norisring-3", "cold"): 15.0, ("norisring-3", "warm"): 5.0,

@@ -32,16 +32,16 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Any, Callable
+from typing import Any
 
 import casadi as ca
 import numpy as np
 
 from . import tyre, vehicle
-from .control import (PathFollowingReference, ReferenceOptions, SlidingModeController, SpeedProfile,
-                      point_mass_profile)
+from .control import PathFollowingReference, ReferenceOptions, SlidingModeController, SpeedProfile, point_mass_profile
 from .params import VehicleParams, load_vehicle
 from .track import Track, dlc_layout, load_track
 from .trajectory import SolverStats, Trajectory

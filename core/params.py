@@ -20,6 +20,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from .paths import ASSETS_DIR
+
 VEHICLES_DIR = ASSETS_DIR / "vehicles"
 
 
@@ -163,7 +164,7 @@ class VehicleParams:
         k = self.mass_kg * self.gravity_mps2 / (2 * self.wheelbase_m)
         return (k * self.cog_to_rear_m, k * self.cog_to_rear_m, k * self.cog_to_front_m, k * self.cog_to_front_m)
 
-    def replace(self, **changes) -> "VehicleParams":
+    def replace(self, **changes) -> VehicleParams:
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
 

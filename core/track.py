@@ -42,15 +42,17 @@ import functools
 import json
 import math
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from .paths import ASSETS_DIR
+
 TRACKS_DIR = ASSETS_DIR / "tracks"
 TUM_DIR = TRACKS_DIR / "tumftm-racetrack-database"
 MONACO_GEOJSON = TRACKS_DIR / "f1-circuits" / "mc-1929.geojson"
@@ -374,7 +376,7 @@ class Track:
 
     # -- derived tracks -----------------------------------------------------------------------
 
-    def resample(self, ds_m: float) -> "Track":
+    def resample(self, ds_m: float) -> Track:
         """The same track sampled uniformly.
 
         Parameters
@@ -402,7 +404,7 @@ class Track:
             loop_length_m=L if self.closed else None,
         )
 
-    def segment(self, s_start_m: float, s_end_m: float, name: str | None = None) -> "Track":
+    def segment(self, s_start_m: float, s_end_m: float, name: str | None = None) -> Track:
         """An open track cut from this one between two arc lengths.
 
         Parameters
@@ -514,7 +516,7 @@ class Track:
         clip_widths: bool | float = False,
         length_tol: float = 0.005,
         keep_edges: bool = False,
-    ) -> "Track":
+    ) -> Track:
         """Fit a smooth centre line through raw points and sample it against arc length.
 
         The polyline through the points (closed: with the closing segment) is resampled

@@ -185,7 +185,7 @@ class Trajectory:
         return path
 
     @classmethod
-    def load(cls, path: str | Path) -> "Trajectory":
+    def load(cls, path: str | Path) -> Trajectory:
         """Read a trajectory written by :meth:`save`."""
         path = Path(path)
         if path.suffix != ".npz":

@@ -85,7 +85,7 @@ def vertical_loads(ax, ay, p: VehicleParams):
     Sums to m g for any (a_x, a_y); a_y > 0 (left turn) loads the right wheels.
     """
     l = p.wheelbase_m
-    m, g, h, c = p.mass_kg, p.gravity_mps2, p.cog_height_m, p.track_width_m
+    m, _g, h, c = p.mass_kg, p.gravity_mps2, p.cog_height_m, p.track_width_m
     a, b = p.cog_to_front_m, p.cog_to_rear_m
     fz0 = ca.DM(p.static_loads_n)
     a_x = ca.DM([-1, -1, 1, 1]) * (m * h / (2 * l))

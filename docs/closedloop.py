@@ -151,7 +151,7 @@ def l90_figure(res) -> go.Figure:
 def main() -> None:
     t0 = time.perf_counter()
     res = {}
-    for key, (label, sc) in RUNS.items():
+    for key, (_label, sc) in RUNS.items():
         res[key] = simulate(sc)
         print(f"{key:18s} {res[key].stats.message}  ({res[key].stats.wall_s:.1f} s)", flush=True)
     figs = {

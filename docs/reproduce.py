@@ -131,7 +131,7 @@ def fig8(runs: dict, track) -> str:
     th = np.linspace(0, 2 * np.pi, 200)
     f.add_trace(go.Scatter(x=np.cos(th), y=np.sin(th), mode="lines", line=dict(color="#bbb", dash="dot"),
                            name="|a| = μ g"), row=1, col=1)
-    for k, (name, t) in enumerate(runs.items()):
+    for _k, (name, t) in enumerate(runs.items()):
         c = RUNCOL[name]
         g = P.gravity_mps2
         line(f, t["ay_mps2"] / g, t["ax_mps2"] / g, name, c, 1, 1, group=name)

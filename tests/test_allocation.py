@@ -8,13 +8,13 @@ certified by its conic KKT conditions and approached by QP(N) as N grows.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
-from core.allocation import (Allocation, AllocationError, VehicleState, friction_polygon, make_allocator)
-from core.allocation import causal
+from core.allocation import Allocation, AllocationError, VehicleState, causal, friction_polygon, make_allocator
 from core.allocation.qp import kkt_residuals
 from core.params import load_vehicle
 from core.vehicle import VehicleModel
@@ -351,7 +351,7 @@ def test_external_load_estimate_is_used(allocators):
 
 
 def test_zero_demand_zero_forces(allocators):
-    for name, alloc in allocators.items():
+    for _name, alloc in allocators.items():
         a = alloc.allocate([0.0, 0.0, 0.0], VehicleState(15.0, 0.0, 0.0, 1.0))
         assert a.status == "exact"
         np.testing.assert_allclose(a.f_xy, 0.0, atol=1e-6)
@@ -359,7 +359,7 @@ def test_zero_demand_zero_forces(allocators):
 
 def test_result_is_frozen(allocators):
     a = allocators["qp12"].allocate([1000.0, 0.0, 0.0], VehicleState(15.0, 0.0, 0.0, 1.0))
-    with pytest.raises(Exception):
+    with pytest.raises(dataclasses.FrozenInstanceError):
         a.status = "exact"
     with pytest.raises(ValueError):
         a.fx_n[0] = 1.0

@@ -14,9 +14,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from circle_run import circle_trajectory
 
 from app import cli, cliutil
-from circle_run import circle_trajectory
 
 ROOT = Path(__file__).resolve().parent.parent
 SCRIPT = Path(sys.executable).with_name("torquelab")
@@ -58,7 +58,7 @@ def test_help_lists_the_subcommands():
     assert {"record", "serve"} <= set(modules)
     for name in ("record", "serve"):
         assert f"\n    {name} " in res.stdout
-    for name, mod in modules.items():
+    for name, _mod in modules.items():
         sub = name.replace("_", "-")
         assert sub in res.stdout or name in res.stdout, f"{name} missing from --help"
     assert "examples:" in res.stdout
@@ -162,8 +162,8 @@ def test_record_from_saved_trajectory(saved_run, tmp_path):
     assert out.exists() and "wrote" in res.stdout
     # Not a terminal: no progress bar drawn.
     assert "\r" not in res.stderr and "[#" not in res.stderr
-    import rerun.chunk as rc
     import pyarrow as pa
+    import rerun.chunk as rc
 
     store = rc.RrdReader(out).store()
     (chunk,) = store.stream().filter(content="/plots/speed", is_static=False).to_chunks()
@@ -223,8 +223,9 @@ def test_record_solves_when_the_solver_exists(tmp_path):
     assert res.returncode == 0, res.stderr
     doc = json.loads(res.stdout.strip().splitlines()[-1])
     assert doc["ok"] and doc["track_drawn"] and doc["status"] in ("solved", "acceptable")
-    from core.trajectory import Trajectory
     import rerun.chunk as rc
+
+    from core.trajectory import Trajectory
 
     traj = Trajectory.load(saved)
     assert doc["samples"] == traj.n_samples and doc["duration_s"] == pytest.approx(traj.duration_s)

@@ -15,8 +15,7 @@ from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
 from core.allocation import VehicleState, make_allocator
-from core.closedloop import (ClosedLoopError, ClosedLoopScenario, Plant, body_corners, dlc_check, dlc_cones,
-                             simulate)
+from core.closedloop import ClosedLoopError, ClosedLoopScenario, Plant, body_corners, dlc_check, dlc_cones, simulate
 from core.control import ReferenceOptions, SlidingModeController, linear_regime
 from core.params import load_vehicle
 from core.trajectory import SCALAR_FIELDS, WHEEL_FIELDS, Trajectory

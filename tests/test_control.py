@@ -15,9 +15,19 @@ import pytest
 from scipy.linalg import expm
 
 from core import vehicle
-from core.control import (ControlError, PathFollowingReference, ReferenceOptions, SlidingModeController,
-                          SpeedProfile, TrackTable, law, linear_regime, lipschitz_eps_bound, point_mass_profile,
-                          reaching_margin)
+from core.control import (
+    ControlError,
+    PathFollowingReference,
+    ReferenceOptions,
+    SlidingModeController,
+    SpeedProfile,
+    TrackTable,
+    law,
+    linear_regime,
+    lipschitz_eps_bound,
+    point_mass_profile,
+    reaching_margin,
+)
 from core.params import load_vehicle
 from core.track import load_track
 

@@ -93,8 +93,9 @@ def _stream_button(run, url: str):
 
 
 def test_stream_to_rerun_errors_are_one_line_messages():
-    from app.dashboard.runs import Run
     from circle_run import circle_trajectory
+
+    from app.dashboard.runs import Run
 
     assert "no run selected" in _stream_button(None, "")
     run = Run(key="k", traj=circle_trajectory(speed_mps=10.0, n=41))
@@ -108,8 +109,9 @@ def test_stream_to_rerun_spawn_without_a_display(monkeypatch):
     """Empty URL = spawn a viewer on the server; a headless server (Docker) says so at once."""
     import sys
 
-    from app.dashboard.runs import Run
     from circle_run import circle_trajectory
+
+    from app.dashboard.runs import Run
 
     monkeypatch.setattr(sys, "platform", "linux")
     for k in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET"):
@@ -121,10 +123,10 @@ def test_stream_to_rerun_spawn_without_a_display(monkeypatch):
 def test_stream_to_rerun_delivers_the_selected_run(tmp_path):
     pytest.importorskip("rerun")
     import numpy as np
-
-    from app.dashboard.runs import Run
     from circle_run import circle_trajectory
     from test_recording import _scalars, listening_viewer, read_received
+
+    from app.dashboard.runs import Run
 
     traj = circle_trajectory(speed_mps=12.0, n=41)
     out = tmp_path / "received.rrd"

@@ -9,11 +9,11 @@ import time
 from pathlib import Path
 
 import pytest
+from synth_traj import circle_run
 
 from app.dashboard.jobs import CANCELLED, DONE, FAILED, RUNNING, JobRunner
 from app.dashboard.runs import RunStore
 from app.dashboard.solvejob import RequestError, SolveRequest
-from synth_traj import circle_run
 
 TESTS = Path(__file__).resolve().parent
 

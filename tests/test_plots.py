@@ -3,9 +3,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from synth_traj import circle_run
 
 from app import plots
-from synth_traj import circle_run
 
 
 @pytest.fixture(scope="module")

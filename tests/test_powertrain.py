@@ -55,7 +55,7 @@ def test_axle_diff_equal_torques_and_total():
 
 def test_maps_on_symbols():
     """The maps work on CasADi symbols (the optimiser uses them) and agree with the numeric call."""
-    for name, pt in POWERTRAINS.items():
+    for _name, pt in POWERTRAINS.items():
         ut, us = ca.SX.sym("ut", pt.n_torque), ca.SX.sym("us", pt.n_steer)
         f = ca.Function("f", [ut, us], [pt.wheel_torques(ut), pt.wheel_steers(us)])
         vt, vs = np.arange(1.0, pt.n_torque + 1) * 100, np.arange(1.0, pt.n_steer + 1) * 0.1

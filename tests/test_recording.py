@@ -22,10 +22,10 @@ import pytest
 
 rr = pytest.importorskip("rerun")
 import rerun.chunk as rc  # noqa: E402
+from circle_run import circle_track, circle_trajectory  # noqa: E402
 
 from app import recording  # noqa: E402
 from app.recording import RecordingError, record_trajectory, stream_trajectory  # noqa: E402
-from circle_run import circle_track, circle_trajectory  # noqa: E402
 from core.trajectory import WHEELS  # noqa: E402
 
 RERUN = Path(sys.executable).with_name("rerun")
@@ -111,7 +111,8 @@ def test_entities_and_blueprint(rrd):
     for ch in bstore.stream().to_chunks():
         rb = ch.to_record_batch()
         if "ViewBlueprint:class_identifier" in rb.schema.names:
-            first = lambda col: [x[0] if isinstance(x, list) else x for x in rb.column(col).to_pylist()]  # noqa: E731
+            def first(col, rb=rb):
+                return [x[0] if isinstance(x, list) else x for x in rb.column(col).to_pylist()]
             views += zip(first("ViewBlueprint:class_identifier"),
                          ["/" + o.strip("/") for o in first("ViewBlueprint:space_origin")])
     spatial = sorted(o for k, o in views if k == "3D")

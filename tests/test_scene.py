@@ -5,9 +5,9 @@ import socket
 
 import numpy as np
 import pytest
+from synth_traj import CircleTrack, circle_run
 
 from app import carmesh, scene
-from synth_traj import CircleTrack, circle_run
 
 
 def _rot(q):

@@ -239,7 +239,6 @@ def test_resistance_opposes_motion(vm):
 # --------------------------------------------------------------------------------------------
 def test_mirror_symmetry_steady_forces(vm):
     """Mirroring (v_y, r, delta, a_y -> negatives, l <-> r) mirrors F_y, M_z and swaps the loads."""
-    p = vm.params
     rng = np.random.default_rng(13)
     n = 500
     vx = rng.uniform(5, 50, n)
@@ -248,7 +247,8 @@ def test_mirror_symmetry_steady_forces(vm):
     ax, ay = rng.uniform(-8, 8, n), rng.uniform(-8, 8, n)
     mu = rng.uniform(0.2, 1.5, n)
     f = vm.steady_forces.map(n)
-    row = lambda v: v.reshape(1, -1)
+    def row(v):
+        return v.reshape(1, -1)
     o = [_a(v) for v in f(row(vx), row(vy), row(r), d, k, row(ax), row(ay), row(mu))]
     m = [_a(v) for v in f(row(vx), row(-vy), row(-r), -d[MIRROR], k[MIRROR], row(ax), row(-ay), row(mu))]
     fz, f_l, f_c, fx, fy, torque, omega, power, gen = o
@@ -369,7 +369,8 @@ def test_steady_wheel_relations(vm):
     p = vm.params
     rng = np.random.default_rng(16)
     n = 1000
-    row = lambda v: v.reshape(1, -1)
+    def row(v):
+        return v.reshape(1, -1)
     vx, vy, r = rng.uniform(5, 50, n), rng.uniform(-3, 3, n), rng.uniform(-1, 1, n)
     d, k = rng.uniform(-0.5, 0.5, (4, n)), rng.uniform(-0.3, 0.3, (4, n))
     ax, ay, mu = rng.uniform(-8, 8, n), rng.uniform(-8, 8, n), rng.uniform(0.2, 1.5, n)
@@ -392,7 +393,7 @@ def test_steady_forces_is_body_ode_equilibrium(vm):
     when the accelerations fed to steady_forces are the ones body_ode's loads imply."""
     p = vm.params
     rng = np.random.default_rng(17)
-    row = lambda v: np.asarray(v).reshape(1, -1)
+    lambda v: np.asarray(v).reshape(1, -1)
     for _ in range(20):
         vx, vy, r = rng.uniform(5, 40), rng.uniform(-2, 2), rng.uniform(-0.8, 0.8)
         d, k = rng.uniform(-0.3, 0.3, 4), rng.uniform(-0.1, 0.1, 4)
@@ -456,7 +457,8 @@ def test_symbolic_numeric_agree(vm_mt):
         for i in range(n)
     ])
     # 3) the mapped Function, all samples at once
-    row = lambda v: v.reshape(1, -1)
+    def row(v):
+        return v.reshape(1, -1)
     o = vm.steady_forces.map(n)(row(vx), row(vy), row(r), d, k, row(ax), row(ay), row(mu))
     mapped = np.vstack([_a(o[j]) for j in (0, 1, 2, 8)])
     # 4) the plain block called directly on numbers (DM)

@@ -14,7 +14,6 @@ See ``docs/dashboard.md``.
 from __future__ import annotations
 
 import logging
-import os
 import signal
 import socket
 import tempfile

@@ -11,9 +11,10 @@ import dataclasses
 import json
 import logging
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from app import carmesh, plots
 from app.dashboard.solvejob import SolveRequest
@@ -73,7 +74,7 @@ class Run:
         return f"{getattr(self.track, 'name', '')}:{len(self.track.s_m)}:{float(self.track.s_m[-1]):.3f}:" \
                f"{float(self.track.x_m[0]):.3f}:{float(self.track.y_m[0]):.3f}"
 
-    def figures_json(self, compare: "Run | None") -> dict[str, tuple[Any, str]]:
+    def figures_json(self, compare: Run | None) -> dict[str, tuple[Any, str]]:
         """The plotly figures (run solid, comparison dashed), each as (Figure, JSON string with
         :data:`PLOT_CONFIG`), built once per pair."""
         ck = compare.key if compare is not None else ""

@@ -18,8 +18,7 @@ import numpy as np
 from app import plots
 from app.dashboard.jobs import CANCELLED, DONE, FAILED, RUNNING, Job
 from app.dashboard.runs import Run
-from app.dashboard.solvejob import (ALLOCATIONS, CLOSED_LOOP_VEHICLE, LIMITS, ONLINE_PREFIX, POWERTRAINS,
-                                    SolveRequest)
+from app.dashboard.solvejob import ALLOCATIONS, CLOSED_LOOP_VEHICLE, LIMITS, ONLINE_PREFIX, POWERTRAINS, SolveRequest
 from app.scene import RunScene, follow_camera, gradient_html
 
 if TYPE_CHECKING:
@@ -60,7 +59,7 @@ def track_choices() -> list[str]:
 class Session:
     """GUI + scene + playback of one client."""
 
-    def __init__(self, dash: "Dashboard", client) -> None:
+    def __init__(self, dash: Dashboard, client) -> None:
         self.dash = dash
         self.client = client
         self.lock = threading.RLock()

@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import dataclasses
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 from core.trajectory import Trajectory, scenario_hash
 
@@ -74,7 +75,7 @@ class SolveRequest:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "SolveRequest":
+    def from_dict(cls, d: dict[str, Any]) -> SolveRequest:
         known = {f.name for f in dataclasses.fields(cls)}
         return cls(**{k: v for k, v in d.items() if k in known})
 

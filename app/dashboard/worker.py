@@ -107,7 +107,7 @@ def main() -> int:
             job = msg.get("job")
             cancel = threading.Event()
 
-            def poll_cancel() -> None:
+            def poll_cancel(job: Any = job, cancel: threading.Event = cancel, pending: list = pending) -> None:
                 for m in reader.poll():
                     if m.get("cmd") == "cancel" and m.get("job") == job:
                         cancel.set()
@@ -117,7 +117,7 @@ def main() -> int:
                     elif m.get("cmd") == "solve":
                         pending.append(m)
 
-            def progress(p: Any) -> None:
+            def progress(p: Any, job: Any = job) -> None:
                 poll_cancel()
                 _send({"event": "progress", "job": job, "stage": str(getattr(p, "stage", "")),
                        "iteration": int(getattr(p, "iteration", 0)),

@@ -63,7 +63,7 @@ class PolytopeQP(Allocator):
         self._compile()
 
     def _outputs(self) -> dict:
-        sym, s, n = self.model.sym, self.s, self.n_sides
+        sym, s, _n = self.model.sym, self.s, self.n_sides
         w = ca.repmat(((s / (sym["mu"] * sym["fz_weight"])) ** 2).T, 2, 1).reshape((8, 1))   # s^2 R^2 (eqs 30-31)
         rows, bus = [], []
         for i in range(4):

@@ -56,7 +56,7 @@ class VehicleState:
     fz_n: tuple[float, float, float, float] | None = None
     """An external vertical-load estimate per wheel in N; ``None`` uses the load-transfer model."""
 
-    def mirrored(self) -> "VehicleState":
+    def mirrored(self) -> VehicleState:
         """The left/right mirror image (v_y, r and the loads of left and right swapped)."""
         fz = None if self.fz_n is None else (self.fz_n[1], self.fz_n[0], self.fz_n[3], self.fz_n[2])
         return VehicleState(self.vx_mps, -self.vy_mps, -self.yaw_rate_radps, self.mu, fz)

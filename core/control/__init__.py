@@ -7,10 +7,26 @@
 
 The closed loop itself (plant, allocator, rates) is :mod:`core.closedloop`.
 """
-from .reference import (POLICIES, PathFollowingReference, ReferenceOptions, ReferenceSample, SpeedProfile, TrackTable,
-                        point_mass_profile)
-from .sliding import (CHANNELS, ControlError, ControlOutput, SlidingModeController, law, linear_regime,
-                      lipschitz_eps_bound, reaching_margin, sat)
+from .reference import (
+                        POLICIES,
+                        PathFollowingReference,
+                        ReferenceOptions,
+                        ReferenceSample,
+                        SpeedProfile,
+                        TrackTable,
+                        point_mass_profile,
+)
+from .sliding import (
+                        CHANNELS,
+                        ControlError,
+                        ControlOutput,
+                        SlidingModeController,
+                        law,
+                        linear_regime,
+                        lipschitz_eps_bound,
+                        reaching_margin,
+                        sat,
+)
 
 __all__ = [
     "CHANNELS", "ControlError", "ControlOutput", "POLICIES", "PathFollowingReference", "ReferenceOptions",

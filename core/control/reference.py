@@ -75,7 +75,7 @@ class SpeedProfile:
         return float(out) if np.ndim(s_m) == 0 else out
 
     @classmethod
-    def constant(cls, speed_mps: float) -> "SpeedProfile":
+    def constant(cls, speed_mps: float) -> SpeedProfile:
         """A constant speed (the DLC of section 6.1 is driven "at constant longitudinal speed")."""
         if not (math.isfinite(speed_mps) and speed_mps > 0):
             raise ControlError(f"speed must be a positive number, got {speed_mps!r}")

@@ -9,9 +9,9 @@ Public API::
 
 See :mod:`core.mintime.ocp` for the formulation and :mod:`core.mintime.problem` for the solve.
 """
+from .api import cache_dir, cache_path, solve
 from .problem import OK_STATUSES, STATUSES, MinTimeProblem, SolveProgress
 from .scenario import ALLOCATIONS, SCHEMES, SUPPORTED_POWERTRAINS, MinTimeError, Scenario, SolveOptions
-from .api import cache_dir, cache_path, solve
 
 __all__ = [
     "Scenario", "SolveOptions", "MinTimeProblem", "SolveProgress", "MinTimeError", "solve", "cache_dir",

@@ -5,12 +5,11 @@ import os
 import threading
 from pathlib import Path
 
-from core.paths import CACHE_ENV, cache_dir  # re-exported: the one cache location
+from core.paths import cache_dir  # re-exported: the one cache location
 from core.trajectory import Trajectory, TrajectoryError, scenario_hash
 
 from .problem import OK_STATUSES, MinTimeProblem, ProgressFn
 from .scenario import Scenario
-
 
 
 def cache_path(scenario: Scenario, directory: str | os.PathLike | None = None) -> Path:

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from core.track import Track, load_track, monaco_start_finish_s, MONACO_LAST_M
+from core.track import MONACO_LAST_M, Track, load_track, monaco_start_finish_s
 
 from .scenario import MinTimeError, Scenario
 

@@ -46,8 +46,8 @@ from core.params import VehicleParams
 from core.powertrain import MotorLimits, Powertrain
 from core.vehicle import resistance, steady_wheel_forces, wheel_velocities
 
-from .grid import Grid
 from .blocks import Block, BlockNLP, flat_nlp
+from .grid import Grid
 from .layout import Variables
 from .scenario import SolveOptions
 

@@ -20,7 +20,7 @@ def trajectory_from_solution(problem, z: np.ndarray, eps: float, stats: SolverSt
     timed segment only.
     """
     tr = problem.transcription
-    g, p, pt = problem.grid, problem.params, problem.powertrain
+    g, p, _pt = problem.grid, problem.params, problem.powertrain
     v = tr.unpack(z)
     N = g.n_nodes
     row = v.__getitem__

@@ -27,10 +27,9 @@ import threading
 import time
 import weakref
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Callable
 
-import casadi as ca
 import numpy as np
 
 from core.powertrain import limit_set
@@ -146,8 +145,8 @@ class _Context:
         return self.stopped()
 
 
-_CACHE: "OrderedDict[str, Transcription]" = OrderedDict()
-_DUALS: "weakref.WeakKeyDictionary[Trajectory, tuple]" = weakref.WeakKeyDictionary()
+_CACHE: OrderedDict[str, Transcription] = OrderedDict()
+_DUALS: weakref.WeakKeyDictionary[Trajectory, tuple] = weakref.WeakKeyDictionary()
 """IPOPT's solution and multipliers of each result of this process, for exact warm starts."""
 _CACHE_LOCK = threading.Lock()
 _CACHE_SIZE = 8
@@ -411,7 +410,7 @@ class MinTimeProblem:
         starts: list[tuple[str, Callable[[], tuple]]] = []
         if warm_start is not None:
             starts.append(("warm start", lambda: self._warm_point(warm_start)))
-        for i, s in enumerate(opt.guess_mu_scales):
+        for _i, s in enumerate(opt.guess_mu_scales):
             starts.append((f"point mass {s:.2f} mu", lambda s=s: (self._pack(self.point_mass_guess(s)), None)))
         finals: list[_Attempt] = []
         for label, make in starts:

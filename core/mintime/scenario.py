@@ -178,7 +178,7 @@ class Scenario:
             raise MinTimeError("options must be a SolveOptions")
 
     # -- resolved objects ---------------------------------------------------------------------
-    def replace(self, **changes) -> "Scenario":
+    def replace(self, **changes) -> Scenario:
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
 
