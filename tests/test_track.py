@@ -342,8 +342,8 @@ def test_geojson_round_trip_closed_circle(tmp_path):
     R, lon0, lat0 = 300.0, 7.42, 43.73
     t = np.linspace(0, 2 * np.pi, 721)  # first == last: explicitly closed; 2.6 m spacing
     phi = math.radians(lat0)
-    q = 1 - T._WGS84_E2 * math.sin(phi) ** 2
-    M, N = T._WGS84_A * (1 - T._WGS84_E2) / q**1.5, T._WGS84_A / math.sqrt(q)
+    q = 1 - T.io._WGS84_E2 * math.sin(phi) ** 2
+    M, N = T.io._WGS84_A * (1 - T.io._WGS84_E2) / q**1.5, T.io._WGS84_A / math.sqrt(q)
     lon = lon0 + np.degrees(R * np.cos(t) / (N * math.cos(phi)))
     lat = lat0 + np.degrees(R * np.sin(t) / M)
     lon[-1], lat[-1] = lon[0], lat[0]
