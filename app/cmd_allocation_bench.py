@@ -74,8 +74,8 @@ def run(args) -> int:
     if args.polygon != "inscribed" and not args.allocator.startswith("qp"):
         parser.error(f"--polygon applies to qpN, not {args.allocator}")
     from core.allocation import AllocationError, make_allocator
-    from core.allocation.evaluation import evaluate, lap_reference, make_case
     from core.params import load_vehicle
+    from core.study.allocation_norisring import evaluate, lap_reference, make_case
 
     params = load_vehicle(args.vehicle)
     options = {"limits": args.limits}

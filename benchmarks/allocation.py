@@ -39,8 +39,8 @@ sys.path.insert(0, str(ROOT))
 from _docsection import write_section as replace_doc_section  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 
 from core.allocation import TyreInverter, make_allocator  # noqa: E402
-from core.allocation.evaluation import lap_reference, make_case  # noqa: E402
 from core.params import load_vehicle  # noqa: E402
+from core.study.allocation_norisring import lap_reference, make_case  # noqa: E402
 
 CONFIGS = [("pinv-qp", "daqp"), ("pinv-qp", "osqp"), ("qp6", "daqp"), ("qp6", "osqp"), ("qp12", "daqp"),
            ("qp12", "osqp"), ("socp", "clarabel"), ("causal", "-")]

@@ -491,7 +491,7 @@ def _assemble(sc, track, params, plant, rec, status_index, outcome, message, wal
     fx_w, fy_w = cd * f_l - sd * f_c, sd * f_l + cd * f_c
     omega = X[:, 3:7]
     c2 = params.track_width_m / 2
-    from .allocation.causal import ratios_from_torques
+    from .causal import ratios_from_torques
 
     g0, g1, g2 = ratios_from_torques(torque)
     psi = X[:, 9]

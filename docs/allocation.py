@@ -26,8 +26,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from core.allocation import make_allocator  # noqa: E402
-from core.allocation.evaluation import CASES, error_against_n, evaluate, lap_reference, make_case  # noqa: E402
 from core.params import load_vehicle  # noqa: E402
+from core.study.allocation_norisring import CASES, error_against_n, evaluate, lap_reference, make_case  # noqa: E402
 from core.trajectory import _atomic_write  # noqa: E402
 from core.vehicle import VehicleModel  # noqa: E402
 

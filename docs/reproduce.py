@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT))
 
 import casadi  # noqa: E402
 
-from core.allocation.causal import GAMMA0_EPS  # noqa: E402
+from core.causal import GAMMA0_EPS  # noqa: E402
 from core.mintime import MinTimeProblem, Scenario, SolveOptions, solve  # noqa: E402
 from core.params import load_vehicle  # noqa: E402
 from core.track import load_track, make_hairpin  # noqa: E402
@@ -384,7 +384,7 @@ def main() -> int:
     w("* **Powertrains** (Remark 5.1): `4wim-2ws` (δ1, four torques), `4wim-4ws` (plus δ2, same limit), `axle-diff` "
       "(T_1l = T_1r, T_2l = T_2r; an axle motor has twice a wheel motor's rating).")
     w(f"* **Causal allocation** (Section 4): u_T is a node variable and T_i = u_T share_i(γ0, γ1, γ2) are equality "
-      f"constraints, so only the steer and u_T are free. The rule is `core.allocation.causal`, written once over CasADi "
+      f"constraints, so only the steer and u_T are free. The rule is `core.causal`, written once over CasADi "
       f"symbols and used by the online allocator too: γ1, γ2 from the eq (4) loads (eq 26b with the README's fix, rear load "
       f"∝ g a + h a_x), γ0 from eq (25a). **The pole of γ0** (mild braking mid-corner, where the paper's clip jumps from "
       f"+1 to -1) is handled so: wherever the paper's ratio is not clipped the rule is exactly the paper's; where "
@@ -562,7 +562,7 @@ def main() -> int:
     # ---- Norisring
     w("## Norisring lap (closed, 3 m)")
     w("")
-    w("The reference lap for the allocation study (`core.allocation.evaluation.lap_reference`):")
+    w("The reference lap for the allocation study (`core.study.allocation_norisring.lap_reference`):")
     w("")
     w("```python")
     w("from core.mintime import Scenario, solve")

@@ -14,7 +14,8 @@ import math
 import numpy as np
 import pytest
 
-from core.allocation import Allocation, AllocationError, VehicleState, causal, friction_polygon, make_allocator
+from core import causal
+from core.allocation import Allocation, AllocationError, VehicleState, friction_polygon, make_allocator
 from core.allocation.qp import kkt_residuals
 from core.params import load_vehicle
 from core.vehicle import VehicleModel

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from core.allocation import make_allocator
-from core.allocation.evaluation import evaluate, lap_reference, make_case, summarize
 from core.params import load_vehicle
+from core.study.allocation_norisring import evaluate, lap_reference, make_case, summarize
 from core.vehicle import VehicleModel
 
 P = load_vehicle("safety2014")

@@ -50,3 +50,27 @@ def test_the_check_can_fail():
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert res.returncode == 0, res.stderr
     assert "plotly" in json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def _imported_core_modules(names: list[str]) -> list[str]:
+    code = (
+        "import importlib, json, sys\n"
+        f"for name in {names!r}:\n"
+        "    importlib.import_module(name)\n"
+        "print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] == 'core')))\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=180, cwd=ROOT)
+    assert res.returncode == 0, res.stderr
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def test_no_cycle_between_allocation_and_mintime():
+    """The gamma rule (core.causal) belongs to neither package; the allocators never load the OCP."""
+    allocation = [m for m in _core_modules() if m == "core.allocation" or m.startswith("core.allocation.")]
+    loaded = _imported_core_modules(allocation)
+    assert "core.causal" in loaded  # the online causal allocator uses the rule
+    assert not [m for m in loaded if m.startswith(("core.mintime", "core.study"))]
+    rule = _imported_core_modules(["core.causal"])
+    assert not [m for m in rule if m.startswith(("core.mintime", "core.allocation", "core.study"))]
+    # the study is where both meet
+    assert {"core.mintime", "core.allocation"} <= set(_imported_core_modules(["core.study.allocation_norisring"]))

@@ -1,10 +1,10 @@
-"""The causal allocation rule (mintime eqs 22, 25, 26) in core/allocation/causal.py."""
+"""The causal allocation rule (mintime eqs 22, 25, 26) in core/causal.py."""
 import math
 
 import numpy as np
 import pytest
 
-from core.allocation import causal
+from core import causal
 from core.params import load_vehicle
 from core.vehicle import VehicleModel
 

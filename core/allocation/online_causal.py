@@ -1,6 +1,6 @@
 """The mintime paper's causal gamma rule (eqs 22, 25) as an online force allocator.
 
-The rule itself lives in :mod:`core.allocation.causal` (written once over CasADi, shared with the
+The rule itself lives in :mod:`core.causal` (written once over CasADi, shared with the
 minimum-time problem's ``causal`` mode); this module only wraps it behind the allocator interface:
 
 1. the force direction of Lemma 4.1 is that of the CoG acceleration a = (F* - R(v)) / m, and the
@@ -24,8 +24,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from .. import vehicle
-from . import causal
+from .. import causal, vehicle
 from .base import Allocator, SolveOutput
 
 

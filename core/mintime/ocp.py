@@ -26,7 +26,7 @@ Formulation (see ``docs/reproduction.md`` for the reasoning and the checks):
   is the decision variable; F_L, F_C follow from the magic formula (eqs 6-9, so the friction
   circle eq 10 holds by construction), torque T_i = r F_Li, wheel speed and power follow.
 * **Causal allocation**: u_T is a variable and T_i = u_T share_i(gamma(a_x, a_y, delta)) are
-  equality constraints (eqs 22, 25; ``core.allocation.causal``), so only the steer and u_T
+  equality constraints (eqs 22, 25; ``core.causal``), so only the steer and u_T
   are free (Section 5).
 * **Motor limits** (``motors``): T_i <= T_bar, T_i omega_i <= P_bar per motor. Under Euler the
   power is checked at the mean speed of the step, which makes the kinetic energy gained over a
@@ -41,7 +41,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from core.allocation import causal
+from core import causal
 from core.params import VehicleParams
 from core.powertrain import MotorLimits, Powertrain
 from core.vehicle import resistance, steady_wheel_forces, wheel_velocities

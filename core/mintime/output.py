@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from core.allocation.causal import ratios_from_torques
+from core.causal import ratios_from_torques
 from core.trajectory import SolverStats, Trajectory
 
 

@@ -77,7 +77,7 @@ class SolveOptions:
     ``gamma0_eps`` directly is retried by continuation."""
     gamma0_eps: float = 0.25
     """Half-width of the smooth passage of gamma0 through its pole in the causal rule the
-    result obeys (``core.allocation.causal.GAMMA0_EPS``)."""
+    result obeys (``core.causal.GAMMA0_EPS``)."""
     gamma0_continuation: tuple[float, ...] = (1.0, 0.5)
     """The larger eps values a ``continuation`` start (or a retry) passes through first."""
     symbolics: Literal["blocks", "sx"] = "blocks"

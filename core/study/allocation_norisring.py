@@ -28,11 +28,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..allocation import make_allocator
+from ..allocation.base import Allocator
+from ..allocation.types import AllocationError, VehicleState
+from ..mintime import Scenario, solve
 from ..params import VehicleParams
 from ..powertrain import limit_set
+from ..track import load_track
 from ..vehicle import VehicleModel
-from .base import Allocator
-from .types import VehicleState
 
 CASES = ("normal", "limit", "unfeasible")
 """The three test cases of the paper's Fig. 4."""
@@ -155,11 +158,9 @@ def make_case(ref: Reference, case: str, params: VehicleParams, *, normal_g: flo
               factor: float = UNFEASIBLE_FACTOR) -> Reference:
     """The ``normal``, ``limit`` or ``unfeasible`` case derived from a ``limit`` reference (see module doc)."""
     if case not in CASES:
-        from .types import AllocationError
 
         raise AllocationError(f"unknown case {case!r}; choose one of: {', '.join(CASES)}")
     if ref.case != "limit":
-        from .types import AllocationError
 
         raise AllocationError("cases are derived from a 'limit' reference")
     if case == "limit":
@@ -272,7 +273,6 @@ def error_against_n(ref: Reference, params: VehicleParams, ns=(4, 6, 8, 12, 16, 
     """QP(N) against the exact circle (the SOCP) along a case: for each N the mean and max of
     |B F_xy(QP(N)) - B F_xy(SOCP)| (% of the case's largest |F*_k|), QP(N)'s own errors, its
     worst friction use and its compute time."""
-    from . import make_allocator
 
     if socp_result is None:
         socp_result = evaluate(make_allocator("socp", params, **options), ref, invert=False)
@@ -305,8 +305,6 @@ def lap_reference(params: VehicleParams, *, track: str = "norisring", source: st
     (4WIM + 2WS by default); every allocator's car (four torques, four steers) can produce its
     tyre forces, so its F* is a feasible demand right at the limit.
     """
-    from ..track import load_track
-    from .types import AllocationError
 
     if source == "pointmass":
         tr = load_track(track)
@@ -315,7 +313,6 @@ def lap_reference(params: VehicleParams, *, track: str = "norisring", source: st
         return pointmass_reference(tr, params, limits=limits, ds_m=ds_m)
     if source != "mintime":
         raise AllocationError(f"unknown reference source {source!r}; choose mintime or pointmass")
-    from ..mintime import Scenario, solve
 
     sc = Scenario(track=track, vehicle=params, powertrain=powertrain, limits=limits, ds_m=ds_m)
     if not sc.is_closed():
