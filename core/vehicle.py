@@ -87,7 +87,7 @@ def vertical_loads(ax, ay, p: VehicleParams):
     l = p.wheelbase_m
     m, _g, h, c = p.mass_kg, p.gravity_mps2, p.cog_height_m, p.track_width_m
     a, b = p.cog_to_front_m, p.cog_to_rear_m
-    fz0 = ca.DM(p.static_loads_n)
+    fz0 = ca.vertcat(*p.static_loads_n)  # numbers or (in the parametric NLP) symbols
     a_x = ca.DM([-1, -1, 1, 1]) * (m * h / (2 * l))
     a_y = ca.DM([-b * p.roll_split_front, b * p.roll_split_front, -a * p.roll_split_rear, a * p.roll_split_rear]) * (m * h / (c * l))
     return fz0 + a_x * ax + a_y * ay

@@ -34,6 +34,7 @@ Formulation (see ``docs/reproduction.md`` for the reasoning and the checks):
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -59,6 +60,17 @@ WHEEL_V_MIN_MPS = 0.5
 FZ_MIN_N = 50.0
 """Lower bound of every vertical load (eq 4 is linear and could go negative)."""
 
+VEHICLE_NLP_PARAMETERS = (
+    "mass_kg", "yaw_inertia_kgm2", "cog_height_m", "tyre_b", "tyre_c", "rolling_resistance", "drag_coeff_x",
+    "drag_coeff_y", "motor_torque_max_nm", "motor_power_max_w",
+)
+"""Vehicle parameters that enter the NLP as CasADi parameters ``p`` (not as constants), so that
+IPOPT's ``lam_p`` gives the derivative of the optimal objective with respect to each of them
+(``lam_p`` = minus d(objective)/dp) without re-solving."""
+NLP_PARAMETERS = ("mu", "gamma0_eps", "smoothing_weight", *VEHICLE_NLP_PARAMETERS)
+"""The NLP parameter vector ``p``, in order: the peak friction, the gamma0 regularisation of the
+causal rule, the smoothing weight, then :data:`VEHICLE_NLP_PARAMETERS` (SI units)."""
+
 
 @dataclass(frozen=True)
 class Structure:
@@ -83,9 +95,32 @@ class Structure:
     line, heading along the road, eq 20's fixed final point)."""
 
 
-def node_function(p: VehicleParams, pt: Powertrain) -> ca.Function:
-    """The model at one node (eqs 3-11, Appendix 2) as an SX Function, steady-state wheels."""
+def symbolic_vehicle(p: VehicleParams) -> tuple[VehicleParams, ca.SX]:
+    """``p`` with the fields of :data:`VEHICLE_NLP_PARAMETERS` replaced by SX symbols, and the symbols.
+
+    The model functions of ``core.vehicle`` read parameters as attributes and work on CasADi
+    expressions, so they build the parametric model unchanged. The copy bypasses the numeric
+    validation of ``VehicleParams`` (its values are symbols); it never leaves the transcription.
+    """
+    sym = ca.SX.sym("vehicle", len(VEHICLE_NLP_PARAMETERS))
+    sp = object.__new__(VehicleParams)
+    for f in dataclasses.fields(p):
+        object.__setattr__(sp, f.name, getattr(p, f.name))
+    for i, name in enumerate(VEHICLE_NLP_PARAMETERS):
+        object.__setattr__(sp, name, sym[i])
+    return sp, sym
+
+
+def node_function(p: VehicleParams, pt: Powertrain, parametric: bool = False) -> ca.Function:
+    """The model at one node (eqs 3-11, Appendix 2) as an SX Function, steady-state wheels.
+
+    ``parametric=True`` adds an input ``vehicle``: the values of :data:`VEHICLE_NLP_PARAMETERS`
+    (``p``'s are then ignored for those fields).
+    """
     vx, vy, r, ax, ay, mu = (ca.SX.sym(n) for n in ("vx", "vy", "r", "ax", "ay", "mu"))
+    veh = ca.SX.sym("vehicle", 0)
+    if parametric:
+        p, veh = symbolic_vehicle(p)
     steer = ca.SX.sym("steer", pt.n_steer)
     kappa = ca.SX.sym("kappa", 4)
     delta = pt.wheel_steers(steer)
@@ -95,6 +130,9 @@ def node_function(p: VehicleParams, pt: Powertrain) -> ca.Function:
     names = ["gen", "res", "fz", "f_l", "f_c", "fx", "fy", "torque", "omega", "power", "alpha", "delta", "v_l"]
     outs = [o["gen"], res[:2], o["fz"], o["f_l"], o["f_c"], o["fx"], o["fy"], o["torque"], o["omega"], o["power"],
             o["alpha"], delta, v_l]
+    if parametric:
+        return ca.Function("node_p", [vx, vy, r, steer, kappa, ax, ay, mu, veh], outs,
+                           ["vx", "vy", "r", "steer", "kappa", "ax", "ay", "mu", "vehicle"], names)
     return ca.Function("node", [vx, vy, r, steer, kappa, ax, ay, mu], outs,
                        ["vx", "vy", "r", "steer", "kappa", "ax", "ay", "mu"], names)
 
@@ -165,11 +203,11 @@ class Transcription:
         self.causal = st.allocation == "causal"
         L = self.layout = NodeLayout(pt, self.causal)
         nw = len(L)
-        m, iz = p.mass_kg, p.yaw_inertia_kgm2
-        t_ref = p.wheel_radius_m * m * p.gravity_mps2 / 4
+        t_ref = p.wheel_radius_m * p.mass_kg * p.gravity_mps2 / 4  # scales only (numeric)
         dt_ref = ds / 20.0
         lim = st.limits
-        self.node = node_function(p, pt)
+        self.node = node_function(p, pt)  # numeric (the result's samples, ``output.py``)
+        node_p = node_function(p, pt, parametric=True)  # the NLP's: vehicle parameters from p
 
         # ---- variables ------------------------------------------------------------------
         # one column of W per node (states n, xi, vx, vy, r; inputs steer, slips, accelerations,
@@ -189,13 +227,18 @@ class Transcription:
         V.add("w", nw, N, scale, lbw, ubw)
         V.add("dt", 1, M, dt_ref, ds / V_MAX_MPS, ds / 0.5)
         w_scale, dt_scale = ca.DM(scale), dt_ref
-        pp = ca.SX.sym("p", 3)  # NLP parameters: mu, eps (gamma0 regularisation), smoothing weight
-        mu, eps, w_smooth = pp[0], pp[1], pp[2]
+        pp = ca.SX.sym("p", len(NLP_PARAMETERS))  # NLP parameters (NLP_PARAMETERS): mu, eps, weight, vehicle
+        mu, eps, w_smooth, veh = pp[0], pp[1], pp[2], pp[3:]
+        par = dict(zip(VEHICLE_NLP_PARAMETERS, ca.vertsplit(veh)))
+        m, iz = par["mass_kg"], par["yaw_inertia_kgm2"]
+        # motor limits as parameters: per wheel motor, twice that for an axle motor (st.limits)
+        k_torque = None if lim.torque_max_nm is None else lim.torque_max_nm / p.motor_torque_max_nm
+        k_power = None if lim.power_max_w is None else lim.power_max_w / p.motor_power_max_w
 
         # ---- the model and the path constraints at one node (eqs 1, 3-11, 22-25) ----------------
         wz = ca.SX.sym("w", nw)  # scaled
         x = L.split(w_scale * wz)
-        o = dict(zip(self.node.name_out(), self.node(x["vx"], x["vy"], x["r"], x["steer"], x["kappa"], x["ax"], x["ay"], mu)))
+        o = dict(zip(node_p.name_out(), node_p(x["vx"], x["vy"], x["r"], x["steer"], x["kappa"], x["ax"], x["ay"], mu, veh)))
         rows = _Rows()
         rows.add("force_x", (o["gen"][0] - o["res"][0]) / m - x["ax"], scale=p.gravity_mps2)  # m a = F - Delta
         rows.add("force_y", (o["gen"][1] - o["res"][1]) / m - x["ay"], scale=p.gravity_mps2)
@@ -215,11 +258,12 @@ class Transcription:
             rows.add("differential", ca.vertcat(torque[0] - torque[1], torque[2] - torque[3]), scale=t_ref)
         axle = (lambda v: ca.vertcat(v[0] + v[1], v[2] + v[3])) if pt.equal_axle_torques else (lambda v: v)
         if lim.torque_max_nm is not None:
-            rows.add("motor_torque", axle(torque), lb=-np.inf, ub=lim.torque_max_nm, scale=t_ref)
+            rows.add("motor_torque", axle(torque) - k_torque * par["motor_torque_max_nm"], lb=-np.inf, ub=0.0, scale=t_ref)
         if lim.power_max_w is not None:
             # trapezoidal: checked at every node; Euler: at the mean speed of each step (below),
             # here only at the last node of an open manoeuvre (bounds set per column)
-            rows.add("motor_power", axle(o["power"]), lb=-np.inf, ub=lim.power_max_w, scale=lim.power_max_w)
+            rows.add("motor_power", axle(o["power"]) - k_power * par["motor_power_max_w"], lb=-np.inf, ub=0.0,
+                     scale=lim.power_max_w)
         self.path = ca.Function("path", [wz, pp, ca.SX.sym("d", 0)], [rows.expr(), 0])
         self.gamma_node = ca.Function("gamma", [wz, pp], [gamma])
         lbp, ubp = (np.repeat(b[:, None], N, 1) for b in rows.bounds())
@@ -256,9 +300,9 @@ class Transcription:
             # wheel speed at the mean velocity of the step (PITFALLS "Power limit under Euler")
             dk = pt.wheel_steers(a["steer"])
             vl_mid, _ = wheel_velocities(0.5 * (a["vx"] + b["vx"]), 0.5 * (a["vy"] + b["vy"]), 0.5 * (a["r"] + b["r"]), dk, p)
-            tqk = p.wheel_radius_m * self.node(a["vx"], a["vy"], a["r"], a["steer"], a["kappa"], a["ax"], a["ay"], mu)[3]
-            srows.add("motor_power", axle(tqk * vl_mid * (1 + a["kappa"]) / p.wheel_radius_m), lb=-np.inf,
-                      ub=lim.power_max_w, scale=lim.power_max_w)
+            tqk = p.wheel_radius_m * node_p(a["vx"], a["vy"], a["r"], a["steer"], a["kappa"], a["ax"], a["ay"], mu, veh)[3]
+            srows.add("motor_power", axle(tqk * vl_mid * (1 + a["kappa"]) / p.wheel_radius_m)
+                      - k_power * par["motor_power_max_w"], lb=-np.inf, ub=0.0, scale=lim.power_max_w)
         self.step_rows = srows.names
         lbs, ubs = (np.repeat(b_[:, None], M, 1) for b_ in srows.bounds())
 
@@ -292,11 +336,17 @@ class Transcription:
         self.lbx, self.ubx = V.bounds()
         self.n_variables = V.size
         self.n_constraints = self.lbg.size
-        self.nlp_p_size = 3
+        self.nlp_p_size = len(NLP_PARAMETERS)
         self._nlp: BlockNLP | dict | None = None
         self._solvers: dict[tuple, ca.Function] = {}
         self.build_s = 0.0
         self.callback = IterationCallback(V.size, self.n_constraints)
+
+    # -- parameters ---------------------------------------------------------------------------
+    @staticmethod
+    def parameters(params: VehicleParams, eps: float, weight: float) -> np.ndarray:
+        """The NLP parameter vector (:data:`NLP_PARAMETERS`) for a vehicle (its ``mu_max`` is mu)."""
+        return np.array([params.mu_max, eps, weight, *(float(getattr(params, n)) for n in VEHICLE_NLP_PARAMETERS)])
 
     # -- packing ----------------------------------------------------------------------------
     def pack(self, guess: dict[str, np.ndarray]) -> np.ndarray:

@@ -39,7 +39,7 @@ def trajectory_from_solution(problem, z: np.ndarray, eps: float, stats: SolverSt
     c2 = p.track_width_m / 2
     delta_mz = c2 * (np.cos(delta[0]) * (f_l[1] - f_l[0]) + np.cos(delta[2]) * (f_l[3] - f_l[2]))
     if tr.causal:
-        gam = tr.gamma(z, np.array([mu, eps, 0.0]))
+        gam = tr.gamma(z, tr.parameters(p, eps, 0.0))
         g0, g1, g2 = gam[0], gam[1], gam[2]
     else:
         g0, g1, g2 = ratios_from_torques(torque.T)

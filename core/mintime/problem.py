@@ -37,7 +37,7 @@ from core.trajectory import SolverStats, Trajectory
 
 from .grid import Grid, make_grid
 from .guess import guess_from_speed, guess_from_trajectory, point_mass_speed
-from .ocp import Structure, Transcription
+from .ocp import NLP_PARAMETERS, Structure, Transcription
 from .scenario import MinTimeError, Scenario
 
 STATUSES = ("solved", "acceptable", "infeasible", "failed", "cancelled", "timeout")
@@ -113,6 +113,7 @@ class _Attempt:
     time_s: float
     eps: float
     timing: dict = field(default_factory=dict)
+    lam_p: np.ndarray | None = None
 
     @property
     def ok(self) -> bool:
@@ -245,7 +246,7 @@ class MinTimeProblem:
              weight: float | None = None) -> _Attempt:
         tr = self.transcription
         w = self.scenario.options.smoothing_weight if weight is None else weight
-        pval = np.array([self.params.mu_max, eps, w])
+        pval = tr.parameters(self.params, eps, w)
         stage = ctx.stage_index
         ctx.stage_index += 1
         if ctx.check():
@@ -292,7 +293,8 @@ class MinTimeProblem:
         t_man, _ = tr.time_and_penalty(z, pval)
         timing = {k: float(v) for k, v in st.items() if k.startswith("t_wall_") or k.startswith("n_call_")}
         return _Attempt(label, status, ret, z, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel(),
-                        int(st.get("iter_count", cb.iteration)), time.monotonic() - t0, float(t_man), eps, timing)
+                        int(st.get("iter_count", cb.iteration)), time.monotonic() - t0, float(t_man), eps, timing,
+                        np.asarray(sol["lam_p"]).ravel())
 
     def _stopped_attempt(self, label, z0, eps, ctx, its, wall):
         status = "cancelled" if ctx.cancelled else "timeout"
@@ -384,6 +386,11 @@ class MinTimeProblem:
             "ds_m": self.grid.ds_m, "closed": self.grid.closed, "timed_from_node": self.grid.timed_from,
             "build_s": round(build_s, 4), "timing": _sum_timing(attempts), "gamma0_eps": best.eps,
         }
+        if best.ok and best.lam_p is not None:
+            # IPOPT's lam_p is MINUS d(optimal objective)/dp (PITFALLS "Sensitivities"); the
+            # objective is the NLP's (manoeuvre time, any run-in, plus the smoothing penalty)
+            extra["d_objective_d_param"] = {name: float(-best.lam_p[i]) for i, name in enumerate(NLP_PARAMETERS)
+                                            if name not in ("gamma0_eps", "smoothing_weight")}
         stats = SolverStats(
             status=best.status, message=best.message, iterations=sum(a.iterations for a in attempts),
             wall_s=wall, n_variables=tr.n_variables, n_constraints=tr.n_constraints, objective=best.time_s,
