@@ -108,13 +108,16 @@ def run(args: argparse.Namespace) -> int:
     scenario = scenario_from_args(args)
     warm = Trajectory.load(args.warm_start) if args.warm_start else None
     prob = mintime.MinTimeProblem(scenario)  # bad input fails here, before any solve
-    cached = not args.no_cache and mintime.cache_path(scenario).exists()
+    hit = None if args.no_cache else mintime.load_cached(scenario)  # a bad entry is no hit: re-solved
+    cached = hit is not None
     cancel = threading.Event()
     previous = signal.signal(signal.SIGINT, lambda *_: cancel.set()) if threading.current_thread() is threading.main_thread() else None
     t0 = time.monotonic()
     try:
         with cliutil.progress(f"solving {scenario.label()}", enabled=not args.json) as bar:
-            if args.no_cache:
+            if hit is not None:
+                traj = hit
+            elif args.no_cache:
                 traj = prob.solve(progress=bar, cancel=cancel, warm_start=warm, max_wall_s=args.max_wall_s)
             else:
                 traj = mintime.solve(scenario, progress=bar, cancel=cancel, warm_start=warm, max_wall_s=args.max_wall_s)

@@ -13,7 +13,8 @@ import hashlib
 import json
 import math
 import os
-import tempfile
+import secrets
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,6 +35,22 @@ WHEEL_FIELDS = (
     "steer_rad", "torque_nm", "fz_n", "fl_n", "fc_n", "fx_n_wheel", "fy_n_wheel",
     "slip", "slip_angle_rad", "friction_use", "omega_radps", "power_w",
 )
+
+
+FINITE_FIELDS = ("t_s", "s_m", "x_m", "y_m")
+"""Sample arrays a loaded run must have finite everywhere (playback and plots index by them)."""
+
+FORMAT = "torquelab-trajectory/2"
+"""The sidecar's ``format``: version 2 adds ``scenario_hash``, ``npz_sha256`` and ``n_samples``."""
+FORMAT_VERSION = 2
+"""The number in :data:`FORMAT`."""
+_FORMATS = {"torquelab-trajectory/1": 1, FORMAT: FORMAT_VERSION}
+STATUSES = ("solved", "acceptable", "infeasible", "failed", "cancelled", "timeout", "simulated")
+"""Every ``SolverStats.status`` a run may carry."""
+MAX_SIDECAR_BYTES = 16 * 2**20
+"""Largest sidecar JSON :meth:`Trajectory.load` reads."""
+MAX_NPZ_BYTES = 1 * 2**30
+"""Largest total (uncompressed) size of a run's arrays :meth:`Trajectory.load` reads."""
 
 
 class TrajectoryError(ValueError):
@@ -166,48 +183,156 @@ class Trajectory:
 
     # Persistence ------------------------------------------------------------------
     def metadata(self) -> dict[str, Any]:
+        """The sidecar's content (without ``npz_sha256``, which :meth:`save` adds)."""
         return {
-            "format": "torquelab-trajectory/1",
+            "format": FORMAT,
+            "format_version": FORMAT_VERSION,
             "label": self.label,
             "scenario": self.scenario,
+            "scenario_hash": scenario_hash(self.scenario),
+            "n_samples": self.n_samples,
             "stats": dataclasses.asdict(self.stats),
         }
 
-    def save(self, path: str | Path) -> Path:
-        """Write ``path`` (``.npz``) and its ``.json`` sidecar atomically; return the npz path."""
-        path = Path(path)
-        if path.suffix != ".npz":
-            path = path.with_suffix(".npz")
+    def save(self, path: str | Path, *, force: bool = False) -> Path:
+        """Write ``path`` (``.npz``) and its ``.json`` sidecar as a pair; return the npz path.
+
+        Both files are written to temporary names in the target directory, flushed, then renamed,
+        the JSON last: a reader sees the old pair, the new pair, or (after a crash between the two
+        renames) an npz whose sidecar does not match it, which :meth:`load` refuses. The sidecar
+        records the npz's SHA-256, the scenario hash and the format version.
+
+        A path without the ``.npz`` suffix gets it. Refused with :class:`TrajectoryError`: an empty
+        name, a path that is a directory or a special file (``/dev/null``), and, unless ``force``,
+        an existing sidecar that TorqueLab did not write (see :func:`check_output`).
+        """
+        path = check_output(path, force=force).path
         path.parent.mkdir(parents=True, exist_ok=True)
-        meta = json.dumps(self.metadata(), indent=1, default=_json_default, allow_nan=True)
-        _atomic_write(path, lambda fh: np.savez_compressed(fh, **self.samples))
-        _atomic_write(path.with_suffix(".json"), lambda fh: fh.write(meta.encode()))
+        meta = self.metadata()
+        jpath = path.with_suffix(".json")
+        tmp_npz = _write_temp(path, lambda fh: np.savez_compressed(fh, **self.samples))
+        tmp_json = None
+        try:
+            meta["npz_sha256"] = _sha256_file(tmp_npz)
+            text = json.dumps(meta, indent=1, default=_json_default, allow_nan=True)
+            tmp_json = _write_temp(jpath, lambda fh: fh.write(text.encode()))
+            os.replace(tmp_npz, path)
+            tmp_npz = None
+            try:
+                os.replace(tmp_json, jpath)
+                tmp_json = None
+            except BaseException:
+                _unlink(path)  # an npz without its (new) sidecar is not a run: remove it
+                raise
+        finally:
+            for t in (tmp_npz, tmp_json):
+                if t is not None:
+                    _unlink(t)
         return path
 
     @classmethod
-    def load(cls, path: str | Path) -> Trajectory:
-        """Read a trajectory written by :meth:`save`."""
+    def load(cls, path: str | Path, *, expect_hash: str | None = None) -> Trajectory:
+        """Read a trajectory written by :meth:`save`, checking everything it can.
+
+        Both files must exist; the sidecar must be a JSON object of a known format whose fields
+        have the right types, whose ``scenario_hash`` matches its scenario and whose
+        ``npz_sha256`` matches the npz (format 2; files of format 1, written before these fields
+        existed, are checked for everything else); the arrays must have the shapes of
+        :data:`SCALAR_FIELDS` / :data:`WHEEL_FIELDS`, times, distances and positions finite and
+        times non-decreasing. ``expect_hash`` (a cache's key) must equal the scenario's hash.
+        Anything else raises :class:`TrajectoryError` with one line naming the file and the field.
+        """
         path = Path(path)
         if path.suffix != ".npz":
             path = path.with_suffix(".npz")
+        jpath = path.with_suffix(".json")
+        if path.is_dir():
+            raise TrajectoryError(f"{path}: is a directory, not a trajectory file")
         if not path.exists():
             raise TrajectoryError(f"trajectory file not found: {path}")
+        if not path.is_file():
+            raise TrajectoryError(f"{path}: not a regular file")
+        if not jpath.is_file():
+            raise TrajectoryError(f"{path.name}: not a trajectory run (its metadata sidecar {jpath.name} is missing)")
+        meta = _read_sidecar(jpath)
+        version = _FORMATS.get(meta.get("format"))
+        if version is None:
+            raise TrajectoryError(f"{jpath.name}: unknown format {meta.get('format')!r} (expected {FORMAT!r})")
+        where = jpath.name
+        label = meta.get("label", "")
+        if not isinstance(label, str):
+            raise TrajectoryError(f"{where}: field 'label' must be a string, got {type(label).__name__}")
+        scenario = meta.get("scenario", {})
+        if not isinstance(scenario, dict):
+            raise TrajectoryError(f"{where}: field 'scenario' must be an object, got {type(scenario).__name__}")
+        stats = _stats_from(meta.get("stats", {}), where)
+        if version >= 2:
+            h = meta.get("scenario_hash")
+            if h != scenario_hash(scenario):
+                raise TrajectoryError(f"{where}: field 'scenario_hash' {h!r} does not match its scenario")
+            digest = meta.get("npz_sha256")
+            if not isinstance(digest, str) or digest != _sha256_file(path):
+                raise TrajectoryError(f"{where}: field 'npz_sha256' does not match {path.name} (not its sidecar)")
+        if expect_hash is not None and scenario_hash(scenario) != expect_hash:
+            raise TrajectoryError(f"{where}: holds scenario {scenario_hash(scenario)}, not {expect_hash}")
+        samples = _read_npz(path)
         try:
-            with np.load(path, allow_pickle=False) as z:
-                samples = {k: z[k] for k in z.files}
-        except Exception as exc:  # numpy raises several types for corrupt zips
-            raise TrajectoryError(f"{path.name}: not a trajectory npz ({exc})") from None
-        meta: dict[str, Any] = {}
-        jpath = path.with_suffix(".json")
-        if jpath.exists():
-            try:
-                meta = json.loads(jpath.read_text())
-            except json.JSONDecodeError as exc:
-                raise TrajectoryError(f"{jpath.name}: invalid JSON ({exc})") from None
-        st = meta.get("stats", {})
-        known = {f.name for f in dataclasses.fields(SolverStats)}
-        stats = SolverStats(**{k: v for k, v in st.items() if k in known})
-        return cls(samples=samples, scenario=meta.get("scenario", {}), stats=stats, label=meta.get("label", ""))
+            traj = cls(samples=samples, scenario=scenario, stats=stats, label=label)
+        except TrajectoryError as exc:
+            raise TrajectoryError(f"{path.name}: {exc}") from None
+        n = meta.get("n_samples")
+        if version >= 2 and n != traj.n_samples:
+            raise TrajectoryError(f"{where}: field 'n_samples' is {n!r}, the npz holds {traj.n_samples}")
+        for k in FINITE_FIELDS:
+            if not np.all(np.isfinite(traj.samples[k])):
+                raise TrajectoryError(f"{path.name}: sample {k!r} is not finite everywhere")
+        if np.any(np.diff(traj.samples["t_s"]) < 0):
+            raise TrajectoryError(f"{path.name}: sample 't_s' decreases")
+        return traj
+
+
+@dataclass(frozen=True)
+class OutputCheck:
+    """What :func:`check_output` found out about a place to save a trajectory."""
+
+    path: Path
+    """The npz path (``.npz`` added when the name had no suffix)."""
+    replaces: tuple[Path, ...] = ()
+    """Existing files of an earlier TorqueLab run (or, with ``force``, foreign files) the save replaces."""
+
+
+def check_output(path: str | Path, *, force: bool = False) -> OutputCheck:
+    """Check a place to :meth:`Trajectory.save` to, before any long computation; raise :class:`TrajectoryError`.
+
+    ``path`` names the npz (``.npz`` is added to a name without a suffix; another suffix is an
+    error, so ``results.json`` never turns into a sidecar over the user's file). Refused: an
+    empty name, a directory or special file (``/dev/null``, a FIFO) at the npz or sidecar path,
+    and an existing sidecar that is not a TorqueLab trajectory sidecar (unless ``force``).
+    """
+    text = str(path)
+    if not text.strip():
+        raise TrajectoryError("output name is empty")
+    p = Path(path)
+    if p.exists() and not p.is_file():
+        raise TrajectoryError(f"{p}: is a {'directory' if p.is_dir() else 'special file'}, not a place for a run file")
+    if p.suffix == "":
+        p = p.with_suffix(".npz")
+    elif p.suffix != ".npz":
+        raise TrajectoryError(f"{p}: a run file name ends in .npz (its .json sidecar is written next to it)")
+    if p.name == ".npz":
+        raise TrajectoryError(f"{p}: output name is empty")
+    jp = p.with_suffix(".json")
+    replaces = []
+    for q in (p, jp):
+        if q.exists() or q.is_symlink():
+            if not q.is_file():
+                raise TrajectoryError(f"{q}: is a {'directory' if q.is_dir() else 'special file'}, "
+                                      "not a place for a run file")
+            replaces.append(q)
+    if jp.exists() and not force and not _is_our_sidecar(jp):
+        raise TrajectoryError(f"{jp}: exists and was not written by TorqueLab; not replaced (choose another "
+                              "name, or --force)")
+    return OutputCheck(path=p, replaces=tuple(replaces))
 
 
 def scenario_hash(scenario: dict[str, Any]) -> str:
@@ -228,22 +353,124 @@ def _json_default(o: Any) -> Any:
     raise TypeError(f"not JSON-serialisable: {type(o).__name__}")
 
 
-_UMASK = os.umask(0)
-os.umask(_UMASK)
+# -- reading, checked ---------------------------------------------------------------------------
+def _is_our_sidecar(jpath: Path) -> bool:
+    try:
+        if jpath.stat().st_size > MAX_SIDECAR_BYTES:
+            return False
+        meta = json.loads(jpath.read_text())
+    except (OSError, ValueError, RecursionError):
+        return False
+    return isinstance(meta, dict) and meta.get("format") in _FORMATS
 
 
-def _atomic_write(path: Path, writer) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+def _read_sidecar(jpath: Path) -> dict[str, Any]:
+    try:
+        size = jpath.stat().st_size
+        if size > MAX_SIDECAR_BYTES:
+            raise TrajectoryError(f"{jpath.name}: {size} bytes, more than a sidecar's {MAX_SIDECAR_BYTES}")
+        meta = json.loads(jpath.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError:
+        raise TrajectoryError(f"{jpath.name}: not UTF-8 text") from None
+    except json.JSONDecodeError as exc:
+        raise TrajectoryError(f"{jpath.name}: invalid JSON ({exc})") from None
+    except RecursionError:
+        raise TrajectoryError(f"{jpath.name}: JSON nested too deeply") from None
+    except OSError as exc:
+        raise TrajectoryError(f"{jpath.name}: cannot read ({exc.strerror or exc})") from None
+    if not isinstance(meta, dict):
+        raise TrajectoryError(f"{jpath.name}: must hold a JSON object, got {type(meta).__name__}")
+    return meta
+
+
+_STATS_TYPES: dict[str, tuple[type, ...]] = {
+    "status": (str,), "message": (str,), "iterations": (int,), "wall_s": (int, float),
+    "n_variables": (int,), "n_constraints": (int,), "objective": (int, float, type(None)), "extra": (dict,),
+}
+
+
+def _stats_from(st: Any, where: str) -> SolverStats:
+    if not isinstance(st, dict):
+        raise TrajectoryError(f"{where}: field 'stats' must be an object, got {type(st).__name__}")
+    kw: dict[str, Any] = {}
+    for name, types in _STATS_TYPES.items():
+        if name not in st:
+            continue
+        v = st[name]
+        if isinstance(v, bool) or not isinstance(v, types):
+            raise TrajectoryError(f"{where}: field 'stats.{name}' has the wrong type ({type(v).__name__})")
+        kw[name] = float("nan") if v is None else v
+    if kw.get("status", "solved") not in STATUSES:
+        raise TrajectoryError(f"{where}: field 'stats.status' is {kw['status']!r}, not one of {', '.join(STATUSES)}")
+    return SolverStats(**kw)
+
+
+def _read_npz(path: Path) -> dict[str, np.ndarray]:
+    try:
+        with zipfile.ZipFile(path) as zf:
+            total = sum(i.file_size for i in zf.infolist())
+        if total > MAX_NPZ_BYTES:
+            raise TrajectoryError(f"{path.name}: {total} bytes of arrays, more than {MAX_NPZ_BYTES}")
+        with np.load(path, allow_pickle=False) as z:
+            samples = {k: z[k] for k in z.files}
+    except TrajectoryError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - numpy and zipfile raise several types for corrupt files
+        raise TrajectoryError(f"{path.name}: not a trajectory npz ({' '.join(str(exc).split())})") from None
+    for k, a in samples.items():
+        if a.dtype.kind not in "biuf":
+            raise TrajectoryError(f"{path.name}: sample {k!r} holds {a.dtype} values, not numbers")
+    return samples
+
+
+# -- writing ------------------------------------------------------------------------------------
+def _sha256_file(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _unlink(path: str | Path) -> None:
+    try:
+        os.unlink(path)
+    except FileNotFoundError:
+        pass
+
+
+def _write_temp(path: Path, writer) -> str:
+    """Write a new temporary file beside ``path`` with ``writer(fh)``, flushed to disk; return its name.
+
+    The file is created with mode 0666 minus the process umask (like ``open``), without changing
+    the umask (reading it would mean setting it, which races with other threads).
+    """
+    for _ in range(100):
+        tmp = str(path.parent / f".{path.name}.{secrets.token_hex(6)}.tmp")
+        try:
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0), 0o666)
+            break
+        except FileExistsError:
+            continue
+    else:  # pragma: no cover - 100 collisions of 48 random bits
+        raise FileExistsError(f"no free temporary name beside {path}")
     try:
         with os.fdopen(fd, "wb") as fh:
             writer(fh)
             fh.flush()
             os.fsync(fh.fileno())
-        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp creates 0600; give the file the usual mode
+    except BaseException:
+        _unlink(tmp)
+        raise
+    return tmp
+
+
+def _atomic_write(path: Path, writer) -> None:
+    """Write ``path`` with ``writer(fh)`` atomically: a temporary file beside it, then a rename."""
+    path = Path(path)
+    tmp = _write_temp(path, writer)
+    try:
         os.replace(tmp, path)
     except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
+        _unlink(tmp)
         raise

@@ -131,6 +131,13 @@ def track_of(traj: Trajectory, fallback: Any = None):
     return fallback
 
 
+def run_key(traj: Trajectory) -> str:
+    """The key of a run in the store and its cache file name: its scenario hash."""
+    if traj.scenario:
+        return scenario_hash(traj.scenario)
+    return scenario_hash({"label": traj.label, "t": traj.duration_s})
+
+
 class RunStore:
     """Thread-safe list of runs with change listeners."""
 
@@ -147,7 +154,7 @@ class RunStore:
 
     def add(self, traj: Trajectory, *, track: Any = None, request: SolveRequest | None = None,
             origin: str = "solved", persist: bool = True) -> Run:
-        key = scenario_hash(traj.scenario) if traj.scenario else scenario_hash({"label": traj.label, "t": traj.duration_s})
+        key = run_key(traj)
         with self._lock:
             run = self._runs.get(key)
             if run is None:
@@ -173,10 +180,10 @@ class RunStore:
 
     def _persist(self, run: Run) -> None:
         try:
-            run.traj.save(self.cache_dir / f"{run.key}.npz")
+            run.traj.save(self.cache_dir / f"{run.key}.npz", force=True)  # our own directory
             if run.request is not None:
                 (self.cache_dir / f"{run.key}.request.json").write_text(json.dumps(run.request.to_dict()))
-        except OSError as exc:
+        except (OSError, TrajectoryError) as exc:
             log.warning("cannot write the run cache %s: %s", self.cache_dir, exc)
 
     def load_cache(self, limit: int = 30) -> int:
@@ -188,6 +195,8 @@ class RunStore:
         for p in files:
             try:
                 traj = Trajectory.load(p)
+                if run_key(traj) != p.stem:
+                    raise TrajectoryError(f"{p.name}: holds run {run_key(traj)}, not {p.stem}")
             except TrajectoryError as exc:
                 log.warning("skipping cached run %s: %s", p.name, exc)
                 continue
@@ -196,9 +205,14 @@ class RunStore:
             if rp.exists():
                 try:
                     req = SolveRequest.from_dict(json.loads(rp.read_text()))
-                except (ValueError, TypeError):
+                except (ValueError, TypeError, AttributeError, KeyError, RecursionError) as exc:
+                    log.warning("cached run %s: request file ignored (%s)", p.name, type(exc).__name__)
                     req = None
-            self.add(traj, request=req, origin="cache", persist=False)
+            try:
+                self.add(traj, request=req, origin="cache", persist=False)
+            except Exception as exc:  # noqa: BLE001 - one bad entry never stops the server
+                log.warning("skipping cached run %s: %s", p.name, " ".join(str(exc).split())[:200])
+                continue
             n += 1
         return n
 

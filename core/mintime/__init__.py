@@ -9,11 +9,11 @@ Public API::
 
 See :mod:`core.mintime.ocp` for the formulation and :mod:`core.mintime.problem` for the solve.
 """
-from .api import cache_dir, cache_path, solve
+from .api import cache_dir, cache_path, load_cached, solve
 from .problem import OK_STATUSES, STATUSES, MinTimeProblem, SolveProgress
 from .scenario import ALLOCATIONS, SCHEMES, SUPPORTED_POWERTRAINS, MinTimeError, Scenario, SolveOptions
 
 __all__ = [
-    "Scenario", "SolveOptions", "MinTimeProblem", "SolveProgress", "MinTimeError", "solve", "cache_dir",
+    "Scenario", "SolveOptions", "MinTimeProblem", "SolveProgress", "MinTimeError", "solve", "load_cached", "cache_dir",
     "cache_path", "STATUSES", "OK_STATUSES", "ALLOCATIONS", "SCHEMES", "SUPPORTED_POWERTRAINS",
 ]

@@ -18,12 +18,35 @@ def cache_path(scenario: Scenario, directory: str | os.PathLike | None = None) -
     return d / f"mintime-{scenario_hash(scenario.to_dict())}.npz"
 
 
+def load_cached(scenario: Scenario, directory: str | os.PathLike | None = None) -> Trajectory | None:
+    """The cached result of ``scenario``, or None when there is none or the entry does not hold up.
+
+    An entry is used only if both files load (:meth:`Trajectory.load` checks the pair, the types,
+    the format and finite samples), its scenario hashes to the entry's name and equals
+    ``scenario.to_dict()`` (an entry copied under another scenario's name is not served), and its
+    status is ``solved`` or ``acceptable``. Anything else is treated as absent: the caller solves
+    again and the new result replaces the entry.
+    """
+    path = cache_path(scenario, directory)
+    if not path.exists():
+        return None
+    want = scenario.to_dict()
+    try:
+        traj = Trajectory.load(path, expect_hash=scenario_hash(want))
+    except TrajectoryError:
+        return None
+    if scenario_hash(traj.scenario) != scenario_hash(want) or traj.stats.status not in OK_STATUSES:
+        return None
+    return traj
+
+
 def solve(scenario: Scenario, *, progress: ProgressFn | None = None, cancel: threading.Event | None = None,
           warm_start: Trajectory | None = None, max_wall_s: float | None = None, cache: bool = True,
           cache_directory: str | os.PathLike | None = None) -> Trajectory:
     """Solve a scenario (see :meth:`MinTimeProblem.solve`), reusing a cached result when present.
 
-    Only ``solved`` and ``acceptable`` results are written to the cache. ``cache=False`` always
+    Only ``solved`` and ``acceptable`` results are written to the cache; a cached entry is used
+    only if it holds up (:func:`load_cached`), otherwise the scenario is solved again. ``cache=False`` always
     solves and writes nothing.
 
     Examples
@@ -32,17 +55,14 @@ def solve(scenario: Scenario, *, progress: ProgressFn | None = None, cancel: thr
     >>> traj.stats.status, traj.duration_s
     """
     path = cache_path(scenario, cache_directory) if cache else None
-    if path is not None and path.exists():
-        try:
-            traj = Trajectory.load(path)
-            if traj.stats.status in OK_STATUSES:
-                return traj
-        except TrajectoryError:
-            pass
+    if path is not None:
+        cached = load_cached(scenario, cache_directory)
+        if cached is not None:
+            return cached
     traj = MinTimeProblem(scenario).solve(progress=progress, cancel=cancel, warm_start=warm_start, max_wall_s=max_wall_s)
     if path is not None and traj.stats.status in OK_STATUSES:
         try:
-            traj.save(path)
-        except OSError:
+            traj.save(path, force=True)  # replaces a bad entry of any kind
+        except (OSError, TrajectoryError):
             pass
     return traj
