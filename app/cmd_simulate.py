@@ -9,6 +9,7 @@ use; ``--out RUN.npz`` saves the :class:`~core.trajectory.Trajectory` (which ``t
 from __future__ import annotations
 
 import argparse
+import math
 
 from app import cliutil
 
@@ -30,6 +31,9 @@ def register(subparsers) -> None:
             "torquelab simulate --track dlc --speed-kmh 60 --mu 0.35 --mu-estimate 1.0 --json",
             "torquelab simulate --track l90 --speed-profile point-mass --speed-kmh 100 --allocator pinv-qp",
             "torquelab simulate --track dlc --feedforward-only --out runs/dlc_ff.npz",
+            "torquelab simulate --plant rich --feedforward-only",
+            "torquelab simulate --plant rich --mu 0.35 --mu-estimate 1.0 --controller driver-2ws",
+            "torquelab simulate --plant rich --fault rl:lost@1.5 --fault-detect-s 0.05",
         ],
     )
     p.add_argument("--track", default="dlc", metavar="NAME|FILE", help="open track (default: %(default)s)")
@@ -49,25 +53,72 @@ def register(subparsers) -> None:
                    help="777 N m / 36 kW per motor, or tyres only (default: %(default)s)")
     p.add_argument("--vehicle", default="safety2014", metavar="NAME|TOML", help="vehicle (default: %(default)s)")
     p.add_argument("--feedforward-only", action="store_true", help="no feedback: F* = F_r (paper Fig. 7)")
+    p.add_argument("--plant", default="design", type=_plant_arg, metavar="design|rich|TOML",
+                   help="plant: the controller's model (design), the richer B-class car (rich: suspension, tyre "
+                        "relaxation, actuator lags, sensor delay/noise, other parameters) or a plant file "
+                        "(default: %(default)s)")
+    p.add_argument("--controller", default="sliding-mode", choices=("sliding-mode", "driver-2ws"),
+                   help="4WIM+4WS sliding-mode controller, or front steer from a pure-pursuit driver with rear "
+                        "steer zero and an equal torque split (paper Fig. 10a) (default: %(default)s)")
+    p.add_argument("--fault", action="append", default=[], type=_fault_arg, metavar="WHEEL:KIND@T_S",
+                   help="motor fault (repeatable): WHEEL fl|fr|rl|rr, KIND lost | derated:F | stuck:NM, at T_S seconds")
+    p.add_argument("--fault-detect-s", type=_detect_arg, default=0.05, metavar="S|inf",
+                   help="delay before the allocator is told of a fault; inf = never (default: %(default)s)")
     p.add_argument("--out", metavar="RUN.npz", help="save the trajectory (npz + json)")
     cliutil.add_json_flag(p)
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, _parser=p)
+
+
+def _plant_arg(text: str) -> str:
+    from core.plant import PlantError, load_plant
+
+    try:
+        load_plant(text)
+    except PlantError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
+def _fault_arg(text: str) -> str:
+    from core.faults import FaultError, parse_fault
+
+    try:
+        return parse_fault(text).spec()
+    except FaultError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _detect_arg(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number of seconds (or inf): {text!r}") from None
+    if math.isnan(v) or v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0 seconds or inf, got {text!r}")
+    return v
 
 
 def run(args: argparse.Namespace) -> int:
     out = cliutil.Output(args)
-    from core.closedloop import ClosedLoopScenario, simulate  # imports casadi
+    from core.closedloop import ClosedLoopScenario, FaultTimeError, simulate  # imports casadi
     from core.control import ReferenceOptions
 
+    if args.fault and args.controller == "sliding-mode" and args.allocator == "causal":
+        args._parser.error("--fault: the causal gamma rule has no way to redistribute around a faulty motor; "
+                           "use --allocator qp12, qp6, pinv-qp or socp")
     scenario = ClosedLoopScenario(
         track=args.track, allocator=args.allocator, speed_kmh=args.speed_kmh, speed_profile=args.speed_profile,
         accel_max_g=args.accel_max_g, mu_true=args.mu,
         mu_estimate=args.mu if args.mu_estimate is None else args.mu_estimate,
         vehicle=args.vehicle, limits=args.limits, feedback=not args.feedforward_only,
-        reference=ReferenceOptions(policy=args.policy),
+        reference=ReferenceOptions(policy=args.policy), plant=args.plant, controller=args.controller,
+        faults=tuple(args.fault), fault_detect_s=args.fault_detect_s,
     )
-    with cliutil.progress(f"simulating {scenario.label()}", enabled=not args.json) as bar:
-        traj = simulate(scenario, progress=bar)
+    try:
+        with cliutil.progress(f"simulating {scenario.label()}", enabled=not args.json) as bar:
+            traj = simulate(scenario, progress=bar)
+    except FaultTimeError as exc:
+        args._parser.error(f"--fault: {exc}")
     ex = traj.stats.extra
     fields = {
         "status": traj.stats.status, "outcome": ex["outcome"], "message": traj.stats.message, "label": traj.label,
@@ -76,6 +127,9 @@ def run(args: argparse.Namespace) -> int:
         "min_road_margin_m": ex["min_road_margin_m"], "max_abs_n_m": ex["max_abs_n_m"],
         "max_abs_error": ex["max_abs_error"], "max_friction_use": ex["max_friction_use"],
         "mean_alloc_solve_us": 1e6 * ex["mean_alloc_solve_s"],
+        "max_beta_deg": ex["max_beta_deg"], "max_yaw_rate_error_degps": ex["max_yaw_rate_error_degps"],
+        "plant": ex["plant"], "controller": ex["controller"], "faults": ex["faults"],
+        "ok": ex["outcome"] == "completed",
     }
     if args.out:
         fields["out"] = str(traj.save(args.out))

@@ -35,6 +35,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
+from pathlib import Path
 from typing import Any
 
 import casadi as ca
@@ -46,26 +47,35 @@ from .params import VehicleParams, load_vehicle
 from .track import Track, dlc_layout, load_track
 from .trajectory import SolverStats, Trajectory
 
-FORMULATION_VERSION = 1
+FORMULATION_VERSION = 2
 """Bumped when the plant or the controller changes, so cached results of older code are not reused."""
 
 EXTRA_FIELDS = (
     "vx_ref_mps", "vy_ref_mps", "yaw_rate_ref_radps", "fx_demand_n", "fy_demand_n", "mz_demand_nm",
     "fx_ff_n", "fy_ff_n", "mz_ff_nm", "residual_fx_n", "residual_fy_n", "residual_mz_nm",
     "sigma_x", "sigma_y", "sigma_psi", "eta_x", "eta_y", "eta_psi", "alloc_solve_s", "alloc_status",
-    "road_margin_m",
+    "road_margin_m", "roll_rad", "pitch_rad",
 )
 """Sample arrays beyond the Trajectory's own fields (shape (N,)): reference v_r, demand F*,
 feedforward F_r, allocation residual z, sliding variables and integrator states, allocation wall
 time, allocator status (index into :data:`core.allocation.STATUSES`), and the smallest distance of
-a body corner to the road edge / cone line (negative: outside)."""
+a body corner to the road edge / cone line (negative: outside), and the rich plant's roll and pitch
+angles (zero on the design plant, :mod:`core.plant`)."""
 EXTRA_WHEEL_FIELDS = ("torque_cmd_nm", "friction_use_alloc")
 """Per-wheel extras (N, 4): the allocator's torque command before the actuator limits, and the
 friction use |F| / (mu_estimate F_z) the allocator planned."""
 
 
+CONTROLLERS = ("sliding-mode", "driver-2ws")
+"""Motion controllers of :attr:`ClosedLoopScenario.controller`."""
+
+
 class ClosedLoopError(ValueError):
     """A closed-loop scenario that cannot be simulated (one-line message)."""
+
+
+class FaultTimeError(ClosedLoopError):
+    """A fault scheduled at or after the end of the manoeuvre (a usage error on the CLI)."""
 
 
 # ---------------------------------------------------------------------------------------------
@@ -116,6 +126,17 @@ class ClosedLoopScenario:
     """Car body behind the CoG, m."""
     body_width_m: float = 1.8
     """Car body width, m (the DLC's cone lanes are laid out for it)."""
+    plant: str = "design"
+    """``design`` (the controller's model + wheel dynamics and limits), ``rich`` (suspension, tyre
+    relaxation, actuator lags, sensor delay and noise, parameters off the controller's;
+    ``assets/plants/rich.toml``) or a plant TOML file (:mod:`core.plant`)."""
+    controller: str = "sliding-mode"
+    """``sliding-mode`` (4WIM + 4WS, sections 4-5) or ``driver-2ws`` (front steer from a pure-pursuit
+    driver, rear steer zero, equal torque split; the paper's Fig. 10(a) baseline, :mod:`core.control.driver`)."""
+    faults: tuple[str, ...] = ()
+    """Motor faults ``WHEEL:KIND@T_S`` (:mod:`core.faults`: ``rl:lost@1.5``, ``fr:derated:0.5@1``, ``rr:stuck:200@1``)."""
+    fault_detect_s: float = 0.05
+    """Delay before the allocator is told of a fault, s (``inf``: never told)."""
 
     def __post_init__(self) -> None:
         def pos(name):
@@ -143,6 +164,28 @@ class ClosedLoopScenario:
             raise ClosedLoopError(f"brake_torque_min_nm must be negative, got {self.brake_torque_min_nm!r}")
         if not isinstance(self.reference, ReferenceOptions):
             raise ClosedLoopError("reference must be a ReferenceOptions")
+        if self.controller not in CONTROLLERS:
+            raise ClosedLoopError(f"unknown controller {self.controller!r}; choose one of: {', '.join(CONTROLLERS)}")
+        from .faults import FaultSchedule
+        from .plant import load_plant
+
+        if isinstance(self.faults, (str, list)):
+            object.__setattr__(self, "faults", (self.faults,) if isinstance(self.faults, str) else tuple(self.faults))
+        try:
+            load_plant(self.plant)
+            sched = FaultSchedule.parse(self.faults, self.fault_detect_s)
+        except ValueError as exc:
+            raise ClosedLoopError(str(exc)) from None
+        if sched and self.controller == "sliding-mode" and self.allocator == "causal":
+            raise ClosedLoopError("the causal gamma rule (eqs 22-26) has no way to redistribute around a faulty motor; "
+                                  "use qp12, qp6, pinv-qp or socp")
+
+    @property
+    def fault_schedule(self):
+        """The parsed :class:`core.faults.FaultSchedule`."""
+        from .faults import FaultSchedule
+
+        return FaultSchedule.parse(self.faults, self.fault_detect_s)
 
     @property
     def substeps(self) -> int:
@@ -151,6 +194,13 @@ class ClosedLoopScenario:
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
+        d["faults"] = list(self.faults)
+        if not math.isfinite(self.fault_detect_s):
+            d["fault_detect_s"] = "inf"
+        if self.plant != "design":
+            from .plant import load_plant
+
+            d["plant_spec"] = load_plant(self.plant).to_dict()     # a changed plant file is a new scenario
         d["kind"] = "closedloop"
         d["formulation_version"] = FORMULATION_VERSION
         return d
@@ -158,7 +208,9 @@ class ClosedLoopScenario:
     def label(self) -> str:
         fb = "" if self.feedback else " FF-only"
         mu = f"mu {self.mu_true:g}" + ("" if self.mu_estimate == self.mu_true else f" (est. {self.mu_estimate:g})")
-        return f"{self.track} {self.speed_kmh:g} km/h {mu} {self.allocator} {self.reference.policy}{fb}"
+        ctl = self.allocator if self.controller == "sliding-mode" else self.controller
+        extra = ("" if self.plant == "design" else f" plant {Path(self.plant).stem}") + "".join(f" {f}" for f in self.faults)
+        return f"{self.track} {self.speed_kmh:g} km/h {mu} {ctl} {self.reference.policy}{fb}{extra}"
 
 
 # ---------------------------------------------------------------------------------------------
@@ -422,8 +474,18 @@ def simulate(scenario: ClosedLoopScenario, *, progress: Callable[[float], None] 
     allocator = make_allocator(sc.allocator, params, limits=sc.limits)
     controller = SlidingModeController(params, feedback=sc.feedback)
     ref = PathFollowingReference(track, profile, sc.reference)
-    plant = Plant(params, plant_dt_s=sc.plant_dt_s, substeps=sc.substeps, limits=sc.limits,
-                  brake_torque_min_nm=sc.brake_torque_min_nm, slip_limiter=sc.slip_limiter)
+    from .control.driver import PathFollowingDriver
+    from .plant import Sensor, load_plant, make_plant
+
+    spec = load_plant(sc.plant)
+    try:
+        plant = make_plant(params, spec, plant_dt_s=sc.plant_dt_s, substeps=sc.substeps, limits=sc.limits,
+                           brake_torque_min_nm=sc.brake_torque_min_nm, slip_limiter=sc.slip_limiter)
+    except ValueError as exc:
+        raise ClosedLoopError(str(exc)) from None
+    sensor = Sensor(spec.sensors, sc.control_dt_s)
+    faults = sc.fault_schedule
+    driver = PathFollowingDriver(track, profile, params) if sc.controller == "driver-2ws" else None
     start = track.at(0.0)
     psi0 = float(start["heading_rad"])
     v0 = profile(0.0) if sc.initial_speed_kmh is None else sc.initial_speed_kmh / 3.6
@@ -435,6 +497,11 @@ def simulate(scenario: ClosedLoopScenario, *, progress: Callable[[float], None] 
     dt = sc.control_dt_s
     t_max = sc.duration_s if sc.duration_s is not None else 1.5 * float(np.trapezoid(1.0 / profile(track.s_m), track.s_m)) + 2.0
     n_max = int(math.ceil(t_max / dt)) + 1
+    try:
+        faults.check_within(t_max)
+    except ValueError as exc:
+        raise FaultTimeError(str(exc)) from None
+    wheel_limits = (np.ones(4), np.zeros(4))
     status_index = {s: i for i, s in enumerate(STATUSES)}
 
     rec: dict[str, list] = {k: [] for k in ("t", "x", "s", "n", "out", "u", "ref", "ctl", "alloc")}
@@ -446,16 +513,28 @@ def simulate(scenario: ClosedLoopScenario, *, progress: Callable[[float], None] 
             outcome, message = "diverged", f"non-finite plant state at t = {t:.2f} s"
             break
         s, n = ref.project(x[7], x[8])
-        r_s = ref.update(x[7], x[8], x[9], dt, s_hint=(s, n))
-        v = x[0:3]
-        c = controller.update(v, r_s.v_r, r_s.v_r_dot, dt)
-        a = allocator.allocate(c.force, VehicleState(vx_mps=float(v[0]), vy_mps=float(v[1]),
-                                                     yaw_rate_radps=float(v[2]), mu=sc.mu_estimate))
-        cmd = a.commands
-        u = np.concatenate([cmd.torque_nm, cmd.steer_rad])
+        xm = sensor.read(x)                     # what the controller reads (delayed, noisy on the rich plant)
+        hint = (s, n) if xm is x else ref.table.project(xm[7], xm[8], s)
+        r_s = ref.update(xm[7], xm[8], xm[9], dt, s_hint=hint)
+        v = xm[0:3]
+        if driver is None:
+            known = faults.allocator_limits(t, params.wheel_radius_m)
+            if not (np.array_equal(known[0], wheel_limits[0]) and np.array_equal(known[1], wheel_limits[1])):
+                allocator.set_wheel_limits(*known)
+                wheel_limits = known
+            c = controller.update(v, r_s.v_r, r_s.v_r_dot, dt)
+            a = allocator.allocate(c.force, VehicleState(vx_mps=float(v[0]), vy_mps=float(v[1]),
+                                                         yaw_rate_radps=float(v[2]), mu=sc.mu_estimate))
+            cmd = a.commands
+            u = np.concatenate([cmd.torque_nm, cmd.steer_rad])
+        else:
+            d = driver.update(xm[7], xm[8], xm[9], float(v[0]), hint[0], dt)
+            u = np.concatenate([d.torque_nm, d.steer_rad])
+            c, a = _no_controller(v - r_s.v_r), _NO_ALLOCATION
         if not np.all(np.isfinite(u)):
             u = np.where(np.isfinite(u), u, 0.0)
-        out = plant.outputs(x, u, sc.mu_true)
+        fault_in = faults.plant_input(t)
+        out = plant.outputs(x, u, sc.mu_true, fault_in)
         for key, val in (("t", t), ("x", x), ("s", s), ("n", n), ("out", out), ("u", u), ("ref", r_s), ("ctl", c),
                          ("alloc", a)):
             rec[key].append(val)
@@ -467,15 +546,43 @@ def simulate(scenario: ClosedLoopScenario, *, progress: Callable[[float], None] 
         if abs(n) > w_max + 5.0:
             outcome, message = "left_road", f"CoG {n:+.1f} m off the centre line at s = {s:.1f} m, t = {t:.2f} s"
             break
-        if abs(r_s.heading_error_rad) > math.pi / 2:
-            outcome, message = "spun", f"heading {math.degrees(r_s.heading_error_rad):+.0f} deg off the road at s = {s:.1f} m"
+        e_psi = math.remainder(float(x[9]) - ref.table.heading_curvature(s)[0], 2 * math.pi)
+        if abs(e_psi) > math.pi / 2:
+            outcome, message = "spun", f"heading {math.degrees(e_psi):+.0f} deg off the road at s = {s:.1f} m"
             break
-        x = plant.step(x, u, sc.mu_true)
+        x = plant.step(x, u, sc.mu_true, fault_in)
     if len(rec["t"]) < 2:
         raise ClosedLoopError(f"{sc.label()}: the run ended before two samples ({message})")
 
     traj = _assemble(sc, track, params, plant, rec, status_index, outcome, message, time.perf_counter() - t_wall)
+    ex = traj.stats.extra
+    ex["max_beta_deg"] = ex["max_abs_beta_deg"]
+    ex["max_yaw_rate_error_degps"] = math.degrees(ex["max_abs_error"]["yaw_rate_radps"])
+    ex["plant"], ex["controller"], ex["faults"] = spec.name, sc.controller, faults.to_list()
+    if driver is not None:
+        ex["allocator_status_counts"] = {}
     return traj
+
+
+def _no_controller(error: np.ndarray):
+    """The controller fields of a driver-2ws step: no demand, no sliding variables (zeros), the error v - v_r."""
+    from .control import ControlOutput
+
+    z = np.zeros(3)
+    return ControlOutput(force=z, feedforward=z, delta_a=z, error=error, sigma=z, eta=z)
+
+
+@dataclass(frozen=True)
+class _NoAllocationStep:
+    """The allocation fields of a driver-2ws step (no allocator runs: zero residual)."""
+
+    residual: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    solve_time_s: float = 0.0
+    status: str = "exact"
+    friction_use: np.ndarray = field(default_factory=lambda: np.full(4, np.nan))
+
+
+_NO_ALLOCATION = _NoAllocationStep()
 
 
 def _assemble(sc, track, params, plant, rec, status_index, outcome, message, wall_s) -> Trajectory:
@@ -533,6 +640,7 @@ def _assemble(sc, track, params, plant, rec, status_index, outcome, message, wal
         "alloc_solve_s": np.array([a.solve_time_s for a in alc]),
         "alloc_status": np.array([status_index[a.status] for a in alc], float),
         "road_margin_m": margin,
+        "roll_rad": X[:, 10] if X.shape[1] > 10 else np.zeros(N), "pitch_rad": X[:, 12] if X.shape[1] > 12 else np.zeros(N),
         "torque_cmd_nm": u[:, 0:4], "friction_use_alloc": np.array([a.friction_use for a in alc]),
     }
     samples = {**scal, **wheel, **extra_s}

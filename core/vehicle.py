@@ -134,6 +134,39 @@ def cog_accelerations(gen_force, vx, vy, p: VehicleParams):
     return net[0] / p.mass_kg, net[1] / p.mass_kg
 
 
+def solve_load_loop(gx, gy, loads, res, mass_kg: float):
+    """Close the load-transfer loop exactly (safety eq 12e): (a_x, a_y, F_z).
+
+    At given slips every tyre force is proportional to its load (eq 7): the body-frame forces
+    are F_x,i = g_x,i F_z,i and F_y,i = g_y,i F_z,i. With loads affine in the CoG accelerations,
+    F_z = loads(a_x, a_y), and m a = sum F - R, the accelerations solve a 2 x 2 linear system,
+    solved here in closed form (determinant guarded where the tyres alone could tip the car);
+    the loads are then floored at 1 N (a lifted wheel).
+
+    Parameters
+    ----------
+    gx, gy : 4-vectors
+        Body-frame tyre forces per newton of load.
+    loads : callable (a_x, a_y) -> F_z (4)
+        Affine load model: :func:`vertical_loads` for the quasi-static model, or a plant's
+        suspension loads plus their geometric (roll- and pitch-centre) part.
+    res : 3-vector
+        Resistance forces R(v) (Appendix 1).
+    mass_kg : float
+    """
+    fz0 = loads(0.0, 0.0)
+    dfz_dax = loads(1.0, 0.0) - fz0
+    dfz_day = loads(0.0, 1.0) - fz0
+    m = mass_kg
+    a11, a12 = m - ca.dot(gx, dfz_dax), -ca.dot(gx, dfz_day)
+    a21, a22 = -ca.dot(gy, dfz_dax), m - ca.dot(gy, dfz_day)
+    b1, b2 = ca.dot(gx, fz0) - res[0], ca.dot(gy, fz0) - res[1]
+    det = ca.fmax(a11 * a22 - a12 * a21, 1e-2 * m * m)
+    ax = (a22 * b1 - a12 * b2) / det
+    ay = (a11 * b2 - a21 * b1) / det
+    return ax, ay, ca.fmax(loads(ax, ay), 1.0)
+
+
 def wheel_acceleration(torque, f_l, p: VehicleParams):
     """Wheel rotational dynamics J w' = T - r F_L (mintime before eq 11, safety eq 12f)."""
     return (torque - p.wheel_radius_m * f_l) / p.wheel_inertia_kgm2
@@ -248,18 +281,8 @@ class VehicleModel:
         # Tyre forces per newton of load, in the wheel and the body frames.
         ul, uc = tyre.forces_from_theoretical(sl, sc, 1.0, mu, p.tyre_b, p.tyre_c)
         gx, gy = rotate_to_body(ul, uc, delta)
-        fz0 = vertical_loads(0.0, 0.0, p)
-        dfz_dax = vertical_loads(1.0, 0.0, p) - fz0
-        dfz_day = vertical_loads(0.0, 1.0, p) - fz0
         res = resistance(vx, vy, p)
-        m = p.mass_kg
-        a11, a12 = m - ca.dot(gx, dfz_dax), -ca.dot(gx, dfz_day)
-        a21, a22 = -ca.dot(gy, dfz_dax), m - ca.dot(gy, dfz_day)
-        b1, b2 = ca.dot(gx, fz0) - res[0], ca.dot(gy, fz0) - res[1]
-        det = ca.fmax(a11 * a22 - a12 * a21, 1e-2 * m * m)
-        ax = (a22 * b1 - a12 * b2) / det
-        ay = (a11 * b2 - a21 * b1) / det
-        fz = ca.fmax(vertical_loads(ax, ay, p), 1.0)
+        _ax, _ay, fz = solve_load_loop(gx, gy, lambda ax, ay: vertical_loads(ax, ay, p), res, p.mass_kg)
         f_l, f_c = ul * fz, uc * fz
         fx, fy = rotate_to_body(f_l, f_c, delta)
         gen = generalised_forces(fx, fy, p)

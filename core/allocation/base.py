@@ -111,6 +111,10 @@ class Allocator(ABC):
         self.model.load_inputs(demand, state)
         return {k: np.array(v) for k, v in self._data().items()}
 
+    def set_wheel_limits(self, scale=None, offset_n=None) -> None:
+        """Per-wheel drive bounds for motor faults (:meth:`.model.AllocationModel.set_wheel_limits`)."""
+        self.model.set_wheel_limits(scale, offset_n)
+
     def reset(self) -> None:
         """Drop warm-start information (a new manoeuvre)."""
 
@@ -197,8 +201,8 @@ class Allocator(ABC):
         k = np.where(mag > cap, cap / np.where(mag > 0, mag, 1.0), 1.0)
         fx *= k
         fy *= k
-        fmax = float(d["fx_max"][0])
-        kk = np.where(fx > fmax, fmax / np.where(fx > fmax, fx, 1.0), 1.0)
+        fmax = np.asarray(d["fx_max"], float).reshape(-1)
+        kk = np.where(fx > fmax, np.maximum(fmax, 0.0) / np.where(fx > fmax, fx, 1.0), 1.0)
         fx *= kk
         fy *= kk
         out = np.empty(8)

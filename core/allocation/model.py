@@ -138,7 +138,7 @@ class AllocationModel:
     ----------
     sym : dict
         Inputs ``fstar`` (3), ``vx``, ``vy``, ``yaw_rate``, ``mu``, ``fz_est`` (4), ``use_est`` (0/1) and the
-        expressions ``fz_bar`` (4), ``g`` (4 x 8, dF_z/dF_xy), ``fz_weight`` (4), ``fx_max``, ``b``.
+        expressions ``fz_bar`` (4), ``g`` (4 x 8, dF_z/dF_xy), ``fz_weight`` (4), ``fx_max`` (4, per wheel), ``b``.
     inputs : list of ndarray
         The buffers every compiled function of this model reads.
     """
@@ -173,6 +173,7 @@ class AllocationModel:
         fstar = ca.SX.sym("fstar", 3)
         vx, vy, yaw_rate, mu = ca.SX.sym("vx"), ca.SX.sym("vy"), ca.SX.sym("yaw_rate"), ca.SX.sym("mu")
         fz_est, use_est = ca.SX.sym("fz_est", 4), ca.SX.sym("use_est")
+        fx_scale, fx_offset = ca.SX.sym("fx_scale", 4), ca.SX.sym("fx_offset", 4)
         k = 1.0 if self.include_resistance else 0.0
 
         def loads(gen):
@@ -193,10 +194,13 @@ class AllocationModel:
         fz_weight = ca.fmin(ca.fmax(fz_dem, self.fz_weight_lo), self.fz_weight_hi)
         fx_max = ca.fmin(self.fx_torque_n, self.power_w / ca.fmax(vx, V_MIN_POWER_MPS)) if math.isfinite(self.power_w) \
             else ca.SX(self.fx_torque_n)
+        # Per-wheel drive bound (eq 40f); motor faults (core.faults) scale it or replace it by a held torque.
+        fx_max = fx_scale * fx_max + fx_offset
         self.sym = {"fstar": fstar, "vx": vx, "vy": vy, "yaw_rate": yaw_rate, "mu": mu, "fz_est": fz_est, "use_est": use_est,
                     "fz_bar": fz_bar, "g": g, "fz_weight": fz_weight, "fx_max": fx_max, "b": ca.DM(self.b)}
-        self._in_syms = [fstar, vx, vy, yaw_rate, mu, fz_est, use_est]
-        self.inputs = [np.zeros(3), np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(4), np.zeros(1)]
+        self._in_syms = [fstar, vx, vy, yaw_rate, mu, fz_est, use_est, fx_scale, fx_offset]
+        self.inputs = [np.zeros(3), np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(4), np.zeros(1),
+                       np.ones(4), np.zeros(4)]
 
     def pseudo_inverse_expr(self):
         """F_xy^0 = W^-1 B' (B W^-1 B')^-1 F* (eq 33) in N, W = R'R = diag(1/(mu F_z,i)^2) (mu cancels)."""
@@ -219,6 +223,22 @@ class AllocationModel:
     def drive_limit(self, vx: float) -> float:
         """F_x,i <= min(T/r, P/v_x) (eq 40f, Appendix 3 eq A4)."""
         return min(self.fx_torque_n, self.power_w / max(vx, V_MIN_POWER_MPS))
+
+    def set_wheel_limits(self, scale=None, offset_n=None) -> None:
+        """Per-wheel drive bounds F_x,i <= scale_i min(T/r, P/v_x) + offset_i (eq 40f with motor faults).
+
+        ``scale`` 1 and ``offset_n`` 0 (the default, a healthy car); a lost motor: scale 0; a derated
+        one: scale F; a motor stuck at T_s: scale 0, offset T_s / r (:meth:`core.faults.FaultSchedule.allocator_limits`).
+        Holds for every later call until changed.
+        """
+        sc = np.ones(4) if scale is None else np.asarray(scale, float).reshape(-1)
+        off = np.zeros(4) if offset_n is None else np.asarray(offset_n, float).reshape(-1)
+        if sc.shape != (4,) or off.shape != (4,) or not (np.all(np.isfinite(sc)) and np.all(np.isfinite(off))):
+            raise AllocationError("wheel limits need four finite scales and four finite offsets")
+        if np.any(sc < 0):
+            raise AllocationError(f"drive-limit scales must be non-negative, got {sc.tolist()}")
+        self.inputs[7][:] = sc
+        self.inputs[8][:] = off
 
     def load_inputs(self, demand, state: VehicleState) -> CallInput:
         """Repair the input (never raises on values) and write it into the shared input buffers."""

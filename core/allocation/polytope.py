@@ -74,7 +74,7 @@ class PolytopeQP(Allocator):
             bus.append(sym["mu"] * ca.DM(self.d) * sym["fz_bar"][i] / s)
         ub = ca.SX.ones(8) * INF
         for i in range(4):
-            ub[2 * i] = sym["fx_max"] / s                                            # eq (40f)
+            ub[2 * i] = sym["fx_max"][i] / s                                            # eq (40f)
         return ls_outputs(sym, s, self.model.q, w, sym["b"], ca.vertcat(*rows), ca.vertcat(*bus), ub)
 
     def describe(self) -> dict:

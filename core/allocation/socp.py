@@ -263,7 +263,7 @@ class SocpAllocator(Allocator):
         b[:3] = ls["t"]                                                     # M x + z = t
         for i in range(4):
             a[3 + i, 2 * i] = 1.0
-            b[3 + i] = ca.fmin(sym["fx_max"] / s, BIG)                     # eq (29f)
+            b[3 + i] = ca.fmin(sym["fx_max"][i] / s, BIG)                     # eq (29f)
             a[7 + 3 * i, :8] = -sym["mu"] * sym["g"][i, :]                 # s_0 = mu F_z,i / s   (29c-d)
             b[7 + 3 * i] = sym["mu"] * sym["fz_bar"][i] / s
             a[7 + 3 * i + 1, 2 * i] = -1.0                                 # s_1 = x_xi
