@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from app import carmesh
+from core.layout import VectorLayout
 from core.trajectory import Trajectory
 
 WHEEL_NAMES = ("fl", "fr", "rl", "rr")
@@ -205,8 +206,11 @@ class PlaybackData:
     the run's wheel speed.
     """
 
-    _COLS = ("x", "y", "psi", "v", "ax", "ay", "s") + tuple(f"{k}{i}" for k in
-            ("steer", "spin", "rad", "fx", "fy", "use", "tq") for i in range(4)) + ("g0", "g1", "g2")
+    ROW = VectorLayout((("x", 1), ("y", 1), ("psi", 1), ("v", 1), ("ax", 1), ("ay", 1), ("s", 1), ("steer", 4),
+                        ("spin", 4), ("radius", 4), ("fx", 4), ("fy", 4), ("use", 4), ("torque", 4), ("gamma", 3)))
+    """Columns of a playback row: pose, speed, accelerations, arc length, then per wheel the steer,
+    spin angle, friction-circle radius and force arrow (scene m), friction use and torque, and the
+    three allocation ratios."""
 
     def __init__(self, traj: Trajectory, mu: float | None = None) -> None:
         self.traj = traj
@@ -228,11 +232,16 @@ class PlaybackData:
         self.bar_m_per_nm = BAR_M_PER_NM
         k = self.scale_m_per_n
         psi = np.unwrap(np.asarray(traj["psi_rad"], float))
-        cols = [traj["x_m"], traj["y_m"], psi, traj["speed_mps"], traj["ax_mps2"], traj["ay_mps2"], traj["s_m"]]
-        for arr in (steer, spin, k * self.mu * fz, k * fx, k * fy, traj["friction_use"], tq):
-            cols += [arr[:, i] for i in range(4)]
-        cols += [traj["gamma0"], traj["gamma1"], traj["gamma2"]]
-        self.m = np.nan_to_num(np.stack(cols, axis=1).astype(float))
+        blocks = {
+            "x": traj["x_m"], "y": traj["y_m"], "psi": psi, "v": traj["speed_mps"], "ax": traj["ax_mps2"],
+            "ay": traj["ay_mps2"], "s": traj["s_m"], "steer": steer, "spin": spin, "radius": k * self.mu * fz,
+            "fx": k * fx, "fy": k * fy, "use": traj["friction_use"], "torque": tq,
+            "gamma": np.column_stack([traj["gamma0"], traj["gamma1"], traj["gamma2"]]),
+        }
+        m = np.empty((t.size, self.ROW.size))
+        for name, arr in blocks.items():
+            m[:, self.ROW[name]] = np.asarray(arr, float).reshape(t.size, -1)
+        self.m = np.nan_to_num(m)
 
     @property
     def t0(self) -> float:
@@ -254,22 +263,27 @@ class PlaybackData:
 
     def frame(self, t_s: float) -> FrameState:
         r = self.row(t_s)
-        steer, spin = r[7:11], r[11:15]
+        L = self.ROW
+
+        def one(name: str) -> float:
+            return float(r[L.index(name)])
+
+        steer, spin = r[L["steer"]].copy(), r[L["spin"]]
         return FrameState(
             t_s=float(min(max(t_s, self.t0), self.t1)),
-            position_m=np.array([r[0], r[1], 0.0]),
-            yaw_rad=float(r[2]),
-            speed_mps=float(r[3]),
+            position_m=np.array([one("x"), one("y"), 0.0]),
+            yaw_rad=one("psi"),
+            speed_mps=one("v"),
             wheel_wxyz=quat_zy(steer, spin),
-            circle_radius_m=r[15:19].copy(),
-            force_m=np.stack([r[19:23], r[23:27]], axis=1),
-            friction_use=r[27:31].copy(),
-            torque_nm=r[31:35].copy(),
-            steer_rad=steer.copy(),
-            gamma=r[35:38].copy(),
-            ax_mps2=float(r[4]),
-            ay_mps2=float(r[5]),
-            s_m=float(r[6]),
+            circle_radius_m=r[L["radius"]].copy(),
+            force_m=np.stack([r[L["fx"]], r[L["fy"]]], axis=1),
+            friction_use=r[L["use"]].copy(),
+            torque_nm=r[L["torque"]].copy(),
+            steer_rad=steer,
+            gamma=r[L["gamma"]].copy(),
+            ax_mps2=one("ax"),
+            ay_mps2=one("ay"),
+            s_m=one("s"),
         )
 
 

@@ -43,7 +43,9 @@ import numpy as np
 
 from . import tyre, vehicle
 from .control import PathFollowingReference, ReferenceOptions, SlidingModeController, SpeedProfile, point_mass_profile
+from .layout import VectorLayout
 from .params import VehicleParams, load_vehicle
+from .samples import trajectory_samples
 from .track import Track, dlc_layout, load_track
 from .trajectory import SolverStats, Trajectory
 
@@ -217,8 +219,13 @@ class ClosedLoopScenario:
 # Plant
 # ---------------------------------------------------------------------------------------------
 
-STATE_NAMES = ("vx", "vy", "r", "omega_fl", "omega_fr", "omega_rl", "omega_rr", "x", "y", "psi")
-"""Plant state: body velocities, wheel speeds (eq 12f) and the world pose of the CoG."""
+STATE = VectorLayout((("vx", 1), ("vy", 1), ("r", 1), ("omega", 4), ("x", 1), ("y", 1), ("psi", 1)))
+"""Plant state: body velocities (m/s, rad/s), wheel speeds (eq 12f, rad/s, fl fr rl rr) and the
+world pose of the CoG (m, m, rad). ``STATE.span("vx", "omega")`` is the state of ``body_ode``."""
+STATE_NAMES = STATE.element_names
+"""One name per plant state entry (``omega_fl`` ... for the wheel speeds)."""
+INPUT = VectorLayout((("torque", 4), ("steer", 4)))
+"""Plant input: commanded wheel torques (N m) and steers (rad), fl fr rl rr."""
 
 SLIP_GAIN_1PS = 50.0
 """Bandwidth of the ideal slip limiter: the limited slip approaches its bound at this rate, 1/s."""
@@ -264,8 +271,8 @@ class Plant:
     def _actuators(self, x, u, f_l, v_l):
         """Applied wheel torques (4) for commanded u = [T(4), delta(4)] at state x."""
         p = self.params
-        om = x[3:7]
-        t_cmd = u[0:4]
+        om = x[STATE["omega"]]
+        t_cmd = u[INPUT["torque"]]
         if self.limits == "motors":
             t_hi = ca.fmin(p.motor_torque_max_nm, p.motor_power_max_w / ca.fmax(om, OMEGA_POWER_MIN_RADPS))
         else:
@@ -287,24 +294,24 @@ class Plant:
         """x' and the algebraic outputs at (x, u) (steers clipped to the range, eq 11)."""
         p = self.params
         lim = p.max_steer_rad
-        delta = ca.fmin(ca.fmax(u[4:8], -lim), lim)
-        xv = x[0:7]
-        xdot_v, fz, f_l, f_c, gen = self.model.body_ode(xv, ca.vertcat(u[0:4], delta), mu)
-        v_l, v_c = vehicle.wheel_velocities(x[0], x[1], x[2], delta, p)
+        delta = ca.fmin(ca.fmax(u[INPUT["steer"]], -lim), lim)
+        xv = x[STATE.span("vx", "omega")]
+        xdot_v, fz, f_l, f_c, gen = self.model.body_ode(xv, ca.vertcat(u[INPUT["torque"]], delta), mu)
+        vx, vy, r = x[STATE.index("vx")], x[STATE.index("vy")], x[STATE.index("r")]
+        v_l, v_c = vehicle.wheel_velocities(vx, vy, r, delta, p)
         torque = self._actuators(x, u, f_l, v_l)
         wdot = vehicle.wheel_acceleration(torque, f_l, p)
-        psi = x[9]
-        vx, vy = x[0], x[1]
-        kin = ca.vertcat(vx * ca.cos(psi) - vy * ca.sin(psi), vx * ca.sin(psi) + vy * ca.cos(psi), x[2])
-        xdot = ca.vertcat(xdot_v[0:3], wdot, kin)
+        psi = x[STATE.index("psi")]
+        kin = ca.vertcat(vx * ca.cos(psi) - vy * ca.sin(psi), vx * ca.sin(psi) + vy * ca.cos(psi), r)
+        xdot = ca.vertcat(xdot_v[STATE.span("vx", "r")], wdot, kin)
         return xdot, {"fz": fz, "f_l": f_l, "f_c": f_c, "gen": gen, "torque": torque, "delta": delta,
                       "v_l": v_l, "v_c": v_c}
 
     @cached_property
     def step_function(self) -> ca.Function:
-        """(x(10), u(8), mu) -> x after ``substeps`` RK4 steps with u held."""
-        x0 = ca.SX.sym("x", 10)
-        u = ca.SX.sym("u", 8)
+        """(x (:data:`STATE`), u (:data:`INPUT`), mu) -> x after ``substeps`` RK4 steps with u held."""
+        x0 = ca.SX.sym("x", STATE.size)
+        u = ca.SX.sym("u", INPUT.size)
         mu = ca.SX.sym("mu")
         h = self.dt
         f = ca.Function("f", [x0, u, mu], [self._rhs(x0, u, mu)[0]])
@@ -321,12 +328,13 @@ class Plant:
     def output_function(self) -> ca.Function:
         """(x, u, mu) -> (xdot, fz, f_l, f_c, gen, torque, delta, kappa, alpha, a_cog(2))."""
         p = self.params
-        x = ca.SX.sym("x", 10)
-        u = ca.SX.sym("u", 8)
+        x = ca.SX.sym("x", STATE.size)
+        u = ca.SX.sym("u", INPUT.size)
         mu = ca.SX.sym("mu")
         xdot, o = self._rhs(x, u, mu)
-        kappa, alpha = vehicle.slips(x[0], x[1], x[2], o["delta"], x[3:7], p)
-        ax, ay = vehicle.cog_accelerations(o["gen"], x[0], x[1], p)
+        vx, vy, r = x[STATE.index("vx")], x[STATE.index("vy")], x[STATE.index("r")]
+        kappa, alpha = vehicle.slips(vx, vy, r, o["delta"], x[STATE["omega"]], p)
+        ax, ay = vehicle.cog_accelerations(o["gen"], vx, vy, p)
         outs = [xdot, o["fz"], o["f_l"], o["f_c"], o["gen"], o["torque"], o["delta"], kappa, alpha, ca.vertcat(ax, ay)]
         names = ["xdot", "fz", "f_l", "f_c", "gen", "torque", "delta", "kappa", "alpha", "a_cog"]
         return ca.Function("plant_outputs", [x, u, mu], outs, ["x", "u", "mu"], names)
@@ -334,7 +342,7 @@ class Plant:
     # -- numeric ----------------------------------------------------------------------------
     def step(self, x, u, mu: float) -> np.ndarray:
         """The state one control period later (``substeps`` RK4 steps)."""
-        return np.asarray(self.step_function(x, u, mu)).reshape(10)
+        return np.asarray(self.step_function(x, u, mu)).reshape(STATE.size)
 
     def outputs(self, x, u, mu: float) -> dict[str, np.ndarray]:
         """Forces, applied torques, slips and accelerations at (x, u)."""
@@ -344,15 +352,19 @@ class Plant:
 
     def initial_state(self, speed_mps: float, x_m: float = 0.0, y_m: float = 0.0, psi_rad: float = 0.0) -> np.ndarray:
         """Straight running at ``speed_mps``, wheels rolling without slip."""
-        w = speed_mps / self.params.wheel_radius_m
-        return np.array([speed_mps, 0.0, 0.0, w, w, w, w, x_m, y_m, psi_rad], float)
+        x = np.zeros(STATE.size)
+        x[STATE.index("vx")] = speed_mps
+        x[STATE["omega"]] = speed_mps / self.params.wheel_radius_m
+        x[STATE.index("x")], x[STATE.index("y")], x[STATE.index("psi")] = x_m, y_m, psi_rad
+        return x
 
     def energy(self, x) -> float:
         """Kinetic energy of body (translation, yaw) and wheels, J."""
         p = self.params
         x = np.asarray(x, float)
-        return 0.5 * (p.mass_kg * (x[0] ** 2 + x[1] ** 2) + p.yaw_inertia_kgm2 * x[2] ** 2
-                      + p.wheel_inertia_kgm2 * float(np.sum(x[3:7] ** 2)))
+        vx, vy, r = x[STATE.index("vx")], x[STATE.index("vy")], x[STATE.index("r")]
+        return 0.5 * (p.mass_kg * (vx**2 + vy**2) + p.yaw_inertia_kgm2 * r**2
+                      + p.wheel_inertia_kgm2 * float(np.sum(x[STATE["omega"]] ** 2)))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -507,16 +519,17 @@ def simulate(scenario: ClosedLoopScenario, *, progress: Callable[[float], None] 
     rec: dict[str, list] = {k: [] for k in ("t", "x", "s", "n", "out", "u", "ref", "ctl", "alloc")}
     outcome, message = "timeout", f"time limit {t_max:.2f} s reached"
     w_max = float(max(np.max(track.width_left_m), np.max(track.width_right_m)))
+    at = STATE.index  # the rich plant's state starts with the design plant's (core.plant.LAYOUT)
     for k in range(n_max):
         t = k * dt
         if not np.all(np.isfinite(x)):
             outcome, message = "diverged", f"non-finite plant state at t = {t:.2f} s"
             break
-        s, n = ref.project(x[7], x[8])
+        s, n = ref.project(x[at("x")], x[at("y")])
         xm = sensor.read(x)                     # what the controller reads (delayed, noisy on the rich plant)
-        hint = (s, n) if xm is x else ref.table.project(xm[7], xm[8], s)
-        r_s = ref.update(xm[7], xm[8], xm[9], dt, s_hint=hint)
-        v = xm[0:3]
+        hint = (s, n) if xm is x else ref.table.project(xm[at("x")], xm[at("y")], s)
+        r_s = ref.update(xm[at("x")], xm[at("y")], xm[at("psi")], dt, s_hint=hint)
+        v = xm[STATE.span("vx", "r")]
         if driver is None:
             known = faults.allocator_limits(t, params.wheel_radius_m)
             if not (np.array_equal(known[0], wheel_limits[0]) and np.array_equal(known[1], wheel_limits[1])):
@@ -528,7 +541,7 @@ def simulate(scenario: ClosedLoopScenario, *, progress: Callable[[float], None] 
             cmd = a.commands
             u = np.concatenate([cmd.torque_nm, cmd.steer_rad])
         else:
-            d = driver.update(xm[7], xm[8], xm[9], float(v[0]), hint[0], dt)
+            d = driver.update(xm[at("x")], xm[at("y")], xm[at("psi")], float(v[0]), hint[0], dt)
             u = np.concatenate([d.torque_nm, d.steer_rad])
             c, a = _no_controller(v - r_s.v_r), _NO_ALLOCATION
         if not np.all(np.isfinite(u)):
@@ -546,7 +559,7 @@ def simulate(scenario: ClosedLoopScenario, *, progress: Callable[[float], None] 
         if abs(n) > w_max + 5.0:
             outcome, message = "left_road", f"CoG {n:+.1f} m off the centre line at s = {s:.1f} m, t = {t:.2f} s"
             break
-        e_psi = math.remainder(float(x[9]) - ref.table.heading_curvature(s)[0], 2 * math.pi)
+        e_psi = math.remainder(float(x[at("psi")]) - ref.table.heading_curvature(s)[0], 2 * math.pi)
         if abs(e_psi) > math.pi / 2:
             outcome, message = "spun", f"heading {math.degrees(e_psi):+.0f} deg off the road at s = {s:.1f} m"
             break
@@ -586,89 +599,54 @@ _NO_ALLOCATION = _NoAllocationStep()
 
 
 def _assemble(sc, track, params, plant, rec, status_index, outcome, message, wall_s) -> Trajectory:
+    """The run's Trajectory: the model's fields (:func:`core.samples.trajectory_samples`), the
+    controller's extras (:data:`EXTRA_FIELDS`) and the summary (:func:`closed_loop_summary`)."""
     N = len(rec["t"])
     X = np.array(rec["x"])
     out = {k: np.array([o[k] for o in rec["out"]]) for k in rec["out"][0]}
-    ref = rec["ref"]
-    ctl = rec["ctl"]
-    alc = rec["alloc"]
+    ref, ctl, alc = rec["ref"], rec["ctl"], rec["alloc"]
     u = np.array(rec["u"])
-    fz, f_l, f_c, gen, torque, delta = out["fz"], out["f_l"], out["f_c"], out["gen"], out["torque"], out["delta"]
-    cd, sd = np.cos(delta), np.sin(delta)
-    fx_w, fy_w = cd * f_l - sd * f_c, sd * f_l + cd * f_c
-    omega = X[:, 3:7]
-    c2 = params.track_width_m / 2
-    from .causal import ratios_from_torques
+    col = {name: X[:, STATE.index(name)] for name in ("vx", "vy", "r", "x", "y", "psi")}
+    from .plant import LAYOUT
 
-    g0, g1, g2 = ratios_from_torques(torque)
-    psi = X[:, 9]
-    mu = sc.mu_true
-    scal = {
-        "t_s": np.array(rec["t"]), "s_m": np.array(rec["s"]), "x_m": X[:, 7], "y_m": X[:, 8], "psi_rad": psi,
-        "n_m": np.array(rec["n"]), "vx_mps": X[:, 0], "vy_mps": X[:, 1], "yaw_rate_radps": X[:, 2],
-        "ax_mps2": out["a_cog"][:, 0], "ay_mps2": out["a_cog"][:, 1], "speed_mps": np.hypot(X[:, 0], X[:, 1]),
-        "fx_n": gen[:, 0], "fy_n": gen[:, 1], "mz_nm": gen[:, 2],
-        "delta_mz_nm": c2 * (cd[:, 1] * f_l[:, 1] - cd[:, 0] * f_l[:, 0] + cd[:, 3] * f_l[:, 3] - cd[:, 2] * f_l[:, 2]),
-        "u_t_nm": torque.sum(axis=1), "gamma0": g0, "gamma1": g1, "gamma2": g2,
-    }
-    wheel = {
-        "steer_rad": delta, "torque_nm": torque, "fz_n": fz, "fl_n": f_l, "fc_n": f_c,
-        "fx_n_wheel": fx_w, "fy_n_wheel": fy_w, "slip": out["kappa"], "slip_angle_rad": out["alpha"],
-        "friction_use": (f_l ** 2 + f_c ** 2) / (mu * fz) ** 2, "omega_radps": omega, "power_w": torque * omega,
-    }
-    v_r = np.array([r.v_r for r in ref])
-    dem = np.array([c.force for c in ctl])
-    ff = np.array([c.feedforward for c in ctl])
-    res = np.array([a.residual for a in alc])
-    sig = np.array([c.sigma for c in ctl])
-    eta = np.array([c.eta for c in ctl])
+    def rich_state(name: str) -> np.ndarray:
+        """A state of the rich plant (zero on a plant without it)."""
+        return X[:, LAYOUT.index(name)] if X.shape[1] == LAYOUT.size else np.zeros(N)
+
+    samples = trajectory_samples(
+        params, sc.mu_true, t_s=np.array(rec["t"]), s_m=np.array(rec["s"]), x_m=col["x"], y_m=col["y"],
+        psi_rad=col["psi"], n_m=np.array(rec["n"]), vx_mps=col["vx"], vy_mps=col["vy"], yaw_rate_radps=col["r"],
+        ax_mps2=out["a_cog"][:, 0], ay_mps2=out["a_cog"][:, 1], gen_n=out["gen"], steer_rad=out["delta"],
+        torque_nm=out["torque"], fz_n=out["fz"], fl_n=out["f_l"], fc_n=out["f_c"], slip=out["kappa"],
+        slip_angle_rad=out["alpha"], omega_radps=X[:, STATE["omega"]],
+    )
     if track.name == "dlc":
-        cone = dlc_check(X[:, 7], X[:, 8], psi, sc.body_front_m, sc.body_rear_m, sc.body_width_m,
+        cone = dlc_check(col["x"], col["y"], col["psi"], sc.body_front_m, sc.body_rear_m, sc.body_width_m,
                          vehicle_width_m=sc.body_width_m)
         margin = cone.pop("per_sample_margin_m")
         margin = np.where(np.isfinite(margin), margin, np.nan)
     else:
         cone = None
-        margin = road_margin(track, X[:, 7], X[:, 8], psi, sc.body_front_m, sc.body_rear_m, sc.body_width_m)
-    extra_s = {
-        "vx_ref_mps": v_r[:, 0], "vy_ref_mps": v_r[:, 1], "yaw_rate_ref_radps": v_r[:, 2],
-        "fx_demand_n": dem[:, 0], "fy_demand_n": dem[:, 1], "mz_demand_nm": dem[:, 2],
-        "fx_ff_n": ff[:, 0], "fy_ff_n": ff[:, 1], "mz_ff_nm": ff[:, 2],
-        "residual_fx_n": res[:, 0], "residual_fy_n": res[:, 1], "residual_mz_nm": res[:, 2],
-        "sigma_x": sig[:, 0], "sigma_y": sig[:, 1], "sigma_psi": sig[:, 2],
-        "eta_x": eta[:, 0], "eta_y": eta[:, 1], "eta_psi": eta[:, 2],
+        margin = road_margin(track, col["x"], col["y"], col["psi"], sc.body_front_m, sc.body_rear_m, sc.body_width_m)
+    # the controller's three channels (x, y, psi) of v_r, F*, F_r, z, sigma, eta (safety eqs 13-26)
+    per_channel = {
+        ("vx_ref_mps", "vy_ref_mps", "yaw_rate_ref_radps"): np.array([r.v_r for r in ref]),
+        ("fx_demand_n", "fy_demand_n", "mz_demand_nm"): np.array([c.force for c in ctl]),
+        ("fx_ff_n", "fy_ff_n", "mz_ff_nm"): np.array([c.feedforward for c in ctl]),
+        ("residual_fx_n", "residual_fy_n", "residual_mz_nm"): np.array([a.residual for a in alc]),
+        ("sigma_x", "sigma_y", "sigma_psi"): np.array([c.sigma for c in ctl]),
+        ("eta_x", "eta_y", "eta_psi"): np.array([c.eta for c in ctl]),
+    }
+    extra_s = {name: arr[:, j] for names, arr in per_channel.items() for j, name in enumerate(names)}
+    extra_s.update({
         "alloc_solve_s": np.array([a.solve_time_s for a in alc]),
         "alloc_status": np.array([status_index[a.status] for a in alc], float),
         "road_margin_m": margin,
-        "roll_rad": X[:, 10] if X.shape[1] > 10 else np.zeros(N), "pitch_rad": X[:, 12] if X.shape[1] > 12 else np.zeros(N),
-        "torque_cmd_nm": u[:, 0:4], "friction_use_alloc": np.array([a.friction_use for a in alc]),
-    }
-    samples = {**scal, **wheel, **extra_s}
-    err = np.column_stack([X[:, 0] - v_r[:, 0], X[:, 1] - v_r[:, 1], X[:, 2] - v_r[:, 2]])
-    statuses = [a.status for a in alc]
-    util = np.sqrt(wheel["friction_use"])
-    extra: dict[str, Any] = {
-        "outcome": outcome,
-        "completed": outcome == "completed",
-        "final_s_m": float(scal["s_m"][-1]),
-        "max_abs_n_m": float(np.max(np.abs(scal["n_m"]))),
-        "rms_n_m": float(np.sqrt(np.mean(scal["n_m"] ** 2))),
-        "max_abs_error": {"vx_mps": float(np.max(np.abs(err[:, 0]))), "vy_mps": float(np.max(np.abs(err[:, 1]))),
-                          "yaw_rate_radps": float(np.max(np.abs(err[:, 2])))},
-        "rms_error": {"vx_mps": float(np.sqrt(np.mean(err[:, 0] ** 2))), "vy_mps": float(np.sqrt(np.mean(err[:, 1] ** 2))),
-                      "yaw_rate_radps": float(np.sqrt(np.mean(err[:, 2] ** 2)))},
-        "max_abs_beta_deg": float(np.degrees(np.max(np.abs(np.arctan2(X[:, 1], X[:, 0]))))),
-        "max_friction_use": float(np.max(util)),
-        "mean_friction_use": float(np.mean(util)),
-        "time_at_friction_limit_s": float(np.sum(np.max(util, axis=1) > 0.95) * sc.control_dt_s),
-        "max_abs_ay_mps2": float(np.max(np.abs(scal["ay_mps2"]))),
-        "min_road_margin_m": float(np.nanmin(margin)) if np.any(np.isfinite(margin)) else math.nan,
-        "allocator_status_counts": {s: statuses.count(s) for s in sorted(set(statuses))},
-        "mean_alloc_solve_s": float(np.mean(extra_s["alloc_solve_s"])),
-        "max_abs_residual": [float(v) for v in np.max(np.abs(res), axis=0)],
-        "max_abs_eta_ratio": [float(v) for v in np.max(np.abs(eta), axis=0) * controller_ratio(params)],
-        "manoeuvre_time_s": float(scal["t_s"][-1]),
-    }
+        "roll_rad": rich_state("roll"), "pitch_rad": rich_state("pitch"),
+        "torque_cmd_nm": u[:, INPUT["torque"]], "friction_use_alloc": np.array([a.friction_use for a in alc]),
+    })
+    samples = {**samples, **extra_s}
+    extra = closed_loop_summary(samples, [a.status for a in alc], params, sc.control_dt_s, outcome)
     if cone is not None:
         extra["cone_hits"] = cone["cone_hits"]
         extra["hit_cones"] = cone["hit_cones"]
@@ -678,6 +656,47 @@ def _assemble(sc, track, params, plant, rec, status_index, outcome, message, wal
     return Trajectory(samples=samples, scenario=sc.to_dict(), stats=stats, label=sc.label())
 
 
+def closed_loop_summary(samples: dict[str, np.ndarray], statuses: list[str], params: VehicleParams,
+                        control_dt_s: float, outcome: str) -> dict[str, Any]:
+    """Summary figures of a closed-loop run (``stats.extra``) from its samples.
+
+    Tracking errors of v against v_r (max and RMS per channel), lateral offset, side slip, friction
+    use sqrt(eta^2) (max, mean, time with a wheel above 0.95), road margin, allocator statuses and
+    solve times, allocation residuals, and |eta| k_eta / eps per channel (<= 1 by the safety
+    paper's Proposition 4.1, claim 1).
+    """
+    err = {
+        "vx_mps": samples["vx_mps"] - samples["vx_ref_mps"],
+        "vy_mps": samples["vy_mps"] - samples["vy_ref_mps"],
+        "yaw_rate_radps": samples["yaw_rate_radps"] - samples["yaw_rate_ref_radps"],
+    }
+    util = np.sqrt(samples["friction_use"])
+    margin = samples["road_margin_m"]
+    n_m = samples["n_m"]
+    res = np.column_stack([samples[k] for k in ("residual_fx_n", "residual_fy_n", "residual_mz_nm")])
+    eta = np.column_stack([samples[k] for k in ("eta_x", "eta_y", "eta_psi")])
+    return {
+        "outcome": outcome,
+        "completed": outcome == "completed",
+        "final_s_m": float(samples["s_m"][-1]),
+        "max_abs_n_m": float(np.max(np.abs(n_m))),
+        "rms_n_m": float(np.sqrt(np.mean(n_m**2))),
+        "max_abs_error": {k: float(np.max(np.abs(e))) for k, e in err.items()},
+        "rms_error": {k: float(np.sqrt(np.mean(e**2))) for k, e in err.items()},
+        "max_abs_beta_deg": float(np.degrees(np.max(np.abs(np.arctan2(samples["vy_mps"], samples["vx_mps"]))))),
+        "max_friction_use": float(np.max(util)),
+        "mean_friction_use": float(np.mean(util)),
+        "time_at_friction_limit_s": float(np.sum(np.max(util, axis=1) > 0.95) * control_dt_s),
+        "max_abs_ay_mps2": float(np.max(np.abs(samples["ay_mps2"]))),
+        "min_road_margin_m": float(np.nanmin(margin)) if np.any(np.isfinite(margin)) else math.nan,
+        "allocator_status_counts": {s: statuses.count(s) for s in sorted(set(statuses))},
+        "mean_alloc_solve_s": float(np.mean(samples["alloc_solve_s"])),
+        "max_abs_residual": [float(v) for v in np.max(np.abs(res), axis=0)],
+        "max_abs_eta_ratio": [float(v) for v in np.max(np.abs(eta), axis=0) * controller_ratio(params)],
+        "manoeuvre_time_s": float(samples["t_s"][-1]),
+    }
+
+
 def controller_ratio(params: VehicleParams) -> np.ndarray:
     """k_eta / eps per channel: |eta| times this is <= 1 by Proposition 4.1, claim 1."""
     g = params.controller
@@ -685,6 +704,6 @@ def controller_ratio(params: VehicleParams) -> np.ndarray:
 
 
 __all__ = [
-    "ClosedLoopError", "ClosedLoopScenario", "EXTRA_FIELDS", "EXTRA_WHEEL_FIELDS", "Plant", "STATE_NAMES",
-    "body_corners", "dlc_check", "dlc_cones", "road_margin", "simulate",
+    "ClosedLoopError", "ClosedLoopScenario", "EXTRA_FIELDS", "EXTRA_WHEEL_FIELDS", "INPUT", "Plant", "STATE",
+    "STATE_NAMES", "body_corners", "closed_loop_summary", "dlc_check", "dlc_cones", "road_margin", "simulate",
 ]

@@ -300,7 +300,9 @@ class Transcription:
             # wheel speed at the mean velocity of the step (PITFALLS "Power limit under Euler")
             dk = pt.wheel_steers(a["steer"])
             vl_mid, _ = wheel_velocities(0.5 * (a["vx"] + b["vx"]), 0.5 * (a["vy"] + b["vy"]), 0.5 * (a["r"] + b["r"]), dk, p)
-            tqk = p.wheel_radius_m * node_p(a["vx"], a["vy"], a["r"], a["steer"], a["kappa"], a["ax"], a["ay"], mu, veh)[3]
+            o_k = dict(zip(node_p.name_out(), node_p(a["vx"], a["vy"], a["r"], a["steer"], a["kappa"], a["ax"], a["ay"],
+                                                      mu, veh)))
+            tqk = p.wheel_radius_m * o_k["f_l"]
             srows.add("motor_power", axle(tqk * vl_mid * (1 + a["kappa"]) / p.wheel_radius_m)
                       - k_power * par["motor_power_max_w"], lb=-np.inf, ub=0.0, scale=lim.power_max_w)
         self.step_rows = srows.names
