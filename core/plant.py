@@ -49,7 +49,8 @@ import casadi as ca
 import numpy as np
 
 from . import tyre, vehicle
-from .closedloop import BRAKE_FADE_RADPS, OMEGA_POWER_MIN_RADPS, SLIP_GAIN_1PS, Plant
+from .closedloop import BRAKE_FADE_RADPS, INPUT, OMEGA_POWER_MIN_RADPS, SLIP_GAIN_1PS, Plant
+from .layout import VectorLayout
 from .params import ParameterError, VehicleParams
 from .paths import ASSETS_DIR
 
@@ -64,34 +65,7 @@ class PlantError(ValueError):
 # State layout
 # ---------------------------------------------------------------------------------------------
 
-class StateLayout:
-    """Named blocks of a flat state vector: ``LAYOUT["omega"]`` is a slice, ``LAYOUT.size`` its length."""
-
-    def __init__(self, blocks: tuple[tuple[str, int], ...]):
-        self.blocks = blocks
-        self._slices: dict[str, slice] = {}
-        i = 0
-        for name, n in blocks:
-            self._slices[name] = slice(i, i + n)
-            i += n
-        self.size = i
-
-    def __getitem__(self, name: str) -> slice:
-        return self._slices[name]
-
-    def index(self, name: str) -> int:
-        """Index of a one-element block."""
-        sl = self._slices[name]
-        if sl.stop - sl.start != 1:
-            raise KeyError(f"{name} is a block of {sl.stop - sl.start}")
-        return sl.start
-
-    @property
-    def names(self) -> tuple[str, ...]:
-        return tuple(n for n, _ in self.blocks)
-
-
-LAYOUT = StateLayout((
+LAYOUT = VectorLayout((
     ("vx", 1), ("vy", 1), ("r", 1), ("omega", 4), ("x", 1), ("y", 1), ("psi", 1),     # design plant
     ("roll", 1), ("roll_rate", 1), ("pitch", 1), ("pitch_rate", 1),                     # suspension
     ("kappa", 4), ("tan_alpha", 4),                                                     # tyre relaxation
@@ -101,8 +75,10 @@ LAYOUT = StateLayout((
 pitch angles and rates (rad, rad/s), relaxed slips kappa and tan(alpha), motor and brake torques
 (N m) and steer angles (rad) per wheel (fl, fr, rl, rr)."""
 
-FAULT_INPUTS = 12
-"""Per-wheel fault input of the step function: [drive scale (4), stuck flag (4), stuck torque (4)]."""
+FAULT = VectorLayout((("drive_scale", 4), ("stuck", 4), ("stuck_torque", 4)))
+"""Per-wheel fault input of the step function: drive scale, stuck flag, stuck torque (N m)."""
+FAULT_INPUTS = FAULT.size
+"""Length of the fault input."""
 NO_FAULT = np.concatenate([np.ones(4), np.zeros(8)])
 """The fault input of a healthy car."""
 
@@ -406,7 +382,7 @@ class RichPlant(Plant):
             t_hi = ca.fmin(p.motor_torque_max_nm, p.motor_power_max_w / ca.fmax(om, OMEGA_POWER_MIN_RADPS))
         else:
             t_hi = ca.DM.ones(4) * 1e5
-        scale, stuck, t_stuck = fault[0:4], fault[4:8], fault[8:12]
+        scale, stuck, t_stuck = fault[FAULT["drive_scale"]], fault[FAULT["stuck"]], fault[FAULT["stuck_torque"]]
         return scale * t_hi, stuck, t_stuck
 
     def _slip_limit(self, t, om, f_l, v_l, t_hi):
@@ -426,7 +402,7 @@ class RichPlant(Plant):
         vx, vy, r = x[L.index("vx")], x[L.index("vy")], x[L.index("r")]
         om = x[L["omega"]]
         lim = p.max_steer_rad
-        delta_cmd = ca.fmin(ca.fmax(u[4:8], -lim), lim)
+        delta_cmd = ca.fmin(ca.fmax(u[INPUT["steer"]], -lim), lim)
         dx = ca.SX.zeros(LAYOUT.size)
         act = spec.actuators
         if act is not None:
@@ -480,7 +456,7 @@ class RichPlant(Plant):
         # Actuators: drive bound per wheel (faults scale it), stuck motors, slip limiter, brake fade.
         t_hi, stuck, t_stuck = self._torque_bounds(om, fault)
         t_hi_eff = ca.if_else(stuck > 0.5, t_stuck, t_hi)
-        t_cmd = u[0:4]
+        t_cmd = u[INPUT["torque"]]
         if act is None:
             t = ca.fmin(ca.fmax(t_cmd, self.brake_min), t_hi_eff)
             if self.slip_limiter:
@@ -501,7 +477,7 @@ class RichPlant(Plant):
         torque = ca.if_else(t < 0, t * fade, t)
         dx[L["omega"]] = vehicle.wheel_acceleration(torque, f_l, p)
         psi = x[L.index("psi")]
-        dx[0:3] = acc
+        dx[L.span("vx", "r")] = acc
         dx[L.index("x")] = vx * ca.cos(psi) - vy * ca.sin(psi)
         dx[L.index("y")] = vx * ca.sin(psi) + vy * ca.cos(psi)
         dx[L.index("psi")] = r
@@ -555,7 +531,7 @@ class RichPlant(Plant):
     def initial_state(self, speed_mps: float, x_m: float = 0.0, y_m: float = 0.0, psi_rad: float = 0.0) -> np.ndarray:
         """Straight running at ``speed_mps``: wheels rolling without slip, body level, slips, torques and steers zero."""
         x = np.zeros(LAYOUT.size)
-        x[0:10] = super().initial_state(speed_mps, x_m, y_m, psi_rad)
+        x[LAYOUT.span("vx", "psi")] = super().initial_state(speed_mps, x_m, y_m, psi_rad)
         return x
 
     def suspension_energy(self, x) -> float:
@@ -601,7 +577,8 @@ class Sensor:
             self._buf.pop(0)
         xm = self._buf[0].copy()
         sd = np.array([self.spec.noise_vx_mps, self.spec.noise_vy_mps, self.spec.noise_yaw_rate_radps])
-        xm[0:3] = xm[0:3] + sd * self._rng.standard_normal(3)
+        v = LAYOUT.span("vx", "r")
+        xm[v] = xm[v] + sd * self._rng.standard_normal(3)
         return xm
 
 
@@ -610,6 +587,6 @@ def make_plant(params: VehicleParams, spec: PlantSpec | str, **kw) -> RichPlant:
     return RichPlant(params, load_plant(spec) if isinstance(spec, (str, Path)) else spec, **kw)
 
 
-__all__ = ["Actuators", "FAULT_INPUTS", "LAYOUT", "NO_FAULT", "PlantError", "PlantSpec", "RichPlant", "Sensor",
-           "Sensors", "StateLayout", "Suspension", "TyreRelaxation", "VEHICLE_OVERRIDES", "load_plant", "make_plant",
+__all__ = ["Actuators", "FAULT", "FAULT_INPUTS", "LAYOUT", "NO_FAULT", "PlantError", "PlantSpec", "RichPlant", "Sensor",
+           "Sensors", "Suspension", "TyreRelaxation", "VEHICLE_OVERRIDES", "load_plant", "make_plant",
            "plant_from_dict", "plant_presets"]

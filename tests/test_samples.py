@@ -71,6 +71,9 @@ def test_plant_state_layout_names_and_slices():
     assert STATE.size == 10 and STATE["omega"] == slice(3, 7) and STATE.index("psi") == 9
     assert STATE.span("vx", "r") == slice(0, 3) and STATE.span("vx", "omega") == slice(0, 7)
     assert INPUT["steer"] == slice(4, 8)
+    from core.plant import LAYOUT
+
+    assert LAYOUT.element_names[: STATE.size] == STATE_NAMES  # the rich plant extends the design plant's state
     with pytest.raises(KeyError):
         STATE.index("omega")
     with pytest.raises(KeyError):
