@@ -208,8 +208,8 @@ def write_html(runs, path: str | Path, title: str = "TorqueLab run") -> Path:
     body = "\n".join(f'<div style="max-width:900px">{p}</div>' for p in parts)
     doc = f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title></head><body>" \
           f"<h2>{html.escape(title)}</h2>{body}</body></html>"
-    from core.trajectory import _atomic_write
+    from core.trajectory import atomic_write
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    _atomic_write(path, lambda fh: fh.write(doc.encode()))
+    atomic_write(path, lambda fh: fh.write(doc.encode()))
     return path

@@ -45,8 +45,10 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from core.params import VehicleParams, load_vehicle
-from core.trajectory import WHEELS, Trajectory, _json_default
+from app.visual import quat_z, speed_colors
+from core.params import VehicleParams
+from core.track import road_edges
+from core.trajectory import WHEELS, Trajectory, json_default
 
 APPLICATION_ID = "torquelab"
 """Rerun application id of every TorqueLab recording (the viewer groups recordings by it)."""
@@ -107,7 +109,7 @@ def record_trajectory(
         ``x_m, y_m, heading_rad, width_left_m, width_right_m, closed`` works.
     vehicle : VehicleParams, optional
         Sizes the car and places the wheels; defaults to the ``vehicle`` entry of
-        ``traj.scenario`` (keys of :class:`VehicleParams`), then to ``VehicleParams()``.
+        ``traj.scenario`` (:meth:`core.trajectory.Trajectory.vehicle`).
     mu : float, optional
         Friction coefficient for the friction circles (radius ``mu F_z``); by default
         taken from the trajectory itself (``|F| / sqrt(friction_use) / F_z``), then from the vehicle.
@@ -247,7 +249,7 @@ def log_trajectory(
 ) -> None:
     """Log every entity of the layout (see the module docstring) into ``rec``."""
     report = progress or (lambda fraction, message: None)
-    veh = vehicle or _vehicle_from_scenario(traj.scenario)
+    veh = vehicle or traj.vehicle()
     mu_eff = float(mu) if mu is not None else _infer_mu(traj, veh)
     fz_mean = float(np.mean(traj["fz_n"]))
     if force_scale_m_per_n is None:
@@ -268,18 +270,6 @@ def log_trajectory(
     report(0.7, "plots")
     _log_plots(rec, traj, idx)
     report(1.0, "done")
-
-
-def speed_colors(speed_mps: np.ndarray, vmin: float | None = None, vmax: float | None = None) -> np.ndarray:
-    """RGB uint8 colours (N, 3) for speeds: blue (slow) through green and yellow to red (fast)."""
-    v = np.asarray(speed_mps, dtype=float)
-    lo = float(np.nanmin(v)) if vmin is None else vmin
-    hi = float(np.nanmax(v)) if vmax is None else vmax
-    x = np.zeros_like(v) if hi <= lo else np.clip((v - lo) / (hi - lo), 0.0, 1.0)
-    stops = np.array([0.0, 0.25, 0.5, 0.75, 1.0])
-    rgb = np.array([[48, 18, 200], [30, 160, 230], [60, 200, 80], [250, 210, 40], [220, 30, 30]], dtype=float)
-    out = np.stack([np.interp(x, stops, rgb[:, c]) for c in range(3)], axis=-1)
-    return np.round(out).astype(np.uint8)
 
 
 # ---------------------------------------------------------------------------------------
@@ -363,46 +353,9 @@ def _indexes(traj: Trajectory) -> list[rr.TimeColumn]:
     ]
 
 
-def _vehicle_from_scenario(scenario: dict) -> VehicleParams:
-    """The scenario's vehicle: a preset name, or a dict of VehicleParams fields (extra keys ignored)."""
-    base = VehicleParams()
-    v = scenario.get("vehicle") if isinstance(scenario, dict) else None
-    if isinstance(v, str):  # a preset name or TOML path (core.mintime.Scenario.to_dict)
-        try:
-            return load_vehicle(v)
-        except ValueError:
-            return base
-    if not isinstance(v, dict):
-        return base
-    import dataclasses
-
-    known = {f.name for f in dataclasses.fields(VehicleParams)} - {"controller", "name"}
-    changes = {key: float(val) for key, val in v.items()
-               if key in known and isinstance(val, (int, float)) and not isinstance(val, bool)}
-    try:
-        return base.replace(**changes)
-    except ValueError:
-        return base
-
-
 def _infer_mu(traj: Trajectory, veh: VehicleParams) -> float:
     """mu of the drawn friction circles (:meth:`core.trajectory.Trajectory.friction_coefficient`)."""
     return traj.friction_coefficient(default=float(veh.mu_max))
-
-
-def _track_edges(track: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    x = np.asarray(track.x_m, dtype=float)
-    y = np.asarray(track.y_m, dtype=float)
-    h = np.asarray(track.heading_rad, dtype=float)
-    nx, ny = -np.sin(h), np.cos(h)  # left normal
-    wl = np.asarray(track.width_left_m, dtype=float)
-    wr = np.asarray(track.width_right_m, dtype=float)
-    centre = np.stack([x, y], axis=1)
-    left = np.stack([x + wl * nx, y + wl * ny], axis=1)
-    right = np.stack([x - wr * nx, y - wr * ny], axis=1)
-    if bool(getattr(track, "closed", False)):
-        centre, left, right = (np.vstack([a, a[:1]]) for a in (centre, left, right))
-    return centre, left, right
 
 
 def _lift(xy: np.ndarray, z: float) -> np.ndarray:
@@ -410,7 +363,10 @@ def _lift(xy: np.ndarray, z: float) -> np.ndarray:
 
 
 def _log_track(rec: rr.RecordingStream, track: Any) -> None:
-    centre, left, right = _track_edges(track)
+    left, right = road_edges(track)
+    centre = np.column_stack([np.asarray(track.x_m, float), np.asarray(track.y_m, float)])
+    if bool(getattr(track, "closed", False)):
+        centre, left, right = (np.vstack([a, a[:1]]) for a in (centre, left, right))
     n = len(centre)
     verts = np.empty((2 * n, 3))
     verts[0::2] = _lift(left, _Z_ROAD)
@@ -438,19 +394,13 @@ def _log_racing_line(rec: rr.RecordingStream, traj: Trajectory) -> None:
             static=True)
 
 
-def _yaw_quaternions(angle_rad: np.ndarray) -> np.ndarray:
-    a = 0.5 * np.asarray(angle_rad, dtype=float)
-    zeros = np.zeros_like(a)
-    return np.column_stack([zeros, zeros, np.sin(a), np.cos(a)])  # xyzw
-
-
 def _log_car(rec: rr.RecordingStream, traj: Trajectory, veh: VehicleParams, mu: float, k: float,
              idx: list[rr.TimeColumn]) -> None:
     n = traj.n_samples
     a, b, c, r = veh.cog_to_front_m, veh.cog_to_rear_m, veh.track_width_m, veh.wheel_radius_m
     pos = np.column_stack([traj["x_m"], traj["y_m"], np.zeros(n)])
     rec.send_columns("world/car", indexes=idx,
-                     columns=rr.Transform3D.columns(translation=pos, quaternion=_yaw_quaternions(traj["psi_rad"])))
+                     columns=rr.Transform3D.columns(translation=pos, quaternion=quat_z(traj["psi_rad"], order="xyzw")))
     body_len = a + b + 2 * 0.6 * r + 0.4
     front = a + r + 0.3
     rec.log("world/car/body", rr.Boxes3D(
@@ -464,7 +414,7 @@ def _log_car(rec: rr.RecordingStream, traj: Trajectory, veh: VehicleParams, mu: 
         base = f"world/car/wheels/{w}"
         ox, oy = offsets[w]
         rec.send_columns(base, indexes=idx, columns=rr.Transform3D.columns(
-            translation=np.tile([ox, oy, 0.0], (n, 1)), quaternion=_yaw_quaternions(traj["steer_rad"][:, i])))
+            translation=np.tile([ox, oy, 0.0], (n, 1)), quaternion=quat_z(traj["steer_rad"][:, i], order="xyzw")))
         rec.log(f"{base}/tyre", rr.Boxes3D(centers=[(0.0, 0.0, r)], half_sizes=[(r, 0.11, r)],
                                            colors=[(30, 30, 30)], fill_mode="solid"), static=True)
         radius = mu * np.maximum(np.asarray(traj["fz_n"][:, i], dtype=float), 0.0) * k
@@ -513,7 +463,7 @@ def _info_markdown(traj: Trajectory, mu: float, k: float) -> str:
         "## Scenario",
         "",
         "```json",
-        json.dumps(traj.scenario, indent=1, default=_json_default, sort_keys=True),
+        json.dumps(traj.scenario, indent=1, default=json_default, sort_keys=True),
         "```",
     ]
     return "\n".join(lines)

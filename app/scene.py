@@ -18,7 +18,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from app import carmesh
+from app.visual import TURBO, quat_z, speed_colors
 from core.layout import VectorLayout
+from core.track import road_edges
 from core.trajectory import Trajectory
 
 WHEEL_NAMES = ("fl", "fr", "rl", "rr")
@@ -33,22 +35,6 @@ CIRCLE_SEGMENTS = 40
 
 
 # -- colours -----------------------------------------------------------------------------
-_TURBO = np.array([  # a coarse turbo colormap (Google, Apache-2.0), 11 stops
-    [48, 18, 59], [70, 107, 227], [40, 170, 240], [25, 228, 189], [106, 253, 106],
-    [183, 249, 52], [240, 204, 58], [254, 155, 45], [234, 79, 13], [188, 29, 2], [122, 4, 3],
-], dtype=float)
-
-
-def speed_colors(values: np.ndarray, vmin: float, vmax: float) -> np.ndarray:
-    """Map values to RGB uint8 with a turbo-like colormap (slow = blue, fast = red)."""
-    v = np.asarray(values, float)
-    span = vmax - vmin if vmax > vmin else 1.0
-    u = np.clip((v - vmin) / span, 0.0, 1.0) * (len(_TURBO) - 1)
-    i = np.minimum(u.astype(int), len(_TURBO) - 2)
-    w = (u - i)[..., None]
-    return ((1 - w) * _TURBO[i] + w * _TURBO[i + 1]).round().astype(np.uint8)
-
-
 def utilisation_colors(eta2: np.ndarray) -> np.ndarray:
     """Friction use eta^2 to RGB: green (0) -> yellow (0.6) -> red (1); magenta above 1."""
     e = np.asarray(eta2, float)
@@ -63,7 +49,7 @@ def utilisation_colors(eta2: np.ndarray) -> np.ndarray:
 
 def gradient_html(vmin_kmh: float, vmax_kmh: float) -> str:
     """A small HTML colour bar for the speed legend."""
-    stops = ", ".join(f"rgb({r:.0f},{g:.0f},{b:.0f})" for r, g, b in _TURBO)
+    stops = ", ".join(f"rgb({r:.0f},{g:.0f},{b:.0f})" for r, g, b in TURBO)
     return (
         '<div style="font-size:0.8em;padding:0 0.5em">'
         '<div style="display:flex;justify-content:space-between">'
@@ -73,12 +59,6 @@ def gradient_html(vmin_kmh: float, vmax_kmh: float) -> str:
 
 
 # -- rotations ---------------------------------------------------------------------------
-def quat_z(angle) -> np.ndarray:
-    """wxyz quaternion(s) of a rotation by ``angle`` about +z."""
-    a = np.asarray(angle, float) / 2
-    return np.stack([np.cos(a), np.zeros_like(a), np.zeros_like(a), np.sin(a)], axis=-1)
-
-
 def quat_zy(yaw, pitch) -> np.ndarray:
     """wxyz of R_z(yaw) R_y(pitch) (a steered wheel, then its spin about its own axle)."""
     cz, sz = np.cos(np.asarray(yaw, float) / 2), np.sin(np.asarray(yaw, float) / 2)
@@ -111,18 +91,15 @@ def road_geometry(track) -> RoadGeometry:
 
     ``track`` is a :class:`core.track.Track` or anything with the arrays ``x_m``, ``y_m``,
     ``heading_rad``, ``width_left_m``, ``width_right_m`` and a ``closed`` flag. The edges are
-    the centre line offset along its left normal (-sin psi, cos psi).
+    :func:`core.track.road_edges` (the centre line offset along its left normal).
     """
     x = np.asarray(track.x_m, float)
     y = np.asarray(track.y_m, float)
-    h = np.asarray(track.heading_rad, float)
-    wl = np.broadcast_to(np.asarray(track.width_left_m, float), x.shape)
-    wr = np.broadcast_to(np.asarray(track.width_right_m, float), x.shape)
     closed = bool(getattr(track, "closed", False))
-    nx, ny = -np.sin(h), np.cos(h)
     z = np.zeros_like(x)
-    left = np.stack([x + wl * nx, y + wl * ny, z], axis=1)
-    right = np.stack([x - wr * nx, y - wr * ny, z], axis=1)
+    left_xy, right_xy = road_edges(track)
+    left = np.column_stack([left_xy, z])
+    right = np.column_stack([right_xy, z])
     centre = np.stack([x, y, z], axis=1)
     n = len(x)
     verts = np.concatenate([left, right]).astype(np.float32)

@@ -154,6 +154,29 @@ class Trajectory:
                 return mu
         return float(default)
 
+    def vehicle(self, default=None):
+        """The :class:`core.params.VehicleParams` this run was computed with.
+
+        From the scenario's ``vehicle``: a preset name or TOML path (:func:`core.params.load_vehicle`)
+        or a dict of fields (:func:`core.params.vehicle_from_dict`; keys it does not know, e.g. from
+        another version, are dropped). ``default`` (else ``VehicleParams()``) when the scenario
+        names none or it cannot be rebuilt.
+        """
+        import dataclasses as dc
+
+        from .params import ParameterError, VehicleParams, load_vehicle, vehicle_from_dict
+
+        v = self.scenario.get("vehicle") if isinstance(self.scenario, dict) else None
+        try:
+            if isinstance(v, str):
+                return load_vehicle(v)
+            if isinstance(v, dict):
+                known = {f.name for f in dc.fields(VehicleParams)} | {"max_steer_deg"}
+                return vehicle_from_dict({k: x for k, x in v.items() if k in known}, source="scenario")
+        except (ParameterError, ValueError, TypeError, OSError):
+            pass
+        return VehicleParams() if default is None else default
+
     def __getitem__(self, key: str) -> np.ndarray:
         return self.samples[key]
 
@@ -214,7 +237,7 @@ class Trajectory:
         tmp_json = None
         try:
             meta["npz_sha256"] = _sha256_file(tmp_npz)
-            text = json.dumps(meta, indent=1, default=_json_default, allow_nan=True)
+            text = json.dumps(meta, indent=1, default=json_default, allow_nan=True)
             tmp_json = _write_temp(jpath, lambda fh: fh.write(text.encode()))
             os.replace(tmp_npz, path)
             tmp_npz = None
@@ -337,11 +360,12 @@ def check_output(path: str | Path, *, force: bool = False) -> OutputCheck:
 
 def scenario_hash(scenario: dict[str, Any]) -> str:
     """A stable 16-hex-digit hash of a JSON-able scenario (the cache key)."""
-    blob = json.dumps(scenario, sort_keys=True, default=_json_default, separators=(",", ":"))
+    blob = json.dumps(scenario, sort_keys=True, default=json_default, separators=(",", ":"))
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
-def _json_default(o: Any) -> Any:
+def json_default(o: Any) -> Any:
+    """``json.dumps(..., default=json_default)``: numpy arrays and scalars, dataclasses and paths as JSON."""
     if isinstance(o, np.ndarray):
         return o.tolist()
     if isinstance(o, (np.floating, np.integer)):
@@ -465,8 +489,9 @@ def _write_temp(path: Path, writer) -> str:
     return tmp
 
 
-def _atomic_write(path: Path, writer) -> None:
-    """Write ``path`` with ``writer(fh)`` atomically: a temporary file beside it, then a rename."""
+def atomic_write(path: Path, writer) -> None:
+    """Write ``path`` with ``writer(fh)`` (a binary file object) atomically: a temporary file
+    beside it, flushed and synced, then a rename, so a reader sees the old file or the whole new one."""
     path = Path(path)
     tmp = _write_temp(path, writer)
     try:

@@ -28,7 +28,7 @@ sys.path.insert(0, str(ROOT))
 from core.allocation import make_allocator  # noqa: E402
 from core.params import load_vehicle  # noqa: E402
 from core.study.allocation_norisring import CASES, error_against_n, evaluate, lap_reference, make_case  # noqa: E402
-from core.trajectory import _atomic_write  # noqa: E402
+from core.trajectory import atomic_write  # noqa: E402
 from core.vehicle import VehicleModel  # noqa: E402
 
 FIG = ROOT / "docs" / "figures"
@@ -47,7 +47,7 @@ def write_fig(fig: go.Figure, name: str) -> str:
     FIG.mkdir(parents=True, exist_ok=True)
     html = fig.to_html(include_plotlyjs="cdn", full_html=True)
     path = FIG / f"allocation_{name}.html"
-    _atomic_write(path, lambda fh: fh.write(html.encode()))
+    atomic_write(path, lambda fh: fh.write(html.encode()))
     path.chmod(0o644)
     return f"figures/allocation_{name}.html"
 
@@ -385,7 +385,7 @@ def main() -> int:
         "",
     ]
     text = "\n".join(lines)
-    _atomic_write(MD, lambda fh: fh.write(text.encode()))
+    atomic_write(MD, lambda fh: fh.write(text.encode()))
     MD.chmod(0o644)
     print(f"wrote {MD.relative_to(ROOT)} and {len(figs)} figures in {time.time() - t_start:.0f} s")
     return 0

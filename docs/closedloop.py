@@ -24,7 +24,7 @@ from core.closedloop import ClosedLoopScenario, dlc_cones, simulate  # noqa: E40
 from core.control import ReferenceOptions, linear_regime, reaching_margin  # noqa: E402
 from core.params import load_vehicle  # noqa: E402
 from core.track import dlc_layout  # noqa: E402
-from core.trajectory import _atomic_write  # noqa: E402
+from core.trajectory import atomic_write  # noqa: E402
 
 OUT = ROOT / "docs" / "closedloop"
 MD = ROOT / "docs" / "closedloop.md"
@@ -58,7 +58,7 @@ RUNS = {
 def write_fig(fig: go.Figure, name: str) -> str:
     OUT.mkdir(parents=True, exist_ok=True)
     html = fig.to_html(include_plotlyjs="cdn", full_html=True)
-    _atomic_write(OUT / f"{name}.html", lambda fh: fh.write(html.encode()))
+    atomic_write(OUT / f"{name}.html", lambda fh: fh.write(html.encode()))
     (OUT / f"{name}.html").chmod(0o644)
     return f"closedloop/{name}.html"
 
@@ -184,7 +184,7 @@ def main() -> None:
         wn={k: f"{v['omega_n']:.2f}" for k, v in lin.items()}, zeta={k: f"{v['zeta']:.2f}" for k, v in lin.items()},
         marg={k: f"{v:+.2f}" for k, v in marg.items()}, total=time.perf_counter() - t0,
     )
-    _atomic_write(MD, lambda fh: fh.write(text.encode()))
+    atomic_write(MD, lambda fh: fh.write(text.encode()))
     MD.chmod(0o644)
     print(f"wrote {MD} and {len(figs)} figures in {time.perf_counter() - t0:.1f} s")
 

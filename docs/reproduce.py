@@ -31,7 +31,7 @@ from core.causal import GAMMA0_EPS  # noqa: E402
 from core.mintime import MinTimeProblem, Scenario, SolveOptions, solve  # noqa: E402
 from core.params import load_vehicle  # noqa: E402
 from core.track import load_track, make_hairpin  # noqa: E402
-from core.trajectory import _atomic_write  # noqa: E402
+from core.trajectory import atomic_write  # noqa: E402
 
 FIG = ROOT / "docs" / "figures"
 MD = ROOT / "docs" / "reproduction.md"
@@ -69,7 +69,7 @@ def write_fig(fig: go.Figure, name: str) -> str:
     fig.update_layout(template="plotly_white", margin=dict(l=60, r=20, t=60, b=40))
     html = fig.to_html(include_plotlyjs="cdn", full_html=True)
     path = FIG / f"mintime_{name}.html"
-    _atomic_write(path, lambda fh: fh.write(html.encode()))
+    atomic_write(path, lambda fh: fh.write(html.encode()))
     path.chmod(0o644)
     return f"figures/mintime_{name}.html"
 
@@ -98,10 +98,8 @@ def energy_error(traj) -> tuple[float, float]:
 
 
 def edges(track):
-    s = track.s_m
-    xl, yl = track.to_world(s, track.width_left_m)
-    xr, yr = track.to_world(s, -track.width_right_m)
-    return (xl, yl), (xr, yr)
+    left, right = track.edges()
+    return (left[:, 0], left[:, 1]), (right[:, 0], right[:, 1])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -619,7 +617,7 @@ def main() -> int:
     w("")
     w(f"Total {time.time() - t_start:.0f} s.")
     text = "\n".join(md) + "\n"
-    _atomic_write(MD, lambda fh: fh.write(text.encode()))
+    atomic_write(MD, lambda fh: fh.write(text.encode()))
     MD.chmod(0o644)
     print(f"wrote {MD} in {time.time() - t_start:.0f} s")
     return 0

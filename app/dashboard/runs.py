@@ -7,7 +7,6 @@ again.
 """
 from __future__ import annotations
 
-import dataclasses
 import json
 import logging
 import threading
@@ -94,20 +93,8 @@ class Run:
 
 
 def vehicle_of(traj: Trajectory):
-    """The VehicleParams of a run's scenario (a preset name or a dict of fields), else the default."""
-    from core.params import ParameterError, VehicleParams, load_vehicle
-
-    v = (traj.scenario or {}).get("vehicle")
-    try:
-        if isinstance(v, str):
-            return load_vehicle(v)
-        if isinstance(v, dict):
-            known = {f.name for f in dataclasses.fields(VehicleParams)} - {"controller", "name"}
-            ch = {k: float(x) for k, x in v.items() if k in known and isinstance(x, (int, float)) and not isinstance(x, bool)}
-            return VehicleParams().replace(**ch)
-    except (ParameterError, ValueError, TypeError):
-        pass
-    return VehicleParams()
+    """The VehicleParams of a run's scenario (:meth:`core.trajectory.Trajectory.vehicle`)."""
+    return traj.vehicle()
 
 
 def track_of(traj: Trajectory, fallback: Any = None):

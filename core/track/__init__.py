@@ -66,7 +66,7 @@ from .registry import (
     monaco_start_finish_s,
     track_names,
 )
-from .type import DEFAULT_DS_M, TUM_SMOOTHING_M, Track, TrackError
+from .type import DEFAULT_DS_M, TUM_SMOOTHING_M, Track, TrackError, road_edges
 
 __all__ = [
     "TrackError", "Track", "load_track", "load_tum_csv", "load_geojson", "read_tum_csv",
@@ -74,5 +74,5 @@ __all__ = [
     "make_l90", "make_dlc", "dlc_layout", "make_monaco_last900", "monaco_start_finish_s",
     "GENERATORS", "TUM_HEADER", "DEFAULT_DS_M", "TUM_SMOOTHING_M", "MONACO_SMOOTHING_M",
     "MONACO_WIDTH_M", "MONACO_LAST_M", "MONACO_START_FINISH_LONLAT", "MONACO_GEOJSON",
-    "TRACKS_DIR", "TUM_DIR",
+    "TRACKS_DIR", "TUM_DIR", "road_edges",
 ]

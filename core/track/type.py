@@ -29,6 +29,23 @@ def inner_width_ratio(width_left_m: np.ndarray, width_right_m: np.ndarray,
     return np.where(k > 0, width_left_m * k, np.where(k < 0, width_right_m * -k, 0.0))
 
 
+def road_edges(track: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Left and right road edges at the samples, arrays (N, 2) (mintime eq 18).
+
+    The centre line offset along its left normal (-sin psi, cos psi) by ``width_left_m`` and
+    ``-width_right_m``. ``track`` is a :class:`Track` or anything with the arrays ``x_m``,
+    ``y_m``, ``heading_rad``, ``width_left_m`` and ``width_right_m`` (widths may be scalars).
+    Closed tracks do not repeat the first point.
+    """
+    x = np.asarray(track.x_m, float)
+    y = np.asarray(track.y_m, float)
+    h = np.asarray(track.heading_rad, float)
+    wl = np.broadcast_to(np.asarray(track.width_left_m, float), x.shape)
+    wr = np.broadcast_to(np.asarray(track.width_right_m, float), x.shape)
+    nx, ny = -np.sin(h), np.cos(h)
+    return np.column_stack([x + wl * nx, y + wl * ny]), np.column_stack([x - wr * nx, y - wr * ny])
+
+
 def fold_over_error(where: str, s_m: np.ndarray, width_left_m: np.ndarray, width_right_m: np.ndarray,
                     curvature_1pm: np.ndarray, i: int) -> TrackError:
     """The one-line error for an inner road edge that folds over at sample ``i``."""
@@ -284,11 +301,9 @@ class Track:
         -------
         (left_xy, right_xy) : tuple of numpy.ndarray
             Arrays of shape (N, 2). Closed tracks do not repeat the first point.
+            The same as :func:`road_edges` of this track.
         """
-        s = self.s_m
-        xl, yl = self.to_world(s, self.width_left_m)
-        xr, yr = self.to_world(s, -self.width_right_m)
-        return np.column_stack([xl, yl]), np.column_stack([xr, yr])
+        return road_edges(self)
 
     def project(self, x_m: Any, y_m: Any) -> tuple[np.ndarray, np.ndarray]:
         """Curvilinear coordinates (s, n) of world points: the inverse of :meth:`to_world`.
