@@ -1,0 +1,119 @@
+"""The HTML report of a finished study directory (plotly, self-contained: plotly.js is inlined).
+
+Manoeuvre time against each numeric axis, one line per combination of the other axes' values;
+a ranking of the solved cases; the cases that did not solve, listed with their status (never
+plotted or ranked as results).
+"""
+from __future__ import annotations
+
+import html
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+from core.study.run import STUDY_NAME, TABLE_NAME
+from core.study.table import RESULT_COLUMNS, read_table
+
+
+def load_results(directory: str | os.PathLike) -> tuple[dict[str, Any], list[str], list[dict[str, Any]]]:
+    """(study description, axis names, one row per case) of a study directory."""
+    d = Path(directory)
+    header, rows = read_table(d / TABLE_NAME)
+    try:
+        meta = json.loads((d / STUDY_NAME).read_text(encoding="utf-8")).get("study", {})
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError):
+        meta = {}
+    axes = [c for c in header[1:] if c not in RESULT_COLUMNS]
+    return meta, axes, rows
+
+
+def _is_num(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def numeric_axes(axes: list[str], rows: list[dict]) -> list[str]:
+    """Axes whose every value is a number."""
+    return [a for a in axes if rows and all(_is_num(r.get(a)) for r in rows)]
+
+
+def ranking(axes: list[str], rows: list[dict]) -> list[dict]:
+    """Solved cases, fastest first, with the gap to the fastest (s)."""
+    ok = sorted((r for r in rows if r.get("ok") and _is_num(r.get("time_s"))), key=lambda r: r["time_s"])
+    best = ok[0]["time_s"] if ok else 0.0
+    return [{"rank": i + 1, "case": r["case"], **{a: r.get(a) for a in axes}, "time_s": r["time_s"],
+             "gap_s": r["time_s"] - best} for i, r in enumerate(ok)]
+
+
+def figures(axes: list[str], rows: list[dict]) -> list:
+    """One plotly figure per numeric axis (or one bar chart when there is none)."""
+    import plotly.graph_objects as go
+
+    ok = [r for r in rows if r.get("ok") and _is_num(r.get("time_s"))]
+    figs = []
+    num = numeric_axes(axes, rows)
+    for ax in num:
+        others = [a for a in axes if a != ax]
+        groups: dict[tuple, list[dict]] = {}
+        for r in ok:
+            groups.setdefault(tuple(r.get(a) for a in others), []).append(r)
+        fig = go.Figure()
+        for key, rs in sorted(groups.items(), key=lambda kv: str(kv[0])):
+            rs = sorted(rs, key=lambda r: r[ax])
+            name = ", ".join(f"{a}={v}" for a, v in zip(others, key)) or "time"
+            fig.add_trace(go.Scatter(x=[r[ax] for r in rs], y=[r["time_s"] for r in rs], mode="lines+markers", name=name,
+                                     customdata=[r["case"] for r in rs],
+                                     hovertemplate=f"{ax}=%{{x}}<br>time %{{y:.3f}} s<br>case %{{customdata}}<extra>{html.escape(name)}</extra>"))
+        fig.update_layout(title=f"manoeuvre time against {ax}", xaxis_title=ax, yaxis_title="time, s", height=420,
+                          margin=dict(l=60, r=20, t=50, b=50))
+        figs.append(fig)
+    if not num and ok:
+        labels = [", ".join(str(r.get(a)) for a in axes) for r in ok]
+        fig = go.Figure(go.Bar(x=labels, y=[r["time_s"] for r in ok]))
+        fig.update_layout(title="manoeuvre time per case", yaxis_title="time, s", height=420)
+        figs.append(fig)
+    return figs
+
+
+def _table_html(cols: list[str], rows: list[dict]) -> str:
+    def cell(v):
+        if isinstance(v, float):
+            return f"{v:.4f}"
+        return html.escape("" if v is None else str(v))
+
+    head = "".join(f"<th>{html.escape(c)}</th>" for c in cols)
+    body = "".join("<tr>" + "".join(f"<td>{cell(r.get(c))}</td>" for c in cols) + "</tr>" for r in rows)
+    return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+
+
+def write_report(directory: str | os.PathLike, path: str | os.PathLike | None = None) -> Path:
+    """Write ``report.html`` (or ``path``) for a study directory; returns the path (written atomically)."""
+    d = Path(directory)
+    meta, axes, rows = load_results(d)
+    out = Path(path) if path is not None else d / "report.html"
+    figs = figures(axes, rows)
+    parts = []
+    for i, f in enumerate(figs):
+        parts.append(f.to_html(full_html=False, include_plotlyjs=(i == 0), config={"displaylogo": False}))
+    rank = ranking(axes, rows)
+    bad = [r for r in rows if not r.get("ok")]
+    title = html.escape(str(meta.get("name", d.name)))
+    n_ok = sum(1 for r in rows if r.get("ok"))
+    doc = f"""<!DOCTYPE html>
+<html><head><meta charset="utf-8"><title>Study {title}</title>
+<style>body{{font-family:sans-serif;margin:2em;max-width:1100px}} table{{border-collapse:collapse;font-size:13px}}
+td,th{{border:1px solid #ccc;padding:3px 8px;text-align:right}} th{{background:#eee}}</style></head>
+<body><h1>Study {title}</h1>
+<p>{html.escape(str(meta.get("description", "")))}</p>
+<p>{len(rows)} cases: {n_ok} solved, {len(bad)} not solved (not plotted, not ranked). Axes: {html.escape(", ".join(axes))}.</p>
+{"".join(parts)}
+<h2>Ranking (solved cases)</h2>
+{_table_html(["rank", "case", *axes, "time_s", "gap_s"], rank)}
+<h2>Cases that did not solve</h2>
+{_table_html(["case", *axes, "status", "message"], bad) if bad else "<p>none</p>"}
+</body></html>
+"""
+    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
+    tmp.write_text(doc, encoding="utf-8")
+    os.replace(tmp, out)
+    return out

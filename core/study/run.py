@@ -1,0 +1,542 @@
+"""Running a study: cases mapped to an executor (serial, local processes or Dask), one table row each.
+
+One code path (:func:`run_study`) drives every executor. The executor only offers *slots*
+(a process of the pool, a Dask worker, or this process) that run :func:`run_case` on plain
+data (a scenario dataclass and paths) and return plain data (a row); every worker builds and
+caches its own NLP (PITFALLS "Studies on several workers").
+
+**Continuation.** Cases that differ only in the last numeric axis form a chain, sorted by that
+value. A chain is run case after case in one slot, each case warm-started from its solved
+neighbour: in the same process the warm start is exact (IPOPT's primal and dual solution of the
+neighbour, ``core.mintime``'s in-process duals); if the case lands on another worker (a Dask
+worker died) it starts from the neighbour's saved trajectory, interpolated. Chains run in
+parallel in the slots. ``continuation = "check"`` also solves each warm-started case cold and
+keeps the faster solved one (both times are in the table).
+
+**Results.** A case's trajectory is saved in ``DIR/runs`` under the name of the existing
+result cache (``core.mintime.cache_path``), so a rerun finds it; its row is appended to
+``DIR/results.csv`` by this process as soon as the case's future completes (one row per case:
+a task rerun after a worker died is collected once). A rerun skips cases with a row (finished
+or failed) and retries failed ones only with ``retry_failed``.
+
+**Thread safety.** The transcription cached per structure holds one iteration callback, so two
+solves of one structure in two threads of one process would overwrite each other's hooks: every
+solve in :func:`run_case` holds a process-wide lock (a Dask worker with several threads then runs
+one case at a time; start workers with ``--nthreads 1``).
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import socket
+import threading
+import time
+import uuid
+from collections import OrderedDict
+from collections.abc import Callable
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor
+from concurrent.futures import wait as _cf_wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .spec import Case, Study, StudyError
+from .table import ResultsTable, columns, compact
+
+EXECUTORS = ("serial", "pool", "dask")
+"""``serial``: this process; ``pool``: local worker processes (default, one per core);
+``dask``: a ``distributed.Client`` (a scheduler address, or a ``LocalCluster`` it starts)."""
+
+RUNS_DIR = "runs"
+TABLE_NAME = "results.csv"
+STUDY_NAME = "study.json"
+MAX_TASK_RETRIES = 2
+"""A case whose worker process died is submitted again this many times before it counts as an error."""
+
+_SOLVE_LOCK = threading.Lock()
+_MEMO: OrderedDict[str, Any] = OrderedDict()
+"""Trajectories this process solved (path -> Trajectory): keeps their exact duals alive for warm starts."""
+_MEMO_SIZE = 16
+
+
+# -----------------------------------------------------------------------------------------
+# One case (runs on a worker)
+# -----------------------------------------------------------------------------------------
+def _worker_name() -> str:
+    try:
+        from distributed import get_worker
+
+        return get_worker().address
+    except (ImportError, ValueError):
+        return f"{socket.gethostname()}:{os.getpid()}"
+
+
+def _load_warm(path: Path):
+    from core.trajectory import Trajectory, TrajectoryError
+
+    key = str(path.resolve())
+    hit = _MEMO.get(key)
+    if hit is not None:
+        return hit
+    try:
+        return Trajectory.load(path)
+    except (TrajectoryError, OSError):
+        return None
+
+
+def _remember(path: Path, traj) -> None:
+    _MEMO[str(path.resolve())] = traj
+    _MEMO.move_to_end(str(path.resolve()))
+    while len(_MEMO) > _MEMO_SIZE:
+        _MEMO.popitem(last=False)
+
+
+def _mintime_fields(traj) -> dict[str, Any]:
+    from core.mintime import OK_STATUSES
+
+    st = traj.stats
+    ok = st.status in OK_STATUSES
+    d = st.extra.get("d_objective_d_param", {}) if ok else {}
+    return {
+        "status": st.status, "ok": ok, "time_s": float(st.extra.get("manoeuvre_time_s", traj.duration_s)) if ok else None,
+        "iterations": int(st.iterations), "wall_s": float(st.wall_s), "message": st.message,
+        "d_time_d_mu": d.get("mu"), "d_time_d_mass_kg": d.get("mass_kg"),
+        "d_time_d_motor_power_max_w": d.get("motor_power_max_w"),
+    }
+
+
+def run_case(task: dict[str, Any]) -> dict[str, Any]:
+    """Run one case and return its row (without the axis values). Plain data in and out.
+
+    ``task``: ``case`` (index), ``kind``, ``scenario`` (the dataclass), ``dir`` (the study
+    directory), ``warm_path`` (the neighbour's trajectory relative to ``dir``, or None),
+    ``warm_from`` (its case index), ``mode`` (``warm``/``cold``/``check``), ``max_wall_s``.
+    """
+    from core.trajectory import Trajectory, TrajectoryError, scenario_hash
+
+    root = Path(task["dir"])
+    runs = root / RUNS_DIR
+    runs.mkdir(parents=True, exist_ok=True)
+    sc = task["scenario"]
+    h = scenario_hash(sc.to_dict())
+    row: dict[str, Any] = {"case": task["case"], "scenario_hash": h, "worker": _worker_name()}
+    with _SOLVE_LOCK:
+        if task["kind"] == "closedloop":
+            from core.closedloop import simulate
+
+            path = runs / f"closedloop-{h}.npz"
+            t0 = time.monotonic()
+            traj = simulate(sc)
+            traj.save(path)
+            ex = traj.stats.extra
+            row.update(status=ex.get("outcome", traj.stats.status), ok=bool(ex.get("completed")),
+                       time_s=float(ex.get("manoeuvre_time_s", traj.duration_s)), iterations=int(traj.stats.iterations),
+                       wall_s=time.monotonic() - t0, message=traj.stats.message, trajectory=str(path.relative_to(root)))
+            return row
+        from core.mintime import MinTimeProblem, cache_path
+
+        path = cache_path(sc, runs)
+        if path.exists():  # the result cache: a case finished before (its row may have been lost)
+            try:
+                traj = Trajectory.load(path)
+                fields = _mintime_fields(traj)
+                if fields["ok"]:
+                    row.update(fields, trajectory=str(path.relative_to(root)), message="from the result cache")
+                    return row
+            except TrajectoryError:
+                pass
+        warm = None
+        if task.get("warm_path") and task.get("mode") in ("warm", "check"):
+            warm = _load_warm(root / task["warm_path"])
+        traj = MinTimeProblem(sc).solve(warm_start=warm, max_wall_s=task.get("max_wall_s"))
+        fields = _mintime_fields(traj)
+        row["warm_from"] = task.get("warm_from") if warm is not None else None
+        if task.get("mode") == "check" and warm is not None:
+            cold = MinTimeProblem(sc).solve(max_wall_s=task.get("max_wall_s"))
+            cf = _mintime_fields(cold)
+            row.update(cold_time_s=cf["time_s"], cold_iterations=cf["iterations"])
+            if cf["ok"] and (not fields["ok"] or cf["time_s"] < fields["time_s"] - 1e-6 * cf["time_s"]):
+                traj, fields = cold, cf  # the warm start found a worse local optimum: keep the cold one
+                row["warm_from"] = None
+                fields["message"] = f"{cf['message']} (cold start kept: the warm start was slower)"
+        row.update(fields)
+        if fields["ok"]:
+            traj.save(path)
+            _remember(path, traj)
+            row["trajectory"] = str(path.relative_to(root))
+        else:  # kept for inspection, under a name the cache never reads
+            failed = path.with_name(path.stem + ".failed.npz")
+            traj.save(failed)
+            row["trajectory"] = str(failed.relative_to(root))
+    return row
+
+
+# -----------------------------------------------------------------------------------------
+# Executors: slots that run run_case
+# -----------------------------------------------------------------------------------------
+class SerialExecutor:
+    """Every case in this process, one after the other."""
+
+    name = "serial"
+
+    def __init__(self) -> None:
+        self.n_slots = 1
+
+    def submit(self, slot: int, task: dict) -> Future:
+        f: Future = Future()
+        try:
+            f.set_result(run_case(task))
+        except (KeyboardInterrupt, SystemExit):
+            raise
+        except Exception as exc:  # noqa: BLE001 - becomes the case's error row
+            f.set_exception(exc)
+        return f
+
+    def wait(self, futures) -> set:
+        return {f for f in futures if f.done()}
+
+    def restart(self, slot: int) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+    def describe(self) -> str:
+        return "serial (in process)"
+
+
+class PoolExecutor:
+    """Local worker processes, one single-process pool per slot (a chain stays in its process)."""
+
+    name = "pool"
+
+    def __init__(self, workers: int | None = None):
+        import multiprocessing
+
+        self.n_slots = max(1, int(workers or os.cpu_count() or 1))
+        self._ctx = multiprocessing.get_context("spawn")
+        self._pools = [self._new() for _ in range(self.n_slots)]
+
+    def _new(self) -> ProcessPoolExecutor:
+        return ProcessPoolExecutor(max_workers=1, mp_context=self._ctx)
+
+    def submit(self, slot: int, task: dict) -> Future:
+        return self._pools[slot].submit(run_case, task)
+
+    def wait(self, futures) -> set:
+        done, _ = _cf_wait(list(futures), timeout=1.0, return_when=FIRST_COMPLETED)
+        return set(done)
+
+    def restart(self, slot: int) -> None:
+        self._pools[slot].shutdown(wait=False, cancel_futures=True)
+        self._pools[slot] = self._new()
+
+    def close(self) -> None:
+        for p in self._pools:
+            p.shutdown(wait=True, cancel_futures=True)
+
+    def describe(self) -> str:
+        return f"process pool of {self.n_slots}"
+
+
+class DaskExecutor:
+    """A ``distributed.Client``: one slot per worker; a chain prefers its worker but may move."""
+
+    name = "dask"
+
+    def __init__(self, scheduler: str | None = None, workers: int | None = None, connect_timeout_s: float = 20.0):
+        try:
+            from distributed import Client, LocalCluster
+        except ImportError:
+            raise StudyError("the dask executor needs the 'distributed' package: pip install 'torquelab[dask]'") from None
+        self._cluster = None
+        try:
+            if scheduler:
+                self.client = Client(scheduler, timeout=connect_timeout_s)
+            else:
+                self._cluster = LocalCluster(n_workers=max(1, int(workers or os.cpu_count() or 1)), threads_per_worker=1,
+                                             processes=True, host="127.0.0.1", dashboard_address=None)
+                self.client = Client(self._cluster)
+        except OSError as exc:
+            raise StudyError(f"cannot connect to the Dask scheduler {scheduler!r}: {exc}") from None
+        t_end = time.monotonic() + connect_timeout_s
+        while not self.client.scheduler_info().get("workers") and time.monotonic() < t_end:
+            time.sleep(0.2)
+        self.workers = sorted(self.client.scheduler_info().get("workers", {}))
+        if not self.workers:
+            self.close()
+            raise StudyError(f"the Dask scheduler {scheduler!r} has no workers")
+        self.n_slots = len(self.workers)
+        self.scheduler = scheduler or self.client.scheduler.address
+
+    def submit(self, slot: int, task: dict):
+        key = f"torquelab-case-{task['case']}-{uuid.uuid4().hex[:8]}"
+        return self.client.submit(run_case, task, key=key, workers=[self.workers[slot]], allow_other_workers=True,
+                                  pure=False, retries=MAX_TASK_RETRIES)
+
+    def wait(self, futures) -> set:
+        from distributed import wait
+
+        if futures:
+            try:
+                wait(list(futures), timeout=1.0, return_when="FIRST_COMPLETED")
+            except TimeoutError:  # nothing finished within the second: report none
+                pass
+        return {f for f in futures if f.done()}
+
+    def restart(self, slot: int) -> None:
+        pass  # the scheduler reruns a task of a dead worker elsewhere
+
+    def close(self) -> None:
+        try:
+            self.client.close()
+        finally:
+            if self._cluster is not None:
+                self._cluster.close()
+
+    def describe(self) -> str:
+        return f"dask at {self.scheduler} ({self.n_slots} workers)"
+
+
+def make_executor(executor: str = "pool", workers: int | None = None, scheduler: str | None = None):
+    """An executor by name (``scheduler`` implies ``dask``)."""
+    if scheduler:
+        executor = "dask"
+    if executor not in EXECUTORS:
+        raise StudyError(f"unknown executor {executor!r}; choose one of {', '.join(EXECUTORS)}")
+    if workers is not None and (not isinstance(workers, int) or workers < 1):
+        raise StudyError(f"workers must be a positive integer, got {workers!r}")
+    if executor == "serial":
+        return SerialExecutor()
+    if executor == "pool":
+        return PoolExecutor(workers)
+    return DaskExecutor(scheduler, workers)
+
+
+# -----------------------------------------------------------------------------------------
+# The study
+# -----------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class StudyProgress:
+    """One progress report, sent whenever a case finishes."""
+
+    done: int
+    """Cases with a row (this run's and the skipped ones)."""
+    total: int
+    """Cases in the study."""
+    failed: int
+    """Cases whose row is not a success."""
+    elapsed_s: float
+    """Wall time of this run so far."""
+    eta_s: float
+    """Estimated time to the end (NaN until a case of this run finished)."""
+    last: dict | None
+    """The row just written (None for the first report)."""
+
+    @property
+    def fraction(self) -> float:
+        return self.done / max(self.total, 1)
+
+    @property
+    def message(self) -> str:
+        eta = "?" if math.isnan(self.eta_s) else f"{self.eta_s:.0f} s"
+        return f"{self.done}/{self.total} cases, {self.failed} failed, ETA {eta}"
+
+
+@dataclass(frozen=True)
+class StudyResult:
+    """What :func:`run_study` did."""
+
+    directory: Path
+    """The study directory (``results.csv``, ``runs/``, ``study.json``)."""
+    table_path: Path
+    """The results table."""
+    n_cases: int
+    """Cases in the study."""
+    n_run: int
+    """Cases run now (the others were skipped: already in the table)."""
+    n_ok: int
+    """Cases whose row is a success (all rows, not only this run's)."""
+    n_failed: int
+    """Cases whose row is not a success."""
+    wall_s: float
+    """Wall time of this run."""
+    executor: str
+    """The executor's description."""
+    iterations: int
+    """IPOPT iterations of the cases run now."""
+
+    @property
+    def ok(self) -> bool:
+        return self.n_failed == 0 and self.n_ok == self.n_cases
+
+
+def chains(study: Study, cases: list[Case]) -> list[list[Case]]:
+    """Cases grouped for continuation: same values but for the last numeric axis, sorted by it.
+
+    A closed-loop study, a ``cold`` study or one without a numeric axis gets one chain per case.
+    """
+    if study.kind != "mintime" or study.continuation == "cold":
+        return [[c] for c in cases]
+    numeric = study.numeric_axes()
+    if not numeric:
+        return [[c] for c in cases]
+    axis = numeric[-1]
+    groups: dict[tuple, list[Case]] = {}
+    for c in cases:
+        key = tuple((k, repr(v)) for k, v in c.values if k != axis)
+        groups.setdefault(key, []).append(c)
+    out = []
+    for g in groups.values():
+        with_v = [c for c in g if c.value(axis) is not None]
+        without = [c for c in g if c.value(axis) is None]
+        out.append(sorted(with_v, key=lambda c: float(c.value(axis))))
+        out += [[c] for c in without]
+    return [ch for ch in out if ch]
+
+
+def _prepare_directory(study: Study, out: Path) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    meta = out / STUDY_NAME
+    desc = study.to_dict()
+    if meta.exists():
+        try:
+            old = json.loads(meta.read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError, UnicodeDecodeError):
+            raise StudyError(f"{meta}: unreadable; use a new --out") from None
+        if old.get("study") != json.loads(json.dumps(desc, default=str)):
+            raise StudyError(f"{out} holds another study ({old.get('study', {}).get('name')!r}); use a new --out")
+        return
+    tmp = meta.with_name(f".{meta.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps({"study": desc, "version": 1}, indent=1, default=str), encoding="utf-8")
+    os.replace(tmp, meta)
+
+
+def run_study(study: Study, out: str | os.PathLike, *, executor: str = "pool", workers: int | None = None,
+              scheduler: str | None = None, retry_failed: bool = False, max_case_wall_s: float | None = None,
+              progress: Callable[[StudyProgress], None] | None = None, executor_obj=None) -> StudyResult:
+    """Run every case of ``study`` not yet in ``out/results.csv`` and write one row per case.
+
+    Parameters
+    ----------
+    study : Study
+        The study (its cases are validated before anything runs).
+    out : path
+        The study directory; a rerun with the same study resumes there.
+    executor, workers, scheduler
+        See :data:`EXECUTORS`; ``scheduler`` (``tcp://HOST:PORT``) selects Dask.
+    retry_failed : bool
+        Run again the cases whose row is a failure (otherwise they are skipped too).
+    max_case_wall_s : float, optional
+        Wall-time limit of each solve (status ``timeout``).
+    progress : callable, optional
+        Called with a :class:`StudyProgress` after each case.
+    executor_obj : optional
+        An executor object made by :func:`make_executor` (kept open by the caller).
+    """
+    cases = study.build_cases()  # StudyError before anything runs
+    root = Path(out)
+    _prepare_directory(study, root)
+    table = ResultsTable(root / TABLE_NAME, columns(study.axis_names))
+    have = table.latest()
+    by_index = {c.index: c for c in cases}
+
+    def finished(c: Case) -> bool:
+        r = have.get(c.index)
+        if r is None or r.get("scenario_hash") != c.scenario_hash:
+            return False
+        return bool(r.get("ok")) or not retry_failed
+
+    def done_path(c: Case) -> str | None:
+        r = have.get(c.index)
+        return r.get("trajectory") if r is not None and r.get("ok") else None
+
+    plan = chains(study, cases)
+    queue = [[c for c in ch] for ch in plan]
+    todo = sum(1 for c in cases if not finished(c))
+    n_failed = sum(1 for c in cases if c.index in have and not have[c.index].get("ok") and finished(c))
+    n_done = len(cases) - todo
+    t0 = time.monotonic()
+    own = executor_obj is None
+    ex = make_executor(executor, workers, scheduler) if own else executor_obj
+    slot_chain: dict[int, list[Case] | None] = {s: None for s in range(ex.n_slots)}
+    slot_warm: dict[int, tuple[int, str] | None] = {s: None for s in range(ex.n_slots)}
+    running: dict[Any, tuple[int, Case, dict, int]] = {}
+    iterations, n_run = 0, 0
+    if progress is not None:
+        progress(StudyProgress(n_done, len(cases), n_failed, 0.0, math.nan, None))
+
+    def next_task(slot: int) -> dict | None:
+        while True:
+            ch = slot_chain[slot]
+            if not ch:
+                if not queue:
+                    return None
+                slot_chain[slot] = ch = queue.pop(0)
+                slot_warm[slot] = None
+            c = ch.pop(0)
+            if finished(c):
+                p = done_path(c)
+                if p:
+                    slot_warm[slot] = (c.index, p)
+                continue
+            w = slot_warm[slot]
+            return {"case": c.index, "kind": study.kind, "scenario": c.scenario, "dir": str(root.resolve()),
+                    "warm_path": w[1] if w else None, "warm_from": w[0] if w else None,
+                    "mode": study.continuation, "max_wall_s": max_case_wall_s}
+
+    def fill() -> None:
+        for slot in range(ex.n_slots):
+            if any(v[0] == slot for v in running.values()):
+                continue
+            task = next_task(slot)
+            if task is not None:
+                running[ex.submit(slot, task)] = (slot, by_index[task["case"]], task, 0)
+
+    try:
+        fill()
+        while running:
+            for fut in ex.wait(running.keys()):
+                slot, case, task, tries = running.pop(fut)
+                try:
+                    row = fut.result()
+                except BrokenProcessPool:
+                    ex.restart(slot)
+                    if tries < MAX_TASK_RETRIES:
+                        running[ex.submit(slot, task)] = (slot, case, task, tries + 1)
+                        continue
+                    row = {"case": case.index, "status": "error", "ok": False, "scenario_hash": case.scenario_hash,
+                           "message": "the worker process died"}
+                except Exception as exc:  # noqa: BLE001 - any failure of one case is that case's row
+                    row = {"case": case.index, "status": "error", "ok": False, "scenario_hash": case.scenario_hash,
+                           "message": f"{type(exc).__name__}: {' '.join(str(exc).split())}"[:300]}
+                row.update(dict(case.values))
+                table.append(row)
+                have[case.index] = row
+                n_run += 1
+                n_done += 1
+                iterations += int(row.get("iterations") or 0)
+                if not row.get("ok"):
+                    n_failed += 1
+                elif row.get("trajectory"):
+                    slot_warm[slot] = (case.index, row["trajectory"])
+                el = time.monotonic() - t0
+                eta = el / n_run * (todo - n_run) if n_run else math.nan
+                if progress is not None:
+                    progress(StudyProgress(n_done, len(cases), n_failed, el, eta, row))
+            fill()
+    finally:
+        for fut in list(running):
+            try:
+                fut.cancel()
+            except Exception:  # noqa: BLE001
+                pass
+        if own:
+            ex.close()
+        compact(table)
+    final = table.latest()
+    n_ok = sum(1 for c in cases if final.get(c.index, {}).get("ok"))
+    n_bad = sum(1 for c in cases if c.index in final and not final[c.index].get("ok"))
+    return StudyResult(root, table.path, len(cases), n_run, n_ok, n_bad, time.monotonic() - t0, ex.describe(), iterations)

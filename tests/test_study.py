@@ -1,0 +1,274 @@
+"""Studies (core/study: spec, table, runner; app/cmd_study.py; app/study_report.py)."""
+import json
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from core.study.run import chains, run_case, run_study
+from core.study.spec import StudyError, load_study, study_from_dict
+from core.study.table import ResultsTable, TableError, columns, compact, read_table
+
+ROOT = Path(__file__).resolve().parent.parent
+
+SMALL = {  # 4 cases, 2 chains of 2 along mu: a few seconds serially
+    "name": "small", "base": {"track": "hairpin", "limits": "motors"},
+    "axes": {"powertrain": ["4wim-2ws", "axle-diff"], "mu": [0.9, 1.0]},
+}
+
+
+def _write(tmp_path, data, name="s.toml"):
+    lines = []
+    for k in ("name", "kind", "continuation"):
+        if k in data:
+            lines.append(f"{k} = {json.dumps(data[k])}")
+    for table in ("base", "axes"):
+        if table in data:
+            lines.append(f"[{table}]")
+            for k, v in data[table].items():
+                lines.append(f"{json.dumps(k)} = {json.dumps(v)}")
+    p = tmp_path / name
+    p.write_text("\n".join(lines) + "\n")
+    return p
+
+
+# ---- spec ---------------------------------------------------------------------------------------
+@pytest.mark.parametrize("data, msg", [
+    ({"axes": {"mu_typo": [1.0]}}, "axis 'mu_typo': no such mintime scenario field"),
+    ({"axes": {"mu": []}}, "axis 'mu' is empty"),
+    ({"axes": {"mu": ["high"]}}, "axis 'mu': value 'high' has the wrong type"),
+    ({"axes": {"vehicle.wings": [1.0]}}, "axis 'vehicle.wings': no such vehicle parameter"),
+    ({"axes": {"vehicle.mass_kg": ["heavy"]}}, "axis 'vehicle.mass_kg': expected a number"),
+    ({"axes": {"mu": 1.0}}, "axis 'mu': expected a list"),
+    ({"axes": {"mu": [3.0]}}, "case 0 (mu=3.0): mu must lie in (0, 2]"),
+    ({"axes": {"vehicle.mass_kg": [-5.0]}}, "case 0 (vehicle.mass_kg=-5.0): mass_kg must be positive"),
+    ({"axes": {"track": ["nowhere"]}}, "case 0 (track='nowhere'): unknown track"),
+    ({"axes": {"mu": [1.0, 1.0]}}, "cases 0 and 1 are the same scenario"),
+    ({}, "a study needs [axes] or [[cases]]"),
+    ({"axes": {"mu": [1.0]}, "continuation": "lukewarm"}, "continuation must be one of"),
+])
+def test_bad_studies_fail_before_running_with_one_line(data, msg):
+    with pytest.raises(StudyError) as e:
+        study_from_dict({"name": "bad", **data}).build_cases()
+    assert msg in str(e.value) and "\n" not in str(e.value)
+
+
+def test_bad_files(tmp_path):
+    with pytest.raises(StudyError, match="no such study file"):
+        load_study(tmp_path / "none.toml")
+    (tmp_path / "b.toml").write_text("name = [\n")
+    with pytest.raises(StudyError, match="invalid TOML"):
+        load_study(tmp_path / "b.toml")
+    (tmp_path / "c.toml").write_text("name = 'x'\nsweep = 1\n[axes]\nmu = [1.0]\n")
+    with pytest.raises(StudyError, match="unknown key 'sweep'"):
+        load_study(tmp_path / "c.toml")
+
+
+def test_grid_aliases_vehicle_axes_and_chains():
+    st = study_from_dict({"name": "g", "base": {"track": "hairpin", "vehicle": {"cog_height_m": 0.5}},
+                          "axes": {"powertrain": ["4wim-2ws", "axle-diff"], "mass": [1000, 1200], "mu": [0.8, 1.0, 0.9]}})
+    cases = st.build_cases()
+    assert len(cases) == 12 and st.axis_names == ["powertrain", "vehicle.mass_kg", "mu"]
+    assert cases[0].scenario.vehicle.mass_kg == 1000.0 and cases[0].scenario.vehicle.cog_height_m == 0.5
+    ch = chains(st, cases)
+    assert len(ch) == 4 and all([c.value("mu") for c in g] == [0.8, 0.9, 1.0] for g in ch)
+    cold = study_from_dict({**st.to_dict(), "continuation": "cold", "base": {"track": "hairpin"},
+                            "axes": {"mu": [0.8, 1.0]}, "cases": []})
+    assert [len(g) for g in chains(cold, cold.build_cases())] == [1, 1]
+
+
+def test_bundled_studies_are_valid():
+    for p in sorted((ROOT / "assets" / "studies").glob("*.toml")):
+        st = load_study(p)
+        assert st.build_cases(), p.name
+    pt = load_study(ROOT / "assets" / "studies" / "powertrains.toml")
+    assert len(pt.build_cases()) == 18
+
+
+# ---- table --------------------------------------------------------------------------------------
+def test_table_appends_whole_rows_drops_a_torn_one_and_compacts(tmp_path):
+    hdr = columns(["mu"])
+    t = ResultsTable(tmp_path / "r.csv", hdr)
+    t.append({"case": 1, "mu": 0.9, "status": "failed", "ok": False, "message": "a, \"quoted\"\nmessage"})
+    t.append({"case": 0, "mu": 0.8, "status": "solved", "ok": True, "time_s": 9.5, "iterations": 12})
+    t.append({"case": 1, "mu": 0.9, "status": "solved", "ok": True, "time_s": 9.25})
+    with open(t.path, "a") as fh:  # a crash in the middle of a row
+        fh.write("2,1.0,solv")
+    t2 = ResultsTable(t.path, hdr)  # reopening cuts the torn row
+    assert len(t2.rows()) == 3 and t.path.read_text().endswith("\n")
+    _, rows = read_table(t.path)
+    assert [r["case"] for r in rows] == [0, 1] and rows[1]["time_s"] == 9.25 and rows[0]["iterations"] == 12
+    assert rows[0]["mu"] == 0.8 and rows[0]["ok"] is True
+    compact(t2)
+    assert len(t2.rows()) == 2
+    with pytest.raises(TableError, match="not this study's"):
+        ResultsTable(t.path, columns(["mass"]))
+    (tmp_path / "x.csv").write_text("a,b\n1,2\n")
+    with pytest.raises(TableError, match="not a study results table"):
+        read_table(tmp_path / "x.csv")
+
+
+# ---- running ------------------------------------------------------------------------------------
+def _cmp(rows_a, rows_b, tol=1e-4):
+    assert [r["case"] for r in rows_a] == [r["case"] for r in rows_b]
+    for a, b in zip(rows_a, rows_b):
+        assert (a["status"], a["ok"], a["scenario_hash"]) == (b["status"], b["ok"], b["scenario_hash"])
+        assert a["time_s"] == pytest.approx(b["time_s"], abs=tol)
+
+
+@pytest.mark.slow
+def test_serial_run_resume_retry_and_warm_starts(tmp_path):
+    st = study_from_dict(SMALL)
+    res = run_study(st, tmp_path / "s", executor="serial")
+    assert res.ok and res.n_run == 4
+    _, rows = read_table(res.table_path)
+    assert [r["warm_from"] for r in rows] == [None, 0, None, 2]  # along mu, from the solved neighbour
+    assert all(r["ok"] and (tmp_path / "s" / r["trajectory"]).exists() for r in rows)
+    assert rows[1]["time_s"] < rows[0]["time_s"]  # more friction, faster
+    # a rerun finds every case in the table: nothing runs
+    again = run_study(st, tmp_path / "s", executor="serial")
+    assert again.ok and again.n_run == 0
+    # another study in the same directory is refused
+    with pytest.raises(StudyError, match="holds another study"):
+        run_study(study_from_dict({**SMALL, "axes": {"mu": [0.7]}}), tmp_path / "s", executor="serial")
+    # a failing case (iteration limit) is skipped on rerun unless retry_failed
+    bad = study_from_dict({"name": "bad", "base": {"track": "hairpin", "options": {"max_iter": 2}}, "axes": {"mu": [1.0]}})
+    r1 = run_study(bad, tmp_path / "b", executor="serial")
+    assert not r1.ok and r1.n_failed == 1
+    assert read_table(r1.table_path)[1][0]["status"] == "failed"
+    assert run_study(bad, tmp_path / "b", executor="serial").n_run == 0
+    r3 = run_study(bad, tmp_path / "b", executor="serial", retry_failed=True)
+    assert r3.n_run == 1 and len(read_table(r3.table_path)[1]) == 1  # one row per case after the retry
+
+
+@pytest.mark.slow
+def test_two_threads_in_one_process_give_the_serial_results(tmp_path):
+    """PITFALLS "Studies on several workers": one cached transcription per structure, one callback."""
+    cases = study_from_dict(SMALL).build_cases()
+    serial = [run_case({"case": c.index, "kind": "mintime", "scenario": c.scenario, "dir": str(tmp_path / "a"),
+                        "mode": "cold"}) for c in cases]
+    out: dict[int, dict] = {}
+
+    def work(cs):
+        for c in cs:
+            out[c.index] = run_case({"case": c.index, "kind": "mintime", "scenario": c.scenario,
+                                     "dir": str(tmp_path / "b"), "mode": "cold"})
+
+    th = [threading.Thread(target=work, args=(cases[i::2],)) for i in range(2)]
+    for t in th:
+        t.start()
+    for t in th:
+        t.join()
+    for s in serial:
+        b = out[s["case"]]
+        assert b["status"] == s["status"] == "solved" and b["time_s"] == pytest.approx(s["time_s"], rel=1e-9)
+
+
+@pytest.mark.slow
+def test_pool_of_two_gives_the_serial_table(tmp_path):
+    st = study_from_dict(SMALL)
+    a = run_study(st, tmp_path / "serial", executor="serial")
+    b = run_study(st, tmp_path / "pool", executor="pool", workers=2)
+    assert a.ok and b.ok
+    _cmp(read_table(a.table_path)[1], read_table(b.table_path)[1], tol=1e-9)
+    assert len({r["worker"] for r in read_table(b.table_path)[1]}) == 2
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.slow
+def test_dask_scheduler_two_workers_one_killed_mid_study(tmp_path):
+    """A real `dask scheduler` and two `dask worker` processes on 127.0.0.1; one is killed once the
+    first rows are in: the study completes with every case once, and the table matches the serial one."""
+    dask = Path(sys.executable).parent / "dask"
+    st = study_from_dict({**SMALL, "axes": {"powertrain": ["4wim-2ws", "axle-diff"], "mu": [0.8, 0.9, 1.0]}})
+    port = _free_port()
+    addr = f"tcp://127.0.0.1:{port}"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    procs = [subprocess.Popen([str(dask), "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+                              env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    try:
+        workers = [subprocess.Popen([str(dask), "worker", addr, "--nthreads", "1", "--no-nanny", "--no-dashboard",
+                                     "--host", "127.0.0.1", "--name", f"w{i}"], env=env, cwd=ROOT,
+                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) for i in range(2)]
+        procs += workers
+        from core.study.run import DaskExecutor
+
+        t_end = time.monotonic() + 60
+        ex = None
+        while time.monotonic() < t_end:
+            try:
+                ex = DaskExecutor(addr, connect_timeout_s=5)
+                if ex.n_slots == 2:
+                    break
+                ex.close()
+                ex = None
+            except StudyError:
+                pass
+            time.sleep(1)
+        assert ex is not None and ex.n_slots == 2
+        killed = []
+
+        def progress(p):
+            if p.done >= 2 and not killed:
+                workers[0].kill()
+                killed.append(p.done)
+
+        try:
+            res = run_study(st, tmp_path / "dask", executor_obj=ex, progress=progress)
+        finally:
+            ex.close()
+        assert killed and killed[0] < res.n_cases
+        assert res.ok and res.n_run == 6
+        rows = read_table(res.table_path)[1]
+        lines = res.table_path.read_text().strip().splitlines()
+        assert len(lines) == 1 + 6  # no row duplicated or lost
+        ref = run_study(st, tmp_path / "serial", executor="serial")
+        _cmp(read_table(ref.table_path)[1], rows)
+    finally:
+        for p in procs[::-1]:
+            p.kill()
+            p.wait(timeout=30)
+
+
+# ---- command line -------------------------------------------------------------------------------
+def _cli(*argv, timeout=600):
+    return subprocess.run([sys.executable, "-m", "app.cli", *argv], capture_output=True, text=True, timeout=timeout,
+                          cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
+
+
+@pytest.mark.slow
+def test_cli_run_and_report(tmp_path):
+    p = _write(tmp_path, {**SMALL, "axes": {"mu": [0.9, 1.0]}})
+    r = _cli("study", "run", str(p), "--executor", "serial", "--out", str(tmp_path / "o"), "--json")
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout.strip().splitlines()[-1])
+    assert doc["ok"] and doc["cases"] == doc["solved"] == 2 and doc["failed"] == 0
+    r = _cli("study", "report", str(tmp_path / "o"), "--json")
+    assert r.returncode == 0, r.stderr
+    rep = json.loads(r.stdout.strip().splitlines()[-1])
+    assert [x["case"] for x in rep["ranking"]] == [1, 0] and rep["axes"] == ["mu"]
+    html = (tmp_path / "o" / "report.html").read_text()
+    assert "manoeuvre time against mu" in html and "plotly" in html and "<script src=" not in html
+    r = _cli("study", "report", str(tmp_path / "o"))
+    assert r.returncode == 0 and "2/2 cases solved" in r.stdout
+
+
+def test_cli_errors_are_one_line(tmp_path):
+    p = _write(tmp_path, {"name": "x", "axes": {"muu": [1.0]}})
+    r = _cli("study", "run", str(p), "--out", str(tmp_path / "o"))
+    assert r.returncode == 1 and r.stderr.strip().splitlines()[-1].startswith("torquelab: error: axis 'muu'")
+    assert not (tmp_path / "o").exists()  # nothing written before the study is valid
+    r = _cli("study", "report", str(tmp_path / "none"))
+    assert r.returncode == 1 and "no such study directory" in r.stderr
+    r = _cli("study", "run", str(p))
+    assert r.returncode == 2
