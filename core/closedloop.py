@@ -48,6 +48,7 @@ from .params import VehicleParams, load_vehicle
 from .samples import trajectory_samples
 from .track import Track, dlc_layout, load_track
 from .trajectory import SolverStats, Trajectory
+from .validation import check_positive, is_number
 
 FORMULATION_VERSION = 2
 """Bumped when the plant or the controller changes, so cached results of older code are not reused."""
@@ -142,9 +143,7 @@ class ClosedLoopScenario:
 
     def __post_init__(self) -> None:
         def pos(name):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-                raise ClosedLoopError(f"{name} must be a positive number, got {v!r}")
+            check_positive(getattr(self, name), name, ClosedLoopError)
 
         for name in ("speed_kmh", "accel_max_g", "mu_true", "mu_estimate", "plant_dt_s", "control_dt_s",
                      "body_front_m", "body_rear_m", "body_width_m"):
@@ -162,7 +161,7 @@ class ClosedLoopScenario:
             pos("duration_s")
         if self.initial_speed_kmh is not None:
             pos("initial_speed_kmh")
-        if not (math.isfinite(self.brake_torque_min_nm) and self.brake_torque_min_nm < 0):
+        if not (is_number(self.brake_torque_min_nm) and self.brake_torque_min_nm < 0):
             raise ClosedLoopError(f"brake_torque_min_nm must be negative, got {self.brake_torque_min_nm!r}")
         if not isinstance(self.reference, ReferenceOptions):
             raise ClosedLoopError("reference must be a ReferenceOptions")

@@ -22,6 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .validation import is_number
+
 WHEELS = ("fl", "fr", "rl", "rr")
 """Wheel names in the project's order (1l, 1r, 2l, 2r)."""
 KINDS = ("lost", "derated", "stuck")
@@ -56,7 +58,7 @@ class MotorFault:
         if self.kind == "lost":
             if v is not None:
                 raise FaultError("a lost motor takes no value (write WHEEL:lost@T)")
-        elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        elif not is_number(v):
             raise FaultError(f"{self.kind} needs a number (derated:F, stuck:NM), got {v!r}")
         elif self.kind == "derated" and not 0.0 <= v <= 1.0:
             raise FaultError(f"derating factor must lie in [0, 1], got {v:g}")

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from .paths import ASSETS_DIR
+from .validation import check_number
 
 VEHICLES_DIR = ASSETS_DIR / "vehicles"
 
@@ -120,10 +121,9 @@ class VehicleParams:
             v = getattr(self, f.name)
             if f.name in ("name", "controller"):
                 continue
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise ParameterError(f"{f.name} must be a finite number, got {v!r}")
-            if f.name in positive and v <= 0:
-                raise ParameterError(f"{f.name} must be positive, got {v!r}")
+            check_number(v, f.name, ParameterError, what="a finite number")
+            if f.name in positive:
+                check_number(v, f.name, ParameterError, lo=0.0, lo_open=True, what="positive")
         for name in ("rolling_resistance", "drag_coeff_x", "drag_coeff_y"):
             if getattr(self, name) < 0:
                 raise ParameterError(f"{name} must be non-negative, got {getattr(self, name)!r}")

@@ -53,6 +53,7 @@ from .closedloop import BRAKE_FADE_RADPS, INPUT, OMEGA_POWER_MIN_RADPS, SLIP_GAI
 from .layout import VectorLayout
 from .params import ParameterError, VehicleParams
 from .paths import ASSETS_DIR
+from .validation import check_number, check_positive
 
 PLANTS_DIR = ASSETS_DIR / "plants"
 
@@ -117,10 +118,9 @@ class Suspension:
     def __post_init__(self) -> None:
         for f in fields(self):
             v = getattr(self, f.name)
-            lo_ok = (v >= 0) if f.name.startswith(("antiroll", "pitch_centre")) else (v > 0)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not lo_ok:
-                need = "non-negative" if f.name.startswith(("antiroll", "pitch_centre")) else "positive"
-                raise PlantError(f"suspension.{f.name} must be a {need} number, got {v!r}")
+            nonneg = f.name.startswith(("antiroll", "pitch_centre"))
+            check_number(v, f"suspension.{f.name}", PlantError, lo=0.0, lo_open=not nonneg,
+                         what=f"a {'non-negative' if nonneg else 'positive'} number")
 
     def derived(self, p: VehicleParams) -> dict[str, float]:
         """Axle roll stiffness and damping, pitch stiffness and damping, arms and inertias for ``p``.
@@ -166,9 +166,7 @@ class TyreRelaxation:
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-                raise PlantError(f"relaxation.{f.name} must be a positive number, got {v!r}")
+            check_positive(getattr(self, f.name), f"relaxation.{f.name}", PlantError)
 
 
 @dataclass(frozen=True)
@@ -188,9 +186,7 @@ class Actuators:
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-                raise PlantError(f"actuators.{f.name} must be a positive number, got {v!r}")
+            check_positive(getattr(self, f.name), f"actuators.{f.name}", PlantError)
 
 
 @dataclass(frozen=True)
@@ -215,8 +211,7 @@ class Sensors:
                 if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                     raise PlantError(f"sensors.seed must be a non-negative integer, got {v!r}")
                 continue
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-                raise PlantError(f"sensors.{f.name} must be a non-negative number, got {v!r}")
+            check_number(v, f"sensors.{f.name}", PlantError, lo=0.0, what="a non-negative number")
 
 
 VEHICLE_OVERRIDES = ("mass_kg", "yaw_inertia_kgm2", "cog_height_m", "tyre_b", "tyre_c", "wheel_inertia_kgm2",
@@ -247,8 +242,7 @@ class PlantSpec:
         for k, v in self.vehicle:
             if k not in VEHICLE_OVERRIDES:
                 raise PlantError(f"vehicle.{k} cannot differ in the plant; allowed: {', '.join(VEHICLE_OVERRIDES)}")
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-                raise PlantError(f"vehicle.{k} must be a positive number, got {v!r}")
+            check_positive(v, f"vehicle.{k}", PlantError)
 
     @property
     def is_design(self) -> bool:

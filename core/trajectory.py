@@ -21,6 +21,8 @@ from typing import Any
 
 import numpy as np
 
+from .validation import is_positive
+
 WHEELS = ("fl", "fr", "rl", "rr")
 """Short wheel names, in the papers' order (1l, 1r, 2l, 2r)."""
 
@@ -141,7 +143,7 @@ class Trajectory:
         if isinstance(veh, dict):
             candidates.append(veh.get("mu_max"))
         for v in candidates:
-            if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0:
+            if is_positive(v):
                 return float(v)
         f = np.hypot(self.samples["fl_n"], self.samples["fc_n"])
         eta2 = self.samples["friction_use"]

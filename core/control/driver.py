@@ -25,6 +25,7 @@ import numpy as np
 
 from ..params import VehicleParams
 from ..track import Track
+from ..validation import check_positive, is_number
 from ..vehicle import VehicleModel
 from .reference import SpeedProfile, TrackTable
 from .sliding import ControlError
@@ -47,10 +48,8 @@ class DriverOptions:
 
     def __post_init__(self) -> None:
         for name in ("preview_time_s", "preview_min_m", "speed_gain_1ps"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ControlError(f"driver option {name} must be a positive number, got {v!r}")
-        if not (math.isfinite(self.speed_integral_1ps2) and self.speed_integral_1ps2 >= 0):
+            check_positive(getattr(self, name), f"driver option {name}", ControlError)
+        if not (is_number(self.speed_integral_1ps2) and self.speed_integral_1ps2 >= 0):
             raise ControlError(f"driver option speed_integral_1ps2 must be >= 0, got {self.speed_integral_1ps2!r}")
         if not 0.0 <= self.front_share <= 1.0:
             raise ControlError(f"driver option front_share must lie in [0, 1], got {self.front_share!r}")

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..track import Track
+from ..validation import check_positive
 from .sliding import ControlError
 
 POLICIES = ("zero-slip", "zero-yaw")
@@ -77,8 +78,7 @@ class SpeedProfile:
     @classmethod
     def constant(cls, speed_mps: float) -> SpeedProfile:
         """A constant speed (the DLC of section 6.1 is driven "at constant longitudinal speed")."""
-        if not (math.isfinite(speed_mps) and speed_mps > 0):
-            raise ControlError(f"speed must be a positive number, got {speed_mps!r}")
+        check_positive(speed_mps, "speed", ControlError)
         return cls(np.array([0.0]), np.array([float(speed_mps)]), label=f"constant {speed_mps:.2f} m/s")
 
 
@@ -101,8 +101,7 @@ def point_mass_profile(track: Track, v_max_mps: float, a_lat_max_mps2: float, a_
     """
     for name, val in (("v_max_mps", v_max_mps), ("a_lat_max_mps2", a_lat_max_mps2),
                       ("a_accel_max_mps2", a_accel_max_mps2), ("a_brake_max_mps2", a_brake_max_mps2)):
-        if not (isinstance(val, (int, float)) and math.isfinite(val) and val > 0):
-            raise ControlError(f"{name} must be a positive number, got {val!r}")
+        check_positive(val, name, ControlError)
     s = np.asarray(track.s_m, float)
     k = np.abs(np.asarray(track.curvature_1pm, float))
     with np.errstate(divide="ignore"):
@@ -225,9 +224,7 @@ class ReferenceOptions:
         if self.policy not in POLICIES:
             raise ControlError(f"unknown side-slip policy {self.policy!r}; choose one of: {', '.join(POLICIES)}")
         for name in ("lookahead_time_s", "lookahead_min_m", "heading_gain_1ps", "model_time_constant_s"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ControlError(f"reference option {name} must be a positive number, got {v!r}")
+            check_positive(getattr(self, name), f"reference option {name}", ControlError)
         if not (math.isfinite(self.sideslip_rad) and abs(self.sideslip_rad) < math.radians(60)):
             raise ControlError(f"sideslip_rad must be finite and below 60 degrees, got {self.sideslip_rad!r}")
         if self.sideslip_window_m is not None:

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -18,6 +17,7 @@ import numpy as np
 from core.params import VehicleParams, load_vehicle
 from core.powertrain import LIMIT_SETS, POWERTRAINS, Powertrain, get_powertrain
 from core.track import Track, load_track
+from core.validation import check_positive, is_number, is_positive
 
 FORMULATION_VERSION = 1
 """Bumped whenever the transcription changes, so cached results of older code are not reused."""
@@ -91,9 +91,7 @@ class SolveOptions:
 
     def __post_init__(self) -> None:
         for name in ("tol", "acceptable_tol", "slip_bound"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise MinTimeError(f"options.{name} must be a positive number, got {v!r}")
+            check_positive(getattr(self, name), f"options.{name}", MinTimeError)
         if not (isinstance(self.max_iter, int) and self.max_iter > 0):
             raise MinTimeError(f"options.max_iter must be a positive integer, got {self.max_iter!r}")
         if not (0 < self.min_turn_clearance < 1):
@@ -249,9 +247,5 @@ def _file_sha256(value: Any, suffixes: tuple[str, ...]) -> str | None:
         return None  # a missing file is reported by the loader with its own message
 
 
-def _finite(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-
-def _positive(v: Any) -> bool:
-    return _finite(v) and v > 0
+_finite = is_number
+_positive = is_positive

@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from ..validation import check_positive
 from .spline import SmoothingSpline
 from .type import Track, TrackError, _join, fold_over_error, inner_width_ratio
 
@@ -50,8 +51,7 @@ def build_from_points(x, y, wl, wr, closed, name, smoothing, *, ds_m, source, cl
     """A Track from raw points: the fit described in :meth:`core.track.Track.from_points`."""
     x, y, wl, wr = validate_points(x, y, wl, wr, bool(closed), where)
     for nm, v in (("smoothing", smoothing), ("ds_m", ds_m)):
-        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-            raise TrackError(f"{where}: {nm} must be a positive number of metres, got {v!r}")
+        check_positive(v, f"{where}: {nm}", TrackError, unit="metres")
     # polyline, closed with the first point appended
     P = np.column_stack([x, y])
     if closed:

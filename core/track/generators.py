@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from ..validation import check_nonnegative, check_positive
 from .type import DEFAULT_DS_M, Track, TrackError
 
 
@@ -21,8 +22,7 @@ def _pieces_geometry(pieces: list[tuple[float, float]], ds_m: float):
     Returns s, x, y, heading, curvature; at a breakpoint the curvature sample is the mean of
     the two sides.
     """
-    if not (isinstance(ds_m, (int, float)) and math.isfinite(ds_m) and ds_m > 0):
-        raise TrackError(f"ds_m must be a positive number of metres, got {ds_m!r}")
+    check_positive(ds_m, "ds_m", TrackError, unit="metres")
     s_l, x_l, y_l, h_l, k_l = [np.zeros(1)], [np.zeros(1)], [np.zeros(1)], [np.zeros(1)], [np.array([pieces[0][1]])]
     s0 = x0 = y0 = h0 = 0.0
     for j, (length, kap) in enumerate(pieces):
@@ -38,12 +38,6 @@ def _pieces_geometry(pieces: list[tuple[float, float]], ds_m: float):
         k_l.append(k)
         s0, x0, y0, h0 = s_l[-1][-1], x_l[-1][-1], y_l[-1][-1], h_l[-1][-1]
     return tuple(np.concatenate(v) for v in (s_l, x_l, y_l, h_l, k_l))
-
-
-def check_positive(where: str, **kw: float) -> None:
-    for k, v in kw.items():
-        if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
-            raise TrackError(f"{where}: {k} must be a positive number, got {v!r}")
 
 
 def make_corner(
@@ -80,11 +74,11 @@ def make_corner(
         Default ``corner-<angle>``.
     """
     nm = name or f"corner-{angle_deg:g}"
-    check_positive(nm, angle_deg=angle_deg, radius_m=radius_m, width_m=width_m)
+    for k, v in (("angle_deg", angle_deg), ("radius_m", radius_m), ("width_m", width_m)):
+        check_positive(v, f"{nm}: {k}", TrackError)
     if angle_deg >= 360:
         raise TrackError(f"{nm}: angle_deg must be below 360, got {angle_deg!r}")
-    if not (isinstance(straight_m, (int, float)) and math.isfinite(straight_m) and straight_m >= 0):
-        raise TrackError(f"{nm}: straight_m must be a number >= 0, got {straight_m!r}")
+    check_nonnegative(straight_m, f"{nm}: straight_m", TrackError)
     if width_m / 2 >= radius_m:
         raise TrackError(f"{nm}: half width {width_m / 2:g} m must be below the radius {radius_m:g} m")
     arc = radius_m * math.radians(angle_deg)
@@ -133,7 +127,8 @@ def dlc_layout(vehicle_width_m: float = 1.8, offset_m: float = 3.5) -> dict[str,
         gated sections 1, 3, 5, 6 (``None`` for the free sections 2 and 4), and the
         ``left_edge``/``right_edge`` polylines (x, y) of the corridor used by :func:`make_dlc`.
     """
-    check_positive("dlc", vehicle_width_m=vehicle_width_m, offset_m=offset_m)
+    check_positive(vehicle_width_m, "dlc: vehicle_width_m", TrackError)
+    check_positive(offset_m, "dlc: offset_m", TrackError)
     w = float(vehicle_width_m)
     lengths = [15.0, 30.0, 25.0, 25.0, 15.0, 30.0]
     xb = np.concatenate([[0.0], np.cumsum(lengths)])

@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from ..paths import ASSETS_DIR
+from ..validation import check_positive
 from .building import build_from_points
 from .type import DEFAULT_DS_M, TUM_SMOOTHING_M, Track, TrackError
 
@@ -239,8 +240,7 @@ def load_geojson(
         See :meth:`Track.from_points`.
     """
     path = Path(path)
-    if not (isinstance(width_m, (int, float)) and math.isfinite(width_m) and width_m > 0):
-        raise TrackError(f"{path}: width_m must be a positive number of metres, got {width_m!r}")
+    check_positive(width_m, f"{path}: width_m", TrackError, unit="metres")
     lon, lat, props = read_geojson_lonlat(path)
     explicit = lon.size >= 2 and lon[0] == lon[-1] and lat[0] == lat[-1]
     is_closed = explicit if closed is None else bool(closed)

@@ -12,7 +12,8 @@ from typing import Any
 
 import numpy as np
 
-from .generators import GENERATORS, check_positive
+from ..validation import check_positive
+from .generators import GENERATORS
 from .io import (
     MONACO_GEOJSON,
     MONACO_SMOOTHING_M,
@@ -62,7 +63,7 @@ def make_monaco_last900(width_m: float = MONACO_WIDTH_M, smoothing: float = MONA
     it runs through Piscine 1 and 2, Rascasse and Anthony Noghes to the line. The road width is
     an assumption (8 m total by default; no measured widths exist, SOURCES.md s.4).
     """
-    check_positive("monaco-last900", length_m=length_m)
+    check_positive(length_m, "monaco-last900: length_m", TrackError)
     loop = _monaco(width_m=width_m, smoothing=smoothing, ds_m=ds_m)
     s_sf = monaco_start_finish_s(loop)
     return loop.segment(s_sf - length_m, s_sf, name="monaco-last900")

@@ -11,6 +11,8 @@ from typing import Any
 
 import numpy as np
 
+from ..validation import check_positive
+
 DEFAULT_DS_M = 1.0
 """Default sample spacing of tracks built from points, in m."""
 TUM_SMOOTHING_M = 3.0
@@ -363,8 +365,7 @@ class Track:
         Track
             Same name, closure, widths and source (with a note of the resampling).
         """
-        if not (isinstance(ds_m, (int, float)) and math.isfinite(ds_m) and ds_m > 0):
-            raise TrackError(f"{self.name}: ds_m must be a positive number, got {ds_m!r}")
+        check_positive(ds_m, f"{self.name}: ds_m", TrackError)
         L = self.length_m
         n = max(int(round(L / ds_m)), 3 if self.closed else 1)
         s = np.arange(n) * (L / n) if self.closed else np.linspace(0.0, L, n + 1)
