@@ -5,11 +5,17 @@ under the sliding-mode motion controller and an online allocator. Prints the out
 left the road, spun, ...), cone hits on the double lane change, tracking errors and friction
 use; ``--out RUN.npz`` saves the :class:`~core.trajectory.Trajectory` (which ``torquelab record
 --from`` turns into a Rerun file); ``--json`` ends stdout with one JSON object.
+
+Exit status 0 only for a run that reached the end of the track without hitting a cone; a run that
+left the road, spun, diverged, timed out or hit cones exits 1 with ``"ok": false``. A reference
+the car cannot follow (faster than its top speed, or a point-mass profile planned beyond the
+friction estimate; ``core.closedloop.check_reference``) is refused as a usage error (exit 2).
 """
 from __future__ import annotations
 
 import argparse
 import math
+import sys
 
 from app import cliutil
 
@@ -100,7 +106,13 @@ def _detect_arg(text: str) -> float:
 
 def run(args: argparse.Namespace) -> int:
     out = cliutil.Output(args)
-    from core.closedloop import ClosedLoopScenario, FaultTimeError, simulate  # imports casadi
+    from core.closedloop import (
+        ClosedLoopLimitError,
+        ClosedLoopScenario,
+        FaultTimeError,
+        check_reference,
+        simulate,  # imports casadi
+    )
     from core.control import ReferenceOptions
 
     if args.fault and args.controller == "sliding-mode" and args.allocator == "causal":
@@ -114,6 +126,10 @@ def run(args: argparse.Namespace) -> int:
         reference=ReferenceOptions(policy=args.policy), plant=args.plant, controller=args.controller,
         faults=tuple(args.fault), fault_detect_s=args.fault_detect_s,
     )
+    try:
+        check_reference(scenario)  # a speed or acceleration the car cannot follow: a usage error (2)
+    except ClosedLoopLimitError as exc:
+        args._parser.error(str(exc))
     try:
         with cliutil.progress(f"simulating {scenario.label()}", enabled=not args.json) as bar:
             traj = simulate(scenario, progress=bar)
@@ -129,7 +145,6 @@ def run(args: argparse.Namespace) -> int:
         "mean_alloc_solve_us": 1e6 * ex["mean_alloc_solve_s"],
         "max_beta_deg": ex["max_beta_deg"], "max_yaw_rate_error_degps": ex["max_yaw_rate_error_degps"],
         "plant": ex["plant"], "controller": ex["controller"], "faults": ex["faults"],
-        "ok": ex["outcome"] == "completed",
     }
     if args.out:
         fields["out"] = str(traj.save(args.out))
@@ -140,5 +155,18 @@ def run(args: argparse.Namespace) -> int:
         text += f"\n  cones hit: {ex['cone_hits']} (margin {ex['min_cone_margin_m']:+.2f} m)"
     if "out" in fields:
         text += f"\nsaved {fields['out']}"
+    failure = None
+    if ex["outcome"] != "completed":
+        failure = f"{traj.label}: {traj.stats.message}"
+    elif ex.get("cone_hits"):
+        failure = (f"{traj.label}: {ex['cone_hits']} cones hit or passed on the wrong side "
+                   f"(cone margin {ex['min_cone_margin_m']:+.2f} m)")
+    if failure is not None:
+        if args.json:
+            cliutil.emit_json({"ok": False, "error": failure, **fields})
+        else:
+            print(text, flush=True)
+        print(f"{cliutil.PROG}: error: {failure}", file=sys.stderr)
+        return cliutil.EXIT_FAILURE
     out.result(fields, text=text)
-    return cliutil.EXIT_OK if ex["outcome"] == "completed" else cliutil.EXIT_FAILURE
+    return cliutil.EXIT_OK

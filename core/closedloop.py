@@ -81,6 +81,11 @@ class FaultTimeError(ClosedLoopError):
     """A fault scheduled at or after the end of the manoeuvre (a usage error on the CLI)."""
 
 
+class ClosedLoopLimitError(ClosedLoopError):
+    """A reference the car cannot follow on any account: faster than its top speed on this road,
+    or planned with more grip than the controller's own friction estimate (see :func:`check_reference`)."""
+
+
 # ---------------------------------------------------------------------------------------------
 # Scenario
 # ---------------------------------------------------------------------------------------------
@@ -399,40 +404,98 @@ def dlc_cones(vehicle_width_m: float = 1.8, offset_m: float = 3.5, spacing_m: fl
     return np.unique(np.round(np.array(out), 9), axis=0)
 
 
+DENSE_STEP_M = 0.25
+"""Largest move of a body corner between the poses :func:`dlc_check` tests (between samples the
+pose is interpolated, so a fast car cannot jump over a cone between two control instants)."""
+MAX_DENSE_POSES = 200_000
+"""Bound on the interpolated poses :func:`dlc_check` tests (the step grows beyond it)."""
+
+
+def _densify(x, y, psi, reach_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Poses interpolated between samples so that no body corner moves more than DENSE_STEP_M.
+
+    Returns the dense x, y, psi and, per dense pose, the index of the sample it starts from.
+    """
+    x, y, psi = (np.atleast_1d(np.asarray(a, float)) for a in (x, y, psi))
+    if x.size < 2:
+        return x, y, psi, np.zeros(x.size, dtype=int)
+    psi_u = np.unwrap(psi)
+    move = np.hypot(np.diff(x), np.diff(y)) + np.abs(np.diff(psi_u)) * reach_m
+    move = np.where(np.isfinite(move), move, 0.0)
+    step = max(DENSE_STEP_M, float(np.sum(move)) / MAX_DENSE_POSES)
+    parts = np.maximum(1, np.ceil(move / step)).astype(int)
+    seg = np.repeat(np.arange(x.size - 1), parts)
+    frac = np.concatenate([np.arange(k) / k for k in parts]) if parts.size else np.zeros(0)
+    seg = np.append(seg, x.size - 2)
+    frac = np.append(frac, 1.0)
+
+    def lerp(a):
+        return a[seg] + frac * (a[seg + 1] - a[seg])
+
+    owner = np.where(frac >= 1.0, seg + 1, seg)
+    return lerp(x), lerp(y), lerp(psi_u), owner
+
+
 def dlc_check(x, y, psi, front_m: float, rear_m: float, width_m: float,
               vehicle_width_m: float = 1.8, offset_m: float = 3.5) -> dict[str, Any]:
     """Cone hits and the margin to the cone lines of a DLC run (track frame = the layout's frame).
 
+    The body is tested at every sample and at poses interpolated between samples (no corner moves
+    more than :data:`DENSE_STEP_M` between two tested poses). A cone counts as hit when it is
+    inside the body, or when a body corner inside its gated section is beyond its cone line
+    nearer to it than to any other cone of that line (the car passed it on the wrong side). The
+    margin is the smallest distance from a body corner inside a gated section to its cone lines,
+    or minus the depth of a cone inside the body; so ``cone_hits > 0`` exactly when
+    ``margin_m < 0``.
+
     Returns
     -------
     dict
-        ``cone_hits`` (number of distinct cones that were ever inside the body), ``hit_cones``
-        (their positions), ``margin_m`` (smallest distance from a body corner inside a gated
-        section to its cone lines; negative: across a line), ``margin_s`` (sample index of it).
+        ``cone_hits`` (number of distinct cones hit), ``hit_cones`` (their positions),
+        ``margin_m`` (negative: a cone hit), ``margin_sample`` (index of the sample at or just
+        before it), ``per_sample_margin_m`` (the margin at each sample itself).
     """
     lay = dlc_layout(vehicle_width_m, offset_m)
     xb = lay["x_m"]
-    X, Y = body_corners(x, y, psi, front_m, rear_m, width_m)
-    margin = np.full(X.shape, np.inf)
-    for j, (w, yc) in enumerate(zip(lay["lane_width_m"], lay["lane_centre_y_m"])):
-        if w is None:
-            continue
-        inside = (X >= xb[j]) & (X <= xb[j + 1])
-        m = np.minimum(yc + w / 2 - Y, Y - (yc - w / 2))
-        margin = np.where(inside, np.minimum(margin, m), margin)
     cones = dlc_cones(vehicle_width_m, offset_m)
-    # A cone is inside the body when it lies within the rectangle in body coordinates.
-    psi_a = np.atleast_1d(np.asarray(psi, float))
-    dx = cones[None, :, 0] - np.atleast_1d(x)[:, None]
-    dy = cones[None, :, 1] - np.atleast_1d(y)[:, None]
-    c, s = np.cos(psi_a)[:, None], np.sin(psi_a)[:, None]
-    bx, by = c * dx + s * dy, -s * dx + c * dy
-    inside = (bx <= front_m) & (bx >= -rear_m) & (np.abs(by) <= width_m / 2)
-    hit = np.any(inside, axis=0)
-    per_sample = margin.min(axis=1)
-    k = int(np.argmin(per_sample))
-    return {"cone_hits": int(hit.sum()), "hit_cones": cones[hit].tolist(), "margin_m": float(per_sample[k]),
-            "margin_sample": k, "per_sample_margin_m": per_sample}
+    index = {(round(float(cx), 6), round(float(cy), 6)): i for i, (cx, cy) in enumerate(cones)}
+    spacing = 2.5
+
+    def evaluate(xs, ys, ps):
+        X, Y = body_corners(xs, ys, ps, front_m, rear_m, width_m)
+        margin = np.full(X.shape, np.inf)
+        hit = np.zeros(len(cones), dtype=bool)
+        for j, (w, yc) in enumerate(zip(lay["lane_width_m"], lay["lane_centre_y_m"])):
+            if w is None:
+                continue
+            inside = (X >= xb[j]) & (X <= xb[j + 1])
+            n = int(math.ceil((xb[j + 1] - xb[j]) / spacing)) + 1
+            for line_y, m in ((yc + w / 2, yc + w / 2 - Y), (yc - w / 2, Y - (yc - w / 2))):
+                margin = np.where(inside, np.minimum(margin, m), margin)
+                beyond = inside & (m < 0)
+                if np.any(beyond):
+                    k = np.rint((X[beyond] - xb[j]) / (xb[j + 1] - xb[j]) * (n - 1)).astype(int)
+                    for xc in np.linspace(xb[j], xb[j + 1], n)[np.unique(k)]:
+                        hit[index[(round(float(xc), 6), round(float(line_y), 6))]] = True
+        # A cone inside the body (strictly, in body coordinates): hit, with minus its depth as margin.
+        c, s_ = np.cos(ps)[:, None], np.sin(ps)[:, None]
+        dx = cones[None, :, 0] - xs[:, None]
+        dy = cones[None, :, 1] - ys[:, None]
+        bx, by = c * dx + s_ * dy, -s_ * dx + c * dy
+        depth = np.minimum(np.minimum(front_m - bx, bx + rear_m), width_m / 2 - np.abs(by))
+        inside_body = depth > 0
+        hit |= np.any(inside_body, axis=0)
+        per = np.minimum(margin.min(axis=1), np.where(inside_body, -depth, np.inf).min(axis=1))
+        return per, hit
+
+    x, y, psi = (np.atleast_1d(np.asarray(a, float)) for a in (x, y, psi))
+    per_sample, _ = evaluate(x, y, psi)
+    reach = math.hypot(max(front_m, rear_m), width_m / 2)
+    xd, yd, pd, owner = _densify(x, y, psi, reach)
+    per_dense, hit = evaluate(xd, yd, pd)
+    k = int(np.argmin(per_dense))
+    return {"cone_hits": int(hit.sum()), "hit_cones": cones[hit].tolist(), "margin_m": float(per_dense[k]),
+            "margin_sample": int(owner[k]), "per_sample_margin_m": per_sample}
 
 
 def road_margin(track: Track, x, y, psi, front_m: float, rear_m: float, width_m: float) -> np.ndarray:
@@ -455,6 +518,62 @@ def _speed_profile(sc: ClosedLoopScenario, track: Track, params: VehicleParams) 
     a = sc.accel_max_g * params.gravity_mps2
     v0 = None if sc.initial_speed_kmh is None else sc.initial_speed_kmh / 3.6
     return point_mass_profile(track, v, a, a, a, v_start_mps=v0)
+
+
+def top_speed_mps(params: VehicleParams, limits: str, mu: float) -> float:
+    """The highest steady speed on a level road: drive force = rolling resistance + drag.
+
+    Drive force per speed: the tyres' mu m g (all four wheels driven), and with ``limits =
+    'motors'`` also 4 T_bar / r and 4 P_bar / v (safety eq 10); resistance f_r m g + nu_x v^2
+    (mintime Appendix 2). Found by bisection (the surplus falls with v).
+    """
+    p = params
+    mg = p.mass_kg * p.gravity_mps2
+
+    def surplus(v: float) -> float:
+        drive = mu * mg
+        if limits == "motors":
+            drive = min(drive, 4 * p.motor_torque_max_nm / p.wheel_radius_m, 4 * p.motor_power_max_w / max(v, 1e-9))
+        return drive - (p.rolling_resistance * mg + p.aero_x * v * v)
+
+    lo, hi = 0.0, 2000.0
+    if surplus(lo) <= 0:
+        return 0.0
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if surplus(mid) > 0 else (lo, mid)
+    return lo
+
+
+def check_reference(scenario: ClosedLoopScenario, track: Track | None = None,
+                    params: VehicleParams | None = None) -> SpeedProfile:
+    """Refuse a reference outside what the vehicle and the road allow; return the speed profile.
+
+    Raises :class:`ClosedLoopLimitError` when the reference speed (the constant speed, the
+    highest speed of the point-mass profile on this track, or the initial speed) is above the
+    car's top speed on this road (:func:`top_speed_mps` at ``mu_true``), or when the point-mass
+    profile is planned with an acceleration radius above the controller's friction estimate
+    (``accel_max_g > mu_estimate``: the plan asks for grip the controller itself does not
+    expect). A reference the car can reach but the road's true friction cannot hold (the safety
+    paper's mu 0.35 runs) is simulated and reported by its outcome and cone hits.
+    """
+    sc = scenario
+    params = params or load_vehicle(sc.vehicle)
+    track = track or load_track(sc.track)
+    if sc.speed_profile == "point-mass" and sc.accel_max_g > sc.mu_estimate * (1 + 1e-9):
+        raise ClosedLoopLimitError(
+            f"accel_max_g = {sc.accel_max_g:g} is more than the friction estimate mu_estimate = {sc.mu_estimate:g} "
+            "allows (the point-mass profile would plan beyond the grip the controller expects)")
+    profile = _speed_profile(sc, track, params)
+    v_top = top_speed_mps(params, sc.limits, sc.mu_true)
+    v_max = float(np.max(profile(track.s_m)))
+    if sc.initial_speed_kmh is not None:
+        v_max = max(v_max, sc.initial_speed_kmh / 3.6)
+    if v_max > v_top * (1 + 1e-9):
+        raise ClosedLoopLimitError(
+            f"reference speed {3.6 * v_max:.0f} km/h is above the car's top speed of {3.6 * v_top:.0f} km/h "
+            f"({sc.limits} limits, mu {sc.mu_true:g}, level road)")
+    return profile
 
 
 def simulate(scenario: ClosedLoopScenario, *, progress: Callable[[float], None] | None = None,
@@ -481,7 +600,7 @@ def simulate(scenario: ClosedLoopScenario, *, progress: Callable[[float], None] 
     track = track or load_track(sc.track)
     if track.closed:
         raise ClosedLoopError(f"{track.name}: closed-loop runs need an open track (a manoeuvre with an end)")
-    profile = _speed_profile(sc, track, params)
+    profile = check_reference(sc, track, params)
     allocator = make_allocator(sc.allocator, params, limits=sc.limits)
     controller = SlidingModeController(params, feedback=sc.feedback)
     ref = PathFollowingReference(track, profile, sc.reference)
@@ -703,6 +822,7 @@ def controller_ratio(params: VehicleParams) -> np.ndarray:
 
 
 __all__ = [
-    "ClosedLoopError", "ClosedLoopScenario", "EXTRA_FIELDS", "EXTRA_WHEEL_FIELDS", "INPUT", "Plant", "STATE",
-    "STATE_NAMES", "body_corners", "closed_loop_summary", "dlc_check", "dlc_cones", "road_margin", "simulate",
+    "ClosedLoopError", "ClosedLoopLimitError", "ClosedLoopScenario", "EXTRA_FIELDS", "EXTRA_WHEEL_FIELDS", "INPUT",
+    "Plant", "STATE", "STATE_NAMES", "body_corners", "check_reference", "closed_loop_summary", "dlc_check", "dlc_cones",
+    "road_margin", "simulate", "top_speed_mps",
 ]

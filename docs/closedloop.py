@@ -261,9 +261,11 @@ integrator is discretised exactly for a held saturation, so |eta_j| <= eps_j / k
 {table}
 
 Margin: the smallest distance from a body corner (4.0 m x 1.8 m box) to a cone line of a gated
-section (DLC) or to the road edge (L90); negative means across the line. Cone hits count distinct
-cones inside the body box (cones every <= 2.5 m on both lines of the gated sections 1, 3, 5, 6);
-a car that misses a gate completely can hit no cone, so read hits together with the margin.
+section (DLC) or to the road edge (L90), or minus the depth of a cone inside the body; negative means
+across the line. Cone hits count distinct cones (every <= 2.5 m on both lines of the gated sections
+1, 3, 5, 6) that were inside the body box or passed on the wrong side (a body corner beyond the cone's
+line, nearer to it than to its neighbours), with the pose interpolated between samples so that a fast
+car cannot jump over one: there are hits exactly when the margin is negative.
 Friction use is |F| / (mu_true F_z) in the plant; "time at limit" counts control periods in which
 some tyre is above 0.95. Allocation statuses are the allocator's own (`exact`: F* met; `saturated`:
 residual left at the allocator's constraint set).

@@ -260,10 +260,13 @@ def test_cone_check_detects_hits():
     """Negative control of the cone check: straight lines through the layout (the side lane's
     centre is 3.59 m to the left)."""
     x = np.linspace(0.0, 140.0, 1401)
-    # Straight on at y = 0 misses the side lane entirely: no cone is touched, the margin says so.
+    # Straight on at y = 0 misses the side lane entirely: its right-hand cones are passed on the
+    # wrong side, which counts as hits (issue #15: hits and margin agree), the margin says by how much.
     chk = dlc_check(x, np.zeros_like(x), np.zeros_like(x), 2.0, 2.0, 1.8)
     # (the far corner is 0.9 m right of the CoG; the side lane's right cone line is at 3.59 - 2.41/2 m)
-    assert chk["cone_hits"] == 0 and chk["margin_m"] == pytest.approx(-0.9 - (3.59 - 2.41 / 2), abs=0.01)
+    assert chk["margin_m"] == pytest.approx(-0.9 - (3.59 - 2.41 / 2), abs=0.01)
+    assert chk["cone_hits"] == len({c[0] for c in chk["hit_cones"]}) > 0
+    assert all(45.0 <= c[0] <= 70.0 for c in chk["hit_cones"])  # the side lane's (25 m, 11 cones)
     # Straight on at y = 2 m runs over the left cones of the entry lane and the right ones of the side lane.
     chk = dlc_check(x, np.full_like(x, 2.0), np.zeros_like(x), 2.0, 2.0, 1.8)
     hit_x = np.array([c[0] for c in chk["hit_cones"]])
