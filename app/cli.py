@@ -21,7 +21,7 @@ from types import ModuleType
 from app import cliutil
 
 #: The command modules, in the order ``--help`` lists them: ``app/cmd_<name>.py``.
-COMMANDS = ("solve", "simulate", "record", "serve", "allocation_bench", "study")
+COMMANDS = ("solve", "simulate", "record", "serve", "allocation_bench", "study", "sensitivity")
 
 
 def _version() -> str:

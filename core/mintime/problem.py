@@ -503,3 +503,10 @@ def _sum_timing(attempts: list[_Attempt]) -> dict:
     out.update(solver_s=round(solver, 4), evaluations_s=round(ev, 4), callback_s=round(cb, 4),
                internal_s=round(max(solver - ev - cb, 0.0), 4))
     return out
+
+
+def nlp_solution(traj: Trajectory) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """(z, lam_x, lam_g) of a result this process solved: the scaled decision vector and IPOPT's
+    multipliers (for post-optimal analysis, e.g. ``core.study.sensitivity``), else None."""
+    hit = _DUALS.get(traj)
+    return None if hit is None else (hit[1].copy(), hit[2].copy(), hit[3].copy())

@@ -1,0 +1,90 @@
+"""Lap-time sensitivities from IPOPT's lam_p (core/study/sensitivity.py, app/cmd_sensitivity.py)
+against central finite differences of two re-solves."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from core.mintime import MinTimeProblem, Scenario
+from core.params import load_vehicle
+from core.study.sensitivity import parse_parameters, sensitivities
+from core.study.spec import StudyError
+
+ROOT = Path(__file__).resolve().parent.parent
+BASE = load_vehicle("mintime2014")
+
+
+def _perturbed(sc: Scenario, name: str, value: float) -> Scenario:
+    if name == "mu":
+        return sc.replace(mu=value)
+    field = name.split(".", 1)[1]
+    return sc.replace(vehicle=BASE.replace(**{field: value}))
+
+
+def _central_difference(sc, name, value, h, warm):
+    times = []
+    for v in (value + h, value - h):
+        t = MinTimeProblem(_perturbed(sc, name, v)).solve(warm_start=warm)
+        assert t.stats.status == "solved"
+        times.append(t.stats.extra["manoeuvre_time_s"])
+    return (times[0] - times[1]) / (2 * h)
+
+
+# (parameter, central-difference step): steps that keep the active set (no motor limit appears or goes)
+HAIRPIN = [("mu", 0.01), ("vehicle.mass_kg", 20.0), ("vehicle.motor_power_max_w", 1000.0), ("vehicle.cog_height_m", 0.02)]
+LAP = [("mu", 0.01), ("vehicle.motor_power_max_w", 1000.0)]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("track, ds_m, params", [("hairpin", 5.0, HAIRPIN), ("norisring", 10.0, LAP)])
+def test_lam_p_matches_central_differences_within_3_percent(track, ds_m, params):
+    sc = Scenario(track=track, vehicle=BASE, limits="motors", ds_m=ds_m, mu=1.0)
+    res = sensitivities(sc, [p for p, _ in params])
+    assert res.status == "solved"
+    base = MinTimeProblem(sc).solve()  # the warm start of the re-solves (exact duals, same process)
+    for name, h in params:
+        value = 1.0 if name == "mu" else getattr(BASE, name.split(".", 1)[1])
+        fd = _central_difference(sc, name, value, h, base)
+        d = res.d_time_d_param[name]
+        assert d == pytest.approx(fd, rel=0.03), f"{track} {name}: lam_p {d:.6g}, central difference {fd:.6g}"
+    # signs a racing engineer expects: more grip and power are faster, more mass is slower
+    assert res.d_time_d_param["mu"] < 0 and res.d_time_d_param["vehicle.motor_power_max_w"] < 0
+    # the per-node split of d time / d mu sums to lam_p's, and the time density integrates to the time
+    assert res.extra["lam_p_sum_error"] < 1e-9
+    assert np.nansum(res.d_time_d_mu_local) == pytest.approx(res.d_time_d_param["mu"], rel=1e-9)
+    assert np.sum(res.time_density_spm[:-1] * np.diff(res.s_m)) == pytest.approx(res.time_s, rel=1e-3)
+
+
+def test_parameter_names_and_errors():
+    assert parse_parameters("mass,mu,power,torque,h_cog,mass") == ["mass", "mu", "power", "torque", "h_cog"]
+    assert parse_parameters(["vehicle.mass_kg"]) == ["vehicle.mass_kg"]
+    with pytest.raises(StudyError, match="parameter 'vehicle.cog_to_front_m' has no NLP sensitivity"):
+        parse_parameters("vehicle.cog_to_front_m")
+    with pytest.raises(StudyError, match="no parameter given"):
+        parse_parameters(" , ")
+
+
+def _cli(*argv):
+    return subprocess.run([sys.executable, "-m", "app.cli", "sensitivity", *argv], capture_output=True, text=True,
+                          timeout=600, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
+
+
+@pytest.mark.slow
+def test_cli_json_maps_names_as_given_to_seconds_per_si_unit(tmp_path):
+    r = _cli("--track", "hairpin", "--limits", "motors", "--param", "mass,vehicle.motor_power_max_w,mu", "--json",
+             "--out", str(tmp_path / "s.npz"))
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout.strip().splitlines()[-1])
+    assert doc["ok"] and set(doc["d_time_d_param"]) == {"mass", "vehicle.motor_power_max_w", "mu"}
+    assert 1e-4 < doc["d_time_d_param"]["mass"] < 1e-3  # s/kg: a few ms per 10 kg on the hairpin
+    assert doc["engineering"]["vehicle.motor_power_max_w"]["per"] == "ms per kW per motor"
+    from core.trajectory import Trajectory
+
+    t = Trajectory.load(tmp_path / "s.npz")
+    assert np.nansum(t.samples["d_time_d_mu_local"]) == pytest.approx(doc["d_time_d_param"]["mu"], rel=1e-6)
+    r = _cli("--track", "hairpin", "--param", "wings")
+    assert r.returncode == 2 and "parameter 'wings' has no NLP sensitivity" in r.stderr
