@@ -10,6 +10,11 @@ Exit status 0 only for a run that reached the end of the track without hitting a
 left the road, spun, diverged, timed out or hit cones exits 1 with ``"ok": false``. A reference
 the car cannot follow (faster than its top speed, or a point-mass profile planned beyond the
 friction estimate; ``core.closedloop.check_reference``) is refused as a usage error (exit 2).
+
+``--follow RUN.npz`` drives a minimum-time run instead (:mod:`core.control.follow`): its racing
+line at ``--speed-scale`` times its speed, a flying lap on a closed track, reported with the
+lap time and its gap to the optimum; the run's track, vehicle, limits and friction are the
+defaults.
 """
 from __future__ import annotations
 
@@ -20,6 +25,14 @@ import sys
 from app import cliutil
 
 ALLOCATORS = ("qp12", "qp6", "pinv-qp", "socp", "causal")
+
+
+def speed_scale(text: str) -> float:
+    """argparse type: a speed scale in (0, 1.2]."""
+    v = cliutil.positive_float(text)
+    if v > 1.2:
+        raise argparse.ArgumentTypeError(f"must be in (0, 1.2], got {text!r}")
+    return v
 
 
 def register(subparsers) -> None:
@@ -40,9 +53,16 @@ def register(subparsers) -> None:
             "torquelab simulate --plant rich --feedforward-only",
             "torquelab simulate --plant rich --mu 0.35 --mu-estimate 1.0 --controller driver-2ws",
             "torquelab simulate --plant rich --fault rl:lost@1.5 --fault-detect-s 0.05",
+            "torquelab simulate --follow lap.npz --speed-scale 0.95 --allocator qp12 --json",
+            "torquelab simulate --follow hairpin-optimal --speed-scale 0.9",
         ],
     )
-    p.add_argument("--track", default="dlc", metavar="NAME|FILE", help="open track (default: %(default)s)")
+    p.add_argument("--track", metavar="NAME|FILE", help="open track (default: dlc, or the followed run's)")
+    p.add_argument("--follow", metavar="RUN.npz|NAME",
+                   help="drive a minimum-time run (a `torquelab solve --out` file or a bundled run such as "
+                        "hairpin-optimal): its racing line, speed and side slip; a flying lap on a closed track")
+    p.add_argument("--speed-scale", type=speed_scale, default=1.0, metavar="F",
+                   help="with --follow: the run's speed times F, in (0, 1.2] (default: %(default)s)")
     p.add_argument("--allocator", default="qp12", choices=ALLOCATORS, help="online allocator (default: %(default)s)")
     p.add_argument("--speed-kmh", type=cliutil.positive_float, default=80.0, metavar="KMH",
                    help="constant speed, or the cap of the point-mass profile, km/h (default: %(default)s)")
@@ -50,14 +70,15 @@ def register(subparsers) -> None:
                    help="speed reference (default: %(default)s)")
     p.add_argument("--accel-max-g", type=cliutil.positive_float, default=0.6, metavar="G",
                    help="acceleration radius of the point-mass profile, g (default: %(default)s)")
-    p.add_argument("--mu", type=cliutil.positive_float, default=1.0, help="true road friction (default: %(default)s)")
+    p.add_argument("--mu", type=cliutil.positive_float, help="true road friction (default: 1, or the followed run's)")
     p.add_argument("--mu-estimate", type=cliutil.positive_float,
                    help="the controller's friction estimate (default: the true value)")
-    p.add_argument("--policy", default="zero-slip", choices=("zero-slip", "zero-yaw"),
-                   help="side-slip policy of the reference (default: %(default)s)")
-    p.add_argument("--limits", default="motors", choices=("motors", "friction"),
-                   help="777 N m / 36 kW per motor, or tyres only (default: %(default)s)")
-    p.add_argument("--vehicle", default="safety2014", metavar="NAME|TOML", help="vehicle (default: %(default)s)")
+    p.add_argument("--policy", choices=("zero-slip", "zero-yaw", "follow-beta"),
+                   help="side-slip policy of the reference (default: zero-slip; with --follow: follow-beta, "
+                        "the run's own side slip)")
+    p.add_argument("--limits", choices=("motors", "friction"),
+                   help="777 N m / 36 kW per motor, or tyres only (default: motors, or the followed run's)")
+    p.add_argument("--vehicle", metavar="NAME|TOML", help="vehicle (default: safety2014, or the followed run's)")
     p.add_argument("--feedforward-only", action="store_true", help="no feedback: F* = F_r (paper Fig. 7)")
     p.add_argument("--plant", default="design", type=_plant_arg, metavar="design|rich|TOML",
                    help="plant: the controller's model (design), the richer B-class car (rich: suspension, tyre "
@@ -114,25 +135,36 @@ def run(args: argparse.Namespace) -> int:
         simulate,  # imports casadi
     )
     from core.control import ReferenceOptions
+    from core.control.follow import load_run, scenario_defaults
 
     if args.fault and args.controller == "sliding-mode" and args.allocator == "causal":
         args._parser.error("--fault: the causal gamma rule has no way to redistribute around a faulty motor; "
                            "use --allocator qp12, qp6, pinv-qp or socp")
+    run = None
+    base = {"track": "dlc", "vehicle": "safety2014", "limits": "motors", "mu_true": 1.0}
+    if args.follow:
+        run = load_run(args.follow)
+        base = scenario_defaults(run, args.follow)
+    elif args.speed_scale != 1.0:
+        raise cliutil.CliError("--speed-scale needs --follow (a run whose speed it scales)")
+    mu = base["mu_true"] if args.mu is None else args.mu
+    policy = args.policy or ("follow-beta" if args.follow else "zero-slip")
     scenario = ClosedLoopScenario(
-        track=args.track, allocator=args.allocator, speed_kmh=args.speed_kmh, speed_profile=args.speed_profile,
-        accel_max_g=args.accel_max_g, mu_true=args.mu,
-        mu_estimate=args.mu if args.mu_estimate is None else args.mu_estimate,
-        vehicle=args.vehicle, limits=args.limits, feedback=not args.feedforward_only,
-        reference=ReferenceOptions(policy=args.policy), plant=args.plant, controller=args.controller,
-        faults=tuple(args.fault), fault_detect_s=args.fault_detect_s,
+        track=args.track or base["track"], allocator=args.allocator, speed_kmh=args.speed_kmh,
+        speed_profile=args.speed_profile, accel_max_g=args.accel_max_g, mu_true=mu,
+        mu_estimate=mu if args.mu_estimate is None else args.mu_estimate,
+        vehicle=args.vehicle or base["vehicle"], limits=args.limits or base["limits"],
+        feedback=not args.feedforward_only, reference=ReferenceOptions(policy=policy),
+        plant=args.plant, controller=args.controller, faults=tuple(args.fault), fault_detect_s=args.fault_detect_s,
+        follow=args.follow, speed_scale=args.speed_scale,
     )
     try:
-        check_reference(scenario)  # a speed or acceleration the car cannot follow: a usage error (2)
+        if run is None:   # a followed run's profile is checked by simulate, once it is built
+            check_reference(scenario)  # a speed or acceleration the car cannot follow: a usage error (2)
+        with cliutil.progress(f"simulating {scenario.label()}", enabled=not args.json) as bar:
+            traj = simulate(scenario, progress=bar, run=run)
     except ClosedLoopLimitError as exc:
         args._parser.error(str(exc))
-    try:
-        with cliutil.progress(f"simulating {scenario.label()}", enabled=not args.json) as bar:
-            traj = simulate(scenario, progress=bar)
     except FaultTimeError as exc:
         args._parser.error(f"--fault: {exc}")
     ex = traj.stats.extra
@@ -146,11 +178,23 @@ def run(args: argparse.Namespace) -> int:
         "max_beta_deg": ex["max_beta_deg"], "max_yaw_rate_error_degps": ex["max_yaw_rate_error_degps"],
         "plant": ex["plant"], "controller": ex["controller"], "faults": ex["faults"],
     }
+    fol = ex.get("follow")
+    if fol is not None:
+        fields["follow"] = fol
+        fields["max_path_error_m"] = fol["max_path_error_m"]
+        fields["gap_s"] = fol["gap_s"]
     if args.out:
         fields["out"] = str(traj.save(args.out))
     text = (f"{traj.label}: {ex['outcome']} in {traj.duration_s:.2f} s (simulated in {traj.stats.wall_s:.1f} s)\n"
             f"  path error max {ex['max_abs_n_m']:.2f} m, yaw-rate error max {ex['max_abs_error']['yaw_rate_radps']:.3f} rad/s, "
             f"friction use max {ex['max_friction_use']:.2f}")
+    if fol is not None:
+        text = (f"{traj.label}: {ex['outcome']}" + (f" in {fol['time_s']:.2f} s" if fol["time_s"] is not None else "")
+                + f" (simulated in {traj.stats.wall_s:.1f} s)\n  optimum {fol['optimum_time_s']:.2f} s, "
+                + (f"gap {fol['gap_s']:+.2f} s ({fol['gap_pct']:+.1f} %; {fol['gap_to_scaled_pct']:+.1f} % against "
+                   f"the optimum / {fol['speed_scale']:g})" if fol["gap_s"] is not None else f"{ex['outcome']}: {traj.stats.message}")
+                + f"\n  path error max {fol['max_path_error_m']:.2f} m (RMS {fol['rms_path_error_m']:.3f} m), "
+                f"friction use max {ex['max_friction_use']:.2f}")
     if ex.get("cone_hits") is not None:
         text += f"\n  cones hit: {ex['cone_hits']} (margin {ex['min_cone_margin_m']:+.2f} m)"
     if "out" in fields:

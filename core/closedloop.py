@@ -43,6 +43,7 @@ import numpy as np
 
 from . import tyre, vehicle
 from .control import PathFollowingReference, ReferenceOptions, SlidingModeController, SpeedProfile, point_mass_profile
+from .control.follow import RoadCheck, build_reference, check_speed_scale, load_run, scenario_defaults
 from .layout import VectorLayout
 from .params import VehicleParams, load_vehicle
 from .samples import trajectory_samples
@@ -145,6 +146,13 @@ class ClosedLoopScenario:
     """Motor faults ``WHEEL:KIND@T_S`` (:mod:`core.faults`: ``rl:lost@1.5``, ``fr:derated:0.5@1``, ``rr:stuck:200@1``)."""
     fault_detect_s: float = 0.05
     """Delay before the allocator is told of a fault, s (``inf``: never told)."""
+    follow: str | None = None
+    """A minimum-time run to drive (``RUN.npz`` or a bundled run's name, :mod:`core.control.follow`):
+    its racing line is the path, its speed times ``speed_scale`` the speed profile, its state at
+    s = 0 the start (a flying lap on a closed track); ``track`` must be the run's. ``None``: follow
+    the track's centre line at ``speed_kmh``. :func:`follow_scenario` fills the run's defaults."""
+    speed_scale: float = 1.0
+    """F: the followed run's speed profile times F, in (0, 1.2] (only with ``follow``)."""
 
     def __post_init__(self) -> None:
         def pos(name):
@@ -170,6 +178,9 @@ class ClosedLoopScenario:
             raise ClosedLoopError(f"brake_torque_min_nm must be negative, got {self.brake_torque_min_nm!r}")
         if not isinstance(self.reference, ReferenceOptions):
             raise ClosedLoopError("reference must be a ReferenceOptions")
+        check_speed_scale(self.speed_scale)
+        if self.follow is None and self.reference.policy == "follow-beta":
+            raise ClosedLoopError("the follow-beta policy needs a run to follow (follow=RUN)")
         if self.controller not in CONTROLLERS:
             raise ClosedLoopError(f"unknown controller {self.controller!r}; choose one of: {', '.join(CONTROLLERS)}")
         from .faults import FaultSchedule
@@ -213,6 +224,9 @@ class ClosedLoopScenario:
 
     def label(self) -> str:
         fb = "" if self.feedback else " FF-only"
+        if self.follow is not None:
+            run = self.follow if len(self.follow) <= 40 else "..." + self.follow[-37:]
+            return f"{self.track} following {run} x{self.speed_scale:g} {self.allocator} {self.reference.policy}{fb}"
         mu = f"mu {self.mu_true:g}" + ("" if self.mu_estimate == self.mu_true else f" (est. {self.mu_estimate:g})")
         ctl = self.allocator if self.controller == "sliding-mode" else self.controller
         extra = ("" if self.plant == "design" else f" plant {Path(self.plant).stem}") + "".join(f" {f}" for f in self.faults)
@@ -546,7 +560,7 @@ def top_speed_mps(params: VehicleParams, limits: str, mu: float) -> float:
 
 
 def check_reference(scenario: ClosedLoopScenario, track: Track | None = None,
-                    params: VehicleParams | None = None) -> SpeedProfile:
+                    params: VehicleParams | None = None, profile: SpeedProfile | None = None) -> SpeedProfile:
     """Refuse a reference outside what the vehicle and the road allow; return the speed profile.
 
     Raises :class:`ClosedLoopLimitError` when the reference speed (the constant speed, the
@@ -555,7 +569,9 @@ def check_reference(scenario: ClosedLoopScenario, track: Track | None = None,
     profile is planned with an acceleration radius above the controller's friction estimate
     (``accel_max_g > mu_estimate``: the plan asks for grip the controller itself does not
     expect). A reference the car can reach but the road's true friction cannot hold (the safety
-    paper's mu 0.35 runs) is simulated and reported by its outcome and cone hits.
+    paper's mu 0.35 runs) is simulated and reported by its outcome and cone hits. ``profile``:
+    a speed profile made elsewhere (a followed run's, :mod:`core.control.follow`) to check instead
+    of the scenario's own.
     """
     sc = scenario
     params = params or load_vehicle(sc.vehicle)
@@ -564,9 +580,12 @@ def check_reference(scenario: ClosedLoopScenario, track: Track | None = None,
         raise ClosedLoopLimitError(
             f"accel_max_g = {sc.accel_max_g:g} is more than the friction estimate mu_estimate = {sc.mu_estimate:g} "
             "allows (the point-mass profile would plan beyond the grip the controller expects)")
-    profile = _speed_profile(sc, track, params)
     v_top = top_speed_mps(params, sc.limits, sc.mu_true)
-    v_max = float(np.max(profile(track.s_m)))
+    if profile is None:
+        profile = _speed_profile(sc, track, params)
+        v_max = float(np.max(profile(track.s_m)))
+    else:
+        v_max = float(np.max(profile.v_mps))
     if sc.initial_speed_kmh is not None:
         v_max = max(v_max, sc.initial_speed_kmh / 3.6)
     if v_max > v_top * (1 + 1e-9):
@@ -576,8 +595,23 @@ def check_reference(scenario: ClosedLoopScenario, track: Track | None = None,
     return profile
 
 
+def follow_scenario(run: str | Trajectory, speed_scale: float = 1.0, **overrides: Any) -> ClosedLoopScenario:
+    """A scenario that drives a minimum-time run: the run's track, vehicle, limit set and friction,
+    its side slip as the policy (``follow-beta``), overridden by ``overrides`` (e.g. ``allocator``).
+
+    ``run`` is a file or bundled name (kept in the scenario), or a loaded Trajectory (then pass it
+    to :func:`simulate` as ``run=`` and give a name with ``overrides['follow']``).
+    """
+    traj = load_run(run) if isinstance(run, str) else run
+    kw: dict[str, Any] = {**scenario_defaults(traj), "follow": run if isinstance(run, str) else "run",
+                          "speed_scale": speed_scale, "reference": ReferenceOptions(policy="follow-beta")}
+    kw.update(overrides)
+    return ClosedLoopScenario(**kw)
+
+
 def simulate(scenario: ClosedLoopScenario, *, progress: Callable[[float], None] | None = None,
-             track: Track | None = None, params: VehicleParams | None = None) -> Trajectory:
+             track: Track | None = None, params: VehicleParams | None = None,
+             run: Trajectory | None = None) -> Trajectory:
     """Run one closed-loop manoeuvre and return its :class:`~core.trajectory.Trajectory`.
 
     Parameters
@@ -587,10 +621,15 @@ def simulate(scenario: ClosedLoopScenario, *, progress: Callable[[float], None] 
         Called with the fraction of the track covered (0..1) every control step.
     track, params : optional
         Pre-loaded track and vehicle (default: loaded from the scenario's names).
+    run : Trajectory, optional
+        The pre-loaded run of ``scenario.follow``.
 
     The run ends at the end of the track (``outcome = 'completed'``), when the CoG is more than
     5 m off the road (``left_road``), the heading is more than 90 degrees off the centre line
     (``spun``), the state stops being finite (``diverged``) or at the time limit (``timeout``).
+    Following a run (``scenario.follow``), the path is its racing line, the run ends after one lap
+    of a closed track, and ``left_road`` means the CoG more than half the body width beyond a road
+    edge; ``stats.extra`` adds the lap time's gap to the optimum and the peak path error.
     """
     from .allocation import STATUSES, VehicleState, make_allocator
 
@@ -598,14 +637,20 @@ def simulate(scenario: ClosedLoopScenario, *, progress: Callable[[float], None] 
     t_wall = time.perf_counter()
     params = params or load_vehicle(sc.vehicle)
     track = track or load_track(sc.track)
-    if track.closed:
-        raise ClosedLoopError(f"{track.name}: closed-loop runs need an open track (a manoeuvre with an end)")
-    profile = check_reference(sc, track, params)
+    follow = road = None
+    if sc.follow is not None:
+        follow = build_reference(run if run is not None else load_run(sc.follow), track, sc.speed_scale, sc.follow)
+        road = RoadCheck(track)
+    elif track.closed:
+        raise ClosedLoopError(f"{track.name}: closed-loop runs need an open track (a manoeuvre with an end), "
+                              "or a run to follow (follow=RUN: a flying lap)")
+    profile = check_reference(sc, track, params, follow.speed if follow else None)
     allocator = make_allocator(sc.allocator, params, limits=sc.limits)
     controller = SlidingModeController(params, feedback=sc.feedback)
-    ref = PathFollowingReference(track, profile, sc.reference)
+    path = follow.line if follow else track
+    ref = PathFollowingReference(path, profile, sc.reference, beta_profile=follow.beta if follow else None)
     from .control.driver import PathFollowingDriver
-    from .plant import Sensor, load_plant, make_plant
+    from .plant import LAYOUT, Sensor, load_plant, make_plant
 
     spec = load_plant(sc.plant)
     try:
@@ -615,17 +660,21 @@ def simulate(scenario: ClosedLoopScenario, *, progress: Callable[[float], None] 
         raise ClosedLoopError(str(exc)) from None
     sensor = Sensor(spec.sensors, sc.control_dt_s)
     faults = sc.fault_schedule
-    driver = PathFollowingDriver(track, profile, params) if sc.controller == "driver-2ws" else None
+    driver = PathFollowingDriver(path, profile, params) if sc.controller == "driver-2ws" else None
     start = track.at(0.0)
     psi0 = float(start["heading_rad"])
     v0 = profile(0.0) if sc.initial_speed_kmh is None else sc.initial_speed_kmh / 3.6
     x = plant.initial_state(v0, float(start["x_m"]), float(start["y_m"]), psi0)
+    if follow:   # the optimum's state at s = 0 (a flying lap on a closed track)
+        for name, value in follow.initial_state.items():
+            x[LAYOUT[name]] = value
+        psi0 = float(follow.initial_state["psi"])
     ref.reset(psi0)
     controller.reset()
     allocator.reset()
-    L = track.length_m
+    L = path.length_m
     dt = sc.control_dt_s
-    t_max = sc.duration_s if sc.duration_s is not None else 1.5 * float(np.trapezoid(1.0 / profile(track.s_m), track.s_m)) + 2.0
+    t_max = sc.duration_s if sc.duration_s is not None else 1.5 * float(np.trapezoid(1.0 / profile(path.s_m), path.s_m)) + 2.0
     n_max = int(math.ceil(t_max / dt)) + 1
     try:
         faults.check_within(t_max)
@@ -634,16 +683,24 @@ def simulate(scenario: ClosedLoopScenario, *, progress: Callable[[float], None] 
     wheel_limits = (np.ones(4), np.zeros(4))
     status_index = {s: i for i, s in enumerate(STATUSES)}
 
-    rec: dict[str, list] = {k: [] for k in ("t", "x", "s", "n", "out", "u", "ref", "ctl", "alloc")}
+    rec: dict[str, list] = {k: [] for k in ("t", "x", "s", "n", "out", "u", "ref", "ctl", "alloc", "lap")}
     outcome, message = "timeout", f"time limit {t_max:.2f} s reached"
-    w_max = float(max(np.max(track.width_left_m), np.max(track.width_right_m)))
+    w_max = float(max(np.max(path.width_left_m), np.max(path.width_right_m)))
     at = STATE.index  # the rich plant's state starts with the design plant's (core.plant.LAYOUT)
+    lap_s, s_prev, t_end, s_end = 0.0, None, None, None   # distance along the path (unwrapped on a closed lap)
     for k in range(n_max):
         t = k * dt
         if not np.all(np.isfinite(x)):
             outcome, message = "diverged", f"non-finite plant state at t = {t:.2f} s"
             break
         s, n = ref.project(x[at("x")], x[at("y")])
+        lap_prev = lap_s
+        if follow and follow.closed:
+            if s_prev is not None:
+                lap_s += math.remainder(s - s_prev, L)
+            s_prev = s
+        else:
+            lap_s = s
         xm = sensor.read(x)                     # what the controller reads (delayed, noisy on the rich plant)
         hint = (s, n) if xm is x else ref.table.project(xm[at("x")], xm[at("y")], s)
         r_s = ref.update(xm[at("x")], xm[at("y")], xm[at("psi")], dt, s_hint=hint)
@@ -667,13 +724,26 @@ def simulate(scenario: ClosedLoopScenario, *, progress: Callable[[float], None] 
         fault_in = faults.plant_input(t)
         out = plant.outputs(x, u, sc.mu_true, fault_in)
         for key, val in (("t", t), ("x", x), ("s", s), ("n", n), ("out", out), ("u", u), ("ref", r_s), ("ctl", c),
-                         ("alloc", a)):
+                         ("alloc", a), ("lap", lap_s)):
             rec[key].append(val)
         if progress is not None:
-            progress(min(1.0, s / L))
-        if s >= L - 0.5:
+            progress(min(1.0, max(lap_s, 0.0) / L))
+        if follow and follow.closed and lap_s >= L:
+            t_end, s_end = t - dt * (lap_s - L) / max(lap_s - lap_prev, 1e-9), L
+            outcome, message = "completed", f"completed the lap of {track.name} in {t_end:.2f} s"
+            break
+        if not (follow and follow.closed) and s >= L - 0.5:
+            if follow:
+                s_end = L - 0.5
+                t_end = t - dt * (lap_s - s_end) / max(lap_s - lap_prev, 1e-9) if k else t
             outcome, message = "completed", f"reached the end of {track.name} at t = {t:.2f} s"
             break
+        if road is not None:
+            s_road, _, beyond = road.outside_m(x[at("x")], x[at("y")])
+            if beyond > sc.body_width_m / 2:
+                outcome, message = "left_road", (f"CoG {beyond:.1f} m beyond the road edge at s = {s_road:.1f} m, "
+                                                 f"t = {t:.2f} s")
+                break
         if abs(n) > w_max + 5.0:
             outcome, message = "left_road", f"CoG {n:+.1f} m off the centre line at s = {s:.1f} m, t = {t:.2f} s"
             break
@@ -692,6 +762,8 @@ def simulate(scenario: ClosedLoopScenario, *, progress: Callable[[float], None] 
     ex["plant"], ex["controller"], ex["faults"] = spec.name, sc.controller, faults.to_list()
     if driver is not None:
         ex["allocator_status_counts"] = {}
+    if follow:
+        traj = follow.annotate(traj, np.array(rec["lap"]), t_end, s_end)
     return traj
 
 

@@ -38,9 +38,10 @@ from ..track import Track
 from ..validation import check_positive
 from .sliding import ControlError
 
-POLICIES = ("zero-slip", "zero-yaw")
-"""Side-slip policies of the safety paper's section 6.1 (a side-slip window turns ``zero-slip``
-into the high-beta policy of section 6.3)."""
+POLICIES = ("zero-slip", "zero-yaw", "follow-beta")
+"""Side-slip policies: the safety paper's section 6.1 (a side-slip window turns ``zero-slip``
+into the high-beta policy of section 6.3), and ``follow-beta``: the side slip beta*(s) of a
+minimum-time run (:mod:`.follow`), the zero-slip law with beta_r = beta*(s)."""
 
 
 def _wrap(a: float) -> float:
@@ -151,6 +152,17 @@ class TrackTable:
         self.ds = L / n
         self.length = L
         self.closed = track.closed
+        self._n = n
+        # plain lists for the scalar look-ups (indexing them is several times cheaper than numpy's)
+        self._x, self._y = self.x.tolist(), self.y.tolist()
+        self._heading, self._curvature = self.heading.tolist(), self.curvature.tolist()
+
+    def lerp(self, arr, s: float) -> float:
+        """arr at s in [0, L], linear on the uniform grid (a scalar np.interp without the search)."""
+        u = s / self.ds
+        i = min(max(int(u), 0), self._n - 1)
+        w = u - i
+        return float(arr[i] + w * (arr[i + 1] - arr[i]))
 
     def _wrap_s(self, s: float) -> tuple[float, float]:
         if self.closed:
@@ -161,19 +173,43 @@ class TrackTable:
     def heading_curvature(self, s: float) -> tuple[float, float]:
         """(heading, curvature) at arc length s (clamped to an open track, periodic on a closed one)."""
         sw, lap = self._wrap_s(s)
-        h = float(np.interp(sw, self.s, self.heading))
+        h = self.lerp(self._heading, sw)
         if lap:
             h += lap * (self.heading[-1] - self.heading[0])
-        return h, float(np.interp(sw, self.s, self.curvature))
+        return h, self.lerp(self._curvature, sw)
+
+    def _refine(self, x: float, y: float, s: float, iterations: int = 3) -> tuple[float, float, float]:
+        """Newton steps on the tangential error from s: (s, n, remaining tangential error)."""
+        for _ in range(iterations):
+            xs, ys = self.lerp(self._x, s), self.lerp(self._y, s)
+            h, kap = self.lerp(self._heading, s), self.lerp(self._curvature, s)
+            dx, dy = x - xs, y - ys
+            tang = dx * math.cos(h) + dy * math.sin(h)
+            nrm = -dx * math.sin(h) + dy * math.cos(h)
+            s = s + tang / max(1.0 - nrm * kap, 0.1)
+            s = s % self.length if self.closed else min(max(s, 0.0), self.length)
+        xs, ys, h = self.lerp(self._x, s), self.lerp(self._y, s), self.lerp(self._heading, s)
+        dx, dy = x - xs, y - ys
+        return float(s), float(-dx * math.sin(h) + dy * math.cos(h)), abs(dx * math.cos(h) + dy * math.sin(h))
 
     def project(self, x: float, y: float, s_guess: float | None = None, window_m: float = 15.0) -> tuple[float, float]:
         """(s, n) of a point near ``s_guess`` (global :meth:`Track.project` without a guess or
-        when the nearest sample falls on the edge of the search window)."""
+        when the nearest sample falls on the edge of the search window).
+
+        With a guess, Newton steps from it come first (a car moves well under a metre per control
+        period); only when they do not settle (tangential error above 1 mm, or a jump beyond the
+        window) is the nearest sample searched within ``window_m`` of the guess.
+        """
         if s_guess is None:
             s0, n0 = self.track.project(x, y)
             return float(s0), float(n0)
+        g = self._wrap_s(s_guess)[0]
+        s, n, res = self._refine(x, y, g)
+        jump = abs(math.remainder(s - g, self.length)) if self.closed else abs(s - g)
+        if res < 1e-3 and jump < 0.5 * window_m and abs(n) < window_m:
+            return s, n
         n_pts = self.s.size
-        k = int(round(self._wrap_s(s_guess)[0] / self.ds))
+        k = int(round(g / self.ds))
         w = int(math.ceil(window_m / self.ds))
         if self.closed:
             idx = np.arange(k - w, k + w + 1) % (n_pts - 1)
@@ -183,22 +219,8 @@ class TrackTable:
         j = int(np.argmin(d2))
         if (j == 0 and idx[0] != 0) or (j == idx.size - 1 and idx[-1] != n_pts - 1):
             return self.project(x, y, None)
-        i = int(idx[j])
-        s = self.s[i]
-        for _ in range(3):
-            xs = float(np.interp(s, self.s, self.x))
-            ys = float(np.interp(s, self.s, self.y))
-            h = float(np.interp(s, self.s, self.heading))
-            kap = float(np.interp(s, self.s, self.curvature))
-            dx, dy = x - xs, y - ys
-            tang = dx * math.cos(h) + dy * math.sin(h)
-            nrm = -dx * math.sin(h) + dy * math.cos(h)
-            s = s + tang / max(1.0 - nrm * kap, 0.1)
-            s = s % self.length if self.closed else min(max(s, 0.0), self.length)
-        xs = float(np.interp(s, self.s, self.x))
-        ys = float(np.interp(s, self.s, self.y))
-        h = float(np.interp(s, self.s, self.heading))
-        return float(s), float(-(x - xs) * math.sin(h) + (y - ys) * math.cos(h))
+        s, n, _ = self._refine(x, y, float(self.s[int(idx[j])]))
+        return s, n
 
 
 @dataclass(frozen=True)
@@ -206,7 +228,8 @@ class ReferenceOptions:
     """Tuning of the path-following reference (our design; the paper gives none)."""
 
     policy: str = "zero-slip"
-    """``zero-slip`` (v_y,r = 0) or ``zero-yaw`` (psi_dot_r ~ 0), section 6.1."""
+    """``zero-slip`` (v_y,r = 0) or ``zero-yaw`` (psi_dot_r ~ 0), section 6.1; ``follow-beta``
+    (beta_r = a run's beta*(s), needs the reference's ``beta_profile``)."""
     lookahead_time_s: float = 0.8
     """T_la: the line-of-sight look-ahead is L = max(L_min, T_la V)."""
     lookahead_min_m: float = 5.0
@@ -276,12 +299,19 @@ class PathFollowingReference:
     track : Track
     speed : SpeedProfile
     options : ReferenceOptions
+    beta_profile : callable, optional
+        s -> (beta_r(s), d beta_r / ds) for the ``follow-beta`` policy (required by it, e.g.
+        :meth:`core.control.follow.RunReference.beta`).
     """
 
-    def __init__(self, track: Track, speed: SpeedProfile, options: ReferenceOptions | None = None):
+    def __init__(self, track: Track, speed: SpeedProfile, options: ReferenceOptions | None = None,
+                 beta_profile=None):
         self.track = track
         self.speed = speed
         self.options = options or ReferenceOptions()
+        if self.options.policy == "follow-beta" and beta_profile is None:
+            raise ControlError("the follow-beta policy needs a run to follow (a beta profile)")
+        self.beta_profile = beta_profile if self.options.policy == "follow-beta" else self.options.beta
         self.table = TrackTable(track)
         self.v_r: np.ndarray | None = None
         self.psi0 = 0.0
@@ -315,9 +345,9 @@ class PathFollowingReference:
         th_plus, kap_plus = self.table.heading_curvature(s_plus)
         L = max(o.lookahead_min_m, o.lookahead_time_s * V)
         los = -math.atan(n / L)
-        beta, dbeta_ds = o.beta(s_plus)
-        if o.policy == "zero-slip":
-            psi_d = th + los - o.beta(s)[0]
+        beta, dbeta_ds = self.beta_profile(s_plus)
+        if o.policy != "zero-yaw":  # zero-slip, with a side-slip window or a run's beta*(s)
+            psi_d = th + los - self.beta_profile(s)[0]
             r_cmd = V * kap_plus - V * dbeta_ds + o.heading_gain_1ps * _wrap(psi_d - psi_rad)
             v_cmd = np.array([V * math.cos(beta), V * math.sin(beta), r_cmd])
         else:  # zero-yaw
