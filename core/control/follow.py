@@ -37,6 +37,7 @@ import numpy as np
 from ..paths import ASSETS_DIR
 from ..track import Track, TrackError
 from ..trajectory import Trajectory, TrajectoryError
+from ..validation import is_number
 from .reference import SpeedProfile, TrackTable
 from .sliding import ControlError
 
@@ -61,8 +62,7 @@ class FollowError(ControlError):
 
 def check_speed_scale(speed_scale) -> float:
     """``speed_scale`` as a float in (0, :data:`SPEED_SCALE_MAX`], else :class:`FollowError`."""
-    ok = isinstance(speed_scale, (int, float)) and not isinstance(speed_scale, bool)
-    if not ok or not math.isfinite(speed_scale) or not 0.0 < speed_scale <= SPEED_SCALE_MAX:
+    if not is_number(speed_scale) or not 0.0 < speed_scale <= SPEED_SCALE_MAX:
         raise FollowError(f"speed scale must be in (0, {SPEED_SCALE_MAX:g}], got {speed_scale!r}")
     return float(speed_scale)
 
