@@ -1,12 +1,17 @@
 """Per-call latency and accuracy of the online force allocators (core.allocation), in Python on one core.
 
-    .venv/bin/python benchmarks/allocation.py [--reference mintime|pointmass] [--reps 5] [--write]
+    .venv/bin/python benchmarks/allocation.py [--reference mintime|pointmass] [--reps 5] [--baseline REF] [--write]
 
 Inputs: the Norisring ``limit`` and ``unfeasible`` cases (safety paper section 5.6; the closed
 minimum-time lap from core.mintime, or with ``--reference pointmass`` the quasi-steady point-mass
 lap). Each allocator runs the lap in order (as a controller would, so warm starts carry over), once
 to warm up and then ``--reps`` times; every call is timed with ``time.perf_counter`` around
 ``allocate(..., invert=False)`` (input repair, problem data, solver, checks, result assembly).
+
+Every allocator runs twice, interleaved lap by lap in the same process: as it is now (*new*) and
+as it was at ``--baseline`` (default: main before issue 13, benchmarks/_baseline.py; *old*), so
+the ratio new/old of the medians is measured under the same load. The old and new allocations
+are compared sample by sample (largest per-wheel force difference, statuses).
 
 Reported per allocator and backend:
 
@@ -36,7 +41,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from _docsection import write_section as replace_doc_section  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
+from _baseline import BASELINE_REF, baseline_core  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
+from _docsection import write_section as replace_doc_section  # noqa: E402
 
 from core.allocation import TyreInverter, make_allocator  # noqa: E402
 from core.params import load_vehicle  # noqa: E402
@@ -46,6 +52,8 @@ CONFIGS = [("pinv-qp", "daqp"), ("pinv-qp", "osqp"), ("qp6", "daqp"), ("qp6", "o
            ("qp12", "osqp"), ("socp", "clarabel"), ("causal", "-")]
 TARGET_MEDIAN_US = {"qp12": 100.0, "pinv-qp": 60.0, "socp": 500.0}
 TARGET_P99_US = 1000.0
+GOAL13_US = {"qp12": 20.0, "qp6": 20.0, "pinv-qp": 20.0, "socp": 100.0}
+"""Issue 13's goals for the median call (DAQP for the QPs; the exact circle by any method)."""
 BEGIN, END = "<!-- allocation:begin -->", "<!-- allocation:end -->"
 
 
@@ -83,24 +91,30 @@ def pin_one_core() -> str:
         return "not pinned"
 
 
-def time_lap(alloc, case, reps: int) -> tuple[np.ndarray, list]:
-    """(times (reps, N) in s, the allocations of the last repetition)."""
+def time_laps(allocs: dict, states: dict, case, reps: int) -> dict:
+    """Interleaved laps of several allocators: {key: (times (reps, N) in s, allocations of the last lap)}.
+
+    ``states[key]`` are the per-sample VehicleStates of that allocator's own package. One warm-up
+    lap each, then ``reps`` rounds in which every allocator runs one lap, the order alternating."""
     n = case.n_samples
-    states = [case.state(i) for i in range(n)]
-    alloc.reset()
-    for i in range(n):                               # warm-up lap (compilation, workspaces)
-        alloc.allocate(case.fstar[i], states[i], invert=False)
-    out = np.empty((reps, n))
-    last = []
-    for r in range(reps):
-        alloc.reset()
+    keys = list(allocs)
+    for k in keys:                                   # warm-up lap (compilation, workspaces)
+        allocs[k].reset()
         for i in range(n):
-            t0 = time.perf_counter()
-            a = alloc.allocate(case.fstar[i], states[i], invert=False)
-            out[r, i] = time.perf_counter() - t0
-            if r == reps - 1:
-                last.append(a)
-    return out, last
+            allocs[k].allocate(case.fstar[i], states[k][i], invert=False)
+    out = {k: (np.empty((reps, n)), []) for k in keys}
+    for r in range(reps):
+        for k in (keys if r % 2 == 0 else keys[::-1]):
+            alloc, st, (t, last) = allocs[k], states[k], out[k]
+            alloc.reset()
+            keep = r == reps - 1
+            for i in range(n):
+                t0 = time.perf_counter()
+                a = alloc.allocate(case.fstar[i], st[i], invert=False)
+                t[r, i] = time.perf_counter() - t0
+                if keep:
+                    last.append(a)
+    return out
 
 
 def stats_us(t: np.ndarray) -> dict:
@@ -115,9 +129,14 @@ def main() -> int:
     ap.add_argument("--reference", choices=("mintime", "pointmass"), default="mintime")
     ap.add_argument("--reps", type=int, default=5)
     ap.add_argument("--cases", default="limit,unfeasible")
+    ap.add_argument("--baseline", default=BASELINE_REF, help="git revision of the 'old' code (default %(default)s)")
     ap.add_argument("--write", action="store_true", help="update the allocation section of docs/benchmarks.md")
     args = ap.parse_args()
     pin = pin_one_core()
+    base_pkg, base_sha = baseline_core(args.baseline)
+    import importlib
+
+    old_alloc = importlib.import_module(base_pkg.__name__ + ".allocation")
     p = load_vehicle("safety2014")
     try:
         ref = lap_reference(p, source=args.reference)
@@ -130,15 +149,25 @@ def main() -> int:
     print(f"# {m['date']}  {m['cpu']} ({m['cores']} cores, {pin}), load {m['load'][0]:.2f} {m['load'][1]:.2f} {m['load'][2]:.2f}")
     print(f"# {' '.join(f'{k} {v}' for k, v in m['versions'].items())}")
     print(f"# reference: {ref.label} ({ref.n_samples} samples), {args.reps} timed laps per allocator after one warm-up lap")
+    print(f"# old = {args.baseline} ({base_sha}), new = this checkout; laps interleaved")
+    m["baseline"] = f"{args.baseline} ({base_sha})"
     rows = []
     for case_name in args.cases.split(","):
         case = make_case(ref, case_name, p)
         ref_daqp = {}
         for name, backend in CONFIGS:
             opts = {} if backend in ("clarabel", "-") else {"backend": backend}
-            alloc = make_allocator(name, p, **opts)
-            t, last = time_lap(alloc, case, args.reps)
+            allocs = {"new": make_allocator(name, p, **opts), "old": old_alloc.make_allocator(name, p, **opts)}
+            states = {"new": [case.state(i) for i in range(case.n_samples)],
+                      "old": [old_alloc.VehicleState(s.vx_mps, s.vy_mps, s.yaw_rate_radps, s.mu, s.fz_n)
+                              for s in (case.state(i) for i in range(case.n_samples))]}
+            laps = time_laps(allocs, states, case, args.reps)
+            t, last = laps["new"]
+            t_old, last_old = laps["old"]
             st = stats_us(t)
+            st_old = stats_us(t_old)
+            vs_old = float(np.max(np.abs(np.array([a.f_xy for a in last]) - np.array([a.f_xy for a in last_old]))))
+            same_status = sum(a.status == b.status for a, b in zip(last, last_old, strict=True))
             fxy = np.array([a.f_xy for a in last])
             statuses = {}
             for a in last:
@@ -148,7 +177,9 @@ def main() -> int:
             dev = float(np.max(np.abs(fxy - ref_daqp[name]))) if backend == "osqp" and name in ref_daqp else float("nan")
             iters = np.array([a.iterations for a in last])
             row = dict(case=case_name, allocator=name, backend=backend, **st, dev_n=dev, statuses=statuses,
-                       iter_median=float(np.median(iters)), iter_max=int(iters.max()))
+                       iter_median=float(np.median(iters)), iter_max=int(iters.max()), old_median=st_old["median"],
+                       old_best_median=st_old["best_median"], ratio=st["median"] / st_old["median"],
+                       vs_old_n=vs_old, same_status=same_status, n=len(last))
             rows.append(row)
             tgt = TARGET_MEDIAN_US.get(name)
             flag = ""
@@ -157,7 +188,9 @@ def main() -> int:
                        (", p99 ok" if st["p99"] <= TARGET_P99_US else ", p99 OVER 1 ms") + \
                        (", best-of-R p99 ok" if st["best_p99"] <= TARGET_P99_US else ", best-of-R p99 OVER 1 ms")
             devs = "" if dev != dev else f"  split vs daqp {dev:.2e} N"
-            print(f"{case_name:10s} {name:8s} {backend:8s} median {st['median']:7.1f} us  p99 {st['p99']:7.1f}  max {st['max']:8.1f}  "
+            print(f"{case_name:10s} {name:8s} {backend:8s} median old {st_old['median']:7.1f} new {st['median']:7.1f} us "
+                  f"ratio {row['ratio']:.2f}  vs old {vs_old:.1e} N, statuses equal {same_status}/{len(last)}  "
+                  f"p99 {st['p99']:7.1f}  max {st['max']:8.1f}  "
                   f"best-of-{args.reps} median {st['best_median']:6.1f} p99 {st['best_p99']:7.1f}  iters {row['iter_median']:.0f}/{row['iter_max']}"
                   f"  {statuses}{devs}  [{flag}]", flush=True)
         # tyre force inversion alone
@@ -173,7 +206,8 @@ def main() -> int:
                 tt[r, i] = time.perf_counter() - t0
         st = stats_us(tt)
         rows.append(dict(case=case_name, allocator="inversion", backend="casadi", **st, dev_n=float("nan"), statuses={},
-                         iter_median=0.0, iter_max=0))
+                         iter_median=0.0, iter_max=0, old_median=float("nan"), old_best_median=float("nan"),
+                         ratio=float("nan"), vs_old_n=float("nan"), same_status=0, n=0))
         print(f"{case_name:10s} {'invert':8s} {'casadi':8s} median {st['median']:7.1f} us  p99 {st['p99']:7.1f}  max {st['max']:8.1f}  "
               f"best-of-{args.reps} median {st['best_median']:6.1f} p99 {st['best_p99']:7.1f}", flush=True)
     m["load_end"] = os.getloadavg()
@@ -200,6 +234,17 @@ def verdict(rows) -> list[str]:
         out.append(f"* {name} ({backend}): median {med:.0f} us ({'meets' if med <= tgt else 'misses'} <= {tgt:.0f}); "
                    f"p99 {p99:.0f} us raw ({'meets' if p99 <= TARGET_P99_US else 'misses'} <= 1 ms on this loaded machine), "
                    f"{bp99:.0f} us best-of-R ({'meets' if bp99 <= TARGET_P99_US else 'misses'}).")
+    out += ["", "Issue 13 goals (median per call, default backends; old and new measured in the same run, worst case "
+            "over the cases):", ""]
+    for name, goal in GOAL13_US.items():
+        rs = [r for r in rows if r["allocator"] == name and r["backend"] in ("daqp", "clarabel")]
+        if not rs:
+            continue
+        w = max(rs, key=lambda r: r["median"])
+        out.append(f"* {name} ({w['backend']}): old {w['old_median']:.1f} us, new {w['median']:.1f} us, ratio "
+                   f"{max(r['ratio'] for r in rs):.2f} (worst), same forces to {max(r['vs_old_n'] for r in rs):.0e} N and "
+                   f"{sum(r['same_status'] for r in rs)}/{sum(r['n'] for r in rs)} statuses equal; goal <= {goal:.0f} us: "
+                   f"{'met' if w['median'] <= goal else 'not met on this run'}.")
     worst_osqp = max((r for r in rows if r["backend"] == "osqp"), key=lambda r: r["dev_n"], default=None)
     n_inacc = sum(r["statuses"].get("inaccurate", 0) for r in rows if r["backend"] == "osqp")
     n_osqp = sum(sum(r["statuses"].values()) for r in rows if r["backend"] == "osqp")
@@ -223,13 +268,19 @@ def write_section(rows, m, ref, args, pin) -> None:
              f"Input: {ref.label}, {ref.n_samples} samples per lap; one warm-up lap, then {args.reps} timed laps per "
              "allocator, calls in lap order (warm starts carry over). Time per call of `allocate(..., invert=False)` "
              "in microseconds (input repair, compiled problem data, solver, checks, result). `best-of-R`: each "
-             "sample's fastest repetition, which removes most of the scheduling noise of the shared machine.",
-             "", "| case | allocator | backend | median | p99 | max | best-of-R median | best-of-R p99 | iterations median/max | statuses | per-wheel split vs DAQP |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "sample's fastest repetition, which removes most of the scheduling noise of the shared machine. "
+             f"*old*: the same allocator at {m['baseline']} (main before issue 13), run in the same process with its laps "
+             "interleaved with the new one's; *ratio* = new median / old median; *vs old*: the largest per-wheel "
+             "force difference between the old and the new allocation of the same sample, and how many statuses agree.",
+             "", "| case | allocator | backend | old median | median | ratio | vs old | p99 | max | best-of-R median | best-of-R p99 | iterations median/max | statuses | per-wheel split vs DAQP |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         dev = "" if r["dev_n"] != r["dev_n"] else f"{r['dev_n']:.1e} N"
         stt = ", ".join(f"{k} {v}" for k, v in r["statuses"].items())
-        lines.append(f"| {r['case']} | {r['allocator']} | {r['backend']} | {r['median']:.0f} | {r['p99']:.0f} | {r['max']:.0f} | "
+        old = "" if r["old_median"] != r["old_median"] else f"{r['old_median']:.0f}"
+        ratio = "" if r["ratio"] != r["ratio"] else f"{r['ratio']:.2f}"
+        vs = "" if r["vs_old_n"] != r["vs_old_n"] else f"{r['vs_old_n']:.0e} N, {r['same_status']}/{r['n']}"
+        lines.append(f"| {r['case']} | {r['allocator']} | {r['backend']} | {old} | {r['median']:.0f} | {ratio} | {vs} | {r['p99']:.0f} | {r['max']:.0f} | "
                      f"{r['best_median']:.0f} | {r['best_p99']:.0f} | {r['iter_median']:.0f}/{r['iter_max']} | {stt} | {dev} |")
     lines += ["", "Targets: median QP(12) <= 100 us, PINV+QP <= 60 us, SOCP <= 500 us, p99 of each <= 1 ms. "
               "The paper's CVXGEN C code: ~1 ms mean for QP(12), < 400 us for PINV+QP.", ""]

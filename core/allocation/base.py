@@ -26,6 +26,54 @@ EXACT_RTOL = 1e-5
 demands (the friction-use term is not zero), so exact zero is never the test."""
 
 
+POST_SLICES = (("fx", slice(0, 4)), ("fy", slice(4, 8)), ("achieved", slice(8, 11)), ("residual", slice(11, 14)),
+               ("fz", slice(14, 18)), ("fu", slice(18, 22)))
+"""Layout of the compiled result function's one output: per-wheel F_x, F_y (4 each), B F_xy (3),
+the residual z (3), the loads F_z (4), the friction use (4)."""
+
+
+class ProblemData:
+    """An allocator's compiled per-call problem data, split by what it depends on.
+
+    Outputs that depend on no model input but mu and the load-estimate switch (found
+    symbolically; for QP(N) the constraint matrix) are evaluated by one function when mu or the switch changes; the
+    rest by another on every call. Calling returns one dict of fixed arrays (updated in place);
+    :attr:`unchanged` names the outputs that are the same as at the previous call, so a solver
+    workspace can skip them.
+    """
+
+    def __init__(self, model: AllocationModel, name: str, outputs: dict):
+        sym = model.sym
+        # every model input but mu and the switch (demand, speeds, yaw rate, load estimate, wheel limits, ...)
+        varying = ca.vertcat(*[v for v in model._in_syms if not (v is sym["mu"] or v is sym["use_est"])])
+        static = {k: e for k, e in outputs.items() if not ca.depends_on(ca.SX(e), varying)}
+        per_call = {k: e for k, e in outputs.items() if k not in static}
+        self.static_keys = frozenset(static)
+        self._static = model.compile(name + "_static", static) if static else None
+        self._call = model.compile(name, per_call) if per_call else None
+        self.out = {k: (self._static.out[k] if k in static else self._call.out[k]) for k in outputs}
+        self._mu, self._use_est = model.inputs[4], model.inputs[6]
+        self._key = None
+        self.unchanged: frozenset = frozenset()
+
+    def invalidate(self) -> None:
+        """Re-evaluate everything on the next call."""
+        self._key = None
+
+    def __call__(self) -> dict[str, np.ndarray]:
+        key = (float(self._mu[0]), float(self._use_est[0]))
+        if key != self._key:             # NaN never equals itself: evaluated again
+            if self._static is not None:
+                self._static()
+            self._key = key
+            self.unchanged = frozenset()
+        else:
+            self.unchanged = self.static_keys
+        if self._call is not None:
+            self._call()
+        return self.out
+
+
 @dataclass
 class SolveOutput:
     """What :meth:`Allocator._solve` returns."""
@@ -90,7 +138,7 @@ class Allocator(ABC):
     def _compile(self) -> None:
         outs = dict(self._common_outputs())
         outs.update(self._outputs())
-        self._data = self.model.compile(f"{self.name.replace('-', '_')}_data", outs)
+        self._data = ProblemData(self.model, f"{self.name.replace('-', '_')}_data", outs)
         sym = self.model.sym
         xs = ca.SX.sym("xs", 8)
         fxy = self.s * xs
@@ -100,16 +148,20 @@ class Allocator(ABC):
         mag = ca.sqrt(fx ** 2 + fy ** 2)
         cap = sym["mu"] * fz
         fu = ca.if_else(cap > 0, mag / ca.fmax(cap, 1e-300), ca.if_else(mag > 0, ca.inf, 0))
+        # One flat output (the layout in POST_SLICES): a call's results are one copy of it, and the
+        # Allocation's arrays read-only views of that copy (no per-field copies).
         self._post = self.model.compile(f"{self.name.replace('-', '_')}_post",
-                                        {"fx": fx, "fy": fy, "achieved": achieved, "residual": sym["fstar"] - achieved,
-                                         "fz": fz, "fu": fu}, [xs], [self._post_x])
+                                        {"all": ca.vertcat(fx, fy, achieved, sym["fstar"] - achieved, fz, fu)},
+                                        [xs], [self._post_x])
 
     def data(self, demand, state: VehicleState) -> dict:
         """The evaluated per-call problem data (copies), for checks and diagnostics."""
         if self._data is None:
             self._compile()
         self.model.load_inputs(demand, state)
-        return {k: np.array(v) for k, v in self._data().items()}
+        out = {k: np.array(v) for k, v in self._data().items()}
+        self._data.invalidate()          # the next allocate() hands the solver everything again
+        return out
 
     def set_wheel_limits(self, scale=None, offset_n=None) -> None:
         """Per-wheel drive bounds for motor faults (:meth:`.model.AllocationModel.set_wheel_limits`)."""
@@ -152,11 +204,13 @@ class Allocator(ABC):
                 out = self._solve(d)
             except Exception as exc:  # the contract: never an exception out of the solver
                 out = SolveOutput(np.zeros(8), "failed", f"{type(exc).__name__}: {exc}")
-            if out.status == "failed" or not np.all(np.isfinite(out.x)):
+            if out.status == "failed" or not math.isfinite(float(out.x @ out.x)):   # NaN/inf anywhere
                 out = SolveOutput(self.fallback(d, ci), "failed", out.message or "non-finite solution",
                                   out.iterations, out.solver_time_s, out.extra)
         self._post_x[:] = out.x
-        p = self._post()
+        flat = self._post()["all"].copy()
+        flat.setflags(write=False)
+        p = {k: flat[sl] for k, sl in POST_SLICES}
         kw = self._assemble(ci, out, p, demand)
         t1 = time.perf_counter()
         commands, t_inv = None, math.nan
@@ -167,16 +221,17 @@ class Allocator(ABC):
                 self._inverter = TyreInverter(self.params)
             commands = self._inverter.invert(kw["fx_n"], kw["fy_n"], kw["fz_n"], ci.mu, ci.vx, ci.vy, ci.yaw_rate)
             t_inv = time.perf_counter() - t1
-        return Allocation(allocator=self.name, solve_time_s=t1 - t0, commands=commands, inversion_time_s=t_inv, **kw)
+        return Allocation.trusted(allocator=self.name, solve_time_s=t1 - t0, commands=commands, inversion_time_s=t_inv, **kw)
 
     def _assemble(self, ci: CallInput, out: SolveOutput, p: dict, demand) -> dict:
         residual = p["residual"]
-        fs = ci.fstar
-        tol = EXACT_RTOL * (max(abs(fs[0]), abs(fs[1]), abs(fs[2])) + 4 * self.s)
+        f0, f1, f2 = ci.fstar.tolist()
+        tol = EXACT_RTOL * (max(abs(f0), abs(f1), abs(f2)) + 4 * self.s)
         if ci.issues:
             status = "invalid_input"
         elif out.status == "ok":
-            status = "exact" if max(abs(residual[0]), abs(residual[1]), abs(residual[2])) <= tol else "saturated"
+            r0, r1, r2 = residual.tolist()
+            status = "exact" if max(abs(r0), abs(r1), abs(r2)) <= tol else "saturated"
         else:
             status = out.status
         msg = out.message
@@ -184,6 +239,8 @@ class Allocator(ABC):
             msg = f"repaired input ({', '.join(ci.issues)}); {msg}"
         extra = out.extra
         extra["solver_status"] = out.status
+        demand = np.array(demand, dtype=float)
+        demand.setflags(write=False)
         return dict(demand=demand, fx_n=p["fx"], fy_n=p["fy"], achieved=p["achieved"], residual=residual, fz_n=p["fz"],
                     friction_use=p["fu"], status=status, message=msg, solver_time_s=out.solver_time_s,
                     iterations=out.iterations, input_issues=tuple(ci.issues), extra=extra)

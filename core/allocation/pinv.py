@@ -53,8 +53,8 @@ class PinvQP(Allocator):
         a_fric = ca.SX.eye(4) - sym["mu"] * ca.mtimes(sym["g"], hdir)           # rho_i - mu G_i H rho <= mu fz_bar_i
         a_drive = ca.diag(ca.vertcat(*[hdir[2 * i, i] for i in range(4)]))      # cos(theta_i) rho_i <= fx_max
         bu = ca.vertcat(sym["mu"] * sym["fz_bar"] / s, sym["fx_max"] / s)
-        out = ls_outputs(sym, s, self.model.q, w, M, ca.vertcat(a_fric, a_drive), bu, ca.DM.ones(4) * INF)
-        out["lb"] = ca.DM.zeros(4)                                                # rho >= 0 (37c)
+        out = ls_outputs(sym, s, self.model.q, w, M, ca.vertcat(a_fric, a_drive), bu, ca.DM.ones(4) * INF,
+                         lb=ca.DM.zeros(4))                                        # rho >= 0 (37c)
         out["hdir"] = hdir
         return out
 
@@ -67,7 +67,7 @@ class PinvQP(Allocator):
         self.backend.reset()
 
     def _solve(self, d: dict) -> SolveOutput:
-        r = self.backend.solve(d)
+        r = self.backend.solve(d, self._data.unchanged)
         hdir = d["hdir"]
         return SolveOutput(hdir @ r.x, r.status, r.message, r.iterations, r.solver_time_s,
                            extra={"rho_n": r.x * self.s})

@@ -19,15 +19,21 @@ from .model import friction_polygon
 from .qp import INF, make_backend
 
 
-def ls_outputs(sym, s: float, q: np.ndarray, w, M, A_rows, bu_rows, ub) -> dict:
-    """The least-squares QP data of :mod:`.qp` (both forms) from its pieces (CasADi)."""
+def ls_outputs(sym, s: float, q: np.ndarray, w, M, A_rows, bu_rows, ub, lb=None) -> dict:
+    """The least-squares QP data of :mod:`.qp` (both forms) from its pieces (CasADi).
+
+    ``daqp_bu``/``daqp_bl`` are the bounds as DAQP takes them (simple bounds first, then the rows,
+    clipped to +-INF), so the DAQP backend passes the function's output buffers as they are."""
     wz = ca.DM(s * s * q ** 2)
     t = sym["fstar"] / s
     H = 2 * (ca.diag(w) + ca.mtimes([M.T, ca.diag(wz), M]))
     f = -2 * ca.mtimes([M.T, ca.diag(wz), t])
     n = w.shape[0]
-    return {"w": w, "M": M, "t": t, "wz": wz, "H": H, "f": f, "A": A_rows, "bu": bu_rows,
-            "lb": ca.DM.ones(n) * -INF, "ub": ub}
+    lb = ca.DM.ones(n) * -INF if lb is None else lb
+    m = A_rows.shape[0]
+    return {"w": w, "M": M, "t": t, "wz": wz, "H": H, "f": f, "A": A_rows, "bu": bu_rows, "lb": lb, "ub": ub,
+            "daqp_bu": ca.vertcat(ca.fmin(ub, INF), ca.fmin(bu_rows, INF)),
+            "daqp_bl": ca.vertcat(ca.fmax(lb, -INF), ca.DM.ones(m) * -INF)}
 
 
 class PolytopeQP(Allocator):
@@ -87,5 +93,5 @@ class PolytopeQP(Allocator):
         self.backend.reset()
 
     def _solve(self, d: dict) -> SolveOutput:
-        r = self.backend.solve(d)
+        r = self.backend.solve(d, self._data.unchanged)
         return SolveOutput(r.x, r.status, r.message, r.iterations, r.solver_time_s)

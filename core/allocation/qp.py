@@ -80,7 +80,8 @@ class QPBackend:
             raise AllocationError(f"constraint pattern must be {(self.m, self.n)}, got {self.a_mask.shape}")
         self.settings = settings
 
-    def solve(self, d: dict) -> QPResult:  # pragma: no cover - interface
+    def solve(self, d: dict, unchanged: frozenset = frozenset()) -> QPResult:  # pragma: no cover - interface
+        """Solve the QP of the data ``d``; ``unchanged`` names entries equal to the previous call's."""
         raise NotImplementedError
 
     def reset(self) -> None:
@@ -116,29 +117,38 @@ class DaqpBackend(QPBackend):
     def reset(self) -> None:
         self._model = None
 
-    def solve(self, d: dict) -> QPResult:
+    def solve(self, d: dict, unchanged: frozenset = frozenset()) -> QPResult:
         n = self.n
-        np.minimum(d["ub"], INF, out=self._bu[:n])
-        np.minimum(d["bu"], INF, out=self._bu[n:])
-        np.maximum(d["lb"], -INF, out=self._bl[:n])
+        if "daqp_bu" in d:                 # the bounds stacked and clipped by the compiled data function
+            bu, bl = d["daqp_bu"], d["daqp_bl"]
+        else:
+            bu, bl = self._bu, self._bl
+            np.minimum(d["ub"], INF, out=bu[:n])
+            np.minimum(d["bu"], INF, out=bu[n:])
+            np.maximum(d["lb"], -INF, out=bl[:n])
+        H, f, A = d["H"], d["f"], d["A"]
         try:
             if self._model is None:
                 self._model = self._daqp.Model()
-                self._model.setup(d["H"].copy(), d["f"].copy(), d["A"].copy(), self._bu, self._bl)
+                self._model.setup(H.copy(), f.copy(), A.copy(), bu.copy(), bl.copy())
                 st = self._model.settings
                 st.update(self._opts)
                 self._model.settings = st
             else:
-                self._model.update(H=d["H"], f=d["f"], A=d["A"], bupper=self._bu, blower=self._bl)
+                # Only what changed is handed over (each array costs a Python-level conversion); the
+                # workspace keeps pointing at the previous array of an unchanged entry, whose values
+                # are the current ones. DAQP recomputes A R^-1 whenever H changes.
+                self._model.update(H, f, None if "A" in unchanged else A, bu,
+                                   None if "daqp_bl" in unchanged and bl is d.get("daqp_bl") else bl)
             x, _fval, flag, info = self._model.solve()
         except Exception as exc:  # a broken workspace must not escape: rebuild next call
             self._model = None
             return QPResult(np.zeros(n), "failed", f"daqp raised {type(exc).__name__}: {exc}", 0, math.nan)
-        x = np.array(x, dtype=float)
-        iters = int(info["iterations"])
-        solver_t = float(info["solve_time"])
+        iters = info["iterations"]
+        solver_t = info["solve_time"]
         msg = f"daqp exitflag {flag}"
-        if flag not in (1, 2) or not np.all(np.isfinite(x)):
+        finite = math.isfinite(float(x @ x))           # NaN or inf anywhere in x
+        if flag not in (1, 2) or not finite:
             # Degenerate active sets (many near-parallel facets, e.g. N = 64 with drive limits active)
             # can make the dual active-set method cycle (exitflag -2). A proximal-point solve from a
             # fresh workspace gets through; the persistent model is rebuilt on the next call.
@@ -146,15 +156,15 @@ class DaqpBackend(QPBackend):
             try:
                 opts = dict(self._opts)
                 opts["eps_prox"] = self.retry_eps_prox
-                x2, _f, flag2, info2 = self._daqp.solve(d["H"], d["f"], d["A"], self._bu, self._bl, **opts)
+                x2, _f, flag2, info2 = self._daqp.solve(H, f, A, bu, bl, **opts)
                 iters += int(info2["iterations"])
                 solver_t += float(info2["solve_time"])
                 msg += f"; retried with proximal regularisation: exitflag {flag2}"
                 if flag2 in (1, 2):
                     x, flag = np.array(x2, dtype=float), flag2
+                    finite = bool(np.all(np.isfinite(x)))
             except Exception as exc:  # noqa: BLE001
                 msg += f"; retry raised {type(exc).__name__}"
-        finite = bool(np.all(np.isfinite(x)))
         if flag == 1 and finite:
             status = "ok"
         elif flag in (2, -4) and finite:   # soft optimum / iteration limit
@@ -240,7 +250,7 @@ class OsqpBackend(QPBackend):
         i = res.info
         return str(i.status), int(i.iter), float(i.run_time), int(i.status_polish), np.array(res.x[: self.n], dtype=float)
 
-    def solve(self, d: dict) -> QPResult:
+    def solve(self, d: dict, unchanged: frozenset = frozenset()) -> QPResult:
         n = self.n
         if self._zs is None:
             wz = np.asarray(d["wz"], dtype=float)

@@ -10,6 +10,7 @@ Wheel order everywhere is (1l, 1r, 2l, 2r) = (fl, fr, rl, rr).
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -31,6 +32,12 @@ class AllocationError(ValueError):
 
 
 def _ro(a) -> np.ndarray:
+    """A read-only float copy of ``a``; an array that is already read-only float64 and owns its
+    data (or views one that does, as the allocators' results do) is kept as it is."""
+    if type(a) is np.ndarray and a.dtype == np.float64 and not a.flags.writeable:
+        b = a.base
+        if b is None or (type(b) is np.ndarray and b.base is None and not b.flags.writeable):
+            return a
     a = np.array(a, dtype=float)
     a.setflags(write=False)
     return a
@@ -148,6 +155,21 @@ class Allocation:
         if self.status not in STATUSES:
             raise AllocationError(f"unknown allocation status {self.status!r}")
 
+    @classmethod
+    def trusted(cls, **fields) -> Allocation:
+        """Construct without the checks and copies of ``__post_init__`` (the allocators' fast path).
+
+        Only for callers that pass a known status and arrays that are already read-only float
+        copies nothing else can write to (core.allocation.base does); omitted fields take their
+        defaults."""
+        obj = object.__new__(cls)
+        values = dict(_ALLOCATION_DEFAULTS)
+        values.update(fields)
+        if "extra" not in fields:
+            values["extra"] = {}
+        obj.__dict__.update(values)
+        return obj
+
     @property
     def f_xy(self) -> np.ndarray:
         """F_xy in the order of eq (2) (8,)."""
@@ -170,3 +192,7 @@ class Allocation:
     def steer_rad(self) -> np.ndarray | None:
         """Steer angles after inversion (None without inversion)."""
         return None if self.commands is None else self.commands.steer_rad
+
+
+_ALLOCATION_DEFAULTS = {f.name: f.default for f in dataclasses.fields(Allocation)
+                        if f.default is not dataclasses.MISSING}
