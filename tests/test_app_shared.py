@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from synth_traj import circle_run
+from helpers import circle_run
 
 from app import recording, scene, visual
 from core.params import VehicleParams, load_vehicle

@@ -5,7 +5,6 @@ import importlib.util
 import io
 import json
 import os
-import socket
 import subprocess
 import sys
 import time
@@ -14,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from circle_run import circle_trajectory
+from helpers import circle_trajectory, free_port
 
 from app import cli, cliutil
 
@@ -187,14 +186,14 @@ def test_record_json_last_line(saved_run, tmp_path):
 
 
 def test_record_connect_streams_to_a_viewer(saved_run, tmp_path):
-    from test_recording import _scalars, listening_viewer, read_received
+    from helpers import listening_viewer, read_received, scalars
 
     out = tmp_path / "received.rrd"
     with listening_viewer(out) as url:
         res = torquelab("record", "--from", str(saved_run), "--connect", url, "--json")
     assert res.returncode == 0, res.stderr
     assert json.loads(res.stdout.strip().splitlines()[-1])["streamed_to"] == url
-    v = _scalars(read_received(out), "/plots/speed")[2]
+    v = scalars(read_received(out), "/plots/speed")[2]
     np.testing.assert_array_equal(v, circle_trajectory(speed_mps=10.0, n=81)["speed_mps"])
 
 
@@ -237,16 +236,10 @@ def test_record_solves_when_the_solver_exists(tmp_path):
 
 
 # -- serve -----------------------------------------------------------------------------------
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.mark.slow
 def test_serve_answers_http(tmp_path):
     _require("app.dashboard", "serve", "torquelab serve untested")
-    port = _free_port()
+    port = free_port()
     proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--host", "127.0.0.1", "--port", str(port)],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:

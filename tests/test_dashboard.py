@@ -5,15 +5,10 @@ import socket
 import time
 
 import pytest
+from helpers import free_port
 
 from app.dashboard import EXAMPLES_DIR, Dashboard, DashboardError, check_port_free
 from core.trajectory import Trajectory
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def test_a_taken_port_is_an_error_not_a_silent_move():
@@ -35,7 +30,7 @@ def test_bundled_example_is_a_real_solve_shown_optimal_first():
         t = Trajectory.load(f)
         assert t.scenario.get("kind") == "mintime" and t.stats.status in ("solved", "acceptable")
         assert t.stats.iterations > 0 and t.stats.n_variables > 0
-    dash = Dashboard(port=_free_port(), example=None, cache_dir=None, verbose=False)
+    dash = Dashboard(port=free_port(), example=None, cache_dir=None, verbose=False)
     try:
         runs = dash.store.list()
         assert [r.traj.scenario["allocation"] for r in runs] == ["optimal", "causal"]
@@ -48,7 +43,7 @@ def test_bundled_example_is_a_real_solve_shown_optimal_first():
 
 
 def test_empty_start_and_clean_stop():
-    dash = Dashboard(port=_free_port(), example="none", cache_dir=None, verbose=False)
+    dash = Dashboard(port=free_port(), example="none", cache_dir=None, verbose=False)
     try:
         assert len(dash.store) == 0
         end = time.time() + 60
@@ -93,7 +88,7 @@ def _stream_button(run, url: str):
 
 
 def test_stream_to_rerun_errors_are_one_line_messages():
-    from circle_run import circle_trajectory
+    from helpers import circle_trajectory
 
     from app.dashboard.runs import Run
 
@@ -101,7 +96,7 @@ def test_stream_to_rerun_errors_are_one_line_messages():
     run = Run(key="k", traj=circle_trajectory(speed_mps=10.0, n=41))
     msg = _stream_button(run, "http://localhost:9876")
     assert msg.startswith('<span style="color:#c0392b">⚠') and "not a Rerun URL" in msg and "\n" not in msg
-    msg = _stream_button(run, f"rerun+http://127.0.0.1:{_free_port()}/proxy")
+    msg = _stream_button(run, f"rerun+http://127.0.0.1:{free_port()}/proxy")
     assert "no Rerun viewer listening" in msg and "\n" not in msg
 
 
@@ -109,7 +104,7 @@ def test_stream_to_rerun_spawn_without_a_display(monkeypatch):
     """Empty URL = spawn a viewer on the server; a headless server (Docker) says so at once."""
     import sys
 
-    from circle_run import circle_trajectory
+    from helpers import circle_trajectory
 
     from app.dashboard.runs import Run
 
@@ -121,10 +116,8 @@ def test_stream_to_rerun_spawn_without_a_display(monkeypatch):
 
 
 def test_stream_to_rerun_delivers_the_selected_run(tmp_path):
-    pytest.importorskip("rerun")
     import numpy as np
-    from circle_run import circle_trajectory
-    from test_recording import _scalars, listening_viewer, read_received
+    from helpers import circle_trajectory, listening_viewer, read_received, scalars
 
     from app.dashboard.runs import Run
 
@@ -133,7 +126,7 @@ def test_stream_to_rerun_delivers_the_selected_run(tmp_path):
     with listening_viewer(out) as url:
         msg = _stream_button(Run(key="k", traj=traj), url)
     assert msg.startswith("sent ") and url in msg, msg
-    np.testing.assert_array_equal(_scalars(read_received(out), "/plots/speed")[2], traj["speed_mps"])
+    np.testing.assert_array_equal(scalars(read_received(out), "/plots/speed")[2], traj["speed_mps"])
 
 
 # -- a bad --example fails at once, with one line --------------------------------------------
@@ -158,7 +151,7 @@ def test_serve_with_a_bad_example_is_a_one_line_error(example, tmp_path):
 
     env = dict(os.environ, TORQUELAB_CACHE=str(tmp_path))
     env.pop("TORQUELAB_DEBUG", None)
-    res = subprocess.run([sys.executable, "-m", "app.cli", "serve", "--port", str(_free_port()), "--example", example],
+    res = subprocess.run([sys.executable, "-m", "app.cli", "serve", "--port", str(free_port()), "--example", example],
                          capture_output=True, text=True, timeout=60, env=env)
     assert res.returncode == 1, (res.stdout, res.stderr)
     assert "Traceback" not in res.stderr

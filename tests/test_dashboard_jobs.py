@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 import pytest
-from synth_traj import circle_run
+from helpers import circle_run
 
 from app.dashboard.jobs import CANCELLED, DONE, FAILED, RUNNING, JobRunner
 from app.dashboard.runs import RunStore
@@ -18,7 +18,7 @@ from app.dashboard.solvejob import RequestError, SolveRequest
 TESTS = Path(__file__).resolve().parent
 
 # A stand-in worker speaking the protocol of app/dashboard/worker.py: it writes a synthetic
-# trajectory (tests/synth_traj.py), so the runner is tested without the solver.
+# trajectory (tests/helpers.py), so the runner is tested without the solver.
 FAKE_WORKER = textwrap.dedent(f"""
     import json, sys, time, select, os
     sys.path.insert(0, {str(TESTS)!r})
@@ -53,7 +53,7 @@ FAKE_WORKER = textwrap.dedent(f"""
         if cancelled:
             send({{"event": "done", "job": job, "path": "", "status": "cancelled", "message": "stopped"}})
             continue
-        from synth_traj import circle_run
+        from helpers import circle_run
         p = circle_run(speed_mps=req["v0_kmh"] / 3.6).save(msg["out"])
         send({{"event": "done", "job": job, "path": str(p), "status": "solved", "message": "ok"}})
 """)

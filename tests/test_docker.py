@@ -11,7 +11,6 @@ import importlib.machinery
 import importlib.util
 import json
 import re
-import socket
 import subprocess
 import sys
 import threading
@@ -19,6 +18,7 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
 import pytest
+from helpers import free_port
 
 ROOT = Path(__file__).resolve().parent.parent
 SCRIPT = ROOT / "scripts" / "replay-docker-install"
@@ -125,12 +125,6 @@ class _Ok(BaseHTTPRequestHandler):
         pass
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_healthcheck_command_works():
     """The HEALTHCHECK one-liner exits 0 against a server that answers 200, non-zero when nothing listens."""
     (hc,) = _final("HEALTHCHECK")
@@ -145,7 +139,7 @@ def test_healthcheck_command_works():
     finally:
         server.shutdown()
         server.server_close()
-    dead = argv[2].replace("127.0.0.1:8080", f"127.0.0.1:{_free_port()}")
+    dead = argv[2].replace("127.0.0.1:8080", f"127.0.0.1:{free_port()}")
     bad = subprocess.run([sys.executable, "-c", dead], capture_output=True, timeout=30)
     assert bad.returncode != 0
 

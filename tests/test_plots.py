@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from synth_traj import circle_run
+from helpers import circle_run
 
 from app import plots
 

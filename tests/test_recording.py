@@ -1,34 +1,32 @@
 """Rerun recordings: the file verifies, and reading it back gives the layout and the values.
 
 The trajectory is built here (a constant-speed circle with steady-state load transfer,
-tests/circle_run.py); nothing depends on the solver.
+tests/helpers.py); nothing depends on the solver.
 """
 from __future__ import annotations
 
-import contextlib
 import math
-import shutil
-import signal
-import socket
 import subprocess
 import sys
-import time
-import warnings
-from pathlib import Path
 
 import numpy as np
-import pyarrow as pa
 import pytest
+import rerun as rr
+import rerun.chunk as rc
+from helpers import (
+    circle_track,
+    circle_trajectory,
+    free_port,
+    listening_viewer,
+    read_received,
+    rerun_cli,
+    scalars,
+    temporal,
+)
 
-rr = pytest.importorskip("rerun")
-import rerun.chunk as rc  # noqa: E402
-from circle_run import circle_track, circle_trajectory  # noqa: E402
-
-from app import recording  # noqa: E402
-from app.recording import RecordingError, record_trajectory, stream_trajectory  # noqa: E402
-from core.trajectory import WHEELS  # noqa: E402
-
-RERUN = Path(sys.executable).with_name("rerun")
+from app import recording
+from app.recording import RecordingError, record_trajectory, stream_trajectory
+from core.trajectory import WHEELS
 
 EXPECTED_ENTITIES = (
     ["/world", "/world/track/road", "/world/track/edges", "/world/track/centre_line", "/world/racing_line",
@@ -40,41 +38,6 @@ EXPECTED_ENTITIES = (
     + [f"/plots/gamma/{j}" for j in range(3)]
     + ["/plots/accel/ax", "/plots/accel/ay"]
 )
-
-
-def _rerun_cli() -> str:
-    """The rerun executable itself (not the Python wrapper, so that a signal reaches the server)."""
-    try:
-        import rerun_cli
-
-        binary = Path(rerun_cli.__file__).with_name("rerun")
-        if binary.exists():
-            return str(binary)
-    except ImportError:
-        pass
-    if RERUN.exists():
-        return str(RERUN)
-    found = shutil.which("rerun")
-    if not found:
-        pytest.skip("the rerun command-line tool is not installed next to this Python")
-    return found
-
-
-def _temporal(store, entity: str):
-    """(time_s, distance_mm, batch) of the one temporal chunk of ``entity``."""
-    chunks = store.stream().filter(content=entity, is_static=False).to_chunks()
-    assert len(chunks) == 1, f"{entity}: expected one temporal chunk, got {len(chunks)}"
-    rb = chunks[0].to_record_batch()
-    t = np.asarray(rb.column("time").cast(pa.int64()), dtype=float) * 1e-9
-    d = np.asarray(rb.column("distance"))
-    return t, d, rb
-
-
-def _scalars(store, entity: str):
-    t, d, rb = _temporal(store, entity)
-    col = rb.column("Scalars:scalars")
-    assert all(len(x) == 1 for x in col.to_pylist())
-    return t, d, np.asarray(col.flatten(), dtype=float)
 
 
 @pytest.fixture(scope="module")
@@ -91,7 +54,7 @@ def rrd(tmp_path_factory, run):
 
 
 def test_rrd_verify_passes(rrd):
-    res = subprocess.run([_rerun_cli(), "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=120)
+    res = subprocess.run([rerun_cli(), "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr
     assert "verified without error" in (res.stdout + res.stderr)
 
@@ -124,7 +87,7 @@ def test_entities_and_blueprint(rrd):
 def test_time_and_distance_ranges(rrd, run):
     store = rc.RrdReader(rrd).store()
     for entity in ("/plots/speed", "/world/car", "/world/car/wheels/rr/force", "/plots/gamma/2"):
-        t, d, _ = _temporal(store, entity)
+        t, d, _ = temporal(store, entity)
         assert len(t) == run.n_samples
         assert t[0] == pytest.approx(run["t_s"][0], abs=1e-9)
         assert t[-1] == pytest.approx(run["t_s"][-1], abs=1e-9)
@@ -136,20 +99,20 @@ def test_time_and_distance_ranges(rrd, run):
 
 def test_series_equal_the_trajectory(rrd, run):
     store = rc.RrdReader(rrd).store()
-    _, _, v = _scalars(store, "/plots/speed")
+    _, _, v = scalars(store, "/plots/speed")
     np.testing.assert_array_equal(v, run["speed_mps"])
     assert np.ptp(v) > 0.01  # the fixture's speed is not constant, so this compares something
     for i, w in enumerate(WHEELS):
-        np.testing.assert_array_equal(_scalars(store, f"/plots/torque/{w}")[2], run["torque_nm"][:, i])
-        np.testing.assert_array_equal(_scalars(store, f"/plots/friction_use/{w}")[2], run["friction_use"][:, i])
-        np.testing.assert_array_equal(_scalars(store, f"/plots/steer/{w}")[2], run["steer_rad"][:, i])
+        np.testing.assert_array_equal(scalars(store, f"/plots/torque/{w}")[2], run["torque_nm"][:, i])
+        np.testing.assert_array_equal(scalars(store, f"/plots/friction_use/{w}")[2], run["friction_use"][:, i])
+        np.testing.assert_array_equal(scalars(store, f"/plots/steer/{w}")[2], run["steer_rad"][:, i])
     for j in range(3):
-        np.testing.assert_array_equal(_scalars(store, f"/plots/gamma/{j}")[2], run[f"gamma{j}"])
+        np.testing.assert_array_equal(scalars(store, f"/plots/gamma/{j}")[2], run[f"gamma{j}"])
 
 
 def test_car_pose_follows_the_trajectory(rrd, run):
     store = rc.RrdReader(rrd).store()
-    _, _, rb = _temporal(store, "/world/car")
+    _, _, rb = temporal(store, "/world/car")
     tr = np.array([x[0] for x in rb.column("Transform3D:translation").to_pylist()])
     q = np.array([x[0] for x in rb.column("Transform3D:quaternion").to_pylist()])
     np.testing.assert_allclose(tr[:, 0], run["x_m"], atol=1e-4)
@@ -163,10 +126,10 @@ def test_friction_circles_and_forces_are_consistent(rrd, run):
     """Each arrow lies inside its circle exactly as much as friction_use says: |F|/(mu Fz) = sqrt(eta^2)."""
     store = rc.RrdReader(rrd).store()
     for i, w in enumerate(WHEELS):
-        _, _, rb = _temporal(store, f"/world/car/wheels/{w}/friction_circle")
+        _, _, rb = temporal(store, f"/world/car/wheels/{w}/friction_circle")
         strips = rb.column("LineStrips3D:strips").to_pylist()
         radius = np.array([np.hypot(*np.array(s[0])[:, :2].T).mean() for s in strips])
-        _, _, rb = _temporal(store, f"/world/car/wheels/{w}/force")
+        _, _, rb = temporal(store, f"/world/car/wheels/{w}/force")
         vec = np.array([x[0] for x in rb.column("Arrows3D:vectors").to_pylist()])
         ratio = np.hypot(vec[:, 0], vec[:, 1]) / radius
         np.testing.assert_allclose(ratio, np.sqrt(run["friction_use"][:, i]), rtol=1e-5)
@@ -174,7 +137,7 @@ def test_friction_circles_and_forces_are_consistent(rrd, run):
     # ratio of the loads.
     r = {}
     for w in WHEELS:
-        _, _, rb = _temporal(store, f"/world/car/wheels/{w}/friction_circle")
+        _, _, rb = temporal(store, f"/world/car/wheels/{w}/friction_circle")
         r[w] = np.hypot(*np.array(rb.column("LineStrips3D:strips").to_pylist()[0][0])[:, :2].T).mean()
     assert r["fr"] > r["fl"] and r["rr"] > r["rl"]
     assert r["fr"] / r["fl"] == pytest.approx(run["fz_n"][0, 1] / run["fz_n"][0, 0], rel=1e-5)
@@ -183,7 +146,7 @@ def test_friction_circles_and_forces_are_consistent(rrd, run):
 def test_explicit_force_scale(tmp_path, run):
     path = record_trajectory(run, tmp_path / "scaled.rrd", mu=1.0, force_scale_m_per_n=1e-3)
     store = rc.RrdReader(path).store()
-    _, _, rb = _temporal(store, "/world/car/wheels/fl/friction_circle")
+    _, _, rb = temporal(store, "/world/car/wheels/fl/friction_circle")
     strip = np.array(rb.column("LineStrips3D:strips").to_pylist()[0][0])
     assert np.hypot(strip[:, 0], strip[:, 1]).mean() == pytest.approx(1e-3 * run["fz_n"][0, 0], rel=1e-5)
 
@@ -200,8 +163,8 @@ def test_two_recordings_coexist(tmp_path, run):
     slow = circle_trajectory(speed_mps=5.0, n=51)
     a = record_trajectory(run, tmp_path / "a.rrd")
     b = record_trajectory(slow, tmp_path / "b.rrd")
-    va = _scalars(rc.RrdReader(a).store(), "/plots/speed")[2]
-    vb = _scalars(rc.RrdReader(b).store(), "/plots/speed")[2]
+    va = scalars(rc.RrdReader(a).store(), "/plots/speed")[2]
+    vb = scalars(rc.RrdReader(b).store(), "/plots/speed")[2]
     np.testing.assert_array_equal(va, run["speed_mps"])
     np.testing.assert_array_equal(vb, slow["speed_mps"])
 
@@ -258,7 +221,7 @@ def test_stream_needs_a_target(run):
     with pytest.raises(RecordingError, match="not a Rerun URL"):
         stream_trajectory(run, connect_url="http://localhost:9876")
     with pytest.raises(RecordingError, match="no Rerun viewer listening"):
-        stream_trajectory(run, connect_url=f"rerun+http://127.0.0.1:{_free_port()}/proxy")
+        stream_trajectory(run, connect_url=f"rerun+http://127.0.0.1:{free_port()}/proxy")
 
 
 def test_spawn_without_a_display_is_a_prompt_error(run, monkeypatch):
@@ -273,46 +236,6 @@ def test_spawn_without_a_display_is_a_prompt_error(run, monkeypatch):
     assert spawned == []
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-@contextlib.contextmanager
-def listening_viewer(out: Path):
-    """A headless Rerun process that listens on gRPC and saves what it receives to ``out``; yields its URL."""
-    port = _free_port()
-    proc = subprocess.Popen([_rerun_cli(), "--port", str(port), "--save", str(out)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    try:
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline:
-            with socket.socket() as s:
-                if s.connect_ex(("127.0.0.1", port)) == 0:
-                    break
-            time.sleep(0.2)
-        else:
-            pytest.fail("rerun --save did not start listening")
-        yield f"rerun+http://127.0.0.1:{port}/proxy"
-        time.sleep(1.0)
-    finally:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-
-
-def read_received(out: Path):
-    """A file saved by a listening viewer has no footer: read it eagerly into a ChunkStore."""
-    assert out.exists()
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message="RRD file has no footer")
-        return rc.RrdReader(out).stream().collect()
-
-
 def test_stream_to_a_listening_viewer(tmp_path, run):
     """``connect_url``: a headless Rerun process listening on gRPC saves what it receives."""
     out = tmp_path / "received.rrd"
@@ -321,7 +244,7 @@ def test_stream_to_a_listening_viewer(tmp_path, run):
         rec.flush(timeout_sec=20)
         rec.disconnect()
     store = read_received(out)
-    v = _scalars(store, "/plots/speed")[2]
+    v = scalars(store, "/plots/speed")[2]
     np.testing.assert_array_equal(v, run["speed_mps"])
     entities = {c.entity_path for c in store.stream().to_chunks()}
     assert "/world/car/wheels/fl/force" in entities

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from circle_run import circle_trajectory
+from helpers import circle_trajectory
 
 from core.trajectory import FORMAT, Trajectory, TrajectoryError, check_output, scenario_hash
 

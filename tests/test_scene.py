@@ -1,11 +1,9 @@
 """Scene construction: road geometry, racing line, car mesh, playback frames, viser nodes."""
 from __future__ import annotations
 
-import socket
-
 import numpy as np
 import pytest
-from synth_traj import CircleTrack, circle_run
+from helpers import CircleTrack, circle_run, free_port
 
 from app import carmesh, scene
 
@@ -119,16 +117,11 @@ def test_playback_frame_is_physically_consistent():
     assert data.frame(-5.0).t_s == a["t_s"][0] and data.frame(1e9).t_s == a["t_s"][-1]
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
 def server():
-    viser = pytest.importorskip("viser")
-    srv = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
+    import viser
+
+    srv = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
     yield srv
     srv.stop()
 

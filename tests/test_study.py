@@ -1,7 +1,6 @@
 """Studies (core/study: spec, table, runner; app/cmd_study.py; app/study_report.py)."""
 import json
 import os
-import socket
 import subprocess
 import sys
 import threading
@@ -9,6 +8,7 @@ import time
 from pathlib import Path
 
 import pytest
+from helpers import free_port
 
 from core.study.run import chains, run_case, run_study
 from core.study.spec import StudyError, load_study, study_from_dict
@@ -179,19 +179,13 @@ def test_pool_of_two_gives_the_serial_table(tmp_path):
     assert len({r["worker"] for r in read_table(b.table_path)[1]}) == 2
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.mark.slow
 def test_dask_scheduler_two_workers_one_killed_mid_study(tmp_path):
     """A real `dask scheduler` and two `dask worker` processes on 127.0.0.1; one is killed once the
     first rows are in: the study completes with every case once, and the table matches the serial one."""
     dask = Path(sys.executable).parent / "dask"
     st = study_from_dict({**SMALL, "axes": {"powertrain": ["4wim-2ws", "axle-diff"], "mu": [0.8, 0.9, 1.0]}})
-    port = _free_port()
+    port = free_port()
     addr = f"tcp://127.0.0.1:{port}"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     procs = [subprocess.Popen([str(dask), "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from circle_run import circle_trajectory
+from helpers import circle_trajectory
 
 from core.params import VehicleParams
 from core.trajectory import Trajectory

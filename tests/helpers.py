@@ -1,0 +1,240 @@
+"""Helpers shared by the tests (one module): synthetic runs, stand-in tracks, free ports, a Rerun viewer.
+
+Synthetic runs are physically consistent but not solver results: steady cornering at constant
+speed v on a path of curvature kappa(s). Per point: a_y = v^2 kappa, a_x = 0; vertical loads
+from mintime eq (4); lateral tyre forces proportional to the vertical loads (F_y,i = F_z,i a_y / g,
+so sum F_y = m a_y and their yaw moment vanishes); longitudinal forces that share the rolling
+and aerodynamic resistance equally (mintime Appendix 2); kinematic front steer atan(l kappa);
+F_LC = W(delta)^-1 F_xy (eq 5), torques T = r F_L (eq 11), wheel speed omega = v / r and the
+ratios of eqs (22, 25b).
+
+* :func:`circle_run`: an arc starting at the origin heading +x (centre (0, R)), with
+  :class:`CircleTrack` its duck-typed stand-in for ``core.track.Track``; :func:`track_run` the
+  same along any track's centre line.
+* :func:`circle_trajectory`: whole lap(s) counter-clockwise about the origin (the speed series
+  varies by 1 cm/s so that it is a real check), with :func:`circle_track` its closed track;
+  its scenario carries the vehicle.
+* :func:`free_port`, and for Rerun: :func:`listening_viewer` (a headless viewer that saves what
+  it receives), :func:`read_received`, :func:`temporal` and :func:`scalars` (read entities back).
+"""
+from __future__ import annotations
+
+import contextlib
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from core.params import VehicleParams
+from core.trajectory import SCALAR_FIELDS, WHEEL_FIELDS, SolverStats, Trajectory
+
+
+# -- synthetic runs ---------------------------------------------------------------------------
+def steady_samples(s, x, y, psi, kappa, speed_mps: float, p: VehicleParams) -> dict[str, np.ndarray]:
+    """Every Trajectory sample field of steady cornering at ``speed_mps`` along (s, x, y, psi, kappa)."""
+    s, x, y, psi, kappa = (np.asarray(a, float) for a in (s, x, y, psi, kappa))
+    m, g, a, b, c, h, r = (p.mass_kg, p.gravity_mps2, p.cog_to_front_m, p.cog_to_rear_m, p.track_width_m,
+                           p.cog_height_m, p.wheel_radius_m)
+    L = a + b
+    v = float(speed_mps)
+    n = s.size
+    ay = v * v * kappa
+    fz0 = m * g / (2 * L) * np.array([b, b, a, a])
+    Ay = m * h / (c * L) * np.array([-b, b, -a, a])
+    fz = fz0[None, :] + Ay[None, :] * ay[:, None]  # eq (4), a_x = 0
+    fy = fz * (ay / g)[:, None]
+    resist = p.rolling_resistance * m * g + p.aero_x * v * v
+    fx = np.full((n, 4), resist / 4)
+    delta = np.arctan(L * kappa)
+    steer = np.stack([delta, delta, 0 * delta, 0 * delta], axis=1)
+    cs, sn = np.cos(steer), np.sin(steer)
+    fl = cs * fx + sn * fy  # F_LC = W(delta)^-1 F_xy
+    fc = -sn * fx + cs * fy
+    torque = r * fl
+    omega = np.full((n, 4), v / r)
+    ones = np.ones(n)
+    samples = {k: np.zeros(n) for k in SCALAR_FIELDS}
+    samples.update({k: np.zeros((n, 4)) for k in WHEEL_FIELDS})
+    samples.update(
+        t_s=s / v, s_m=s, x_m=x, y_m=y, psi_rad=psi, vx_mps=v * ones, yaw_rate_radps=v * kappa,
+        ay_mps2=ay, speed_mps=v * ones, fx_n=fx.sum(1), fy_n=fy.sum(1), u_t_nm=torque.sum(1),
+        delta_mz_nm=(c / 2) * (cs[:, 1] * fl[:, 1] - cs[:, 0] * fl[:, 0] + fl[:, 3] - fl[:, 2]),
+        gamma0=(torque[:, 0] + torque[:, 1]) / torque.sum(1), gamma1=fz[:, 1] / (fz[:, 0] + fz[:, 1]),
+        gamma2=fz[:, 3] / (fz[:, 2] + fz[:, 3]), steer_rad=steer, torque_nm=torque, fz_n=fz, fl_n=fl,
+        fc_n=fc, fx_n_wheel=fx, fy_n_wheel=fy, friction_use=(fl**2 + fc**2) / (p.mu_max * fz) ** 2,
+        omega_radps=omega, power_w=torque * omega,
+    )
+    return samples
+
+
+@dataclass
+class CircleTrack:
+    """An open arc of a circle (centre (0, R), start at the origin heading +x) with Track's array names."""
+
+    radius_m: float = 30.0
+    width_m: float = 10.0
+    arc_rad: float = np.pi
+    n: int = 120
+
+    def __post_init__(self):
+        th = np.linspace(0.0, self.arc_rad, self.n)
+        self.s_m = self.radius_m * th
+        self.x_m = self.radius_m * np.sin(th)
+        self.y_m = self.radius_m * (1 - np.cos(th))
+        self.heading_rad = th
+        self.curvature_1pm = np.full(self.n, 1.0 / self.radius_m)
+        self.width_left_m = np.full(self.n, self.width_m / 2)
+        self.width_right_m = np.full(self.n, self.width_m / 2)
+        self.closed = False
+
+
+def circle_run(speed_mps: float = 12.0, radius_m: float = 30.0, mu: float = 1.0, n: int = 150,
+               arc_rad: float = np.pi, params: VehicleParams | None = None, label: str = "") -> Trajectory:
+    """Steady cornering along :class:`CircleTrack` (an arc of ``arc_rad``) at ``speed_mps``."""
+    p = params or VehicleParams(mu_max=mu)
+    v = speed_mps
+    th = np.linspace(0.0, arc_rad, n)
+    samples = steady_samples(radius_m * th, radius_m * np.sin(th), radius_m * (1 - np.cos(th)), th,
+                             np.full(n, 1.0 / radius_m), v, p)
+    scenario = {"track": f"circle-{radius_m:g}", "powertrain": "4wim-2ws", "allocation": "optimal",
+                "v0_kmh": v * 3.6, "mu": p.mu_max, "synthetic": True}
+    return Trajectory(samples=samples, scenario=scenario,
+                      stats=SolverStats(status="simulated", message="synthetic steady cornering",
+                                        objective=float(samples["t_s"][-1])),
+                      label=label or f"circle R{radius_m:g} {v * 3.6:.0f} km/h")
+
+
+def track_run(track, speed_mps: float = 12.0, mu: float = 1.0, ds_m: float = 1.0,
+              params: VehicleParams | None = None, label: str = "") -> Trajectory:
+    """Constant speed along a track's centre line, quasi-steady at each point (a_y = v^2 kappa)."""
+    p = params or VehicleParams(mu_max=mu)
+    v = speed_mps
+    s = np.arange(0.0, float(track.s_m[-1]) + 1e-9, ds_m)
+    interp = {k: np.interp(s, track.s_m, getattr(track, k)) for k in ("x_m", "y_m", "heading_rad", "curvature_1pm")}
+    samples = steady_samples(s, interp["x_m"], interp["y_m"], interp["heading_rad"], interp["curvature_1pm"], v, p)
+    scenario = {"track": getattr(track, "name", "track"), "powertrain": "4wim-2ws", "allocation": "optimal",
+                "v0_kmh": v * 3.6, "mu": p.mu_max, "synthetic": True}
+    return Trajectory(samples=samples, scenario=scenario,
+                      stats=SolverStats(status="simulated", message="synthetic constant speed", objective=float(s[-1] / v)),
+                      label=label or f"{scenario['track']} {v * 3.6:.0f} km/h (synthetic)")
+
+
+def circle_track(radius_m: float = 30.0, width_m: float = 8.0, n: int = 120):
+    """A closed circle about the origin (counter-clockwise) as a plain object with Track's attributes."""
+    th = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+    return SimpleNamespace(
+        s_m=radius_m * th, x_m=radius_m * np.cos(th), y_m=radius_m * np.sin(th), heading_rad=th + np.pi / 2,
+        curvature_1pm=np.full(n, 1.0 / radius_m), width_left_m=np.full(n, width_m / 2),
+        width_right_m=np.full(n, width_m / 2), closed=True,
+    )
+
+
+def circle_trajectory(speed_mps: float = 12.0, radius_m: float = 30.0, n: int = 201,
+                      laps: float = 1.0, p: VehicleParams | None = None) -> Trajectory:
+    """Constant-speed counter-clockwise lap(s) of :func:`circle_track`; the scenario carries the vehicle."""
+    p = p or VehicleParams()
+    s = np.linspace(0.0, 2 * np.pi * radius_m * laps, n)
+    th = s / radius_m
+    samples = steady_samples(s, radius_m * np.cos(th), radius_m * np.sin(th), th + np.pi / 2,
+                             np.full(n, 1.0 / radius_m), speed_mps, p)
+    # the speed varies a little so that the speed series is a real check (not a constant)
+    samples["speed_mps"] = samples["speed_mps"] + 0.01 * np.sin(th)
+    return Trajectory(
+        samples=samples,
+        scenario={"track": "circle", "radius_m": radius_m, "vehicle": p.to_dict()},
+        stats=SolverStats(status="simulated", message="constant-speed circle (test fixture)"),
+        label=f"circle R={radius_m:g} m at {speed_mps:g} m/s",
+    )
+
+
+# -- processes and ports ----------------------------------------------------------------------
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+# -- Rerun ------------------------------------------------------------------------------------
+def rerun_cli() -> str:
+    """The rerun executable itself (not the Python wrapper, so that a signal reaches the server)."""
+    try:
+        import rerun_cli as _rc
+
+        binary = Path(_rc.__file__).with_name("rerun")
+        if binary.exists():
+            return str(binary)
+    except ImportError:
+        pass
+    sibling = Path(sys.executable).with_name("rerun")
+    if sibling.exists():
+        return str(sibling)
+    found = shutil.which("rerun")
+    if not found:
+        pytest.skip("the rerun command-line tool is not installed next to this Python")
+    return found
+
+
+def temporal(store, entity: str):
+    """(time_s, distance_mm, batch) of the one temporal chunk of ``entity`` in a Rerun store."""
+    import pyarrow as pa
+
+    chunks = store.stream().filter(content=entity, is_static=False).to_chunks()
+    assert len(chunks) == 1, f"{entity}: expected one temporal chunk, got {len(chunks)}"
+    rb = chunks[0].to_record_batch()
+    t = np.asarray(rb.column("time").cast(pa.int64()), dtype=float) * 1e-9
+    d = np.asarray(rb.column("distance"))
+    return t, d, rb
+
+
+def scalars(store, entity: str):
+    """(time_s, distance_mm, values) of a Scalars entity."""
+    t, d, rb = temporal(store, entity)
+    col = rb.column("Scalars:scalars")
+    assert all(len(x) == 1 for x in col.to_pylist())
+    return t, d, np.asarray(col.flatten(), dtype=float)
+
+
+@contextlib.contextmanager
+def listening_viewer(out: Path):
+    """A headless Rerun process that listens on gRPC and saves what it receives to ``out``; yields its URL."""
+    port = free_port()
+    proc = subprocess.Popen([rerun_cli(), "--port", str(port), "--save", str(out)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            with socket.socket() as s:
+                if s.connect_ex(("127.0.0.1", port)) == 0:
+                    break
+            time.sleep(0.2)
+        else:
+            pytest.fail("rerun --save did not start listening")
+        yield f"rerun+http://127.0.0.1:{port}/proxy"
+        time.sleep(1.0)
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def read_received(out: Path):
+    """A file saved by a listening viewer has no footer: read it eagerly into a ChunkStore."""
+    import rerun.chunk as rc
+
+    assert out.exists()
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="RRD file has no footer")
+        return rc.RrdReader(out).stream().collect()
