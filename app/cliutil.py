@@ -16,7 +16,7 @@ A command module looks like this::
 
     def run(args) -> int:
         out = cliutil.Output(args)
-        import core.mintime  # heavy imports (casadi, viser, rerun) inside run()
+        import core.mintime  # heavy imports (casadi) inside run(), so --help stays fast
         with cliutil.progress("solving", enabled=not args.json) as bar:
             traj = core.mintime.solve(..., progress=bar)
         out.result({"time_s": traj.duration_s}, text=f"manoeuvre time {traj.duration_s:.3f} s")

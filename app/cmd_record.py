@@ -120,14 +120,8 @@ def _track_for(traj, explicit: str | None, out: cliutil.Output):
     name = explicit or _track_name(traj.scenario)
     if not name:
         return None
-    try:
-        from core.track import load_track
-    except ModuleNotFoundError as exc:
-        if exc.name != "core.track":
-            raise
-        if explicit:
-            raise cliutil.CliError("cannot draw --track: core.track is not available") from None
-        return None
+    from core.track import load_track
+
     try:
         return load_track(name)
     except ValueError as exc:

@@ -1,42 +1,185 @@
 """The Dockerfile and .dockerignore have the properties the deployment needs.
 
-No Docker engine runs here: the Dockerfile is parsed (with the parser of
-scripts/replay-docker-install) and checked; the slow test replays its install steps in a
-fresh virtual environment from a clean copy of the repository. The real image build is
-``make image-check`` (.ci/image-check), a separate check.
+No Docker engine runs here: the Dockerfile is parsed (with the small parser below) and its
+properties are checked. The install itself is checked by the real image build, ``make
+image-check`` (.ci/image-check: podman build, then the image's ``torquelab --help``, presets,
+``serve`` and HEALTHCHECK), which needs root.
 """
 from __future__ import annotations
 
-import importlib.machinery
-import importlib.util
 import json
 import re
+import shlex
 import subprocess
 import sys
 import threading
+from dataclasses import dataclass, field
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
-import pytest
 from helpers import free_port
 
 ROOT = Path(__file__).resolve().parent.parent
-SCRIPT = ROOT / "scripts" / "replay-docker-install"
+IMAGE_PREFIX = "/opt/torquelab"
+"""Every path the builder stage writes lives under this prefix."""
 
 
-def _load_replay():
-    loader = importlib.machinery.SourceFileLoader("replay_docker_install", str(SCRIPT))
-    spec = importlib.util.spec_from_loader(loader.name, loader)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[loader.name] = mod  # dataclasses look the module up while the class is created
-    loader.exec_module(mod)
-    return mod
+# -- Dockerfile and .dockerignore parsing (for the checks below) ------------------------------
+@dataclass
+class Instruction:
+    keyword: str
+    """Upper-case instruction name (FROM, RUN, COPY, ...)."""
+    value: str
+    """Everything after the keyword (continuation lines joined, flags included)."""
+    lineno: int
+    """Line of the instruction's first line in the Dockerfile (1-based)."""
+
+    def flags_and_rest(self) -> tuple[dict[str, str], str]:
+        """Leading ``--name=value`` flags, and the remaining text."""
+        flags: dict[str, str] = {}
+        rest = self.value.strip()
+        while rest.startswith("--"):
+            m = re.match(r"--([A-Za-z0-9-]+)(?:=(\S*))?\s*", rest)
+            if not m:
+                break
+            flags[m.group(1)] = m.group(2) if m.group(2) is not None else "true"
+            rest = rest[m.end():]
+        return flags, rest
+
+    def exec_form(self) -> list[str] | None:
+        """The JSON (exec) form of CMD/ENTRYPOINT/HEALTHCHECK CMD, or ``None`` for shell form."""
+        _, rest = self.flags_and_rest()
+        if self.keyword == "HEALTHCHECK":
+            if not rest.startswith("CMD"):
+                return None
+            rest = rest[3:].strip()
+        try:
+            v = json.loads(rest)
+        except json.JSONDecodeError:
+            return None
+        return v if isinstance(v, list) and all(isinstance(x, str) for x in v) else None
 
 
-replay = _load_replay()
+@dataclass
+class Stage:
+    base: str
+    name: str | None
+    instructions: list[Instruction] = field(default_factory=list)
+
+
+def parse_dockerfile(text: str) -> list[Instruction]:
+    """Instructions of a Dockerfile (comments dropped, backslash continuations joined)."""
+    out: list[Instruction] = []
+    buf: list[str] = []
+    start = 0
+    for i, raw in enumerate(text.splitlines(), start=1):
+        line = raw.rstrip()
+        if not buf:
+            if not line.strip() or line.lstrip().startswith("#"):
+                continue
+            start = i
+        elif line.lstrip().startswith("#"):
+            continue  # comment lines inside a continued instruction are ignored
+        if line.endswith("\\"):
+            buf.append(line[:-1])
+            continue
+        buf.append(line)
+        joined = " ".join(part.strip() for part in buf)
+        buf = []
+        keyword, _, value = joined.partition(" ")
+        out.append(Instruction(keyword.upper(), value.strip(), start))
+    if buf:
+        raise ValueError(f"Dockerfile ends inside a continued instruction (line {start})")
+    return out
+
+
+def global_args(instructions: list[Instruction]) -> dict[str, str]:
+    """ARGs declared before the first FROM, with their defaults."""
+    args: dict[str, str] = {}
+    for ins in instructions:
+        if ins.keyword == "FROM":
+            break
+        if ins.keyword == "ARG":
+            k, _, v = ins.value.partition("=")
+            args[k.strip()] = v.strip()
+    return args
+
+
+def stages(instructions: list[Instruction]) -> list[Stage]:
+    """The build stages, in order."""
+    out: list[Stage] = []
+    for ins in instructions:
+        if ins.keyword == "FROM":
+            _, rest = ins.flags_and_rest()
+            parts = rest.split()
+            name = parts[2] if len(parts) >= 3 and parts[1].upper() == "AS" else None
+            out.append(Stage(parts[0], name))
+        elif out:
+            out[-1].instructions.append(ins)
+    return out
+
+
+def parse_env(value: str) -> dict[str, str]:
+    """``ENV a=1 b=2`` (or the legacy ``ENV a 1``) as a dict."""
+    words = shlex.split(value)
+    if words and "=" not in words[0]:
+        return {words[0]: " ".join(words[1:])}
+    return dict(w.split("=", 1) for w in words)
+
+
+def dockerignore_matcher(text: str):
+    """A predicate ``excluded(relpath)`` for the patterns of a ``.dockerignore``.
+
+    Docker semantics, for the subset used here: patterns are relative to the context root,
+    ``*`` and ``?`` do not cross ``/``, ``**`` matches any number of directories, a path is
+    excluded when it or one of its parents matches, ``!pattern`` re-includes; the last match wins.
+    """
+    rules: list[tuple[bool, re.Pattern]] = []
+    for raw in text.splitlines():
+        line = raw.strip()
+        if not line or line.startswith("#"):
+            continue
+        negate = line.startswith("!")
+        pat = line[1:].strip() if negate else line
+        pat = pat.strip("/")
+        if pat.startswith("./"):
+            pat = pat[2:]
+        rx = ""
+        i = 0
+        while i < len(pat):
+            if pat.startswith("**/", i):
+                rx += "(?:.*/)?"
+                i += 3
+            elif pat.startswith("**", i):
+                rx += ".*"
+                i += 2
+            elif pat[i] == "*":
+                rx += "[^/]*"
+                i += 1
+            elif pat[i] == "?":
+                rx += "[^/]"
+                i += 1
+            else:
+                rx += re.escape(pat[i])
+                i += 1
+        rules.append((negate, re.compile(rx + r"\Z")))
+
+    def excluded(rel: str) -> bool:
+        rel = rel.strip("/")
+        parts = rel.split("/")
+        prefixes = ["/".join(parts[: k + 1]) for k in range(len(parts))]
+        result = False
+        for negate, rx in rules:
+            if any(rx.match(p) for p in prefixes):
+                result = not negate
+        return result
+
+    return excluded
+
+
 TEXT = (ROOT / "Dockerfile").read_text()
-INSTRUCTIONS = replay.parse_dockerfile(TEXT)
-STAGES = replay.stages(INSTRUCTIONS)
+INSTRUCTIONS = parse_dockerfile(TEXT)
+STAGES = stages(INSTRUCTIONS)
 FINAL = STAGES[-1]
 
 
@@ -45,7 +188,7 @@ def _final(keyword: str):
 
 
 def test_base_image_is_a_build_argument():
-    assert replay.global_args(INSTRUCTIONS) == {"BASE_IMAGE": "python:3.12-slim"}
+    assert global_args(INSTRUCTIONS) == {"BASE_IMAGE": "python:3.12-slim"}
     assert INSTRUCTIONS[0].keyword == "ARG"
     for st in STAGES:
         assert st.base == "${BASE_IMAGE}", f"FROM {st.base}: every stage must start from the build argument"
@@ -79,8 +222,8 @@ def test_builder_writes_only_under_the_image_prefix():
     for ins in STAGES[0].instructions:
         if ins.keyword in ("RUN", "WORKDIR"):
             paths = re.findall(r"(?<![\w.:])/[A-Za-z][\w./-]*", ins.value)
-            bad = [p for p in paths if not p.startswith(replay.IMAGE_PREFIX) and p != "/dev/null"]
-            assert not bad, f"line {ins.lineno}: absolute paths outside {replay.IMAGE_PREFIX}: {bad}"
+            bad = [p for p in paths if not p.startswith(IMAGE_PREFIX) and p != "/dev/null"]
+            assert not bad, f"line {ins.lineno}: absolute paths outside {IMAGE_PREFIX}: {bad}"
 
 
 def test_non_root_user():
@@ -145,7 +288,7 @@ def test_healthcheck_command_works():
 
 
 def test_dockerignore_excludes_environments_and_results():
-    ignore = replay.dockerignore_matcher((ROOT / ".dockerignore").read_text())
+    ignore = dockerignore_matcher((ROOT / ".dockerignore").read_text())
     for path in (".venv", ".venv/bin/python", ".git", ".git/HEAD", "app/__pycache__/cli.cpython-311.pyc",
                  "core/sub/__pycache__", ".pytest_cache", "runs/a.npz", "cache/x", "torquelab.egg-info",
                  "out.rrd"):
@@ -161,40 +304,15 @@ def test_dockerignore_excludes_environments_and_results():
 
 
 def test_dockerignore_matcher_semantics():
-    m = replay.dockerignore_matcher("*.egg-info\n**/__pycache__\nruns\n!runs/keep.npz\n")
+    m = dockerignore_matcher("*.egg-info\n**/__pycache__\nruns\n!runs/keep.npz\n")
     assert m("x.egg-info") and not m("sub/x.egg-info")  # '*' does not cross '/'
     assert m("a/b/__pycache__/c.pyc") and m("__pycache__")
     assert m("runs/a.npz") and not m("runs/keep.npz")
 
 
 def test_parser_joins_continuations_and_skips_comments():
-    ins = replay.parse_dockerfile("# c\nFROM x AS b\nRUN a \\\n # inner\n    && b\nENV A=1 \\\n    B=2\n")
+    ins = parse_dockerfile("# c\nFROM x AS b\nRUN a \\\n # inner\n    && b\nENV A=1 \\\n    B=2\n")
     assert [i.keyword for i in ins] == ["FROM", "RUN", "ENV"]
     assert ins[1].value == "a && b" and ins[1].lineno == 3
-    assert replay.parse_env(ins[2].value) == {"A": "1", "B": "2"}
-    assert replay.stages(ins)[0].name == "b"
-
-
-def _dashboard_serves_at_head() -> bool:
-    """Whether the committed tree (what the replay installs) has ``app.dashboard.serve``."""
-    res = subprocess.run(["git", "-C", str(ROOT), "grep", "-q", "-E", r"^def serve\(", "HEAD", "--",
-                          "app/dashboard.py", "app/dashboard/__init__.py"], capture_output=True)
-    return res.returncode == 0
-
-
-@pytest.mark.slow
-def test_replay_install_in_a_fresh_environment():
-    """The Dockerfile's install steps, replayed from `git archive HEAD` into a new venv (about a minute)."""
-    if subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True).returncode != 0:
-        pytest.skip("not a git checkout")
-    if subprocess.run(["git", "-C", str(ROOT), "cat-file", "-e", "HEAD:Dockerfile"], capture_output=True).returncode:
-        pytest.skip("Dockerfile not committed yet: the replay installs from git archive HEAD")
-    argv = [sys.executable, str(SCRIPT), "--json"]
-    if not _dashboard_serves_at_head():
-        argv.append("--no-serve")
-    res = subprocess.run(argv, capture_output=True, text=True, timeout=1200)
-    summary = json.loads(res.stdout.strip().splitlines()[-1])
-    assert res.returncode == 0 and summary["ok"], summary.get("error") or res.stderr[-2000:]
-    assert summary["help_ok"] and summary["vehicle_presets"] >= 2
-    if "--no-serve" not in argv:
-        assert summary["healthcheck_exit"] == 0
+    assert parse_env(ins[2].value) == {"A": "1", "B": "2"}
+    assert stages(ins)[0].name == "b"

@@ -46,12 +46,9 @@ def error_md(msg: str) -> str:
 
 def track_choices() -> list[str]:
     """Generators and segments first, then the bundled circuits."""
-    try:
-        from core.track import track_names
+    from core.track import track_names
 
-        names = track_names()
-    except Exception:  # noqa: BLE001 - core.track missing: the GUI still starts
-        names = ["hairpin"]
+    names = track_names()
     first = [n for n in GENERATOR_FIRST if n in names]
     return first + [n for n in names if n not in first]
 

@@ -102,10 +102,7 @@ class SolveRequest:
 
 def warm_up() -> None:
     """Import the solver stack once (the worker calls this before saying ``ready``)."""
-    try:
-        import core.mintime  # noqa: F401
-    except ImportError:
-        pass
+    import core.mintime  # noqa: F401
 
 
 MAX_WALL_S = 600.0

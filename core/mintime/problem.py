@@ -8,7 +8,8 @@
    earlier :class:`~core.trajectory.Trajectory` (interpolated in s);
 2. **causal allocation** (``causal_starts``): several starts (the optimal-allocation
    solution, the point-mass guess, and optionally a continuation in the regularisation eps
-   of gamma0's pole, 0.5 -> 0.2 -> 0.05 warm-started with multipliers); a start that fails at
+   of gamma0's pole through ``SolveOptions.gamma0_continuation`` to ``gamma0_eps``,
+   1.0 -> 0.5 -> 0.25 by default, warm-started with multipliers); a start that fails at
    the final eps is retried by continuation; the fastest solved end point is kept (the causal
    NLP has many local optima);
 3. **solve**: every IPOPT iteration calls the progress hook (iteration, objective,
