@@ -7,7 +7,8 @@ time; casadi, viser and rerun are imported inside ``run()``, so ``torquelab --he
 Shared helpers (``--json``, progress bars, argument types, errors) are in :mod:`app.cliutil`.
 
 Exit status: 0 success, 1 a failed run (one line ``torquelab: error: ...`` on stderr),
-2 a usage error, 130 interrupted. ``--debug`` (or ``TORQUELAB_DEBUG=1``) shows the traceback
+2 a usage error, 130 / 143 stopped by SIGINT / SIGTERM (the work stops within a second, no
+partial file is left; under ``--json`` the last line is ``{"ok": false, "status": "cancelled", ...}``). ``--debug`` (or ``TORQUELAB_DEBUG=1``) shows the traceback
 of a failed run instead of the one-line message.
 """
 from __future__ import annotations
@@ -63,7 +64,7 @@ def build_parser() -> tuple[argparse.ArgumentParser, list[str]]:
     ])
     if missing:
         epilog += "\nmissing command modules (a bug): " + ", ".join(f"app/cmd_{m}.py" for m in missing) + "\n"
-    parser = argparse.ArgumentParser(
+    parser = cliutil.ArgumentParser(
         prog=cliutil.PROG,
         description="TorqueLab: minimum-time manoeuvres and control allocation for electric cars "
                     "with four in-wheel motors.",
@@ -80,29 +81,76 @@ def build_parser() -> tuple[argparse.ArgumentParser, list[str]]:
     return parser, missing
 
 
+def _usage_error(code, json_mode: bool, message: str | None = None) -> int:
+    """The exit status of a ``SystemExit`` from argparse; under ``--json`` a usage error also
+    ends stdout with ``{"ok": false, "status": "usage", "error": ...}``."""
+    status = code if isinstance(code, int) else (0 if code is None else cliutil.EXIT_USAGE)
+    if status == cliutil.EXIT_USAGE and json_mode:
+        msg = message or cliutil.ArgumentParser.last_error or "usage error"
+        cliutil.emit_json({"ok": False, "status": "usage", "error": msg})
+    return status
+
+
+def _cancelled(signum: int, json_mode: bool) -> int:
+    import signal
+
+    name = signal.Signals(signum).name
+    if json_mode:
+        try:
+            cliutil.emit_json({"ok": False, "status": "cancelled", "signal": name, "error": f"stopped by {name}"})
+        except (BrokenPipeError, OSError):
+            pass
+    print(f"\n{cliutil.PROG}: stopped by {name}", file=sys.stderr)
+    return cliutil.exit_status_for_signal(signum)
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Run ``torquelab``; return the exit status."""
+    """Run ``torquelab``; return the exit status.
+
+    0 success; 1 a failed run (one line on stderr); 2 a usage error; 130 / 143 stopped by
+    SIGINT / SIGTERM. Under ``--json`` the last stdout line is one JSON object in every case
+    (``"ok": false`` with ``"status": "usage"`` or ``"cancelled"`` for the last two).
+    """
+    argv = sys.argv[1:] if argv is None else list(argv)
+    json_mode = "--json" in argv
+    cliutil.ArgumentParser.last_error = None
+    installed = cliutil.install_signal_handlers()
+    try:
+        return _main(argv, json_mode)
+    except cliutil.Cancelled as exc:
+        return _cancelled(exc.signum, json_mode)
+    except BaseException:
+        if installed and cliutil.SIGNALS.signum is not None:  # a solver's wrapped exception after a signal
+            return _cancelled(cliutil.SIGNALS.signum, json_mode)
+        raise
+    finally:
+        if installed:
+            cliutil.restore_signal_handlers()
+
+
+def _main(argv: list[str], json_mode: bool) -> int:
     parser, missing = build_parser()
     for name in missing:
         print(f"{cliutil.PROG}: warning: command module app/cmd_{name}.py is missing", file=sys.stderr)
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help, --version (0) and usage errors (2)
-        return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else cliutil.EXIT_USAGE)
+        return _usage_error(exc.code, json_mode)
     func = getattr(args, "func", None)
     if func is None:
         parser.print_usage(sys.stderr)
-        print(f"{cliutil.PROG}: error: a command is required (see torquelab --help)", file=sys.stderr)
-        return cliutil.EXIT_USAGE
+        msg = "a command is required (see torquelab --help)"
+        print(f"{cliutil.PROG}: error: {msg}", file=sys.stderr)
+        return _usage_error(cliutil.EXIT_USAGE, json_mode, msg)
+    json_mode = json_mode or bool(getattr(args, "json", False))
     debug = args.debug or os.environ.get("TORQUELAB_DEBUG", "") not in ("", "0")
     try:
         rc = func(args)
         return cliutil.EXIT_OK if rc is None else int(rc)
     except SystemExit as exc:  # parser.error() from a command's cross-option checks (2)
-        return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else cliutil.EXIT_USAGE)
-    except KeyboardInterrupt:
-        print(f"\n{cliutil.PROG}: interrupted", file=sys.stderr)
-        return cliutil.EXIT_INTERRUPTED
+        return _usage_error(exc.code, json_mode)
+    except KeyboardInterrupt:  # off the main thread, or a handler replaced by a library
+        return _cancelled(2, json_mode)
     except BrokenPipeError:
         # stdout closed early (e.g. piped into `head`): not worth a traceback.
         try:
@@ -111,6 +159,8 @@ def main(argv: list[str] | None = None) -> int:
             pass
         return cliutil.EXIT_FAILURE
     except Exception as exc:  # noqa: BLE001 - classified below; bugs are re-raised
+        if cliutil.SIGNALS.signum is not None:
+            raise cliutil.Cancelled(cliutil.SIGNALS.signum) from None
         if debug or not cliutil.is_user_error(exc):
             raise
         msg = cliutil.error_message(exc)

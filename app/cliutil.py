@@ -36,10 +36,13 @@ Conventions (checked by tests/test_cli.py):
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import math
+import signal
 import sys
+import threading
 import time
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -49,12 +52,176 @@ EXIT_OK = 0
 EXIT_FAILURE = 1
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
+EXIT_TERMINATED = 143
+"""128 + SIGTERM: stopped by ``kill`` or a service manager."""
 
 PROG = "torquelab"
 
 
 class CliError(ValueError):
     """A command that cannot do what was asked; its message is shown as one line."""
+
+
+# ---------------------------------------------------------------------------------------
+# Usage errors (exit 2, and a JSON line under --json)
+# ---------------------------------------------------------------------------------------
+class ArgumentParser(argparse.ArgumentParser):
+    """``argparse.ArgumentParser`` that remembers its last usage error (for ``--json``).
+
+    ``app.cli.main`` turns the ``SystemExit(2)`` of :meth:`error` into the JSON line
+    ``{"ok": false, "status": "usage", "error": ...}`` when ``--json`` was given; the
+    subcommand parsers inherit the class (``add_subparsers`` uses the parent's).
+    """
+
+    last_error: str | None = None
+
+    def error(self, message: str):  # noqa: D102 - argparse's
+        ArgumentParser.last_error = " ".join(str(message).split())
+        super().error(message)
+
+
+# ---------------------------------------------------------------------------------------
+# SIGINT / SIGTERM
+# ---------------------------------------------------------------------------------------
+class Cancelled(BaseException):
+    """Raised in the main thread when SIGINT or SIGTERM arrives (not an ``Exception``, so that
+    no ``except Exception`` of a command swallows it); ``app.cli.main`` exits 130 / 143."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+class _SignalState:
+    """What the handlers of :func:`install_signal_handlers` saw (one per process)."""
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+        self.signum: int | None = None
+        self.cooperative = 0
+        self.raised = False
+        self.previous: dict = {}
+
+
+SIGNALS = _SignalState()
+COOPERATIVE_GRACE_S = 0.8
+"""How long a cooperative section (:func:`cancellable`) has to stop by itself after a signal
+before the handler raises :class:`Cancelled` anyway (the work must stop within a second)."""
+
+
+def _raise_cancelled(signum: int) -> None:
+    if SIGNALS.raised:
+        return
+    SIGNALS.raised = True
+    raise Cancelled(signum)
+
+
+def _on_signal(signum, frame) -> None:
+    first = SIGNALS.signum is None
+    SIGNALS.signum = signum if first else SIGNALS.signum
+    SIGNALS.event.set()
+    if first and SIGNALS.cooperative > 0 and hasattr(signal, "setitimer"):
+        # the solver polls SIGNALS.event and stops by itself; if it has not within the grace
+        # time (e.g. still building its problem), raise anyway
+        signal.signal(signal.SIGALRM, lambda *_: _raise_cancelled(SIGNALS.signum or signum))
+        signal.setitimer(signal.ITIMER_REAL, COOPERATIVE_GRACE_S)
+        return
+    _raise_cancelled(SIGNALS.signum or signum)
+
+
+def install_signal_handlers() -> bool:
+    """SIGINT and SIGTERM stop the command: :class:`Cancelled` in the main thread, or inside
+    :func:`cancellable` the event a solver polls. Returns False off the main thread (no-op)."""
+    if threading.current_thread() is not threading.main_thread():
+        return False
+    SIGNALS.__init__()  # a fresh state per command (tests run several in one process)
+    SIGNALS.previous = {sig: signal.signal(sig, _on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    return True
+
+
+def restore_signal_handlers() -> None:
+    """Undo :func:`install_signal_handlers` (``app.cli.main`` calls it on return).
+
+    After a signal stopped the command, further SIGINT / SIGTERM are ignored instead: a repeated
+    Ctrl-C while the interpreter exits (Python resets its handlers to the default then) must not
+    turn exit 130 into death by signal."""
+    if hasattr(signal, "setitimer"):
+        signal.setitimer(signal.ITIMER_REAL, 0)
+    if SIGNALS.signum is not None:
+        SIGNALS.raised = True
+        for sig in SIGNALS.previous:
+            signal.signal(sig, signal.SIG_IGN)
+        SIGNALS.previous = {}
+        return
+    for sig, handler in getattr(SIGNALS, "previous", {}).items():
+        signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
+    SIGNALS.previous = {}
+
+
+@contextlib.contextmanager
+def cancellable():
+    """A section whose work polls a cancel event (``core.mintime``'s ``cancel=``): yields the
+    event. A signal sets it; the section then has :data:`COOPERATIVE_GRACE_S` to return, and on
+    leaving it :class:`Cancelled` is raised (so no file is written after a signal)."""
+    SIGNALS.cooperative += 1
+    try:
+        yield SIGNALS.event
+    finally:
+        SIGNALS.cooperative -= 1
+    if SIGNALS.signum is not None:
+        if hasattr(signal, "setitimer"):
+            signal.setitimer(signal.ITIMER_REAL, 0)
+        SIGNALS.raised = True
+        raise Cancelled(SIGNALS.signum)
+
+
+def check_cancelled() -> None:
+    """Raise :class:`Cancelled` if a signal has arrived (between steps of a long command)."""
+    if SIGNALS.signum is not None:
+        raise Cancelled(SIGNALS.signum)
+
+
+def exit_status_for_signal(signum: int) -> int:
+    """130 for SIGINT, 143 for SIGTERM (128 + the signal number)."""
+    return EXIT_TERMINATED if signum == signal.SIGTERM else EXIT_INTERRUPTED if signum == signal.SIGINT else 128 + signum
+
+
+# ---------------------------------------------------------------------------------------
+# Run files (--out)
+# ---------------------------------------------------------------------------------------
+def run_file_name(text: str) -> str:
+    """argparse type of ``--out RUN.npz``: a non-empty name ending in ``.npz`` (or without a suffix)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("empty file name")
+    suffix = Path(text).suffix
+    if suffix not in ("", ".npz"):
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: names the run's .npz file (its .json sidecar is written next to it), not a {suffix} file")
+    return text
+
+
+def add_force_flag(parser) -> None:
+    """``--force``: let a saved run replace files TorqueLab did not write."""
+    parser.add_argument("--force", action="store_true",
+                        help="replace an existing .json next to the output even if TorqueLab did not write it")
+
+
+def check_run_output(parser: argparse.ArgumentParser, path: str | None, *, force: bool = False,
+                     out: Output | None = None, option: str = "--out") -> None:
+    """Check a ``--out`` before any long work: a usage error (exit 2) for an empty name, a special
+    file or directory, or a foreign file in the sidecar's place (unless ``--force``); a warning
+    for an earlier run's files that will be replaced."""
+    if path is None:
+        return
+    from core.trajectory import TrajectoryError, check_output
+
+    try:
+        chk = check_output(path, force=force)
+    except TrajectoryError as exc:
+        parser.error(f"{option}: {exc}")
+    if out is not None:
+        for f in chk.replaces:
+            out.warn(f"{option}: will replace {f}")
 
 
 # ---------------------------------------------------------------------------------------
@@ -69,7 +236,7 @@ def format_examples(lines: Iterable[str]) -> str:
 def add_command(subparsers, name: str, *, help: str, description: str | None = None,
                 examples: Iterable[str] = (), aliases: Iterable[str] = ()) -> argparse.ArgumentParser:
     """Add a subcommand parser with the house style (description, examples in the epilog)."""
-    return subparsers.add_parser(
+    return subparsers.add_parser(  # parser class: the parent's (ArgumentParser above)
         name, help=help, description=description or help[:1].upper() + help[1:] + ".",
         epilog=format_examples(examples), aliases=list(aliases),
         formatter_class=argparse.RawDescriptionHelpFormatter,

@@ -12,7 +12,7 @@ import argparse
 from app import cliutil, cmd_solve
 
 DEFAULT_CONNECT_URL = "rerun+http://127.0.0.1:9876/proxy"
-_SOLVE_OPTIONS = (*cmd_solve.SCENARIO_DESTS, "no_cache", "save")
+_SOLVE_OPTIONS = (*cmd_solve.SCENARIO_DESTS, "no_cache", "save", "force")
 
 
 def register(subparsers) -> None:
@@ -41,7 +41,9 @@ def register(subparsers) -> None:
                      help="track to solve on; with --from, the track to draw (default: the run's own, if it loads)")
     cmd_solve.add_scenario_arguments(src)
     src.add_argument("--no-cache", action="store_true", help="solve even if a cached result exists")
-    src.add_argument("--save", metavar="RUN.npz", help="also save the solved trajectory (npz + json)")
+    src.add_argument("--save", metavar="RUN.npz", type=cliutil.run_file_name,
+                     help="also save the solved trajectory: RUN.npz and its RUN.json sidecar")
+    cliutil.add_force_flag(src)
     dst = p.add_argument_group("destination (exactly one)")
     dst_x = dst.add_mutually_exclusive_group(required=True)
     dst_x.add_argument("-o", "--output", metavar="FILE.rrd", help="write a recording file (no viewer needed)")
@@ -71,6 +73,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.output:
         recording.check_output_path(args.output)  # fail before a long solve
+    cliutil.check_run_output(parser, args.save, force=args.force, out=out, option="--save")
     if args.from_path:
         traj = Trajectory.load(args.from_path)
         track = _track_for(traj, args.track, out)
@@ -117,7 +120,11 @@ def _track_name(scenario: dict) -> str | None:
 
 def _track_for(traj, explicit: str | None, out: cliutil.Output):
     """The track to draw with a converted run: the one asked for, else the run's own if it loads."""
-    name = explicit or _track_name(traj.scenario)
+    own = _track_name(traj.scenario)
+    if explicit and own and not _same_track(explicit, own):
+        raise cliutil.CliError(f"--track {explicit}: the run is on {own}; it would be drawn on the wrong road "
+                               f"(leave --track out to draw its own)")
+    name = explicit or own
     if not name:
         return None
     from core.track import load_track
@@ -131,19 +138,35 @@ def _track_for(traj, explicit: str | None, out: cliutil.Output):
         return None
 
 
+def _same_track(a: str, b: str) -> bool:
+    """Two track names, or two track files with the same content."""
+    if a == b:
+        return True
+    import hashlib
+    from pathlib import Path
+
+    try:
+        pa, pb = Path(a), Path(b)
+        if pa.is_file() and pb.is_file():
+            return hashlib.sha256(pa.read_bytes()).digest() == hashlib.sha256(pb.read_bytes()).digest()
+    except OSError:
+        pass
+    return False
+
+
 def _solve(args: argparse.Namespace, out: cliutil.Output):
     """Solve the minimum-time manoeuvre the options describe; return (trajectory, track)."""
     from core import mintime  # imports casadi
 
     scenario = cmd_solve.scenario_from_args(args)
     track = scenario.track_obj()
-    with cliutil.progress(f"solving {scenario.label()}", enabled=not args.json) as bar:
-        traj = mintime.solve(scenario, progress=bar, cache=not args.no_cache)
+    with cliutil.cancellable() as cancel, cliutil.progress(f"solving {scenario.label()}", enabled=not args.json) as bar:
+        traj = mintime.solve(scenario, progress=bar, cancel=cancel, cache=not args.no_cache)
     if traj.stats.status not in mintime.OK_STATUSES:
         raise cliutil.CliError(f"solve of {scenario.label()} ended {traj.stats.status}: "
                                f"{traj.stats.message or 'no message'}")
     out.info(f"solved {scenario.label()}: {traj.duration_s:.3f} s "
              f"({traj.stats.status}, {traj.stats.iterations} iterations, {traj.stats.wall_s:.1f} s)")
     if args.save:
-        out.info(f"saved {traj.save(args.save)}")
+        out.info(f"saved {traj.save(args.save, force=args.force)}")
     return traj, track

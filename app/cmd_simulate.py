@@ -91,7 +91,9 @@ def register(subparsers) -> None:
                    help="motor fault (repeatable): WHEEL fl|fr|rl|rr, KIND lost | derated:F | stuck:NM, at T_S seconds")
     p.add_argument("--fault-detect-s", type=_detect_arg, default=0.05, metavar="S|inf",
                    help="delay before the allocator is told of a fault; inf = never (default: %(default)s)")
-    p.add_argument("--out", metavar="RUN.npz", help="save the trajectory (npz + json)")
+    p.add_argument("--out", metavar="RUN.npz", type=cliutil.run_file_name,
+                   help="save the trajectory: RUN.npz and its RUN.json sidecar (written as a pair)")
+    cliutil.add_force_flag(p)
     cliutil.add_json_flag(p)
     p.set_defaults(func=run, _parser=p)
 
@@ -158,6 +160,7 @@ def run(args: argparse.Namespace) -> int:
         plant=args.plant, controller=args.controller, faults=tuple(args.fault), fault_detect_s=args.fault_detect_s,
         follow=args.follow, speed_scale=args.speed_scale,
     )
+    cliutil.check_run_output(args._parser, args.out, force=args.force, out=out)
     try:
         if run is None:   # a followed run's profile is checked by simulate, once it is built
             check_reference(scenario)  # a speed or acceleration the car cannot follow: a usage error (2)
@@ -184,7 +187,7 @@ def run(args: argparse.Namespace) -> int:
         fields["max_path_error_m"] = fol["max_path_error_m"]
         fields["gap_s"] = fol["gap_s"]
     if args.out:
-        fields["out"] = str(traj.save(args.out))
+        fields["out"] = str(traj.save(args.out, force=args.force))
     text = (f"{traj.label}: {ex['outcome']} in {traj.duration_s:.2f} s (simulated in {traj.stats.wall_s:.1f} s)\n"
             f"  path error max {ex['max_abs_n_m']:.2f} m, yaw-rate error max {ex['max_abs_error']['yaw_rate_radps']:.3f} rad/s, "
             f"friction use max {ex['max_friction_use']:.2f}")

@@ -9,9 +9,7 @@ JSON object (``status``, ``manoeuvre_time_s``, ``solve_wall_s``, ``iterations``,
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
-import threading
 import time
 
 from app import cliutil
@@ -48,10 +46,12 @@ def register(subparsers) -> None:
     add_scenario_arguments(p)
     p.add_argument("--warm-start", metavar="RUN.npz", help="start from an earlier solution")
     p.add_argument("--max-wall-s", type=cliutil.positive_float, metavar="S", help="wall-time limit of the solve")
-    p.add_argument("--out", metavar="RUN.npz", help="save the trajectory (npz + json)")
+    p.add_argument("--out", metavar="RUN.npz", type=cliutil.run_file_name,
+                   help="save the trajectory: RUN.npz and its RUN.json sidecar (written as a pair)")
+    cliutil.add_force_flag(p)
     p.add_argument("--no-cache", action="store_true", help="solve even if a cached result exists, cache nothing")
     cliutil.add_json_flag(p)
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, _parser=p)
 
 
 SCENARIO_DESTS = ("powertrain", "allocation", "ds_m", "scheme", "v0_kmh", "limits", "vehicle", "mu", "closed",
@@ -100,30 +100,60 @@ def scenario_from_args(args: argparse.Namespace):
     )
 
 
+def _road(scenario: dict) -> object:
+    """What identifies the road of a run's scenario: the track (a name, or a file's content digest,
+    so the same file under another path is the same road) and the solved run-in before it."""
+    files = scenario.get("file_sha256") if isinstance(scenario.get("file_sha256"), dict) else {}
+    track = ("file", files["track"]) if files.get("track") else scenario.get("track")
+    return (track, float(scenario.get("run_in_m") or 0.0))
+
+
+def different_road(run_scenario: dict, scenario: dict) -> str | None:
+    """Why a saved run is not from the road of ``scenario`` (None: the same road, or unknown)."""
+    if not isinstance(run_scenario, dict) or run_scenario.get("track") is None:
+        return None
+    try:
+        mine, theirs = _road(scenario), _road(run_scenario)
+    except (TypeError, ValueError):
+        return "its scenario does not say which road it is on in a readable way"
+    if mine[0] != theirs[0]:
+        return f"the run is on {_track_label(run_scenario.get('track'))}, not {_track_label(scenario.get('track'))}"
+    if mine[1] != theirs[1]:
+        return f"the run has a {theirs[1]:g} m run-in, not {mine[1]:g} m"
+    return None
+
+
+def _track_label(track: object) -> str:
+    if isinstance(track, dict):
+        return str(track.get("name", "a generated track"))
+    return str(track)
+
+
 def run(args: argparse.Namespace) -> int:
     out = cliutil.Output(args)
     from core import mintime  # imports casadi
     from core.trajectory import Trajectory
 
     scenario = scenario_from_args(args)
+    cliutil.check_run_output(args._parser, args.out, force=args.force, out=out)
     warm = Trajectory.load(args.warm_start) if args.warm_start else None
+    if warm is not None:
+        reason = different_road(warm.scenario, scenario.to_dict())
+        if reason:
+            raise cliutil.CliError(f"--warm-start {args.warm_start}: {reason}; a warm start must come from the same road")
     prob = mintime.MinTimeProblem(scenario)  # bad input fails here, before any solve
     hit = None if args.no_cache else mintime.load_cached(scenario)  # a bad entry is no hit: re-solved
     cached = hit is not None
-    cancel = threading.Event()
-    previous = signal.signal(signal.SIGINT, lambda *_: cancel.set()) if threading.current_thread() is threading.main_thread() else None
     t0 = time.monotonic()
-    try:
-        with cliutil.progress(f"solving {scenario.label()}", enabled=not args.json) as bar:
-            if hit is not None:
-                traj = hit
-            elif args.no_cache:
-                traj = prob.solve(progress=bar, cancel=cancel, warm_start=warm, max_wall_s=args.max_wall_s)
-            else:
-                traj = mintime.solve(scenario, progress=bar, cancel=cancel, warm_start=warm, max_wall_s=args.max_wall_s)
-    finally:
-        if previous is not None:
-            signal.signal(signal.SIGINT, previous)
+    # SIGINT / SIGTERM set `cancel` (IPOPT stops at its next iteration); leaving the block then
+    # raises cliutil.Cancelled, so nothing is saved (exit 130 / 143, app.cli.main)
+    with cliutil.cancellable() as cancel, cliutil.progress(f"solving {scenario.label()}", enabled=not args.json) as bar:
+        if hit is not None:
+            traj = hit
+        elif args.no_cache:
+            traj = prob.solve(progress=bar, cancel=cancel, warm_start=warm, max_wall_s=args.max_wall_s)
+        else:
+            traj = mintime.solve(scenario, progress=bar, cancel=cancel, warm_start=warm, max_wall_s=args.max_wall_s)
     st = traj.stats
     fields = {
         "status": st.status, "message": st.message, "label": traj.label, "track": scenario.track_name,
@@ -133,7 +163,7 @@ def run(args: argparse.Namespace) -> int:
         "cached": cached, "max_friction_use": st.extra.get("max_friction_use"),
     }
     if args.out and st.status in mintime.OK_STATUSES:
-        fields["out"] = str(traj.save(args.out))
+        fields["out"] = str(traj.save(args.out, force=args.force))
     if st.status not in mintime.OK_STATUSES:
         msg = f"solve of {scenario.label()} ended {st.status}: {st.message or 'no message'}"
         if args.json:

@@ -23,6 +23,8 @@ from .paths import ASSETS_DIR
 from .validation import check_number
 
 VEHICLES_DIR = ASSETS_DIR / "vehicles"
+MAX_VEHICLE_FILE_BYTES = 1 << 20
+"""Largest vehicle TOML :func:`load_vehicle` reads (a real one is about 1 kB)."""
 
 
 class ParameterError(ValueError):
@@ -177,15 +179,30 @@ class VehicleParams:
 _DEG_KEYS = {"max_steer_deg": "max_steer_rad"}
 
 
-def vehicle_from_dict(data: dict, *, source: str = "<dict>") -> VehicleParams:
+OPTIONAL_IN_FILE = ("name", "gravity_mps2", "controller")
+"""Fields a complete vehicle file may leave out: its name, g (9.81 m/s^2) and the controller gains
+(Table A1 of the safety paper). Every other field of :class:`VehicleParams` must be given, or
+the file must name the preset it starts from (``base = "safety2014"``)."""
+
+
+def vehicle_from_dict(data: dict, *, source: str = "<dict>", complete: bool = False) -> VehicleParams:
     """Build :class:`VehicleParams` from a flat mapping (as read from TOML).
 
     ``max_steer_deg`` is accepted in place of ``max_steer_rad``; a ``[controller]`` table
     fills :class:`SlidingModeGains`. Unknown keys raise :class:`ParameterError` naming them.
+    ``base = "NAME"`` starts from a bundled preset and changes only the fields given; without
+    it and with ``complete=True`` (a vehicle file) every field but :data:`OPTIONAL_IN_FILE`
+    must be present, otherwise one line lists the missing ones (a file that sets only
+    ``mass_kg`` would silently run on default values for everything else).
     """
     data = dict(data)
     known = {f.name for f in fields(VehicleParams)}
     kwargs: dict = {}
+    base = data.pop("base", None)
+    if base is not None:
+        if not isinstance(base, str) or Path(base).suffix or base not in vehicle_presets():
+            raise ParameterError(f"{source}: base must name a preset ({', '.join(vehicle_presets())}), got {base!r}")
+    given = set(data) | {_DEG_KEYS[k] for k in data if k in _DEG_KEYS}
     ctrl = data.pop("controller", None)
     for key, value in data.items():
         if key in _DEG_KEYS:
@@ -218,9 +235,21 @@ def vehicle_from_dict(data: dict, *, source: str = "<dict>") -> VehicleParams:
         except ParameterError as exc:
             raise ParameterError(f"{source}: {exc}") from None
     try:
-        return VehicleParams(**kwargs)
+        if base is not None:
+            start = load_vehicle(base)
+            kwargs.setdefault("name", Path(source).stem if source != "<dict>" else f"{base}-modified")
+            return dataclasses.replace(start, **kwargs)
+        params = VehicleParams(**kwargs)
     except ParameterError as exc:
         raise ParameterError(f"{source}: {exc}") from None
+    except TypeError as exc:  # a value of the wrong kind reaching the dataclass
+        raise ParameterError(f"{source}: {exc}") from None
+    if complete:
+        missing = [f.name for f in fields(VehicleParams) if f.name not in given and f.name not in OPTIONAL_IN_FILE]
+        if missing:
+            raise ParameterError(f"{source}: incomplete vehicle, missing {', '.join(missing)} "
+                                 f"(or name the preset it starts from: base = \"{vehicle_presets()[-1]}\")")
+    return params
 
 
 def load_vehicle(name_or_path: str | Path) -> VehicleParams:
@@ -231,13 +260,20 @@ def load_vehicle(name_or_path: str | Path) -> VehicleParams:
         if not cand.exists():
             raise ParameterError(f"unknown vehicle {str(name_or_path)!r}; presets: {', '.join(vehicle_presets())}")
         p = cand
+    if p.is_dir():
+        raise ParameterError(f"{p}: is a directory, not a vehicle file")
     if not p.exists():
         raise ParameterError(f"vehicle file not found: {p}")
     try:
+        size = p.stat().st_size
+        if size > MAX_VEHICLE_FILE_BYTES:
+            raise ParameterError(f"{p.name}: {size} bytes, more than a vehicle file's {MAX_VEHICLE_FILE_BYTES}")
         data = tomllib.loads(p.read_text())
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ParameterError(f"{p.name}: not valid TOML ({exc})") from None
-    return vehicle_from_dict(data, source=p.name)
+        raise ParameterError(f"{p.name}: not valid TOML ({' '.join(str(exc).split())})") from None
+    except RecursionError:
+        raise ParameterError(f"{p.name}: not valid TOML (nested too deeply)") from None
+    return vehicle_from_dict(data, source=p.name, complete=True)
 
 
 def vehicle_presets() -> list[str]:

@@ -204,7 +204,7 @@ def test_user_toml_round_trip(tmp_path, preset):
 
 def test_user_toml_with_degrees(tmp_path):
     f = tmp_path / "car.toml"
-    f.write_text('name = "car"\nmass_kg = 900\nmax_steer_deg = 30\n')
+    f.write_text('base = "mintime2014"\nname = "car"\nmass_kg = 900\nmax_steer_deg = 30\n')
     p = load_vehicle(f)
     assert p.mass_kg == 900.0 and p.max_steer_rad == pytest.approx(math.radians(30))
 
@@ -244,3 +244,31 @@ def test_unknown_preset():
 def test_steer_given_twice_rejected():
     with pytest.raises(ParameterError, match="max_steer_deg"):
         vehicle_from_dict({"max_steer_deg": 30.0, "max_steer_rad": 0.5})
+
+
+def test_incomplete_vehicle_file_lists_what_is_missing(tmp_path):
+    """An empty file, or one with only mass_kg, used to run on defaults for everything else (#15)."""
+    for text in ("", "mass_kg = 900\n"):
+        f = tmp_path / "part.toml"
+        f.write_text(text)
+        with pytest.raises(ParameterError, match=r"part\.toml: incomplete vehicle, missing .*yaw_inertia_kgm2") as ei:
+            load_vehicle(f)
+        assert "base = " in str(ei.value) and ("mass_kg," in str(ei.value)) == (text == "")
+
+
+def test_vehicle_file_with_a_base_changes_only_what_it_gives(tmp_path):
+    f = tmp_path / "heavy.toml"
+    f.write_text('base = "safety2014"\nmass_kg = 1500\n')
+    p, base = load_vehicle(f), load_vehicle("safety2014")
+    assert p.mass_kg == 1500.0 and p.name == "heavy"
+    assert p.replace(mass_kg=base.mass_kg, name=base.name) == base
+    for bad in ('base = "nowhere"\n', "base = 3\n", 'base = "safety2014.toml"\n'):
+        f.write_text(bad)
+        with pytest.raises(ParameterError, match="base must name a preset"):
+            load_vehicle(f)
+
+
+def test_directory_as_vehicle_file(tmp_path):
+    (tmp_path / "car.toml").mkdir()
+    with pytest.raises(ParameterError, match="is a directory"):
+        load_vehicle(tmp_path / "car.toml")

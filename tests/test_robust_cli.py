@@ -1,0 +1,144 @@
+"""The CLI contract under bad input and signals (issue #15, Deliver 5-8).
+
+In-process (``app.cli.main``) where no solve is needed; real processes for the signals.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from circle_run import circle_trajectory
+
+from app import cli
+from core.trajectory import Trajectory
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _main(capsys, *argv) -> tuple[int, dict | None, str]:
+    rc = cli.main(list(argv))
+    cap = capsys.readouterr()
+    lines = cap.out.strip().splitlines()
+    doc = json.loads(lines[-1]) if lines and "--json" in argv else None
+    if doc is not None:
+        assert doc["ok"] == (rc == 0), (rc, doc)
+    return rc, doc, cap.err
+
+
+@pytest.mark.parametrize("argv", [
+    ("solve", "--track", "hairpin", "--powertrain", "warp", "--json"),
+    ("solve", "--json"),
+    ("solve", "--track", "hairpin", "--out", "", "--json"),
+    ("solve", "--track", "hairpin", "--out", "results.json", "--json"),
+    ("simulate", "--speed-kmh", "-3", "--json"),
+    ("record", "--json", "-o", "x.rrd"),
+    ("allocation-bench", "--allocator", "socp", "--backend", "osqp", "--json"),
+    ("--json",),
+])
+def test_usage_errors_end_with_a_json_line(capsys, argv):
+    rc, doc, err = _main(capsys, *argv)
+    assert rc == 2 and doc["status"] == "usage" and doc["ok"] is False and doc["error"]
+    assert "\n" not in doc["error"]
+
+
+def test_foreign_sidecar_and_special_files_are_refused_before_solving(capsys, tmp_path, monkeypatch):
+    monkeypatch.setenv("TORQUELAB_CACHE", str(tmp_path / "cache"))
+    mine = tmp_path / "results.json"
+    mine.write_text('{"mine": 1}')
+    rc, doc, _ = _main(capsys, "solve", "--track", "hairpin", "--ds", "5", "--out", str(tmp_path / "results"), "--json")
+    assert rc == 2 and "not written by TorqueLab" in doc["error"] and mine.read_text() == '{"mine": 1}'
+    assert not (tmp_path / "results.npz").exists() and not (tmp_path / "cache").exists()  # refused before the solve
+    rc, doc, _ = _main(capsys, "solve", "--track", "hairpin", "--ds", "5", "--out", "/dev/null", "--json")
+    assert rc == 2 and "special file" in doc["error"] and not Path("/dev/null.npz").exists()
+    (tmp_path / "d.npz").mkdir()
+    rc, doc, _ = _main(capsys, "simulate", "--out", str(tmp_path / "d.npz"), "--json")
+    assert rc == 2 and "directory" in doc["error"]
+
+
+@pytest.mark.slow
+def test_force_replaces_and_own_outputs_are_replaced_with_a_warning(capsys, tmp_path, monkeypatch):
+    monkeypatch.setenv("TORQUELAB_CACHE", str(tmp_path / "cache"))
+    (tmp_path / "results.json").write_text('{"mine": 1}')
+    out = str(tmp_path / "results.npz")
+    rc, doc, _ = _main(capsys, "solve", "--track", "hairpin", "--ds", "5", "--out", out, "--force", "--json")
+    assert rc == 0 and doc["out"] == out and Trajectory.load(out).label.startswith("hairpin")
+    rc, doc, err = _main(capsys, "solve", "--track", "hairpin", "--ds", "5", "--out", out, "--json")
+    assert rc == 0 and doc["cached"] and f"will replace {out}" in err
+
+
+def _run_on(tmp_path: Path, track: str) -> Path:
+    t = circle_trajectory(speed_mps=10.0, n=41)
+    return Trajectory(samples=dict(t.samples), scenario={"kind": "mintime", "track": track, "run_in_m": 0.0},
+                      stats=t.stats, label=f"{track} run").save(tmp_path / f"{track}.npz")
+
+
+def test_warm_start_from_another_road_is_refused(capsys, tmp_path, monkeypatch):
+    monkeypatch.setenv("TORQUELAB_CACHE", str(tmp_path / "cache"))
+    run = _run_on(tmp_path, "norisring")
+    rc, doc, err = _main(capsys, "solve", "--track", "hairpin", "--warm-start", str(run), "--json")
+    assert rc == 1 and "the run is on norisring, not hairpin" in doc["error"]
+    assert err.strip().splitlines()[-1].startswith("torquelab: error: --warm-start")
+
+
+def test_record_from_a_run_on_another_road_is_refused(capsys, tmp_path):
+    run = _run_on(tmp_path, "hairpin")
+    rc, doc, _ = _main(capsys, "record", "--from", str(run), "--track", "norisring", "-o", str(tmp_path / "x.rrd"),
+                       "--json")
+    assert rc == 1 and "the run is on hairpin" in doc["error"] and not (tmp_path / "x.rrd").exists()
+
+
+def test_incomplete_vehicle_file_is_one_line(capsys, tmp_path):
+    f = tmp_path / "car.toml"
+    f.write_text("mass_kg = 900\n")
+    rc, doc, err = _main(capsys, "simulate", "--vehicle", str(f), "--json")
+    assert rc == 1 and "incomplete vehicle, missing" in doc["error"] and "base = " in doc["error"]
+
+
+# -- signals ----------------------------------------------------------------------------------
+def _start(tmp_path: Path, *argv: str) -> subprocess.Popen:
+    env = {**os.environ, "TORQUELAB_CACHE": str(tmp_path / "cache"), "PYTHONUNBUFFERED": "1"}
+    return subprocess.Popen([sys.executable, "-m", "app.cli", *argv, "--json"], cwd=tmp_path, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+
+
+def _wait_until_working(proc: subprocess.Popen, seconds: float) -> None:
+    """Let the command get into its work (imports take a few seconds on a loaded machine)."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.1)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("argv, sig, files", [
+    (("record", "--track", "norisring", "--ds", "3", "--no-cache", "-o", "x.rrd"), signal.SIGINT, ("x.rrd",)),
+    (("solve", "--track", "norisring", "--ds", "3", "--no-cache", "--out", "n.npz"), signal.SIGTERM,
+     ("n.npz", "n.json")),
+    (("allocation-bench", "--no-cache"), signal.SIGINT, ()),
+    (("simulate", "--track", "l90", "--speed-profile", "point-mass", "--allocator", "socp", "--out", "s.npz"),
+     signal.SIGTERM, ("s.npz", "s.json")),
+])
+def test_signals_stop_the_command_cleanly(tmp_path, argv, sig, files):
+    proc = _start(tmp_path, *argv)
+    try:
+        _wait_until_working(proc, 9.0)
+        for _ in range(4 if sig == signal.SIGINT else 1):  # repeated Ctrl-C: still one clean stop
+            proc.send_signal(sig)
+            time.sleep(0.05)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == (130 if sig == signal.SIGINT else 143), (out, err)
+    doc = json.loads(out.strip().splitlines()[-1])
+    assert doc == {"ok": False, "status": "cancelled", "signal": sig.name, "error": f"stopped by {sig.name}"}
+    assert "Traceback" not in err
+    left = sorted(p.name for p in tmp_path.iterdir() if p.name != "cache")
+    assert not any(f in left for f in files) and not any(n.endswith(".tmp") for n in left), left
