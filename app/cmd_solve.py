@@ -40,6 +40,9 @@ def register(subparsers) -> None:
             "torquelab solve --track norisring --ds 3 --out runs/norisring.npz",
             "torquelab solve --track corner-130 --powertrain axle-diff --scheme trapezoidal --ds 2.5",
             "torquelab solve --track monaco-last900 --ds 2.5 --v0-kmh free --run-in-m 350",
+            "torquelab solve --track norisring --ds 3 --limits motors --energy --json      # energy used",
+            "torquelab solve --track norisring --ds 3 --limits motors --energy-kwh 1.2     # energy budget",
+            "torquelab solve --track hairpin --limits motors --time-s 9.5                  # least energy",
         ],
     )
     p.add_argument("--track", required=True, metavar="NAME|FILE", help="track name or file (.csv, .geojson)")
@@ -55,7 +58,7 @@ def register(subparsers) -> None:
 
 
 SCENARIO_DESTS = ("powertrain", "allocation", "ds_m", "scheme", "v0_kmh", "limits", "vehicle", "mu", "closed",
-                  "run_in_m")
+                  "run_in_m", "energy", "energy_kwh", "time_s")
 """Destinations of the options :func:`add_scenario_arguments` adds (all but ``--track``)."""
 
 
@@ -87,6 +90,14 @@ def add_scenario_arguments(parser) -> None:
                      help="open manoeuvre on a closed track (start at s = 0, end at the line)")
     parser.add_argument("--run-in-m", type=cliutil.nonnegative_float, default=0.0, metavar="M",
                         help="solved but untimed road before a segment (monaco-last900), m (default: 0)")
+    # -- energy (core.energy; docs/energy.md) --
+    parser.add_argument("--energy", action="store_true",
+                        help="with the vehicle's energy model (losses, regeneration, battery): report the energy used")
+    en = parser.add_mutually_exclusive_group()
+    en.add_argument("--energy-kwh", type=cliutil.positive_float, metavar="E",
+                    help="minimum time using at most E kWh net from the battery (per lap or manoeuvre)")
+    en.add_argument("--time-s", type=cliutil.positive_float, metavar="T",
+                    help="minimum battery energy within a manoeuvre time of at most T s")
 
 
 def scenario_from_args(args: argparse.Namespace):
@@ -96,7 +107,8 @@ def scenario_from_args(args: argparse.Namespace):
     return mintime.Scenario(
         track=args.track, vehicle=args.vehicle, powertrain=args.powertrain, allocation=args.allocation,
         limits=args.limits, ds_m=args.ds_m, scheme=args.scheme, v0_kmh=args.v0_kmh, mu=args.mu,
-        closed=args.closed, run_in_m=args.run_in_m,
+        closed=args.closed, run_in_m=args.run_in_m, energy=bool(getattr(args, "energy", False)),
+        energy_kwh=getattr(args, "energy_kwh", None), time_s=getattr(args, "time_s", None),
     )
 
 
@@ -162,6 +174,9 @@ def run(args: argparse.Namespace) -> int:
         "n_steps": st.extra.get("n_steps"), "ds_m": st.extra.get("ds_m"), "closed": st.extra.get("closed"),
         "cached": cached, "max_friction_use": st.extra.get("max_friction_use"),
     }
+    if scenario.energy_active:  # net battery energy, regenerated energy and losses of the run
+        fields.update({k: st.extra.get(k) for k in ("energy_kwh", "regen_kwh", "losses_kwh", "traction_kwh", "brake_kwh")})
+        fields.update(energy_budget_kwh=scenario.energy_kwh, time_bound_s=scenario.time_s)
     if args.out and st.status in mintime.OK_STATUSES:
         fields["out"] = str(traj.save(args.out, force=args.force))
     if st.status not in mintime.OK_STATUSES:
@@ -172,6 +187,9 @@ def run(args: argparse.Namespace) -> int:
         return cliutil.EXIT_INTERRUPTED if st.status == "cancelled" else cliutil.EXIT_FAILURE
     text = (f"{scenario.label()}: {traj.duration_s:.3f} s ({st.status}{', cached' if cached else ''}; "
             f"{st.iterations} iterations, {st.wall_s:.2f} s, {st.n_variables} variables)")
+    if scenario.energy_active and fields.get("energy_kwh") is not None:
+        text += (f"\nenergy {fields['energy_kwh']:.4f} kWh net from the battery (regenerated {fields['regen_kwh']:.4f}, "
+                 f"losses {fields['losses_kwh']:.4f} kWh)")
     if "out" in fields:
         text += f"\nsaved {fields['out']}"
     out.result(fields, text=text)

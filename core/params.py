@@ -19,6 +19,7 @@ import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
+from .energy import EnergyError, EnergyParams, energy_from_dict
 from .paths import ASSETS_DIR
 from .validation import check_number
 
@@ -111,6 +112,9 @@ class VehicleParams:
     """Gravitational acceleration [g]."""
     controller: SlidingModeGains = field(default_factory=SlidingModeGains)
     """Motion-controller gains and allocation weights (safety Table A1)."""
+    energy: EnergyParams | None = None
+    """Motor/inverter losses, regeneration and battery limits (``[energy]`` table, ``core.energy``);
+    ``None``: no energy model (energy-limited solves are refused)."""
 
     def __post_init__(self) -> None:
         positive = (
@@ -121,7 +125,7 @@ class VehicleParams:
         )
         for f in fields(self):
             v = getattr(self, f.name)
-            if f.name in ("name", "controller"):
+            if f.name in ("name", "controller", "energy"):
                 continue
             check_number(v, f.name, ParameterError, what="a finite number")
             if f.name in positive:
@@ -133,6 +137,8 @@ class VehicleParams:
             raise ParameterError(f"mu_max must lie in (0, 2], got {self.mu_max!r}")
         if self.max_steer_rad >= math.pi / 2:
             raise ParameterError(f"max_steer_rad must be below pi/2, got {self.max_steer_rad!r}")
+        if self.energy is not None and not isinstance(self.energy, EnergyParams):
+            raise ParameterError(f"energy must be EnergyParams or None, got {type(self.energy).__name__}")
         if self.roll_split_front <= 0 or self.roll_split_rear <= 0:
             raise ParameterError("roll_split_front and roll_split_rear must be positive")
         # Safety eq (9): the lateral loads balance the roll moment m h a_y only if
@@ -173,6 +179,8 @@ class VehicleParams:
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d["controller"] = {k: list(v) for k, v in d["controller"].items()}
+        if d["energy"] is None:
+            d.pop("energy")  # a vehicle without an energy model describes itself as before
         return d
 
 
@@ -204,6 +212,7 @@ def vehicle_from_dict(data: dict, *, source: str = "<dict>", complete: bool = Fa
             raise ParameterError(f"{source}: base must name a preset ({', '.join(vehicle_presets())}), got {base!r}")
     given = set(data) | {_DEG_KEYS[k] for k in data if k in _DEG_KEYS}
     ctrl = data.pop("controller", None)
+    energy = data.pop("energy", None)
     for key, value in data.items():
         if key in _DEG_KEYS:
             if _DEG_KEYS[key] in data:
@@ -234,6 +243,11 @@ def vehicle_from_dict(data: dict, *, source: str = "<dict>", complete: bool = Fa
             kwargs["controller"] = SlidingModeGains(**gains)
         except ParameterError as exc:
             raise ParameterError(f"{source}: {exc}") from None
+    if energy is not None:
+        try:
+            kwargs["energy"] = energy_from_dict(energy, source=source)
+        except EnergyError as exc:
+            raise ParameterError(str(exc)) from None
     try:
         if base is not None:
             start = load_vehicle(base)

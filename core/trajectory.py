@@ -37,6 +37,13 @@ WHEEL_FIELDS = (
     "steer_rad", "torque_nm", "fz_n", "fl_n", "fc_n", "fx_n_wheel", "fy_n_wheel",
     "slip", "slip_angle_rad", "friction_use", "omega_radps", "power_w",
 )
+#: Optional (N,) arrays: energy-model runs (``core.energy``): the net energy drawn from the battery
+#: since the start and the battery's state of energy (usable energy minus that)
+OPTIONAL_SCALAR_FIELDS = ("battery_energy_j", "state_of_energy_kwh")
+#: Optional (N, 4) arrays of energy-model runs: motor and friction-brake torque, and per wheel the
+#: cumulated traction energy, regenerated energy, motor + inverter losses and friction-brake dissipation
+OPTIONAL_WHEEL_FIELDS = ("motor_torque_nm", "brake_torque_nm", "traction_energy_j", "regen_energy_j",
+                         "loss_energy_j", "brake_energy_j")
 
 
 FINITE_FIELDS = ("t_s", "s_m", "x_m", "y_m")
@@ -120,7 +127,8 @@ class Trajectory:
         fixed = {}
         for k, v in self.samples.items():
             a = np.asarray(v, dtype=float)
-            want = (n,) if k in SCALAR_FIELDS else (n, 4) if k in WHEEL_FIELDS else None
+            want = ((n,) if k in SCALAR_FIELDS or k in OPTIONAL_SCALAR_FIELDS
+                    else (n, 4) if k in WHEEL_FIELDS or k in OPTIONAL_WHEEL_FIELDS else None)
             if want is not None and a.shape != want:
                 raise TrajectoryError(f"sample {k!r} has shape {a.shape}, expected {want}")
             a.setflags(write=False)

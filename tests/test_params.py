@@ -188,7 +188,8 @@ def _to_toml(d: dict) -> str:
             lines.append(f"{k} = {float(v)!r}")
     for name, t in tables:
         lines.append(f"\n[{name}]")
-        lines.extend(f"{k} = [{', '.join(repr(float(x)) for x in v)}]" for k, v in t.items())
+        lines.extend(f"{k} = [{', '.join(repr(float(x)) for x in v)}]" if isinstance(v, (list, tuple))
+                     else f"{k} = {float(v)!r}" for k, v in t.items())
     return "\n".join(lines) + "\n"
 
 

@@ -43,6 +43,8 @@ import casadi as ca
 import numpy as np
 
 from core import causal
+from core import energy as energy_model
+from core.energy import EnergyParams
 from core.params import VehicleParams
 from core.powertrain import MotorLimits, Powertrain
 from core.vehicle import resistance, steady_wheel_forces, wheel_velocities
@@ -59,6 +61,8 @@ WHEEL_V_MIN_MPS = 0.5
 """Lower bound of every wheel's longitudinal speed v_L (keeps tan(alpha) = -v_C / v_L finite)."""
 FZ_MIN_N = 50.0
 """Lower bound of every vertical load (eq 4 is linear and could go negative)."""
+ENERGY_OBJECTIVE_SCALE_J = 1.0e5
+"""Objective ``energy``: the battery energy is minimised in units of 0.1 MJ (1 kWh = 36)."""
 
 VEHICLE_NLP_PARAMETERS = (
     "mass_kg", "yaw_inertia_kgm2", "cog_height_m", "tyre_b", "tyre_c", "rolling_resistance", "drag_coeff_x",
@@ -93,6 +97,12 @@ class Structure:
     end: str = "free"
     """End condition of an open manoeuvre: ``free`` on the last wayline, or ``centre`` (on the centre
     line, heading along the road, eq 20's fixed final point)."""
+    energy: EnergyParams | None = None
+    """The energy model (``core.energy``): friction-brake torques, the battery energy state and
+    its limits join the NLP (section "energy" of :class:`Transcription`); ``None``: as without."""
+    objective: str = "time"
+    """``time`` (minimum time, eq 21; an energy budget is a bound) or ``energy`` (minimum battery
+    energy; a manoeuvre-time bound is a constraint row). ``energy`` needs :attr:`energy`."""
 
 
 def symbolic_vehicle(p: VehicleParams) -> tuple[VehicleParams, ca.SX]:
@@ -137,6 +147,20 @@ def node_function(p: VehicleParams, pt: Powertrain, parametric: bool = False) ->
                        ["vx", "vy", "r", "steer", "kappa", "ax", "ay", "mu"], names)
 
 
+BRAKE_ROWS = ("tb_fl", "tb_fr", "tb_rl", "tb_rr")
+"""Friction-brake torque per wheel (<= 0), N m: node rows of the energy model."""
+ENERGY_ROWS = (*BRAKE_ROWS, "e_batt")
+"""Node rows the energy model adds: the brake torques and the battery energy drawn since the
+start of the timed part, J (the state of energy along s)."""
+E_SCALE_J = 1.0e5
+"""Scale of the battery-energy variables (1 kWh = 36 scaled units)."""
+BRAKE_PENALTY_S = 1.0e-3
+"""Weight of the friction-brake penalty added to the objective, s: BRAKE_PENALTY_S / L sum_k ds
+sum_i (T_b,i / T_ref)^2 (about 1e-4 s on a lap). It makes regeneration come first when energy
+is free (no binding budget), which otherwise leaves the regen / friction split a flat direction
+(PITFALLS "Energy")."""
+
+
 def _rot(angle, v):
     """R(angle) v for a 2-vector v."""
     c, s = ca.cos(angle), ca.sin(angle)
@@ -146,13 +170,14 @@ def _rot(angle, v):
 class NodeLayout:
     """Names of the rows of the node variable matrix W (one column per node)."""
 
-    def __init__(self, pt: Powertrain, causal_mode: bool):
+    def __init__(self, pt: Powertrain, causal_mode: bool, energy: bool = False):
         steer = ["delta_f"] + (["delta_r"] if pt.n_steer == 2 else [])
         self.rows = ("n", "xi", "vx", "vy", "r", *steer, "kappa_fl", "kappa_fr", "kappa_rl", "kappa_rr", "ax", "ay",
-                     "mz", *(("u_t",) if causal_mode else ()))
+                     "mz", *(("u_t",) if causal_mode else ()), *(ENERGY_ROWS if energy else ()))
         self.index = {name: i for i, name in enumerate(self.rows)}
         self.steer = [self.index[n] for n in steer]
         self.kappa = [self.index[n] for n in ("kappa_fl", "kappa_fr", "kappa_rl", "kappa_rr")]
+        self.brake = [self.index[n] for n in BRAKE_ROWS] if energy else []
 
     def __len__(self) -> int:
         return len(self.rows)
@@ -162,6 +187,8 @@ class NodeLayout:
         d = {name: w[i] for name, i in self.index.items()}
         d["steer"] = ca.vertcat(*[w[i] for i in self.steer])
         d["kappa"] = ca.vertcat(*[w[i] for i in self.kappa])
+        if self.brake:
+            d["brake"] = ca.vertcat(*[w[i] for i in self.brake])
         return d
 
 
@@ -201,7 +228,11 @@ class Transcription:
         N, M = g.n_nodes, g.n_steps
         ds = g.ds_m
         self.causal = st.allocation == "causal"
-        L = self.layout = NodeLayout(pt, self.causal)
+        en = st.energy
+        self.energy = en
+        if st.objective not in ("time", "energy") or (st.objective == "energy" and en is None):
+            raise ValueError(f"objective {st.objective!r} needs the energy model (objective time or energy)")
+        L = self.layout = NodeLayout(pt, self.causal, en is not None)
         nw = len(L)
         t_ref = p.wheel_radius_m * p.mass_kg * p.gravity_mps2 / 4  # scales only (numeric)
         dt_ref = ds / 20.0
@@ -219,6 +250,10 @@ class Transcription:
                "ay": (5.0, -40.0, 40.0), "mz": (1000.0, -5e4, 5e4), "u_t": (1000.0, -3e4, 3e4)}
         for k in ("kappa_fl", "kappa_fr", "kappa_rl", "kappa_rr"):
             box[k] = (0.05, -opt.slip_bound, opt.slip_bound)
+        if en is not None:  # energy: brake torques <= 0, battery energy within the usable energy
+            e_use = en.usable_energy_kwh * energy_model.J_PER_KWH
+            box.update({k: (500.0, -2.0e4, 0.0) for k in BRAKE_ROWS})
+            box["e_batt"] = (E_SCALE_J, -e_use, e_use)
         scale = np.array([box[r][0] for r in L.rows])
         lbw = np.repeat(np.array([[box[r][1]] for r in L.rows]), N, axis=1)
         ubw = np.repeat(np.array([[box[r][2]] for r in L.rows]), N, axis=1)
@@ -226,6 +261,8 @@ class Transcription:
         V = self.vars = Variables()
         V.add("w", nw, N, scale, lbw, ubw)
         V.add("dt", 1, M, dt_ref, ds / V_MAX_MPS, ds / 0.5)
+        if en is not None and g.closed:  # energy of the whole lap (the battery state is not periodic)
+            V.add("e_lap", 1, 1, E_SCALE_J, -e_use, e_use)
         w_scale, dt_scale = ca.DM(scale), dt_ref
         pp = ca.SX.sym("p", len(NLP_PARAMETERS))  # NLP parameters (NLP_PARAMETERS): mu, eps, weight, vehicle
         mu, eps, w_smooth, veh = pp[0], pp[1], pp[2], pp[3:]
@@ -257,14 +294,33 @@ class Transcription:
         elif pt.equal_axle_torques:
             rows.add("differential", ca.vertcat(torque[0] - torque[1], torque[2] - torque[3]), scale=t_ref)
         axle = (lambda v: ca.vertcat(v[0] + v[1], v[2] + v[3])) if pt.equal_axle_torques else (lambda v: v)
+        # the motors deliver T_m = T - T_b (the whole wheel torque without the energy model)
+        motor_tq = torque - x["brake"] if en is not None else torque
         if lim.torque_max_nm is not None:
-            rows.add("motor_torque", axle(torque) - k_torque * par["motor_torque_max_nm"], lb=-np.inf, ub=0.0, scale=t_ref)
+            rows.add("motor_torque", axle(motor_tq) - k_torque * par["motor_torque_max_nm"], lb=-np.inf, ub=0.0,
+                     scale=t_ref)
         if lim.power_max_w is not None:
             # trapezoidal: checked at every node; Euler: at the mean speed of each step (below),
             # here only at the last node of an open manoeuvre (bounds set per column)
-            rows.add("motor_power", axle(o["power"]) - k_power * par["motor_power_max_w"], lb=-np.inf, ub=0.0,
+            motor_power = o["power"] if en is None else motor_tq * o["omega"]
+            rows.add("motor_power", axle(motor_power) - k_power * par["motor_power_max_w"], lb=-np.inf, ub=0.0,
                      scale=lim.power_max_w)
-        self.path = ca.Function("path", [wz, pp, ca.SX.sym("d", 0)], [rows.expr(), 0])
+        f_path = 0
+        if en is not None:
+            # ---- energy at one node: regeneration limits, battery power, brake split ----------
+            n_axle = 2 if pt.equal_axle_torques else 1  # an axle motor carries two wheel motors' rating
+            rows.add("regen_torque", axle(motor_tq), lb=-n_axle * en.regen_torque_max_nm, ub=np.inf, scale=t_ref)
+            if pt.equal_axle_torques:  # an open differential: equal torques, so equal brakes too
+                rows.add("brake_differential", ca.vertcat(x["brake"][0] - x["brake"][1], x["brake"][2] - x["brake"][3]),
+                         scale=t_ref)
+            if st.scheme == "trapezoidal":  # the power checks at the nodes, like the motor power
+                p_batt = ca.sum1(energy_model.electrical_power_w(motor_tq, o["omega"], en))
+                rows.add("regen_power", axle(motor_tq * o["omega"]), lb=-n_axle * en.regen_power_max_w, ub=np.inf,
+                         scale=en.regen_power_max_w)
+                rows.add("battery_power", p_batt, lb=-en.battery_charge_max_w, ub=en.battery_discharge_max_w,
+                         scale=en.battery_discharge_max_w)
+            f_path = BRAKE_PENALTY_S * ds / g.length_m * ca.sumsqr(x["brake"] / t_ref)
+        self.path = ca.Function("path", [wz, pp, ca.SX.sym("d", 0)], [rows.expr(), f_path])
         self.gamma_node = ca.Function("gamma", [wz, pp], [gamma])
         lbp, ubp = (np.repeat(b[:, None], N, 1) for b in rows.bounds())
         if lim.power_max_w is not None and st.scheme == "euler":
@@ -274,8 +330,10 @@ class Transcription:
         self.path_rows = rows.names
 
         # ---- the dynamics of one step (eqs 1, 14-16, earth frame, written in node k's frame) ----
-        uz = ca.SX.sym("u", 2 * nw + 1)  # scaled [w_k; w_j; dt_k]
-        geo = ca.SX.sym("geometry", 3)  # centre-line step along T_k and N_k, heading change
+        lap_var = en is not None and g.closed
+        uz = ca.SX.sym("u", 2 * nw + 1 + lap_var)  # scaled [w_k; w_j; dt_k] (+ e_lap)
+        geo = ca.SX.sym("geometry", 3 + (en is not None))  # centre-line step along T_k and N_k, heading change
+        # (+ 1 on the step that closes a lap, energy model only)
         a, b = L.split(w_scale * uz[:nw]), L.split(w_scale * uz[nw:2 * nw])
         h = dt_scale * uz[2 * nw]
         mzk, mzj = a["mz"], b["mz"]
@@ -303,14 +361,71 @@ class Transcription:
             o_k = dict(zip(node_p.name_out(), node_p(a["vx"], a["vy"], a["r"], a["steer"], a["kappa"], a["ax"], a["ay"],
                                                       mu, veh)))
             tqk = p.wheel_radius_m * o_k["f_l"]
+            if en is not None:
+                tqk = tqk - a["brake"]
             srows.add("motor_power", axle(tqk * vl_mid * (1 + a["kappa"]) / p.wheel_radius_m)
                       - k_power * par["motor_power_max_w"], lb=-np.inf, ub=0.0, scale=lim.power_max_w)
+        e_step = None
+        if en is not None:
+            # ---- energy over one step: the battery state (PITFALLS "Energy") -----------------
+            # Euler: the step's power at its mean velocity, node k's velocity and node k+1's written
+            # in node k's body frame (the kinetic energy gained over a step is then exactly
+            # h (m a_k + resistance) . v_mid, so the balance closes); trapezoidal: the mean of the nodes.
+            def battery_power(tq_wheel, brake, omega):
+                tm = tq_wheel - brake
+                return ca.sum1(energy_model.electrical_power_w(tm, omega, en)), tm * omega
+
+            def wheel_energies(tq_wheel, brake, omega):
+                """Per wheel: traction, regenerated, lost and friction-braked power (outputs only)."""
+                tm = tq_wheel - brake
+                pm = tm * omega
+                return ca.horzcat(ca.fmax(pm, 0), ca.fmax(-pm, 0), energy_model.losses_w(tm, omega, en), -brake * omega)
+
+            def node_out(c):
+                return dict(zip(node_p.name_out(), node_p(c["vx"], c["vy"], c["r"], c["steer"], c["kappa"], c["ax"],
+                                                          c["ay"], mu, veh)))
+
+            ok_ = node_out(a)
+            if st.scheme == "euler":
+                v_mid = 0.5 * (vk + _rot(dpsi, vj))
+                vl_e, _ = wheel_velocities(v_mid[0], v_mid[1], 0.5 * (a["r"] + b["r"]), pt.wheel_steers(a["steer"]), p)
+                om_mid = vl_e * (1 + a["kappa"]) / p.wheel_radius_m
+                # the wheels roll forwards at the quadrature point too (or a friction brake could drive)
+                srows.add("wheel_speed_mid", vl_e, lb=WHEEL_V_MIN_MPS, ub=np.inf, scale=10.0)
+                p_step, pm_step = battery_power(ok_["torque"], a["brake"], om_mid)
+                srows.add("regen_power", axle(pm_step), lb=-n_axle * en.regen_power_max_w, ub=np.inf,
+                          scale=en.regen_power_max_w)
+                srows.add("battery_power", p_step, lb=-en.battery_charge_max_w, ub=en.battery_discharge_max_w,
+                          scale=en.battery_discharge_max_w)
+                e_step = h * p_step
+                e_wheels = h * wheel_energies(ok_["torque"], a["brake"], om_mid)
+                shaft = h * ca.dot(ok_["torque"], om_mid)
+                res_work = h * ca.dot(ok_["res"], v_mid)
+            else:
+                oj = node_out(b)
+                pk_, _ = battery_power(ok_["torque"], a["brake"], ok_["omega"])
+                pj_, _ = battery_power(oj["torque"], b["brake"], oj["omega"])
+                e_step = 0.5 * h * (pk_ + pj_)
+                e_wheels = 0.5 * h * (wheel_energies(ok_["torque"], a["brake"], ok_["omega"])
+                                      + wheel_energies(oj["torque"], b["brake"], oj["omega"]))
+                shaft = 0.5 * h * (ca.dot(ok_["torque"], ok_["omega"]) + ca.dot(oj["torque"], oj["omega"]))
+                res_work = 0.5 * h * (ca.dot(ok_["res"], vk) + ca.dot(oj["res"], vj))
+            # the tyres never give energy back: the wheels' shaft work over a step pays for the kinetic
+            # energy the discrete dynamics gain and the resistance work (PITFALLS "Energy"; without this
+            # row a slow run can harvest the O(h^2 a^2) energy error of the scheme through long steps)
+            d_ke = 0.5 * m * (ca.sumsqr(vj) - ca.sumsqr(vk)) + 0.5 * iz * (b["r"] ** 2 - a["r"] ** 2)
+            srows.add("tyre_dissipation", shaft - d_ke - res_work, lb=0.0, ub=np.inf, scale=1000.0)
+            self.energy_step = ca.Function("energy_step", [uz, pp, geo], [e_wheels, e_step], ["u", "p", "geometry"],
+                                           ["wheels", "battery"])
+            wrap = geo[3] * uz[2 * nw + 1] * E_SCALE_J if lap_var else 0
+            srows.add("battery_energy", b["e_batt"] - a["e_batt"] - e_step + wrap, scale=1000.0)
         self.step_rows = srows.names
         lbs, ubs = (np.repeat(b_[:, None], M, 1) for b_ in srows.bounds())
 
         # ---- objective: manoeuvre time (eqs 17, 21) plus a small smoothing penalty -------
+        # (objective "energy": the battery energy, in the block "energy_objective" below)
         rate = ca.sumsqr((b["steer"] - a["steer"]) / (ds * 0.02)) + 0.25 * ca.sumsqr((b["kappa"] - a["kappa"]) / (ds * 0.01))
-        f_step = h + w_smooth * ds / g.length_m * rate
+        f_step = (h if st.objective == "time" else 0) + w_smooth * ds / g.length_m * rate
         self.step = ca.Function("step", [uz, pp, geo], [srows.expr(), f_step])
 
         # ---- boundary conditions ------------------------------------------------------------
@@ -332,9 +447,36 @@ class Transcription:
         idx_w = V.block("w").indices()
         idx_step = np.vstack([idx_w[:, :M], idx_w[:, g.next_index()], V.block("dt").indices()])
         geom = np.vstack([g.step_dt_m, g.step_dn_m, g.step_dtheta_rad])
+        if en is not None:
+            wrap_flag = np.zeros((1, M))
+            if g.closed:
+                wrap_flag[0, -1] = 1.0
+                idx_step = np.vstack([idx_step, np.repeat(V.block("e_lap").indices(), M, axis=1)])
+            geom = np.vstack([geom, wrap_flag])
         self.blocks = [Block("path", self.path, idx_w, np.zeros((0, N))), Block("step", self.step, idx_step, geom)]
         self.lbg = np.concatenate([lbp.ravel(order="F"), lbs.ravel(order="F")])
         self.ubg = np.concatenate([ubp.ravel(order="F"), ubs.ravel(order="F")])
+        self.energy_index = self.time_row = None
+        if en is not None:
+            # ---- energy: where the budget sits, the energy objective and the time bound ------------
+            # the battery state is 0 at the start of the timed part; the energy of the run is e_lap
+            # (closed) or the state at the last node (open); a budget is its upper bound (per solve)
+            k0 = g.timed_from
+            e_row = L.index["e_batt"]
+            V.bound("w", True)[e_row, k0] = V.bound("w", False)[e_row, k0] = 0.0
+            self.lbx, self.ubx = V.bounds()
+            self.energy_index = int(V.block("e_lap").indices()[0, 0] if g.closed else idx_w[e_row, N - 1])
+            if st.objective == "energy":
+                # min battery energy subject to sum of the timed dt <= T (the bound is set per solve)
+                te = ca.SX.sym("te", M - k0 + 1)
+                t_sum = ca.sum1(te[:-1]) * dt_ref
+                f_e = te[-1] * E_SCALE_J / ENERGY_OBJECTIVE_SCALE_J
+                fn = ca.Function("energy_objective", [te, pp, ca.SX.sym("d", 0)], [t_sum / 10.0, f_e])
+                idx = np.concatenate([V.block("dt").indices()[0, k0:], [self.energy_index]])[:, None]
+                self.blocks.append(Block("energy_objective", fn, idx, np.zeros((0, 1))))
+                self.time_row = self.lbg.size
+                self.lbg = np.concatenate([self.lbg, [0.0]])
+                self.ubg = np.concatenate([self.ubg, [np.inf]])
         self.lbx, self.ubx = V.bounds()
         self.n_variables = V.size
         self.n_constraints = self.lbg.size
@@ -359,9 +501,14 @@ class Transcription:
         for name, i in L.index.items():
             if name.startswith("kappa_"):
                 W[i] = kap[:, ("kappa_fl", "kappa_fr", "kappa_rl", "kappa_rr").index(name)]
+            elif name in BRAKE_ROWS and "brake" in guess:
+                W[i] = np.asarray(guess["brake"])[:, BRAKE_ROWS.index(name)]
             elif name in guess:
                 W[i] = guess[name]
-        z = self.vars.pack({"w": W, "dt": guess["dt"]})
+        blocks = {"w": W, "dt": guess["dt"]}
+        if "e_lap" in guess:
+            blocks["e_lap"] = guess["e_lap"]
+        z = self.vars.pack(blocks)
         return np.clip(z, self.lbx, self.ubx)
 
     def unpack(self, z: np.ndarray) -> dict[str, np.ndarray]:
@@ -372,7 +519,22 @@ class Transcription:
         out["steer"] = W[L.steer]
         out["kappa"] = W[L.kappa]
         out["dt"] = v["dt"][0]
+        if L.brake:
+            out["brake"] = W[L.brake]
+        if "e_lap" in v:
+            out["e_lap"] = float(v["e_lap"][0, 0])
         return out
+
+    def energy_bounds(self, lbx: np.ndarray, ubx: np.ndarray, budget_j: float | None) -> None:
+        """Energy model: put an energy budget (J, net from the battery over the timed part) on
+        the run's energy variable, in place on scaled bounds."""
+        if self.energy_index is not None and budget_j is not None:
+            ubx[self.energy_index] = min(ubx[self.energy_index], budget_j / E_SCALE_J)
+
+    def time_bounds(self, lbg: np.ndarray, ubg: np.ndarray, time_s: float | None) -> None:
+        """Objective ``energy``: the manoeuvre-time bound (s) on the time row, in place."""
+        if self.time_row is not None:
+            ubg[self.time_row] = (np.inf if time_s is None else time_s) / 10.0
 
     def vx_index(self) -> int:
         """Position of v_x at node 0 in the decision vector (for the initial-speed bound)."""

@@ -33,6 +33,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from core.energy import J_PER_KWH, EnergyError
 from core.powertrain import limit_set
 from core.trajectory import SolverStats, Trajectory
 
@@ -193,14 +194,20 @@ class MinTimeProblem:
         self.powertrain = scenario.powertrain_obj()
         self.wheel_limits = limit_set(scenario.limits, self.params)
         self.grid: Grid = make_grid(scenario)
+        if scenario.energy_active and self.params.energy is None:
+            raise EnergyError(f"vehicle {self.params.name!r} has no [energy] section: an energy budget, a time bound "
+                              "or --energy needs one (see docs/energy.md)")
         self.structure = Structure(
             grid=self.grid, params=self.params, powertrain=self.powertrain,
             limits=self.powertrain.motor_limits(self.wheel_limits), allocation=scenario.allocation,
             scheme=scenario.scheme, options=scenario.options, end=scenario.end,
+            energy=self.params.energy if scenario.energy_active else None, objective=scenario.objective,
         )
         d = scenario.to_dict()
         for k in ("v0_kmh", "mu"):
             d.pop(k)
+        if "energy" in d:  # the budget and the time bound are bounds, not structure
+            d["energy"] = {"objective": d["energy"]["objective"]}
         d["options"] = {k: v for k, v in d["options"].items()
                         if k not in ("causal_starts", "guess_mu_scales", "keep_best", "max_iter", "gamma0_eps", "gamma0_continuation")}
         d["vehicle"] = replace(self.params, mu_max=1.0).to_dict()
@@ -240,7 +247,18 @@ class MinTimeProblem:
             blk = tr.vars.block("w")
             i = tr.vx_index()
             lbx[blk.indices()[i, 0]] = ubx[blk.indices()[i, 0]] = v0 / blk.scale[i, 0]
+        budget = self.scenario.energy_kwh
+        tr.energy_bounds(lbx, ubx, None if budget is None else budget * J_PER_KWH)
         return lbx, ubx
+
+    def _gbounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Constraint bounds of this scenario (the transcription's, plus a time bound of the energy objective)."""
+        tr = self.transcription
+        if tr.time_row is None:
+            return tr.lbg, tr.ubg
+        lbg, ubg = tr.lbg.copy(), tr.ubg.copy()
+        tr.time_bounds(lbg, ubg, self.scenario.time_s)
+        return lbg, ubg
 
     # -- one IPOPT run ---------------------------------------------------------------------
     def _run(self, label: str, z0: np.ndarray, eps: float, ctx: _Context, lam: tuple | None = None,
@@ -258,7 +276,8 @@ class MinTimeProblem:
         except Exception as exc:  # noqa: BLE001 - casadi raises RuntimeError with its own text
             return _Attempt(label, "failed", f"building the NLP failed: {exc}", z0, None, None, 0, 0.0, math.nan, eps)
         cb = tr.callback
-        cb.lbg, cb.ubg = tr.lbg, tr.ubg
+        lbg, ubg = self._gbounds()
+        cb.lbg, cb.ubg = lbg, ubg
         cb.iteration = 0
 
         def hook(it: int, obj: float, inf: float) -> bool:
@@ -272,7 +291,7 @@ class MinTimeProblem:
 
         cb.hook = hook
         lbx, ubx = self._bounds()
-        args = dict(x0=z0, p=pval, lbx=lbx, ubx=ubx, lbg=tr.lbg, ubg=tr.ubg)
+        args = dict(x0=z0, p=pval, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
         if warm:
             args.update(lam_x0=lam[0], lam_g0=lam[1])
         t0 = time.monotonic()
@@ -402,7 +421,34 @@ class MinTimeProblem:
         traj = trajectory_from_solution(self, best.z, best.eps, stats)
         if best.ok and best.lam_x is not None:
             _DUALS[traj] = (self._key, best.z, best.lam_x, best.lam_g)
+        if sc.energy_kwh is not None and not best.ok and not ctx.stopped():
+            self._refuse_budget(traj, progress, cancel, deadline)
         return traj
+
+    # -- energy: a budget no run can meet --------------------------------------------------
+    GENEROUS_TIME_FACTOR = 3.0
+    """The least energy of a manoeuvre is searched among runs at most this many times slower
+    than the point-mass minimum time (PITFALLS "Energy": minimum energy subject to a generous time)."""
+
+    def minimum_energy_problem(self) -> MinTimeProblem:
+        """The minimum-energy problem of this scenario, with a generous time bound."""
+        t_pm = float(np.sum(self.point_mass_guess()["dt"][self.grid.timed_from:]))
+        return MinTimeProblem(self.scenario.replace(energy_kwh=None, time_s=self.GENEROUS_TIME_FACTOR * t_pm))
+
+    def _refuse_budget(self, failed: Trajectory, progress, cancel, deadline) -> None:
+        """After a failed budget solve: if the budget is below the least energy found, raise
+        :class:`~core.energy.EnergyError` with that figure (not IPOPT's message)."""
+        sub = self.minimum_energy_problem()
+        left = None if not math.isfinite(deadline) else max(deadline - time.monotonic(), 1.0)
+        low = sub.solve(progress=progress, cancel=cancel, max_wall_s=left)
+        if low.stats.status not in OK_STATUSES:
+            return
+        e_min = float(low.stats.extra.get("energy_kwh", math.nan))
+        if math.isfinite(e_min) and self.scenario.energy_kwh < e_min:
+            raise EnergyError(
+                f"energy budget {self.scenario.energy_kwh:g} kWh is below the least energy found for "
+                f"{self.scenario.label().split(',')[0]}: {e_min:.4f} kWh (minimum energy within "
+                f"{sub.scenario.time_s:.1f} s, {self.GENEROUS_TIME_FACTOR:g}x the point-mass time)")
 
     def _warm_point(self, traj: Trajectory) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
         """Start point and multipliers for a warm start from ``traj``: exact (with IPOPT's

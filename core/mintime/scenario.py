@@ -149,6 +149,15 @@ class Scenario:
     entry speed"). The result covers the segment only."""
     options: SolveOptions = field(default_factory=SolveOptions)
     """How to solve (tolerances, starts, continuation)."""
+    # -- energy (core.energy; the vehicle's [energy] section) --------------------------------
+    energy: bool = False
+    """Solve with the energy model (friction brakes, regeneration, battery limits and the
+    battery energy along s) even without a budget; implied by :attr:`energy_kwh` and :attr:`time_s`."""
+    energy_kwh: float | None = None
+    """Energy budget: minimum time with at most this net battery energy over the manoeuvre (a lap,
+    or the timed segment), kWh."""
+    time_s: float | None = None
+    """Minimum battery energy with a manoeuvre time of at most this, s (instead of minimum time)."""
 
     def __post_init__(self) -> None:
         if self.powertrain not in SUPPORTED_POWERTRAINS:
@@ -174,6 +183,24 @@ class Scenario:
             raise MinTimeError(f"run_in_m must be >= 0, got {self.run_in_m!r}")
         if not isinstance(self.options, SolveOptions):
             raise MinTimeError("options must be a SolveOptions")
+        if not isinstance(self.energy, bool):
+            raise MinTimeError(f"energy must be True or False, got {self.energy!r}")
+        if self.energy_kwh is not None and not _positive(self.energy_kwh):
+            raise MinTimeError(f"energy budget must be a positive number of kWh, got {self.energy_kwh!r}")
+        if self.time_s is not None and not _positive(self.time_s):
+            raise MinTimeError(f"time bound must be a positive number of seconds, got {self.time_s!r}")
+        if self.energy_kwh is not None and self.time_s is not None:
+            raise MinTimeError("give an energy budget (minimum time) or a time bound (minimum energy), not both")
+
+    @property
+    def energy_active(self) -> bool:
+        """True when the energy model is part of the problem."""
+        return self.energy or self.energy_kwh is not None or self.time_s is not None
+
+    @property
+    def objective(self) -> str:
+        """``time`` (minimum time, the paper's eq 21) or ``energy`` (minimum energy for :attr:`time_s`)."""
+        return "energy" if self.time_s is not None else "time"
 
     # -- resolved objects ---------------------------------------------------------------------
     def replace(self, **changes) -> Scenario:
@@ -200,8 +227,13 @@ class Scenario:
         return self.track_obj().closed if self.closed is None else bool(self.closed)
 
     def label(self) -> str:
-        """A short human label, e.g. ``hairpin 4wim-2ws optimal friction``."""
-        return f"{self.track_name} {self.powertrain} {self.allocation} {self.limits}"
+        """A short human label, e.g. ``hairpin 4wim-2ws optimal friction`` (``, <= 1.2 kWh`` with a budget)."""
+        text = f"{self.track_name} {self.powertrain} {self.allocation} {self.limits}"
+        if self.energy_kwh is not None:
+            text += f", <= {self.energy_kwh:g} kWh"
+        elif self.time_s is not None:
+            text += f", min energy in {self.time_s:g} s"
+        return text
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON-able description (stored with results, hashed for the cache)."""
@@ -231,6 +263,10 @@ class Scenario:
                  if (digest := _file_sha256(value, _FILE_SUFFIXES[key])) is not None}
         if files:
             out["file_sha256"] = files
+        if self.energy_active:  # only then: a scenario without energy hashes as before
+            out["energy"] = {"objective": self.objective,
+                             "budget_kwh": None if self.energy_kwh is None else float(self.energy_kwh),
+                             "time_s": None if self.time_s is None else float(self.time_s)}
         return out
 
 

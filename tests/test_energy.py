@@ -1,0 +1,248 @@
+"""The energy model (core.energy) and the energy-aware minimum-time problem: physics and bad input.
+
+Physics checked against physics: the discrete energy balance of the OCP (battery energy =
+kinetic energy gained + resistance work + tyre slip losses + friction-brake dissipation + motor and
+inverter losses), a loss-free model against today's result, monotone budgets, a budget above the
+unconstrained use. Hairpin (open, 5 m) and a small oval (closed) keep it short.
+"""
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from core import energy as em
+from core import mintime
+from core.energy import EnergyError, EnergyParams, energy_from_dict
+from core.mintime import MinTimeProblem, Scenario
+from core.params import ParameterError, load_vehicle, vehicle_from_dict
+from core.track import Track
+from core.trajectory import Trajectory, TrajectoryError
+from core.vehicle import VehicleModel
+
+HAIRPIN = dict(track="hairpin", limits="motors", ds_m=5.0)
+
+
+def _oval() -> Track:
+    """A closed stadium: 80 m straights, 25 m bends, 10 m wide."""
+    r, ls = 25.0, 80.0
+    a = np.linspace(0, math.pi, 40, endpoint=False)
+    x = np.concatenate([np.linspace(0, ls, 30, endpoint=False), ls + r * np.sin(a),
+                        np.linspace(ls, 0, 30, endpoint=False), -r * np.sin(a)])
+    y = np.concatenate([np.zeros(30), r - r * np.cos(a), np.full(30, 2 * r), r + r * np.cos(a)])
+    return Track.from_points(x, y, 5.0, 5.0, True, "oval", smoothing=2.0)
+
+
+@pytest.fixture(scope="module")
+def hairpin_runs():
+    """Today's hairpin lap, the energy-accounted one, and the energy used."""
+    base = MinTimeProblem(Scenario(**HAIRPIN)).solve()
+    acct = MinTimeProblem(Scenario(**HAIRPIN, energy=True)).solve()
+    assert base.stats.status in mintime.OK_STATUSES and acct.stats.status in mintime.OK_STATUSES
+    return base, acct
+
+
+# -- parameters ----------------------------------------------------------------------------
+def test_presets_have_an_energy_section_and_defaults_match():
+    p = load_vehicle("mintime2014")
+    assert p.energy is not None
+    assert p.energy == EnergyParams()  # the TOML states the documented defaults
+    assert "energy" not in p.replace(energy=None).to_dict()  # no section: described as before
+
+
+@pytest.mark.parametrize("key,value,match", [
+    ("inverter_efficiency", 1.2, "inverter_efficiency must lie in"),
+    ("inverter_efficiency", 0.0, "inverter_efficiency must lie in"),
+    ("copper_loss_w_per_nm2", -1.0, "copper_loss_w_per_nm2 must be >= 0"),
+    ("regen_power_max_w", math.nan, "regen_power_max_w must be a finite number"),
+    ("usable_energy_kwh", 0.0, "usable_energy_kwh must be positive"),
+    ("efficiency", 0.9, "unknown energy parameter 'efficiency'"),
+])
+def test_bad_energy_parameters(key, value, match):
+    with pytest.raises(EnergyError, match=match):
+        energy_from_dict({key: value}, source="car.toml")
+    with pytest.raises(ParameterError, match=match):
+        vehicle_from_dict({"energy": {key: value}}, source="car.toml")
+
+
+def test_energy_section_must_be_a_table():
+    with pytest.raises(ParameterError, match=r"\[energy\] must be a table"):
+        vehicle_from_dict({"energy": 3.0}, source="car.toml")
+
+
+def test_loss_model_values():
+    """The stated default: ~4 kW copper loss at 777 N m, efficiency 90-95 % at 100 km/h cruise torques."""
+    e = EnergyParams()
+    assert e.copper_loss_w_per_nm2 * 777.0**2 == pytest.approx(4000.0, rel=1e-3)
+    omega = 100 / 3.6 / 0.3
+    for t in (100.0, 300.0):
+        eta = t * omega / em.electrical_power_w(t, omega, e)
+        assert 0.90 < eta < 0.96
+    # regeneration returns less than the shaft power; loss-free returns all of it
+    assert -em.electrical_power_w(-300.0, omega, e) < 300 * omega
+    free = EnergyParams(copper_loss_w_per_nm2=0, iron_loss_w_per_radps=0, windage_loss_w_per_radps2=0,
+                        inverter_efficiency=1.0)
+    assert free.loss_free and em.electrical_power_w(-300.0, omega, free) == pytest.approx(-300 * omega)
+    # the same expressions evaluate over CasADi (the OCP) and numpy (the outputs)
+    t, w = ca.SX.sym("t"), ca.SX.sym("w")
+    f = ca.Function("p", [t, w], [em.electrical_power_w(t, w, e)])
+    assert float(f(250.0, 40.0)) == pytest.approx(em.electrical_power_w(250.0, 40.0, e), rel=1e-12)
+
+
+# -- bad input of the scenario ----------------------------------------------------------------
+@pytest.mark.parametrize("kw,match", [
+    ({"energy_kwh": 0.0}, "energy budget must be a positive"),
+    ({"energy_kwh": -1.0}, "energy budget must be a positive"),
+    ({"time_s": math.inf}, "time bound must be a positive"),
+    ({"energy_kwh": 1.0, "time_s": 10.0}, "not both"),
+])
+def test_bad_energy_scenarios(kw, match):
+    with pytest.raises(mintime.MinTimeError, match=match):
+        Scenario(**HAIRPIN, **kw)
+
+
+def test_vehicle_without_energy_section_is_refused_for_energy_solves():
+    plain = load_vehicle("mintime2014").replace(energy=None, name="plain")
+    with pytest.raises(EnergyError, match="'plain' has no \\[energy\\] section"):
+        MinTimeProblem(Scenario(**{**HAIRPIN, "vehicle": plain}, energy_kwh=0.1))
+
+
+def test_scenario_without_energy_hashes_as_before():
+    assert "energy" not in Scenario(**HAIRPIN).to_dict()
+    d = Scenario(**HAIRPIN, energy_kwh=0.1).to_dict()["energy"]
+    assert d == {"objective": "time", "budget_kwh": 0.1, "time_s": None}
+
+
+# -- the OCP ----------------------------------------------------------------------------------
+def test_without_energy_options_the_result_is_todays(hairpin_runs):
+    """A vehicle with an [energy] section solves exactly as one without (same NLP, same numbers)."""
+    base, _ = hairpin_runs
+    plain = load_vehicle("mintime2014").replace(energy=None)
+    other = MinTimeProblem(Scenario(**{**HAIRPIN, "vehicle": plain})).solve()
+    assert other.stats.n_variables == base.stats.n_variables
+    assert other.stats.iterations == base.stats.iterations
+    for k in ("t_s", "vx_mps", "torque_nm", "slip"):
+        np.testing.assert_array_equal(other[k], base[k])
+    assert "battery_energy_j" not in base.samples
+
+
+def test_loss_free_model_without_budget_equals_todays_time(hairpin_runs):
+    base, _ = hairpin_runs
+    free = EnergyParams(copper_loss_w_per_nm2=0, iron_loss_w_per_radps=0, windage_loss_w_per_radps2=0,
+                        inverter_efficiency=1.0)
+    veh = load_vehicle("mintime2014").replace(energy=free)
+    t = MinTimeProblem(Scenario(**{**HAIRPIN, "vehicle": veh}, energy=True)).solve()
+    assert t.stats.status in mintime.OK_STATUSES
+    # the brake split adds variables and a ~1e-4 s penalty, nothing else
+    assert t.duration_s == pytest.approx(base.duration_s, rel=2e-5)
+    np.testing.assert_allclose(t["vx_mps"], base["vx_mps"], atol=0.02)
+    assert t.stats.extra["losses_kwh"] == pytest.approx(0.0, abs=1e-12)
+
+
+def _balance(traj: Trajectory) -> dict[str, float]:
+    """The discrete energy balance of an Euler solution from its states and tyre forces (J)."""
+    from core.params import load_vehicle as lv
+
+    p = lv("mintime2014")
+    vm = VehicleModel(p)
+    s = traj.samples
+    dt = np.diff(s["t_s"])
+    vx, vy, r, psi = s["vx_mps"], s["vy_mps"], s["yaw_rate_radps"], s["psi_rad"]
+    dpsi = np.diff(psi)
+    # node k+1's velocity in node k's body frame, the mean of the step
+    vxj = np.cos(dpsi) * vx[1:] - np.sin(dpsi) * vy[1:]
+    vyj = np.sin(dpsi) * vx[1:] + np.cos(dpsi) * vy[1:]
+    vxm, vym, rm = 0.5 * (vx[:-1] + vxj), 0.5 * (vy[:-1] + vyj), 0.5 * (r[:-1] + r[1:])
+    steer = s["steer_rad"][:-1]
+    vl, vc = (np.asarray(a).T for a in vm.wheel_velocities.map(dt.size)(vxm, vym, rm, steer.T))
+    kappa = s["slip"][:-1]
+    omega_mid = vl * (1 + kappa) / p.wheel_radius_m
+    fl, fc = s["fl_n"][:-1], s["fc_n"][:-1]
+    res = np.asarray(vm.resistance.map(dt.size)(vx[:-1], vy[:-1]))
+    tm, tb = s["motor_torque_nm"][:-1], s["brake_torque_nm"][:-1]
+    ke = 0.5 * p.mass_kg * (vx**2 + vy**2) + 0.5 * p.yaw_inertia_kgm2 * r**2
+    out = {
+        "kinetic": ke[-1] - ke[0],
+        "resistance": float(np.sum(dt * (res[0] * vxm + res[1] * vym))),
+        "tyre_slip": float(np.sum(dt[:, None] * (fl * vl * kappa - fc * vc))),
+        "brake": float(np.sum(dt[:, None] * (-tb * omega_mid))),
+        "losses": float(np.sum(dt[:, None] * em.losses_w(tm, omega_mid, EnergyParams()))),
+        "shaft": float(np.sum(dt[:, None] * tm * omega_mid)),
+        "battery": float(s["battery_energy_j"][-1]),
+    }
+    return out
+
+
+def test_energy_balance_closes(hairpin_runs):
+    """battery = dKE + resistance work + tyre slip losses + friction braking + motor losses (Euler, to IPOPT's tolerance)."""
+    _, acct = hairpin_runs
+    b = _balance(acct)
+    assert b["tyre_slip"] > 0 and b["brake"] >= -1e-6 and b["losses"] > 0 and b["resistance"] > 0
+    mech = b["kinetic"] + b["resistance"] + b["tyre_slip"] + b["brake"]
+    assert b["shaft"] == pytest.approx(mech, rel=1e-4, abs=50.0)
+    assert b["battery"] == pytest.approx(mech + b["losses"], rel=1e-4, abs=50.0)
+    # the stats agree with the samples: net = traction - regeneration + losses
+    x = acct.stats.extra
+    assert x["energy_kwh"] == pytest.approx(x["traction_kwh"] - x["regen_kwh"] + x["losses_kwh"], rel=1e-9)
+    assert x["regen_kwh"] > 0.2 * x["traction_kwh"]  # the hairpin brakes hard from 100 km/h: regeneration matters
+    s = acct.samples
+    assert s["state_of_energy_kwh"][0] == pytest.approx(20.0)
+    assert np.all(s["brake_torque_nm"] <= 1e-6)
+    assert np.all(s["motor_torque_nm"] >= -777.0 - 1e-3)  # the regeneration torque limit
+    np.testing.assert_allclose(s["motor_torque_nm"] + s["brake_torque_nm"], s["torque_nm"], atol=1e-9)
+
+
+def test_budgets_are_monotone_and_met(hairpin_runs):
+    base, acct = hairpin_runs
+    e0 = acct.stats.extra["energy_kwh"]
+    above = MinTimeProblem(Scenario(**HAIRPIN, energy_kwh=1.2 * e0)).solve()
+    assert above.duration_s == pytest.approx(acct.duration_s, rel=1e-5)  # a loose budget changes nothing
+    times = [acct.duration_s]
+    for frac in (0.85, 0.6):
+        t = MinTimeProblem(Scenario(**HAIRPIN, energy_kwh=frac * e0)).solve(warm_start=acct)
+        assert t.stats.status in mintime.OK_STATUSES
+        assert t.stats.extra["energy_kwh"] <= frac * e0 * (1 + 1e-6)
+        times.append(t.duration_s)
+    assert times[0] <= times[1] + 1e-6 <= times[2] + 2e-6
+    assert times[2] > times[0] + 1e-3  # the budget binds
+
+
+def test_minimum_energy_for_a_time(hairpin_runs):
+    """--time-s: the least energy within T; a longer T needs no more energy, and it meets T."""
+    _, acct = hairpin_runs
+    t1 = 1.05 * acct.duration_s
+    a = MinTimeProblem(Scenario(**HAIRPIN, time_s=t1)).solve(warm_start=acct)
+    assert a.stats.status in mintime.OK_STATUSES
+    assert a.duration_s <= t1 * (1 + 1e-6)
+    assert a.stats.extra["energy_kwh"] < acct.stats.extra["energy_kwh"]
+
+
+@pytest.mark.slow
+def test_closed_lap_budget_and_refusal():
+    """A closed lap: the lap energy meets a binding budget; a budget below the least found is refused with the figure."""
+    oval = _oval()
+    acct = MinTimeProblem(Scenario(track=oval, limits="motors", ds_m=5.0, energy=True)).solve()
+    assert acct.stats.status in mintime.OK_STATUSES
+    e0 = acct.stats.extra["energy_kwh"]
+    assert e0 > 0 and acct.samples["battery_energy_j"][-1] == pytest.approx(e0 * em.J_PER_KWH)
+    b = MinTimeProblem(Scenario(track=oval, limits="motors", ds_m=5.0, energy_kwh=0.8 * e0)).solve(warm_start=acct)
+    assert b.stats.status in mintime.OK_STATUSES
+    assert b.stats.extra["energy_kwh"] <= 0.8 * e0 * (1 + 1e-6) and b.duration_s > acct.duration_s
+    few = mintime.SolveOptions(max_iter=400, guess_mu_scales=(1.0,))  # the infeasible attempt stops sooner
+    with pytest.raises(EnergyError, match=r"below the least energy found .*: 0\.0\d{3} kWh"):
+        MinTimeProblem(Scenario(track=oval, limits="motors", ds_m=5.0, energy_kwh=1e-4, options=few)).solve()
+
+
+# -- outputs ---------------------------------------------------------------------------------
+def test_energy_fields_round_trip(hairpin_runs, tmp_path):
+    _, acct = hairpin_runs
+    path = acct.save(tmp_path / "run.npz")
+    back = Trajectory.load(path)
+    for k in ("battery_energy_j", "traction_energy_j", "regen_energy_j", "loss_energy_j", "brake_torque_nm"):
+        np.testing.assert_array_equal(back[k], acct[k])
+    bad = dict(acct.samples)
+    bad["regen_energy_j"] = bad["regen_energy_j"][:, :2]
+    with pytest.raises(TrajectoryError, match="regen_energy_j"):
+        Trajectory(samples=bad)
