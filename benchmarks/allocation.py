@@ -49,7 +49,9 @@ from core.params import load_vehicle  # noqa: E402
 from core.study.allocation_norisring import lap_reference, make_case  # noqa: E402
 
 CONFIGS = [("pinv-qp", "daqp"), ("pinv-qp", "osqp"), ("qp6", "daqp"), ("qp6", "osqp"), ("qp12", "daqp"),
-           ("qp12", "osqp"), ("socp", "clarabel"), ("causal", "-")]
+           ("qp12", "osqp"), ("socp", "clarabel"), ("socp", "cuts"), ("causal", "-")]
+"""(allocator, backend); ``socp``/``cuts`` (cutting planes on DAQP, core.allocation.circle_cuts) is
+compared with the baseline's Clarabel SOCP, the reference (its "old" is Clarabel)."""
 TARGET_MEDIAN_US = {"qp12": 100.0, "pinv-qp": 60.0, "socp": 500.0}
 TARGET_P99_US = 1000.0
 GOAL13_US = {"qp12": 20.0, "qp6": 20.0, "pinv-qp": 20.0, "socp": 100.0}
@@ -157,7 +159,8 @@ def main() -> int:
         ref_daqp = {}
         for name, backend in CONFIGS:
             opts = {} if backend in ("clarabel", "-") else {"backend": backend}
-            allocs = {"new": make_allocator(name, p, **opts), "old": old_alloc.make_allocator(name, p, **opts)}
+            old_opts = {} if backend == "cuts" else opts
+            allocs = {"new": make_allocator(name, p, **opts), "old": old_alloc.make_allocator(name, p, **old_opts)}
             states = {"new": [case.state(i) for i in range(case.n_samples)],
                       "old": [old_alloc.VehicleState(s.vx_mps, s.vy_mps, s.yaw_rate_radps, s.mu, s.fz_n)
                               for s in (case.state(i) for i in range(case.n_samples))]}
@@ -176,10 +179,18 @@ def main() -> int:
                 ref_daqp[name] = fxy
             dev = float(np.max(np.abs(fxy - ref_daqp[name]))) if backend == "osqp" and name in ref_daqp else float("nan")
             iters = np.array([a.iterations for a in last])
+            kkt_note = ""
+            if backend == "cuts":   # the SOCP's optimality conditions at every answer (not timed)
+                kk = [allocs["new"].kkt(case.fstar[i], states["new"][i]) for i in range(case.n_samples)]
+                n_ref = sum(bool(a.extra.get("reference_solve")) for a in last)
+                kkt_note = (f"KKT stationarity max {max(k['stationarity'] for k in kk):.1e} (null space of B "
+                            f"{max(k['stationarity_null'] for k in kk):.1e}), circle violation max "
+                            f"{max(k['circle_violation'] for k in kk):.1e}; {n_ref} calls solved by the reference SOCP "
+                            "(DAQP cycled)")
             row = dict(case=case_name, allocator=name, backend=backend, **st, dev_n=dev, statuses=statuses,
                        iter_median=float(np.median(iters)), iter_max=int(iters.max()), old_median=st_old["median"],
                        old_best_median=st_old["best_median"], ratio=st["median"] / st_old["median"],
-                       vs_old_n=vs_old, same_status=same_status, n=len(last))
+                       vs_old_n=vs_old, same_status=same_status, n=len(last), kkt_note=kkt_note)
             rows.append(row)
             tgt = TARGET_MEDIAN_US.get(name)
             flag = ""
@@ -192,7 +203,7 @@ def main() -> int:
                   f"ratio {row['ratio']:.2f}  vs old {vs_old:.1e} N, statuses equal {same_status}/{len(last)}  "
                   f"p99 {st['p99']:7.1f}  max {st['max']:8.1f}  "
                   f"best-of-{args.reps} median {st['best_median']:6.1f} p99 {st['best_p99']:7.1f}  iters {row['iter_median']:.0f}/{row['iter_max']}"
-                  f"  {statuses}{devs}  [{flag}]", flush=True)
+                  f"  {statuses}{devs}  [{flag}]" + (f"\n           {kkt_note}" if kkt_note else ""), flush=True)
         # tyre force inversion alone
         inv = TyreInverter(p)
         alloc = make_allocator("qp12", p)
@@ -237,11 +248,12 @@ def verdict(rows) -> list[str]:
     out += ["", "Issue 13 goals (median per call, default backends; old and new measured in the same run, worst case "
             "over the cases):", ""]
     for name, goal in GOAL13_US.items():
-        rs = [r for r in rows if r["allocator"] == name and r["backend"] in ("daqp", "clarabel")]
+        rs = [r for r in rows if r["allocator"] == name and r["backend"] in ("daqp", "cuts")]
         if not rs:
             continue
         w = max(rs, key=lambda r: r["median"])
-        out.append(f"* {name} ({w['backend']}): old {w['old_median']:.1f} us, new {w['median']:.1f} us, ratio "
+        out.append(f"* {name} ({w['backend']}{' vs old Clarabel' if w['backend'] == 'cuts' else ''}): "
+                   f"old {w['old_median']:.1f} us, new {w['median']:.1f} us, ratio "
                    f"{max(r['ratio'] for r in rs):.2f} (worst), same forces to {max(r['vs_old_n'] for r in rs):.0e} N and "
                    f"{sum(r['same_status'] for r in rs)}/{sum(r['n'] for r in rs)} statuses equal; goal <= {goal:.0f} us: "
                    f"{'met' if w['median'] <= goal else 'not met on this run'}.")
@@ -284,6 +296,10 @@ def write_section(rows, m, ref, args, pin) -> None:
                      f"{r['best_median']:.0f} | {r['best_p99']:.0f} | {r['iter_median']:.0f}/{r['iter_max']} | {stt} | {dev} |")
     lines += ["", "Targets: median QP(12) <= 100 us, PINV+QP <= 60 us, SOCP <= 500 us, p99 of each <= 1 ms. "
               "The paper's CVXGEN C code: ~1 ms mean for QP(12), < 400 us for PINV+QP.", ""]
+    notes = [f"* socp/cuts, {r['case']}: {r['kkt_note']}." for r in rows if r.get("kkt_note")]
+    if notes:
+        lines += ["The exact circle by cutting planes (core/allocation/circle_cuts.py) against Clarabel, every sample:", ""]
+        lines += notes + [""]
     lines += verdict(rows)
     lines.append(END)
     replace_doc_section(path, "\n".join(lines) + "\n", BEGIN, END)

@@ -5,7 +5,8 @@
     a.fx_n, a.fy_n, a.residual, a.status, a.torque_nm, a.steer_rad
 
 Allocators: ``pinv-qp`` (Algorithm 1), ``qpN`` for any N >= 3 (Algorithm 2; ``qp6``, ``qp12``),
-``socp`` (the exact friction circle, Clarabel) and ``causal`` (the mintime paper's gamma rule).
+``socp`` (the exact friction circle: Clarabel, the reference, or ``backend="cuts"``, cutting planes on
+DAQP, :mod:`.circle_cuts`) and ``causal`` (the mintime paper's gamma rule).
 """
 from __future__ import annotations
 
@@ -41,6 +42,13 @@ def make_allocator(name: str, params: VehicleParams, **options) -> Allocator:
         options.setdefault("backend", DEFAULT_BACKEND)
         return PolytopeQP(params, n_sides=int(m.group(1)), **options)
     if name == "socp":
+        backend = options.pop("backend", "clarabel")
+        if backend == "cuts":
+            from .circle_cuts import CircleCutsAllocator
+
+            return CircleCutsAllocator(params, **options)
+        if backend != "clarabel":
+            raise AllocationError(f"unknown SOCP backend {backend!r}; choose 'clarabel' (the reference) or 'cuts'")
         return SocpAllocator(params, **options)
     if name == "causal":
         from .online_causal import CausalAllocator
