@@ -43,7 +43,6 @@ import math
 import signal
 import sys
 import threading
-import time
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any, TextIO
@@ -377,32 +376,28 @@ class Output:
 # Progress
 # ---------------------------------------------------------------------------------------
 class Progress:
-    """A one-line progress bar on stderr, drawn only when stderr is a terminal.
+    """A one-line progress bar on stderr (tqdm), drawn only when stderr is a terminal.
 
     Use it as a context manager; call it as ``bar(fraction, message)`` (fraction in [0, 1]),
     as ``bar(report)`` with an object that has a ``fraction`` attribute (so ``progress=bar``
-    fits ``core.mintime.solve``), or ``bar.update(done, message)`` with ``done`` out of ``total``. When stderr is not a terminal nothing is drawn, so logs
-    and captured output stay clean.
+    fits ``core.mintime.solve``), or ``bar.update(done, message)`` with ``done`` out of ``total``.
+    When stderr is not a terminal nothing is drawn, so logs and captured output stay clean.
     """
 
     def __init__(self, label: str = "", total: float = 1.0, *, enabled: bool | None = None,
                  stream: TextIO | None = None, width: int = 28, min_interval_s: float = 0.1):
-        self.stream = stream or sys.stderr
-        isatty = getattr(self.stream, "isatty", None)
+        from tqdm import tqdm
+
+        stream = stream or sys.stderr
+        isatty = getattr(stream, "isatty", None)
         tty = bool(isatty and isatty())
         self.enabled = tty if enabled is None else (enabled and tty)
-        self.label = label
         self.total = float(total) if total > 0 else 1.0
-        self.width = width
-        self.min_interval_s = min_interval_s
-        self.done = 0.0
-        self.message = ""
-        self._t0 = time.monotonic()
-        self._last = -math.inf
-        self._drawn = False
+        self._bar = tqdm(total=self.total, desc=label, file=stream, disable=not self.enabled, ncols=width + 40,
+                         mininterval=min_interval_s, miniters=0, ascii=".#", leave=True,
+                         bar_format="{desc} [{bar:" + str(width) + "}] {percentage:3.0f}% {elapsed}{postfix}")
 
     def __enter__(self) -> Progress:
-        self._draw(force=True)
         return self
 
     def __exit__(self, *exc) -> None:
@@ -418,44 +413,20 @@ class Progress:
         self.update(float(fraction) * self.total, message)
 
     def update(self, done: float, message: str = "") -> None:
-        self.done = min(max(float(done), 0.0), self.total)
+        done = min(max(float(done), 0.0), self.total)
         if message:
-            self.message = message
-        self._draw()
+            self._bar.set_postfix_str(message, refresh=False)
+        self._bar.update(done - self._bar.n)
 
     def advance(self, n: float = 1.0, message: str = "") -> None:
-        self.update(self.done + n, message)
+        self.update(self._bar.n + n, message)
 
     @property
     def fraction(self) -> float:
-        return self.done / self.total
-
-    def line(self) -> str:
-        """The text of the bar (also what a test can check without a terminal)."""
-        filled = int(round(self.fraction * self.width))
-        bar = "#" * filled + "." * (self.width - filled)
-        elapsed = time.monotonic() - self._t0
-        head = f"{self.label} " if self.label else ""
-        tail = f" {self.message}" if self.message else ""
-        return f"{head}[{bar}] {100 * self.fraction:3.0f}% {elapsed:5.1f}s{tail}"
-
-    def _draw(self, force: bool = False) -> None:
-        if not self.enabled:
-            return
-        now = time.monotonic()
-        if not force and now - self._last < self.min_interval_s and self.done < self.total:
-            return
-        self._last = now
-        self.stream.write("\r\x1b[2K" + self.line())
-        self.stream.flush()
-        self._drawn = True
+        return self._bar.n / self.total
 
     def close(self) -> None:
-        if self.enabled and self._drawn:
-            self._draw(force=True)
-            self.stream.write("\n")
-            self.stream.flush()
-            self._drawn = False
+        self._bar.close()
 
 
 def progress(label: str = "", total: float = 1.0, *, enabled: bool | None = None) -> Progress:
