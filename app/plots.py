@@ -1,42 +1,59 @@
 """Plotly figures of Trajectories: the dashboard's panels, also written as HTML by the CLI.
 
-Every figure takes one run or a list of runs; the first run is drawn with solid lines and
-each further run (the comparison) with dashed lines of the same colours, so a run and its
-overlay read as pairs (optimal vs causal, say). Figures:
+Every figure takes one run or a list of up to four runs (the first is the reference, the
+others are compared with it) and an x axis, ``"s"`` (distance) or ``"t"`` (time). With one
+run, per-wheel quantities are coloured by wheel; with several, every run has its own colour
+(:data:`RUN_COLORS`, Okabe-Ito, colour-blind safe) in every plot and the wheels are told
+apart by line style. Each figure's ``layout.meta`` says how the dashboard draws its playback
+cursor: ``{"panel": name, "cursor": "x"}`` (a vertical line at the current s or t) or
+``{"cursor": "xy", "keys": [...]}`` (a dot, e.g. in the gg diagram). Where a run stopped
+being valid (spun, left the road) is marked with a vertical line in its colour.
 
-* :func:`speed_figure`: speed against distance;
-* :func:`gg_figure`: longitudinal against lateral acceleration, in g, with the friction
-  envelope |a| = mu g of each run;
-* :func:`torque_figure`: the four wheel torques (mintime Fig. 9);
-* :func:`friction_use_figure`: eta^2 per wheel (mintime Fig. 11);
-* :func:`gamma_figure`: the allocation ratios gamma0..2 of mintime eq (22) (Fig. 10);
-* :func:`steering_figure`: steer angle per wheel.
+Panels (:data:`PANELS`, in display order; add one by appending a :class:`Panel`):
+
+* ``map``: the driven paths seen from above (the car is a dot on it);
+* ``speed``: speed;
+* ``delta_t``: time difference of each compared run against the reference, against
+  distance ("variance" in MoTeC terms), completed runs only;
+* ``gg``: a_x against a_y in g with the friction envelope |a| = mu g;
+* ``torque``: the four wheel torques (mintime Fig. 9);
+* ``friction_use``: eta^2 per wheel (mintime Fig. 11);
+* ``shares``: torque shares bounded to [0, 1] (front share, left share per axle), with the
+  raw gammas of mintime eq (22) available in the legend (Fig. 10);
+* ``steering``: steer angle per wheel.
 """
 from __future__ import annotations
 
 import html
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import plotly.graph_objects as go
 
+from app.outcome import outcome_of
 from core.trajectory import Trajectory
 
 WHEEL_LABELS = ("FL", "FR", "RL", "RR")
-WHEEL_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728")
+WHEEL_COLORS = ("#0072B2", "#E69F00", "#009E73", "#CC79A7")
+WHEEL_DASHES = ("solid", "dash", "dot", "dashdot")
+RUN_COLORS = ("#0072B2", "#D55E00", "#009E73", "#CC79A7")
+"""One colour per run (reference first), also used for its ghost car in the scene."""
 RUN_DASHES = ("solid", "dash", "dot", "dashdot")
-GAMMA_COLORS = ("#6a3d9a", "#1f77b4", "#e377c2")
-SPEED_COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd")
-
-PANELS = ("speed", "gg", "torque", "friction_use", "gamma", "steering")
-"""The dashboard's panel names, in display order."""
+GAMMA_COLORS = ("#6a3d9a", "#0072B2", "#D55E00")
+MAX_RUNS = 4
+"""A reference and up to three compared runs."""
+X_AXES = {"s": ("s_m", "distance s [m]", "m"), "t": ("t_s", "time t [s]", "s")}
+"""x axis choice -> (Trajectory column, axis title, unit)."""
+_MIN_SHARE_TORQUE_NM = 1.0
+"""Below this total |torque| (N m) a share is undefined (coasting) and left as a gap."""
 
 
 def _runs(runs: Trajectory | Sequence[Trajectory | None]) -> list[Trajectory]:
     if isinstance(runs, Trajectory):
         return [runs]
-    return [r for r in runs if r is not None]
+    return [r for r in runs if r is not None][:MAX_RUNS]
 
 
 def run_label(traj: Trajectory, index: int = 0) -> str:
@@ -44,17 +61,24 @@ def run_label(traj: Trajectory, index: int = 0) -> str:
     return traj.label or f"run {index + 1}"
 
 
+def _names(rs: list[Trajectory], names: Sequence[str] | None) -> list[str]:
+    if names is not None:
+        return [str(n) for n in names][:len(rs)]
+    return [run_label(r, k) for k, r in enumerate(rs)]
+
+
 _AXIS = dict(gridcolor="#e5e5e5", zerolinecolor="#c8c8c8", linecolor="#c8c8c8", showline=True)
 
 
-def _figure(traces: list[dict], title: str, xtitle: str, ytitle: str, height: int = 300,
-            **layout) -> go.Figure:
+def _figure(traces: list[dict], title: str, xtitle: str, ytitle: str, height: int = 300, *,
+            meta: dict | None = None, **layout) -> go.Figure:
     """One ``go.Figure`` built from plain dicts in a single validation pass.
 
     (Adding traces one by one and applying ``template="plotly_white"`` costs about 7 times as
-    much, which the dashboard would pay on every new pair of runs.) Margins are fixed
+    much, which the dashboard would pay on every new set of runs.) Margins are fixed
     (``autoexpand`` off): plotly.js's auto-margin redraws race with the dashboard replacing a
-    figure and raise in the browser.
+    figure and raise in the browser. ``dragmode`` is off: a drag in a plot moves the playback
+    cursor (the dashboard's seek), the wheel zooms.
     """
     lay = dict(
         title=dict(text=title, x=0.02, font=dict(size=13)),
@@ -62,11 +86,13 @@ def _figure(traces: list[dict], title: str, xtitle: str, ytitle: str, height: in
         margin=dict(l=56, r=12, t=34, b=96, autoexpand=False),
         legend=dict(orientation="h", x=0.0, xanchor="left", y=-0.3, yanchor="top", font=dict(size=10)),
         hovermode="x unified",
+        dragmode=False,
         paper_bgcolor="white",
         plot_bgcolor="white",
         font=dict(size=11, color="#2a3f5f"),
-        xaxis=dict(title=dict(text=xtitle, standoff=6), automargin=False, **_AXIS),
+        xaxis=dict(title=dict(text=xtitle, standoff=6), automargin=False, hoverformat=".1f", **_AXIS),
         yaxis=dict(title=dict(text=ytitle, standoff=4), automargin=False, **_AXIS),
+        meta=meta or {"cursor": "x"},
     )
     for k, v in layout.items():
         if isinstance(v, dict) and isinstance(lay.get(k), dict):
@@ -76,42 +102,121 @@ def _figure(traces: list[dict], title: str, xtitle: str, ytitle: str, height: in
     return go.Figure(dict(data=traces, layout=lay))
 
 
-def _run_styles(rs: list[Trajectory]) -> list[dict]:
-    """Legend-only entries telling which line style is which run (when there are several)."""
+def _line(x, y, name: str, color: str, dash: str, width: float, meta: dict, unit: str = "",
+          fmt: str = ".2f", **kw) -> dict:
+    tmpl = f"{html.escape(name)}: %{{y:{fmt}}} {unit}<extra></extra>"
+    return dict(type="scatter", x=np.asarray(x), y=np.asarray(y), mode=kw.pop("mode", "lines"), name=name,
+                line=dict(color=color, dash=dash, width=width), meta=meta, hovertemplate=tmpl, **kw)
+
+
+def _legend_entry(name: str, color: str, dash: str, meta: dict) -> dict:
+    return dict(type="scatter", x=[None], y=[None], mode="lines", name=name,
+                line=dict(color=color, dash=dash, width=1.6), hoverinfo="skip", meta=meta)
+
+
+def _run_legend(rs: list[Trajectory], names: list[str]) -> list[dict]:
+    """Legend-only entries naming each run's colour (when there are several)."""
     if len(rs) < 2:
         return []
-    return [dict(type="scatter", x=[None], y=[None], mode="lines", name=run_label(r, k),
-                 line=dict(color="#555", dash=RUN_DASHES[k % len(RUN_DASHES)], width=1.6),
-                 hoverinfo="skip", meta={"run": k, "quantity": "legend"})
-            for k, r in enumerate(rs)]
+    return [_legend_entry(names[k], RUN_COLORS[k], "solid", {"run": k, "quantity": "legend"})
+            for k in range(len(rs))]
 
 
-def _line(x, y, name: str, color: str, dash: str, width: float, meta: dict, **kw) -> dict:
-    return dict(type="scatter", x=np.asarray(x), y=np.asarray(y), mode=kw.pop("mode", "lines"), name=name,
-                line=dict(color=color, dash=dash, width=width), meta=meta, **kw)
+def _events(rs: list[Trajectory], x: str) -> list[dict]:
+    """Vertical lines where a run stopped being valid (spun, left the road), in its colour."""
+    shapes = []
+    for k, r in enumerate(rs):
+        o = outcome_of(r)
+        where = o.where_s_m if x == "s" else o.where_t_s
+        if o.completed or where is None:
+            continue
+        color = RUN_COLORS[k % len(RUN_COLORS)]
+        shapes.append(dict(type="line", xref="x", yref="paper", x0=where, x1=where, y0=0, y1=1,
+                           line=dict(color=color, dash="dash", width=1.5),
+                           label=dict(text=o.label, font=dict(size=10, color=color), textposition="end")))
+    return shapes
 
 
-def speed_figure(runs) -> go.Figure:
-    """Speed (km/h) against distance (m)."""
+def _xaxis(x: str) -> tuple[str, str, str]:
+    if x not in X_AXES:
+        raise ValueError(f"x axis must be one of {', '.join(X_AXES)}, got {x!r}")
+    return X_AXES[x]
+
+
+def speed_figure(runs, x: str = "s", names: Sequence[str] | None = None) -> go.Figure:
+    """Speed (km/h) against distance or time; the axis spans at least 10 km/h (a constant-speed
+    run on the dlc would otherwise show noise as a 0.6 km/h swing)."""
     rs = _runs(runs)
+    nm = _names(rs, names)
+    col, xtitle, _ = _xaxis(x)
     traces = [
-        _line(r["s_m"], 3.6 * r["speed_mps"], f"{run_label(r, k)} ({r.duration_s:.2f} s)",
-              SPEED_COLORS[k % len(SPEED_COLORS)], RUN_DASHES[k % len(RUN_DASHES)], 2,
-              {"run": k, "quantity": "speed_kmh"})
+        _line(r[col], 3.6 * r["speed_mps"], f"{nm[k]} ({r.duration_s:.2f} s)" if outcome_of(r).completed
+              else f"{nm[k]} ({outcome_of(r).label})", RUN_COLORS[k], "solid", 2,
+              {"run": k, "quantity": "speed_kmh"}, unit="km/h", fmt=".1f")
         for k, r in enumerate(rs)
     ]
-    return _figure(traces, "Speed", "distance s [m]", "speed [km/h]")
+    v = np.concatenate([3.6 * np.asarray(r["speed_mps"], float) for r in rs]) if rs else np.zeros(1)
+    v = v[np.isfinite(v)] if np.any(np.isfinite(v)) else np.zeros(1)
+    lo, hi = float(np.min(v)), float(np.max(v))
+    yaxis = {}
+    if hi - lo < 10.0:
+        mid = 0.5 * (lo + hi)
+        yaxis = dict(range=[mid - 5.0, mid + 5.0])
+    return _figure(traces, "Speed", xtitle, "speed [km/h]", meta={"panel": "speed", "cursor": "x"},
+                   shapes=_events(rs, x), yaxis=yaxis)
 
 
-def gg_figure(runs, mu: Sequence[float] | float | None = None, g_mps2: float = 9.81) -> go.Figure:
+def delta_t_figure(runs, x: str = "s", names: Sequence[str] | None = None) -> go.Figure:
+    """Time difference t_k(s) - t_ref(s) of each compared run against the reference (the first run),
+    on the reference's distance grid over the distance both cover; positive: slower than the
+    reference there. Runs that did not complete are left out (their time is no result)."""
+    rs = _runs(runs)
+    nm = _names(rs, names)
+    col, xtitle, _ = _xaxis(x)
+    traces: list[dict] = []
+    notes: list[str] = []
+    if len(rs) >= 2:
+        ref = rs[0]
+        s_ref = np.maximum.accumulate(np.asarray(ref["s_m"], float))
+        t_ref = np.asarray(ref["t_s"], float)
+        xref = np.asarray(ref[col], float)
+        o_ref = outcome_of(ref)
+        for k, r in enumerate(rs[1:], start=1):
+            o = outcome_of(r)
+            if not o_ref.completed:
+                notes.append(f"{nm[0]} {o_ref.label}: no reference time")
+                break
+            if not o.completed:
+                notes.append(f"{nm[k]} {o.label}: not compared as a time")
+                continue
+            s_k = np.maximum.accumulate(np.asarray(r["s_m"], float))
+            inside = (s_ref >= s_k[0]) & (s_ref <= s_k[-1])
+            dt = np.interp(s_ref, s_k, np.asarray(r["t_s"], float)) - t_ref
+            traces.append(_line(xref[inside], dt[inside], f"{nm[k]} − {nm[0]}", RUN_COLORS[k], "solid", 1.8,
+                                {"run": k, "quantity": "delta_t"}, unit="s", fmt="+.3f"))
+    title = "Time difference against the reference (positive: slower)"
+    ann = []
+    if not traces:
+        text = "; ".join(notes) if notes else "compare runs (Runs tab) to see where time is gained or lost"
+        ann = [dict(text=html.escape(text), xref="paper", yref="paper", x=0.5, y=0.5, showarrow=False,
+                    font=dict(size=11, color="#777"))]
+    zero = dict(type="line", xref="paper", x0=0, x1=1, yref="y", y0=0.0, y1=0.0, line=dict(color="#888", width=1))
+    return _figure(traces, title, xtitle, "Δt [s]", meta={"panel": "delta_t", "cursor": "x"},
+                   shapes=[zero] + _events(rs[1:], x), annotations=ann)
+
+
+def gg_figure(runs, mu: Sequence[float] | float | None = None, g_mps2: float = 9.81, x: str = "s",
+              names: Sequence[str] | None = None) -> go.Figure:
     """a_x / g against a_y / g with the friction envelope of radius mu of each run.
 
-    ``mu`` is one value or one per run; by default it is estimated from each run
-    (:func:`app.scene.estimate_mu`).
+    ``mu`` is one value or one per run; by default it is the run's own
+    (:meth:`core.trajectory.Trajectory.friction_coefficient`). ``x`` is ignored (the axes are
+    accelerations); the cursor is a dot at the current (a_y, a_x).
     """
     from app.scene import estimate_mu
 
     rs = _runs(runs)
+    nm = _names(rs, names)
     if mu is None:
         mus = [estimate_mu(r) for r in rs]
     elif np.isscalar(mu):
@@ -124,76 +229,190 @@ def gg_figure(runs, mu: Sequence[float] | float | None = None, g_mps2: float = 9
     for k, (r, m) in enumerate(zip(rs, mus)):
         if round(m, 6) not in drawn:
             drawn.add(round(m, 6))
-            traces.append(_line(m * np.cos(th), m * np.sin(th), f"envelope μ = {m:.2f}", "#888", "dot", 1,
-                                {"run": k, "quantity": "envelope", "mu": m}, hoverinfo="skip"))
-        traces.append(_line(r["ay_mps2"] / g_mps2, r["ax_mps2"] / g_mps2, run_label(r, k),
-                            SPEED_COLORS[k % len(SPEED_COLORS)], RUN_DASHES[k % len(RUN_DASHES)], 1.5,
-                            {"run": k, "quantity": "gg"}, mode="lines+markers", marker=dict(size=3)))
+            traces.append(dict(type="scatter", x=m * np.cos(th), y=m * np.sin(th), mode="lines",
+                               name=f"envelope μ = {m:.2f}", line=dict(color="#888", dash="dot", width=1),
+                               meta={"run": k, "quantity": "envelope", "mu": m}, hoverinfo="skip"))
+        traces.append(dict(type="scatter", x=np.asarray(r["ay_mps2"]) / g_mps2, y=np.asarray(r["ax_mps2"]) / g_mps2,
+                           mode="lines+markers", marker=dict(size=3), name=nm[k],
+                           line=dict(color=RUN_COLORS[k], dash="solid", width=1.5),
+                           meta={"run": k, "quantity": "gg"},
+                           hovertemplate=f"{html.escape(nm[k])}<br>a_y %{{x:+.2f}} g<br>a_x %{{y:+.2f}} g<extra></extra>"))
     lim = 1.15 * max(mus + [1e-3])
     return _figure(traces, "gg diagram", "a_y [g]", "a_x [g]", height=320, hovermode="closest",
+                   meta={"panel": "gg", "cursor": "xy", "keys": ["gx", "gy"]},
                    xaxis=dict(range=[-lim, lim], zeroline=True),
                    yaxis=dict(range=[-lim, lim], zeroline=True, scaleanchor="x", scaleratio=1))
 
 
-def _per_wheel(runs, field: str, scale: float, title: str, ytitle: str, **layout) -> go.Figure:
+def map_figure(runs, x: str = "s", names: Sequence[str] | None = None) -> go.Figure:
+    """The driven paths from above (x east, y north, equal scale); the cursor is the car."""
     rs = _runs(runs)
-    traces = [
-        _line(r["s_m"], scale * r[field][:, i], WHEEL_LABELS[i] if k == 0 else f"{WHEEL_LABELS[i]} · {run_label(r, k)}",
-              WHEEL_COLORS[i], RUN_DASHES[k % len(RUN_DASHES)], 1.6, {"run": k, "quantity": field, "wheel": i},
-              legendgroup=WHEEL_LABELS[i], showlegend=(k == 0))
-        for k, r in enumerate(rs) for i in range(4)
-    ]
-    return _figure(traces + _run_styles(rs), title, "distance s [m]", ytitle, **layout)
+    nm = _names(rs, names)
+    traces = [dict(type="scatter", x=np.asarray(r["x_m"]), y=np.asarray(r["y_m"]), mode="lines", name=nm[k],
+                   line=dict(color=RUN_COLORS[k], width=2 if k == 0 else 1.2), meta={"run": k, "quantity": "path"},
+                   hoverinfo="skip")
+              for k, r in enumerate(rs)]
+    for k, r in enumerate(rs[:1]):
+        traces.append(dict(type="scatter", x=[float(r["x_m"][0])], y=[float(r["y_m"][0])], mode="markers",
+                           marker=dict(symbol="triangle-up", size=9, color="#333"), name="start",
+                           meta={"run": k, "quantity": "start"}, hoverinfo="skip", showlegend=False))
+    return _figure(traces, "Track map", "x [m]", "y [m]", height=230, hovermode=False,
+                   meta={"panel": "map", "cursor": "xy", "keys": ["mx", "my"]}, showlegend=False,
+                   margin=dict(l=40, r=8, t=28, b=30),
+                   yaxis=dict(scaleanchor="x", scaleratio=1, showgrid=False, title=dict(text="")),
+                   xaxis=dict(showgrid=False, title=dict(text="")))
 
 
-def torque_figure(runs) -> go.Figure:
-    """Wheel torques T_i (N m) against distance; positive drives, negative brakes."""
-    return _per_wheel(runs, "torque_nm", 1.0, "Wheel torques", "torque [N m]")
+def _per_wheel(runs, field: str, scale: float, title: str, ytitle: str, x: str, names, unit: str,
+               fmt: str = ".0f", panel: str = "", **layout) -> go.Figure:
+    rs = _runs(runs)
+    nm = _names(rs, names)
+    col, xtitle, _ = _xaxis(x)
+    traces = []
+    multi = len(rs) > 1
+    for k, r in enumerate(rs):
+        for i in range(4):
+            name = WHEEL_LABELS[i] if not multi else f"{WHEEL_LABELS[i]} · {nm[k]}"
+            color = RUN_COLORS[k] if multi else WHEEL_COLORS[i]
+            dash = WHEEL_DASHES[i] if multi else "solid"
+            traces.append(_line(r[col], scale * r[field][:, i], name, color, dash, 1.6,
+                                {"run": k, "quantity": field, "wheel": i}, unit=unit, fmt=fmt,
+                                legendgroup=f"run{k}" if multi else WHEEL_LABELS[i], showlegend=not multi))
+    if multi:  # legend: one entry per run colour, one per wheel line style
+        traces += _run_legend(rs, nm)
+        traces += [_legend_entry(WHEEL_LABELS[i], "#555", WHEEL_DASHES[i], {"quantity": "legend", "wheel": i})
+                   for i in range(4)]
+    shapes = list(layout.pop("shapes", [])) + _events(rs, x)
+    return _figure(traces, title, xtitle, ytitle, meta={"panel": panel or field, "cursor": "x"},
+                   shapes=shapes, **layout)
 
 
-def friction_use_figure(runs) -> go.Figure:
+def torque_figure(runs, x: str = "s", names=None) -> go.Figure:
+    """Wheel torques T_i (N m); positive drives, negative brakes."""
+    return _per_wheel(runs, "torque_nm", 1.0, "Wheel torques", "torque [N m]", x, names, "N m", panel="torque")
+
+
+def friction_use_figure(runs, x: str = "s", names=None) -> go.Figure:
     """Friction use eta^2 = (F_L^2 + F_C^2) / (mu F_z)^2 per wheel (mintime Fig. 11)."""
     one = dict(type="line", xref="paper", x0=0, x1=1, yref="y", y0=1.0, y1=1.0,
                line=dict(color="#888", dash="dot", width=1))
-    return _per_wheel(runs, "friction_use", 1.0, "Friction use η²", "η² [-]", shapes=[one])
+    return _per_wheel(runs, "friction_use", 1.0, "Friction use η²", "η² [-]", x, names, "", fmt=".2f",
+                      panel="friction_use", shapes=[one])
 
 
-def steering_figure(runs) -> go.Figure:
+def steering_figure(runs, x: str = "s", names=None) -> go.Figure:
     """Steer angle per wheel (degrees)."""
-    return _per_wheel(runs, "steer_rad", 180.0 / np.pi, "Steering", "steer δ [deg]")
+    return _per_wheel(runs, "steer_rad", 180.0 / np.pi, "Steering", "steer δ [deg]", x, names, "°", fmt=".1f",
+                      panel="steering")
 
 
-def gamma_figure(runs) -> go.Figure:
+def torque_shares(torque_nm: np.ndarray) -> dict[str, np.ndarray]:
+    """Shares of the absolute wheel torque, each in [0, 1] (NaN where undefined).
+
+    ``front``: (|T_fl| + |T_fr|) / sum |T_i|; ``front_left``: |T_fl| / (|T_fl| + |T_fr|);
+    ``rear_left``: |T_rl| / (|T_rl| + |T_rr|). Unlike the gammas of mintime eq (22), which
+    divide signed torques and so leave [0, 1] (and blow up) when the torques have mixed signs
+    or sum to almost zero, these are bounded; where the denominator is below
+    :data:`_MIN_SHARE_TORQUE_NM` (coasting) the share is undefined and drawn as a gap.
+    """
+    a = np.abs(np.asarray(torque_nm, float))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        tot = a.sum(axis=1)
+        f = a[:, 0] + a[:, 1]
+        r = a[:, 2] + a[:, 3]
+        front = np.where(tot > _MIN_SHARE_TORQUE_NM, f / tot, np.nan)
+        fl = np.where(f > _MIN_SHARE_TORQUE_NM, a[:, 0] / f, np.nan)
+        rl = np.where(r > _MIN_SHARE_TORQUE_NM, a[:, 2] / r, np.nan)
+    return {"front": front, "front_left": fl, "rear_left": rl}
+
+
+def shares_figure(runs, x: str = "s", names=None) -> go.Figure:
+    """Torque shares in [0, 1] (:func:`torque_shares`), plus the raw gammas of eq (22) (hidden,
+    in the legend), with a note on why gamma0 leaves [0, 1]."""
+    rs = _runs(runs)
+    nm = _names(rs, names)
+    col, xtitle, _ = _xaxis(x)
+    labels = (("front", "front share"), ("front_left", "left share, front"), ("rear_left", "left share, rear"))
+    multi = len(rs) > 1
+    traces = []
+    for k, r in enumerate(rs):
+        sh = torque_shares(r["torque_nm"])
+        for j, (key, lab) in enumerate(labels):
+            name = lab if not multi else f"{lab} · {nm[k]}"
+            traces.append(_line(r[col], sh[key], name, RUN_COLORS[k] if multi else GAMMA_COLORS[j],
+                                WHEEL_DASHES[j] if multi else "solid", 1.6, {"run": k, "quantity": f"share_{key}"},
+                                fmt=".2f", legendgroup=f"run{k}" if multi else key, showlegend=not multi))
+        if k == 0:
+            for j in range(3):
+                traces.append(_line(r[col], r[f"gamma{j}"], f"raw γ{j} (eq 22)", GAMMA_COLORS[j], "dot", 1.0,
+                                    {"run": k, "quantity": f"gamma{j}"}, fmt=".2f", visible="legendonly"))
+    if multi:
+        traces += _run_legend(rs, nm)
+        traces += [_legend_entry(lab, "#555", WHEEL_DASHES[j], {"quantity": "legend"}) for j, (_, lab) in enumerate(labels)]
+    note = dict(text="shares of |T|; gaps: no torque. Raw γ0 = T_front/T_total is undefined near T_total = 0 "
+                     "(spikes), γ1, γ2 likewise per axle",
+                xref="paper", yref="paper", x=0.0, y=1.0, xanchor="left", yanchor="bottom", showarrow=False,
+                font=dict(size=9, color="#777"))
+    fig = _figure(traces, "Torque shares", xtitle, "share [-]", meta={"panel": "shares", "cursor": "x"},
+                  yaxis=dict(range=[-0.05, 1.05]), annotations=[note], shapes=_events(rs, x), margin=dict(t=44))
+    return fig
+
+
+def gamma_figure(runs, x: str = "s", names=None) -> go.Figure:
     """Allocation ratios gamma0 (front/rear), gamma1 (front right/left), gamma2 (rear) of eq (22)."""
     rs = _runs(runs)
-    names = ("γ0 front/rear", "γ1 front R/L", "γ2 rear R/L")
+    nm = _names(rs, names)
+    col, xtitle, _ = _xaxis(x)
+    labels = ("γ0 front/rear", "γ1 front R/L", "γ2 rear R/L")
+    multi = len(rs) > 1
     traces = [
-        _line(r["s_m"], r[f"gamma{j}"], names[j] if k == 0 else f"{names[j]} · {run_label(r, k)}", GAMMA_COLORS[j],
-              RUN_DASHES[k % len(RUN_DASHES)], 1.6, {"run": k, "quantity": f"gamma{j}"}, legendgroup=f"gamma{j}",
-              showlegend=(k == 0))
+        _line(r[col], r[f"gamma{j}"], labels[j] if not multi else f"{labels[j]} · {nm[k]}",
+              RUN_COLORS[k] if multi else GAMMA_COLORS[j], WHEEL_DASHES[j] if multi else "solid", 1.6,
+              {"run": k, "quantity": f"gamma{j}"}, fmt=".2f", legendgroup=f"gamma{j}", showlegend=not multi)
         for k, r in enumerate(rs) for j in range(3)
     ]
-    return _figure(traces + _run_styles(rs), "Allocation ratios γ", "distance s [m]", "γ [-]")
+    return _figure(traces + _run_legend(rs, nm), "Allocation ratios γ (eq 22)", xtitle, "γ [-]",
+                   meta={"panel": "gamma", "cursor": "x"})
 
 
-FIGURES = {
-    "speed": speed_figure,
-    "gg": gg_figure,
-    "torque": torque_figure,
-    "friction_use": friction_use_figure,
-    "gamma": gamma_figure,
-    "steering": steering_figure,
-}
+@dataclass(frozen=True)
+class Panel:
+    """One dashboard plot panel."""
+
+    name: str
+    """Key of the panel (also ``layout.meta.panel`` of its figure)."""
+    build: Callable[..., go.Figure]
+    """``build(runs, x="s"|"t", names=None) -> go.Figure``."""
+    aspect: float = 0.62
+    """Height / width in the dashboard's plots panel."""
 
 
-def dashboard_figures(primary: Trajectory, compare: Trajectory | None = None) -> dict[str, go.Figure]:
-    """All panels for a run and an optional overlay, keyed as :data:`PANELS`."""
-    runs = [primary] if compare is None else [primary, compare]
-    return {name: FIGURES[name](runs) for name in PANELS}
+PANEL_LIST: list[Panel] = [
+    Panel("map", map_figure, 0.5),
+    Panel("speed", speed_figure),
+    Panel("delta_t", delta_t_figure),
+    Panel("gg", gg_figure, 0.95),
+    Panel("torque", torque_figure),
+    Panel("friction_use", friction_use_figure),
+    Panel("shares", shares_figure),
+    Panel("steering", steering_figure),
+]
+"""The dashboard's panels in display order (append a :class:`Panel` to add one)."""
+PANELS = tuple(p.name for p in PANEL_LIST)
+"""The dashboard's panel names, in display order."""
+FIGURES = {p.name: p.build for p in PANEL_LIST}
 
 
-def write_html(runs, path: str | Path, title: str = "TorqueLab run") -> Path:
-    """All panels of ``runs`` (first solid, others dashed) in one self-contained HTML file.
+def dashboard_figures(primary: Trajectory, compare: Trajectory | Sequence[Trajectory] | None = None,
+                      x: str = "s", names: Sequence[str] | None = None) -> dict[str, go.Figure]:
+    """All panels for a reference run and up to three compared runs, keyed as :data:`PANELS`."""
+    others = [] if compare is None else [compare] if isinstance(compare, Trajectory) else list(compare)
+    runs = [primary] + others
+    return {p.name: p.build(runs, x=x, names=names) for p in PANEL_LIST}
+
+
+def write_html(runs, path: str | Path, title: str = "TorqueLab run", x: str = "s") -> Path:
+    """All panels of ``runs`` (the first is the reference) in one self-contained HTML file.
 
     plotly.js is embedded once, so the file opens offline.
     """
@@ -202,8 +421,8 @@ def write_html(runs, path: str | Path, title: str = "TorqueLab run") -> Path:
         raise ValueError("write_html needs at least one trajectory")
     path = Path(path)
     parts = []
-    for k, name in enumerate(PANELS):
-        fig = FIGURES[name](rs)
+    for k, p in enumerate(PANEL_LIST):
+        fig = p.build(rs, x=x)
         parts.append(fig.to_html(full_html=False, include_plotlyjs=(k == 0)))
     body = "\n".join(f'<div style="max-width:900px">{p}</div>' for p in parts)
     doc = f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title></head><body>" \

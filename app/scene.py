@@ -13,6 +13,7 @@ Wheel order (fl, fr, rl, rr) = (1l, 1r, 2l, 2r).
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,31 +25,75 @@ from core.track import road_edges
 from core.trajectory import Trajectory
 
 WHEEL_NAMES = ("fl", "fr", "rl", "rr")
+#: Ghost cars and lines of compared runs: :data:`app.plots.RUN_COLORS` 2-4 (Okabe-Ito) as RGB.
+GHOST_COLORS = ((213, 94, 0), (0, 158, 115), (204, 121, 167))
 
 #: Height of the friction-circle "HUD" above the ground (m), above the car's roof.
 HUD_HEIGHT_M = 1.35
 #: Radius of a friction circle at the static load, in metres of scene.
-CIRCLE_RADIUS_STATIC_M = 0.55
+CIRCLE_RADIUS_STATIC_M = 0.45
+#: Lateral offset of the friction circles outboard of the wheel centres (m).
+HUD_OUTBOARD_M = 0.45
 #: Height of a torque bar per N m of wheel torque (1 m per kN m, the same for every run).
 BAR_M_PER_NM = 1.0e-3
 CIRCLE_SEGMENTS = 40
 
 
 # -- colours -----------------------------------------------------------------------------
+#: Friction use eta^2 colours (cividis-like, colour-blind safe): 0, 0.5, 1; above 1: OVER_COLOR.
+USE_STOPS = np.array([[0, 50, 110], [125, 124, 120], [250, 225, 50]], float)
+OVER_COLOR = (204, 121, 167)
+#: Torque bars: drive blue, brake orange (Okabe-Ito), distinct from the red car and the circles.
+DRIVE_COLOR = (0, 114, 178)
+BRAKE_COLOR = (230, 159, 0)
+
+
 def utilisation_colors(eta2: np.ndarray) -> np.ndarray:
-    """Friction use eta^2 to RGB: green (0) -> yellow (0.6) -> red (1); magenta above 1."""
+    """Friction use eta^2 to RGB: dark blue (0) -> grey (0.5) -> yellow (1); pink above 1."""
     e = np.asarray(eta2, float)
-    stops = np.array([[40, 190, 80], [240, 210, 40], [230, 40, 30]], float)
+    stops = USE_STOPS
     u = np.clip(e, 0.0, 1.0)
-    lo = u < 0.6
-    w = np.where(lo, u / 0.6, (u - 0.6) / 0.4)[..., None]
+    lo = u < 0.5
+    w = np.where(lo, u / 0.5, (u - 0.5) / 0.5)[..., None]
     c = np.where(lo[..., None], (1 - w) * stops[0] + w * stops[1], (1 - w) * stops[1] + w * stops[2])
-    c = np.where((e > 1.0 + 1e-6)[..., None], np.array([220, 40, 220], float), c)
+    c = np.where((e > 1.0 + 1e-6)[..., None], np.array(OVER_COLOR, float), c)
     return c.round().astype(np.uint8)
 
 
+def _rgb(c) -> str:
+    return f"rgb({c[0]:.0f},{c[1]:.0f},{c[2]:.0f})"
+
+
+def scene_legend_html() -> str:
+    """Legend and scale of the scene's friction circles, force arrows and torque bars."""
+    use = ", ".join(_rgb(c) for c in USE_STOPS)
+    return (
+        '<div style="font-size:0.78em;padding:0 0.5em;line-height:1.35">'
+        f"<b>circles</b> above the wheels: friction circle, radius ∝ μF<sub>z</sub> "
+        f"({CIRCLE_RADIUS_STATIC_M:.2f} m at the static load); arrow: tyre force on the same scale "
+        "(arrow / radius = √η²); colour: friction use η²"
+        '<div style="display:flex;align-items:center;gap:4px">0<div style="flex:1;height:8px;border-radius:3px;'
+        f'background:linear-gradient(to right, {use})"></div>1'
+        f'<span style="background:{_rgb(OVER_COLOR)};padding:0 4px;border-radius:3px">&gt;1</span></div>'
+        f"<b>bars</b> outboard of the wheels: torque, {1.0 / (BAR_M_PER_NM * 1000):.0f} m per kN m, "
+        f'<span style="color:{_rgb(DRIVE_COLOR)}">■ drive</span> '
+        f'<span style="color:{_rgb(BRAKE_COLOR)}">■ brake</span>; '
+        "ghost cars: compared runs in their plot colours</div>"
+    )
+
+
+def speed_range(vmin: float, vmax: float, min_span: float) -> tuple[float, float]:
+    """``(vmin, vmax)`` widened symmetrically to at least ``min_span`` (a constant-speed run would
+    otherwise map noise onto the whole colour scale)."""
+    if vmax - vmin >= min_span:
+        return vmin, vmax
+    mid = 0.5 * (vmin + vmax)
+    return mid - 0.5 * min_span, mid + 0.5 * min_span
+
+
 def gradient_html(vmin_kmh: float, vmax_kmh: float) -> str:
-    """A small HTML colour bar for the speed legend."""
+    """A small HTML colour bar for the speed legend (spanning at least 10 km/h)."""
+    vmin_kmh, vmax_kmh = speed_range(vmin_kmh, vmax_kmh, 10.0)
     stops = ", ".join(f"rgb({r:.0f},{g:.0f},{b:.0f})" for r, g, b in TURBO)
     return (
         '<div style="font-size:0.8em;padding:0 0.5em">'
@@ -128,6 +173,7 @@ def racing_line(traj: Trajectory, z_m: float = 0.04, vmin_mps: float | None = No
     x, y, v = traj["x_m"], traj["y_m"], traj["speed_mps"]
     vmin = float(np.min(v)) if vmin_mps is None else vmin_mps
     vmax = float(np.max(v)) if vmax_mps is None else vmax_mps
+    vmin, vmax = speed_range(vmin, vmax, 10.0 / 3.6)
     p = np.stack([x, y, np.full_like(x, z_m)], axis=1)
     seg = polyline_segments(p)
     col = speed_colors(v, vmin, vmax)
@@ -238,6 +284,20 @@ class PlaybackData:
         w = 0.0 if dt <= 0 else (tt - t[i]) / dt
         return (1 - w) * self.m[i] + w * self.m[i + 1]
 
+    def time_at_distance(self, s_m: float) -> float:
+        """The playback time at distance ``s_m`` (first passage; clamped to the run)."""
+        s = np.maximum.accumulate(self.m[:, 6])
+        return float(np.interp(float(s_m), s, self.t))
+
+    def pose(self, t_s: float) -> tuple[np.ndarray, float]:
+        """(CoG position (3,), yaw) at ``t_s``: what a ghost car needs."""
+        t = self.t
+        tt = min(max(float(t_s), t[0]), t[-1])
+        x = float(np.interp(tt, t, self.m[:, 0]))
+        y = float(np.interp(tt, t, self.m[:, 1]))
+        psi = float(np.interp(tt, t, self.m[:, 2]))
+        return np.array([x, y, 0.0]), psi
+
     def frame(self, t_s: float) -> FrameState:
         r = self.row(t_s)
         L = self.ROW
@@ -280,6 +340,7 @@ class RunScene:
         self.handles: dict[str, object] = {}
         self.bar_m_per_nm = BAR_M_PER_NM
         self._label_text = ""
+        self.n_ghosts = 0
         self._build_static()
         self._build_car()
 
@@ -288,7 +349,7 @@ class RunScene:
         sc, p = self.scene, self.prefix
         self.handles["ground"] = sc.add_grid(
             f"{p}/ground", width=2000.0, height=2000.0, plane="xy", cell_size=10.0, section_size=50.0,
-            cell_color=(200, 214, 200), section_color=(170, 190, 170), position=(0.0, 0.0, -0.02),
+            cell_color=(200, 214, 200), section_color=(170, 190, 170), position=(0.0, 0.0, -0.15),
             infinite_grid=True, fade_distance=600.0, shadow_opacity=0.0,
         )
         sc.add_light_hemisphere(f"{p}/sky", sky_color=(235, 240, 255), ground_color=(120, 130, 110), intensity=1.2)
@@ -313,8 +374,10 @@ class RunScene:
         self.handles["rims"] = sc.add_batched_meshes_simple(
             f"{p}/car/rims", rim.vertices, rim.faces, batched_wxyzs=ident, batched_positions=pos,
             batched_colors=rim.color, flat_shading=True, cast_shadow=False, receive_shadow=False, lod="off")
-        # Friction circles and force arrows float above each wheel, in the body frame.
-        self._hud_xy = pos[:, :2].copy()
+        # Friction circles and force arrows float above each wheel, in the body frame, pushed
+        # outboard so that neighbouring circles do not overlap.
+        side = np.sign(pos[:, 1])
+        self._hud_xy = np.stack([pos[:, 0], pos[:, 1] + side * HUD_OUTBOARD_M], axis=1)
         self._circle = unit_circle()
         pts, cols = self._circle_geometry(np.full(4, CIRCLE_RADIUS_STATIC_M), np.zeros(4))
         self.handles["circles"] = sc.add_line_segments(f"{p}/car/circles", pts, cols, thickness=3.0,
@@ -330,9 +393,10 @@ class RunScene:
             f"{p}/car/torque_bars", v, f, batched_wxyzs=ident, batched_positions=self._bar_positions(np.zeros(4)),
             batched_scales=self._bar_scales(np.zeros(4)), batched_colors=self._bar_colors(np.zeros(4)),
             cast_shadow=False, receive_shadow=False, lod="off")
+        # the torque-share label sits on the ground ahead of the front axle, never over the car
         self.handles["gamma_label"] = sc.add_label(
-            f"{p}/car/gamma", "", position=(0.0, 0.0, HUD_HEIGHT_M + 1.1),
-            font_screen_scale=0.9, anchor="bottom-center")
+            f"{p}/car/gamma", "", position=(float(np.max(pos[:, 0])) + 2.2, 0.0, 0.1),
+            font_screen_scale=0.8, anchor="center-left")
         self._label_text = ""
 
     def set_geometry(self, geom: carmesh.CarGeometry) -> None:
@@ -364,21 +428,50 @@ class RunScene:
         start = np.array([[rg.left[0] + lift, rg.right[0] + lift]], np.float32)
         self.handles["start"] = sc.add_line_segments(f"{p}/start", start, (255, 255, 255), thickness=0.6)
 
-    def show_run(self, data: PlaybackData, compare: Trajectory | None = None) -> None:
-        """Draw the run's racing line (coloured by speed) and, if given, a comparison line in grey."""
+    def show_run(self, data: PlaybackData, compares: Sequence[PlaybackData | Trajectory] | PlaybackData
+                 | Trajectory | None = None) -> None:
+        """Draw the run's racing line (coloured by speed) and, per compared run, its line and a
+        ghost car in the run's plot colour (:data:`GHOST_COLORS`)."""
         sc, p = self.scene, self.prefix
-        for name in ("line", "compare_line"):
-            h = self.handles.pop(name, None)
-            if h is not None:
-                h.remove()
+        for name in [n for n in self.handles if n == "line" or n.startswith(("compare_line", "ghost"))]:
+            self.handles.pop(name).remove()
         vmin = float(np.min(data.traj["speed_mps"]))
         vmax = float(np.max(data.traj["speed_mps"]))
         pts, cols = racing_line(data.traj, vmin_mps=vmin, vmax_mps=vmax)
         self.handles["line"] = sc.add_line_segments(f"{p}/line", pts, cols, thickness=0.35)
-        if compare is not None:
-            cpts, _ = racing_line(compare, z_m=0.03)
-            self.handles["compare_line"] = sc.add_line_segments(f"{p}/compare_line", cpts, (150, 150, 160), thickness=0.2)
+        if compares is None:
+            cs = []
+        elif isinstance(compares, (PlaybackData, Trajectory)):
+            cs = [compares]
+        else:
+            cs = list(compares)
+        g = self.geom
+        self.n_ghosts = 0
+        for k, c in enumerate(cs[:len(GHOST_COLORS)]):
+            traj = c.traj if isinstance(c, PlaybackData) else c
+            color = GHOST_COLORS[k]
+            cpts, _ = racing_line(traj, z_m=0.03)
+            self.handles[f"compare_line{k}"] = sc.add_line_segments(f"{p}/compare_line{k}", cpts, color, thickness=0.2)
+            length = float(g.cog_to_front_m + g.cog_to_rear_m + 1.0)
+            self.handles[f"ghost{k}"] = sc.add_box(
+                f"{p}/ghost{k}", color=color, dimensions=(length, float(g.track_width_m) + 0.3, 0.9), opacity=0.3,
+                position=(0.0, 0.0, 0.45), cast_shadow=False, receive_shadow=False)
+            self.n_ghosts += 1
         self.bar_m_per_nm = data.bar_m_per_nm
+
+    def update_ghosts(self, poses: Sequence[tuple[np.ndarray, float]]) -> None:
+        """Move the ghost cars (one (position, yaw) per compared run)."""
+        for k, (pos, yaw) in enumerate(poses[:self.n_ghosts]):
+            h = self.handles[f"ghost{k}"]
+            h.position = (float(pos[0]), float(pos[1]), 0.45)
+            h.wxyz = quat_z(yaw)
+
+    def set_run_visible(self, visible: bool) -> None:
+        """Show or hide the run's car, lines and ghosts (hidden while previewing another track)."""
+        for name, h in self.handles.items():
+            if name in ("car", "line") or name.startswith(("compare_line", "ghost")):
+                if getattr(h, "visible", visible) != visible:
+                    h.visible = visible
 
     # per frame ----------------------------------------------------------------------
     def _circle_geometry(self, radius: np.ndarray, use: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -406,7 +499,7 @@ class RunScene:
 
     @staticmethod
     def _bar_colors(torque: np.ndarray) -> np.ndarray:
-        return np.where((np.asarray(torque) >= 0)[:, None], np.array([40, 180, 90]), np.array([215, 50, 40])).astype(np.uint8)
+        return np.where((np.asarray(torque) >= 0)[:, None], np.array(DRIVE_COLOR), np.array(BRAKE_COLOR)).astype(np.uint8)
 
     def update(self, fs: FrameState) -> None:
         """Move the car and refresh its per-wheel overlays (call inside ``atomic()``)."""
@@ -423,10 +516,21 @@ class RunScene:
         h["bars"].batched_positions = self._bar_positions(fs.torque_nm)
         h["bars"].batched_scales = self._bar_scales(fs.torque_nm)
         h["bars"].batched_colors = self._bar_colors(fs.torque_nm)
-        text = "γ0 {:.2f}  γ1 {:.2f}  γ2 {:.2f}".format(*fs.gamma)
+        text = _shares_text(fs.torque_nm)
         if text != self._label_text:
             h["gamma_label"].text = text
             self._label_text = text
+
+
+def _shares_text(torque_nm: np.ndarray) -> str:
+    """``front 55 % · left F 40 % R 42 %`` (shares of |T|, as the plots), or ``coasting``."""
+    a = np.abs(np.asarray(torque_nm, float))
+    tot, f, r = a.sum(), a[0] + a[1], a[2] + a[3]
+    if tot < 1.0:
+        return "coasting"
+    fl = f"{100 * a[0] / f:.0f} %" if f >= 1.0 else "–"
+    rl = f"{100 * a[2] / r:.0f} %" if r >= 1.0 else "–"
+    return f"front {100 * f / tot:.0f} % · left F {fl} R {rl}"
 
 
 def _unit_cube() -> tuple[np.ndarray, np.ndarray]:

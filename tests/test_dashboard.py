@@ -77,13 +77,14 @@ def test_bundled_examples_match_the_current_formulation():
 
 # -- "Stream to Rerun" (Runs tab) -------------------------------------------------------------
 def _stream_button(run, url: str):
-    """Press a session's Stream to Rerun button: ``Session._stream_rerun`` on stand-in widgets."""
+    """Press a session's Stream to Rerun button: ``RunsTab._stream_rerun`` on stand-in widgets."""
     from types import SimpleNamespace
 
-    from app.dashboard.session import Session
+    from app.dashboard.tabs.runs import RunsTab
 
-    fake = SimpleNamespace(run=run, w_rerun_url=SimpleNamespace(value=url), w_rerun_status=SimpleNamespace(content=""))
-    Session._stream_rerun(fake)
+    fake = SimpleNamespace(session=SimpleNamespace(run=run), w_rerun_url=SimpleNamespace(value=url),
+                           w_rerun_status=SimpleNamespace(content=""))
+    RunsTab._stream_rerun(fake)
     return fake.w_rerun_status.content
 
 

@@ -150,7 +150,7 @@ def test_dashboard_in_a_browser(server, shots):
             ds.fill("10")
             ds.press("Enter")
             page.get_by_role("button", name="Solve").click()
-            expect(page.get_by_text(re.compile(r"^(solved|acceptable) in .*4wim-4ws")).first).to_be_visible(timeout=180_000)
+            expect(page.get_by_text(re.compile(r"(solved|acceptable) in .*4wim-4ws")).first).to_be_visible(timeout=180_000)
             # the new run is selected, with the previous one as its comparison
             page.get_by_role("tab", name="Runs").click()
             expect(page.get_by_label("Show run", exact=True)).to_have_value(re.compile(r"4wim-4ws"), timeout=10_000)

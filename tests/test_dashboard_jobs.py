@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 from helpers import circle_run
 
-from app.dashboard.jobs import CANCELLED, DONE, FAILED, RUNNING, JobRunner
+from app.dashboard.jobs import CANCELLED, DONE, FAILED, QUEUED, RUNNING, Job, JobPermissionError, JobRunner, stage_words
 from app.dashboard.runs import RunStore
 from app.dashboard.solvejob import RequestError, SolveRequest
 
@@ -123,6 +123,42 @@ def test_cancel_running_and_queued(runner):
     nxt = runner.submit(SolveRequest(v0_kmh=20.0), owner=1)
     _wait(nxt)
     assert nxt.state == DONE
+
+
+def test_only_the_owner_cancels_a_job_others_may_join_it(runner):
+    """Per-browser jobs: browser 2 asking for browser 1's identical request joins the job (sees
+    its progress and result) but cannot cancel it; browser 2's other job waits in the queue."""
+    slow = runner.submit(SolveRequest(track="slow"), owner=1)
+    end = time.time() + 20
+    while slow.state != RUNNING and time.time() < end:
+        time.sleep(0.02)
+    assert runner.join(SolveRequest(track="slow"), 2) is slow
+    assert slow.concerns(2) and slow.concerns(1) and not slow.concerns(3)
+    with pytest.raises(JobPermissionError, match="another browser"):
+        runner.cancel(slow.id, by=2)
+    assert not slow.cancel_requested
+    mine = runner.submit(SolveRequest(v0_kmh=20.0), owner=2)
+    assert mine.state == QUEUED and runner.jobs_ahead(mine) == 1
+    assert runner.join(SolveRequest(v0_kmh=77.0), 2) is None
+    assert runner.cancel(slow.id, by=1)
+    _wait(slow)
+    _wait(mine)
+    assert slow.state == CANCELLED and mine.state == DONE and runner.jobs_ahead(mine) == 0
+
+
+def test_progress_never_runs_backwards_and_speaks_plainly():
+    job = Job(id=1, request=SolveRequest(allocation="causal"), owner=1, state=RUNNING)
+    seen = []
+    for stage, it, frac in (("point mass 1.00 mu", 40, 0.25), ("from optimal, eps 1", 0, 0.2),
+                            ("from optimal, eps 0.25", 10, 0.6)):
+        job.stage, job.iteration, job.solver_fraction = stage, it, frac
+        seen.append(job.fraction)
+    assert seen == sorted(seen) and seen[1] == seen[0]
+    job.stage_number, job.n_stages = 2, 3
+    assert job.stage_text() == "stage 2 of 3: causal allocation from the optimal run (smoothing 0.25)"
+    assert "eps" not in job.summary() and "iteration 10" in job.summary()
+    assert stage_words("point mass 0.85 mu") == "optimal allocation, starting from a speed guess at 0.85 × μ"
+    assert stage_words("closed loop, qp12") == "closed-loop simulation (qp12 allocator)"
 
 
 def test_a_stubborn_worker_is_killed_and_replaced(runner):

@@ -28,25 +28,87 @@ def test_speed_figure_data_and_axes(runs):
     assert f"{a.duration_s:.2f} s" in fig.data[0].name
 
 
-def test_overlay_doubles_traces_with_dashes(runs):
+def test_overlay_gives_every_run_its_own_colour_and_legend_entry(runs):
     a, b = runs
+    c, d = circle_run(speed_mps=13.0, label="C"), circle_run(speed_mps=14.0, label="D")
     for name, fn in plots.FIGURES.items():
         one = fn([a])
-        two = fn([a, b])
-        aux = ("envelope", "legend")
+        four = fn([a, b, c, d])
+        aux = ("envelope", "legend", "start", "delta_t") + (("gamma0", "gamma1", "gamma2") if name == "shares" else ())
         n1 = len([t for t in one.data if (t.meta or {}).get("quantity") not in aux])
-        n2 = len([t for t in two.data if (t.meta or {}).get("quantity") not in aux])
-        assert n2 == 2 * n1, name
-        second = [t for t in _by_run(two, 1) if t.meta.get("quantity") not in aux]
-        assert second and all(t.line.dash == "dash" for t in second), name
-        first = [t for t in _by_run(two, 0) if t.meta.get("quantity") not in aux]
-        assert all(t.line.dash == "solid" for t in first), name
-        # which line style is which run is in the legend
-        styles = [t for t in two.data if (t.meta or {}).get("quantity") == "legend"]
-        if name not in ("speed", "gg"):
-            assert [(t.name, t.line.dash) for t in styles] == [("A", "solid"), ("B", "dash")], name
-        # the overlay carries the second run's own data
-        np.testing.assert_allclose(second[0].x, b["s_m"] if name != "gg" else b["ay_mps2"] / 9.81)
+        n4 = len([t for t in four.data if (t.meta or {}).get("quantity") not in aux])
+        assert n4 == 4 * n1, name
+        for k in range(4):
+            mine = [t for t in _by_run(four, k) if t.meta.get("quantity") not in aux]
+            if name == "delta_t":
+                continue
+            assert mine and all(t.line.color == plots.RUN_COLORS[k] for t in mine), name
+        # every run is named in the legend (by its own traces or a legend entry)
+        if name != "map":
+            names = " ".join(str(t.name) for t in four.data if t.showlegend is not False)
+            assert all(n in names for n in "ABCD"), (name, names)
+        # the cursor kind is declared for the dashboard
+        assert four.layout.meta["cursor"] in ("x", "xy"), name
+    # a fifth run is not drawn (a reference and three compared runs)
+    five = plots.speed_figure([a, b, c, d, circle_run(label="E")])
+    assert len(five.data) == 4
+
+
+def test_time_axis_choice(runs):
+    a, _ = runs
+    for name in ("speed", "torque", "friction_use", "shares", "steering"):
+        fig = plots.FIGURES[name](a, x="t")
+        np.testing.assert_allclose(fig.data[0].x, a["t_s"])
+        assert "time" in fig.layout.xaxis.title.text
+    with pytest.raises(ValueError, match="x axis"):
+        plots.speed_figure(a, x="q")
+
+
+def test_time_difference_of_two_constant_speeds_is_linear_in_distance():
+    """On the same circle at 12 and 15 m/s: dt(s) = s (1/15 - 1/12), negative (B is quicker)."""
+    a, b = circle_run(speed_mps=12.0, label="A"), circle_run(speed_mps=15.0, label="B")
+    fig = plots.delta_t_figure([a, b])
+    (tr,) = [t for t in fig.data if t.meta["quantity"] == "delta_t"]
+    s = np.asarray(tr.x)
+    np.testing.assert_allclose(tr.y, s * (1 / 15.0 - 1 / 12.0), atol=1e-6)
+    assert s.max() <= b["s_m"][-1] + 1e-9  # only where both runs have data
+
+
+def test_a_run_that_spun_is_marked_and_not_compared_as_a_time():
+    from dataclasses import replace
+
+    from app.outcome import outcome_of
+
+    a = circle_run(speed_mps=12.0, label="A")
+    b = circle_run(speed_mps=15.0, label="B")
+    b = replace(b, stats=replace(b.stats, extra={"outcome": "spun"}, message="spun: heading +91 deg off"))
+    assert outcome_of(b).kind == "spun" and not outcome_of(b).completed
+    assert outcome_of(b).where_s_m == pytest.approx(float(b["s_m"][-1]))
+    fig = plots.delta_t_figure([a, b])
+    assert not [t for t in fig.data if t.meta["quantity"] == "delta_t"]
+    assert "not compared" in fig.layout.annotations[0].text
+    spd = plots.speed_figure([a, b])
+    marks = [sh for sh in spd.layout.shapes if sh.label and sh.label.text == "spun"]
+    assert len(marks) == 1 and marks[0].x0 == pytest.approx(float(b["s_m"][-1]))
+    assert "spun" in spd.data[1].name and f"{b.duration_s:.2f} s" not in spd.data[1].name
+
+
+def test_torque_shares_are_bounded_and_undefined_without_torque():
+    t = np.array([[100.0, 300.0, 100.0, 100.0],   # front 4/6, front left 1/4, rear left 1/2
+                  [-50.0, 150.0, 0.0, 0.0],       # mixed signs: shares of |T|, rear undefined
+                  [0.0, 0.0, 0.0, 0.0]])          # coasting: all undefined
+    sh = plots.torque_shares(t)
+    np.testing.assert_allclose(sh["front"][:2], [4 / 6, 1.0])
+    np.testing.assert_allclose(sh["front_left"][:2], [0.25, 0.25])
+    assert sh["rear_left"][0] == pytest.approx(0.5) and np.isnan(sh["rear_left"][1])
+    assert all(np.isnan(v[2]) for v in sh.values())
+    assert all(np.nanmin(v) >= 0 and np.nanmax(v) <= 1 for v in sh.values())
+
+
+def test_speed_axis_spans_at_least_ten_kmh():
+    r = circle_run(speed_mps=27.78)
+    lo, hi = plots.speed_figure(r).layout.yaxis.range
+    assert hi - lo == pytest.approx(10.0)
 
 
 def test_per_wheel_figures_have_four_wheels(runs):
@@ -56,6 +118,7 @@ def test_per_wheel_figures_have_four_wheels(runs):
                              (plots.steering_figure, "steer_rad", 180 / np.pi)):
         fig = fn(a)
         assert [t.meta["wheel"] for t in fig.data] == [0, 1, 2, 3]
+        assert all(t.line.color == plots.WHEEL_COLORS[i] for i, t in enumerate(fig.data))
         assert not [t for t in fig.data if t.meta["quantity"] == "legend"]  # one run: no style entries
         for i, t in enumerate(fig.data):
             np.testing.assert_allclose(t.y, scale * a[field][:, i])
@@ -91,6 +154,9 @@ def test_gamma_figure(runs):
     a, _ = runs
     fig = plots.gamma_figure(a)
     assert [t.meta["quantity"] for t in fig.data] == ["gamma0", "gamma1", "gamma2"]
+    sh = plots.shares_figure(a)
+    assert [t.meta["quantity"] for t in sh.data][:3] == ["share_front", "share_front_left", "share_rear_left"]
+    assert tuple(sh.layout.yaxis.range) == (-0.05, 1.05)
     # steady left turn: the right (outer) wheels carry more load, so gamma1, gamma2 > 0.5 (eq 25b)
     assert np.all(np.asarray(fig.data[1].y) > 0.5) and np.all(np.asarray(fig.data[2].y) > 0.5)
 

@@ -72,7 +72,13 @@ def test_racing_line_colours_by_speed():
     fast = scene.speed_colors(np.array([1.0]), 0.0, 1.0)[0]
     assert slow[2] > slow[0] and fast[0] > fast[2]  # blue -> red
     e = scene.utilisation_colors(np.array([0.0, 1.0, 1.2]))
-    assert e[0, 1] > e[0, 0] and e[1, 0] > e[1, 1] and e[2, 2] > 150
+    # dark blue (unused) -> yellow (at the limit); above 1 the distinct "over" colour
+    assert e[0, 2] > e[0, 0] and e[1, 0] > e[1, 2] and tuple(e[2]) == scene.OVER_COLOR
+    # lightness grows with friction use (readable without colour vision)
+    lum = (scene.utilisation_colors(np.linspace(0, 1, 11)).astype(float) @ [0.299, 0.587, 0.114])
+    assert np.all(np.diff(lum) > 0)
+    # a constant-speed run does not map noise onto the whole colour bar
+    assert scene.speed_range(27.7, 27.8, 10.0 / 3.6) == pytest.approx((27.75 - 5 / 3.6, 27.75 + 5 / 3.6))
 
 
 def test_car_mesh_is_closed_and_outward():
@@ -135,20 +141,26 @@ def test_run_scene_builds_and_updates(server):
     rs.show_track(CircleTrack(), key="circle")  # same key: kept
     assert rs.handles["road"] is road
     data = scene.PlaybackData(a)
-    rs.show_run(data, compare=b)
-    for name in ("road", "edges", "line", "compare_line", "car", "tyres", "rims", "circles", "arrows", "bars"):
+    rs.show_run(data, [scene.PlaybackData(b)])
+    for name in ("road", "edges", "line", "compare_line0", "ghost0", "car", "tyres", "rims", "circles", "arrows", "bars"):
         assert name in rs.handles, name
+    # the ghost car follows the compared run's pose
+    pos, yaw = scene.PlaybackData(b).pose(1.0)
+    rs.update_ghosts([(pos, yaw)])
+    np.testing.assert_allclose(rs.handles["ghost0"].position[:2], pos[:2], atol=1e-6)
     assert rs.handles["line"].points.shape == (a.n_samples - 1, 2, 3)
     fs = data.frame(1.0)
     with server.atomic():
         rs.update(fs)
     np.testing.assert_allclose(rs.handles["car"].position, fs.position_m, atol=1e-6)
     np.testing.assert_allclose(rs.handles["tyres"].batched_wxyzs, fs.wheel_wxyz, atol=1e-6)
-    # torque bars: height proportional to |T|, green when driving
+    # torque bars: height proportional to |T|, blue when driving
     sc = rs.handles["bars"].batched_scales
     np.testing.assert_allclose(sc[:, 2] / sc[0, 2], np.abs(fs.torque_nm) / abs(fs.torque_nm[0]), rtol=1e-5)
-    assert np.all(rs.handles["bars"].batched_colors[:, 1] > 150)
-    assert "γ1" in rs.handles["gamma_label"].text
+    assert fs.torque_nm.min() > 0 and np.all(rs.handles["bars"].batched_colors == scene.DRIVE_COLOR)
+    assert "front" in rs.handles["gamma_label"].text and "%" in rs.handles["gamma_label"].text
+    # the label sits ahead of the car, not over it
+    assert rs.handles["gamma_label"].position[0] > rs.geom.cog_to_front_m + 1.0
     # circles: 4 wheels x CIRCLE_SEGMENTS segments, at the HUD height
     pts = rs.handles["circles"].points
     assert pts.shape == (4 * scene.CIRCLE_SEGMENTS, 2, 3)

@@ -14,6 +14,7 @@ import logging
 import math
 import os
 import queue
+import re
 import subprocess
 import sys
 import threading
@@ -28,6 +29,41 @@ log = logging.getLogger(__name__)
 
 QUEUED, RUNNING, DONE, FAILED, CANCELLED = "queued", "running", "done", "failed", "cancelled"
 _FINAL = (DONE, FAILED, CANCELLED)
+ANYONE = object()
+"""``JobRunner.cancel(job_id, by=ANYONE)``: the server itself (tests, shutdown), not a browser."""
+
+
+class JobPermissionError(ValueError):
+    """A browser tried to cancel a job it did not submit."""
+
+
+def stage_words(stage: str) -> str:
+    """A solver stage label (``"point mass 0.90 mu"``, ``"from optimal, eps 0.25"``) in the user's words."""
+    s = stage.strip()
+    retry = " (retry)" in s
+    s = s.replace(" (retry)", "")
+    s = re.sub(r"^optimal: ", "", s)
+    eps = re.search(r", eps ([0-9.eE+-]+)$", s)
+    base = s[:eps.start()] if eps else s
+    m = re.match(r"point mass ([0-9.]+) mu$", base)
+    if m:
+        out = f"optimal allocation, starting from a speed guess at {float(m.group(1)):.2f} × μ"
+    elif base == "from optimal":
+        out = "causal allocation from the optimal run"
+    elif base == "from point mass":
+        out = "causal allocation from a speed guess"
+    elif base == "continuation":
+        out = "causal allocation, gradual tightening"
+    elif base == "warm start":
+        out = "starting from the previous run"
+    elif base.startswith("closed loop"):
+        name = base.split(",", 1)[1].strip() if "," in base else ""
+        out = f"closed-loop simulation ({name} allocator)" if name else "closed-loop simulation"
+    else:
+        out = base
+    if eps and base in ("from optimal", "from point mass", "continuation"):
+        out += f" (smoothing {float(eps.group(1)):g})"
+    return out + (", second try" if retry else "")
 
 
 @dataclass
@@ -55,19 +91,38 @@ class Job:
     """The solver's current stage (``start 1/2 ...``, ``causal eps 0.2``)."""
     solver_fraction: float = float("nan")
     """The solver's own progress estimate, when it gives one."""
+    stage_number: int = 0
+    """Which solver stage is running (1, 2, ...; 0: not reported)."""
+    n_stages: int = 0
+    """How many stages the solver plans (0: not reported)."""
+    watchers: set = field(default_factory=set)
+    """Client ids that joined this job (asked for the identical request while it ran); they see
+    its progress and result but cannot cancel it."""
+    _fraction_seen: float = 0.0
 
     @property
     def final(self) -> bool:
         return self.state in _FINAL
 
+    def concerns(self, client_id: int | None) -> bool:
+        """Whether browser ``client_id`` submitted or joined this job."""
+        return client_id is not None and (client_id == self.owner or client_id in self.watchers)
+
     @property
     def fraction(self) -> float:
-        """A progress estimate in [0, 1): primal infeasibility on a log scale towards 1e-8,
-        blended with the iteration count (IPOPT gives no total in advance)."""
+        """A progress estimate in [0, 1] that never decreases while the job runs (a new solver
+        stage restarts IPOPT's iteration count, the bar does not run back)."""
         if self.state == DONE:
             return 1.0
         if self.state != RUNNING:
-            return 0.0
+            return self._fraction_seen if self.final else 0.0
+        f = self._raw_fraction()
+        self._fraction_seen = max(self._fraction_seen, f)
+        return self._fraction_seen
+
+    def _raw_fraction(self) -> float:
+        """The solver's estimate, else primal infeasibility on a log scale towards 1e-8 blended
+        with the iteration count (IPOPT gives no total in advance)."""
         if math.isfinite(self.solver_fraction):
             return float(min(0.99, max(0.0, self.solver_fraction)))
         it = 1.0 - 1.0 / (1.0 + self.iteration / 40.0)
@@ -76,14 +131,26 @@ class Job:
             f = math.log10(self.inf0 / max(self.infeasibility, 1e-8)) / math.log10(self.inf0 / 1e-8)
         return float(min(0.97, max(it, min(max(f, 0.0), 1.0) * 0.95)))
 
+    def stage_text(self) -> str:
+        """``stage 2 of 3: causal allocation from the optimal run`` (empty before the first report)."""
+        if not self.stage:
+            return ""
+        words = stage_words(self.stage)
+        if self.stage_number and self.n_stages > 1:
+            return f"stage {self.stage_number} of {self.n_stages}: {words}"
+        return words
+
     def summary(self) -> str:
         if self.state == QUEUED:
             return f"queued: {self.request.label}"
         if self.state == RUNNING:
-            obj = f", objective {self.objective:.3f}" if math.isfinite(self.objective) else ""
-            inf = f", infeasibility {self.infeasibility:.1e}" if math.isfinite(self.infeasibility) else ""
-            stage = f" ({self.stage})" if self.stage else ""
-            return f"solving {self.request.label}{stage}: iteration {self.iteration}{obj}{inf}"
+            what = "simulating" if self.request.closed_loop else "solving"
+            stage = self.stage_text()
+            if self.request.closed_loop:
+                return f"{what} {self.request.label}: {100 * self.fraction:.0f} %"
+            obj = f", time so far {self.objective:.3f} s" if math.isfinite(self.objective) else ""
+            return f"{what} {self.request.label}" + (f" · {stage}" if stage else "") + \
+                f" · iteration {self.iteration}{obj}"
         took = f" in {self.t_end - self.t_start:.1f} s" if self.t_start else ""
         if self.state == DONE:
             note = f" ({self.message})" if self.message and self.status not in ("solved", "simulated") else ""
@@ -125,11 +192,16 @@ class JobRunner:
         self._notify(job)
         return job
 
-    def cancel(self, job_id: int) -> None:
+    def cancel(self, job_id: int, by: object = ANYONE) -> bool:
+        """Cancel job ``job_id``; ``by`` is the client id asking (only the job's owner may: a
+        browser that merely joined the identical job cannot cancel it for the other). Returns
+        whether a cancel was requested; raises :class:`JobPermissionError` for someone else's job."""
         with self._lock:
             job = self.jobs.get(job_id)
             if job is None or job.final:
-                return
+                return False
+            if by is not ANYONE and by != job.owner:
+                raise JobPermissionError(f"job {job_id} belongs to another browser: only its owner can cancel it")
             job.cancel_requested = True
             running = job.state == RUNNING
         if running:
@@ -138,6 +210,25 @@ class JobRunner:
             job.state = CANCELLED
             job.t_end = time.time()
             self._notify(job)
+        return True
+
+    def join(self, request: SolveRequest, client_id: int) -> Job | None:
+        """The queued or running job of an identical request, with ``client_id`` added to its
+        watchers (it will see its progress and result), or None."""
+        with self._lock:
+            for j in self.jobs.values():
+                if not j.final and j.request.key == request.key:
+                    if client_id != j.owner:
+                        j.watchers.add(client_id)
+                    return j
+        return None
+
+    def jobs_ahead(self, job: Job) -> int:
+        """How many queued or running jobs will run before ``job`` (0 when it runs)."""
+        with self._lock:
+            if job.final or job.state == RUNNING:
+                return 0
+            return sum(1 for j in self.jobs.values() if not j.final and j.id < job.id)
 
     def active(self) -> list[Job]:
         """Queued and running jobs, oldest first."""
@@ -279,6 +370,8 @@ class JobRunner:
                 job.infeasibility = float(ev.get("infeasibility", float("nan")))
                 job.stage = str(ev.get("stage", ""))
                 job.solver_fraction = float(ev.get("fraction", float("nan")))
+                job.stage_number = int(ev.get("stage_number", 0) or 0)
+                job.n_stages = int(ev.get("n_stages", 0) or 0)
                 if not math.isfinite(job.inf0) and math.isfinite(job.infeasibility):
                     job.inf0 = max(job.infeasibility, 1e-6)
                 now = time.time()

@@ -17,6 +17,7 @@ from typing import Any
 
 from app import carmesh, plots
 from app.dashboard.solvejob import SolveRequest
+from app.outcome import Outcome, outcome_of
 from app.scene import PlaybackData
 from core.trajectory import Trajectory, TrajectoryError, scenario_hash
 
@@ -39,21 +40,54 @@ class Run:
     origin: str = ""
     """``example``, ``solved``, ``cache``."""
     _data: PlaybackData | None = None
-    _figures: dict[str, dict[str, str]] = field(default_factory=dict)
+    _figures: dict[tuple, dict[str, tuple[Any, str]]] = field(default_factory=dict)
     _lock: threading.Lock = field(default_factory=threading.Lock)
+    _outcome: Outcome | None = None
+
+    @property
+    def outcome(self) -> Outcome:
+        """How the run ended (:func:`app.outcome.outcome_of`); only a completed run has a time."""
+        if self._outcome is None:
+            self._outcome = outcome_of(self.traj)
+        return self._outcome
 
     @property
     def title(self) -> str:
-        """The run's entry in the GUI's run lists (unique)."""
-        st = self.traj.stats
-        flag = "" if st.status in ("solved", "acceptable", "simulated") else f" ⚠ {st.status}"
-        return f"#{self.index} {self.name} · {self.traj.duration_s:.2f} s{flag}"
+        """The run's entry in the GUI's run lists (unique): the time only if it completed,
+        else its outcome badge."""
+        o = self.outcome
+        tail = f"{self.traj.duration_s:.2f} s" if o.completed else o.badge
+        return f"#{self.index} {self.name} · {tail}"
 
     @property
     def name(self) -> str:
+        """The label plus the grid step and the limit set (runs at different steps differ)."""
+        base = self.request.label if self.request is not None else (self.traj.label or self.key)
+        sc = self.traj.scenario or {}
+        extra = []
+        if sc.get("kind") == "mintime" and isinstance(sc.get("ds_m"), (int, float)) and "ds " not in base:
+            extra.append(f"ds {float(sc['ds_m']):g} m")
+        lim = sc.get("limits")
+        if isinstance(lim, str) and "limits" not in base:
+            extra.append(f"{lim} limits")
+        return " · ".join([base] + extra)
+
+    @property
+    def short(self) -> str:
+        """``#3 causal``: the run's number and allocation, for sentences."""
+        sc = self.traj.scenario or {}
+        alloc = sc.get("allocation") or sc.get("allocator") or ""
+        if sc.get("kind") == "closedloop" and alloc:
+            alloc = f"online {alloc}"
+        return f"#{self.index} {alloc}".strip()
+
+    @property
+    def road_name(self) -> str:
+        """The track's name (an upload's file name)."""
         if self.request is not None:
-            return self.request.label
-        return self.traj.label or self.key
+            return self.request.track_label or self.request.track
+        t = (self.traj.scenario or {}).get("track")
+        return t if isinstance(t, str) else getattr(self.track, "name", "") or "this road"
 
     @property
     def data(self) -> PlaybackData:
@@ -68,20 +102,20 @@ class Run:
 
     @property
     def track_key(self) -> str:
-        if self.track is None:
-            return ""
-        return f"{getattr(self.track, 'name', '')}:{len(self.track.s_m)}:{float(self.track.s_m[-1]):.3f}:" \
-               f"{float(self.track.x_m[0]):.3f}:{float(self.track.y_m[0]):.3f}"
+        """Identifies the road (runs are compared only on the same road)."""
+        return track_key(self.track) if self.track is not None else f"unknown:{self.key}"
 
-    def figures_json(self, compare: Run | None) -> dict[str, tuple[Any, str]]:
-        """The plotly figures (run solid, comparison dashed), each as (Figure, JSON string with
-        :data:`PLOT_CONFIG`), built once per pair."""
-        ck = compare.key if compare is not None else ""
+    def figures_json(self, compares: Run | list[Run] | None = None, x: str = "s") -> dict[str, tuple[Any, str]]:
+        """The plotly figures (this run the reference, ``compares`` overlaid in their colours),
+        each as (Figure, JSON string with :data:`PLOT_CONFIG`), built once per set and x axis."""
+        cs = [] if compares is None else [compares] if isinstance(compares, Run) else list(compares)
+        ck = (tuple(c.key for c in cs), x)
         with self._lock:
             cached = self._figures.get(ck)
         if cached is not None:
             return cached
-        figs = plots.dashboard_figures(self.traj, compare.traj if compare is not None else None)
+        names = [r.short + " " + ("" if r.outcome.completed else f"({r.outcome.label})") for r in [self] + cs]
+        figs = plots.dashboard_figures(self.traj, [c.traj for c in cs], x=x, names=[n.strip() for n in names])
         out = {}
         cfg = json.dumps(PLOT_CONFIG)
         for name, fig in figs.items():
@@ -90,6 +124,12 @@ class Run:
         with self._lock:
             self._figures[ck] = out
         return out
+
+
+def track_key(track) -> str:
+    """A key of a :class:`core.track.Track`'s geometry: name, points, length and start point."""
+    return f"{getattr(track, 'name', '')}:{len(track.s_m)}:{float(track.s_m[-1]):.3f}:" \
+           f"{float(track.x_m[0]):.3f}:{float(track.y_m[0]):.3f}"
 
 
 def vehicle_of(traj: Trajectory):

@@ -1,14 +1,19 @@
-"""One browser tab of the dashboard: its GUI, its 3D scene and its playback state.
+"""One browser tab of the dashboard: its GUI, its 3D scene, its plots and its playback state.
 
 Everything here goes through ``client.gui`` and ``client.scene``, so each browser has its own
-selected run, comparison run, playback clock, speed factor and camera.
+selected run, compared runs, playback clock, speed factor, camera and jobs. Layout:
+
+* a first-screen hint and the **Playback** folder (always visible): play, time, speed, x axis
+  of the plots, camera, live readout, legends;
+* one tab group with the tabs of :data:`app.dashboard.tabs.TABS` (one module per tab);
+* this browser's plots (:data:`app.plots.PANEL_LIST`) in the dashboard's docked "Plots" tab,
+  with a playback cursor drawn in the browser (:mod:`app.dashboard.browser`) and moved once
+  per frame by a tiny message; a click or drag in a plot seeks there.
 """
 from __future__ import annotations
 
-import hashlib
 import logging
 import math
-import re
 import threading
 import time
 from typing import TYPE_CHECKING, Any
@@ -16,55 +21,42 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from app import plots
-from app.dashboard.jobs import CANCELLED, DONE, FAILED, RUNNING, Job
+from app.dashboard.browser import Bridge
+from app.dashboard.fields import error_md, esc
+from app.dashboard.jobs import Job
 from app.dashboard.runs import Run
-from app.dashboard.solvejob import ALLOCATIONS, CLOSED_LOOP_VEHICLE, LIMITS, ONLINE_PREFIX, POWERTRAINS, SolveRequest
-from app.scene import RunScene, follow_camera, gradient_html
+from app.dashboard.tabs import TABS, Tab
+from app.scene import RunScene, follow_camera, gradient_html, scene_legend_html
 
 if TYPE_CHECKING:
     from app.dashboard import Dashboard
 
 log = logging.getLogger(__name__)
 
+CAMERAS = ("follow", "overhead", "free")
+X_AXIS_CHOICES = {"distance": "s", "time": "t"}
+HINT = ("**TorqueLab** · minimum-time manoeuvres with four in-wheel motors  \n"
+        "First: press **Play** to watch the bundled hairpin run; then pick a track and **Solve** "
+        "(Scenario tab), compare runs in the Runs tab. Click a plot to jump there.")
+#: Kept for callers of the former single-module session.
 NO_RUN = "(no runs yet)"
 NO_COMPARE = "(none)"
-UPLOAD_PREFIX = "upload: "
-CAMERAS = ("follow", "overhead", "free")
-MAX_UPLOAD_BYTES = 20_000_000
-#: Plot height / width in the plots panel (viser draws height = width * aspect).
-PLOT_ASPECT = {"gg": 0.95}
-GENERATOR_FIRST = ("hairpin", "corner-90", "corner-130", "corner-180", "l90", "dlc", "monaco-last900")
-
-
-def _esc(s: str) -> str:
-    return s.replace("<", "&lt;").replace(">", "&gt;")
-
-
-def error_md(msg: str) -> str:
-    return f'<span style="color:#c0392b">⚠ {_esc(msg)}</span>'
-
-
-def track_choices() -> list[str]:
-    """Generators and segments first, then the bundled circuits."""
-    from core.track import track_names
-
-    names = track_names()
-    first = [n for n in GENERATOR_FIRST if n in names]
-    return first + [n for n in names if n not in first]
 
 
 class Session:
-    """GUI + scene + playback of one client."""
+    """GUI + scene + plots + playback of one client."""
 
     def __init__(self, dash: Dashboard, client) -> None:
         self.dash = dash
         self.client = client
+        self.client_id: int = client.client_id
         self.lock = threading.RLock()
         self.run: Run | None = None
-        self.compare: Run | None = None
+        self.compares: list[Run] = []
         self.t = 0.0
         self.playing = False
         self.speed = 1.0
+        self.x_axis = "s"
         self.camera_mode = "follow"
         self.dirty = False
         self._last_tick = time.perf_counter()
@@ -72,100 +64,90 @@ class Session:
         self._last_readout = 0.0
         self._cam_heading: float | None = None
         self._cam_applied = False
-        self._uploads: dict[str, tuple[str, Any]] = {}
-        self._track_cache: dict[tuple, Any] = {}
-        self.my_jobs: set[int] = set()
         self.frame_times: list[float] = []
         self.first_frame_sent = threading.Event()
+        self.last_switch_s = 0.0
+        self.tabs: list[Tab] = []
+        self.w_plots: dict[str, Any] = {}
+
+    @property
+    def compare(self) -> Run | None:
+        """The first compared run (None without comparison)."""
+        return self.compares[0] if self.compares else None
 
     # construction --------------------------------------------------------------------
     def start(self) -> None:
         with self.lock:
+            self.bridge = Bridge(self.client, self.seek_x)
             self.scene = RunScene(self.client.scene)
             self._build_gui()
             self.on_runs_changed(select_latest=True)
 
+    def tab(self, cls: type) -> Any:
+        """This session's instance of tab class ``cls`` (None if it is not in TABS)."""
+        return next((t for t in self.tabs if isinstance(t, cls)), None)
+
     def _build_gui(self) -> None:
         gui = self.client.gui
-        gui.add_markdown("**TorqueLab** · minimum-time manoeuvres with four in-wheel motors")
-        # playback, always visible
+        gui.add_markdown(HINT)
         with gui.add_folder("Playback"):
             self.w_play = gui.add_button("Play", icon="player-play", hint="play / pause (this browser only)")
             self.w_time = gui.add_slider("Time [s]", min=0.0, max=1.0, step=0.01, initial_value=0.0)
+            self.w_time_msg = gui.add_markdown("", visible=False)
             self.w_speed = gui.add_slider("Speed factor", min=0.1, max=4.0, step=0.1, initial_value=1.0)
+            self.w_xaxis = gui.add_dropdown("Plots against", tuple(X_AXIS_CHOICES), initial_value="distance",
+                                            hint="x axis of every plot: distance s or time t")
             self.w_camera = gui.add_dropdown("Camera", CAMERAS, initial_value="follow")
             self.w_readout = gui.add_markdown("")
             self.w_legend = gui.add_html("")
+            self.w_scene_legend = gui.add_html(scene_legend_html())
         tabs = gui.add_tab_group()
-        with tabs.add_tab("Scenario", icon="adjustments"):
-            self.w_track = gui.add_dropdown("Track", track_choices(), initial_value="hairpin"
-                                            if "hairpin" in track_choices() else None)
-            self.w_upload = gui.add_upload_button("Upload track (CSV / GeoJSON)", icon="upload",
-                                                  mime_type="*/*", hint="TUM CSV x_m,y_m,w_tr_right_m,w_tr_left_m or a GeoJSON centre line")
-            self.w_upload_width = gui.add_number("GeoJSON width [m]", 8.0, min=2.0, max=30.0, step=0.5)
-            self.w_track_info = gui.add_markdown("")
-            self.w_powertrain = gui.add_dropdown("Powertrain", POWERTRAINS, initial_value="4wim-2ws")
-            self.w_allocation = gui.add_dropdown("Allocation", self._allocation_choices(), initial_value="optimal",
-                                                 hint="optimal / causal: minimum-time solve; online …: "
-                                                      "closed-loop simulation with that online allocator")
-            self.w_mode_info = gui.add_markdown("")
-            self.w_v0 = gui.add_number("Entry speed [km/h]", 100.0, min=5.0, max=300.0, step=5.0)
-            self.w_mu = gui.add_slider("Friction μ", min=0.2, max=1.5, step=0.05, initial_value=1.0)
-            self.w_ds = gui.add_number("Step ds [m]", 5.0, min=0.5, max=20.0, step=0.5)
-            self.w_limits = gui.add_dropdown("Limits", LIMITS, initial_value="friction")
-            self.w_solve = gui.add_button("Solve", icon="player-play", color="red")
-            self.w_cancel = gui.add_button("Cancel", icon="x", disabled=True)
-            self.w_progress = gui.add_progress_bar(0.0, visible=False, animated=True)
-            self.w_status = gui.add_markdown("")
-        with tabs.add_tab("Runs", icon="list"):
-            self.w_run = gui.add_dropdown("Show run", (NO_RUN,))
-            self.w_compare = gui.add_dropdown("Compare with", (NO_COMPARE,))
-            self.w_run_info = gui.add_markdown("")
-            self.w_rerun_url = gui.add_text("Rerun viewer URL", "", hint="empty: spawn a local viewer; "
-                                            "or rerun+http://HOST:9876/proxy")
-            self.w_rerun = gui.add_button("Stream to Rerun", icon="send")
-            self.w_rerun_status = gui.add_markdown("")
-        # plots: this browser's own figures in the dashboard's shared, docked "Plots" tab
-        self.w_plots: dict[str, Any] = {}
-
+        for cls in TABS:
+            t = cls(self)
+            with tabs.add_tab(t.title, icon=t.icon):
+                t.build()
+            self.tabs.append(t)
         self.w_play.on_click(lambda e: self.toggle_play())
         self.w_time.on_update(self._on_time)
         self.w_speed.on_update(self._on_speed)
         self.w_camera.on_update(self._on_camera)
-        self.w_track.on_update(lambda e: self._on_track_change())
-        self.w_allocation.on_update(lambda e: self._on_allocation())
-        self.w_upload.on_upload(self._on_upload)
-        self.w_solve.on_click(lambda e: self.solve())
-        self.w_cancel.on_click(lambda e: self.cancel())
-        self.w_run.on_update(self._on_run_select)
-        self.w_compare.on_update(self._on_compare_select)
-        self.w_rerun.on_click(lambda e: self._stream_rerun())
-        self._on_track_change()
-
-    @staticmethod
-    def _allocation_choices() -> tuple[str, ...]:
-        return ALLOCATIONS
-
-    def _on_allocation(self) -> None:
-        online = self.w_allocation.value.startswith(ONLINE_PREFIX)
-        self.w_powertrain.disabled = online
-        self.w_ds.disabled = online
-        if online:
-            name = self.w_allocation.value[len(ONLINE_PREFIX):]
-            self.w_mode_info.content = (
-                f"Closed loop (safety paper §6): the sliding-mode controller follows the centre line at the "
-                f"entry speed and the **{_esc(name)}** allocator sets the torques and the four steer angles "
-                f"(vehicle {CLOSED_LOOP_VEHICLE}); open tracks only (dlc, l90, corners, hairpin).")
-        else:
-            self.w_mode_info.content = ""
+        self.w_xaxis.on_update(self._on_xaxis)
 
     # widgets -> state ----------------------------------------------------------------
     def _on_time(self, event) -> None:
         if event.client is None:  # our own slider updates during playback
             return
         with self.lock:
-            self.t = float(self.w_time.value)
+            v = float(self.w_time.value)
+            if self.run is not None:
+                d = self.run.data
+                if not d.t0 - 1e-9 <= v <= d.t1 + 0.01:
+                    self.w_time_msg.content = error_md(f"time {v:g} s refused: this run lasts {d.t0:.2f} to {d.t1:.2f} s")
+                    self.w_time_msg.visible = True
+                    self.w_time.value = round(self.t, 2)
+                    return
+            self.w_time_msg.visible = False
+            self.seek(v)
+
+    def seek(self, t_s: float) -> None:
+        """Move playback to ``t_s`` (clamped to the run) and draw that frame."""
+        with self.lock:
+            if self.run is None:
+                return
+            d = self.run.data
+            self.t = min(max(float(t_s), d.t0), d.t1)
+            self._cam_heading = None  # snap the follow camera behind the car after a jump
             self.dirty = True
+            if not self.playing:
+                self.w_time.value = round(self.t, 2)
+
+    def seek_x(self, x: float) -> None:
+        """A click or drag in a plot at x (distance or time, whichever the plots show)."""
+        with self.lock:
+            if self.run is None:
+                return
+            t = x if self.x_axis == "t" else self.run.data.time_at_distance(x)
+            self.seek(t)
 
     def _on_speed(self, event) -> None:
         self.speed = float(self.w_speed.value)
@@ -175,6 +157,15 @@ class Session:
         self._cam_heading = None
         self._cam_applied = False
         self.dirty = True
+
+    def _on_xaxis(self, event) -> None:
+        x = X_AXIS_CHOICES.get(self.w_xaxis.value, "s")
+        if x == self.x_axis:
+            return
+        self.x_axis = x
+        if self.run is not None:
+            self._send_plots()
+            self.dirty = True
 
     def toggle_play(self) -> None:
         with self.lock:
@@ -187,209 +178,108 @@ class Session:
             self.w_play.label = "Pause" if self.playing else "Play"
             self.w_play.icon = "player-pause" if self.playing else "player-play"
 
-    def _on_run_select(self, event) -> None:
-        if event.client is None:
-            return
-        run = self.dash.store.by_title(self.w_run.value)
-        if run is not None:
-            self.select_run(run, self.compare)
+    # track preview -------------------------------------------------------------------
+    def preview_track(self, track) -> None:
+        """Show a newly picked track in the scene before it is solved (the run stays in the plots)."""
+        with self.lock:
+            from app.dashboard.runs import track_key
 
-    def _on_compare_select(self, event) -> None:
-        if event.client is None:
-            return
-        cmp = self.dash.store.by_title(self.w_compare.value)
-        if self.run is not None:
-            self.select_run(self.run, cmp)
+            self.scene.show_track(track, key=track_key(track))
+            same = self.run is not None and self.run.track_key == track_key(track)
+            self.scene.set_run_visible(same)
+            if not same:
+                c = np.array([float(np.mean(track.x_m)), float(np.mean(track.y_m)), 0.0])
+                span = float(max(np.ptp(track.x_m), np.ptp(track.y_m), 20.0))
+                self.w_camera.value = "free"
+                self.camera_mode = "free"
+                self.client.camera.look_at = c
+                self.client.camera.position = c + np.array([-0.3 * span, -0.6 * span, 0.8 * span])
 
-    # tracks --------------------------------------------------------------------------
-    def _resolve_track(self) -> tuple[str, str, Any]:
-        """(request track string, display label, Track) of the current choice; raises TrackError."""
-        from core.track import load_track
-
-        choice = self.w_track.value
-        if choice.startswith(UPLOAD_PREFIX):
-            path, track = self._uploads[choice]
-            return path, choice[len(UPLOAD_PREFIX):], track
-        key = (choice,)
-        if key not in self._track_cache:
-            self._track_cache[key] = load_track(choice)
-        return choice, choice, self._track_cache[key]
-
-    def _on_track_change(self) -> None:
-        try:
-            _, label, tr = self._resolve_track()
-        except Exception as exc:  # noqa: BLE001 - TrackError and anything the loader raises
-            self.w_track_info.content = error_md(str(exc))
-            return
-        kind = "closed loop" if tr.closed else "open"
-        self.w_track_info.content = (f"{_esc(label)}: {tr.length_m:.0f} m, {kind}, "
-                                     f"min radius {tr.min_radius_m:.1f} m, {tr.n_points} points")
-
-    def _on_upload(self, event) -> None:
-        from core.track import load_track
-
-        f = self.w_upload.value
-        name = re.sub(r"[^A-Za-z0-9._-]+", "_", f.name or "track")[:80]
-        suffix = ("." + name.rsplit(".", 1)[-1].lower()) if "." in name else ""
-        if suffix not in (".csv", ".geojson", ".json"):
-            self.w_track_info.content = error_md(f"{f.name}: upload a .csv (TUM format) or a .geojson file")
-            return
-        if len(f.content) > MAX_UPLOAD_BYTES:
-            self.w_track_info.content = error_md(f"{f.name}: file too large ({len(f.content) / 1e6:.1f} MB)")
-            return
-        digest = hashlib.sha256(f.content).hexdigest()[:10]
-        path = self.dash.uploads_dir / f"{digest}-{name}"
-        path.write_bytes(f.content)
-        opts = {"width_m": float(self.w_upload_width.value)} if suffix != ".csv" else {}
-        try:
-            track = load_track(path, **opts)
-        except Exception as exc:  # noqa: BLE001 - TrackError, or a loader bug: shown, not raised
-            msg = str(exc).replace(str(path), f.name).replace(path.name, f.name)
-            self.w_track_info.content = error_md(msg)
-            return
-        label = UPLOAD_PREFIX + name
-        self._uploads[label] = (str(path), track)
-        opts_list = list(self.w_track.options)
-        if label not in opts_list:
-            opts_list.insert(0, label)
-        self.w_track.options = opts_list
-        self.w_track.value = label
-        self._on_track_change()
-
-    # solving -------------------------------------------------------------------------
-    def _request(self) -> tuple[SolveRequest, Any]:
-        track_str, label, track = self._resolve_track()
-        req = SolveRequest(
-            track=track_str, track_label=label if track_str != label else "",
-            powertrain=self.w_powertrain.value, allocation=self.w_allocation.value,
-            v0_kmh=float(self.w_v0.value), mu=float(self.w_mu.value), ds_m=float(self.w_ds.value),
-            limits=self.w_limits.value, track_width_m=float(self.w_upload_width.value),
-        )
-        return req, track
-
-    def solve(self) -> None:
-        try:
-            req, track = self._request()
-        except Exception as exc:  # noqa: BLE001 - RequestError, TrackError: shown in the GUI
-            self.w_status.content = error_md(str(exc))
-            return
-        cached = self.dash.store.for_request(req)
-        if cached is not None:
-            self.w_status.content = f"cached: {_esc(cached.title)}"
-            self.select_run(cached, self.run if self.run is not cached else self.compare)
-            return
-        for j in self.dash.jobs.active():
-            if j.request.key == req.key:
-                self.w_status.content = f"already {j.state}: {_esc(req.label)}"
-                self.my_jobs.add(j.id)
-                return
-        job = self.dash.submit(req, owner=self.client.client_id, track=track)
-        self.my_jobs.add(job.id)
-        self.on_job(job, None)
-
-    def cancel(self) -> None:
-        for j in self.dash.jobs.active():
-            if j.id in self.my_jobs:
-                self.dash.jobs.cancel(j.id)
-
+    # jobs ----------------------------------------------------------------------------
     def on_job(self, job: Job, run: Run | None) -> None:
         """A job changed state (called from the job runner's thread)."""
-        mine = job.id in self.my_jobs
-        active = self.dash.jobs.active()
-        running = next((j for j in active if j.state == RUNNING), None)
-        shown = running or (job if not job.final else None)
-        if shown is not None:
-            who = "" if shown.id in self.my_jobs else " (another browser)" if shown.owner is not None else " (start-up example)"
-            queued = sum(1 for j in active if j.state != RUNNING)
-            self.w_progress.visible = True
-            self.w_progress.value = 100.0 * shown.fraction
-            self.w_status.content = _esc(shown.summary()) + who + (f" · {queued} queued" if queued else "")
-        else:
-            self.w_progress.visible = False
-        self.w_cancel.disabled = not any(j.id in self.my_jobs for j in active)
-        if job.final and (mine or job.owner is None):
-            if job.state == DONE and run is not None:
-                msg = _esc(job.summary())
-                if job.status not in ("solved", "acceptable", "simulated"):
-                    msg = error_md(job.summary())
-                self.w_status.content = msg
-                if mine or self.run is None or run.origin == "example":
-                    # compare with what was shown if it is a run on the same road
-                    previous = self.run if self.run is not None and self.run is not run else self.compare
-                    if previous is not None and previous.track_key != run.track_key:
-                        previous = None
-                    self.select_run(run, previous)
-            elif job.state == FAILED:
-                self.w_status.content = error_md(job.summary())
-            elif job.state == CANCELLED:
-                self.w_status.content = _esc(job.summary())
+        for t in self.tabs:
+            try:
+                t.on_job(job, run)
+            except Exception:  # noqa: BLE001 - one tab's bug must not hide the others' status
+                log.exception("tab %s on_job failed", type(t).__name__)
 
     # runs ----------------------------------------------------------------------------
+    def default_compares(self, run: Run) -> list[Run]:
+        """What a newly shown run is compared with: the run shown so far, if on the same road."""
+        prev = self.run if self.run is not None and self.run is not run else (self.compares[0] if self.compares else None)
+        if prev is None or prev is run or prev.track_key != run.track_key:
+            return []
+        return [prev]
+
     def on_runs_changed(self, select_latest: bool = False) -> None:
         runs = self.dash.store.list()
         with self.lock:
-            titles = [r.title for r in runs] or [NO_RUN]
-            self.w_run.options = titles
-            self.w_compare.options = [NO_COMPARE] + [r.title for r in runs]
-            if self.run is not None:
-                self.w_run.value = self.run.title
-            if self.compare is not None:
-                self.w_compare.value = self.compare.title
+            for t in self.tabs:
+                t.on_runs_changed()
             if select_latest and runs and self.run is None:
                 first = runs[0]
-                second = next((r for r in runs[1:] if r.origin == first.origin), None)
-                self.select_run(first, second)
+                second = next((r for r in runs[1:] if r.origin == first.origin and r.track_key == first.track_key), None)
+                self.select_run(first, [second] if second is not None else [])
 
-    def select_run(self, run: Run, compare: Run | None = None) -> None:
-        """Show ``run`` (and ``compare`` overlaid): scene, timeline, first frame, then the plots.
-
-        Instant for cached pairs; the first frame goes out before the plots so the scene is
-        alive while plotly.js draws.
-        """
+    def select_run(self, run: Run, compares: Run | list[Run] | None = None) -> None:
+        """Show ``run`` with ``compares`` (up to three runs on the same road) overlaid: scene,
+        timeline, first frame, then the plots. Instant for cached sets; the first frame goes out
+        before the plots so the scene is alive while plotly.js draws."""
         t0 = time.perf_counter()
-        if compare is run:
-            compare = None
+        cs = [] if compares is None else [compares] if isinstance(compares, Run) else list(compares)
+        seen: set[str] = {run.key}
+        keep = []
+        for c in cs:
+            if c is None or c.key in seen or c.track_key != run.track_key:
+                continue
+            seen.add(c.key)
+            keep.append(c)
+        cs = keep[:plots.MAX_RUNS - 1]
         with self.lock:
-            self.run, self.compare = run, compare
+            self.run, self.compares = run, cs
             data = run.data
             self.scene.set_geometry(run.geometry)
             with self.client.atomic():
                 self.scene.show_track(run.track, key=run.track_key)
-                self.scene.show_run(data, compare.traj if compare is not None else None)
-                self.w_run.value = run.title
-                self.w_compare.value = compare.title if compare is not None else NO_COMPARE
+                self.scene.show_run(data, [c.data for c in cs])
+                self.scene.set_run_visible(True)
                 self.w_time.max = math.ceil(max(data.t1, data.t0 + 0.01) * 100) / 100
                 self.w_time.min = math.floor(data.t0 * 100) / 100
                 self.w_time.value = self.w_time.min
-                v = run.traj["speed_mps"]
-                self.w_legend.content = gradient_html(3.6 * float(np.min(v)), 3.6 * float(np.max(v)))
-                self.w_run_info.content = _run_info(run, compare)
+                self.w_time_msg.visible = False
+                v = 3.6 * run.traj["speed_mps"]
+                self.w_legend.content = gradient_html(float(np.min(v)), float(np.max(v)))
+                for t in self.tabs:
+                    t.on_run_selected(run, cs)
             self.t = data.t0
             self._cam_heading = None
             self.render(force_readout=True)
             self.client.flush()
-            figs = run.figures_json(compare)
-            with self.client.atomic():
-                self._show_plots(figs)
+            self._send_plots()
             self.last_switch_s = time.perf_counter() - t0
-        if compare is not None:
+        if cs:
             # the swapped pair is a likely next choice: build its figures while the user looks
-            threading.Thread(target=compare.figures_json, args=(run,), daemon=True).start()
+            threading.Thread(target=cs[0].figures_json, args=([run] + cs[1:], self.x_axis), daemon=True).start()
 
-    def _show_plots(self, figs: dict[str, tuple[Any, str]]) -> None:
+    def _send_plots(self) -> None:
         """Create the plotly elements with their first figures (no empty placeholder: replacing a
         figure while plotly.js is still laying out the previous one raises in the browser), then
         replace their JSON on later switches."""
-        if not self.w_plots:
-            from app.dashboard.runs import PLOT_CONFIG
+        figs = self.run.figures_json(self.compares, self.x_axis)
+        with self.client.atomic():
+            if not self.w_plots:
+                from app.dashboard.runs import PLOT_CONFIG
 
-            with self.dash.plots_tab:
-                for name in plots.PANELS:
-                    self.w_plots[name] = self.client.gui.add_plotly(
-                        figs[name][0], config=PLOT_CONFIG, aspect=PLOT_ASPECT.get(name, 0.62))
-            return
-        for name, h in self.w_plots.items():
-            _set_plotly_json(h, figs[name][1])
+                with self.dash.plots_tab:
+                    for p in plots.PANEL_LIST:
+                        self.w_plots[p.name] = self.client.gui.add_plotly(figs[p.name][0], config=PLOT_CONFIG,
+                                                                          aspect=p.aspect)
+            else:
+                for name, h in self.w_plots.items():
+                    if name in figs:
+                        _set_plotly_json(h, figs[name][1])
+        self._send_cursor(self.run.data.frame(self.t), force=True)
 
     # playback ------------------------------------------------------------------------
     def tick(self, now: float) -> None:
@@ -405,12 +295,13 @@ class Session:
                 self.t += dt * self.speed
                 if self.t >= data.t1:
                     self.t = data.t0  # loop
+                    self._cam_heading = None
                 self.dirty = True
             if self.dirty:
                 self.render()
 
     def render(self, force_readout: bool = False) -> None:
-        """Send one frame of this client's playback."""
+        """Send one frame of this client's playback: scene, ghosts, plot cursors, readout."""
         with self.lock:
             if self.run is None:
                 return
@@ -419,7 +310,10 @@ class Session:
             now = time.perf_counter()
             with self.client.atomic():
                 self.scene.update(fs)
+                if self.compares:
+                    self.scene.update_ghosts([c.data.pose(self.t) for c in self.compares])
                 self._update_camera(fs)
+                self._send_cursor(fs)
                 if self.playing and now - self._last_slider > 0.1:
                     self._last_slider = now
                     self.w_time.value = round(fs.t_s, 2)
@@ -432,6 +326,11 @@ class Session:
                 del self.frame_times[:1000]
         self.first_frame_sent.set()
 
+    def _send_cursor(self, fs, force: bool = False) -> None:
+        x = fs.s_m if self.x_axis == "s" else fs.t_s
+        self.bridge.cursor(x, fs.ay_mps2 / 9.81, fs.ax_mps2 / 9.81, float(fs.position_m[0]), float(fs.position_m[1]),
+                           force=force)
+
     def _update_camera(self, fs) -> None:
         if self.camera_mode == "free":
             return
@@ -440,7 +339,8 @@ class Session:
             cam.update_timestamp  # noqa: B018 - raises until the browser reported its camera
         except AssertionError:
             return
-        if self._cam_heading is None:
+        if self._cam_heading is None or not self.playing:
+            # paused (a scrub, a click in a plot): behind the car at once, not a smoothed turn
             self._cam_heading = fs.yaw_rad
         else:
             d = math.atan2(math.sin(fs.yaw_rad - self._cam_heading), math.cos(fs.yaw_rad - self._cam_heading))
@@ -454,25 +354,6 @@ class Session:
         cam.look_at = look
         self._cam_applied = True
 
-    # rerun ---------------------------------------------------------------------------
-    def _stream_rerun(self) -> None:
-        run = self.run
-        if run is None:
-            self.w_rerun_status.content = error_md("no run selected")
-            return
-        url = self.w_rerun_url.value.strip()
-        self.w_rerun_status.content = "streaming…"
-        try:
-            from app.recording import stream_trajectory
-
-            rec = stream_trajectory(run.traj, spawn=not url, connect_url=url or None, track=run.track)
-            rec.disconnect()  # flushed already; do not keep one connection per click open
-        except Exception as exc:  # noqa: BLE001 - RecordingError, no viewer, network: shown
-            self.w_rerun_status.content = error_md(f"Rerun: {exc}".splitlines()[0])
-            return
-        where = url or "a local viewer"
-        self.w_rerun_status.content = f"sent {_esc(run.name)} to {_esc(where)}"
-
 
 def _set_plotly_json(handle, json_str: str) -> None:
     """Replace a plotly figure with an already serialised one (skips plotly's own to_json)."""
@@ -484,28 +365,6 @@ def _set_plotly_json(handle, json_str: str) -> None:
         handle.figure = pio.from_json(json_str)
 
 
-def _run_info(run: Run, compare: Run | None) -> str:
-    st = run.traj.stats
-    if st.status == "simulated":
-        how = f"simulated in {st.wall_s:.2f} s · {st.iterations} steps"
-    else:
-        how = f"status {st.status} · {st.iterations} iterations · solve {st.wall_s:.2f} s · {st.n_variables} variables"
-    lines = [f"**{_esc(run.name)}**", f"time **{run.traj.duration_s:.3f} s** · {how}"]
-    if st.message:
-        lines.append(_esc(st.message))
-    outcome = st.extra.get("outcome") if isinstance(st.extra, dict) else None
-    if outcome:
-        lines.append(f"closed-loop outcome: **{_esc(str(outcome))}**")
-    if run.origin == "example":
-        lines.append("(bundled example, solved by `assets/examples/make_examples.py`)")
-    if compare is not None:
-        d = compare.traj.duration_s - run.traj.duration_s
-        rel = 100.0 * d / run.traj.duration_s if run.traj.duration_s > 0 else float("nan")
-        lines.append(f"compared with {_esc(compare.name)}: {compare.traj.duration_s:.3f} s "
-                     f"({d:+.3f} s, {rel:+.2f} %) · dashed in the plots, grey line in the scene")
-    return "  \n".join(lines)
-
-
 def _readout(fs) -> str:
     w = ("FL", "FR", "RL", "RR")
     rows = " | ".join(w)
@@ -514,7 +373,9 @@ def _readout(fs) -> str:
     st = " | ".join(f"{math.degrees(x):.1f}" for x in fs.steer_rad)
     return (
         f"t {fs.t_s:.2f} s · s {fs.s_m:.0f} m · **{3.6 * fs.speed_mps:.0f} km/h** · "
-        f"a<sub>x</sub> {fs.ax_mps2 / 9.81:+.2f} g · a<sub>y</sub> {fs.ay_mps2 / 9.81:+.2f} g  \n"
-        f"γ0 {fs.gamma[0]:.2f} · γ1 {fs.gamma[1]:.2f} · γ2 {fs.gamma[2]:.2f}\n\n"
+        f"a<sub>x</sub> {fs.ax_mps2 / 9.81:+.2f} g · a<sub>y</sub> {fs.ay_mps2 / 9.81:+.2f} g\n\n"
         f"| | {rows} |\n|---|---|---|---|---|\n| T [N m] | {tq} |\n| η² | {eta} |\n| δ [°] | {st} |"
     )
+
+
+__all__ = ["Session", "esc", "error_md"]

@@ -123,7 +123,9 @@ def main() -> int:
                        "iteration": int(getattr(p, "iteration", 0)),
                        "objective": float(getattr(p, "objective", float("nan"))),
                        "infeasibility": float(getattr(p, "infeasibility", float("nan"))),
-                       "fraction": float(getattr(p, "fraction", float("nan")))})
+                       "fraction": float(getattr(p, "fraction", float("nan"))),
+                       "stage_number": int(getattr(p, "stage_number", 0)),
+                       "n_stages": int(getattr(p, "n_stages", 0))})
 
             try:
                 poll_cancel()

@@ -72,6 +72,10 @@ class SolveProgress:
     """A rough estimate of the overall progress in [0, 1]."""
     elapsed_s: float
     """Wall time since ``solve`` began."""
+    stage_number: int = 1
+    """Which stage this is (1, 2, ...): every IPOPT run (start, continuation step) is one."""
+    n_stages: int = 1
+    """How many stages the solve plans (a progress display shows "stage n of m")."""
 
 
     @property
@@ -284,7 +288,8 @@ class MinTimeProblem:
             if ctx.progress is not None:
                 frac = (stage + min(it / 80.0, 0.95)) / max(ctx.n_stages, 1)
                 try:
-                    ctx.progress(SolveProgress(label, it, obj, inf, min(frac, 1.0), time.monotonic() - ctx.t0))
+                    ctx.progress(SolveProgress(label, it, obj, inf, min(frac, 1.0), time.monotonic() - ctx.t0,
+                                               stage + 1, max(ctx.n_stages, stage + 1)))
                 except Exception:  # noqa: BLE001 - a broken progress display must not kill the solve
                     ctx.progress = None
             return ctx.check()

@@ -1,0 +1,180 @@
+"""What the dashboard does inside each browser beyond viser's widgets: a small script.
+
+viser 1.1 has no plotly events and re-sends a whole figure on every change, so a moving
+playback cursor as a figure update would cost a full redraw per frame. Instead the server
+sends, once per client, a script (:data:`SCRIPT`, through viser's ``RunJavascriptMessage``)
+that
+
+* draws the playback cursor over every plotly figure as a DOM overlay: a vertical line at
+  the current x in figures whose ``layout.meta.cursor`` is ``"x"``, a dot at the current
+  point in those marked ``"xy"`` (gg diagram, track map); per frame the server sends one
+  short call ``__tl.cursor({...})`` (:func:`cursor_js`), and the browser moves a few divs;
+* turns a click or a drag inside a plot's axes into a seek: the x value under the pointer is
+  written into a hidden text field of the session (:class:`Bridge`), whose ``on_update`` the
+  session turns into a playback time;
+* titles the tab "TorqueLab" and hides viser's own "File uploaded successfully" toast (the
+  dashboard reports an upload's outcome itself, so the two cannot contradict each other).
+"""
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable
+
+SEEK_LABEL = "tl-seek"
+
+SCRIPT = r"""
+(function () {
+  if (window.__tl) { return; }
+  const tl = window.__tl = { seekId: null, last: null, n: 0 };
+  const fix = () => {
+    if (document.title !== "TorqueLab") document.title = "TorqueLab";
+    document.querySelectorAll(".mantine-Notification-root").forEach((el) => {
+      if (el.style.display !== "none" && el.textContent.includes("File uploaded successfully")) el.style.display = "none";
+    });
+    const f = findSeek();
+    if (f && f.box.style.display !== "none") f.box.style.display = "none";
+    if (!tl.pending) { tl.pending = true; requestAnimationFrame(() => { tl.pending = false; tl.draw(); }); }
+  };
+  const findSeek = () => {
+    if (!tl.seekId) return null;
+    const lab = document.querySelector('label[for="' + tl.seekId + '"]');
+    let b = lab;
+    for (let i = 0; i < 8 && b; i++) {
+      const inp = b.querySelector && b.querySelector("input");
+      if (inp) return { inp: inp, box: b.parentElement || b };
+      b = b.parentElement;
+    }
+    return null;
+  };
+  tl.findSeek = findSeek;
+  new MutationObserver(fix).observe(document.body, { childList: true, subtree: true });
+  fix();
+  const overlay = (gd, cls, css) => {
+    let el = gd.querySelector(":scope > ." + cls);
+    if (!el) {
+      el = document.createElement("div");
+      el.className = cls;
+      el.style.cssText = "position:absolute;pointer-events:none;z-index:10;display:none;" + css;
+      if (getComputedStyle(gd).position === "static") gd.style.position = "relative";
+      gd.appendChild(el);
+    }
+    return el;
+  };
+  tl.draw = function () {
+    const c = tl.last;
+    if (!c || !tl.draw) return;
+    document.querySelectorAll(".js-plotly-plot").forEach((gd) => {
+      const fl = gd._fullLayout;
+      if (!fl || !fl.xaxis || !fl.yaxis) return;
+      const meta = fl.meta || {};
+      const xa = fl.xaxis, ya = fl.yaxis;
+      if (meta.cursor === "x") {
+        const el = overlay(gd, "tl-cursor", "width:0;border-left:1.5px solid #222;");
+        const px = xa._offset + xa.l2p(c.x);
+        const ok = isFinite(px) && px >= xa._offset - 0.5 && px <= xa._offset + xa._length + 0.5;
+        el.style.display = ok ? "block" : "none";
+        el.style.left = px + "px";
+        el.style.top = ya._offset + "px";
+        el.style.height = ya._length + "px";
+        el.dataset.x = String(c.x);
+      } else if (meta.cursor === "xy" && meta.keys) {
+        const el = overlay(gd, "tl-dot", "width:10px;height:10px;margin:-5px 0 0 -5px;border-radius:50%;" +
+                                          "background:#222;border:2px solid white;");
+        const px = xa._offset + xa.l2p(c[meta.keys[0]]), py = ya._offset + ya.l2p(c[meta.keys[1]]);
+        const ok = isFinite(px) && isFinite(py);
+        el.style.display = ok ? "block" : "none";
+        el.style.left = px + "px";
+        el.style.top = py + "px";
+      }
+    });
+  };
+  tl.cursor = function (c) { tl.last = c; tl.draw(); };
+  const setter = Object.getOwnPropertyDescriptor(HTMLInputElement.prototype, "value").set;
+  tl.seek = function (x) {
+    const f = findSeek();
+    if (!f || !isFinite(x)) return;
+    const inp = f.inp;
+    setter.call(inp, x.toFixed(4) + "|" + (++tl.n));
+    inp.dispatchEvent(new Event("input", { bubbles: true }));
+  };
+  const xAt = (gd, ev) => {
+    const fl = gd._fullLayout;
+    if (!fl || !fl.xaxis || (fl.meta || {}).cursor !== "x") return null;
+    const r = gd.getBoundingClientRect(), xa = fl.xaxis, ya = fl.yaxis;
+    const px = ev.clientX - r.left - xa._offset, py = ev.clientY - r.top - ya._offset;
+    if (px < 0 || px > xa._length || py < 0 || py > ya._length) return null;
+    return xa.p2l(px);
+  };
+  let dragging = null, lastSent = 0;
+  document.addEventListener("mousedown", (ev) => {
+    const gd = ev.target.closest && ev.target.closest(".js-plotly-plot");
+    if (!gd || ev.button !== 0) return;
+    const x = xAt(gd, ev);
+    if (x === null) return;
+    dragging = gd;
+    tl.seek(x);
+  }, true);
+  document.addEventListener("mousemove", (ev) => {
+    if (!dragging) return;
+    const now = performance.now();
+    if (now - lastSent < 60) return;
+    const x = xAt(dragging, ev);
+    if (x !== null) { lastSent = now; tl.seek(x); }
+  }, true);
+  document.addEventListener("mouseup", (ev) => {
+    if (dragging) { const x = xAt(dragging, ev); if (x !== null) tl.seek(x); }
+    dragging = null;
+  }, true);
+})();
+"""
+
+
+def _num(v: float) -> float | None:
+    return round(float(v), 4) if math.isfinite(float(v)) else None
+
+
+def cursor_js(x: float, gx: float, gy: float, mx: float, my: float) -> str:
+    """The per-frame call: cursor at ``x`` (s or t), gg dot at (gx, gy) in g, map dot at (mx, my) in m."""
+    return "window.__tl&&__tl.cursor(" + json.dumps(
+        {"x": _num(x), "gx": _num(gx), "gy": _num(gy), "mx": _num(mx), "my": _num(my)}) + ")"
+
+
+class Bridge:
+    """The script in one client and its way back (a hidden text field).
+
+    ``on_seek(x)`` receives the plot x value (distance or time, whichever the plots show)
+    clicked or dragged to.
+    """
+
+    def __init__(self, client, on_seek: Callable[[float], None]) -> None:
+        self.client = client
+        self.on_seek = on_seek
+        self.w_seek = client.gui.add_text(SEEK_LABEL, "")
+        self.w_seek.on_update(self._on_update)
+        self._last_cursor = ""
+        self.run_js(SCRIPT)
+        self.run_js(f"window.__tl&&(__tl.seekId={json.dumps(self.w_seek._impl.uuid)});")
+
+    def run_js(self, source: str) -> None:
+        from viser._messages import RunJavascriptMessage
+
+        self.client._websock_connection.queue_message(RunJavascriptMessage(source=source))
+
+    def cursor(self, x: float, gx: float, gy: float, mx: float, my: float, force: bool = False) -> None:
+        """Move the plots' cursor (a few dozen bytes to the browser; nothing if it did not move)."""
+        js = cursor_js(x, gx, gy, mx, my)
+        if js != self._last_cursor or force:
+            self._last_cursor = js
+            self.run_js(js)
+
+    def _on_update(self, event) -> None:
+        if event.client is None:
+            return
+        raw = str(self.w_seek.value).split("|", 1)[0].strip()
+        try:
+            x = float(raw)
+        except ValueError:
+            return
+        if math.isfinite(x):
+            self.on_seek(x)

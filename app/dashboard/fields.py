@@ -1,0 +1,112 @@
+"""GUI number fields that refuse a bad value visibly instead of clamping it.
+
+A :class:`CheckedNumber` is a viser number input without viser's own min/max (which would
+clamp silently in the browser) and a message line right under it. A value outside the valid
+range (or not a number) is refused: the box keeps what the user typed, the line under it says
+what is wrong and gives the range, and :attr:`CheckedNumber.value` keeps the last valid value
+while :attr:`CheckedNumber.error` is set (the Solve button refuses to run then).
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+
+def esc(s: str) -> str:
+    """Escape text for viser markdown/HTML."""
+    return str(s).replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
+
+
+def error_md(msg: str) -> str:
+    """A one-line error in red with a warning sign."""
+    return f'<span style="color:#c0392b">⚠ {esc(msg)}</span>'
+
+
+class CheckedNumber:
+    """A number input with a valid range ``[lo, hi]`` and a visible refusal.
+
+    Parameters
+    ----------
+    gui : viser GUI API (``client.gui``)
+    label : str
+        The field's label (also used in the message).
+    initial, lo, hi, step : float
+        Initial value, valid range, step of the arrows.
+    unit : str
+        Unit for the message (``"km/h"``).
+    on_change : callable, optional
+        Called with the new value when a valid value is entered.
+    """
+
+    def __init__(self, gui, label: str, initial: float, lo: float, hi: float, step: float, unit: str = "", *,
+                 hint: str | None = None, on_change: Callable[[float], None] | None = None,
+                 slider: bool = False) -> None:
+        self.label, self.lo, self.hi, self.unit = label, float(lo), float(hi), unit
+        self._value = float(initial)
+        self.error: str | None = None
+        self.on_change = on_change
+        rng = f"valid: {lo:g} to {hi:g} {unit}".rstrip()
+        if slider:
+            self.handle = gui.add_slider(label, min=lo, max=hi, step=step, initial_value=initial,
+                                         hint=hint or rng)
+        else:
+            self.handle = gui.add_number(label, initial, step=step, hint=(f"{hint} ({rng})" if hint else rng))
+        self.msg = gui.add_markdown("", visible=False)
+        self.handle.on_update(self._on_update)
+
+    @property
+    def value(self) -> float:
+        """The last valid value."""
+        return self._value
+
+    @property
+    def disabled(self) -> bool:
+        return bool(self.handle.disabled)
+
+    @disabled.setter
+    def disabled(self, v: bool) -> None:
+        self.handle.disabled = v
+
+    def check(self, raw: Any) -> str | None:
+        """The refusal message for ``raw``, or None when it is valid."""
+        try:
+            v = float(raw)
+        except (TypeError, ValueError):
+            return f"{self.label}: {raw!r} is not a number"
+        if not math.isfinite(v):
+            return f"{self.label}: {raw!r} is not a number"
+        if not self.lo <= v <= self.hi:
+            u = f" {self.unit}" if self.unit else ""
+            return f"{self.label}: {v:g}{u} refused, valid range {self.lo:g} to {self.hi:g}{u}"
+        return None
+
+    def set_range(self, lo: float, hi: float) -> None:
+        self.lo, self.hi = float(lo), float(hi)
+
+    def _on_update(self, event) -> None:
+        if event is not None and getattr(event, "client", 1) is None:
+            return
+        self.submit(self.handle.value)
+
+    def submit(self, raw: Any) -> bool:
+        """Validate ``raw`` (as if typed): accept it or show the refusal. Returns whether accepted."""
+        err = self.check(raw)
+        self.error = err
+        if err is not None:
+            self.msg.content = error_md(err)
+            self.msg.visible = True
+            return False
+        self.msg.visible = False
+        self.msg.content = ""
+        self._value = float(raw)
+        if self.on_change is not None:
+            self.on_change(self._value)
+        return True
+
+    def set(self, v: float) -> None:
+        """Set a valid value from the program (clears a refusal)."""
+        self._value = float(v)
+        self.error = None
+        self.msg.visible = False
+        self.handle.value = float(v)
