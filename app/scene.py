@@ -286,16 +286,15 @@ class PlaybackData:
 
     def time_at_distance(self, s_m: float) -> float:
         """The playback time at distance ``s_m`` (first passage; clamped to the run)."""
-        s = np.maximum.accumulate(self.m[:, 6])
+        s = np.maximum.accumulate(self.m[:, self.ROW.index("s")])
         return float(np.interp(float(s_m), s, self.t))
 
     def pose(self, t_s: float) -> tuple[np.ndarray, float]:
         """(CoG position (3,), yaw) at ``t_s``: what a ghost car needs."""
         t = self.t
         tt = min(max(float(t_s), t[0]), t[-1])
-        x = float(np.interp(tt, t, self.m[:, 0]))
-        y = float(np.interp(tt, t, self.m[:, 1]))
-        psi = float(np.interp(tt, t, self.m[:, 2]))
+        L = self.ROW
+        x, y, psi = (float(np.interp(tt, t, self.m[:, L.index(k)])) for k in ("x", "y", "psi"))
         return np.array([x, y, 0.0]), psi
 
     def frame(self, t_s: float) -> FrameState:

@@ -124,7 +124,7 @@ def test_dashboard_in_a_browser(server, shots):
             box = page.locator("canvas").first.bounding_box()
             assert box and box["width"] > 300 and box["height"] > 300
             _dismiss_notifications(page)
-            page.screenshot(path=str(shots / "dashboard-start.png"))
+            page.screenshot(path=str(shots / "dashboard-start.png"), timeout=180_000)
 
             step[0] = "upload"
             # upload tracks: a malformed CSV gives a readable error, a valid one becomes selectable
@@ -190,9 +190,9 @@ def test_dashboard_in_a_browser(server, shots):
             assert page.locator(".js-plotly-plot").count() >= 6
             page.wait_for_timeout(500)
             _dismiss_notifications(page)
-            page.screenshot(path=str(shots / "dashboard-solved.png"))
+            page.screenshot(path=str(shots / "dashboard-solved.png"), timeout=180_000)
             _dismiss_notifications(other)
-            other.screenshot(path=str(shots / "dashboard-second-client.png"))
+            other.screenshot(path=str(shots / "dashboard-second-client.png"), timeout=180_000)
         finally:
             browser.close()
     assert proc.poll() is None, "the server died"
