@@ -469,6 +469,19 @@ def test_bad_csv(tmp_path, lines, match):
     assert "bad.csv" in msg and "\n" not in msg
 
 
+def test_tum_header_with_or_without_the_hash(tmp_path):
+    """The TUM header is accepted as '# x_m,...' and as plain 'x_m,...' (as pandas writes it)."""
+    a, b = tmp_path / "a.csv", tmp_path / "b.csv"
+    a.write_text("\n".join(GOOD))
+    b.write_text("\n".join(["x_m,y_m,w_tr_right_m,w_tr_left_m"] + GOOD[1:]))
+    from core.track.io import read_tum_csv
+
+    ra, rb = read_tum_csv(a), read_tum_csv(b)
+    assert ra.keys() == rb.keys()
+    for k in ra:
+        np.testing.assert_array_equal(ra[k], rb[k])
+
+
 def test_missing_file_unknown_name_and_suffix(tmp_path):
     with pytest.raises(TrackError, match="file not found"):
         load_track(tmp_path / "nope.csv")

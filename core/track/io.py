@@ -47,7 +47,8 @@ def _read_text(path: Path) -> str:
 def read_tum_csv(path: str | os.PathLike) -> dict[str, np.ndarray]:
     """Read and check the raw columns of a TUM ``tracks/*.csv`` file (no smoothing).
 
-    The file has one header line ``# x_m,y_m,w_tr_right_m,w_tr_left_m`` and then four
+    The file has one header line ``# x_m,y_m,w_tr_right_m,w_tr_left_m`` (the leading ``#`` is
+    optional: spreadsheets and pandas write the header without it) and then four
     comma-separated numbers per line, in metres; the loop is closed implicitly (the last point
     is not a copy of the first).
 
@@ -70,7 +71,7 @@ def read_tum_csv(path: str | os.PathLike) -> dict[str, np.ndarray]:
         raise TrackError(f"{path}: empty file")
     lineno, header = numbered[0]
     cols = tuple(c.strip() for c in header.lstrip("#").split(","))
-    if not header.startswith("#") or cols != TUM_HEADER:
+    if cols != TUM_HEADER:
         raise TrackError(f"{path}: line {lineno}: bad header {header[:60]!r}, expected '# {','.join(TUM_HEADER)}'")
     rows = []
     for lineno, ln in numbered[1:]:
