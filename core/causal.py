@@ -17,8 +17,8 @@ direction phi, cos phi : sin phi = a_x : a_y)
     N_f = a_x cos delta_1 + a_y sin delta_1,   N_r = a_x cos delta_2 + a_y sin delta_2,
 
 F_zf, F_zr the axle loads. With delta_2 = 0 this is the paper's eq (25a) exactly; delta_2
-(rear steer, 4WIM + 4WS) generalises it the same way Lemma 4.1 does. The papers' README lists
-the typo fixed here: the rear axle load of eq (26b) is proportional to g a + h a_x (eq 4),
+(rear steer, 4WIM + 4WS) generalises it the same way Lemma 4.1 does. docs/pitfalls.md ("Slips in the papers'
+text") lists the typo fixed here: the rear axle load of eq (26b) is proportional to g a + h a_x (eq 4),
 not g b + h a_x.
 
 The pole of g0 and how it is treated

@@ -8,7 +8,7 @@ Presets reproduce Table A1 of both papers:
   for overactuated electric vehicles", VSD 2014, Table A1 (36 kW, 777 Nm per motor and the
   sliding-mode controller gains).
 
-Both tables label the areas in m; they are m^2 (see ``shared/papers/README``).
+Both tables label the areas in m; they are m^2 (``docs/pitfalls.md``, "Slips in the papers' text").
 Presets live as TOML in ``assets/vehicles/`` and a user's TOML file loads the same way.
 """
 from __future__ import annotations
@@ -142,7 +142,7 @@ class VehicleParams:
         if self.roll_split_front <= 0 or self.roll_split_rear <= 0:
             raise ParameterError("roll_split_front and roll_split_rear must be positive")
         # Safety eq (9): the lateral loads balance the roll moment m h a_y only if
-        # (l2 k_f + l1 k_r) / (l1 + l2) = 1 (shared/PITFALLS.md, "Roll split").
+        # (l2 k_f + l1 k_r) / (l1 + l2) = 1 (docs/pitfalls.md, "Roll split").
         balance = (self.cog_to_rear_m * self.roll_split_front + self.cog_to_front_m * self.roll_split_rear) / self.wheelbase_m
         if abs(balance - 1.0) > 1e-9:
             raise ParameterError(

@@ -22,7 +22,7 @@ limits + slip limiter), each switched on or off by its table in a plant file (``
 * **tyre relaxation** (:class:`TyreRelaxation`): first-order slip dynamics in the slip-velocity
   form, sigma_x kappa' = (omega r - v_L) - |v_L| kappa and sigma_y tan(alpha)' = -v_C - |v_L|
   tan(alpha) (Pacejka 2002, ch. 7), which settle on the kinematic slips of eq (5) and, unlike
-  them, stay finite at standstill (PITFALLS "A richer plant": they remove the wheel-spin stiffness);
+  them, stay finite at standstill (docs/pitfalls.md "A richer plant": they remove the wheel-spin stiffness);
 * **actuators** (:class:`Actuators`): motor torque with a first-order lag and a rate limit,
   friction brakes with their own lag (the motor regenerates down to minus its drive limit, the
   brake takes the rest), steering with a lag and a rate limit;

@@ -11,7 +11,7 @@ so F_L^2 + F_C^2 = F^2 <= (mu F_z)^2 (eq 10, the friction circle). mintime's D i
 The forward model is written once over CasADi expressions (it serves the optimiser) and is
 wrapped as :func:`tyre_function`; :func:`invert` (safety section 5.7) is the numeric inverse
 used by the online allocators. sigma is regularised as sqrt(sigma_L^2 + sigma_C^2 + eps^2)
-so that derivatives exist at zero slip (PITFALLS "Zero slip"); the inverse accounts for it
+so that derivatives exist at zero slip (docs/pitfalls.md "Zero slip"); the inverse accounts for it
 exactly, so forward(invert(F)) == F to round-off.
 """
 from __future__ import annotations

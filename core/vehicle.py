@@ -35,7 +35,7 @@ def wheel_offsets(p: VehicleParams) -> tuple[np.ndarray, np.ndarray]:
 def b_matrix(p: VehicleParams) -> np.ndarray:
     """B of mintime eq (5) / safety eq (2): F = B F_xy with F_xy = [Fx1l Fy1l Fx1r Fy1r ...].
 
-    The safety paper's printed y row misses an entry (PITFALLS); the intended row is
+    The safety paper's printed y row misses an entry (docs/pitfalls.md "Slips in the papers' text"); the intended row is
     [0 1 0 1 0 1 0 1].
     """
     chi_l, chi_c = wheel_offsets(p)
@@ -182,7 +182,7 @@ def slips(vx, vy, yaw_rate, delta, omega, p: VehicleParams):
 
 
 def steady_wheel_forces(vx, vy, yaw_rate, delta, kappa, ax, ay, mu, p: VehicleParams):
-    """Tyre forces with the wheel in steady state, slip given (PITFALLS "The steady-state wheel").
+    """Tyre forces with the wheel in steady state, slip given (docs/pitfalls.md "The steady-state wheel").
 
     With eq (11) read as T = r F_L, each wheel's slip kappa is the free variable; the torque,
     wheel speed and power follow. Loads use the CoG accelerations (a_x, a_y) (eq 4).

@@ -318,7 +318,7 @@ def main() -> int:
         "## QP backends and the accuracy of the per-wheel split",
         "",
         "With Q on newtons and R ~ 1/(mu F_z) per newton the error term outweighs the friction-use term by ~10^7 "
-        "(shared/PITFALLS.md), and the friction-use term alone decides how force is split between the wheels. The QP "
+        "(docs/pitfalls.md \"Conditioning of the allocation QP\"), and the friction-use term alone decides how force is split between the wheels. The QP "
         "backends were therefore judged on the per-wheel forces, not on B F_xy:",
         "",
         "* **DAQP** (dual active set, dense; default): solves the KKT system of its active set exactly; "

@@ -373,17 +373,17 @@ def main() -> int:
     w("* **Earth-frame dynamics** (eqs 1, 14, 16), written in the frame of node k so only relative angles appear: "
       "position and velocity of the CoG and the yaw angle/rate are integrated over dt_k by forward Euler (the paper) "
       "or the trapezoidal rule (second order, `scheme=\"trapezoidal\"`). Integrating body-frame velocities instead "
-      "lets Euler create speed from the integration error (PITFALLS); the energy check below shows what remains.")
+      "lets Euler create speed from the integration error (docs/pitfalls.md \"Curvilinear coordinates\"); the energy check below shows what remains.")
     w("* **Load transfer closed by variables:** a_x, a_y and M_z are node variables tied to the tyre forces by "
       "m a = F - Δ (eqs 1, 4, Appendix 2).")
-    w("* **Steady-state wheels:** eq (11) read as T = r F_L (the README's slip); the slip of each wheel is the "
+    w("* **Steady-state wheels:** eq (11) read as T = r F_L (docs/pitfalls.md \"Slips in the papers' text\"); the slip of each wheel is the "
       "decision variable, the magic formula (eqs 6-9) gives F_L, F_C inside the friction circle (eq 10) by construction, "
       "torque, wheel speed and power follow.")
     w("* **Powertrains** (Remark 5.1): `4wim-2ws` (δ1, four torques), `4wim-4ws` (plus δ2, same limit), `axle-diff` "
       "(T_1l = T_1r, T_2l = T_2r; an axle motor has twice a wheel motor's rating).")
     w(f"* **Causal allocation** (Section 4): u_T is a node variable and T_i = u_T share_i(γ0, γ1, γ2) are equality "
       f"constraints, so only the steer and u_T are free. The rule is `core.causal`, written once over CasADi "
-      f"symbols and used by the online allocator too: γ1, γ2 from the eq (4) loads (eq 26b with the README's fix, rear load "
+      f"symbols and used by the online allocator too: γ1, γ2 from the eq (4) loads (eq 26b with the fix in docs/pitfalls.md, rear load "
       f"∝ g a + h a_x), γ0 from eq (25a). **The pole of γ0** (mild braking mid-corner, where the paper's clip jumps from "
       f"+1 to -1) is handled so: wherever the paper's ratio is not clipped the rule is exactly the paper's; where "
       f"|D| < ε |N| (D/N = 1/γ0, i.e. where the exact front share would exceed 1/ε = {1 / GAMMA0_EPS:g} u_T) the quotient is "
@@ -391,7 +391,7 @@ def main() -> int:
       f"saturation. ε = {GAMMA0_EPS:g} in production; larger ε is available for continuation.")
     w("* **Motor limits** (`motors`): T_i ≤ 777 N m and T_i ω_i ≤ 36 kW per motor (braking bounded by friction only). "
       "Under Euler the power is checked at the mean speed of each step, which keeps the kinetic energy gained per step "
-      "within P dt (PITFALLS: checking at the start of the step makes 5 m Euler runs ~0.4 % too fast); trapezoidal "
+      "within P dt (docs/pitfalls.md \"Power limit under Euler\": checking at the start of the step makes 5 m Euler runs ~0.4 % too fast); trapezoidal "
       "checks the nodes.")
     w("* **Open and closed:** an open manoeuvre starts on the centre line at v0 (no side slip, no yaw rate, heading "
       "along the road) and ends anywhere on the last wayline (`end=\"centre\"` fixes the end point as eq 20 does); a "
@@ -505,7 +505,7 @@ def main() -> int:
     w("Track `monaco-last900`: the smoothed bacinger/f1-circuits centre line from 900 m before the start/finish line "
       "(Tabac exit, Piscine, Rascasse, Anthony Noghès), 8 m wide (no measured widths exist; `core.track`). 5 m Euler "
       "grid. The entry speed is the car's own: the problem starts 350 m earlier, at the Nouvelle Chicane, with a free "
-      "speed, and only the last 900 m are timed (PITFALLS \"Monaco entry speed\").")
+      "speed, and only the last 900 m are timed (docs/pitfalls.md \"Monaco entry speed\").")
     w("")
     w("| scenario | optimal (s) | causal (s) | causal vs optimal | entry speed opt./causal (km/h) | top speed (km/h) |")
     w("|---|---|---|---|---|---|")
@@ -545,7 +545,7 @@ def main() -> int:
     ax_ = {a: 100 * (ta / t2 - 1) for a, t2, _, ta, _, _, _, _ in crows}
     w("**Why 4WS gains more than the paper says.** Table A1's lateral drag is large (C_y A_y = 3 x 2.7 m²): with rear "
       "steer the optimum turns the car sideways (body slip above 40°) and uses that drag as an extra brake before the "
-      "corner (PITFALLS). Reported, not hidden: with the lateral drag switched off the 4WS gain falls to "
+      "corner (docs/pitfalls.md \"Lateral drag\"). Reported, not hidden: with the lateral drag switched off the 4WS gain falls to "
       f"{nd[130]:+.2f} % (130°) and {nd[180]:+.2f} % (180°), the paper's -0.5 %, and {nd[90]:+.2f} % on the 90° corner, "
       "where the turn-in, which the rear steer speeds up, is a larger share of the manoeuvre. Even without the drag the "
       "4WS car uses a large body slip and the full rear steer; the paper does not say whether its 4WS car was limited "

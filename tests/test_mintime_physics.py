@@ -124,7 +124,7 @@ def test_powertrains_on_a_corner_follow_fig13():
     """Remark 5.1 / Fig. 13 at 5 m: axle differentials +3 to +4.5 % (90-degree corner, pinned +2.5 %
     to +6 %; we get +3.8 %); 4WS about -0.5 % (180-degree corner with the lateral drag switched off,
     pinned -1.0 % to -0.1 %; we get -0.45 %; with the drag the 4WS car drives sideways and brakes on
-    it, PITFALLS)."""
+    it, docs/pitfalls.md "Lateral drag")."""
     t2 = solve(track="corner-90", v0_kmh=100.0, ds_m=5.0).duration_s
     ta = solve(track="corner-90", v0_kmh=100.0, ds_m=5.0, powertrain="axle-diff").duration_s
     assert 0.025 < ta / t2 - 1 < 0.06

@@ -148,7 +148,7 @@ def test_serial_run_resume_retry_and_warm_starts(tmp_path):
 
 @pytest.mark.slow
 def test_two_threads_in_one_process_give_the_serial_results(tmp_path):
-    """PITFALLS "Studies on several workers": one cached transcription per structure, one callback."""
+    """docs/pitfalls.md "Studies on several workers": one cached transcription per structure, one callback."""
     cases = study_from_dict(SMALL).build_cases()
     serial = [run_case({"case": c.index, "kind": "mintime", "scenario": c.scenario, "dir": str(tmp_path / "a"),
                         "mode": "cold"}) for c in cases]

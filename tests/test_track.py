@@ -11,7 +11,7 @@ import pytest
 from core import track as T
 from core.track import Track, TrackError, load_track
 
-# Closed-loop polyline lengths of the TUM files (shared/tracks/SOURCES.md, section 3).
+# Closed-loop polyline lengths of the TUM files (assets/tracks/README.md, checks of the raw files).
 TUM_LENGTHS_M = {
     "norisring": 2295.8, "spa": 7000.1, "monza": 5790.2, "silverstone": 5886.8, "hockenheim": 4569.2,
     "zandvoort": 4316.5, "budapest": 4376.9, "spielberg": 4315.4, "suzuka": 5802.9, "catalunya": 4649.8,
@@ -97,7 +97,7 @@ def test_generator_options_change_geometry():
 
 
 def test_mean_curvature_closes_the_heading_on_any_grid():
-    """Sum of mean curvature * step = exact heading change (PITFALLS: node curvature turns short)."""
+    """Sum of mean curvature * step = exact heading change (docs/pitfalls.md "Curvature per step")."""
     tr = load_track("hairpin")
     for ds in (5.0, 2.5, 3.7):
         s = np.append(np.arange(0.0, tr.length_m, ds), tr.length_m)
@@ -392,7 +392,7 @@ def test_norisring_hairpins_load_and_are_tight():
     tr = load_track("norisring")
     assert tr.length_m == pytest.approx(2295.8, rel=0.005)
     rep = tr.bounds_check()
-    # inner width nearly equals the radius at the hairpin near s = 1650 m (PITFALLS), but no fold-over
+    # inner width nearly equals the radius at the hairpin near s = 1650 m (docs/pitfalls.md "Norisring"), but no fold-over
     assert 0.85 < rep["max_inner_ratio"] <= 1.0
     assert rep["s_max_inner_ratio"] == pytest.approx(1650, abs=20)
     # too little smoothing makes the hairpin's inner edge fold over: reported, or clipped on request
@@ -423,7 +423,7 @@ def test_monaco_last900_segment():
     assert not seg.closed
     assert seg.length_m == pytest.approx(900.0, abs=1e-9)
     s_sf = T.monaco_start_finish_s(loop)
-    assert s_sf == pytest.approx(2430.0, abs=15.0)  # SOURCES.md: the line at s ~ 2430 m on the raw polyline
+    assert s_sf == pytest.approx(2430.0, abs=15.0)  # assets/tracks/README.md: the line at s ~ 2430 m on the raw polyline
     end = seg.at(900.0)
     b = loop.at(s_sf)
     assert (float(end["x_m"]), float(end["y_m"])) == pytest.approx((float(b["x_m"]), float(b["y_m"])), abs=1e-6)

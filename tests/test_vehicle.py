@@ -202,7 +202,7 @@ def test_rotations_inverse_and_norm():
 
 
 # --------------------------------------------------------------------------------------------
-# Resistance (mintime Appendix 2 with the nu reading of the papers' README; safety Appendix 1)
+# Resistance (mintime Appendix 2 with the nu reading of docs/pitfalls.md; safety Appendix 1)
 # --------------------------------------------------------------------------------------------
 def test_resistance_mintime_appendix2():
     vm = VehicleModel(MT)

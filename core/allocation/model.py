@@ -7,7 +7,7 @@ resistance forces, so the physics enters as:
 * ``G`` (4 x 8) and ``f_z,bar`` (4): the quasi-static loads as a function of the tyre forces,
   F_z = f_z,bar(v) + G F_xy (eq 40d / 27e): ``vertical_loads(cog_accelerations(B F_xy, v))`` from
   the vehicle module. The paper's eqs (27e), (29d), (37d), (40d) leave the resistance forces out of
-  the load transfer while its eq (12e) keeps them (shared/PITFALLS.md); we keep them by default
+  the load transfer while its eq (12e) keeps them (docs/pitfalls.md "Slips in the papers' text"); we keep them by default
   (``include_resistance``) so that the allocator's loads are the plant's quasi-static loads;
 * the loads implied by the demand itself, F_z(F*) (eq 31), saturated, for the weights R(F*);
 * the drive limit F_x,i <= min(T/r, P/v_x) (eq 40f, Appendix 3 eq A4).

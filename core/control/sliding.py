@@ -15,7 +15,7 @@ with the generalised force F = [F_x, F_y, M_z] (eq 2) as its (virtual) control i
 Here M = diag(m, m, I_z), g(v) = [-v_y psi', v_x psi', 0] (eq 4) and R(v) the resistance forces
 (Appendix 1), evaluated with :func:`core.vehicle.resistance` (no second copy of the model).
 
-Notes on the printed equations (conversion slips, see ``shared/papers/README.md``):
+Notes on the printed equations (conversion slips; see also ``docs/pitfalls.md``):
 
 * eq (26) prints the constant term of the characteristic polynomial as k_a/eps; eq (25) gives
   lambda^2 + (k_a/eps) lambda + k_a k_eta / eps (what :func:`linear_regime` returns; tested).

@@ -5,7 +5,7 @@ is c(s_k) + n_k N(s_k), with the lateral offset n_k bounded by the road widths. 
 written with one variable instead of three: (19b) puts the CoG on the normal line, (19a) bounds
 it by the road edges of eq (18). The steps use the exact centre-line geometry between nodes
 (displacement and heading change from ``Track.at``), so no per-step curvature approximation
-enters the dynamics (PITFALLS "Curvature per step" does not arise).
+enters the dynamics (docs/pitfalls.md "Curvature per step" does not arise).
 """
 from __future__ import annotations
 
@@ -136,7 +136,7 @@ def make_grid(sc: Scenario) -> Grid:
     margin = sc.options.road_margin_m
     hi = p["width_left_m"][k] - margin
     lo = -(p["width_right_m"][k] - margin)
-    # keep 1 - n kappa >= clearance on the inside of bends (PITFALLS "Norisring")
+    # keep 1 - n kappa >= clearance on the inside of bends (docs/pitfalls.md "Norisring")
     reach = (1.0 - sc.options.min_turn_clearance) / np.maximum(np.abs(kap), 1e-9)
     hi = np.where(kap > 0, np.minimum(hi, reach), hi)
     lo = np.where(kap < 0, np.maximum(lo, -reach), lo)

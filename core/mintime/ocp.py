@@ -19,10 +19,10 @@ Formulation (see ``docs/reproduction.md`` for the reasoning and the checks):
   R(psi_{k+1}) v_{k+1} - R(psi_k) v_k = dt_k R(psi_k) a_k, psi_{k+1} - psi_k = dt_k r_k,
   r_{k+1} - r_k = dt_k M_z,k / I_z; the trapezoidal scheme averages the right-hand sides of
   both ends. Integrating earth-frame (not body-frame) velocities avoids the energy that body
-  frame Euler creates in the spatial coordinate (PITFALLS "Curvilinear coordinates").
-* **Accelerations as variables** (PITFALLS "load-transfer loop"): a_x, a_y per node, tied to
+  frame Euler creates in the spatial coordinate (docs/pitfalls.md "Curvilinear coordinates").
+* **Accelerations as variables** (docs/pitfalls.md "Load-transfer loop"): a_x, a_y per node, tied to
   the tyre forces by m a = F - Delta (eqs 1, 4, Appendix 2).
-* **Steady-state wheels** (eq 11 read as T = r F_L, PITFALLS): the slip kappa_i of each wheel
+* **Steady-state wheels** (eq 11 read as T = r F_L, docs/pitfalls.md "The steady-state wheel"): the slip kappa_i of each wheel
   is the decision variable; F_L, F_C follow from the magic formula (eqs 6-9, so the friction
   circle eq 10 holds by construction), torque T_i = r F_Li, wheel speed and power follow.
 * **Causal allocation**: u_T is a variable and T_i = u_T share_i(gamma(a_x, a_y, delta)) are
@@ -30,7 +30,7 @@ Formulation (see ``docs/reproduction.md`` for the reasoning and the checks):
   are free (Section 5).
 * **Motor limits** (``motors``): T_i <= T_bar, T_i omega_i <= P_bar per motor. Under Euler the
   power is checked at the mean speed of the step, which makes the kinetic energy gained over a
-  step at most P_bar dt (PITFALLS "Power limit under Euler"); trapezoidal checks the nodes.
+  step at most P_bar dt (docs/pitfalls.md "Power limit under Euler"); trapezoidal checks the nodes.
 """
 from __future__ import annotations
 
@@ -158,7 +158,7 @@ BRAKE_PENALTY_S = 1.0e-3
 """Weight of the friction-brake penalty added to the objective, s: BRAKE_PENALTY_S / L sum_k ds
 sum_i (T_b,i / T_ref)^2 (about 1e-4 s on a lap). It makes regeneration come first when energy
 is free (no binding budget), which otherwise leaves the regen / friction split a flat direction
-(PITFALLS "Energy")."""
+(docs/pitfalls.md "Energy")."""
 
 
 def _rot(angle, v):
@@ -355,7 +355,7 @@ class Transcription:
         srows.add("heading", dpsi - turn, scale=dt_ref)
         srows.add("yaw_rate", b["r"] - a["r"] - dyaw, scale=2.0 * dt_ref)
         if lim.power_max_w is not None and st.scheme == "euler":
-            # wheel speed at the mean velocity of the step (PITFALLS "Power limit under Euler")
+            # wheel speed at the mean velocity of the step (docs/pitfalls.md "Power limit under Euler")
             dk = pt.wheel_steers(a["steer"])
             vl_mid, _ = wheel_velocities(0.5 * (a["vx"] + b["vx"]), 0.5 * (a["vy"] + b["vy"]), 0.5 * (a["r"] + b["r"]), dk, p)
             o_k = dict(zip(node_p.name_out(), node_p(a["vx"], a["vy"], a["r"], a["steer"], a["kappa"], a["ax"], a["ay"],
@@ -367,7 +367,7 @@ class Transcription:
                       - k_power * par["motor_power_max_w"], lb=-np.inf, ub=0.0, scale=lim.power_max_w)
         e_step = None
         if en is not None:
-            # ---- energy over one step: the battery state (PITFALLS "Energy") -----------------
+            # ---- energy over one step: the battery state (docs/pitfalls.md "Energy") -----------------
             # Euler: the step's power at its mean velocity, node k's velocity and node k+1's written
             # in node k's body frame (the kinetic energy gained over a step is then exactly
             # h (m a_k + resistance) . v_mid, so the balance closes); trapezoidal: the mean of the nodes.
@@ -411,7 +411,7 @@ class Transcription:
                 shaft = 0.5 * h * (ca.dot(ok_["torque"], ok_["omega"]) + ca.dot(oj["torque"], oj["omega"]))
                 res_work = 0.5 * h * (ca.dot(ok_["res"], vk) + ca.dot(oj["res"], vj))
             # the tyres never give energy back: the wheels' shaft work over a step pays for the kinetic
-            # energy the discrete dynamics gain and the resistance work (PITFALLS "Energy"; without this
+            # energy the discrete dynamics gain and the resistance work (docs/pitfalls.md "Energy"; without this
             # row a slow run can harvest the O(h^2 a^2) energy error of the scheme through long steps)
             d_ke = 0.5 * m * (ca.sumsqr(vj) - ca.sumsqr(vk)) + 0.5 * iz * (b["r"] ** 2 - a["r"] ** 2)
             srows.add("tyre_dissipation", shaft - d_ke - res_work, lb=0.0, ub=np.inf, scale=1000.0)

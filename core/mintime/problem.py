@@ -4,7 +4,7 @@
 :mod:`core.mintime.ocp` and solves it with IPOPT (MUMPS):
 
 1. **initial guess** (``guess_mu_scales``): the quasi-steady point-mass speed profile on the
-   centre line at mu, then at 0.85 mu, ... (PITFALLS "Several starts"), or a warm start from an
+   centre line at mu, then at 0.85 mu, ... (docs/pitfalls.md "Several starts"), or a warm start from an
    earlier :class:`~core.trajectory.Trajectory` (interpolated in s);
 2. **causal allocation** (``causal_starts``): several starts (the optimal-allocation
    solution, the point-mass guess, and optionally a continuation in the regularisation eps
@@ -412,7 +412,7 @@ class MinTimeProblem:
             "build_s": round(build_s, 4), "timing": _sum_timing(attempts), "gamma0_eps": best.eps,
         }
         if best.ok and best.lam_p is not None:
-            # IPOPT's lam_p is MINUS d(optimal objective)/dp (PITFALLS "Sensitivities"); the
+            # IPOPT's lam_p is MINUS d(optimal objective)/dp (docs/pitfalls.md "Sensitivities"); the
             # objective is the NLP's (manoeuvre time, any run-in, plus the smoothing penalty)
             extra["d_objective_d_param"] = {name: float(-best.lam_p[i]) for i, name in enumerate(NLP_PARAMETERS)
                                             if name not in ("gamma0_eps", "smoothing_weight")}
@@ -433,7 +433,7 @@ class MinTimeProblem:
     # -- energy: a budget no run can meet --------------------------------------------------
     GENEROUS_TIME_FACTOR = 3.0
     """The least energy of a manoeuvre is searched among runs at most this many times slower
-    than the point-mass minimum time (PITFALLS "Energy": minimum energy subject to a generous time)."""
+    than the point-mass minimum time (docs/pitfalls.md "Energy": minimum energy subject to a generous time)."""
 
     def minimum_energy_problem(self) -> MinTimeProblem:
         """The minimum-energy problem of this scenario, with a generous time bound."""

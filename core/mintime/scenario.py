@@ -51,7 +51,7 @@ class SolveOptions:
     the edge); half the car width (0.8 m) keeps the whole car on the road."""
     min_turn_clearance: float = 0.1
     """Lower bound on 1 - n kappa (the inner road edge may reach the centre of curvature on
-    Norisring's hairpins; PITFALLS "Norisring"): |n| <= 0.9 R on the inside of a bend."""
+    Norisring's hairpins; docs/pitfalls.md "Norisring"): |n| <= 0.9 R on the inside of a bend."""
     slip_bound: float = 0.4
     """|kappa_i| <= slip_bound (the force peaks at |sigma| = 0.21 for Table A1's B, C)."""
     smoothing_weight: float = 0.1
@@ -63,14 +63,14 @@ class SolveOptions:
     longer; the hairpin at 5 m gets 0.11 % longer (0.3 % at w = 0.3, mostly from the slip
     term). 0 gives the paper's pure minimum time."""
     guess_mu_scales: tuple[float, ...] = (1.0, 0.85)
-    """Point-mass initial guesses at these fractions of mu are tried in turn (PITFALLS
+    """Point-mass initial guesses at these fractions of mu are tried in turn (docs/pitfalls.md
     "Several starts"); ``keep_best`` decides whether all are solved or only until one solves."""
     keep_best: bool = False
     """Solve every start and keep the fastest solved one (slower, more robust); otherwise stop
     at the first start that solves."""
     causal_starts: tuple[str, ...] = ("from-optimal", "from-guess")
     """Starts of the causal problem; the fastest solved end point is kept (the causal NLP has
-    many local optima, PITFALLS "The causal rule"). ``from-optimal``: the optimal-allocation
+    many local optima, docs/pitfalls.md "The causal rule"). ``from-optimal``: the optimal-allocation
     solution of the same scenario; ``from-guess``: the point-mass guess; ``continuation``: the
     point-mass guess, then the gamma0 regularisation eps lowered along
     ``gamma0_continuation`` to ``gamma0_eps``, each stage warm-started. A start that fails at
@@ -145,7 +145,7 @@ class Scenario:
     centre line heading along the road (a fixed final point p_f as in eq 20)."""
     run_in_m: float = 0.0
     """Open manoeuvres on a segment of a loop (``monaco-last900``): distance of the loop solved
-    before the segment but not timed, so the entry speed is the car's own (PITFALLS "Monaco
+    before the segment but not timed, so the entry speed is the car's own (docs/pitfalls.md "Monaco
     entry speed"). The result covers the segment only."""
     options: SolveOptions = field(default_factory=SolveOptions)
     """How to solve (tolerances, starts, continuation)."""

@@ -3,7 +3,7 @@
 One code path (:func:`run_study`) drives every executor. The executor only offers *slots*
 (a process of the pool, a Dask worker, or this process) that run :func:`run_case` on plain
 data (a scenario dataclass and paths) and return plain data (a row); every worker builds and
-caches its own NLP (PITFALLS "Studies on several workers").
+caches its own NLP (docs/pitfalls.md "Studies on several workers").
 
 **Continuation.** Cases that differ only in the last numeric axis form a chain, sorted by that
 value. A chain is run case after case in one slot, each case warm-started from its solved

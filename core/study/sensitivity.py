@@ -2,7 +2,7 @@
 
 The vehicle parameters of :data:`core.mintime.ocp.VEHICLE_NLP_PARAMETERS` and the friction mu
 enter the minimum-time NLP as CasADi parameters ``p``. At the optimum, IPOPT's (CasADi's)
-``lam_p`` is MINUS the derivative of the optimal objective with respect to p (PITFALLS
+``lam_p`` is MINUS the derivative of the optimal objective with respect to p (docs/pitfalls.md
 "Sensitivities"; the envelope theorem: dJ*/dp = dL/dp at the primal-dual solution), so one solve
 gives every derivative. The objective is the manoeuvre time plus the small smoothing penalty
 (``SolveOptions.smoothing_weight``, about 0.1 % of the time): the derivative is of that sum;

@@ -31,7 +31,7 @@ ends of the interval (blended), so a track made of arcs and straights whose brea
 samples (every generator) is reproduced *exactly* at any s. Curvature and widths are
 interpolated linearly. :meth:`Track.mean_curvature` (heading change over a step divided by
 its length) is the quantity the optimal-control problem should use per step (see
-``shared/PITFALLS.md``: node curvature makes a discretised 180-degree arc turn short).
+``docs/pitfalls.md`` "Curvature per step": node curvature makes a discretised 180-degree arc turn short).
 
 Errors are :class:`TrackError` (a ``ValueError``) with a one-line message naming the file or
 track and the problem.

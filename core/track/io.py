@@ -26,7 +26,7 @@ TUM_HEADER = ("x_m", "y_m", "w_tr_right_m", "w_tr_left_m")
 MONACO_SMOOTHING_M = 4.0
 """Default smoothing length for the Monaco GeoJSON polygon, in m."""
 MONACO_WIDTH_M = 8.0
-"""Default total road width of Monaco, in m (no measured widths exist; ``shared/tracks/SOURCES.md`` s.4)."""
+"""Default total road width of Monaco, in m (no measured widths exist; ``assets/tracks/README.md``, Monaco)."""
 
 _WGS84_A = 6378137.0
 _WGS84_F = 1.0 / 298.257223563

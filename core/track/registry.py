@@ -27,7 +27,7 @@ from .io import (
 from .type import DEFAULT_DS_M, Track, TrackError
 
 MONACO_START_FINISH_LONLAT = (7.42127, 43.73504)
-"""Start/finish line of Monaco (lon, lat in degrees), from OSM relation 148194 (SOURCES.md s.4)."""
+"""Start/finish line of Monaco (lon, lat in degrees), from OSM relation 148194 (``assets/tracks/README.md``, Monaco)."""
 MONACO_LAST_M = 900.0
 """Length of the ``monaco-last900`` segment (mintime Section 5.2), in m."""
 
@@ -61,7 +61,7 @@ def make_monaco_last900(width_m: float = MONACO_WIDTH_M, smoothing: float = MONA
     start/finish line (:func:`monaco_start_finish_s`, about 2430 m on the loop, whose s = 0 is
     the first GeoJSON vertex in Casino Square). The segment's own s = 0 is at the Tabac exit;
     it runs through Piscine 1 and 2, Rascasse and Anthony Noghes to the line. The road width is
-    an assumption (8 m total by default; no measured widths exist, SOURCES.md s.4).
+    an assumption (8 m total by default; no measured widths exist, ``assets/tracks/README.md``).
     """
     check_positive(length_m, "monaco-last900: length_m", TrackError)
     loop = _monaco(width_m=width_m, smoothing=smoothing, ds_m=ds_m)

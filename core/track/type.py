@@ -263,7 +263,7 @@ class Track:
 
         Use this per discretisation step of the optimal-control problem rather than the node
         curvature: summed over the steps it reproduces the exact heading change of the track
-        (a 180-degree hairpin turns exactly pi), see ``shared/PITFALLS.md``.
+        (a 180-degree hairpin turns exactly pi), see ``docs/pitfalls.md`` "Curvature per step".
 
         Parameters
         ----------
@@ -498,7 +498,7 @@ class Track:
         1 / (1 + (omega l)^4): features of wavelength 2 pi l keep half their amplitude.
         Unlike a spline fitted to a tolerance (FITPACK's ``s``), it never drops knots, so it
         neither shortens a coarse polygon by cutting whole corners nor makes cusps
-        (``shared/PITFALLS.md``). Arc length (Gauss-Legendre on |c'|), heading atan2(y', x')
+        (``docs/pitfalls.md`` "Monaco polygon"). Arc length (Gauss-Legendre on |c'|), heading atan2(y', x')
         and curvature (x'y'' - y'x'')/|c'|^3 come from the spline's derivatives; the result is
         sampled uniformly at ``ds_m`` (closed: adjusted to divide the loop). Widths are
         interpolated linearly in polyline arc length and kept as given (they are not shifted
