@@ -30,7 +30,7 @@ def _version() -> str:
         from importlib.metadata import version
 
         return version("torquelab")
-    except Exception:  # noqa: BLE001 - not installed as a distribution
+    except Exception:  # not installed as a distribution
         return "unknown"
 
 
@@ -154,11 +154,11 @@ def _main(argv: list[str], json_mode: bool) -> int:
     except BrokenPipeError:
         # stdout closed early (e.g. piped into `head`): not worth a traceback.
         try:
-            sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - silence the interpreter's flush at exit
+            sys.stdout = open(os.devnull, "w")  # silence the interpreter's flush at exit
         except OSError:
             pass
         return cliutil.EXIT_FAILURE
-    except Exception as exc:  # noqa: BLE001 - classified below; bugs are re-raised
+    except Exception as exc:  # classified below; bugs are re-raised
         if cliutil.SIGNALS.signum is not None:
             raise cliutil.Cancelled(cliutil.SIGNALS.signum) from None
         if debug or not cliutil.is_user_error(exc):

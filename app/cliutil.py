@@ -74,7 +74,7 @@ class ArgumentParser(argparse.ArgumentParser):
 
     last_error: str | None = None
 
-    def error(self, message: str):  # noqa: D102 - argparse's
+    def error(self, message: str):  # argparse's
         ArgumentParser.last_error = " ".join(str(message).split())
         super().error(message)
 

@@ -149,7 +149,7 @@ def record_trajectory(
     except BaseException:
         try:
             rec.disconnect()
-        except Exception:  # noqa: BLE001 - best effort while already failing
+        except Exception:  # best effort while already failing
             pass
         tmp.unlink(missing_ok=True)
         raise

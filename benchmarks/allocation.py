@@ -68,7 +68,7 @@ def machine() -> dict:
                 break
     except OSError:
         pass
-    import casadi  # noqa: E401
+    import casadi
     import clarabel
     import osqp
 
@@ -78,7 +78,7 @@ def machine() -> dict:
         from importlib.metadata import version
 
         vers["daqp"] = version("daqp")
-    except Exception:  # noqa: BLE001
+    except Exception:
         pass
     return {"cpu": cpu, "cores": os.cpu_count(), "load": os.getloadavg(), "versions": vers,
             "date": _dt.datetime.now().strftime("%Y-%m-%d %H:%M"), "host": platform.node()}
@@ -142,7 +142,7 @@ def main() -> int:
     p = load_vehicle("safety2014")
     try:
         ref = lap_reference(p, source=args.reference)
-    except Exception as exc:  # noqa: BLE001 - say so and fall back, the latency does not depend on it much
+    except Exception as exc:  # say so and fall back, the latency does not depend on it much
         if args.reference != "mintime":
             raise
         print(f"# minimum-time lap unavailable ({type(exc).__name__}: {exc}); using the point-mass lap", flush=True)

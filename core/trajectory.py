@@ -449,7 +449,7 @@ def _read_npz(path: Path) -> dict[str, np.ndarray]:
             samples = {k: z[k] for k in z.files}
     except TrajectoryError:
         raise
-    except Exception as exc:  # noqa: BLE001 - numpy and zipfile raise several types for corrupt files
+    except Exception as exc:  # numpy and zipfile raise several types for corrupt files
         raise TrajectoryError(f"{path.name}: not a trajectory npz ({' '.join(str(exc).split())})") from None
     for k, a in samples.items():
         if a.dtype.kind not in "biuf":

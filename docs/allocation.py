@@ -66,7 +66,7 @@ def main() -> int:
     note = ""
     try:
         ref = lap_reference(p, source=args.reference)
-    except Exception as exc:  # noqa: BLE001
+    except Exception as exc:
         if args.reference != "mintime":
             raise
         note = (f"**The minimum-time lap was not available when this page was written ({type(exc).__name__}: {exc}); "

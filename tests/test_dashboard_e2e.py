@@ -92,7 +92,7 @@ def _dismiss_notifications(page) -> None:
     for btn in page.locator(".mantine-Notification-root button").all():
         try:
             btn.click(timeout=2000)
-        except Exception:  # noqa: BLE001 - already gone
+        except Exception:  # already gone
             pass
 
 

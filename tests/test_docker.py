@@ -259,7 +259,7 @@ def test_no_machine_specific_settings_in_the_dockerfile():
 
 
 class _Ok(BaseHTTPRequestHandler):
-    def do_GET(self):  # noqa: N802
+    def do_GET(self):
         self.send_response(200)
         self.end_headers()
         self.wfile.write(b"ok")

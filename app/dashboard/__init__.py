@@ -249,7 +249,7 @@ class Dashboard:
             for s in self._sessions():
                 try:
                     s.tick(t0)
-                except Exception:  # noqa: BLE001 - a disconnecting client must not stop the others
+                except Exception:  # a disconnecting client must not stop the others
                     log.debug("tick failed", exc_info=True)
             dt = time.perf_counter() - t0
             self._stop.wait(max(0.002, period - dt))
@@ -273,7 +273,7 @@ class Dashboard:
         self.jobs.stop()
         try:
             self.server.stop()
-        except Exception:  # noqa: BLE001
+        except Exception:
             pass
         self._tmp.cleanup()
 

@@ -294,7 +294,7 @@ class JobRunner:
                 proc.stdin.write('{"cmd": "quit"}\n')  # type: ignore[union-attr]
                 proc.stdin.flush()  # type: ignore[union-attr]
                 proc.wait(timeout=2)
-            except Exception:  # noqa: BLE001
+            except Exception:
                 pass
         if proc.poll() is None:
             proc.kill()
@@ -307,7 +307,7 @@ class JobRunner:
     def _notify(self, job: Job) -> None:
         try:
             self.on_change(job)
-        except Exception:  # noqa: BLE001 - a GUI error must not kill the runner
+        except Exception:  # a GUI error must not kill the runner
             log.exception("job listener failed")
 
     def _loop(self) -> None:
@@ -319,7 +319,7 @@ class JobRunner:
                 continue
             try:
                 self._run(job)
-            except Exception as exc:  # noqa: BLE001
+            except Exception as exc:
                 log.exception("job %s crashed the runner", job.id)
                 job.state, job.message, job.t_end = FAILED, f"internal error: {exc}", time.time()
                 self._notify(job)

@@ -201,7 +201,7 @@ class RunStore:
             for fn in list(self._listeners):
                 try:
                     fn(run)
-                except Exception:  # noqa: BLE001
+                except Exception:
                     log.exception("run listener failed")
         return run
 
@@ -237,7 +237,7 @@ class RunStore:
                     req = None
             try:
                 self.add(traj, request=req, origin="cache", persist=False)
-            except Exception as exc:  # noqa: BLE001 - one bad entry never stops the server
+            except Exception as exc:  # one bad entry never stops the server
                 log.warning("skipping cached run %s: %s", p.name, " ".join(str(exc).split())[:200])
                 continue
             n += 1

@@ -201,7 +201,7 @@ class Session:
         for t in self.tabs:
             try:
                 t.on_job(job, run)
-            except Exception:  # noqa: BLE001 - one tab's bug must not hide the others' status
+            except Exception:  # one tab's bug must not hide the others' status
                 log.exception("tab %s on_job failed", type(t).__name__)
 
     # runs ----------------------------------------------------------------------------

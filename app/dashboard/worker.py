@@ -87,7 +87,7 @@ def main() -> int:
     proto = os.fdopen(os.dup(1), "w", buffering=1)
     os.dup2(2, 1)
     sys.stdout = proto
-    from app.dashboard import solvejob  # noqa: F401 - import casadi and the model once, up front
+    from app.dashboard import solvejob  # import casadi and the model once, up front
 
     solvejob.warm_up()
     reader = _StdinLines()
@@ -135,7 +135,7 @@ def main() -> int:
                        "message": traj.stats.message, "cancelled": cancel.is_set()})
             except solvejob.Cancelled:
                 _send({"event": "error", "job": job, "message": "cancelled", "cancelled": True})
-            except Exception as exc:  # noqa: BLE001 - reported to the GUI as one line
+            except Exception as exc:  # reported to the GUI as one line
                 one_line = f"{type(exc).__name__}: {exc}" if not isinstance(exc, ValueError) else str(exc)
                 _send({"event": "error", "job": job, "message": one_line.splitlines()[0] if one_line else repr(exc),
                        "cancelled": cancel.is_set()})

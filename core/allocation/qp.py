@@ -163,7 +163,7 @@ class DaqpBackend(QPBackend):
                 if flag2 in (1, 2):
                     x, flag = np.array(x2, dtype=float), flag2
                     finite = bool(np.all(np.isfinite(x)))
-            except Exception as exc:  # noqa: BLE001
+            except Exception as exc:
                 msg += f"; retry raised {type(exc).__name__}"
         if flag == 1 and finite:
             status = "ok"

@@ -277,7 +277,7 @@ class MinTimeProblem:
         warm = lam is not None
         try:
             solver = tr.solver(warm, self.scenario.options.max_iter, self.scenario.options.print_level)
-        except Exception as exc:  # noqa: BLE001 - casadi raises RuntimeError with its own text
+        except Exception as exc:  # casadi raises RuntimeError with its own text
             return _Attempt(label, "failed", f"building the NLP failed: {exc}", z0, None, None, 0, 0.0, math.nan, eps)
         cb = tr.callback
         lbg, ubg = self._gbounds()
@@ -290,7 +290,7 @@ class MinTimeProblem:
                 try:
                     ctx.progress(SolveProgress(label, it, obj, inf, min(frac, 1.0), time.monotonic() - ctx.t0,
                                                stage + 1, max(ctx.n_stages, stage + 1)))
-                except Exception:  # noqa: BLE001 - a broken progress display must not kill the solve
+                except Exception:  # a broken progress display must not kill the solve
                     ctx.progress = None
             return ctx.check()
 
@@ -303,7 +303,7 @@ class MinTimeProblem:
         try:
             sol = solver(**args)
             st = solver.stats()
-        except Exception as exc:  # noqa: BLE001
+        except Exception as exc:
             cb.hook = None
             return _Attempt(label, "failed", f"IPOPT raised: {' '.join(str(exc).split())[:300]}", z0, None, None,
                             cb.iteration, time.monotonic() - t0, math.nan, eps)
@@ -383,7 +383,7 @@ class MinTimeProblem:
         tb = time.monotonic()
         try:
             tr = self.transcription
-        except Exception as exc:  # noqa: BLE001
+        except Exception as exc:
             raise MinTimeError(f"could not build the minimum-time NLP: {exc}") from None
         construct_s = time.monotonic() - tb
         build0 = tr.build_s

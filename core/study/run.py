@@ -190,7 +190,7 @@ class SerialExecutor:
             f.set_result(run_case(task))
         except (KeyboardInterrupt, SystemExit):
             raise
-        except Exception as exc:  # noqa: BLE001 - becomes the case's error row
+        except Exception as exc:  # becomes the case's error row
             f.set_exception(exc)
         return f
 
@@ -509,7 +509,7 @@ def run_study(study: Study, out: str | os.PathLike, *, executor: str = "pool", w
                         continue
                     row = {"case": case.index, "status": "error", "ok": False, "scenario_hash": case.scenario_hash,
                            "message": "the worker process died"}
-                except Exception as exc:  # noqa: BLE001 - any failure of one case is that case's row
+                except Exception as exc:  # any failure of one case is that case's row
                     row = {"case": case.index, "status": "error", "ok": False, "scenario_hash": case.scenario_hash,
                            "message": f"{type(exc).__name__}: {' '.join(str(exc).split())}"[:300]}
                 row.update(dict(case.values))
@@ -531,7 +531,7 @@ def run_study(study: Study, out: str | os.PathLike, *, executor: str = "pool", w
         for fut in list(running):
             try:
                 fut.cancel()
-            except Exception:  # noqa: BLE001
+            except Exception:
                 pass
         if own:
             ex.close()

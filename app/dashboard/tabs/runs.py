@@ -134,7 +134,7 @@ class RunsTab(Tab):
 
             rec = stream_trajectory(run.traj, spawn=not url, connect_url=url or None, track=run.track)
             rec.disconnect()  # flushed already; do not keep one connection per click open
-        except Exception as exc:  # noqa: BLE001 - RecordingError, no viewer, network: shown
+        except Exception as exc:  # RecordingError, no viewer, network: shown
             self.w_rerun_status.content = error_md(f"Rerun: {exc}".splitlines()[0])
             return
         where = url or "a local viewer"

@@ -134,7 +134,7 @@ class ScenarioTab(Tab):
     def _on_track_change(self, preview: bool = True) -> None:
         try:
             _, label, tr = self.resolve_track()
-        except Exception as exc:  # noqa: BLE001 - TrackError and anything the loader raises
+        except Exception as exc:  # TrackError and anything the loader raises
             self.w_track_info.content = error_md(str(exc))
             return
         self.w_upload_msg.visible = False  # a good track is chosen: an old upload error no longer applies
@@ -177,7 +177,7 @@ class ScenarioTab(Tab):
         opts = {"width_m": float(self.f_width.value)} if suffix != ".csv" else {}
         try:
             track = load_track(path, **opts)
-        except Exception as exc:  # noqa: BLE001 - TrackError, or a loader bug: shown, not raised
+        except Exception as exc:  # TrackError, or a loader bug: shown, not raised
             msg = " ".join(str(exc).replace(str(path), f.name).replace(path.name, f.name).split())
             self._upload_error(f"not uploaded: {msg}")
             try:
@@ -217,7 +217,7 @@ class ScenarioTab(Tab):
         s = self.session
         try:
             req, track = self.request()
-        except Exception as exc:  # noqa: BLE001 - RequestError, TrackError: shown in the GUI
+        except Exception as exc:  # RequestError, TrackError: shown in the GUI
             self.w_status.content = error_md(" ".join(str(exc).split()))
             return
         cached = s.dash.store.for_request(req)
