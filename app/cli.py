@@ -22,7 +22,7 @@ from types import ModuleType
 from app import cliutil
 
 #: The command modules, in the order ``--help`` lists them: ``app/cmd_<name>.py``.
-COMMANDS = ("solve", "simulate", "record", "serve", "allocation_bench", "study", "sensitivity")
+COMMANDS = ("solve", "simulate", "record", "serve", "allocation_bench", "study", "sensitivity", "pareto")
 
 
 def _version() -> str:

@@ -187,9 +187,9 @@ class VehicleParams:
 _DEG_KEYS = {"max_steer_deg": "max_steer_rad"}
 
 
-OPTIONAL_IN_FILE = ("name", "gravity_mps2", "controller")
-"""Fields a complete vehicle file may leave out: its name, g (9.81 m/s^2) and the controller gains
-(Table A1 of the safety paper). Every other field of :class:`VehicleParams` must be given, or
+OPTIONAL_IN_FILE = ("name", "gravity_mps2", "controller", "energy")
+"""Fields a complete vehicle file may leave out: its name, g (9.81 m/s^2), the controller gains
+(Table A1 of the safety paper) and the ``[energy]`` section (without it: no energy model). Every other field of :class:`VehicleParams` must be given, or
 the file must name the preset it starts from (``base = "safety2014"``)."""
 
 

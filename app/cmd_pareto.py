@@ -1,0 +1,114 @@
+"""``torquelab pareto``: the time-energy Pareto front of a manoeuvre or lap (:mod:`core.study.pareto`).
+
+Epsilon-constraint method: the minimum-time run, the least energy within ``--slow-factor`` times
+its time, and ``--points`` budgets between, each a minimum-time solve warm-started from its
+neighbour; one front per configuration (``--fronts``: optimal and causal allocation, axle motors
+with open differentials) on one plotly chart (``--html``). ``--json`` ends stdout with one JSON
+object holding every front's points. Exit 1 if any front has no solved point beyond its first.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from app import cliutil
+
+FRONT_NAMES = ("optimal", "causal", "axle-diff")
+
+
+def _fronts(text: str) -> tuple[str, ...]:
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    bad = [n for n in names if n not in FRONT_NAMES]
+    if bad or not names:
+        raise argparse.ArgumentTypeError(f"unknown front {bad[0] if bad else text!r}; choose from {', '.join(FRONT_NAMES)}")
+    return names
+
+
+def _points(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 2, got {text!r}") from None
+    if not 2 <= n <= 50:
+        raise argparse.ArgumentTypeError(f"must be in [2, 50], got {text!r}")
+    return n
+
+
+def _slow(text: str) -> float:
+    v = cliutil.positive_float(text)
+    if not 1.0 < v <= 5.0:
+        raise argparse.ArgumentTypeError(f"must be in (1, 5], got {text!r}")
+    return v
+
+
+def register(subparsers) -> None:
+    p = cliutil.add_command(
+        subparsers, "pareto",
+        help="time against energy: the Pareto front of a manoeuvre or lap (energy model)",
+        description=(
+            "Minimum time subject to a range of energy budgets (epsilon-constraint method), from the\n"
+            "unconstrained minimum-time run down to the least energy within --slow-factor times its time;\n"
+            "optimal and causal allocation and axle motors on one chart. Needs a vehicle with [energy]."
+        ),
+        examples=[
+            "torquelab pareto --track hairpin --points 6 --html hairpin-front.html",
+            "torquelab pareto --track norisring --ds 5 --points 10 --fronts optimal,axle-diff --json",
+        ],
+    )
+    p.add_argument("--track", required=True, metavar="NAME|FILE", help="track name or file (.csv, .geojson)")
+    p.add_argument("--points", type=_points, default=10, metavar="N", help="points per front, both ends included (default: 10)")
+    p.add_argument("--fronts", type=_fronts, default=FRONT_NAMES, metavar="LIST",
+                   help="comma-separated: optimal, causal, axle-diff (default: all three)")
+    p.add_argument("--slow-factor", type=_slow, default=1.3, metavar="F",
+                   help="slow end: least energy within F x the minimum time (default: 1.3)")
+    p.add_argument("--ds", "--ds-m", dest="ds_m", type=cliutil.positive_float, default=5.0, metavar="M",
+                   help="step along the centre line, m (default: %(default)s)")
+    p.add_argument("--scheme", default="euler", choices=("euler", "trapezoidal"), help="transcription (default: euler)")
+    p.add_argument("--limits", default="motors", choices=("friction", "motors"), help="limit set (default: motors)")
+    p.add_argument("--vehicle", default="mintime2014", metavar="NAME|TOML", help="vehicle preset or TOML (default: %(default)s)")
+    p.add_argument("--v0-kmh", type=cliutil.positive_float, default=100.0, metavar="KMH",
+                   help="speed at the start of an open manoeuvre, km/h (default: %(default)s)")
+    p.add_argument("--max-wall-s", type=cliutil.positive_float, metavar="S", help="wall-time limit per front")
+    p.add_argument("--html", metavar="FILE.html", help="write the front chart (self-contained HTML)")
+    cliutil.add_json_flag(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    out = cliutil.Output(args)
+    if args.html is not None and not str(args.html).lower().endswith(".html"):
+        print(f"{cliutil.PROG} pareto: error: --html must name a .html file, got {args.html!r}", file=sys.stderr)
+        return cliutil.EXIT_USAGE
+    from core import mintime
+    from core.study.pareto import pareto_fronts
+
+    base = mintime.Scenario(track=args.track, vehicle=args.vehicle, limits=args.limits, ds_m=args.ds_m,
+                            scheme=args.scheme, v0_kmh=args.v0_kmh, energy=True)
+    mintime.MinTimeProblem(base)  # bad input (track, vehicle without [energy]) fails here, before any solve
+    with cliutil.progress(f"pareto {base.track_name}", enabled=not args.json) as bar:
+        fronts = pareto_fronts(base, names=args.fronts, n_points=args.points, slow_factor=args.slow_factor,
+                               progress=bar, max_wall_s=args.max_wall_s)
+    data = [f.to_dict() for f in fronts]
+    fields = {"track": base.track_name, "ds_m": args.ds_m, "limits": args.limits, "fronts": data,
+              "total_wall_s": sum(f.wall_s for f in fronts)}
+    if args.html:
+        from app.energy_plots import write_pareto_html
+
+        fields["html"] = str(write_pareto_html(data, args.html, title=f"Pareto fronts: {base.track_name}"))
+    failed = [f.name for f in fronts if len(f.solved) < 2]
+    lines = []
+    for f in fronts:
+        pts = ", ".join(f"{p.energy_kwh:.4f} kWh {p.time_s:.3f} s" for p in f.solved)
+        lines.append(f"{f.name}: {len(f.solved)}/{len(f.points)} points solved in {f.wall_s:.1f} s"
+                     f"{'' if f.monotone else ' (NOT monotone)'}: {pts}")
+    if "html" in fields:
+        lines.append(f"saved {fields['html']}")
+    if failed:
+        msg = f"no front for {', '.join(failed)} (the minimum-time or the minimum-energy solve failed)"
+        if args.json:
+            cliutil.emit_json({"ok": False, "error": msg, **fields})
+        print("\n".join(lines), file=sys.stderr)
+        print(f"{cliutil.PROG}: error: {msg}", file=sys.stderr)
+        return cliutil.EXIT_FAILURE
+    out.result(fields, text="\n".join(lines))
+    return cliutil.EXIT_OK

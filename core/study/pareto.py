@@ -1,0 +1,178 @@
+"""The time-energy Pareto front of a manoeuvre by the epsilon-constraint method (``core.energy``).
+
+For one configuration (powertrain and allocation) the front runs from the minimum-time run
+(its energy E_0, budget not binding) to a slow end (the least battery energy within
+``slow_factor`` times the minimum time, E_low): ``n_points`` budgets evenly spaced in
+[E_low, E_0], each solved for minimum time subject to the budget, in order of decreasing budget,
+each warm-started from its neighbour (in this process IPOPT's own primal-dual solution, since the
+budget is a bound and all points share one NLP). The points of a front are therefore a chain of
+the study engine's kind (``core.study.run``): a loop of its own here, so the study engine can take
+it over (one axis ``energy_kwh`` per chain) without changing the result.
+
+Several configurations on one chart (:func:`pareto_fronts`): optimal and causal allocation and
+axle motors with open differentials; at equal energy the time gap between the optimal and the
+axle-differential fronts is what torque vectoring is worth.
+"""
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from core.energy import EnergyError
+from core.mintime import OK_STATUSES, MinTimeProblem, Scenario
+
+FRONTS = {"optimal": ("4wim-2ws", "optimal"), "causal": ("4wim-2ws", "causal"), "axle-diff": ("axle-diff", "optimal")}
+"""Named configurations of a front chart: (powertrain, allocation)."""
+
+
+@dataclass(frozen=True)
+class FrontPoint:
+    """One solved budget of a front."""
+
+    budget_kwh: float | None
+    """The energy budget (``None``: the unconstrained minimum-time run; the slow end is a budget too)."""
+    time_s: float
+    """Manoeuvre (lap) time, s."""
+    energy_kwh: float
+    """Net battery energy the run used, kWh (at most the budget, to IPOPT's tolerance)."""
+    regen_kwh: float
+    """Regenerated energy, kWh."""
+    losses_kwh: float
+    """Motor + inverter losses, kWh."""
+    status: str
+    """The solver status (``solved``/``acceptable`` count; anything else is not on the front)."""
+    iterations: int
+    """IPOPT iterations of this point."""
+    wall_s: float
+    """Wall time of this point, s."""
+
+    @property
+    def ok(self) -> bool:
+        return self.status in OK_STATUSES
+
+
+@dataclass(frozen=True)
+class ParetoFront:
+    """The time-energy front of one configuration."""
+
+    name: str
+    """Configuration name (a key of :data:`FRONTS`, or ``powertrain/allocation``)."""
+    label: str
+    """The base scenario's label."""
+    points: tuple[FrontPoint, ...]
+    """The unconstrained run first, then decreasing budgets."""
+    minimum_energy_kwh: float
+    """E_low: the least energy found within :attr:`slow_time_s` (the front's slow end)."""
+    slow_time_s: float
+    """The time bound of the minimum-energy run (``slow_factor`` x the minimum time)."""
+    wall_s: float
+    """Wall time of the whole front, s."""
+    extra: dict = field(default_factory=dict)
+    """Anything else (iterations of the minimum-energy run, ...)."""
+
+    @property
+    def solved(self) -> list[FrontPoint]:
+        """The points that solved (the ones drawn and ranked)."""
+        return [p for p in self.points if p.ok]
+
+    @property
+    def monotone(self) -> bool:
+        """A smaller budget never gives a shorter time (to 1e-6 relative) over the solved points."""
+        pts = sorted(self.solved, key=lambda p: -p.energy_kwh)
+        return all(b.time_s >= a.time_s * (1 - 1e-6) for a, b in zip(pts, pts[1:]))
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "label": self.label, "minimum_energy_kwh": self.minimum_energy_kwh,
+                "slow_time_s": self.slow_time_s, "wall_s": self.wall_s, "monotone": self.monotone,
+                "points": [{**p.__dict__, "ok": p.ok} for p in self.points], **self.extra}
+
+
+def _point(traj, budget, wall) -> FrontPoint:
+    x = traj.stats.extra
+    return FrontPoint(budget, traj.duration_s, float(x.get("energy_kwh", math.nan)), float(x.get("regen_kwh", math.nan)),
+                      float(x.get("losses_kwh", math.nan)), traj.stats.status, traj.stats.iterations, wall)
+
+
+def pareto_front(base: Scenario, n_points: int = 10, slow_factor: float = 1.3, name: str | None = None,
+                 progress: Callable[[float, str], None] | None = None, max_wall_s: float | None = None) -> ParetoFront:
+    """Time against energy for one scenario by the epsilon-constraint method.
+
+    Parameters
+    ----------
+    base : Scenario
+        The manoeuvre (its ``energy_kwh``/``time_s`` are ignored; the vehicle needs ``[energy]``).
+    n_points : int
+        Points of the front including both ends (>= 2).
+    slow_factor : float
+        The slow end: the least energy within this many times the minimum time (> 1).
+    progress : callable(fraction, message), optional
+        Called before every solve.
+    max_wall_s : float, optional
+        Wall-time limit of the whole front (remaining points are not solved; the front says so).
+
+    Returns
+    -------
+    ParetoFront
+    """
+    if not (isinstance(n_points, int) and n_points >= 2):
+        raise EnergyError(f"a front needs at least 2 points, got {n_points!r}")
+    if not (math.isfinite(slow_factor) and slow_factor > 1):
+        raise EnergyError(f"slow_factor must be > 1, got {slow_factor!r}")
+    t_start = time.monotonic()
+    deadline = math.inf if max_wall_s is None else t_start + max_wall_s
+    base = base.replace(energy=True, energy_kwh=None, time_s=None)
+    name = name or f"{base.powertrain}/{base.allocation}"
+    total = n_points + 1
+
+    def left():
+        return None if not math.isfinite(deadline) else max(deadline - time.monotonic(), 1.0)
+
+    def say(i, text):
+        if progress is not None:
+            progress(i / total, f"{name}: {text}")
+
+    say(0, "minimum time")
+    t0 = time.monotonic()
+    fast = MinTimeProblem(base).solve(max_wall_s=left())
+    points = [_point(fast, None, time.monotonic() - t0)]
+    if not points[0].ok:
+        return ParetoFront(name, base.label(), tuple(points), math.nan, math.nan, time.monotonic() - t_start)
+    e0, t_fast = points[0].energy_kwh, points[0].time_s
+    say(1, "least energy")
+    t_slow = slow_factor * t_fast
+    t0 = time.monotonic()
+    slow = MinTimeProblem(base.replace(energy=False, time_s=t_slow)).solve(warm_start=fast, max_wall_s=left())
+    slow_wall = time.monotonic() - t0
+    e_low = float(slow.stats.extra.get("energy_kwh", math.nan)) if slow.stats.status in OK_STATUSES else math.nan
+    extra = {"slow_run": {"status": slow.stats.status, "time_s": slow.duration_s, "energy_kwh": e_low,
+                          "iterations": slow.stats.iterations, "wall_s": slow_wall}}
+    if not math.isfinite(e_low) or e_low >= e0:
+        return ParetoFront(name, base.label(), tuple(points), e_low, t_slow, time.monotonic() - t_start, extra)
+    # budgets must be positive (an open manoeuvre can end slower than it started and harvest energy)
+    lo = max(e_low, 0.02 * e0) if e0 > 0 else e_low
+    budgets = [e0 - (e0 - lo) * i / (n_points - 1) for i in range(1, n_points)]
+    warm = fast
+    for i, b in enumerate(budgets):
+        if time.monotonic() > deadline or b <= 0:
+            break
+        say(2 + i, f"budget {b:.4f} kWh")
+        t0 = time.monotonic()
+        traj = MinTimeProblem(base.replace(energy=False, energy_kwh=b)).solve(warm_start=warm, max_wall_s=left())
+        points.append(_point(traj, b, time.monotonic() - t0))
+        if traj.stats.status in OK_STATUSES:
+            warm = traj
+    return ParetoFront(name, base.label(), tuple(points), e_low, t_slow, time.monotonic() - t_start, extra)
+
+
+def pareto_fronts(base: Scenario, names=("optimal", "causal", "axle-diff"), **kw) -> list[ParetoFront]:
+    """:func:`pareto_front` for each named configuration of :data:`FRONTS` (same track, vehicle, limits, grid)."""
+    bad = [n for n in names if n not in FRONTS]
+    if bad:
+        raise EnergyError(f"unknown front {bad[0]!r}; choose from {', '.join(FRONTS)}")
+    out = []
+    for n in names:
+        pt, alloc = FRONTS[n]
+        out.append(pareto_front(base.replace(powertrain=pt, allocation=alloc), name=n, **kw))
+    return out

@@ -1,0 +1,88 @@
+"""``torquelab solve`` energy options and ``torquelab pareto`` (app/cmd_pareto.py, core/study/pareto.py)."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def cli(*argv, tmp_path, timeout=600):
+    env = {**os.environ, "TORQUELAB_CACHE": str(tmp_path / "cache")}
+    return subprocess.run([sys.executable, "-m", "app.cli", *argv], capture_output=True, text=True,
+                          timeout=timeout, cwd=ROOT, env=env)
+
+
+def _plain_vehicle(tmp_path) -> Path:
+    """The mintime2014 preset without its [energy] section."""
+    src = (ROOT / "assets" / "vehicles" / "mintime2014.toml").read_text()
+    f = tmp_path / "plain.toml"
+    f.write_text(src.split("\n[energy]")[0] + "\n")
+    return f
+
+
+@pytest.mark.parametrize("argv,match", [
+    (["solve", "--track", "hairpin", "--energy-kwh", "0"], "--energy-kwh: must be positive"),
+    (["solve", "--track", "hairpin", "--energy-kwh", "-1"], "--energy-kwh: must be positive"),
+    (["solve", "--track", "hairpin", "--energy-kwh", "1", "--time-s", "9"], "not allowed with argument"),
+    (["pareto", "--track", "hairpin", "--points", "1"], "--points: must be in [2, 50]"),
+    (["pareto", "--track", "hairpin", "--fronts", "optimal,warp"], "unknown front 'warp'"),
+    (["pareto", "--track", "hairpin", "--slow-factor", "0.9"], "--slow-factor: must be in (1, 5]"),
+])
+def test_usage_errors(tmp_path, argv, match):
+    r = cli(*argv, tmp_path=tmp_path)
+    assert r.returncode == 2 and match in r.stderr
+
+
+def test_vehicle_without_energy_section(tmp_path):
+    veh = _plain_vehicle(tmp_path)
+    for argv in (["solve", "--track", "hairpin", "--vehicle", str(veh), "--energy-kwh", "0.1"],
+                 ["pareto", "--track", "hairpin", "--vehicle", str(veh)]):
+        r = cli(*argv, tmp_path=tmp_path)
+        assert r.returncode == 1
+        last = r.stderr.strip().splitlines()[-1]
+        assert last.startswith("torquelab: error: vehicle 'mintime2014' has no [energy] section")
+    assert not (tmp_path / "cache").exists() or not list((tmp_path / "cache").glob("*.npz"))
+
+
+def test_solve_budget_json(tmp_path):
+    r = cli("solve", "--track", "hairpin", "--limits", "motors", "--energy-kwh", "0.1", "--json", tmp_path=tmp_path)
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout.strip().splitlines()[-1])
+    assert doc["ok"] and doc["energy_budget_kwh"] == 0.1
+    assert doc["energy_kwh"] <= 0.1 * (1 + 1e-6) and doc["regen_kwh"] > 0 and doc["losses_kwh"] > 0
+    assert doc["manoeuvre_time_s"] > 9.13  # slower than the unconstrained 9.128 s (it used 0.150 kWh)
+
+
+@pytest.mark.slow
+def test_pareto_hairpin_front(tmp_path):
+    html = tmp_path / "front.html"
+    r = cli("pareto", "--track", "hairpin", "--points", "3", "--fronts", "optimal,axle-diff", "--json",
+            "--html", str(html), tmp_path=tmp_path)
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout.strip().splitlines()[-1])
+    fronts = {f["name"]: f for f in doc["fronts"]}
+    for f in fronts.values():
+        pts = [p for p in f["points"] if p["ok"]]
+        assert len(pts) == 3 and f["monotone"]
+        for p in pts[1:]:
+            assert p["energy_kwh"] <= p["budget_kwh"] * (1 + 1e-6)
+        assert pts[-1]["time_s"] > pts[0]["time_s"]
+    # at the unconstrained end torque vectoring is faster than the axle motors
+    assert fronts["optimal"]["points"][0]["time_s"] < fronts["axle-diff"]["points"][0]["time_s"]
+    text = html.read_text()
+    assert "optimal" in text and "axle-diff" in text and "plotly" in text
+
+
+def test_pareto_figure_draws_only_solved_points():
+    from app.energy_plots import pareto_figure
+
+    fronts = [{"name": "optimal", "points": [{"ok": True, "energy_kwh": 0.2, "time_s": 9.0},
+                                             {"ok": False, "energy_kwh": 0.1, "time_s": 8.0},
+                                             {"ok": True, "energy_kwh": 0.1, "time_s": 9.5}]}]
+    fig = pareto_figure(fronts)
+    assert len(fig.data) == 1
+    assert list(fig.data[0].x) == [0.1, 0.2] and list(fig.data[0].y) == [9.5, 9.0]
