@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
-from circle_run import circle_trajectory
+from helpers import circle_trajectory
 
 from app import cli
 from core.trajectory import Trajectory
