@@ -26,6 +26,8 @@ Entity layout (+Z up, metres, the world frame is the track's x/y plane)::
     plots/gamma/{0,1,2}                   Scalars gamma0..2 (mintime eq 22, Fig. 10)
     plots/steer/{w}                       Scalars steer_rad
     plots/accel/{ax,ay}                   Scalars ax_mps2, ay_mps2
+    plots/energy/{battery,regen,losses}   Scalars, kWh cumulated along the run (energy-model runs only:
+                                          battery_energy_j, regen_energy_j and loss_energy_j summed over wheels)
     info                                  TextDocument (label, solver statistics, scenario; static)
 
 Timelines: ``time`` (a duration timeline, the Trajectory's ``t_s``) and ``distance`` (a
@@ -447,6 +449,12 @@ def _log_plots(rec: rr.RecordingStream, traj: Trajectory, idx: list[rr.TimeColum
         _series(rec, f"plots/gamma/{j}", traj[f"gamma{j}"], idx, f"gamma{j}", gamma_colors[j])
     _series(rec, "plots/accel/ax", traj["ax_mps2"], idx, "a_x (m/s^2)", (31, 119, 180))
     _series(rec, "plots/accel/ay", traj["ay_mps2"], idx, "a_y (m/s^2)", (214, 39, 40))
+    if "battery_energy_j" in traj.samples:  # energy-model runs (core.energy)
+        kwh = 1.0 / 3.6e6
+        _series(rec, "plots/energy/battery", traj["battery_energy_j"] * kwh, idx, "battery, net (kWh)", (31, 119, 180))
+        _series(rec, "plots/energy/regen", traj["regen_energy_j"].sum(axis=1) * kwh, idx, "regenerated (kWh)",
+                (44, 160, 44))
+        _series(rec, "plots/energy/losses", traj["loss_energy_j"].sum(axis=1) * kwh, idx, "losses (kWh)", (214, 39, 40))
 
 
 def _info_markdown(traj: Trajectory, mu: float, k: float) -> str:

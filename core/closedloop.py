@@ -836,7 +836,14 @@ def _assemble(sc, track, params, plant, rec, status_index, outcome, message, wal
         "torque_cmd_nm": u[:, INPUT["torque"]], "friction_use_alloc": np.array([a.friction_use for a in alc]),
     })
     samples = {**samples, **extra_s}
+    energy_totals = {}
+    if params.energy is not None:  # energy used (core.energy, regeneration first; not a limit of this plant)
+        from .energy import trajectory_energy
+
+        energy_fields, energy_totals = trajectory_energy(samples, params.energy)
+        samples.update(energy_fields)
     extra = closed_loop_summary(samples, [a.status for a in alc], params, sc.control_dt_s, outcome)
+    extra.update(energy_totals)
     if cone is not None:
         extra["cone_hits"] = cone["cone_hits"]
         extra["hit_cones"] = cone["hit_cones"]

@@ -216,3 +216,39 @@ def account(dt_s, motor_torque_nm, brake_torque_nm, omega_radps, e: EnergyParams
     lost, brake = cum(loss * dt), cum(-tb * om * dt)
     batt = cum((pm + loss).sum(axis=1, keepdims=True) * dt)[:, 0]
     return EnergyAccount(trac, regen, lost, brake, batt)
+
+
+def regen_first_split(torque_nm, omega_radps, e: EnergyParams):
+    """Motor and friction-brake torques of a wheel torque, regeneration first (numpy).
+
+    The closed loop's plant applies wheel torques without a brake split; its energy is accounted
+    as if the motors regenerate as much as their regeneration torque and power allow and the
+    friction brakes take the rest (T = T_m + T_b, T_b <= 0). Returns (T_m, T_b).
+    """
+    import numpy as np
+
+    t, om = np.asarray(torque_nm, float), np.asarray(omega_radps, float)
+    with np.errstate(divide="ignore"):
+        p_lim = np.where(om > 1e-6, e.regen_power_max_w / np.maximum(om, 1e-6), np.inf)
+    floor = -np.minimum(e.regen_torque_max_nm, p_lim)
+    tm = np.maximum(t, floor)
+    return tm, t - tm
+
+
+def trajectory_energy(samples, e: EnergyParams) -> tuple[dict, dict]:
+    """Energy fields (the Trajectory's optional energy arrays) and totals (kWh) of a run without a
+    brake split of its own (the closed loop): regeneration first (:func:`regen_first_split`),
+    each sample's power held over the interval to the next sample."""
+    import numpy as np
+
+    t = np.asarray(samples["t_s"], float)
+    tq, om = np.asarray(samples["torque_nm"], float), np.asarray(samples["omega_radps"], float)
+    tm, tb = regen_first_split(tq, om, e)
+    acc = account(np.diff(t), tm[:-1], tb[:-1], om[:-1], e)
+    fields = {"motor_torque_nm": tm, "brake_torque_nm": tb, "traction_energy_j": acc.traction_energy_j,
+              "regen_energy_j": acc.regen_energy_j, "loss_energy_j": acc.loss_energy_j,
+              "brake_energy_j": acc.brake_energy_j, "battery_energy_j": acc.battery_energy_j,
+              "state_of_energy_kwh": e.usable_energy_kwh - acc.battery_energy_j / J_PER_KWH}
+    totals = {"energy_kwh": acc.energy_kwh, "regen_kwh": acc.regen_kwh, "losses_kwh": acc.losses_kwh,
+              "traction_kwh": acc.traction_kwh, "brake_kwh": acc.brake_kwh}
+    return fields, totals

@@ -246,3 +246,20 @@ def test_energy_fields_round_trip(hairpin_runs, tmp_path):
     bad["regen_energy_j"] = bad["regen_energy_j"][:, :2]
     with pytest.raises(TrajectoryError, match="regen_energy_j"):
         Trajectory(samples=bad)
+
+
+@pytest.mark.slow
+def test_closed_loop_energy_account():
+    """The closed loop's energy (regeneration first): net = traction - regen + losses, the split within the limits."""
+    from core.closedloop import ClosedLoopScenario, simulate
+
+    tr = simulate(ClosedLoopScenario(track="dlc"))
+    x, s = tr.stats.extra, tr.samples
+    assert x["traction_kwh"] > 0
+    assert x["energy_kwh"] == pytest.approx(x["traction_kwh"] - x["regen_kwh"] + x["losses_kwh"], rel=1e-9)
+    np.testing.assert_allclose(s["motor_torque_nm"] + s["brake_torque_nm"], s["torque_nm"], atol=1e-9)
+    assert np.all(s["brake_torque_nm"] <= 0) and np.all(s["motor_torque_nm"] >= -777.0 - 1e-9)
+    # the same loss model as the OCP: losses at each sample's torque and speed
+    dt = np.diff(s["t_s"])[:, None]
+    lost = np.sum(dt * em.losses_w(s["motor_torque_nm"][:-1], s["omega_radps"][:-1], EnergyParams()))
+    assert s["loss_energy_j"][-1].sum() == pytest.approx(lost, rel=1e-9)

@@ -86,3 +86,24 @@ def test_pareto_figure_draws_only_solved_points():
     fig = pareto_figure(fronts)
     assert len(fig.data) == 1
     assert list(fig.data[0].x) == [0.1, 0.2] and list(fig.data[0].y) == [9.5, 9.0]
+
+
+def test_recording_logs_energy_channels(tmp_path):
+    """An energy-model run's battery energy, regeneration and losses are Rerun series (kWh)."""
+    import numpy as np
+    import rerun.chunk as rc
+    from helpers import circle_track, circle_trajectory
+
+    from app.recording import record_trajectory
+    from core.trajectory import Trajectory
+
+    run = circle_trajectory(speed_mps=12.0, radius_m=30.0, n=51)
+    n = run.n_samples
+    ramp = np.linspace(0.0, 3.6e6, n)
+    samples = {**run.samples, "battery_energy_j": ramp, "regen_energy_j": np.tile(ramp[:, None] / 8, (1, 4)),
+               "loss_energy_j": np.tile(ramp[:, None] / 40, (1, 4))}
+    path = record_trajectory(Trajectory(samples=samples, scenario=run.scenario, label="energy"), tmp_path / "e.rrd",
+                             track=circle_track(30.0))
+    store = rc.RrdReader(path).store()
+    entities = {c.entity_path for c in store.stream().to_chunks()}
+    assert {"/plots/energy/battery", "/plots/energy/regen", "/plots/energy/losses"} <= entities
