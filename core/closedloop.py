@@ -722,7 +722,7 @@ def simulate(scenario: ClosedLoopScenario, *, progress: Callable[[float], None] 
         if not np.all(np.isfinite(u)):
             u = np.where(np.isfinite(u), u, 0.0)
         fault_in = faults.plant_input(t)
-        out = plant.outputs(x, u, sc.mu_true, fault_in)
+        out, x_next = plant.advance(x, u, sc.mu_true, fault_in)
         for key, val in (("t", t), ("x", x), ("s", s), ("n", n), ("out", out), ("u", u), ("ref", r_s), ("ctl", c),
                          ("alloc", a), ("lap", lap_s)):
             rec[key].append(val)
@@ -751,7 +751,7 @@ def simulate(scenario: ClosedLoopScenario, *, progress: Callable[[float], None] 
         if abs(e_psi) > math.pi / 2:
             outcome, message = "spun", f"heading {math.degrees(e_psi):+.0f} deg off the road at s = {s:.1f} m"
             break
-        x = plant.step(x, u, sc.mu_true, fault_in)
+        x = x_next
     if len(rec["t"]) < 2:
         raise ClosedLoopError(f"{sc.label()}: the run ended before two samples ({message})")
 
@@ -810,7 +810,7 @@ def _assemble(sc, track, params, plant, rec, status_index, outcome, message, wal
         torque_nm=out["torque"], fz_n=out["fz"], fl_n=out["f_l"], fc_n=out["f_c"], slip=out["kappa"],
         slip_angle_rad=out["alpha"], omega_radps=X[:, STATE["omega"]],
     )
-    if track.name == "dlc":
+    if track.name in ("dlc", "dlc-arcs"):
         cone = dlc_check(col["x"], col["y"], col["psi"], sc.body_front_m, sc.body_rear_m, sc.body_width_m,
                          vehicle_width_m=sc.body_width_m)
         margin = cone.pop("per_sample_margin_m")

@@ -509,7 +509,36 @@ class RichPlant(Plant):
         return ca.Function("rich_plant_outputs", [x, u, mu, fl], [xdot] + [o[n] for n in names[1:]],
                            ["x", "u", "mu", "fault"], names)
 
+    @cached_property
+    def _advance(self):
+        """One buffered call: the outputs at (x, u) and the state one control period later."""
+        x = ca.SX.sym("x", LAYOUT.size)
+        u = ca.SX.sym("u", 8)
+        mu = ca.SX.sym("mu")
+        fl = ca.SX.sym("fault", FAULT_INPUTS)
+        outs = self.output_function(x, u, mu, fl)
+        fn = ca.Function("rich_plant_advance", [x, u, mu, fl], [*outs, self.step_function(x, u, mu, fl)])
+        ins = [np.zeros(LAYOUT.size), np.zeros(8), np.zeros(1), np.zeros(FAULT_INPUTS)]
+        res = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
+        buf, ev = fn.buffer()
+        for i, a in enumerate(ins):
+            buf.set_arg(i, memoryview(a))
+        for i, a in enumerate(res):
+            buf.set_res(i, memoryview(a))
+        return fn, buf, ev, ins, res
+
     # -- numeric ----------------------------------------------------------------------------
+    def advance(self, x, u, mu: float, fault=None) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        """(:meth:`outputs` at (x, u), :meth:`step` from x) in one call (what the closed loop needs)."""
+        _fn, _buf, ev, ins, res = self._advance
+        ins[0][:] = x
+        ins[1][:] = u
+        ins[2][0] = mu
+        ins[3][:] = NO_FAULT if fault is None else fault
+        ev()
+        names = ["xdot", "fz", "f_l", "f_c", "gen", "torque", "delta", "kappa", "alpha", "a_cog"]
+        return {n: r.copy() for n, r in zip(names, res)}, res[-1].copy()
+
     def step(self, x, u, mu: float, fault=None) -> np.ndarray:
         """The state one control period later (``substeps`` RK4 steps)."""
         f = NO_FAULT if fault is None else fault

@@ -23,7 +23,9 @@ sys.path.insert(0, str(ROOT))
 from core.closedloop import ClosedLoopScenario, dlc_cones, simulate  # noqa: E402
 from core.control import ReferenceOptions, linear_regime, reaching_margin  # noqa: E402
 from core.params import load_vehicle  # noqa: E402
-from core.track import dlc_layout  # noqa: E402
+from core.plant import RichPlant, load_plant  # noqa: E402
+from core.study import closedloop_paper as paper  # noqa: E402
+from core.track import dlc_layout, load_track  # noqa: E402
 from core.trajectory import atomic_write  # noqa: E402
 
 OUT = ROOT / "docs" / "closedloop"
@@ -33,26 +35,17 @@ COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e3
 
 L90 = dict(track="l90", speed_profile="point-mass", speed_kmh=90.0, accel_max_g=0.6)
 BETA = ReferenceOptions(sideslip_rad=math.radians(-10.0), sideslip_window_m=(70.0, 132.8))
-V_LOW = {0.35: round(math.sqrt(0.35 * 9.81 * 46.7) * 3.6 * 0.95, 1)}
 
-RUNS = {
-    "dlc-high": ("DLC 80 km/h, mu 1, qp12, zero slip", ClosedLoopScenario(speed_kmh=80.0)),
-    "dlc-high-ff": ("same, feedforward only", ClosedLoopScenario(speed_kmh=80.0, feedback=False)),
-    "dlc-high-zeroyaw": ("same, zero yaw rate", ClosedLoopScenario(speed_kmh=80.0, reference=ReferenceOptions(policy="zero-yaw"))),
-    "dlc-high-pinv": ("same, pinv-qp", ClosedLoopScenario(speed_kmh=80.0, allocator="pinv-qp")),
-    "dlc-high-qp6": ("same, qp6", ClosedLoopScenario(speed_kmh=80.0, allocator="qp6")),
-    "dlc-high-socp": ("same, socp", ClosedLoopScenario(speed_kmh=80.0, allocator="socp")),
-    "dlc-high-causal": ("same, causal gamma rule", ClosedLoopScenario(speed_kmh=80.0, allocator="causal")),
-    "dlc-low": ("DLC 60 km/h, mu 0.35, estimate 1.0", ClosedLoopScenario(speed_kmh=60.0, mu_true=0.35, mu_estimate=1.0)),
-    "dlc-low-slow": (f"DLC {V_LOW[0.35]:g} km/h, mu 0.35, estimate 1.0",
-                     ClosedLoopScenario(speed_kmh=V_LOW[0.35], mu_true=0.35, mu_estimate=1.0)),
-    "dlc-low-slow-est": (f"DLC {V_LOW[0.35]:g} km/h, mu 0.35, estimate 0.35",
-                         ClosedLoopScenario(speed_kmh=V_LOW[0.35], mu_true=0.35, mu_estimate=0.35)),
-    "dlc-low-nolim": ("DLC 60 km/h, mu 0.35, estimate 1.0, no slip limiter",
-                      ClosedLoopScenario(speed_kmh=60.0, mu_true=0.35, mu_estimate=1.0, slip_limiter=False)),
-    "l90": ("L90, point-mass 0.6 g, zero slip", ClosedLoopScenario(**L90)),
-    "l90-beta": ("L90, beta_r = -10 deg mid-corner", ClosedLoopScenario(**L90, reference=BETA)),
+DESIGN_RUNS = {
+    "design-dlc": ("design plant: DLC 80 km/h, mu 1, zero slip", ClosedLoopScenario()),
+    "design-dlc-ff": ("design plant: same, feedforward only", ClosedLoopScenario(feedback=False)),
+    "design-arcs": ("design plant: dlc-arcs 80 km/h, mu 1", ClosedLoopScenario(track="dlc-arcs")),
+    "design-arcs-ff": ("design plant: dlc-arcs, feedforward only", ClosedLoopScenario(track="dlc-arcs", feedback=False)),
+    "design-low": ("design plant: DLC 80 km/h, mu 0.35 (est. 1.0)", ClosedLoopScenario(mu_true=0.35, mu_estimate=1.0)),
+    "design-l90": ("design plant: L90 0.6 g, zero slip", ClosedLoopScenario(**L90)),
+    "design-l90-beta": ("design plant: L90, beta_r = -10 deg", ClosedLoopScenario(**L90, reference=BETA)),
 }
+RUNS = {**paper.RUNS, **paper.fault_runs(), **DESIGN_RUNS}
 
 
 def write_fig(fig: go.Figure, name: str) -> str:
@@ -69,23 +62,44 @@ def fmt(v, nd=2):
     return f"{v:.{nd}f}"
 
 
-def table(res) -> str:
-    head = ("| run | outcome | cone hits | min margin (m) | max abs n (m) | max err v_y (m/s) | max err r (rad/s) "
+def table(res, keys) -> str:
+    head = ("| run | outcome | cone hits | min margin (m) | max abs n (m) | max err v_y (m/s) | max err r (deg/s) "
             "| max beta (deg) | max friction use | time at limit (s) | allocation statuses | sim wall (s) |")
     rows = [head, "|" + "---|" * 12]
-    for key, (label, _) in RUNS.items():
+    for key in keys:
+        label = RUNS[key][0]
         e = res[key].stats.extra
-        st = ", ".join(f"{k} {v}" for k, v in e["allocator_status_counts"].items())
+        st = ", ".join(f"{k} {v}" for k, v in e["allocator_status_counts"].items()) or "- (no allocator)"
         margin = e.get("min_cone_margin_m", e["min_road_margin_m"])
         rows.append(
             f"| `{key}`: {label} | {e['outcome']} | {e.get('cone_hits', '-')} | {fmt(margin)} | {fmt(e['max_abs_n_m'])} "
-            f"| {fmt(e['max_abs_error']['vy_mps'])} | {fmt(e['max_abs_error']['yaw_rate_radps'], 3)} "
+            f"| {fmt(e['max_abs_error']['vy_mps'])} | {fmt(e['max_yaw_rate_error_degps'], 1)} "
             f"| {fmt(e['max_abs_beta_deg'], 1)} | {fmt(e['max_friction_use'])} | {fmt(e['time_at_friction_limit_s'])} "
             f"| {st} | {fmt(res[key].stats.wall_s, 1)} |")
     return "\n".join(rows)
 
 
-def dlc_path_figure(res) -> go.Figure:
+def fault_table(res, base: str) -> str:
+    rows = ["| fault | when (s) | allocator told | outcome | max abs n (m) | max beta (deg) | cone hits | min margin (m) |",
+            "|---|---|---|---|---|---|---|---|"]
+    for key, (_label, sc) in paper.fault_runs().items():
+        if not key.startswith(base + "-"):
+            continue
+        e = res[key].stats.extra
+        f = e["faults"][0]
+        told = "never" if not math.isfinite(sc.fault_detect_s) else f"after {sc.fault_detect_s:g} s"
+        kind = f["kind"] + ("" if f["value"] is None else f":{f['value']:g}")
+        margin = e.get("min_cone_margin_m", e["min_road_margin_m"])
+        rows.append(f"| {f['wheel']} {kind} | {f['time_s']:g} | {told} | {e['outcome']} | {fmt(e['max_abs_n_m'])} "
+                    f"| {fmt(e['max_beta_deg'], 1)} | {e.get('cone_hits', '-')} | {fmt(margin)} |")
+    healthy = res["dlc-fb" if base == "dlc" else "l90"].stats.extra
+    margin = healthy.get("min_cone_margin_m", healthy["min_road_margin_m"])
+    rows.append(f"| none (healthy) | - | - | {healthy['outcome']} | {fmt(healthy['max_abs_n_m'])} "
+                f"| {fmt(healthy['max_beta_deg'], 1)} | {healthy.get('cone_hits', '-')} | {fmt(margin)} |")
+    return "\n".join(rows)
+
+
+def dlc_path_figure(res, keys, title: str, fault_s: float | None = None) -> go.Figure:
     lay = dlc_layout()
     fig = go.Figure()
     for edge, nm in ((lay["left_edge"], "left cone line"), (lay["right_edge"], "right cone line")):
@@ -93,11 +107,32 @@ def dlc_path_figure(res) -> go.Figure:
     c = dlc_cones()
     fig.add_scatter(x=c[:, 0], y=c[:, 1], mode="markers", marker=dict(color="orange", size=7, symbol="triangle-up"),
                     name="cones")
-    for i, key in enumerate(("dlc-high", "dlc-high-ff", "dlc-high-zeroyaw", "dlc-low", "dlc-low-slow", "dlc-low-slow-est")):
+    tr = load_track("dlc")
+    fig.add_scatter(x=tr.x_m, y=tr.y_m, mode="lines", line=dict(color="#555", width=1), name="reference path (C2)")
+    for i, key in enumerate(keys):
         S = res[key].samples
-        fig.add_scatter(x=S["x_m"], y=S["y_m"], mode="lines", line=dict(color=COLORS[i]), name=RUNS[key][0])
-    fig.update_layout(title="DLC: CoG paths and cones (ISO 3888-1 layout for a 1.8 m car)", xaxis_title="x (m)",
-                      yaxis_title="y (m)", height=520, template="plotly_white")
+        fig.add_scatter(x=S["x_m"], y=S["y_m"], mode="lines", line=dict(color=COLORS[i % len(COLORS)]), name=RUNS[key][0])
+        if fault_s is not None:
+            j = int(np.searchsorted(S["t_s"], fault_s))
+            if j < len(S["t_s"]):
+                fig.add_scatter(x=[S["x_m"][j]], y=[S["y_m"][j]], mode="markers", showlegend=i == 0,
+                                marker=dict(color="red", size=10, symbol="x"), name=f"fault at {fault_s:g} s")
+    fig.update_layout(title=title, xaxis_title="x (m)", yaxis_title="y (m)", height=520, template="plotly_white")
+    return fig
+
+
+def yaw_beta_figure(res, keys, title: str) -> go.Figure:
+    fig = make_subplots(rows=2, cols=1, shared_xaxes=True, subplot_titles=("yaw rate (deg/s)", "side slip beta (deg)"))
+    for i, key in enumerate(keys):
+        S = res[key].samples
+        kw = dict(line=dict(color=COLORS[i]), legendgroup=key)
+        fig.add_scatter(x=S["s_m"], y=np.degrees(S["yaw_rate_radps"]), name=RUNS[key][0], **kw, row=1, col=1)
+        fig.add_scatter(x=S["s_m"], y=np.degrees(S["yaw_rate_ref_radps"]), name="reference", showlegend=False,
+                        line=dict(color=COLORS[i], dash="dot"), row=1, col=1)
+        fig.add_scatter(x=S["s_m"], y=np.degrees(np.arctan2(S["vy_mps"], S["vx_mps"])), name=RUNS[key][0],
+                        showlegend=False, **kw, row=2, col=1)
+    fig.update_xaxes(title_text="s (m)", row=2)
+    fig.update_layout(title=title, height=600, template="plotly_white")
     return fig
 
 
@@ -119,7 +154,7 @@ def tracking_figure(tr, title: str) -> go.Figure:
     return fig
 
 
-def wheels_figure(tr, title: str, x_field: str = "t_s") -> go.Figure:
+def wheels_figure(tr, title: str, x_field: str = "t_s", fault_s: float | None = None) -> go.Figure:
     S = tr.samples
     x = S[x_field]
     fig = make_subplots(rows=3, cols=1, shared_xaxes=True, vertical_spacing=0.06,
@@ -129,6 +164,10 @@ def wheels_figure(tr, title: str, x_field: str = "t_s") -> go.Figure:
         fig.add_scatter(x=x, y=S["torque_nm"][:, i], name=w, **kw, row=1, col=1)
         fig.add_scatter(x=x, y=np.degrees(S["steer_rad"][:, i]), name=w, showlegend=False, **kw, row=2, col=1)
         fig.add_scatter(x=x, y=np.sqrt(S["friction_use"][:, i]), name=w, showlegend=False, **kw, row=3, col=1)
+    if fault_s is not None:
+        xf = fault_s if x_field == "t_s" else float(np.interp(fault_s, S["t_s"], x))
+        for row in (1, 2, 3):
+            fig.add_vline(x=xf, line=dict(color="red", dash="dash"), row=row, col=1)
     fig.update_xaxes(title_text="t (s)" if x_field == "t_s" else "s (m)", row=3)
     fig.update_layout(title=title, height=720, template="plotly_white")
     return fig
@@ -136,7 +175,7 @@ def wheels_figure(tr, title: str, x_field: str = "t_s") -> go.Figure:
 
 def l90_figure(res) -> go.Figure:
     fig = make_subplots(rows=2, cols=1, shared_xaxes=True, subplot_titles=("side-slip beta (deg)", "speed (m/s)"))
-    for i, key in enumerate(("l90", "l90-beta")):
+    for i, key in enumerate(("l90", "l90-beta", "design-l90", "design-l90-beta")):
         S = res[key].samples
         fig.add_scatter(x=S["s_m"], y=np.degrees(np.arctan2(S["vy_mps"], S["vx_mps"])), name=RUNS[key][0],
                         line=dict(color=COLORS[i]), row=1, col=1)
@@ -153,198 +192,245 @@ def main() -> None:
     res = {}
     for key, (_label, sc) in RUNS.items():
         res[key] = simulate(sc)
-        print(f"{key:18s} {res[key].stats.message}  ({res[key].stats.wall_s:.1f} s)", flush=True)
+        print(f"{key:28s} {res[key].stats.message}  ({res[key].stats.wall_s:.1f} s)", flush=True)
+    fr = paper.fault_runs()
     figs = {
-        "path": write_fig(dlc_path_figure(res), "dlc_paths"),
-        "high": write_fig(tracking_figure(res["dlc-high"], RUNS["dlc-high"][0] + ": tracking and forces"), "dlc_high_tracking"),
-        "high_w": write_fig(wheels_figure(res["dlc-high"], RUNS["dlc-high"][0] + ": wheels"), "dlc_high_wheels"),
-        "low": write_fig(tracking_figure(res["dlc-low"], RUNS["dlc-low"][0] + ": tracking and forces"), "dlc_low_tracking"),
-        "low_w": write_fig(wheels_figure(res["dlc-low"], RUNS["dlc-low"][0] + ": wheels"), "dlc_low_wheels"),
-        "l90_w": write_fig(wheels_figure(res["l90"], RUNS["l90"][0] + ": wheels", "s_m"), "l90_wheels"),
-        "l90b_w": write_fig(wheels_figure(res["l90-beta"], RUNS["l90-beta"][0] + ": wheels", "s_m"), "l90_beta_wheels"),
+        "fig7": write_fig(dlc_path_figure(res, ("dlc-fb", "dlc-ff", "dlc-fb-zy", "dlc-ff-zy"),
+                                          "Fig. 7 (rich plant): DLC at 80 km/h, mu 1, feedforward only against FF + FB"), "fig7_paths"),
+        "fig8": write_fig(tracking_figure(res["dlc-fb-zy"], "Fig. 8a (rich plant): zero yaw rate, FF + FB"), "fig8_tracking"),
+        "fig8w": write_fig(wheels_figure(res["dlc-fb-zy"], "Fig. 8b (rich plant): zero yaw rate, wheels"), "fig8_wheels"),
+        "fig9": write_fig(tracking_figure(res["dlc-fb"], "Fig. 9a (rich plant): zero side slip, FF + FB"), "fig9_tracking"),
+        "fig9w": write_fig(wheels_figure(res["dlc-fb"], "Fig. 9b (rich plant): zero side slip, wheels"), "fig9_wheels"),
+        "fig10": write_fig(dlc_path_figure(res, ("low-2ws", "low-4ws"),
+                                           "Fig. 10 (rich plant): DLC at 80 km/h, mu 0.35, estimate 1.0"), "fig10_paths"),
+        "fig10y": write_fig(yaw_beta_figure(res, ("low-2ws", "low-4ws"), "Fig. 10: yaw rate and side slip"), "fig10_yaw_beta"),
+        "fig11": write_fig(tracking_figure(res["low-4ws"], "Fig. 11a (rich plant): 4WS on mu 0.35, est. 1.0"), "fig11_tracking"),
+        "fig11w": write_fig(wheels_figure(res["low-4ws"], "Fig. 11b (rich plant): wheels and friction use"), "fig11_wheels"),
+        "fault": write_fig(dlc_path_figure(res, tuple(k for k in fr if k.startswith("dlc-")),
+                                           "DLC with one motor fault at 2 s (rich plant)", fault_s=paper.DLC_FAULT_S), "fault_paths"),
+        "faultw": write_fig(wheels_figure(res["dlc-rl-lost-told"], RUNS["dlc-rl-lost-told"][0] + ": wheels",
+                                          fault_s=paper.DLC_FAULT_S), "fault_wheels"),
         "l90": write_fig(l90_figure(res), "l90_beta"),
+        "l90_w": write_fig(wheels_figure(res["l90"], RUNS["l90"][0] + " (rich plant): wheels", "s_m"), "l90_wheels"),
+        "l90b_w": write_fig(wheels_figure(res["l90-beta"], RUNS["l90-beta"][0] + " (rich plant): wheels", "s_m"),
+                            "l90_beta_wheels"),
     }
+    for old in OUT.glob("*.html"):
+        if f"closedloop/{old.name}" not in figs.values():
+            old.unlink()
     p = load_vehicle("safety2014")
     g = p.controller
     lin = {j: linear_regime(g.k_a[i], g.k_eta[i], g.epsilon[i]) for i, j in enumerate("xyψ")}
     marg = {j: reaching_margin(g.k_a[i], g.k_eta[i], g.epsilon[i]) for i, j in enumerate("xyψ")}
     e = {k: r.stats.extra for k, r in res.items()}
-    S = res["dlc-low"].samples
+    rich = RichPlant(p, load_plant("rich"))
+    susp = rich.susp
+    pr = rich.params
+    roll_grad = math.degrees(pr.mass_kg * susp["e_roll_m"] * pr.gravity_mps2 / susp["k_roll_eff"])
+    dlc = load_track("dlc")
+    arcs = load_track("dlc-arcs")
+    v80 = 80 / 3.6
+    S = res["low-4ws"].samples
     fu = np.sqrt(S["friction_use"])
     first = [float(S["t_s"][np.argmax(fu[:, i] > 0.9)]) for i in range(4)]
-    ratio = {}
-    for key in ("dlc-high", "dlc-high-zeroyaw"):
-        d = res[key].samples["steer_rad"]
-        front, rear = d[:, :2].mean(axis=1), d[:, 2:].mean(axis=1)
-        big = np.abs(front) > math.radians(2.0)
-        ratio[key] = float(np.median(rear[big] / front[big]))
-    text = TEMPLATE.format(ratio=ratio,
-        table=table(res), figs=figs, e=e, first=", ".join(f"{w} {t:.2f} s" for w, t in zip(WHEELS, first)),
-        spread=max(first) - min(first), v_low=V_LOW[0.35],
+    head = ["| run | what | outcome | cone hits | min margin (m) | max abs n (m) | max beta (deg) | max yaw-rate error (deg/s) |",
+            "|---|---|---|---|---|---|---|---|"]
+    for k in paper.HEADLINE:
+        head.append(paper.headline_row(k, RUNS[k][0], paper.summary(res[k])))
+    spin = res["low-2ws"].stats.message
+    text = TEMPLATE.format(
+        headline="\n".join(head), rich_table=table(res, list(paper.RUNS)), design_table=table(res, list(DESIGN_RUNS)),
+        dlc_faults=fault_table(res, "dlc"), l90_faults=fault_table(res, "l90"), figs=figs, e=e,
+        first=", ".join(f"{w} {t:.2f} s" for w, t in zip(WHEELS, first)), spread=max(first) - min(first),
         wn={k: f"{v['omega_n']:.2f}" for k, v in lin.items()}, zeta={k: f"{v['zeta']:.2f}" for k, v in lin.items()},
         marg={k: f"{v:+.2f}" for k, v in marg.items()}, total=time.perf_counter() - t0,
+        susp=susp, roll_grad=roll_grad, dlc_r=1 / float(np.max(np.abs(dlc.curvature_1pm))),
+        dlc_ay=float(np.max(np.abs(dlc.curvature_1pm))) * v80 ** 2, arcs_ay=float(np.max(np.abs(arcs.curvature_1pm))) * v80 ** 2,
+        spin=spin, pv=pr, dlc_ay_g=float(np.max(np.abs(dlc.curvature_1pm))) * v80 ** 2 / 9.81,
     )
     atomic_write(MD, lambda fh: fh.write(text.encode()))
     MD.chmod(0o644)
     print(f"wrote {MD} and {len(figs)} figures in {time.perf_counter() - t0:.1f} s")
 
 
-TEMPLATE = """# Closed loop: reference, sliding-mode controller, allocator and plant
+TEMPLATE = """# Closed loop: reference, controller, allocator and plant (safety paper, section 6)
 
 *Written by `docs/closedloop.py` from fresh runs of `core.closedloop.simulate` (total {total:.0f} s);
-do not edit by hand.*
+do not edit by hand. The headline table is checked against fresh runs by
+`tests/test_closedloop_paper.py`; the runs are defined once in `core/study/closedloop_paper.py`.*
 
 The safety paper (de Castro et al. 2014, sections 3, 4 and 6) closes the loop around its force
-allocators with a sliding-mode speed controller and tests it in CarSim on a double lane change
-(DLC) at high and low friction and on a 90-degree corner (L90). TorqueLab reproduces those tests
-with its own plant:
+allocators with a sliding-mode speed controller and tests it in CarSim, a plant with dynamics the
+controller never modelled, on a double lane change (DLC) at high and low friction and on a
+90-degree corner (L90). TorqueLab reproduces those tests on two plants: the **design plant** (the
+controller's own two-track model plus wheel dynamics and actuator limits) and the **rich plant**
+(`--plant rich`: suspension roll and pitch, tyre relaxation, actuator lags, sensor delay and noise,
+and a car that differs from the controller's).
 
 ```
 track + speed profile -> PathFollowingReference -> v_r, v_r'  (core.control.reference)
             v, v_r, v_r' -> SlidingModeController -> F* = [Fx, Fy, Mz]  (core.control.sliding, eqs 14-19)
       F*, v, mu_estimate -> allocator (core.allocation: qp12, pinv-qp, qpN, socp, causal) -> T_i, delta_i
-       T_i, delta_i, mu_true -> Plant: body_ode + wheel dynamics + motor limits + slip limiter, RK4 1 ms
+       T_i, delta_i, mu_true -> plant (core.plant.RichPlant: design or rich), RK4 1 ms
+ or:   pose, v_x -> driver-2ws (core.control.driver: pure pursuit, front steer only) -> T_i, delta_f
 ```
 
-```python
-from core.closedloop import ClosedLoopScenario, simulate
-traj = simulate(ClosedLoopScenario(track="dlc", allocator="qp12", speed_kmh=80, mu_true=0.35, mu_estimate=1.0))
-traj.stats.extra["cone_hits"], traj.stats.extra["max_abs_error"], traj["friction_use"]
+```
+torquelab simulate --plant rich --feedforward-only                      # Fig. 7: leaves the cones
+torquelab simulate --plant rich --mu 0.35 --mu-estimate 1.0 --controller driver-2ws   # Fig. 10a: spins
+torquelab simulate --plant rich --fault rl:lost@2 --fault-detect-s 0.05 --json
 ```
 
-## What is simulated
+## Headline: the paper's claims on the rich plant
 
-**Plant** (`core.closedloop.Plant`). `core.vehicle.VehicleModel.body_ode` (safety eqs 4-12: the
-two-track body, wheel rotational dynamics J w' = T - r F_L, magic-formula tyres with combined
-slip, quasi-static load transfer solved exactly) plus the world pose, integrated with classical
-RK4 at 1 ms; the reference, the controller and the allocator run every 10 ms with the commands
-held. The plant drives on `mu_true`; the controller and the allocator (and its tyre inversion)
-use `mu_estimate`. Actuators: T_i <= 777 N m and T_i omega_i <= 36 kW (eq 10, Table A1), a brake
-floor of -2500 N m (the paper gives none), a brake torque that cannot spin a wheel backwards,
-and steering within +-35 degrees (eq 11). The paper assumes a hybrid ABS (its ref. [18]); the
-plant has an ideal slip limiter in its place that caps each wheel's torque at the plant rate so
-that |sigma_L| stays within the magic formula's peak (kappa in [-0.176, 0.272]). It never acts
-at mu = 1 (same results with and without); at mu = 0.35 it makes little difference either (table).
+<!-- headline:begin -->
+{headline}
+<!-- headline:end -->
 
-**Reference** (`core.control.reference`). A causal path follower: the CoG is projected on the
-centre line, a line-of-sight law asks for the course chi_d = theta(s) - atan(n / L) with
-L = max(5 m, 0.8 s V), and the side-slip policy turns it into v_cmd: *zero slip* (v_y,r = 0,
-psi_dot_r = V kappa(s+) + 4 (chi_d - psi)) or *zero yaw* (psi_dot_r holds the initial heading,
-the translation v_cmd = V [cos lambda, sin lambda] turns instead); a side-slip window adds
-beta_r(s) (the L90 "high beta" policy). A first-order reference model (tau = 0.1 s) smooths
-v_cmd into v_r and gives its exact derivative v_r' for the feedforward (eq 14); feedforward terms
-are read at the preview point s+ = s + V tau, which cancels the model's lag on an arc. The speed
-is constant on the DLC ("constant longitudinal speed", section 6.1) and a point-mass profile
-inside a 0.6 g friction ellipse on the L90 ("more than 0.5 g of combined accelerations").
-The paper's references were generated offline by a minimum-time path follower (its ref. [32]).
+* **Fig. 7 (agrees).** At 80 km/h on mu = 1, feedforward alone (F* = F_r) leaves the cones with
+  both side-slip policies ({e[dlc-ff][cone_hits]} cones with zero side slip, {e[dlc-ff-zy][cone_hits]}
+  with zero yaw rate; up to {e[dlc-ff][max_abs_n_m]:.2f} m off the path); feedforward + feedback clears
+  them (margins {e[dlc-fb][min_cone_margin_m]:.2f} m and {e[dlc-fb-zy][min_cone_margin_m]:.2f} m). The cause is
+  the paper's: unmodelled dynamics (the roll and pitch lag of the load transfer, the tyre lag, the
+  20 ms sensor delay, the steering lag) and a car 60 kg heavier with a softer tyre than the
+  controller believes. On the design plant feedforward alone still gets through (table below):
+  there the controller's model is nearly exact.
+* **Fig. 10 (agrees).** At 80 km/h on mu = 0.35 with the controller assuming 1.0, the front-steer-only
+  car with a pure-pursuit driver spins ({spin}); the 4WIM + 4WS sliding-mode car completes with side
+  slip <= {e[low-4ws][max_beta_deg]:.1f} deg and yaw-rate error <= {e[low-4ws][max_yaw_rate_error_degps]:.1f} deg/s.
+  It does not follow the path: the demand is infeasible (the path needs {dlc_ay:.1f} m/s^2 at
+  80 km/h, the road gives 3.4), so it runs wide ({e[low-4ws][cone_hits]} cones, {e[low-4ws][max_abs_n_m]:.2f} m
+  off the line). The paper shows the 4WS car inside the lanes at low friction; its speed for this
+  test is not given (ours is the high-friction test's).
+* **Fault (beyond the paper).** The rear-left motor lost at 2.0 s (end of the first lane change),
+  the allocator told 0.05 s later: the sliding-mode car completes without touching a cone.
 
-**Controller** (`core.control.sliding`). Eqs (14), (16), (19) with Table A1's gains; the
-integrator is discretised exactly for a held saturation, so |eta_j| <= eps_j / k_eta_j
-(Proposition 4.1, claim 1) holds in discrete time for any step.
+## The rich plant (`core/plant.py`, `assets/plants/rich.toml`)
 
-## Findings on the paper's equations
+Each extra is a table of the plant file and can be switched off; with all off the rich plant runs
+exactly the design plant's equations (same `core.vehicle` functions; `tests/test_plant.py` checks
+the trajectories agree to round-off).
 
-* **Eq (26)**, as converted, prints the constant term of the characteristic polynomial as k_a/eps.
-  Eq (25) gives lambda^2 + (k_a/eps) lambda + k_a k_eta/eps; a simulated step of the scalar
-  system matches it to 1e-6, and the full plant (wheel dynamics, allocation, 10 ms control)
-  follows it to about 3 % of the step (`tests/test_closedloop.py`). Table A1's gains give
-  omega_n = {wn[x]} / {wn[y]} / {wn[ψ]} rad/s and zeta = {zeta[x]} / {zeta[y]} / {zeta[ψ]} for x / y / psi.
-* **Condition (20)**, k_a > D_bar + 2 k_eta eps, leaves the disturbance margins
-  {marg[x]} m/s^2 (x), {marg[y]} m/s^2 (y), {marg[ψ]} rad/s^2 (psi): Table A1's x-channel gains do not
-  satisfy it even without disturbance. (20) is only sufficient; the x loop works as the PI loop above.
-* **The set Xi of eq (21)** prints |sigma_j| <= eps_j / k_eta_j; the proof's argument (the boundary
-  layer |sigma| <= eps is invariant under (20), and inside it |eta| <= eps/k_eta) gives |sigma_j| <= eps_j
-  and |e_j| <= 2 eps_j, which is what the tests check (claim 2 on the scalar system).
+* **Suspension**: roll and pitch of the sprung mass on springs, anti-roll bars and dampers about
+  roll centres (0.05 m front, 0.10 m rear) and a pitch centre on the ground. From the file's
+  values: roll stiffness {susp[k_roll_front]:.0f} / {susp[k_roll_rear]:.0f} N m/rad front / rear, roll gradient
+  {roll_grad:.2f} deg/g, roll frequency {susp[roll_frequency_hz]:.2f} Hz with damping ratio
+  {susp[roll_damping_ratio]:.2f}, pitch frequency {susp[pitch_frequency_hz]:.2f} Hz with damping ratio
+  {susp[pitch_damping_ratio]:.2f}. The load transfer now lags the accelerations; in a steady turn it
+  settles at the quasi-static value of the roll model, and a roll step decays with the damping ratio
+  above while the roll energy only falls, by the damper work (all tested).
+* **Tyre relaxation**: first-order slip dynamics, sigma_x = 0.15 m, sigma_y = 0.40 m, in the
+  slip-velocity form that stays finite at standstill (a start from 1 m/s is tested).
+* **Actuators**: motor torque lag 10 ms and 20 kN m/s, friction brake lag 50 ms (the motor
+  regenerates first), steering lag 30 ms and 1 rad/s at the wheel.
+* **Sensors**: v, wheel speeds and pose read 20 ms late with noise (0.05 m/s on v_x and v_y,
+  0.2 deg/s on the yaw rate; seeded, so runs repeat exactly).
+* **Car**: m = {pv.mass_kg:g} kg (controller: 1100), I_z = {pv.yaw_inertia_kgm2:g} kg m^2 (996),
+  h = {pv.cog_height_m:g} m (0.37), tyre B = {pv.tyre_b:g}, C = {pv.tyre_c:g} (7, 1.6).
 
-## Results
+## The double lane change
 
-{table}
+ISO 3888-1 (the closed-loop severe lane change, driven at constant speed, which is how the paper
+describes its test; ISO 3888-2 is the shorter obstacle-avoidance test entered with the throttle
+released). Cone layout for a 1.8 m car: `core.track.dlc_layout`. The reference path (`dlc`,
+`core/track/dlc.py`) is C2: each lane change a quintic smoothstep, from x = 10 to 52 m and from
+62 to 102 m, so heading and curvature are continuous; a car following it exactly, body yawed with
+the path, keeps 0.16 m from every cone line. Smallest radius {dlc_r:.1f} m: **peak centre-line lateral
+acceleration {dlc_ay:.2f} m/s^2 ({dlc_ay_g:.2f} g) at 80 km/h**. The former centre line of circular arcs
+stays available as `dlc-arcs`; it needs {arcs_ay:.1f} m/s^2 at 80 km/h, more than mu = 1 gives.
+
+## Runs on the rich plant
+
+{rich_table}
 
 Margin: the smallest distance from a body corner (4.0 m x 1.8 m box) to a cone line of a gated
 section (DLC) or to the road edge (L90), or minus the depth of a cone inside the body; negative means
 across the line. Cone hits count distinct cones (every <= 2.5 m on both lines of the gated sections
-1, 3, 5, 6) that were inside the body box or passed on the wrong side (a body corner beyond the cone's
-line, nearer to it than to its neighbours), with the pose interpolated between samples so that a fast
-car cannot jump over one: there are hits exactly when the margin is negative.
-Friction use is |F| / (mu_true F_z) in the plant; "time at limit" counts control periods in which
-some tyre is above 0.95. Allocation statuses are the allocator's own (`exact`: F* met; `saturated`:
-residual left at the allocator's constraint set).
+1, 3, 5, 6) that were inside the body box or passed on the wrong side, with the pose interpolated
+between samples: there are hits exactly when the margin is negative. Friction use is |F| / (mu_true F_z) in the plant; "time at limit" counts
+control periods with some tyre above 0.95. `driver-2ws` runs have no allocator.
 
-### DLC, high friction (section 6.1)
+### Fig. 7-9: DLC on high friction
 
-[CoG paths and cones]({figs[path]}) · [tracking and forces]({figs[high]}) · [wheels]({figs[high_w]})
+[Fig. 7: CoG paths and cones]({figs[fig7]}) · [Fig. 8a: zero yaw, tracking]({figs[fig8]}) ·
+[Fig. 8b: zero yaw, wheels]({figs[fig8w]}) · [Fig. 9a: zero slip, tracking]({figs[fig9]}) ·
+[Fig. 9b: zero slip, wheels]({figs[fig9w]})
 
-At 80 km/h on mu = 1 the car clears every cone with the zero side-slip policy (margin
-{e[dlc-high][min_cone_margin_m]:.2f} m, path error <= {e[dlc-high][max_abs_n_m]:.2f} m, yaw-rate error
-<= {e[dlc-high][max_abs_error][yaw_rate_radps]:.3f} rad/s). The tyres work at their limit: the centre
-line's second lane change (two 46.7 m arcs) needs 10.6 m/s^2 > mu g at this speed, so the allocator
-saturates (qp12's inscribed 12-gon caps each tyre at cos(pi/12) = 0.966 of its circle) and the path
-follower cuts the curve a little; the paper's "relatively close to the limits of adhesion".
-Feedforward alone (the paper's Fig. 7) still gets through in our plant but with less than
-{e[dlc-high-ff][min_cone_margin_m]:.2f} m to spare and twice the path error: the plant is much closer
-to the controller's model than CarSim is (no roll, pitch, compliance), so the feedback has less to
-correct. The zero-yaw policy works too. The steering pattern is the paper's: with zero yaw rate the
-front and rear steers point the same way with nearly equal angles (median rear/front ratio
-{ratio[dlc-high-zeroyaw]:.2f}); with zero side-slip they point the same way but the rear ones are
-smaller ({ratio[dlc-high]:.2f}; the paper: "much smaller"), since the car must also yaw.
-Among the allocators, qp12, pinv-qp and socp give the same picture; qp6 loses lateral force at the
-limit (its hexagon); the causal gamma rule (longitudinal forces by the rule, lateral ones to meet
-F*) tracks the yaw rate much worse (error {e[dlc-high-causal][max_abs_error][yaw_rate_radps]:.2f} rad/s)
-but stays inside the cones.
+As in the paper's Fig. 8, with the zero-yaw policy the feedforward asks for no yaw moment and the
+yaw rate still drifts without feedback (error {e[dlc-ff-zy][max_yaw_rate_error_degps]:.1f} deg/s); with
+feedback it stays within {e[dlc-fb-zy][max_yaw_rate_error_degps]:.1f} deg/s thanks to the yaw-moment
+demand. Steering: with zero yaw the front and rear steers point the same way with similar angles,
+with zero side slip the rear ones are smaller (Figs 8b, 9b).
 
-### DLC, low friction (section 6.2)
+### Fig. 10-11: DLC on low friction
 
-[tracking and forces]({figs[low]}) · [wheels]({figs[low_w]})
+[Fig. 10: paths]({figs[fig10]}) · [Fig. 10: yaw rate and side slip]({figs[fig10y]}) ·
+[Fig. 11a: 4WS tracking]({figs[fig11]}) · [Fig. 11b: 4WS wheels and friction use]({figs[fig11w]})
 
-On mu = 0.35 with the controller assuming 1.0 (the paper's test) the tyre inversion plans slips for
-mu = 1, so each tyre gives about a third of the planned force at small slips: a disturbance larger
-than the feedback's authority (|Delta a_y| <= k_a,y = 4.9 m/s^2). At 60 km/h the demand is also
-physically infeasible (the lane changes need 6 m/s^2 > 3.4). The car leaves the lanes
-({e[dlc-low][cone_hits]} cones, {e[dlc-low][max_abs_n_m]:.2f} m off the line) but stays stable: side-slip
-<= {e[dlc-low][max_abs_beta_deg]:.1f} degrees, speed held, and the four tyres reach saturation almost
-together ({first}: a spread of {spread:.2f} s), as in the paper's Fig. 11(b); the left/right torques
-help with the yaw moment. The paper reports "safe levels of yaw rate and lateral velocity" and shows
-a 2WS car spinning; it gives no cone count and no speed for this test.
-At {v_low:g} km/h (5 % under what the second lane change allows at mu g) the failure is the estimate
-alone: with mu_estimate = 0.35 the car clears every cone (margin {e[dlc-low-slow-est][min_cone_margin_m]:.2f} m),
-with 1.0 it hits {e[dlc-low-slow][cone_hits]}.
+The four tyres of the 4WS car reach 90 % friction use at {first} (spread {spread:.2f} s): the
+"(almost) equal distribution of the friction usage" of the paper's Fig. 11(b). The driver-2ws car,
+steering only its front wheels from the path geometry, first ploughs, then loses the rear in the
+second lane change and spins; on mu = 1 the same driver completes but hits {e[high-2ws][cone_hits]}
+cones (pure pursuit cuts the lane changes; CarSim's driver model is better tuned than ours).
 
 ### L90 (section 6.3)
 
-[side-slip and speed]({figs[l90]}) · [wheels, zero slip]({figs[l90_w]}) · [wheels, high beta]({figs[l90b_w]})
+[side slip and speed]({figs[l90]}) · [wheels, zero slip]({figs[l90_w]}) · [wheels, high beta]({figs[l90b_w]})
 
-The 40 m left corner at up to 0.6 g combined: tracking within {e[l90][max_abs_n_m]:.2f} m. The torque
-split has the paper's structure (Fig. 13b): braking into the corner loads the front wheels, accelerating
-out of it the rear ones, and mid-corner the outer (right) wheels get more torque than the inner ones.
-The longitudinal error peaks ({e[l90][max_abs_error][vx_mps]:.2f} m/s) on the exit, where the 36 kW
-motors cannot give 0.6 g above 22 m/s. With beta_r = -10 degrees injected mid-corner the controller
-follows the side-slip and all four steers point outside the corner (right), as the paper describes (Fig. 14b).
+The 40 m left corner at up to 0.6 g combined on the rich plant: tracking within
+{e[l90][max_abs_n_m]:.2f} m (zero slip) and {e[l90-beta][max_abs_n_m]:.2f} m with beta_r = -10 deg injected
+mid-corner (peak side slip {e[l90-beta][max_beta_deg]:.1f} deg); the torque split keeps the paper's structure
+(front wheels braking into the corner, rear ones accelerating out, outer wheels more).
 
-## What the tests check (`tests/test_control.py`, `tests/test_closedloop.py`)
+## Motor faults (`core/faults.py`)
 
-* Proposition 4.1 on the scalar system (18): claim 1 for every channel with disturbances that push
-  eta against its bound (and a plain integrator as the negative control), and for the discrete
-  controller at any step; claim 2 (finite-time reaching of |e| <= 2 eps, |sigma| <= eps, within the
-  reaching-time bound) for y and psi, and its failure when D exceeds k_a; claim 3 for a constant D.
-* Eq (25) against a simulated step, scalar (1e-6) and on the full plant (< 6 % of the step), with the
-  printed eq (26) shown to miss; eq (16) gives e' = Delta a exactly on the model; eq (14) alone tracks
-  an exact model.
-* The plant: coast-down against (m + 4 J/r^2) v' = -R_x(v), the power balance with non-negative tyre
-  losses, the torque/power/brake/steer limits, the slip limiter (and the wheels running away without it).
-* The manoeuvres: DLC 80 km/h on mu 1 within the cones (and better than feedforward only); DLC on
-  mu 0.35 with estimate 1.0 completing stably; the estimate as the cause at mu 0.35 and 0.5; L90 torque
-  split and tracking; L90 high beta steering; the cone check itself.
+[DLC paths with faults]({figs[fault]}) · [rear-left motor lost: wheels, fault time marked]({figs[faultw]})
+
+A fault acts in the plant from its time on; the allocator is told after the detection delay and
+then bounds that wheel's drive force (lost: F_x <= 0, the friction brake still works; derated:F:
+F x the motor limits; stuck:NM: the motor holds NM, F_x <= NM / r). Never told, the allocator keeps
+asking the dead wheel for torque and the feedback has to absorb the missing force.
+
+DLC (80 km/h, mu 1, zero slip, qp12), fault at 2.0 s:
+
+{dlc_faults}
+
+L90 (0.6 g point-mass profile), fault at 3.0 s (braking into the corner):
+
+{l90_faults}
+
+Minimum-time cost of each single-motor fault (`torquelab solve --fault`): **not available yet**;
+the closed-loop fault schedule above is implemented, the OCP limits are not.
+
+## The design plant
+
+{design_table}
+
+On the design plant the controller's model is exact up to the wheel dynamics, the 10 ms hold and
+the allocator's approximations, so feedforward alone clears the DLC (the paper's Fig. 7 claim
+cannot be tested there), and on the arcs layout the car clears the cones with its tyres at the
+limit.
+
+## Findings on the paper's equations
+
+* **Eq (26)**, as converted, prints the constant term of the characteristic polynomial as k_a/eps.
+  Eq (25) gives lambda^2 + (k_a/eps) lambda + k_a k_eta/eps (tested). Table A1's gains give
+  omega_n = {wn[x]} / {wn[y]} / {wn[ψ]} rad/s and zeta = {zeta[x]} / {zeta[y]} / {zeta[ψ]} for x / y / psi.
+* **Condition (20)**, k_a > D_bar + 2 k_eta eps, leaves the disturbance margins
+  {marg[x]} m/s^2 (x), {marg[y]} m/s^2 (y), {marg[ψ]} rad/s^2 (psi): Table A1's x-channel gains do not
+  satisfy it even without disturbance. (20) is only sufficient; the x loop works as a PI loop.
+* **The set Xi of eq (21)** prints |sigma_j| <= eps_j / k_eta_j; the proof's argument gives
+  |sigma_j| <= eps_j and |e_j| <= 2 eps_j, which is what the tests check.
 
 ## Choices and limits
 
-* Our design, not the paper's: the path follower and its gains, the reference model, the preview,
-  the point-mass speed profile, the slip limiter, the brake floor, the car body box for the cone check,
-  the DLC layout's cone spacing.
-* The controller and the path follower read the true state (the paper assumes v and the wheel speeds
-  measured); there is no sensor noise or delay, and the actuators have no dynamics (as in the paper).
-* The plant is the project's model, not CarSim: no roll, pitch, suspension or compliance; the only
-  model errors the controller sees are the wheel dynamics, the 10 ms hold, the allocator's
-  approximations (polygon, Appendix 3 motor limits, steady-state wheel) and the friction estimate.
+* Our design, not the paper's: the path follower (line of sight, L = max(5 m, 1.2 s V), heading
+  gain 2/s: chosen on the rich plant's low-friction DLC, where 0.8 s and 4/s gave 11.9 deg of side
+  slip), the reference model, the pure-pursuit driver (preview 0.6 s), the slip limiter, the brake
+  floor, the car body box for the cone check, the rich plant's values (each with its source or
+  assumption in `assets/plants/rich.toml`).
+* The rich plant is not CarSim: no heave, no compliance or kinematic steer, no camber, the whole
+  mass sprung, roll and pitch small-angle; the sensor delay is rounded to whole control periods.
 """
 
 

@@ -197,7 +197,7 @@ def test_plant_step_response_follows_eq25(channel, step):
 
 @pytest.fixture(scope="module")
 def dlc_high():
-    return simulate(ClosedLoopScenario(track="dlc", speed_kmh=80.0, mu_true=1.0, mu_estimate=1.0))
+    return simulate(ClosedLoopScenario(track="dlc-arcs", speed_kmh=80.0, mu_true=1.0, mu_estimate=1.0))
 
 
 def test_trajectory_is_complete_and_round_trips(dlc_high, tmp_path):
@@ -233,7 +233,7 @@ def test_dlc_high_mu_stays_within_the_cones(dlc_high):
 def test_dlc_feedback_beats_feedforward(dlc_high):
     """Fig. 7: without the speed feedback the car tracks the path worse (here it still scrapes
     through: our plant is closer to the controller's model than CarSim is)."""
-    ff = simulate(ClosedLoopScenario(track="dlc", speed_kmh=80.0, feedback=False)).stats.extra
+    ff = simulate(ClosedLoopScenario(track="dlc-arcs", speed_kmh=80.0, feedback=False)).stats.extra
     fb = dlc_high.stats.extra
     assert ff["max_abs_n_m"] > 1.5 * fb["max_abs_n_m"]
     assert ff["min_cone_margin_m"] < fb["min_cone_margin_m"] - 0.1
@@ -243,7 +243,7 @@ def test_dlc_steering_pattern_of_the_two_policies(dlc_high):
     """Section 6.1: with zero yaw rate the front and rear steers point the same way with about the
     same value (the heading stays put); with zero side-slip they point the same way and the rear
     ones are smaller (the car must also yaw)."""
-    zy = simulate(ClosedLoopScenario(track="dlc", speed_kmh=80.0, reference=ReferenceOptions(policy="zero-yaw")))
+    zy = simulate(ClosedLoopScenario(track="dlc-arcs", speed_kmh=80.0, reference=ReferenceOptions(policy="zero-yaw")))
     assert zy.stats.extra["cone_hits"] == 0
     assert np.max(np.abs(zy["psi_rad"])) < math.radians(0.5)
     assert np.max(np.abs(dlc_high["psi_rad"])) > math.radians(10.0)
@@ -280,7 +280,7 @@ def test_cone_check_detects_hits():
 
 @pytest.fixture(scope="module")
 def dlc_low():
-    return simulate(ClosedLoopScenario(track="dlc", speed_kmh=60.0, mu_true=0.35, mu_estimate=1.0))
+    return simulate(ClosedLoopScenario(track="dlc-arcs", speed_kmh=60.0, mu_true=0.35, mu_estimate=1.0))
 
 
 def test_dlc_low_mu_degrades_gracefully(dlc_low):

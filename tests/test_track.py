@@ -111,8 +111,9 @@ def test_mean_curvature_closes_the_heading_on_any_grid():
 
 
 def test_dlc_follows_iso_3888_1_layout():
+    """The arcs variant (``dlc-arcs``); the default ``dlc`` path is tested in tests/test_dlc_path.py."""
     w = 1.8
-    tr = load_track("dlc")
+    tr = load_track("dlc-arcs")
     lay = T.dlc_layout(w)
     wa, wb, wc = 1.1 * w + 0.25, 1.2 * w + 0.25, 1.3 * w + 0.25
     np.testing.assert_allclose(lay["x_m"], [0, 15, 45, 70, 95, 110, 140])
@@ -368,7 +369,7 @@ def test_geojson_round_trip_closed_circle(tmp_path):
 def test_track_names():
     names = T.track_names()
     for n in ("norisring", "spa", "monza", "silverstone", "hockenheim", "zandvoort", "budapest", "monaco",
-              "monaco-last900", "hairpin", "corner-90", "corner-130", "corner-180", "l90", "dlc"):
+              "monaco-last900", "hairpin", "corner-90", "corner-130", "corner-180", "l90", "dlc", "dlc-arcs"):
         assert n in names
     assert len([n for n in names if n in TUM_LENGTHS_M]) >= 7
     assert load_track("NoRiSrInG") is load_track("norisring")  # case-insensitive and cached

@@ -35,8 +35,10 @@ from .sliding import ControlError
 class DriverOptions:
     """Tuning of the pure-pursuit driver (our choice; CarSim's default driver is not specified)."""
 
-    preview_time_s: float = 0.9
-    """T_p: preview distance L_d = max(L_min, T_p V) (CarSim's default preview is about 1 s)."""
+    preview_time_s: float = 0.6
+    """T_p: preview distance L_d = max(L_min, T_p V) (13 m at 80 km/h). With 0.9 s the driver
+    cut the lane changes more and drifted wide without spinning at low friction; shorter
+    previews track better but make the car twitchy."""
     preview_min_m: float = 6.0
     """L_min, m."""
     speed_gain_1ps: float = 1.5

@@ -230,11 +230,14 @@ class ReferenceOptions:
     policy: str = "zero-slip"
     """``zero-slip`` (v_y,r = 0) or ``zero-yaw`` (psi_dot_r ~ 0), section 6.1; ``follow-beta``
     (beta_r = a run's beta*(s), needs the reference's ``beta_profile``)."""
-    lookahead_time_s: float = 0.8
-    """T_la: the line-of-sight look-ahead is L = max(L_min, T_la V)."""
+    lookahead_time_s: float = 1.2
+    """T_la: the line-of-sight look-ahead is L = max(L_min, T_la V). 1.2 s (with k_h = 2/s) was
+    chosen on the rich plant (:mod:`core.plant`): with 0.8 s and 4/s the 4WS car's side slip
+    peaked at 11.9 deg on the mu = 0.35 DLC at 80 km/h (estimate 1.0), 8.6 deg with these; the
+    high-friction runs track as before (docs/closedloop.md)."""
     lookahead_min_m: float = 5.0
     """L_min, m."""
-    heading_gain_1ps: float = 4.0
+    heading_gain_1ps: float = 2.0
     """k_h: heading (zero-slip) or yaw-hold (zero-yaw) gain, 1/s."""
     model_time_constant_s: float = 0.1
     """tau of the first-order reference model v_r' = (v_cmd - v_r) / tau."""

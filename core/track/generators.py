@@ -166,8 +166,12 @@ def _ray_polyline(px, py, nx, ny, poly: np.ndarray) -> np.ndarray:
     return best
 
 
-def make_dlc(vehicle_width_m: float = 1.8, offset_m: float = 3.5, *, ds_m: float = DEFAULT_DS_M) -> Track:
-    """ISO 3888-1 double lane change as an open track (see :func:`dlc_layout`).
+def make_dlc(vehicle_width_m: float = 1.8, offset_m: float = 3.5, *, ds_m: float = DEFAULT_DS_M,
+             name: str = "dlc-arcs") -> Track:
+    """ISO 3888-1 double lane change with circular-arc lane changes (the ``dlc-arcs`` variant).
+
+    The default ``dlc`` is the C2 path of :func:`core.track.dlc.make_dlc_smooth` (this one needs
+    10.6 m/s^2 at 80 km/h, more than mu = 1 gives, and its curvature jumps).
 
     The centre line runs through the lane centres: straight in the gated sections, and in each
     free section (2 and 4) an S-curve of two equal, opposite circular arcs tangent to both
@@ -202,8 +206,14 @@ def make_dlc(vehicle_width_m: float = 1.8, offset_m: float = 3.5, *, ds_m: float
     wr = _ray_polyline(x, y, -nx, -ny, lay["right_edge"])
     src = (f"generated: ISO 3888-1 double lane change, car width {vehicle_width_m:g} m, offset {offset_m:g} m, "
            f"S-curves R = {r1:.1f} m and {r2:.1f} m")
-    return Track("dlc", False, s, x, y, h, k, wl, wr, source=src)
+    return Track(name, False, s, x, y, h, k, wl, wr, source=src)
 
+
+
+def _dlc_smooth(**kw) -> Track:
+    from .dlc import make_dlc_smooth  # core/track/dlc.py builds on this module
+
+    return make_dlc_smooth(**kw)
 
 
 GENERATORS: dict[str, Callable[..., Track]] = {
@@ -212,6 +222,7 @@ GENERATORS: dict[str, Callable[..., Track]] = {
     "corner-130": functools.partial(make_corner, 130.0, name="corner-130"),
     "corner-180": functools.partial(make_corner, 180.0, name="corner-180"),
     "l90": make_l90,
-    "dlc": make_dlc,
+    "dlc": _dlc_smooth,
+    "dlc-arcs": make_dlc,
 }
 """Generated tracks by name; each callable takes the generator's keyword options."""
