@@ -24,9 +24,10 @@ T_m omega >= -P_regen) and by the battery (P_b >= -P_charge); traction by P_b <=
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, fields
 from typing import Any
+
+from .validation import check_number
 
 ABS_EPS_W = 1000.0
 """Smoothing of |P_m| in the inverter loss: sqrt(P^2 + eps^2) - eps (W); it adds at most
@@ -72,8 +73,7 @@ class EnergyParams:
     def __post_init__(self) -> None:
         for f in fields(self):
             v = getattr(self, f.name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise EnergyError(f"energy.{f.name} must be a finite number, got {v!r}")
+            check_number(v, f"energy.{f.name}", EnergyError, what="a finite number")
             if v < 0:
                 raise EnergyError(f"energy.{f.name} must be >= 0, got {v!r}")
         if not 0 < self.inverter_efficiency <= 1:

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .validation import is_number
+from .validation import check_number, is_number
 
 WHEELS = ("fl", "fr", "rl", "rr")
 """Wheel names in the project's order (1l, 1r, 2l, 2r)."""
@@ -65,8 +65,7 @@ class MotorFault:
         elif self.kind == "stuck" and abs(v) > STUCK_TORQUE_MAX_NM:
             raise FaultError(f"stuck torque must lie within +-{STUCK_TORQUE_MAX_NM:g} N m, got {v:g}")
         t = self.time_s
-        if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t) or t < 0:
-            raise FaultError(f"fault time must be a non-negative number of seconds, got {t!r}")
+        check_number(t, "fault time", FaultError, lo=0.0, what="a non-negative number of seconds")
 
     @property
     def index(self) -> int:

@@ -217,8 +217,7 @@ def vehicle_from_dict(data: dict, *, source: str = "<dict>", complete: bool = Fa
         if key in _DEG_KEYS:
             if _DEG_KEYS[key] in data:
                 raise ParameterError(f"{source}: give either {key} or {_DEG_KEYS[key]}, not both")
-            if not isinstance(value, (int, float)) or isinstance(value, bool):
-                raise ParameterError(f"{source}: {key} must be a number, got {value!r}")
+            check_number(value, f"{source}: {key}", ParameterError)
             kwargs[_DEG_KEYS[key]] = math.radians(value)
         elif key in known:
             kwargs[key] = value

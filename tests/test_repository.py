@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import re
+import subprocess
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -15,9 +16,16 @@ OUTSIDE = re.compile("|".join([
 
 
 def _project_files():
-    for path in ROOT.rglob("*"):
-        rel = path.relative_to(ROOT)
-        if any(part in SKIP_DIRS or part.endswith(".egg-info") for part in rel.parts) or not path.is_file():
+    """The project's files: the tracked ones in a git checkout, else a walk that skips caches and environments."""
+    res = subprocess.run(["git", "-C", str(ROOT), "ls-files", "-z"], capture_output=True)
+    if res.returncode == 0 and res.stdout:
+        rels = [Path(p) for p in res.stdout.decode().split("\0") if p]
+    else:
+        rels = [p.relative_to(ROOT) for p in ROOT.rglob("*")]
+    for rel in rels:
+        path = ROOT / rel
+        if any(part in SKIP_DIRS or part.endswith(".egg-info") or (part.startswith(".") and part != ".ci"
+               and part != rel.name) for part in rel.parts) or not path.is_file():
             continue
         if path.suffix in SUFFIXES and path.stat().st_size < 2_000_000:
             yield rel, path

@@ -171,23 +171,23 @@ class Scenario:
             raise MinTimeError(f"unknown limit set {self.limits!r}; choose one of: {', '.join(LIMIT_SETS)}")
         if self.scheme not in SCHEMES:
             raise MinTimeError(f"unknown scheme {self.scheme!r}; choose one of: {', '.join(SCHEMES)}")
-        if not _positive(self.ds_m):
+        if not is_positive(self.ds_m):
             raise MinTimeError(f"ds_m must be a positive number, got {self.ds_m!r}")
-        if self.v0_kmh is not None and not (_finite(self.v0_kmh) and 3.6 <= self.v0_kmh <= 500):
+        if self.v0_kmh is not None and not (is_number(self.v0_kmh) and 3.6 <= self.v0_kmh <= 500):
             raise MinTimeError(f"v0_kmh must lie in [3.6, 500] km/h or be None, got {self.v0_kmh!r}")
-        if self.mu is not None and not (_finite(self.mu) and 0 < self.mu <= 2):
+        if self.mu is not None and not (is_number(self.mu) and 0 < self.mu <= 2):
             raise MinTimeError(f"mu must lie in (0, 2], got {self.mu!r}")
         if self.end not in ("free", "centre"):
             raise MinTimeError(f"unknown end condition {self.end!r}; choose free or centre")
-        if not (_finite(self.run_in_m) and self.run_in_m >= 0):
+        if not (is_number(self.run_in_m) and self.run_in_m >= 0):
             raise MinTimeError(f"run_in_m must be >= 0, got {self.run_in_m!r}")
         if not isinstance(self.options, SolveOptions):
             raise MinTimeError("options must be a SolveOptions")
         if not isinstance(self.energy, bool):
             raise MinTimeError(f"energy must be True or False, got {self.energy!r}")
-        if self.energy_kwh is not None and not _positive(self.energy_kwh):
+        if self.energy_kwh is not None and not is_positive(self.energy_kwh):
             raise MinTimeError(f"energy budget must be a positive number of kWh, got {self.energy_kwh!r}")
-        if self.time_s is not None and not _positive(self.time_s):
+        if self.time_s is not None and not is_positive(self.time_s):
             raise MinTimeError(f"time bound must be a positive number of seconds, got {self.time_s!r}")
         if self.energy_kwh is not None and self.time_s is not None:
             raise MinTimeError("give an energy budget (minimum time) or a time bound (minimum energy), not both")
@@ -282,6 +282,3 @@ def _file_sha256(value: Any, suffixes: tuple[str, ...]) -> str | None:
     except OSError:
         return None  # a missing file is reported by the loader with its own message
 
-
-_finite = is_number
-_positive = is_positive

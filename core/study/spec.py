@@ -31,6 +31,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ..validation import is_number
+
 KINDS = ("mintime", "closedloop")
 """Which solver a study's cases run: :func:`core.mintime.solve` or :func:`core.closedloop.simulate`."""
 CONTINUATIONS = ("warm", "cold", "check")
@@ -65,7 +67,7 @@ class Axis:
     @property
     def numeric(self) -> bool:
         """True when every value is a number (such an axis can carry continuation)."""
-        return all(_is_number(v) for v in self.values)
+        return all(is_number(v) for v in self.values)
 
 
 @dataclass(frozen=True)
@@ -137,7 +139,7 @@ class Study:
         for c in self.expand():
             for k, v in c:
                 vals.setdefault(k, []).append(v)
-        return [k for k in self.axis_names if all(_is_number(v) for v in vals.get(k, [None]))]
+        return [k for k in self.axis_names if all(is_number(v) for v in vals.get(k, [None]))]
 
     # -- cases ----------------------------------------------------------------------------
     def expand(self) -> list[tuple[tuple[str, Any], ...]]:
@@ -219,7 +221,7 @@ def _accepts(tp, value) -> bool:
     if origin is typing.Literal:
         return isinstance(value, str)
     if tp is float:
-        return _is_number(value)
+        return is_number(value)
     if tp is int:
         return isinstance(value, int) and not isinstance(value, bool)
     if tp is bool:
@@ -259,14 +261,14 @@ def make_scenario(kind: str, fields: dict[str, Any]):
             continue
         cname = check_name(kind, name)
         if cname.startswith("vehicle."):
-            if not _is_number(value):
+            if not is_number(value):
                 raise StudyError(f"axis {cname!r}: expected a number, got {value!r}")
             veh[cname[len("vehicle."):]] = float(value)
             continue
         if not _accepts(types[cname], value):
             raise StudyError(f"axis {cname!r}: value {value!r} has the wrong type (expected {_type_name(types[cname])})")
         takes_float = types[cname] is float or float in typing.get_args(types[cname])
-        kw[cname] = float(value) if takes_float and _is_number(value) else value
+        kw[cname] = float(value) if takes_float and is_number(value) else value
     if kind == "mintime":
         from core.mintime import SolveOptions
 
@@ -292,9 +294,6 @@ def _type_name(tp) -> str:
         return "one of " + ", ".join(map(str, typing.get_args(tp)))
     return " or ".join(getattr(a, "__name__", str(a)) for a in args)
 
-
-def _is_number(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
 # -----------------------------------------------------------------------------------------
