@@ -47,6 +47,8 @@ def register(subparsers) -> None:
                          description="Print DIR/results.csv (or --json) and write DIR/report.html.")
     rep.add_argument("dir", metavar="DIR", help="a study directory")
     rep.add_argument("--html", metavar="PATH", help="where to write the report (default: DIR/report.html)")
+    rep.add_argument("--plotlyjs", choices=("inline", "cdn"), default="inline",
+                     help="embed plotly.js (self-contained, default) or load it from the CDN (small file)")
     cliutil.add_json_flag(rep)
     p.set_defaults(func=run, _usage=p.format_usage)
 
@@ -109,7 +111,7 @@ def report(args: argparse.Namespace) -> int:
     if not d.is_dir():
         raise cliutil.CliError(f"{d}: no such study directory")
     meta, axes, rows = load_results(d)
-    path = write_report(d, args.html)
+    path = write_report(d, args.html, plotlyjs=args.plotlyjs)
     cols = ["case", *axes, "status", "time_s", "iterations", "warm_from", "wall_s"]
     if args.json:
         out.result({"study": meta.get("name"), "dir": str(d), "report": str(path), "axes": axes, "rows": rows,

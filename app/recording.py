@@ -221,6 +221,7 @@ def blueprint() -> rrb.Blueprint:
             rrb.TimeSeriesView(origin="plots/gamma", name="Allocation ratios gamma"),
             rrb.TimeSeriesView(origin="plots/steer", name="Steer (rad)"),
             rrb.TimeSeriesView(origin="plots/accel", name="Acceleration (m/s^2)"),
+            rrb.TimeSeriesView(origin="plots/sensitivity", name="Time sensitivity"),
             rrb.TextDocumentView(origin="info", name="Run"),
         ),
         row_shares=[1, 1, 1, 1],
@@ -432,6 +433,13 @@ def _log_car(rec: rr.RecordingStream, traj: Trajectory, veh: VehicleParams, mu: 
                          columns=rr.Arrows3D.columns(vectors=vec).partition(ones))
 
 
+SENSITIVITY_CHANNELS = (
+    ("time_density_spm", "plots/sensitivity/time_density", "dt/ds (s/m)", (31, 119, 180)),
+    ("d_time_d_mu_local", "plots/sensitivity/d_time_d_mu_local", "d T / d mu at this node (s)", (214, 39, 40)),
+)
+"""Optional sample channels (name, entity path, label, colour) logged when a trajectory has them."""
+
+
 def _series(rec: rr.RecordingStream, path: str, values: np.ndarray, idx: list[rr.TimeColumn],
             name: str, color: tuple[int, int, int]) -> None:
     rec.log(path, rr.SeriesLines(colors=[color], names=[name], widths=[1.5]), static=True)
@@ -455,6 +463,11 @@ def _log_plots(rec: rr.RecordingStream, traj: Trajectory, idx: list[rr.TimeColum
         _series(rec, "plots/energy/regen", traj["regen_energy_j"].sum(axis=1) * kwh, idx, "regenerated (kWh)",
                 (44, 160, 44))
         _series(rec, "plots/energy/losses", traj["loss_energy_j"].sum(axis=1) * kwh, idx, "losses (kWh)", (214, 39, 40))
+    # channels of `torquelab sensitivity --out` (core.study.sensitivity): where the time is spent
+    # and where it depends on the friction
+    for name, path, label, color in SENSITIVITY_CHANNELS:
+        if name in traj.samples:
+            _series(rec, path, traj.samples[name], idx, label, color)
 
 
 def _info_markdown(traj: Trajectory, mu: float, k: float) -> str:

@@ -86,15 +86,22 @@ def _table_html(cols: list[str], rows: list[dict]) -> str:
     return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
 
 
-def write_report(directory: str | os.PathLike, path: str | os.PathLike | None = None) -> Path:
-    """Write ``report.html`` (or ``path``) for a study directory; returns the path (written atomically)."""
+def write_report(directory: str | os.PathLike, path: str | os.PathLike | None = None, *,
+                 plotlyjs: str = "inline") -> Path:
+    """Write ``report.html`` (or ``path``) for a study directory; returns the path (written atomically).
+
+    ``plotlyjs="inline"`` embeds plotly.js (a self-contained file of about 5 MB); ``"cdn"`` loads it
+    from the plotly CDN (small files, for the bundled reports in ``docs/studies/``).
+    """
+    if plotlyjs not in ("inline", "cdn"):
+        raise ValueError(f"plotlyjs must be 'inline' or 'cdn', got {plotlyjs!r}")
     d = Path(directory)
     meta, axes, rows = load_results(d)
     out = Path(path) if path is not None else d / "report.html"
     figs = figures(axes, rows)
     parts = []
     for i, f in enumerate(figs):
-        parts.append(f.to_html(full_html=False, include_plotlyjs=(i == 0), config={"displaylogo": False}))
+        parts.append(f.to_html(full_html=False, include_plotlyjs=(i == 0) and (True if plotlyjs == "inline" else "cdn"), config={"displaylogo": False}))
     rank = ranking(axes, rows)
     bad = [r for r in rows if not r.get("ok")]
     title = html.escape(str(meta.get("name", d.name)))

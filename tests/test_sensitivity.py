@@ -88,3 +88,28 @@ def test_cli_json_maps_names_as_given_to_seconds_per_si_unit(tmp_path):
     assert np.nansum(t.samples["d_time_d_mu_local"]) == pytest.approx(doc["d_time_d_param"]["mu"], rel=1e-6)
     r = _cli("--track", "hairpin", "--param", "wings")
     assert r.returncode == 2 and "parameter 'wings' has no NLP sensitivity" in r.stderr
+
+
+def test_sensitivity_channels_are_logged_to_rerun(tmp_path):
+    pytest.importorskip("rerun")
+    import rerun.chunk as rc
+    from circle_run import circle_track, circle_trajectory
+
+    from app.recording import record_trajectory
+    from core.trajectory import Trajectory
+
+    run = circle_trajectory(speed_mps=12.0, radius_m=30.0, n=51)
+    n = len(run["s_m"])
+    dens, local = np.linspace(0.05, 0.1, n), np.sin(np.linspace(0, 3, n))
+    traj = Trajectory(samples={**run.samples, "time_density_spm": dens, "d_time_d_mu_local": local},
+                      scenario=run.scenario, stats=run.stats, label=run.label)
+    path = record_trajectory(traj, tmp_path / "s.rrd", track=circle_track(30.0))
+    store = rc.RrdReader(path).store()
+    for entity, want in (("/plots/sensitivity/time_density", dens), ("/plots/sensitivity/d_time_d_mu_local", local)):
+        chunks = store.stream().filter(content=entity, is_static=False).to_chunks()
+        assert len(chunks) == 1, entity
+        col = chunks[0].to_record_batch().column("Scalars:scalars")
+        np.testing.assert_array_equal(np.asarray(col.flatten(), dtype=float), want)
+    # a run without the channels has none of these entities
+    plain = record_trajectory(run, tmp_path / "p.rrd", track=circle_track(30.0))
+    assert not rc.RrdReader(plain).store().stream().filter(content="/plots/sensitivity/time_density").to_chunks()

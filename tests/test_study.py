@@ -17,7 +17,7 @@ from core.study.table import ResultsTable, TableError, columns, compact, read_ta
 ROOT = Path(__file__).resolve().parent.parent
 
 SMALL = {  # 4 cases, 2 chains of 2 along mu: a few seconds serially
-    "name": "small", "base": {"track": "hairpin", "limits": "motors"},
+    "name": "small", "continuation": "warm", "base": {"track": "hairpin", "limits": "motors"},
     "axes": {"powertrain": ["4wim-2ws", "axle-diff"], "mu": [0.9, 1.0]},
 }
 
@@ -77,6 +77,7 @@ def test_grid_aliases_vehicle_axes_and_chains():
     assert cases[0].scenario.vehicle.mass_kg == 1000.0 and cases[0].scenario.vehicle.cog_height_m == 0.5
     ch = chains(st, cases)
     assert len(ch) == 4 and all([c.value("mu") for c in g] == [0.8, 0.9, 1.0] for g in ch)
+    assert st.continuation == "check"  # the default: warm and cold, the faster kept
     cold = study_from_dict({**st.to_dict(), "continuation": "cold", "base": {"track": "hairpin"},
                             "axes": {"mu": [0.8, 1.0]}, "cases": []})
     assert [len(g) for g in chains(cold, cold.build_cases())] == [1, 1]

@@ -107,6 +107,15 @@ def _mintime_fields(traj) -> dict[str, Any]:
     }
 
 
+def _peak_rss_mb() -> float | None:
+    try:
+        import resource
+
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # kB on Linux
+    except (ImportError, OSError):
+        return None
+
+
 def run_case(task: dict[str, Any]) -> dict[str, Any]:
     """Run one case and return its row (without the axis values). Plain data in and out.
 
@@ -114,7 +123,7 @@ def run_case(task: dict[str, Any]) -> dict[str, Any]:
     directory), ``warm_path`` (the neighbour's trajectory relative to ``dir``, or None),
     ``warm_from`` (its case index), ``mode`` (``warm``/``cold``/``check``), ``max_wall_s``.
     """
-    from core.trajectory import Trajectory, TrajectoryError, scenario_hash
+    from core.trajectory import scenario_hash
 
     root = Path(task["dir"])
     runs = root / RUNS_DIR
@@ -123,53 +132,62 @@ def run_case(task: dict[str, Any]) -> dict[str, Any]:
     h = scenario_hash(sc.to_dict())
     row: dict[str, Any] = {"case": task["case"], "scenario_hash": h, "worker": _worker_name()}
     with _SOLVE_LOCK:
-        if task["kind"] == "closedloop":
-            from core.closedloop import simulate
+        row.update(_solve_case(task, root, runs, sc, h))
+        row["rss_mb"] = _peak_rss_mb()
+    return row
 
-            path = runs / f"closedloop-{h}.npz"
-            t0 = time.monotonic()
-            traj = simulate(sc)
-            traj.save(path)
-            ex = traj.stats.extra
-            row.update(status=ex.get("outcome", traj.stats.status), ok=bool(ex.get("completed")),
-                       time_s=float(ex.get("manoeuvre_time_s", traj.duration_s)), iterations=int(traj.stats.iterations),
-                       wall_s=time.monotonic() - t0, message=traj.stats.message, trajectory=str(path.relative_to(root)))
-            return row
-        from core.mintime import MinTimeProblem, cache_path
 
-        path = cache_path(sc, runs)
-        if path.exists():  # the result cache: a case finished before (its row may have been lost)
-            try:
-                traj = Trajectory.load(path)
-                fields = _mintime_fields(traj)
-                if fields["ok"]:
-                    row.update(fields, trajectory=str(path.relative_to(root)), message="from the result cache")
-                    return row
-            except TrajectoryError:
-                pass
-        warm = None
-        if task.get("warm_path") and task.get("mode") in ("warm", "check"):
-            warm = _load_warm(root / task["warm_path"])
-        traj = MinTimeProblem(sc).solve(warm_start=warm, max_wall_s=task.get("max_wall_s"))
-        fields = _mintime_fields(traj)
-        row["warm_from"] = task.get("warm_from") if warm is not None else None
-        if task.get("mode") == "check" and warm is not None:
-            cold = MinTimeProblem(sc).solve(max_wall_s=task.get("max_wall_s"))
-            cf = _mintime_fields(cold)
-            row.update(cold_time_s=cf["time_s"], cold_iterations=cf["iterations"])
-            if cf["ok"] and (not fields["ok"] or cf["time_s"] < fields["time_s"] - 1e-6 * cf["time_s"]):
-                traj, fields = cold, cf  # the warm start found a worse local optimum: keep the cold one
-                row["warm_from"] = None
-                fields["message"] = f"{cf['message']} (cold start kept: the warm start was slower)"
-        row.update(fields)
-        if fields["ok"]:
-            traj.save(path)
-            _remember(path, traj)
-            row["trajectory"] = str(path.relative_to(root))
-        else:  # kept for inspection, under a name the cache never reads
-            failed = path.with_name(path.stem + ".failed.npz")
-            traj.save(failed)
-            row["trajectory"] = str(failed.relative_to(root))
+def _solve_case(task: dict[str, Any], root: Path, runs: Path, sc, h: str) -> dict[str, Any]:
+    from core.trajectory import Trajectory, TrajectoryError
+
+    row: dict[str, Any] = {}
+    if task["kind"] == "closedloop":
+        from core.closedloop import simulate
+
+        path = runs / f"closedloop-{h}.npz"
+        t0 = time.monotonic()
+        traj = simulate(sc)
+        traj.save(path)
+        ex = traj.stats.extra
+        row.update(status=ex.get("outcome", traj.stats.status), ok=bool(ex.get("completed")),
+                   time_s=float(ex.get("manoeuvre_time_s", traj.duration_s)), iterations=int(traj.stats.iterations),
+                   wall_s=time.monotonic() - t0, message=traj.stats.message, trajectory=str(path.relative_to(root)))
+        return row
+    from core.mintime import MinTimeProblem, cache_path
+
+    path = cache_path(sc, runs)
+    if path.exists():  # the result cache: a case finished before (its row may have been lost)
+        try:
+            traj = Trajectory.load(path)
+            fields = _mintime_fields(traj)
+            if fields["ok"]:
+                row.update(fields, trajectory=str(path.relative_to(root)), message="from the result cache")
+                return row
+        except TrajectoryError:
+            pass
+    warm = None
+    if task.get("warm_path") and task.get("mode") in ("warm", "check"):
+        warm = _load_warm(root / task["warm_path"])
+    traj = MinTimeProblem(sc).solve(warm_start=warm, max_wall_s=task.get("max_wall_s"))
+    fields = _mintime_fields(traj)
+    row["warm_from"] = task.get("warm_from") if warm is not None else None
+    if task.get("mode") == "check" and warm is not None:
+        cold = MinTimeProblem(sc).solve(max_wall_s=task.get("max_wall_s"))
+        cf = _mintime_fields(cold)
+        row.update(cold_time_s=cf["time_s"], cold_iterations=cf["iterations"])
+        if cf["ok"] and (not fields["ok"] or cf["time_s"] < fields["time_s"] - 1e-6 * cf["time_s"]):
+            traj, fields = cold, cf  # the warm start found a worse local optimum: keep the cold one
+            row["warm_from"] = None
+            fields["message"] = f"{cf['message']} (cold start kept: the warm start was slower)"
+    row.update(fields)
+    if fields["ok"]:
+        traj.save(path)
+        _remember(path, traj)
+        row["trajectory"] = str(path.relative_to(root))
+    else:  # kept for inspection, under a name the cache never reads
+        failed = path.with_name(path.stem + ".failed.npz")
+        traj.save(failed)
+        row["trajectory"] = str(failed.relative_to(root))
     return row
 
 

@@ -4,7 +4,7 @@ A :class:`Study` is written as a TOML file (see ``docs/studies.md``)::
 
     name = "hairpin-friction"
     kind = "mintime"                      # or "closedloop"
-    continuation = "warm"                 # warm | cold | check
+    continuation = "check"                # check (default) | warm | cold
 
     [base]                                # any Scenario field; [base.vehicle] / [base.options] too
     track = "hairpin"
@@ -35,11 +35,13 @@ from ..validation import is_number
 
 KINDS = ("mintime", "closedloop")
 """Which solver a study's cases run: :func:`core.mintime.solve` or :func:`core.closedloop.simulate`."""
-CONTINUATIONS = ("warm", "cold", "check")
-"""``warm``: a case of a numeric axis starts from its solved neighbour (the warm start of
-``core.mintime``); ``cold``: every case from the point-mass guesses; ``check``: both, and the
-faster solved one is kept (the table records both times, so a warm start can never silently
-return a worse local optimum)."""
+CONTINUATIONS = ("check", "warm", "cold")
+"""``check`` (the default): a case of a numeric axis starts from its solved neighbour (the warm
+start of ``core.mintime``) and is also solved cold; the faster solved one is kept and the table
+records both, so a warm start never silently returns a worse local optimum (on the 48-case
+hairpin benchmark it did in about half the warm-started cases, by up to 1.2 s:
+``docs/benchmarks.md``). ``warm``: the warm start only (fewer iterations, but it may keep a
+slower local optimum); ``cold``: every case from the point-mass guesses."""
 
 ALIASES = {
     "mass": "vehicle.mass_kg", "power": "vehicle.motor_power_max_w", "torque": "vehicle.motor_torque_max_nm",
@@ -101,7 +103,7 @@ class Study:
     """The grid (every combination of the values, the last axis varying fastest)."""
     cases: tuple[tuple[tuple[str, Any], ...], ...] = ()
     """Explicit cases after the grid, each as (name, value) pairs."""
-    continuation: str = "warm"
+    continuation: str = "check"
     """One of :data:`CONTINUATIONS`."""
     description: str = ""
     """Free text shown in the report."""
@@ -346,7 +348,7 @@ def study_from_dict(data: dict[str, Any], *, source: str = "<study>") -> Study:
     if not isinstance(name, str) or not name:
         raise StudyError(f"{source}: name must be a non-empty string")
     return Study(name=name, kind=kind, base=tuple(base), axes=tuple(axes), cases=tuple(cases),
-                 continuation=data.get("continuation", "warm"), description=str(data.get("description", "")))
+                 continuation=data.get("continuation", "check"), description=str(data.get("description", "")))
 
 
 MAX_STUDY_BYTES = 1_000_000

@@ -21,14 +21,15 @@ from pathlib import Path
 from typing import Any
 
 RESULT_COLUMNS = (
-    "status", "ok", "time_s", "iterations", "wall_s", "worker", "scenario_hash", "trajectory",
+    "status", "ok", "time_s", "iterations", "wall_s", "worker", "rss_mb", "scenario_hash", "trajectory",
     "warm_from", "cold_time_s", "cold_iterations", "d_time_d_mu", "d_time_d_mass_kg", "d_time_d_motor_power_max_w",
     "message",
 )
 """Columns after ``case`` and the axis columns. ``time_s``: manoeuvre time (mintime) or the
 simulated time (closed loop); ``warm_from``: the case whose solution was the start (empty: cold); ``cold_*``: the
 cold solve of a ``check`` study; ``d_time_d_*``: IPOPT's lam_p sensitivities of the objective, s
-per SI unit; ``trajectory``: the result file, relative to the study directory."""
+per SI unit; ``rss_mb``: the worker process's peak resident memory after the case, MB;
+``trajectory``: the result file, relative to the study directory."""
 
 TEXT = {"status", "worker", "scenario_hash", "trajectory", "message"}
 """Columns kept as text; every other cell that reads as a number is one (axis values too)."""
