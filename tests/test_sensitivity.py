@@ -93,7 +93,7 @@ def test_cli_json_maps_names_as_given_to_seconds_per_si_unit(tmp_path):
 def test_sensitivity_channels_are_logged_to_rerun(tmp_path):
     pytest.importorskip("rerun")
     import rerun.chunk as rc
-    from circle_run import circle_track, circle_trajectory
+    from helpers import circle_track, circle_trajectory
 
     from app.recording import record_trajectory
     from core.trajectory import Trajectory
