@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..numeric import BufferedFunction
 from ..params import SlidingModeGains, VehicleParams
 from ..vehicle import VehicleModel
 
@@ -169,7 +170,7 @@ class SlidingModeController:
         self.eps = np.array(g.epsilon, float)
         p = self.params
         self.mass_matrix = np.array([p.mass_kg, p.mass_kg, p.yaw_inertia_kgm2])
-        self._res = VehicleModel(p).resistance
+        self._res = BufferedFunction(VehicleModel(p).resistance)
         self.eta = np.array(self.eta, float).reshape(3)
         if np.any(np.abs(self.eta) > self.eps / self.k_eta):
             raise ControlError("initial eta must satisfy |eta_j| <= eps_j / k_eta_j (Proposition 4.1, claim 1)")
@@ -186,7 +187,7 @@ class SlidingModeController:
 
     def resistance(self, v) -> np.ndarray:
         """R(v) = [R_x, R_y, 0] of Appendix 1 (from :func:`core.vehicle.resistance`)."""
-        return np.asarray(self._res(float(v[0]), float(v[1]))).reshape(3)
+        return self._res(float(v[0]), float(v[1]))[0]
 
     def feedforward(self, v_r, v_r_dot) -> np.ndarray:
         """F_r = M (g(v_r) + v_r') + R(v_r) (eq 14)."""
