@@ -28,14 +28,26 @@ def register(subparsers) -> None:
     ex.add_argument("--example", metavar="NAME_OR_PATH",
                     help="the example run to load at start (default: the bundled hairpin runs)")
     ex.add_argument("--no-example", action="store_true", help="start with no run loaded")
-    p.set_defaults(func=run)
+    p.add_argument("--allow-origin", action="append", default=[], metavar="ORIGIN",
+                   help="also accept pages of this origin (scheme://host[:port], e.g. a reverse proxy's "
+                        "https://lab.example.com); repeatable. Default: only the dashboard's own page")
+    p.add_argument("--allow-remote-rerun", action="store_true",
+                   help="let the 'Stream to Rerun' box connect to viewers on other machines (default: loopback only)")
+    p.set_defaults(func=run, _parser=p)
 
 
 def run(args: argparse.Namespace) -> int:
     from app import dashboard  # imports viser
+    from app.dashboard.guard import GuardError, normalise_origin
 
+    for origin in args.allow_origin:
+        try:
+            normalise_origin(origin)
+        except GuardError as exc:
+            args._parser.error(f"--allow-origin: {exc}")
     try:
-        dashboard.serve(host=args.host, port=args.port, example=False if args.no_example else args.example)
+        dashboard.serve(host=args.host, port=args.port, example=False if args.no_example else args.example,
+                        allowed_origins=tuple(args.allow_origin), allow_remote_rerun=args.allow_remote_rerun)
     except KeyboardInterrupt:
         print("torquelab serve: stopped", flush=True)
     return cliutil.EXIT_OK

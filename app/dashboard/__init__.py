@@ -128,7 +128,8 @@ class Dashboard:
 
     def __init__(self, host: str = "127.0.0.1", port: int = 8080, example: Any = None, *,
                  cache_dir: str | Path | None = "default", worker_cmd: list[str] | None = None,
-                 verbose: bool = True) -> None:
+                 verbose: bool = True, allowed_origins: tuple[str, ...] = (),
+                 allow_remote_rerun: bool = False) -> None:
         import viser
 
         from app.dashboard.session import Session
@@ -162,7 +163,14 @@ class Dashboard:
         if cdir is not None:
             self.store.load_cache()
         threading.Thread(target=self._warm_up, name="torquelab-warmup", daemon=True).start()
-        self.server = viser.ViserServer(host=host, port=port, label="TorqueLab", verbose=verbose)
+        from app.dashboard import guard
+        from app.dashboard.tabs.scenario import MAX_UPLOAD_BYTES
+
+        self.policy = guard.OriginPolicy(allowed_origins=tuple(allowed_origins))
+        self.allow_remote_rerun = bool(allow_remote_rerun)
+        with guard.guarded_serve(self.policy):  # Origin/Host checks and security headers (guard.py)
+            self.server = viser.ViserServer(host=host, port=port, label="TorqueLab", verbose=verbose)
+        guard.limit_uploads(self.server, MAX_UPLOAD_BYTES, self._on_upload_refused)
         self.server.scene.set_up_direction("+z")
         self.server.gui.configure_theme(control_width="large", show_share_button=False,
                                         brand_color=(214, 40, 40))
@@ -219,7 +227,8 @@ class Dashboard:
                 run = self.store.add(traj, track=self._job_tracks.pop(job.id, None), request=job.request,
                                      origin="example" if job.owner is None else "solved")
             except TrajectoryError as exc:
-                job.message = f"result unreadable: {exc}"
+                log.warning("job %s: result unreadable: %s", job.id, exc)
+                job.message = "result unreadable (see the server log)"
         for s in self._sessions():
             s.on_job(job, run)
 
@@ -237,6 +246,17 @@ class Dashboard:
         with self._sessions_lock:
             self.sessions[client.client_id] = s
         s.start()
+
+    def _on_upload_refused(self, client_id: int, filename: str, size: int) -> None:
+        with self._sessions_lock:
+            s = self.sessions.get(client_id)
+        if s is None:
+            return
+        from app.dashboard.tabs.scenario import ScenarioTab
+
+        tab = s.tab(ScenarioTab)
+        if tab is not None:
+            tab.upload_refused(filename, size)
 
     def _on_disconnect(self, client) -> None:
         with self._sessions_lock:
@@ -279,12 +299,15 @@ class Dashboard:
 
 
 def serve(host: str = "127.0.0.1", port: int = 8080, example: Any = None, *,
-          cache_dir: str | Path | None = "default", block: bool = True, verbose: bool = True) -> Dashboard:
+          cache_dir: str | Path | None = "default", block: bool = True, verbose: bool = True,
+          allowed_origins: tuple[str, ...] = (), allow_remote_rerun: bool = False) -> Dashboard:
     """Start the dashboard on ``http://host:port``; block until interrupted unless ``block=False``.
 
-    See :class:`Dashboard` for ``example`` and ``cache_dir``.
+    See :class:`Dashboard` for ``example`` and ``cache_dir``; ``allowed_origins`` (a reverse
+    proxy's ``https://...``) and ``allow_remote_rerun`` are the rules of :mod:`app.dashboard.guard`.
     """
-    dash = Dashboard(host=host, port=port, example=example, cache_dir=cache_dir, verbose=verbose)
+    dash = Dashboard(host=host, port=port, example=example, cache_dir=cache_dir, verbose=verbose,
+                     allowed_origins=allowed_origins, allow_remote_rerun=allow_remote_rerun)
     if block:
         if threading.current_thread() is threading.main_thread():
             # `docker stop` and service managers send SIGTERM: stop the worker and the server cleanly

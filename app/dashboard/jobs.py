@@ -321,7 +321,7 @@ class JobRunner:
                 self._run(job)
             except Exception as exc:
                 log.exception("job %s crashed the runner", job.id)
-                job.state, job.message, job.t_end = FAILED, f"internal error: {exc}", time.time()
+                job.state, job.message, job.t_end = FAILED, f"internal error ({type(exc).__name__}; see the server log)", time.time()
                 self._notify(job)
 
     def _run(self, job: Job) -> None:

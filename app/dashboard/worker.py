@@ -136,8 +136,12 @@ def main() -> int:
             except solvejob.Cancelled:
                 _send({"event": "error", "job": job, "message": "cancelled", "cancelled": True})
             except Exception as exc:  # reported to the GUI as one line
-                one_line = f"{type(exc).__name__}: {exc}" if not isinstance(exc, ValueError) else str(exc)
-                _send({"event": "error", "job": job, "message": one_line.splitlines()[0] if one_line else repr(exc),
+                mod = (type(exc).__module__ or "").split(".")[0]
+                if isinstance(exc, ValueError) and mod in ("core", "app"):  # the project's one-line errors
+                    one_line = " ".join(str(exc).split())[:300] or type(exc).__name__
+                else:  # a bug or a library's text: details in the server log (stderr below), not the GUI
+                    one_line = f"internal error in the solver ({type(exc).__name__}; see the server log)"
+                _send({"event": "error", "job": job, "message": one_line,
                        "cancelled": cancel.is_set()})
                 traceback.print_exc(file=sys.stderr)
             pending.extend(msgs[i + 1:])

@@ -8,6 +8,7 @@ runs on the same road can be compared; only completed runs are compared as times
 from __future__ import annotations
 
 from app.dashboard.fields import error_md, esc
+from app.dashboard.guard import check_rerun_url, user_message
 from app.dashboard.runs import Run
 from app.dashboard.tabs.base import Tab
 from app.plots import MAX_RUNS, RUN_COLORS
@@ -132,10 +133,12 @@ class RunsTab(Tab):
         try:
             from app.recording import stream_trajectory
 
+            if url:  # the server makes the connection: loopback only unless serve --allow-remote-rerun
+                check_rerun_url(url, allow_remote=getattr(getattr(self.session, "dash", None), "allow_remote_rerun", False))
             rec = stream_trajectory(run.traj, spawn=not url, connect_url=url or None, track=run.track)
             rec.disconnect()  # flushed already; do not keep one connection per click open
         except Exception as exc:  # RecordingError, no viewer, network: shown
-            self.w_rerun_status.content = error_md(f"Rerun: {exc}".splitlines()[0])
+            self.w_rerun_status.content = error_md(f"Rerun: {user_message(exc)}")
             return
         where = url or "a local viewer"
         self.w_rerun_status.content = f"sent {esc(run.name)} to {esc(where)}"

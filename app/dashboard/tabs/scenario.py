@@ -9,10 +9,10 @@ ends in the job's final state. Only the browser that submitted a job can cancel 
 from __future__ import annotations
 
 import hashlib
-import re
 from typing import Any
 
 from app.dashboard.fields import CheckedNumber, error_md, esc
+from app.dashboard.guard import upload_file_name, user_message
 from app.dashboard.jobs import CANCELLED, DONE, FAILED, QUEUED, RUNNING, Job
 from app.dashboard.runs import Run
 from app.dashboard.solvejob import (
@@ -135,7 +135,7 @@ class ScenarioTab(Tab):
         try:
             _, label, tr = self.resolve_track()
         except Exception as exc:  # TrackError and anything the loader raises
-            self.w_track_info.content = error_md(str(exc))
+            self.w_track_info.content = error_md(user_message(exc))
             return
         self.w_upload_msg.visible = False  # a good track is chosen: an old upload error no longer applies
         kind = "closed loop" if tr.closed else "open"
@@ -155,11 +155,16 @@ class ScenarioTab(Tab):
         self.w_upload_msg.content = error_md(msg)
         self.w_upload_msg.visible = True
 
+    def upload_refused(self, filename: str, size: int) -> None:
+        """The server dropped an upload while it arrived (over :data:`MAX_UPLOAD_BYTES`, guard.limit_uploads)."""
+        self._upload_error(f"{upload_file_name(filename)}: not uploaded: file too large ({size / 1e6:.1f} MB, "
+                           f"limit {MAX_UPLOAD_BYTES / 1e6:.0f} MB)")
+
     def _on_upload(self, event) -> None:
         from core.track import load_track
 
         f = self.w_upload.value
-        name = re.sub(r"[^A-Za-z0-9._-]+", "_", f.name or "track")[:80]
+        name = upload_file_name(f.name)  # a long name keeps its suffix
         suffix = ("." + name.rsplit(".", 1)[-1].lower()) if "." in name else ""
         if suffix not in (".csv", ".geojson", ".json"):
             self._upload_error(f"{f.name}: not uploaded: use a .csv (TUM format) or a .geojson file")
@@ -178,7 +183,7 @@ class ScenarioTab(Tab):
         try:
             track = load_track(path, **opts)
         except Exception as exc:  # TrackError, or a loader bug: shown, not raised
-            msg = " ".join(str(exc).replace(str(path), f.name).replace(path.name, f.name).split())
+            msg = user_message(exc).replace(str(path), name).replace(path.name, name)
             self._upload_error(f"not uploaded: {msg}")
             try:
                 path.unlink()
@@ -218,7 +223,7 @@ class ScenarioTab(Tab):
         try:
             req, track = self.request()
         except Exception as exc:  # RequestError, TrackError: shown in the GUI
-            self.w_status.content = error_md(" ".join(str(exc).split()))
+            self.w_status.content = error_md(user_message(exc))
             return
         cached = s.dash.store.for_request(req)
         if cached is not None:
