@@ -432,3 +432,20 @@ def write_html(runs, path: str | Path, title: str = "TorqueLab run", x: str = "s
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write(path, lambda fh: fh.write(doc.encode()))
     return path
+
+
+def follow_figure(traj: Trajectory) -> go.Figure:
+    """A closed loop that drove a minimum-time run (``core.control.follow``): its time gap to the
+    optimum (s, positive = behind) and its distance from the optimum's racing line (m), along s."""
+    if "time_gap_s" not in traj.samples or "path_error_m" not in traj.samples:
+        raise ValueError("follow_figure needs a run that followed a minimum-time run (time_gap_s, path_error_m)")
+    s = traj["s_m"]
+    traces = [
+        _line(s, traj["time_gap_s"], "time gap to the optimum [s]", RUN_COLORS[0], "solid", 2,
+              {"run": 0, "quantity": "time_gap_s"}, unit="s"),
+        _line(s, traj["path_error_m"], "path error [m]", RUN_COLORS[1 % len(RUN_COLORS)], "solid", 1.5,
+              {"run": 0, "quantity": "path_error_m"}, unit="m", yaxis="y2"),
+    ]
+    return _figure(traces, "Against the optimum", "distance s [m]", "time gap [s]",
+                   yaxis2=dict(title=dict(text="path error [m]"), overlaying="y", side="right", **_AXIS),
+                   margin=dict(r=56))

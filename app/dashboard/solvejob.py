@@ -57,6 +57,13 @@ class SolveRequest:
     """Road width for GeoJSON uploads (a centre line only)."""
     track_label: str = ""
     """Display name of the track (an upload's file name)."""
+    follow: str = ""
+    """"Drive this run": the file of a minimum-time run for the closed loop to follow
+    (:mod:`core.control.follow`; with an ``online ...`` allocation), else empty."""
+    speed_scale: float = 1.0
+    """With ``follow``: the run's speed times this, in (0, 1.2]."""
+    follow_label: str = ""
+    """Display name of the followed run."""
 
     def __post_init__(self) -> None:
         if self.powertrain not in POWERTRAINS:
@@ -65,8 +72,10 @@ class SolveRequest:
             raise RequestError(f"unknown allocation {self.allocation!r}; choose one of {', '.join(ALLOCATIONS)}")
         if self.limits not in LIMITS:
             raise RequestError(f"unknown limit set {self.limits!r}; choose one of {', '.join(LIMITS)}")
+        if self.follow and not self.closed_loop:
+            raise RequestError("driving a run needs an online allocator (online qp12, ...)")
         for name, lo, hi in (("v0_kmh", 1.0, 400.0), ("mu", 0.05, 2.0), ("ds_m", 0.1, 50.0),
-                             ("track_width_m", 1.0, 50.0)):
+                             ("track_width_m", 1.0, 50.0), ("speed_scale", 1e-3, 1.2)):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not lo <= v <= hi:
                 raise RequestError(f"{name} must lie in [{lo:g}, {hi:g}], got {v!r}")
@@ -84,6 +93,7 @@ class SolveRequest:
         """Hash of the request (identical requests are solved once)."""
         d = self.to_dict()
         d.pop("track_label")
+        d.pop("follow_label")
         return scenario_hash({"dashboard-request": d})
 
     @property
@@ -95,6 +105,9 @@ class SolveRequest:
     def label(self) -> str:
         name = self.track_label or self.track
         lim = "" if self.limits == "friction" else " motors"
+        if self.follow:
+            alloc = self.allocation[len(ONLINE_PREFIX):]
+            return f"{self.follow_label or name} · driven by {alloc} at {self.speed_scale:g} × its speed"
         if self.closed_loop:
             return f"{name} · {self.allocation} · closed loop · {self.v0_kmh:g} km/h · μ {self.mu:g}{lim}"
         return f"{name} · {self.powertrain} · {self.allocation} · {self.v0_kmh:g} km/h · μ {self.mu:g}{lim}"
@@ -175,9 +188,15 @@ def simulate(req: SolveRequest, *, progress: Callable[[Any], None], cancel: thre
     from core.closedloop import simulate as run_closed_loop
     from core.track import load_track
 
-    sc = closed_loop_scenario(req)
-    low = req.track.lower()
-    track = load_track(req.track, width_m=req.track_width_m) if low.endswith((".geojson", ".json")) else load_track(req.track)
+    if req.follow:   # "Drive this run": the closed loop follows a minimum-time run (core.control.follow)
+        from core.closedloop import follow_scenario
+
+        sc = follow_scenario(req.follow, req.speed_scale, allocator=req.allocation[len(ONLINE_PREFIX):])
+        track = load_track(sc.track)
+    else:
+        sc = closed_loop_scenario(req)
+        low = req.track.lower()
+        track = load_track(req.track, width_m=req.track_width_m) if low.endswith((".geojson", ".json")) else load_track(req.track)
     steps = [0]
 
     def on_fraction(f: float) -> None:

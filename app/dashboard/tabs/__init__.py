@@ -6,9 +6,10 @@ To add a tab: write ``app/dashboard/tabs/NAME.py`` with a ``Tab`` subclass and a
 from __future__ import annotations
 
 from app.dashboard.tabs.base import Tab
+from app.dashboard.tabs.drive import DriveTab
 from app.dashboard.tabs.runs import RunsTab
 from app.dashboard.tabs.scenario import ScenarioTab
 
-TABS: list[type[Tab]] = [ScenarioTab, RunsTab]
+TABS: list[type[Tab]] = [ScenarioTab, RunsTab, DriveTab]
 
-__all__ = ["TABS", "Tab", "ScenarioTab", "RunsTab"]
+__all__ = ["TABS", "Tab", "ScenarioTab", "RunsTab", "DriveTab"]

@@ -1,0 +1,98 @@
+"""The dashboard's "Drive this run" (issue 16) without a browser: the request, the button's
+handler on stand-in widgets, the worker running the closed loop, the figure against the optimum."""
+from __future__ import annotations
+
+import time
+from types import SimpleNamespace
+
+import pytest
+
+from app.dashboard import EXAMPLES_DIR
+from app.dashboard.jobs import DONE, JobRunner
+from app.dashboard.runs import Run
+from app.dashboard.solvejob import RequestError, SolveRequest
+from core.trajectory import Trajectory
+
+OPTIMUM = EXAMPLES_DIR / "hairpin-optimal.npz"
+
+
+def _drive_request(**kw) -> SolveRequest:
+    d = dict(track="hairpin", allocation="online qp12", follow=str(OPTIMUM), speed_scale=0.95,
+             follow_label="hairpin optimal")
+    d.update(kw)
+    return SolveRequest(**d)
+
+
+def test_drive_request_validation_and_label():
+    req = _drive_request()
+    assert req.closed_loop and "driven by qp12 at 0.95" in req.label
+    assert req.key != _drive_request(speed_scale=0.9).key
+    assert req.key == _drive_request(follow_label="another name").key
+    with pytest.raises(RequestError, match="online allocator"):
+        _drive_request(allocation="optimal")
+    with pytest.raises(RequestError, match="speed_scale"):
+        _drive_request(speed_scale=1.5)
+
+
+def _fake_tab(run, tmp_path, alloc="qp6", scale=0.9):
+    """The Drive tab's handler on stand-in widgets and a stand-in session."""
+    from app.dashboard.tabs.drive import DriveTab
+
+    submitted = []
+    dash = SimpleNamespace(uploads_dir=tmp_path, store=SimpleNamespace(for_request=lambda req: None),
+                           submit=lambda req, owner, track: submitted.append(req) or SimpleNamespace(id=1, final=False))
+    tab = DriveTab.__new__(DriveTab)
+    tab.session = SimpleNamespace(run=run, dash=dash, client_id=3, on_job=lambda job, run: None)
+    tab.w_alloc, tab.w_scale = SimpleNamespace(value=alloc), SimpleNamespace(value=scale)
+    tab.w_info, tab.w_plot, tab.job = SimpleNamespace(content=""), None, None
+    tab.drive()
+    return tab, submitted
+
+
+def test_drive_button_submits_the_shown_optimum(tmp_path):
+    run = Run(key="abc", traj=Trajectory.load(OPTIMUM))
+    tab, submitted = _fake_tab(run, tmp_path)
+    assert len(submitted) == 1 and tab.job.id == 1
+    req = submitted[0]
+    assert req.allocation == "online qp6" and req.speed_scale == 0.9 and req.track == "hairpin"
+    saved = Trajectory.load(req.follow)          # the worker gets the run as a file
+    assert saved.duration_s == pytest.approx(run.traj.duration_s)
+
+
+def test_drive_button_refuses_a_closed_loop_run(tmp_path):
+    from synth_traj import circle_run
+
+    tab, submitted = _fake_tab(Run(key="k", traj=circle_run()), tmp_path)
+    assert not submitted
+    assert "show a solved minimum-time run first" in tab.w_info.content and "\n" not in tab.w_info.content
+
+
+@pytest.mark.slow
+def test_drive_runs_in_the_worker_and_compares_with_the_optimum(tmp_path):
+    import os
+
+    from app import plots
+
+    env = dict(os.environ, TORQUELAB_CACHE=str(tmp_path / "cache"))
+    r = JobRunner(lambda job: None, tmp_path / "jobs", env=env)
+    try:
+        job = r.submit(_drive_request(), owner=1)
+        end = time.time() + 600
+        while not job.final and time.time() < end:
+            time.sleep(0.05)
+        assert job.state == DONE and job.status == "simulated", job.message
+        traj = Trajectory.load(job.result_path)
+    finally:
+        r.stop()
+    from app.dashboard.tabs.drive import follow_info
+
+    fol = traj.stats.extra["follow"]
+    assert "gap to the optimum" in follow_info(Run(key="f", traj=traj))
+    assert traj.stats.extra["outcome"] == "completed"
+    assert traj.label == _drive_request().label
+    assert fol["speed_scale"] == 0.95 and fol["gap_s"] > 0
+    fig = plots.follow_figure(traj)
+    gap = next(t for t in fig.data if t.meta["quantity"] == "time_gap_s")
+    assert gap.y[-1] == pytest.approx(traj["time_gap_s"][-1])
+    with pytest.raises(ValueError, match="follow"):
+        plots.follow_figure(Trajectory.load(OPTIMUM))
