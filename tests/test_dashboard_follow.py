@@ -60,7 +60,7 @@ def test_drive_button_submits_the_shown_optimum(tmp_path):
 
 
 def test_drive_button_refuses_a_closed_loop_run(tmp_path):
-    from synth_traj import circle_run
+    from helpers import circle_run
 
     tab, submitted = _fake_tab(Run(key="k", traj=circle_run()), tmp_path)
     assert not submitted
