@@ -35,7 +35,9 @@ def pareto_figure(fronts: Sequence[Mapping], title: str = "Time against energy (
             hovertemplate="%{x:.4f} kWh, %{y:.3f} s<extra>" + html.escape(f["name"]) + "</extra>",
             meta={"front": f["name"]},
         ))
-    return _figure(traces, title, "net battery energy (kWh)", "time (s)", height=420, hovermode="closest")
+    return _figure(traces, title, "net battery energy (kWh)", "time (s)", height=420, hovermode="closest",
+                   legend=dict(orientation="v", x=0.99, xanchor="right", y=0.99, yanchor="top",
+                               bgcolor="rgba(255,255,255,0.8)"), showlegend=True)
 
 
 def energy_figure(runs: Trajectory | Sequence[Trajectory]) -> go.Figure:

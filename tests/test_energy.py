@@ -263,3 +263,17 @@ def test_closed_loop_energy_account():
     dt = np.diff(s["t_s"])[:, None]
     lost = np.sum(dt * em.losses_w(s["motor_torque_nm"][:-1], s["omega_radps"][:-1], EnergyParams()))
     assert s["loss_energy_j"][-1].sum() == pytest.approx(lost, rel=1e-9)
+
+
+def test_pareto_arguments_are_checked_before_solving():
+    from core.study.pareto import pareto_front, pareto_fronts
+
+    sc = Scenario(**HAIRPIN)
+    with pytest.raises(EnergyError, match="at least 2 points"):
+        pareto_front(sc, n_points=1)
+    with pytest.raises(EnergyError, match="slow_factor must be > 1"):
+        pareto_front(sc, slow_factor=1.0)
+    with pytest.raises(EnergyError, match="fractions must lie in"):
+        pareto_front(sc, fractions=(0.9, 1.2))
+    with pytest.raises(EnergyError, match="unknown front 'warp'"):
+        pareto_fronts(sc, names=("warp",))

@@ -96,7 +96,8 @@ def _point(traj, budget, wall) -> FrontPoint:
 
 
 def pareto_front(base: Scenario, n_points: int = 10, slow_factor: float = 1.3, name: str | None = None,
-                 progress: Callable[[float, str], None] | None = None, max_wall_s: float | None = None) -> ParetoFront:
+                 progress: Callable[[float, str], None] | None = None, max_wall_s: float | None = None,
+                 fractions: tuple[float, ...] | None = None) -> ParetoFront:
     """Time against energy for one scenario by the epsilon-constraint method.
 
     Parameters
@@ -111,6 +112,10 @@ def pareto_front(base: Scenario, n_points: int = 10, slow_factor: float = 1.3, n
         Called before every solve.
     max_wall_s : float, optional
         Wall-time limit of the whole front (remaining points are not solved; the front says so).
+    fractions : tuple of float, optional
+        Budgets as fractions in (0, 1) of the unconstrained use E_0 instead of the even spacing
+        down to E_low; the minimum-energy solve is then skipped (its figure is NaN): a cheaper
+        front of a long lap.
 
     Returns
     -------
@@ -120,6 +125,8 @@ def pareto_front(base: Scenario, n_points: int = 10, slow_factor: float = 1.3, n
         raise EnergyError(f"a front needs at least 2 points, got {n_points!r}")
     if not (math.isfinite(slow_factor) and slow_factor > 1):
         raise EnergyError(f"slow_factor must be > 1, got {slow_factor!r}")
+    if fractions is not None and (not fractions or not all(0 < f < 1 for f in fractions)):
+        raise EnergyError(f"budget fractions must lie in (0, 1), got {fractions!r}")
     t_start = time.monotonic()
     deadline = math.inf if max_wall_s is None else t_start + max_wall_s
     base = base.replace(energy=True, energy_kwh=None, time_s=None)
@@ -140,6 +147,9 @@ def pareto_front(base: Scenario, n_points: int = 10, slow_factor: float = 1.3, n
     if not points[0].ok:
         return ParetoFront(name, base.label(), tuple(points), math.nan, math.nan, time.monotonic() - t_start)
     e0, t_fast = points[0].energy_kwh, points[0].time_s
+    if fractions is not None:
+        return _chain(base, name, points, fast, [f * e0 for f in sorted(fractions, reverse=True)], math.nan,
+                      math.nan, {}, t_start, deadline, say)
     say(1, "least energy")
     t_slow = slow_factor * t_fast
     t0 = time.monotonic()
@@ -153,6 +163,15 @@ def pareto_front(base: Scenario, n_points: int = 10, slow_factor: float = 1.3, n
     # budgets must be positive (an open manoeuvre can end slower than it started and harvest energy)
     lo = max(e_low, 0.02 * e0) if e0 > 0 else e_low
     budgets = [e0 - (e0 - lo) * i / (n_points - 1) for i in range(1, n_points)]
+    return _chain(base, name, points, fast, budgets, e_low, t_slow, extra, t_start, deadline, say)
+
+
+def _chain(base, name, points, fast, budgets, e_low, t_slow, extra, t_start, deadline, say) -> ParetoFront:
+    """Solve the budgets in order, each warm-started from the last solved point."""
+
+    def left():
+        return None if not math.isfinite(deadline) else max(deadline - time.monotonic(), 1.0)
+
     warm = fast
     for i, b in enumerate(budgets):
         if time.monotonic() > deadline or b <= 0:
