@@ -28,6 +28,9 @@ from core.study.pareto import pareto_fronts  # noqa: E402
 from core.trajectory import atomic_write  # noqa: E402
 
 FIG = ROOT / "docs" / "figures"
+NORI_FRACTIONS = (0.9, 0.75)
+"""The Norisring fronts: budgets of 0.9 and 0.75 x the unconstrained use (no minimum-energy end: on a
+machine shared by many jobs a slow-end solve of the lap takes too long for a generated page)."""
 
 
 def _table(fronts) -> str:
@@ -49,11 +52,12 @@ def _summary(fronts) -> list[str]:
             out.append(f"- **{f.name}**: no front ({f.points[0].status}).")
             continue
         a, b = s[0], s[-1]
+        low = (f"least energy within {f.slow_time_s:.2f} s: {f.minimum_energy_kwh:.4f} kWh"
+               if f.minimum_energy_kwh == f.minimum_energy_kwh else "budgets as fractions of the unconstrained use")
         out.append(f"- **{f.name}**: {a.time_s:.3f} s with {a.energy_kwh:.4f} kWh (no budget) to {b.time_s:.3f} s "
                    f"with {b.energy_kwh:.4f} kWh: {100 * (1 - b.energy_kwh / a.energy_kwh):.0f} % less energy for "
                    f"{100 * (b.time_s / a.time_s - 1):.2f} % more time; {len(s)}/{len(f.points)} points solved, "
-                   f"monotone: {'yes' if f.monotone else 'NO'}; least energy within {f.slow_time_s:.2f} s: "
-                   f"{f.minimum_energy_kwh:.4f} kWh; {f.wall_s:.0f} s wall.")
+                   f"monotone: {'yes' if f.monotone else 'NO'}; {low}; {f.wall_s:.0f} s wall.")
     return out
 
 
@@ -68,21 +72,22 @@ def _gap(fronts) -> str:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--points-hairpin", type=int, default=6)
-    ap.add_argument("--points-norisring", type=int, default=4)
-    ap.add_argument("--ds-norisring", type=float, default=6.0)
+    ap.add_argument("--points-hairpin", type=int, default=5)
+    ap.add_argument("--ds-norisring", type=float, default=8.0)
     args = ap.parse_args()
     load0 = os.getloadavg()[0]
     cases = {
         "hairpin": (Scenario(track="hairpin", ds_m=5.0, limits="motors"), args.points_hairpin,
-                    "hairpin, 5 m steps, 100 km/h at the start (open, free end speed)"),
-        "norisring": (Scenario(track="norisring", ds_m=args.ds_norisring, limits="motors"), args.points_norisring,
-                      f"Norisring lap, {args.ds_norisring:g} m steps (closed)"),
+                    "hairpin, 5 m steps, 100 km/h at the start (open, free end speed)",
+                    dict(names=("optimal", "causal", "axle-diff"))),
+        "norisring": (Scenario(track="norisring", ds_m=args.ds_norisring, limits="motors"), len(NORI_FRACTIONS) + 1,
+                      f"Norisring lap, {args.ds_norisring:g} m steps (closed)",
+                      dict(names=("optimal", "axle-diff"), fractions=NORI_FRACTIONS)),
     }
     results, data = {}, {}
-    for key, (sc, n, _title) in cases.items():
+    for key, (sc, n, _title, kw) in cases.items():
         t0 = time.perf_counter()
-        results[key] = pareto_fronts(sc, n_points=n, progress=lambda f, m: print(f"{f:4.0%} {m}", flush=True))
+        results[key] = pareto_fronts(sc, n_points=n, progress=lambda f, m: print(f"{f:4.0%} {m}", flush=True), **kw)
         print(f"{key}: {time.perf_counter() - t0:.0f} s", flush=True)
         data[key] = {"scenario": {"track": sc.track_name, "ds_m": sc.ds_m, "limits": sc.limits, "points": n},
                      "fronts": [f.to_dict() for f in results[key]]}
@@ -135,10 +140,13 @@ def main() -> int:
         "`torquelab pareto` (`core/study/pareto.py`): minimum time, the least energy within 1.3x that time, and",
         "budgets evenly between, each warm-started from its neighbour. On an open manoeuvre that starts at speed the",
         "least energy is negative (the car can end slower and harvest); budgets must be positive, so the hairpin",
-        "fronts stop at 2 % of the unconstrained use.",
+        "fronts stop at 2 % of the unconstrained use. The Norisring fronts take budgets of "
+        + " and ".join(f"{f:g}" for f in NORI_FRACTIONS) + " x the unconstrained use",
+        "(optimal allocation and axle motors only, to keep the page's generation short; `torquelab pareto` runs",
+        "all three fronts with a minimum-energy end on any track).",
         "",
     ]
-    for key, (_sc, _n, title) in cases.items():
+    for key, (_sc, _n, title, _kw) in cases.items():
         md += [f"### {title}", "", f"Chart: [figures/energy_front_{key}.html](figures/energy_front_{key}.html)", ""]
         md += _summary(results[key]) + [""]
         gap = _gap(results[key])
