@@ -85,7 +85,9 @@ def resolve_example(example: Any) -> tuple[list[Trajectory], str | None]:
         except TrajectoryError as exc:
             raise DashboardError(f"example run not loaded: {exc}") from None
     # optimal first: it is shown, the others (causal) are its comparison
-    files = sorted(EXAMPLES_DIR.glob(f"{example}*.npz"), key=lambda f: ("optimal" not in f.stem, f.stem))
+    plain = p.name == str(example) and not p.suffix and not any(c in str(example) for c in "*?[]")
+    files = sorted(EXAMPLES_DIR.glob(f"{example}*.npz"), key=lambda f: ("optimal" not in f.stem, f.stem)) \
+        if plain else []  # a path (a track file) is never a bundled example's name
     trajs: list[Trajectory] = []
     for f in files:
         try:

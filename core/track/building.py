@@ -13,9 +13,28 @@ from ..validation import check_positive
 from .spline import SmoothingSpline
 from .type import Track, TrackError, _join, fold_over_error, inner_width_ratio
 
+MAX_COORDINATE_M = 1e7
+"""Largest |x|, |y| of a raw point, m (10 000 km: beyond any planar frame of a road)."""
+MAX_LENGTH_M = 50_000.0
+"""Longest centre line (raw polyline) a track may have, m (the Nordschleife is 20.8 km); the fit
+resamples it every 0.5 m, so this bounds its work and memory."""
+MAX_POINTS = 200_000
+"""Most raw points a track may have."""
+MIN_SPACING_M = 0.01
+"""Smallest distance between consecutive raw points, m (closer points carry no shape, and make
+the smoothing spline's system singular)."""
+MIN_LENGTH_M = 10.0
+"""Shortest centre line a track may have, m."""
+
 
 def validate_points(x: Any, y: Any, wl: Any, wr: Any, closed: bool, where: str):
-    """Raw points and widths as float arrays, checked (finite, >= 4 points, no repeats, widths > 0)."""
+    """Raw points and widths as float arrays, checked (finite, >= 4 points, no repeats, widths > 0).
+
+    Also the cheap bounds checked before any fitting, so that a tiny file cannot ask for
+    unbounded work: at most :data:`MAX_POINTS` points, coordinates within
+    :data:`MAX_COORDINATE_M`, consecutive points at least :data:`MIN_SPACING_M` apart, a
+    polyline between :data:`MIN_LENGTH_M` and :data:`MAX_LENGTH_M` long.
+    """
     try:
         x = np.asarray(x, dtype=float).ravel()
         y = np.asarray(y, dtype=float).ravel()
@@ -29,6 +48,12 @@ def validate_points(x: Any, y: Any, wl: Any, wr: Any, closed: bool, where: str):
         if not np.all(np.isfinite(a)):
             i = int(np.flatnonzero(~np.isfinite(a))[0])
             raise TrackError(f"{where}: {nm} of point {i} is not finite ({a[i]})")
+    if x.size > MAX_POINTS:
+        raise TrackError(f"{where}: {x.size} points, more than {MAX_POINTS}")
+    big = max(float(np.max(np.abs(x), initial=0.0)), float(np.max(np.abs(y), initial=0.0)))
+    if big > MAX_COORDINATE_M:
+        raise TrackError(f"{where}: coordinates up to {big:.3g} m, beyond {MAX_COORDINATE_M:.0g} m "
+                         "(not a planar road frame in metres)")
     if closed and x.size >= 2 and x[0] == x[-1] and y[0] == y[-1]:
         x, y, wl, wr = x[:-1], y[:-1], wl[:-1], wr[:-1]
     if x.size < 4:
@@ -39,6 +64,15 @@ def validate_points(x: Any, y: Any, wl: Any, wr: Any, closed: bool, where: str):
         raise TrackError(f"{where}: points {i} and {i + 1} are repeated ({x[i]:g}, {y[i]:g})")
     if closed and math.hypot(x[0] - x[-1], y[0] - y[-1]) < 1e-6:
         raise TrackError(f"{where}: the last point repeats the first (within 1e-6 m) but not exactly")
+    if np.any(d < MIN_SPACING_M):
+        i = int(np.flatnonzero(d < MIN_SPACING_M)[0])
+        raise TrackError(f"{where}: points {i} and {i + 1} are only {d[i]:.2g} m apart (at least "
+                         f"{MIN_SPACING_M:g} m needed)")
+    length = float(np.sum(d)) + (math.hypot(x[0] - x[-1], y[0] - y[-1]) if closed else 0.0)
+    if length > MAX_LENGTH_M:
+        raise TrackError(f"{where}: centre line {length / 1000:.3g} km long, more than {MAX_LENGTH_M / 1000:g} km")
+    if length < MIN_LENGTH_M:
+        raise TrackError(f"{where}: centre line only {length:.3g} m long, less than {MIN_LENGTH_M:g} m")
     for nm, a in (("width_left", wl), ("width_right", wr)):
         if np.any(a <= 0):
             i = int(np.flatnonzero(a <= 0)[0])
@@ -66,8 +100,14 @@ def build_from_points(x, y, wl, wr, closed, name, smoothing, *, ds_m, source, cl
     u = np.arange(m) * (L_poly / m) if closed else np.linspace(0.0, L_poly, m + 1)
     pts = np.column_stack([np.interp(u, c, P[:, 0]), np.interp(u, c, P[:, 1])])
     h0 = min(1.0, max(smoothing / 2.0, 0.25))
-    spl = SmoothingSpline(u, pts, L_poly if closed else None, L_poly, float(smoothing) ** 4, h0)
-    ub, sb, min_speed = spl.arc_length_table()
+    try:
+        spl = SmoothingSpline(u, pts, L_poly if closed else None, L_poly, float(smoothing) ** 4, h0)
+        ub, sb, min_speed = spl.arc_length_table()
+    except (ArithmeticError, RuntimeError, ValueError, np.linalg.LinAlgError) as exc:
+        if isinstance(exc, TrackError):
+            raise
+        raise TrackError(f"{where}: the smoothing spline cannot be fitted to these points "
+                         f"({' '.join(str(exc).split())[:80]})") from None
     if min_speed < 0.2:
         raise TrackError(f"{where}: the smoothed centre line has a cusp (|dc/du| = {min_speed:.2g}); change smoothing")
     L = float(sb[-1])

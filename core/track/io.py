@@ -33,10 +33,21 @@ _WGS84_F = 1.0 / 298.257223563
 _WGS84_E2 = _WGS84_F * (2.0 - _WGS84_F)
 
 
+MAX_TRACK_FILE_BYTES = 20_000_000
+"""Largest track file read (the dashboard's upload limit; a real circuit is 10-500 kB)."""
+
+
 def _read_text(path: Path) -> str:
-    if not path.is_file():
+    if path.is_dir():
+        raise TrackError(f"{path}: is a directory, not a track file")
+    if not path.exists():
         raise TrackError(f"{path}: file not found")
+    if not path.is_file():
+        raise TrackError(f"{path}: not a regular file")
     try:
+        size = path.stat().st_size
+        if size > MAX_TRACK_FILE_BYTES:
+            raise TrackError(f"{path}: {size / 1e6:.1f} MB, more than a track file's {MAX_TRACK_FILE_BYTES / 1e6:.0f} MB")
         return path.read_text(encoding="utf-8")
     except UnicodeDecodeError:
         raise TrackError(f"{path}: not a text file (not UTF-8)") from None
@@ -175,6 +186,8 @@ def read_geojson_lonlat(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray
         doc = json.loads(text)
     except json.JSONDecodeError as exc:
         raise TrackError(f"{path}: invalid JSON (line {exc.lineno}: {exc.msg})") from None
+    except RecursionError:
+        raise TrackError(f"{path}: JSON nested too deeply") from None
 
     def find(obj: Any) -> tuple[Any, dict] | None:
         if not isinstance(obj, dict):
@@ -193,13 +206,16 @@ def read_geojson_lonlat(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray
             return obj.get("coordinates"), {}
         return None
 
-    found = find(doc)
+    try:
+        found = find(doc)
+    except RecursionError:
+        raise TrackError(f"{path}: GeoJSON features nested too deeply") from None
     if found is None:
         raise TrackError(f"{path}: no GeoJSON LineString found")
     coords, props = found
     try:
         a = np.array(coords, dtype=float)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, RecursionError):
         raise TrackError(f"{path}: LineString coordinates are not lists of numbers") from None
     if a.ndim != 2 or a.shape[1] < 2:
         raise TrackError(f"{path}: LineString coordinates must be [lon, lat] pairs")
