@@ -116,13 +116,20 @@ def main(argv: list[str] | None = None) -> int:
     cliutil.ArgumentParser.last_error = None
     installed = cliutil.install_signal_handlers()
     try:
-        return _main(argv, json_mode)
-    except cliutil.Cancelled as exc:
-        return _cancelled(exc.signum, json_mode)
-    except BaseException:
-        if installed and cliutil.SIGNALS.signum is not None:  # a solver's wrapped exception after a signal
-            return _cancelled(cliutil.SIGNALS.signum, json_mode)
-        raise
+        try:
+            return _main(argv, json_mode)
+        except cliutil.Cancelled as exc:
+            signum = exc.signum
+        except BaseException:
+            if not (installed and cliutil.SIGNALS.signum is not None):
+                raise
+            signum = cliutil.SIGNALS.signum  # a solver's wrapped exception after a signal
+        while True:  # a re-raise timer may fire once more before stop_handling() takes effect
+            try:
+                cliutil.stop_handling()
+                return _cancelled(signum, json_mode)
+            except cliutil.Cancelled:
+                continue
     finally:
         if installed:
             cliutil.restore_signal_handlers()

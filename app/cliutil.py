@@ -99,6 +99,7 @@ class _SignalState:
         self.signum: int | None = None
         self.cooperative = 0
         self.raised = False
+        self.done = False
         self.previous: dict = {}
 
 
@@ -108,24 +109,44 @@ COOPERATIVE_GRACE_S = 0.8
 before the handler raises :class:`Cancelled` anyway (the work must stop within a second)."""
 
 
-def _raise_cancelled(signum: int) -> None:
-    if SIGNALS.raised:
+RERAISE_INTERVAL_S = 0.3
+"""After a signal, :class:`Cancelled` is raised again at this interval until the command has
+stopped: a library may swallow the first one (CasADi turns an exception in its IPOPT callback
+into a stopped solve and returns, and a loop of solves would go on)."""
+
+
+def _on_alarm(signum, frame) -> None:
+    if SIGNALS.signum is not None and not SIGNALS.done:
+        SIGNALS.raised = True
+        raise Cancelled(SIGNALS.signum)
+
+
+def _arm(first_s: float) -> None:
+    if hasattr(signal, "setitimer"):
+        signal.signal(signal.SIGALRM, _on_alarm)
+        signal.setitimer(signal.ITIMER_REAL, first_s, RERAISE_INTERVAL_S)
+
+
+def _on_signal(signum, frame) -> None:
+    if SIGNALS.signum is not None:  # a repeated Ctrl-C: the stop is already under way
         return
+    SIGNALS.signum = signum
+    SIGNALS.event.set()
+    if SIGNALS.cooperative > 0:
+        # the solver polls SIGNALS.event and stops by itself; if it has not within the grace
+        # time (e.g. still building its problem), Cancelled is raised anyway
+        _arm(COOPERATIVE_GRACE_S)
+        return
+    _arm(RERAISE_INTERVAL_S)
     SIGNALS.raised = True
     raise Cancelled(signum)
 
 
-def _on_signal(signum, frame) -> None:
-    first = SIGNALS.signum is None
-    SIGNALS.signum = signum if first else SIGNALS.signum
-    SIGNALS.event.set()
-    if first and SIGNALS.cooperative > 0 and hasattr(signal, "setitimer"):
-        # the solver polls SIGNALS.event and stops by itself; if it has not within the grace
-        # time (e.g. still building its problem), raise anyway
-        signal.signal(signal.SIGALRM, lambda *_: _raise_cancelled(SIGNALS.signum or signum))
-        signal.setitimer(signal.ITIMER_REAL, COOPERATIVE_GRACE_S)
-        return
-    _raise_cancelled(SIGNALS.signum or signum)
+def stop_handling() -> None:
+    """The command has stopped (``app.cli.main`` reports it now): no more :class:`Cancelled`."""
+    SIGNALS.done = True
+    if hasattr(signal, "setitimer"):
+        signal.setitimer(signal.ITIMER_REAL, 0)
 
 
 def install_signal_handlers() -> bool:
@@ -168,8 +189,6 @@ def cancellable():
     finally:
         SIGNALS.cooperative -= 1
     if SIGNALS.signum is not None:
-        if hasattr(signal, "setitimer"):
-            signal.setitimer(signal.ITIMER_REAL, 0)
         SIGNALS.raised = True
         raise Cancelled(SIGNALS.signum)
 

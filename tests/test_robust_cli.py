@@ -122,6 +122,7 @@ def _wait_until_working(proc: subprocess.Popen, seconds: float) -> None:
     (("solve", "--track", "norisring", "--ds", "3", "--no-cache", "--out", "n.npz"), signal.SIGTERM,
      ("n.npz", "n.json")),
     (("allocation-bench", "--no-cache"), signal.SIGINT, ()),
+    (("pareto", "--track", "hairpin", "--ds", "5", "--points", "4"), signal.SIGINT, ()),
     (("simulate", "--track", "l90", "--speed-profile", "point-mass", "--allocator", "socp", "--out", "s.npz"),
      signal.SIGTERM, ("s.npz", "s.json")),
 ])
