@@ -14,6 +14,12 @@ allocation, friction limits, forward Euler (the paper's scheme). For each case:
 * **file, mu 0.95** (laps only): the same from the cold solution saved to disk and loaded again
   (primal start interpolated in s, no multipliers), as in a new process.
 
+*old* and *new* (issue 13): every run is made twice in the same process, interleaved, with IPOPT's
+options as they were before issue 13 (:data:`OLD_IPOPT`: the monotone barrier everywhere) and with
+the defaults now (adaptive for cold starts of open manoeuvres, ``Transcription.mu_strategy``); the ratio new/old of the wall times is what the option change bought under the same
+load, and the manoeuvre times and statuses of both are printed (they must agree to the solver
+tolerance).
+
 Each figure is the median of ``--reps`` repetitions (wall clock; the machine is shared, so the
 load average is printed too). Where the time goes comes from CasADi's timers: function and
 derivative evaluations (``eval``), IPOPT's own work (``ipopt``: MUMPS factorisations and
@@ -36,12 +42,16 @@ sys.path.insert(0, str(ROOT))
 
 from _docsection import write_section as replace_doc_section  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 
-from core.mintime import MinTimeProblem, Scenario  # noqa: E402
+from core.mintime import MinTimeProblem, Scenario, SolveOptions  # noqa: E402
 from core.mintime import problem as _problem  # noqa: E402
 
 BEGIN, END = "<!-- mintime:begin -->", "<!-- mintime:end -->"
 TARGETS_S = {("hairpin-5", "cold"): 0.3, ("norisring-3", "cold"): 15.0, ("norisring-3", "warm"): 5.0,
              ("norisring-3", "warm, mu 0.95"): 5.0, ("norisring-3", "file, mu 0.95"): 5.0}
+TARGETS13_S = {("hairpin-5", "cold"): 0.05, ("monaco900-2.5", "cold"): 1.0, ("norisring-3", "cold"): 3.0}
+"""Issue 13's goals (cold, wall clock)."""
+OLD_IPOPT = (("mu_strategy", "monotone"),)
+"""IPOPT's barrier strategy before issue 13 (now ``adaptive`` for cold open manoeuvres: fewer iterations, same optima)."""
 REFERENCE = "an established open-source double-track optimiser (CasADi + IPOPT, Legendre collocation, 3 m) takes ~72 s cold on a 2.3 km lap here"
 
 CASES = {
@@ -131,37 +141,53 @@ def _median(rows: list[dict]) -> dict:
     return out
 
 
+def _pair(runs: dict, reps: int) -> dict:
+    """Run ``runs[version]()`` for old and new ``reps`` times each, interleaved: {version: median row}."""
+    rows = {"old": [], "new": []}
+    for r in range(reps):
+        for v in (("old", "new") if r % 2 == 0 else ("new", "old")):
+            rows[v].append(runs[v]())
+    return {v: _median(rs) for v, rs in rows.items()}
+
+
 def bench(name: str, reps: int) -> list[tuple[str, str, dict]]:
-    sc = Scenario(**CASES[name])
+    scs = {"new": Scenario(**CASES[name]), "old": Scenario(**CASES[name], options=SolveOptions(ipopt=OLD_IPOPT))}
     res = []
-    cold_rows, traj = [], None
-    for _ in range(reps):
-        row, traj = _run(sc)
-        cold_rows.append(row)
-    res.append((name, "cold", _median(cold_rows)))
-    warm_rows = [_run(sc, warm=traj, cold=False)[0] for _ in range(reps)]
-    res.append((name, "warm", _median(warm_rows)))
+    trajs = {}
+
+    def cold(v):
+        def go():
+            row, trajs[v] = _run(scs[v])
+            return row
+        return go
+
+    res.append((name, "cold", _pair({v: cold(v) for v in scs}, reps)))
+    res.append((name, "warm", _pair({v: (lambda v=v: _run(scs[v], warm=trajs[v], cold=False)[0]) for v in scs}, reps)))
     if CASES[name]["track"] == "norisring":
-        sc2 = sc.replace(mu=0.95)
-        rows2 = [_run(sc2, warm=traj, cold=False)[0] for _ in range(reps)]
-        res.append((name, "warm, mu 0.95", _median(rows2)))
+        sc2 = {v: sc.replace(mu=0.95) for v, sc in scs.items()}
+        res.append((name, "warm, mu 0.95", _pair({v: (lambda v=v: _run(sc2[v], warm=trajs[v], cold=False)[0]) for v in scs}, reps)))
         import tempfile
 
         from core.trajectory import Trajectory
 
+        saved = {}
         with tempfile.TemporaryDirectory() as d:  # a saved result: no multipliers, interpolated primal start
-            saved = Trajectory.load(traj.save(Path(d) / "lap.npz"))
-        rows3 = [_run(sc2, warm=saved, cold=False)[0] for _ in range(reps)]
-        res.append((name, "file, mu 0.95", _median(rows3)))
+            for v in scs:
+                saved[v] = Trajectory.load(trajs[v].save(Path(d) / f"lap-{v}.npz"))
+        res.append((name, "file, mu 0.95", _pair({v: (lambda v=v: _run(sc2[v], warm=saved[v], cold=False)[0]) for v in scs}, reps)))
     return res
 
 
-def line(name: str, kind: str, r: dict) -> str:
+def line(name: str, kind: str, pair: dict) -> str:
+    r, o = pair["new"], pair["old"]
     tgt = TARGETS_S.get((name, kind))
     verdict = "" if tgt is None else f" [target < {tgt:g} s: {'met' if r['wall'] < tgt else 'MISSED'}]"
-    return (f"mintime {name:14s} {kind:14s} wall {r['wall']:7.3f} s  (build {r['build']:.3f}, eval {r['eval']:.3f}, "
-            f"ipopt {r['ipopt']:.3f})  {r['iterations']:4d} it  {r['n_variables']:6d} var  {r['n_constraints']:6d} con  "
-            f"T = {r['time']:.3f} s  {r['status']}{verdict}")
+    g13 = TARGETS13_S.get((name, kind))
+    verdict += "" if g13 is None else f" [issue 13 goal <= {g13:g} s: {'met' if r['wall'] <= g13 else 'not met'}]"
+    return (f"mintime {name:14s} {kind:14s} wall old {o['wall']:7.3f} new {r['wall']:7.3f} s ratio {r['wall'] / o['wall']:.2f}  "
+            f"it old {o['iterations']} new {r['iterations']}  T old {o['time']:.4f} new {r['time']:.4f} s  "
+            f"status old {o['status']} new {r['status']}  (new: build {r['build']:.3f}, eval {r['eval']:.3f}, "
+            f"ipopt {r['ipopt']:.3f}; {r['n_variables']} var, {r['n_constraints']} con){verdict}")
 
 
 def write_section(results, m, reps: int) -> None:
@@ -171,17 +197,24 @@ def write_section(results, m, reps: int) -> None:
              f"(load average {m['load'][0]:.1f} at the end); python {m['python']}, casadi {m['casadi']}, "
              f"IPOPT {m['ipopt']}. Median of {reps} repetitions, wall clock.", "", f"`lscpu`: {m['lscpu']}.",
              "", "All cases: 4WIM + 2WS, optimal allocation, friction limits, forward Euler, default options "
-             "(smoothing weight 0.1, monotone barrier, MUMPS). *cold*: NLP and solver built from scratch, point-mass guess; "
+             "(smoothing weight 0.1, MUMPS; barrier update adaptive for cold open manoeuvres, monotone otherwise: Transcription.mu_strategy). *cold*: NLP and solver built from scratch, point-mass guess; "
              "*warm*: the same scenario from the cold solution (with IPOPT's multipliers, kept in the process); "
              "*warm, mu 0.95*: a neighbouring scenario from it; *file, mu 0.95*: the same from the solution saved and "
              "loaded again (primal start only).", "",
-             "| case | run | wall (s) | build (s) | evaluations (s) | IPOPT internal (s) | iterations | variables | constraints | manoeuvre time (s) | target |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
-    for name, kind, r in results:
+             "*old*: IPOPT's options before issue 13 (monotone barrier), *new*: the defaults now (adaptive barrier for cold "
+             "open manoeuvres), "
+             "both in the same process, interleaved; *ratio* = new / old wall time.", "",
+             "| case | run | old wall (s) | wall (s) | ratio | old iterations | iterations | old T (s) | manoeuvre time T (s) | statuses old/new | build (s) | evaluations (s) | IPOPT internal (s) | variables | constraints | target | issue 13 goal |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for name, kind, pair in results:
+        r, o = pair["new"], pair["old"]
         tgt = TARGETS_S.get((name, kind))
         t = "" if tgt is None else f"< {tgt:g} s: {'met' if r['wall'] < tgt else '**missed**'}"
-        lines.append(f"| {name} | {kind} | {r['wall']:.3f} | {r['build']:.3f} | {r['eval']:.3f} | {r['ipopt']:.3f} | "
-                     f"{r['iterations']} | {r['n_variables']} | {r['n_constraints']} | {r['time']:.3f} | {t} |")
+        g13 = TARGETS13_S.get((name, kind))
+        g = "" if g13 is None else f"<= {g13:g} s: {'met' if r['wall'] <= g13 else '**not met**'}"
+        lines.append(f"| {name} | {kind} | {o['wall']:.3f} | {r['wall']:.3f} | {r['wall'] / o['wall']:.2f} | {o['iterations']} | "
+                     f"{r['iterations']} | {o['time']:.4f} | {r['time']:.4f} | {o['status']}/{r['status']} | {r['build']:.3f} | "
+                     f"{r['eval']:.3f} | {r['ipopt']:.3f} | {r['n_variables']} | {r['n_constraints']} | {t} | {g} |")
     lines += ["", f"For scale: {REFERENCE}.", "", "See docs/reproduction.md (\"Solver performance\") for where the time "
               "goes and what was done about it.", END]
     replace_doc_section(path, "\n".join(lines) + "\n", BEGIN, END)

@@ -554,6 +554,22 @@ class Transcription:
         return t, f - t
 
     # -- solver -----------------------------------------------------------------------------
+    def mu_strategy(self, warm: bool) -> str:
+        """IPOPT's barrier update: ``adaptive`` for cold starts of open manoeuvres with optimal
+        allocation and no energy state, else ``monotone``.
+
+        Measured (benchmarks/mintime.py, issue 13): the adaptive update cuts the cold iterations on
+        the hairpin at 5 m from 18 to 12, at 1 m from 26 to 17, on the last 900 m of Monaco from 44
+        to 30, with the same manoeuvre times (to 1e-4 s, the solver tolerance). The monotone update
+        stays where it was chosen or not re-measured: the closed laps (docs/reproduction.md,
+        "Iterations"), warm starts (mu starts at 1e-4), the causal rule's NLP with its many local
+        optima, and the energy state.
+        """
+        g = self.st.grid
+        if warm or g.closed or self.st.allocation != "optimal" or self.st.energy is not None:
+            return "monotone"
+        return "adaptive"
+
     def solver(self, warm: bool, max_iter: int | None = None, print_level: int | None = None) -> ca.Function:
         """The IPOPT solver (built on first use; a second one for warm starts with multipliers).
 
@@ -570,7 +586,7 @@ class Transcription:
             ipopt = {
                 "linear_solver": "mumps", "tol": opt.tol, "acceptable_tol": opt.acceptable_tol,
                 "acceptable_iter": 10, "max_iter": max_iter, "print_level": print_level,
-                "sb": "yes", "mu_strategy": "monotone", "nlp_scaling_method": "gradient-based",
+                "sb": "yes", "mu_strategy": self.mu_strategy(warm), "nlp_scaling_method": "gradient-based",
                 "print_timing_statistics": "no",
             }
             if warm:
