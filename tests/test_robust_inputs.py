@@ -47,7 +47,7 @@ def _bounded(fn):
 
 # -- the cases of the issue -------------------------------------------------------------------
 @pytest.mark.parametrize("radius_m, needle", [
-    (1e6, "km long, more than 50 km"),       # 2 KB, used to grow past 5 GB
+    (1e6, "km long, more than 30 km"),       # 2 KB, used to grow past 5 GB
     (1e6 * 1e9, "coordinates up to"),        # used to end in a numpy allocation traceback
     (1e300, "coordinates up to"),
 ])
@@ -83,7 +83,7 @@ def test_serve_example_refuses_the_big_circle_at_once(tmp_path):
     from app.dashboard import DashboardError, resolve_example
 
     f = _circle_csv(tmp_path / "R1e6.csv", 1e6)
-    with pytest.raises(DashboardError, match="more than 50 km"):
+    with pytest.raises(DashboardError, match="more than 30 km"):
         resolve_example(str(f))
 
 

@@ -15,7 +15,7 @@ from .type import Track, TrackError, _join, fold_over_error, inner_width_ratio
 
 MAX_COORDINATE_M = 1e7
 """Largest |x|, |y| of a raw point, m (10 000 km: beyond any planar frame of a road)."""
-MAX_LENGTH_M = 50_000.0
+MAX_LENGTH_M = 30_000.0
 """Longest centre line (raw polyline) a track may have, m (the Nordschleife is 20.8 km); the fit
 resamples it every 0.5 m, so this bounds its work and memory."""
 MAX_POINTS = 200_000
