@@ -95,7 +95,11 @@ def main() -> int:
             "guess). The budget is 0.9 x the energy of the unconstrained lap of the same run.", "",
             table, "",
             f"Binding budget against the baseline lap: wall x{ratio_w:.2f}, iterations x{ratio_i:.2f} "
-            f"(goal <= 1.5x: {goal}).", END, ""])
+            f"(goal <= 1.5x: {goal}). The energy model itself costs most of it: without a budget it needs "
+            f"x{acct.stats.iterations / max(base.stats.iterations, 1):.2f} the iterations with "
+            f"{acct.stats.n_variables} instead of {base.stats.n_variables} variables and {acct.stats.n_constraints} "
+            f"instead of {base.stats.n_constraints} constraints (brake torques, battery state, regeneration, battery-power, "
+            "tyre-dissipation and mid-step wheel-speed rows); the binding budget adds little to that.", END, ""])
         write_section(ROOT / "docs" / "benchmarks.md", block, BEGIN, END)
         print("wrote docs/benchmarks.md")
     return 0
