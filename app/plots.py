@@ -134,6 +134,35 @@ def _events(rs: list[Trajectory], x: str) -> list[dict]:
         shapes.append(dict(type="line", xref="x", yref="paper", x0=where, x1=where, y0=0, y1=1,
                            line=dict(color=color, dash="dash", width=1.5),
                            label=dict(text=o.label, font=dict(size=10, color=color), textposition="end")))
+    return shapes + _fault_marks(rs, x)
+
+
+def fault_times(traj: Trajectory) -> list[tuple[float, float, str]]:
+    """(t_s, s_m, label) of each motor fault of a closed-loop run that happened within the run."""
+    faults = (traj.scenario or {}).get("faults") or []
+    t, s = np.asarray(traj["t_s"], float), np.asarray(traj["s_m"], float)
+    out = []
+    for spec in faults:
+        body, _, when = str(spec).partition("@")
+        try:
+            tf = float(when)
+        except ValueError:
+            continue
+        if t.size and t[0] <= tf <= t[-1]:
+            out.append((tf, float(np.interp(tf, t, s)), f"fault {body}"))
+    return out
+
+
+def _fault_marks(rs: list[Trajectory], x: str) -> list[dict]:
+    """Vertical dotted lines at the motor-fault times of closed-loop runs, in the run's colour."""
+    shapes = []
+    for k, r in enumerate(rs):
+        color = RUN_COLORS[k % len(RUN_COLORS)]
+        for tf, sf, label in fault_times(r):
+            where = sf if x == "s" else tf
+            shapes.append(dict(type="line", xref="x", yref="paper", x0=where, x1=where, y0=0, y1=1,
+                               line=dict(color=color, dash="dot", width=1.5),
+                               label=dict(text=label, font=dict(size=10, color=color), textposition="start")))
     return shapes
 
 

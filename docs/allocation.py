@@ -79,6 +79,30 @@ def main() -> int:
             res[(c, name)] = evaluate(make_allocator(name, p), rc, invert=True)
             print(f"{c:10s} {name:8s} {res[(c, name)].summary['max_error']}", flush=True)
 
+    # ---- load model: the paper's F / m (default) against F - R(v) ------------------------------
+    load_rows = []
+    m_paper = make_allocator("qp12", p).model
+    m_res = make_allocator("qp12", p, include_resistance=True).model
+
+    def fu_under(model, f_xy, rc):
+        worst = np.empty(rc.n_samples)
+        for i in range(rc.n_samples):
+            fz = model.loads_at(f_xy[i], float(rc.vx_mps[i]), float(rc.vy_mps[i]))
+            mag = np.hypot(f_xy[i, 0::2], f_xy[i, 1::2])
+            worst[i] = np.max(mag / (rc.mu * np.maximum(fz, 1e-9)))
+        return worst
+
+    for c in ("normal", "limit"):
+        for name in ("qp12", "socp"):
+            rr = evaluate(make_allocator(name, p, include_resistance=True), cases[c], invert=False)
+            dev = np.abs(rr.f_xy - res[(c, name)].f_xy).max(axis=1)
+            fu_r = fu_under(m_paper, rr.f_xy, cases[c])
+            fu_p = fu_under(m_res, res[(c, name)].f_xy, cases[c])
+            load_rows.append((c, name, float(dev.max()), float(np.median(dev)), float(fu_r.max()), int(np.sum(fu_r > 1 + 1e-6)),
+                              float(fu_p.max()), int(np.sum(fu_p > 1 + 1e-6)), rr.summary["max_error"]["fy"],
+                              res[(c, name)].summary["max_error"]["fy"]))
+            print(f"load model {c} {name} dev max {dev.max():.0f} N", flush=True)
+
     # ---- error against N, measured from the SOCP ------------------------------------------------
     vs_n = {c: error_against_n(cases[c], p, socp_result=res[(c, "socp")]) for c in ("limit", "unfeasible")}
     circ = {c: {n: evaluate(make_allocator(f"qp{n}", p, polygon="circumscribed"), cases[c], invert=False) for n in (6, 12)}
@@ -255,11 +279,19 @@ def main() -> int:
         lines.append("")
 
     lim, unf = res, res
+    cn = res[("normal", "causal")].summary["max_error"]
+    causal_normal = (
+        f"The causal gamma rule (not one of the paper's allocators) meets them too on this lap (largest error "
+        f"{max(cn.values()):.1e} %)." if max(cn.values()) < 1e-3 else
+        f"The causal gamma rule (not one of the paper's allocators) does not meet them exactly: max errors "
+        f"{cn['fx']:.2f} / {cn['fy']:.2f} / {cn['mz']:.2f} % in F_x / F_y / M_z (its longitudinal split is fixed by "
+        "the rule, eq 22).")
     lines += [
         "### Against the paper",
         "",
-        f"* **Normal driving**: zero error for every allocator (largest error over all allocators "
-        f"{max(max(res[('normal', n)].summary['max_error'].values()) for n in ALLOCATORS):.1e} %), as in the paper. "
+        f"* **Normal driving**: zero error for the paper's allocators PINV+QP, QP(6), QP(12) and the SOCP (largest "
+        f"error {max(max(res[('normal', n)].summary['max_error'].values()) for n in ALLOCATORS if n != 'causal'):.1e} %), "
+        "as in the paper. " + causal_normal + " "
         "On this lap PINV+QP meets every demand too; that is a property of the lap, not of Algorithm 1 "
         "(`tests/test_allocation.py` shows PINV+QP missing feasible demands whose pseudo-inverse breaks a motor limit).",
         f"* **Limit driving**: peak F_y error {f2(lim[('limit', 'pinv-qp')].summary['max_error']['fy'], 1)} % (PINV+QP), "
@@ -352,6 +384,27 @@ def main() -> int:
         "sign and its stationarity is small in the null space of B too (else status `inaccurate`). Polished answers are "
         "left/right mirror symmetric to ~1e-12 N (tests).",
         "",
+        "## The load model: the paper's (default) against the resistance term",
+        "",
+        "The allocators' loads follow the paper's allocation equations (27e, 29d, 37d, 40d): a = B F_xy / m, no "
+        "resistance term, loads in the weights R(F*) saturated to [0.05, 3] m g / 4 (eq 31). The variant "
+        "`include_resistance=True` uses a = (B F_xy - R(v)) / m as eq (12e) does (the plant's quasi-static loads). "
+        "Along the lap, per wheel force component, the largest difference between the two allocations, and the friction "
+        "use of each allocation under the other model's loads:",
+        "",
+        "| case | allocator | max per-wheel difference (N) | median (N) | resistance variant: max friction use under the "
+        "paper's loads | samples above 1 | paper model: max friction use under the loads with R(v) | samples above 1 "
+        "| max F_y error %: variant / paper |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for c, name, dmax, dmed, fr, nr, fp, npp, ev, ep in load_rows:
+        lines.append(f"| {c} | {LABEL[name]} | {dmax:.0f} | {dmed:.0f} | {fr:.4f} | {nr} | {fp:.4f} | {npp} | {ev:.2f} / {ep:.2f} |")
+    lines += [
+        "",
+        "The drag that the resistance term adds to the longitudinal acceleration shifts load to the front at speed "
+        "(about m h R_x / (m l) per axle), so the two models disagree most at the end of the straights; each model's "
+        "allocation may ask a tyre for more than its circle under the other model's loads.",
+        "",
         "## Tyre force inversion (section 5.7)",
         "",
         "Per wheel, the force direction in the wheel frame fixes the slip direction, and the kinematics fix the slip angle "
@@ -369,8 +422,8 @@ def main() -> int:
         "",
         "## Choices and departures, stated",
         "",
-        "* Load transfer in the friction limits uses a = (B F_xy - R(v)) / m (eq 12e), not B F_xy / m (eqs 27e, 40d): "
-        "the allocator's loads are then the plant's quasi-static loads (`include_resistance=False` gives the paper's form).",
+        "* Load transfer in the friction limits uses the paper's a = B F_xy / m (eqs 27e, 40d), not (B F_xy - R(v)) / m "
+        "(eq 12e); `include_resistance=True` gives the latter (the plant's quasi-static loads; measured above).",
         "* R(F*) (eq 31) uses the loads implied by F*, saturated to [0.05, 3] m g / 4 per wheel.",
         "* Eq (29f) is read with P / v_x (the print has P / r_x); below 1 m/s the power limit is evaluated at 1 m/s.",
         "* F_z > 0 (eq 40e) is implied by the friction constraints (mu F_z >= |F|) and not added as a row.",

@@ -50,11 +50,22 @@ def _random_cases(rng, n, g_level):
 
 
 def _model_loads(a: Allocation, st: VehicleState) -> np.ndarray:
-    """Quasi-static loads of the allocated forces, from core.vehicle directly (eq 9 with a = (B F - R)/m)."""
-    res = np.array(VM.resistance(st.vx_mps, st.vy_mps)).ravel()
-    ax = (a.achieved[0] - res[0]) / P.mass_kg
-    ay = (a.achieved[1] - res[1]) / P.mass_kg
+    """Quasi-static loads of the allocated forces, from core.vehicle directly: the paper's allocation load
+    model (eqs 9 and 40d with a = B F / m, no resistance term; the allocators' default)."""
+    ax = a.achieved[0] / P.mass_kg
+    ay = a.achieved[1] / P.mass_kg
     return np.array(VM.loads(ax, ay)).ravel()
+
+
+def test_resistance_variant_uses_eq_12e_loads():
+    """include_resistance=True: the loads follow a = (B F - R(v)) / m (eq 12e) instead."""
+    st = VehicleState(vx_mps=40.0, vy_mps=0.5, mu=1.0)
+    demand = np.array([2000.0, 3000.0, 400.0])
+    a = make_allocator("qp12", P, include_resistance=True).allocate(demand, st, invert=False)
+    res = np.array(VM.resistance(st.vx_mps, st.vy_mps)).ravel()
+    want = np.array(VM.loads((a.achieved[0] - res[0]) / P.mass_kg, (a.achieved[1] - res[1]) / P.mass_kg)).ravel()
+    np.testing.assert_allclose(a.fz_n, want, rtol=0, atol=1e-6)
+    assert np.max(np.abs(a.fz_n - _model_loads(a, st))) > 10.0       # drag at 40 m/s moves load to the front
 
 
 # ----------------------------------------------------------------------------------------------
@@ -286,8 +297,7 @@ def test_pinv_qp_is_the_weighted_pseudo_inverse_when_unconstrained(allocators):
     b = b_matrix(P)
     st = VehicleState(20.0, 0.0, 0.1, 1.0)
     demand = np.array([1500.0, 2500.0, 300.0])
-    res = np.array(VM.resistance(20.0, 0.0)).ravel()
-    fz = np.array(VM.loads((demand[0] - res[0]) / P.mass_kg, (demand[1] - res[1]) / P.mass_kg)).ravel()
+    fz = np.array(VM.loads(demand[0] / P.mass_kg, demand[1] / P.mass_kg)).ravel()     # eq 31 with eq 40d's loads
     winv = np.repeat(fz, 2) ** 2
     f0 = winv * (b.T @ np.linalg.solve((b * winv) @ b.T, demand))
     a = allocators["pinv-qp"].allocate(demand, st, invert=False)
@@ -305,8 +315,7 @@ def test_causal_longitudinal_split_follows_the_gamma_rule(allocators):
     g0, g1, g2 = a.extra["gamma"].ravel()
     share = np.array([g0 * (1 - g1), g0 * g1, (1 - g0) * (1 - g2), (1 - g0) * g2])
     np.testing.assert_allclose(a.fx_n, share * demand[0], rtol=1e-9)
-    res = np.array(VM.resistance(25.0, 0.3)).ravel()
-    ax, ay = (demand[0] - res[0]) / P.mass_kg, (demand[1] - res[1]) / P.mass_kg
+    ax, ay = demand[0] / P.mass_kg, demand[1] / P.mass_kg      # the allocators' default load model (eq 40d)
     fz = np.array(VM.loads(ax, ay)).ravel()
     ref = causal.ratio_function()(ax, ay, fz, a.extra["delta_front_rad"], 0.0, causal.GAMMA0_EPS)
     np.testing.assert_allclose(a.extra["gamma"].ravel(), np.array(ref).ravel(), rtol=1e-12)

@@ -127,7 +127,12 @@ def test_norisring_minimum_time_lap_reproduces_the_paper():
     ref = lap_reference(P, source="mintime")
     lim, nrm, unf = (make_case(ref, c, P) for c in ("limit", "normal", "unfeasible"))
     r = {n: evaluate(make_allocator(n, P), lim, invert=False).summary for n in ("pinv-qp", "qp6", "qp12", "socp")}
-    assert max(r["socp"]["max_error"].values()) < 1e-3
+    # The lap was solved with the plant's loads (a = (F - R) / m); under the allocators' default, the paper's
+    # load model (a = F / m, eq 40d), a few limit samples are infeasible by a hair; with the resistance term
+    # the exact circle meets every one of them.
+    assert max(r["socp"]["max_error"].values()) < 0.05
+    exact = evaluate(make_allocator("socp", P, include_resistance=True), lim, invert=False).summary
+    assert max(exact["max_error"].values()) < 1e-3
     assert 100 * (1 - math.cos(math.pi / 12)) - 0.5 < r["qp12"]["max_error"]["fy"] <= 100 * (1 - math.cos(math.pi / 12)) + 1e-6
     assert 100 * (1 - math.cos(math.pi / 6)) - 1.0 < r["qp6"]["max_error"]["fy"] <= 100 * (1 - math.cos(math.pi / 6)) + 1e-6
     assert 12.0 < r["pinv-qp"]["max_error"]["fy"] < 16.0

@@ -133,8 +133,9 @@ def test_mirror_symmetry_of_the_inversion():
 def test_allocation_to_plant_round_trip(name):
     """Allocate, invert, then drive the plant's steady-state tyre model with the commands at the
     allocation's own accelerations: the plant produces the allocated forces, so B F_xy = F* holds
-    at the plant for a feasible demand."""
-    alloc = make_allocator(name, P)
+    at the plant for a feasible demand. The allocator uses the plant's loads (eq 12e, the
+    ``include_resistance`` variant; its default is the paper's eq 40d without R(v))."""
+    alloc = make_allocator(name, P, include_resistance=True)
     st = VehicleState(28.0, 0.6, 0.35, 1.0)
     demand = np.array([-3000.0, 7000.0, 400.0])
     a = alloc.allocate(demand, st, invert=True)

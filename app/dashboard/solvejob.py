@@ -31,6 +31,12 @@ class RequestError(ValueError):
     """A solve request that cannot be run (bad value, unknown name)."""
 
 
+CLOSED_LOOP_PLANTS = ("design", "rich")
+"""Plants of a closed-loop run (:mod:`core.plant`)."""
+CLOSED_LOOP_CONTROLLERS = ("sliding-mode", "driver-2ws")
+"""Motion controllers of a closed-loop run."""
+
+
 @dataclass(frozen=True)
 class SolveRequest:
     """One minimum-time solve, as picked in the GUI."""
@@ -64,6 +70,12 @@ class SolveRequest:
     """With ``follow``: the run's speed times this, in (0, 1.2]."""
     follow_label: str = ""
     """Display name of the followed run."""
+    plant: str = "design"
+    """Closed loop only: ``design`` or ``rich`` (:mod:`core.plant`)."""
+    controller: str = "sliding-mode"
+    """Closed loop only: ``sliding-mode`` or ``driver-2ws`` (:mod:`core.control.driver`)."""
+    fault: str = ""
+    """Closed loop only: one motor fault ``WHEEL:KIND@T_S`` (:mod:`core.faults`), or empty."""
 
     def __post_init__(self) -> None:
         if self.powertrain not in POWERTRAINS:
@@ -79,6 +91,19 @@ class SolveRequest:
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not lo <= v <= hi:
                 raise RequestError(f"{name} must lie in [{lo:g}, {hi:g}], got {v!r}")
+        if self.plant not in CLOSED_LOOP_PLANTS:
+            raise RequestError(f"unknown plant {self.plant!r}; choose one of {', '.join(CLOSED_LOOP_PLANTS)}")
+        if self.controller not in CLOSED_LOOP_CONTROLLERS:
+            raise RequestError(f"unknown controller {self.controller!r}; choose one of {', '.join(CLOSED_LOOP_CONTROLLERS)}")
+        if self.fault:
+            from core.faults import FaultError, parse_fault
+
+            try:
+                parse_fault(self.fault)
+            except FaultError as exc:
+                raise RequestError(f"fault: {exc}") from None
+            if self.allocation == ONLINE_PREFIX + "causal" and self.controller == "sliding-mode":
+                raise RequestError("fault: the causal gamma rule cannot redistribute around a faulty motor")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -179,7 +204,8 @@ def closed_loop_scenario(req: SolveRequest):
     return ClosedLoopScenario(
         track=req.track, allocator=req.allocation[len(ONLINE_PREFIX):], speed_kmh=req.v0_kmh,
         speed_profile="constant" if name == "dlc" else "point-mass", mu_true=req.mu, mu_estimate=req.mu,
-        vehicle=CLOSED_LOOP_VEHICLE, limits=req.limits,
+        vehicle=CLOSED_LOOP_VEHICLE, limits=req.limits, plant=req.plant, controller=req.controller,
+        faults=(req.fault,) if req.fault else (),
     )
 
 

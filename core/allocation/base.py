@@ -102,7 +102,7 @@ class Allocator(ABC):
     q_weights : (3,) floats, optional
         Diagonal of Q (default Table A1's diag(1, 1, 5) from ``params.controller``).
     include_resistance : bool
-        Load transfer from (F - R(v)) / m (default) or F / m (the paper's eq 40d).
+        Load transfer from F / m (the paper's eqs 27e, 29d, 40d; default) or (F - R(v)) / m (eq 12e).
     fz_weight_bounds : (float, float)
         Saturation of the loads in the weights R(F*) (eq 31), fractions of m g / 4.
     """
@@ -110,7 +110,7 @@ class Allocator(ABC):
     name = "?"
 
     def __init__(self, params: VehicleParams, *, limits: str = "motors", q_weights=None,
-                 include_resistance: bool = True, fz_weight_bounds=(0.05, 3.0)):
+                 include_resistance: bool = False, fz_weight_bounds=(0.05, 3.0)):
         self.params = params
         self.model = AllocationModel(params, limits=limits, q_weights=q_weights,
                                      include_resistance=include_resistance, fz_weight_bounds=fz_weight_bounds)

@@ -7,8 +7,10 @@ resistance forces, so the physics enters as:
 * ``G`` (4 x 8) and ``f_z,bar`` (4): the quasi-static loads as a function of the tyre forces,
   F_z = f_z,bar(v) + G F_xy (eq 40d / 27e): ``vertical_loads(cog_accelerations(B F_xy, v))`` from
   the vehicle module. The paper's eqs (27e), (29d), (37d), (40d) leave the resistance forces out of
-  the load transfer while its eq (12e) keeps them (docs/pitfalls.md "Slips in the papers' text"); we keep them by default
-  (``include_resistance``) so that the allocator's loads are the plant's quasi-static loads;
+  the load transfer while its eq (12e) keeps them (docs/pitfalls.md "Slips in the papers' text"); by default we follow the
+  allocation equations (``include_resistance=False``, the paper's load model); with
+  ``include_resistance=True`` the allocator's loads are the plant's quasi-static loads (its effect
+  on the Norisring lap is measured in docs/allocation.md);
 * the loads implied by the demand itself, F_z(F*) (eq 31), saturated, for the weights R(F*);
 * the drive limit F_x,i <= min(T/r, P/v_x) (eq 40f, Appendix 3 eq A4).
 
@@ -128,7 +130,7 @@ class AllocationModel:
     q_weights : (3,) floats, optional
         Diagonal of Q in ||Q z||^2 (eq 27a); default ``params.controller.q_weights`` = (1, 1, 5).
     include_resistance : bool
-        Whether the load transfer uses (F - R(v)) / m (eq 12e) or F / m (eqs 27e, 40d).
+        Whether the load transfer uses (F - R(v)) / m (eq 12e) or F / m (eqs 27e, 40d; the default).
     fz_weight_bounds : (float, float)
         Saturation of the loads in R(F*) (eq 31) as fractions of the mean static load m g / 4:
         "we may saturate the calculation of the vertical forces ... avoiding negative or excessive
@@ -144,7 +146,7 @@ class AllocationModel:
     """
 
     def __init__(self, params: VehicleParams, *, limits: str | MotorLimits = "motors",
-                 q_weights=None, include_resistance: bool = True,
+                 q_weights=None, include_resistance: bool = False,
                  fz_weight_bounds: tuple[float, float] = (0.05, 3.0)):
         self.params = params
         self.limits = limit_set(limits, params) if isinstance(limits, str) else limits

@@ -16,6 +16,8 @@ from app.dashboard.guard import upload_file_name, user_message
 from app.dashboard.jobs import CANCELLED, DONE, FAILED, QUEUED, RUNNING, Job
 from app.dashboard.runs import Run
 from app.dashboard.solvejob import (
+    CLOSED_LOOP_CONTROLLERS,
+    CLOSED_LOOP_PLANTS,
     CLOSED_LOOP_VEHICLE,
     LIMITS,
     MINTIME_ALLOCATIONS,
@@ -80,6 +82,15 @@ class ScenarioTab(Tab):
                                              hint="optimal / causal: minimum-time solve; online …: "
                                                   "closed-loop simulation with that online allocator (open tracks)")
         self.w_mode_info = gui.add_markdown("")
+        self.w_plant = gui.add_dropdown("Plant", CLOSED_LOOP_PLANTS, initial_value="design", disabled=True,
+                                        hint="closed loop: design = the controller's model; rich = suspension, tyre "
+                                             "relaxation, actuator lags, sensor delay/noise, other parameters")
+        self.w_controller = gui.add_dropdown("Controller", CLOSED_LOOP_CONTROLLERS, initial_value="sliding-mode",
+                                             disabled=True, hint="closed loop: 4WIM+4WS sliding mode, or front steer "
+                                                                 "only from a pure-pursuit driver (driver-2ws)")
+        self.w_fault = gui.add_text("Motor fault", initial_value="", disabled=True,
+                                    hint="closed loop: WHEEL:KIND@T_S, e.g. rl:lost@2, fr:derated:0.5@1, rr:stuck:300@1 "
+                                         "(allocator told 0.05 s later); empty: none")
         self.f_v0 = CheckedNumber(gui, "Entry speed [km/h]", 100.0, *V0_RANGE_KMH, 5.0, "km/h")
         self.f_mu = CheckedNumber(gui, "Friction μ", 1.0, *MU_RANGE, 0.05, "", slider=True)
         self.f_ds = CheckedNumber(gui, "Step ds [m]", 5.0, *DS_RANGE_M, 0.5, "m",
@@ -106,6 +117,8 @@ class ScenarioTab(Tab):
         online = self.w_allocation.value.startswith(ONLINE_PREFIX)
         self.w_powertrain.disabled = online
         self.f_ds.disabled = online
+        for w in (self.w_plant, self.w_controller, self.w_fault):
+            w.disabled = not online
         if online:
             name = self.w_allocation.value[len(ONLINE_PREFIX):]
             self.w_mode_info.content = (
@@ -215,6 +228,8 @@ class ScenarioTab(Tab):
             powertrain=self.w_powertrain.value, allocation=self.w_allocation.value,
             v0_kmh=float(self.f_v0.value), mu=float(self.f_mu.value), ds_m=float(self.f_ds.value),
             limits=self.w_limits.value, track_width_m=float(self.f_width.value),
+            **({"plant": self.w_plant.value, "controller": self.w_controller.value, "fault": self.w_fault.value.strip()}
+               if self.w_allocation.value.startswith(ONLINE_PREFIX) else {}),
         )
         return req, track
 

@@ -1,0 +1,34 @@
+"""Closed-loop options of the dashboard: plant, controller and a motor fault in the request, the fault time in the plots."""
+from __future__ import annotations
+
+import pytest
+
+from app import plots
+from app.dashboard.solvejob import RequestError, SolveRequest, closed_loop_scenario
+from core.closedloop import ClosedLoopScenario, simulate
+
+
+def test_request_carries_plant_controller_and_fault():
+    req = SolveRequest(track="dlc", allocation="online qp12", v0_kmh=80.0, plant="rich", controller="driver-2ws",
+                       fault="rl:lost@2")
+    sc = closed_loop_scenario(req)
+    assert (sc.plant, sc.controller, sc.faults) == ("rich", "driver-2ws", ("rl:lost@2",))
+    assert closed_loop_scenario(SolveRequest(track="dlc", allocation="online qp12")).faults == ()
+    for kw, word in [({"fault": "xx:lost@1"}, "wheel"), ({"fault": "rl:derated:3@1"}, r"\[0, 1\]"),
+                     ({"plant": "carsim"}, "plant"), ({"controller": "human"}, "controller"),
+                     ({"fault": "rl:lost@1", "allocation": "online causal"}, "causal")]:
+        with pytest.raises(RequestError, match=word):
+            SolveRequest(**{"track": "dlc", "allocation": "online qp12", **kw})
+
+
+def test_fault_time_is_marked_in_the_plots():
+    tr = simulate(ClosedLoopScenario(faults=("rl:lost@0.2",), duration_s=0.5))
+    assert plots.fault_times(tr)[0][0] == pytest.approx(0.2)
+    for x in ("t", "s"):
+        fig = plots.torque_figure(tr, x=x)
+        marks = [sh for sh in fig.layout.shapes if sh.label.text == "fault rl:lost"]
+        assert len(marks) == 1
+        want = 0.2 if x == "t" else plots.fault_times(tr)[0][1]
+        assert marks[0].x0 == pytest.approx(want)
+    healthy = simulate(ClosedLoopScenario(duration_s=0.3))
+    assert plots.fault_times(healthy) == []
