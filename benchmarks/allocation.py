@@ -159,7 +159,9 @@ def main() -> int:
         ref_daqp = {}
         for name, backend in CONFIGS:
             opts = {} if backend in ("clarabel", "-") else {"backend": backend}
-            old_opts = {} if backend == "cuts" else opts
+            # the same load model for old and new (the baseline's default was include_resistance=True)
+            opts["include_resistance"] = make_allocator("qp6", p).model.include_resistance
+            old_opts = {k: v for k, v in opts.items() if not (backend == "cuts" and k == "backend")}
             allocs = {"new": make_allocator(name, p, **opts), "old": old_alloc.make_allocator(name, p, **old_opts)}
             states = {"new": [case.state(i) for i in range(case.n_samples)],
                       "old": [old_alloc.VehicleState(s.vx_mps, s.vy_mps, s.yaw_rate_radps, s.mu, s.fz_n)

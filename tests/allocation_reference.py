@@ -5,7 +5,8 @@
 The file holds the inputs (F*, v_x, v_y, yaw rate, mu) of every third sample of the ``limit`` and
 ``unfeasible`` cases of core.study.allocation_norisring (closed minimum-time Norisring lap at 3 m,
 motor limits) and the per-wheel forces and statuses that QP(12), QP(6) and PINV+QP (DAQP) gave
-for them at the commit recorded in the file (1adb6a3, before the per-call work was cut down).
+for them at the commit recorded in the file (1adb6a3, before the per-call work was cut down), with
+the loads from (F - R(v)) / m (``include_resistance=True``, the default then).
 tests/test_allocation_fastpath.py checks that the allocators still give the same forces (1e-6 N)
 and statuses. The inputs are stored, so the test does not depend on the minimum-time solver.
 """
@@ -42,7 +43,7 @@ def main() -> int:
         data[f"{case_name}/state"] = np.column_stack([case.vx_mps[idx], case.vy_mps[idx], case.yaw_rate_radps[idx],
                                                       np.full(idx.size, case.mu)])
         for name in ALLOCATORS:
-            alloc = make_allocator(name, p)
+            alloc = make_allocator(name, p, include_resistance=True)
             res = [alloc.allocate(case.fstar[i], case.state(i), invert=False) for i in idx]
             data[f"{case_name}/{name}/f_xy"] = np.array([a.f_xy for a in res])
             data[f"{case_name}/{name}/status"] = np.array([a.status for a in res])

@@ -29,7 +29,8 @@ def _states(case):
 
 @pytest.mark.parametrize("name", NAMES)
 def test_same_allocations_as_before(name):
-    alloc = make_allocator(name, P)
+    # the reference was written with the loads from (F - R(v)) / m, the default then
+    alloc = make_allocator(name, P, include_resistance=True)
     for case in CASES:
         fstar, states = REF[f"{case}/fstar"], _states(case)
         ref_f, ref_s = REF[f"{case}/{name}/f_xy"], REF[f"{case}/{name}/status"]

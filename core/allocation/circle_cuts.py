@@ -20,8 +20,9 @@ against the SOCP's own optimality conditions (stationarity with least-squares mu
 active cones and drive limits, overall and in the null space of B, and feasibility), the residual
 benchmarks/allocation.py and the tests report; Clarabel (:class:`.socp.SocpAllocator`) stays the
 reference. Where DAQP cycles on a cut set (nearly parallel late tangents with a drive limit active,
-about one in four of the unfeasible Norisring demands, none of the limit ones) the call is solved by
-the reference SOCP instead (``extra["reference_solve"]``), so the answer never depends on it.
+about one in four of the unfeasible Norisring demands, none of the limit ones), or where a call
+needs more than ``max_rounds`` solves, the call is solved by the reference SOCP instead
+(``extra["reference_solve"]``), so the answer never depends on either.
 """
 from __future__ import annotations
 
@@ -51,7 +52,7 @@ class CircleCutsAllocator(SocpAllocator):
         per-wheel forces then agree with the SOCP optimum to ~0.1 N on the Norisring cases; the angle
         between the last tangents, hence the force direction, converges like sqrt(tol)).
     max_rounds : int
-        QP solves per call before giving up with status ``inaccurate`` (default 30).
+        QP solves per call before the call is handed to the reference SOCP (default 30).
     solver_settings : dict, optional
         DAQP settings (as for the QP allocators).
     **kwargs
@@ -139,15 +140,10 @@ class CircleCutsAllocator(SocpAllocator):
                 solver_t += info["solve_time"]
                 if flag != 1 or not math.isfinite(float(x @ x)):
                     # Late cuts a few 1e-5 rad apart, with a drive limit active, can make the active-set
-                    # method cycle (exitflag -2; seen on ~15 % of the unfeasible Norisring demands): the
+                    # method cycle (exitflag -2; about one in four unfeasible Norisring demands): the
                     # call is then solved by the reference SOCP (Clarabel, polished) instead.
                     self._model = None
-                    ref = SocpAllocator._solve(self, d)
-                    ref.message = f"daqp exitflag {flag} in cut round {rounds}; reference SOCP: {ref.message}"
-                    ref.iterations += iters
-                    ref.extra["cut_rounds"] = rounds
-                    ref.extra["reference_solve"] = True
-                    return ref
+                    return self._reference(d, f"daqp exitflag {flag} in cut round {rounds}", rounds, iters)
                 xy = x.reshape(4, 2)
                 mag = np.hypot(xy[:, 0], xy[:, 1])
                 cap = cap0 + mu_g @ x
@@ -155,11 +151,10 @@ class CircleCutsAllocator(SocpAllocator):
                 if not out.any():
                     return SolveOutput(x, "ok", f"daqp cutting planes: {rounds} QP solves", iters, solver_t,
                                        extra={"cut_rounds": rounds})
-                if rounds >= self.max_rounds:
+                if rounds >= self.max_rounds:          # not converged: the reference answers this call
                     worst = float(np.max((mag - cap) / np.maximum(cap, 1e-9)))
-                    return SolveOutput(x, "inaccurate", f"daqp cutting planes: {rounds} QP solves, a wheel still "
-                                       f"{worst:.1e} outside its circle", iters, solver_t,
-                                       extra={"cut_rounds": rounds})
+                    return self._reference(d, f"{rounds} cut rounds, a wheel still {worst:.1e} outside its circle",
+                                           rounds, iters)
                 wheels = np.flatnonzero(out)
                 lam = np.abs(info["lam"][8:]).reshape(4, k)[:, N_FIXED:]
                 for i in wheels:
@@ -180,6 +175,15 @@ class CircleCutsAllocator(SocpAllocator):
         except Exception as exc:  # a broken workspace must not escape: rebuild next call
             self._model = None
             return SolveOutput(np.zeros(8), "failed", f"daqp raised {type(exc).__name__}: {exc}", iters, solver_t)
+
+    def _reference(self, d: dict, why: str, rounds: int, iters: int) -> SolveOutput:
+        """This call solved by the reference SOCP (Clarabel, polished), saying why."""
+        ref = SocpAllocator._solve(self, d)
+        ref.message = f"{why}; reference SOCP: {ref.message}"
+        ref.iterations += iters
+        ref.extra["cut_rounds"] = rounds
+        ref.extra["reference_solve"] = True
+        return ref
 
     def kkt(self, demand, state) -> dict:
         """The SOCP's optimality conditions at this allocator's answer for one call (diagnostics).
