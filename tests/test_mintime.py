@@ -4,7 +4,7 @@ import threading
 import numpy as np
 import pytest
 
-from core.mintime import MinTimeError, MinTimeProblem, Scenario, SolveOptions, solve
+from core.mintime import MinTimeError, MinTimeProblem, Scenario, SolveOptions, SolveProgress, solve
 from core.params import VEHICLES_DIR, load_vehicle
 from core.track import TrackError, make_corner
 from core.trajectory import SCALAR_FIELDS, WHEEL_FIELDS, Trajectory
@@ -191,6 +191,15 @@ def test_progress_bar_signature_gets_fraction_and_message():
     MinTimeProblem(Scenario(track="hairpin", ds_m=10.0)).solve(progress=lambda frac, msg: calls.append((frac, msg)))
     assert calls and all(0 <= f <= 1 for f, _ in calls)
     assert "it 1," in calls[0][1]
+    # a one-argument hook with a bound default (``def progress(p, job=job)``, as the dashboard worker
+    # writes it) gets the SolveProgress report, not (fraction, message)
+    reports = []
+
+    def hook(p, sink=reports):
+        sink.append(p)
+
+    MinTimeProblem(Scenario(track="hairpin", ds_m=10.0)).solve(progress=hook)
+    assert reports and all(isinstance(r, SolveProgress) for r in reports) and reports[-1].iteration > 0
 
 
 def test_iteration_limit_is_the_failed_status_with_ipopts_message(tmp_path):

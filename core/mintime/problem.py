@@ -96,9 +96,10 @@ def _progress_adapter(fn):
     import inspect
 
     try:
-        params = [q for q in inspect.signature(fn).parameters.values()
-                  if q.kind in (q.POSITIONAL_ONLY, q.POSITIONAL_OR_KEYWORD, q.VAR_POSITIONAL)]
-        two = len(params) >= 2 or any(q.kind == q.VAR_POSITIONAL for q in params)
+        params = inspect.signature(fn).parameters.values()
+        # the positional parameters a call must fill (a default, e.g. ``job=job`` bound in a loop, is not one)
+        required = [q for q in params if q.kind in (q.POSITIONAL_ONLY, q.POSITIONAL_OR_KEYWORD) and q.default is q.empty]
+        two = len(required) >= 2
     except (TypeError, ValueError):
         two = False
     if two:
