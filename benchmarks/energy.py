@@ -31,7 +31,7 @@ sys.path.insert(0, str(ROOT))
 from _docsection import write_section  # noqa: E402
 
 from core.mintime import MinTimeProblem, Scenario  # noqa: E402
-from core.mintime import problem as _problem  # noqa: E402
+from core.mintime.problem import clear_transcription_cache  # noqa: E402
 from core.study.pareto import pareto_front  # noqa: E402
 
 BEGIN, END = "<!-- energy:begin -->", "<!-- energy:end -->"
@@ -39,7 +39,7 @@ NORI = dict(track="norisring", ds_m=3.0, limits="motors")
 
 
 def _cold(sc: Scenario):
-    _problem._CACHE.clear()
+    clear_transcription_cache()
     t0 = time.perf_counter()
     traj = MinTimeProblem(sc).solve()
     return traj, time.perf_counter() - t0

@@ -43,7 +43,7 @@ sys.path.insert(0, str(ROOT))
 from _docsection import write_section as replace_doc_section  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 
 from core.mintime import MinTimeProblem, Scenario, SolveOptions  # noqa: E402
-from core.mintime import problem as _problem  # noqa: E402
+from core.mintime.problem import clear_transcription_cache  # noqa: E402
 
 BEGIN, END = "<!-- mintime:begin -->", "<!-- mintime:end -->"
 TARGETS_S = {("hairpin-5", "cold"): 0.3, ("norisring-3", "cold"): 15.0, ("norisring-3", "warm"): 5.0,
@@ -122,7 +122,7 @@ def machine() -> dict:
 
 def _run(sc: Scenario, warm=None, cold: bool = True):
     if cold:
-        _problem._CACHE.clear()
+        clear_transcription_cache()
     t0 = time.perf_counter()
     traj = MinTimeProblem(sc).solve(warm_start=warm)
     wall = time.perf_counter() - t0

@@ -321,9 +321,9 @@ def main() -> int:
     # ---- Norisring lap ------------------------------------------------------------------------------
     laps = {lim: run(track="norisring", ds_m=3.0, limits=lim) for lim in ("friction", "motors")}
     cold = MinTimeProblem(Scenario(track="norisring", ds_m=3.0))
-    from core.mintime import problem as _problem
+    from core.mintime.problem import clear_transcription_cache
 
-    _problem._CACHE.clear()
+    clear_transcription_cache()
     t0 = time.perf_counter()
     lap_cold = cold.solve()
     cold_wall = time.perf_counter() - t0

@@ -174,6 +174,13 @@ def _transcription(st: Structure, key: str) -> Transcription:
     return tr
 
 
+def clear_transcription_cache() -> None:
+    """Forget the NLPs built in this process, so that the next solve builds its own (a cold start,
+    as benchmarks measure it)."""
+    with _CACHE_LOCK:
+        _CACHE.clear()
+
+
 class MinTimeProblem:
     """The minimum-time problem of one scenario (mintime eq 20).
 
