@@ -1,19 +1,25 @@
-"""Dashboard performance figures (printed, not asserted).
+"""Dashboard performance figures (printed, not asserted; ``--write`` records them in docs/benchmarks.md).
 
-1. ``torquelab serve`` start to the first rendered frame in headless Chromium: HTTP up, GUI
-   visible, first playback frame shown (the readout that is sent with the first frame) plus
-   two animation frames of the browser.
+1. First screen: ``torquelab serve`` start to HTTP answering, the GUI visible (the first-screen
+   hint), the first playback frame (readout) plus two animation frames, and the first *useful*
+   screen: every plot drawn with its playback cursor (goal: under 3 s on this machine with
+   software WebGL).
 2. Server-side cost of one playback frame (target < 5 ms): interpolation alone, the scene
-   update alone (no client), and the whole ``Session.render`` while a browser is connected
-   and playing.
+   update alone (no client), building the cursor message, and the whole ``Session.render``
+   while a browser is connected and playing with a compared run (ghost car, cursors in every
+   plot); the same with the plot cursor switched off, interleaved in the same run, as the
+   baseline its cost is measured against.
 3. Switching to another run (target < 200 ms): the first switch to a pair (plots built) and
    a switch to a cached pair.
 
-Usage: ``.venv/bin/python benchmarks/dashboard.py`` (needs /usr/bin/chromium for 1 and 3).
+Usage: ``.venv/bin/python benchmarks/dashboard.py [--write]`` (needs /usr/bin/chromium for 1-3).
 """
 from __future__ import annotations
 
+import argparse
+import datetime as _dt
 import os
+import platform
 import socket
 import statistics
 import subprocess
@@ -25,10 +31,19 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _docsection import write_section as replace_doc_section  # noqa: E402
 
 CHROMIUM = "/usr/bin/chromium"
 ARGS = ["--no-sandbox", "--headless", "--disable-gpu", "--disable-background-networking",
         "--disable-component-update", "--disable-sync", "--no-first-run"]
+BEGIN, END = "<!-- dashboard:begin -->", "<!-- dashboard:end -->"
+FRAME_TARGET_MS = 5.0
+FIRST_SCREEN_GOAL_S = 3.0
+SWITCH_TARGET_MS = 200.0
+ALL_PLOTS_WITH_CURSOR_JS = """() => { const g = [...document.querySelectorAll('.js-plotly-plot')];
+    return g.length >= %d && g.every(gd => gd.querySelector(':scope > .tl-cursor, :scope > .tl-dot')); }"""
 
 
 def free_port() -> int:
@@ -41,24 +56,51 @@ def ms(x: float) -> str:
     return f"{1e3 * x:8.2f} ms"
 
 
-def stats(xs: list[float]) -> str:
+def summary(xs: list[float]) -> dict:
     xs = sorted(xs)
-    p95 = xs[min(len(xs) - 1, int(0.95 * len(xs)))]
-    return f"median {ms(statistics.median(xs))}  p95 {ms(p95)}  max {ms(xs[-1])}  (n={len(xs)})"
+    return {"median": statistics.median(xs), "p95": xs[min(len(xs) - 1, int(0.95 * len(xs)))], "max": xs[-1], "n": len(xs)}
+
+
+def fmt(s: dict) -> str:
+    return f"median {ms(s['median'])}  p95 {ms(s['p95'])}  max {ms(s['max'])}  (n={s['n']})"
+
+
+def machine() -> dict:
+    import plotly
+    import viser
+
+    cpu = platform.processor() or ""
+    try:
+        for ln in Path("/proc/cpuinfo").read_text().splitlines():
+            if ln.startswith("model name"):
+                cpu = ln.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    chromium = ""
+    try:
+        chromium = subprocess.run([CHROMIUM, "--version"], capture_output=True, text=True, timeout=20).stdout.strip()
+    except (OSError, subprocess.TimeoutExpired):
+        pass
+    return {"cpu": cpu, "cores": os.cpu_count(), "load": os.getloadavg(), "python": platform.python_version(),
+            "viser": viser.__version__, "plotly": plotly.__version__, "chromium": chromium,
+            "date": _dt.datetime.now().strftime("%Y-%m-%d %H:%M"), "host": platform.node()}
 
 
 def example_runs():
     """The bundled example runs (real solver results), as Trajectories."""
     from core.trajectory import Trajectory
 
-    files = sorted((ROOT / "assets" / "examples").glob("*.npz"))
+    files = sorted((ROOT / "assets" / "examples").glob("*.npz"), key=lambda f: ("optimal" not in f.stem, f.stem))
     return [Trajectory.load(f) for f in files]
 
 
-def bench_startup() -> None:
+def bench_startup(res: dict) -> None:
     from playwright.sync_api import sync_playwright
 
-    print("1. torquelab serve -> first rendered frame (headless Chromium, software WebGL)")
+    from app import plots
+
+    print("1. torquelab serve -> first screen (headless Chromium, software WebGL)")
     port = free_port()
     with tempfile.TemporaryDirectory() as cache, sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
@@ -76,26 +118,34 @@ def bench_startup() -> None:
                             break
                 except OSError:
                     time.sleep(0.02)
-            t_http = time.perf_counter() - t0
+            res["http_s"] = time.perf_counter() - t0
+            t_goto = time.perf_counter()
             page.goto(url)
-            page.wait_for_selector("canvas")
-            page.get_by_text("minimum-time manoeuvres").first.wait_for()
-            t_gui = time.perf_counter() - t0
+            page.wait_for_selector("canvas", timeout=120_000)
+            page.get_by_text("First: press Play").first.wait_for(timeout=120_000)
+            res["gui_s"] = time.perf_counter() - t0
             page.get_by_text("km/h ·").first.wait_for(timeout=120_000)
             page.evaluate("() => new Promise(r => requestAnimationFrame(() => requestAnimationFrame(r)))")
-            t_frame = time.perf_counter() - t0
-            print(f"   HTTP answering       {t_http:6.2f} s")
-            print(f"   GUI visible          {t_gui:6.2f} s")
-            print(f"   first frame rendered {t_frame:6.2f} s")
+            res["frame_s"] = time.perf_counter() - t0
+            page.wait_for_function(ALL_PLOTS_WITH_CURSOR_JS % len(plots.PANEL_LIST), timeout=180_000, polling=50)
+            page.evaluate("() => new Promise(r => requestAnimationFrame(() => requestAnimationFrame(r)))")
+            res["useful_s"] = time.perf_counter() - t0
+            res["useful_from_page_s"] = time.perf_counter() - t_goto
+            print(f"   HTTP answering                    {res['http_s']:6.2f} s")
+            print(f"   GUI visible (hint)                {res['gui_s']:6.2f} s")
+            print(f"   first frame rendered              {res['frame_s']:6.2f} s")
+            print(f"   first useful screen (all {len(plots.PANEL_LIST)} plots with cursor) {res['useful_s']:6.2f} s "
+                  f"({res['useful_from_page_s']:.2f} s after the page was opened; goal < {FIRST_SCREEN_GOAL_S:g} s)")
         finally:
             proc.terminate()
             proc.wait(timeout=10)
             browser.close()
 
 
-def bench_frame_micro(runs) -> None:
+def bench_frame_micro(runs, res: dict) -> None:
     import viser
 
+    from app.dashboard.browser import cursor_js
     from app.scene import PlaybackData, RunScene
 
     print("2a. one playback frame, no client connected")
@@ -105,11 +155,18 @@ def bench_frame_micro(runs) -> None:
     t = time.perf_counter()
     for x in ts:
         data.frame(x)
-    print(f"   interpolation (PlaybackData.frame)   {ms((time.perf_counter() - t) / len(ts))}")
+    res["interp_ms"] = 1e3 * (time.perf_counter() - t) / len(ts)
+    t = time.perf_counter()
+    for x in ts:
+        fs = data.frame(x)
+        cursor_js(fs.s_m, fs.ay_mps2, fs.ax_mps2, fs.position_m[0], fs.position_m[1])
+    res["cursor_js_ms"] = 1e3 * (time.perf_counter() - t) / len(ts) - res["interp_ms"]
+    print(f"   interpolation (PlaybackData.frame)   {res['interp_ms']:8.3f} ms")
+    print(f"   cursor message (cursor_js)           {res['cursor_js_ms']:8.3f} ms")
     srv = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
     try:
         rs = RunScene(srv.scene)
-        rs.show_run(data)
+        rs.show_run(data, [PlaybackData(runs[1])] if len(runs) > 1 else None)
         times = []
         for x in ts[:300]:
             fs = data.frame(x)
@@ -117,17 +174,18 @@ def bench_frame_micro(runs) -> None:
             with srv.atomic():
                 rs.update(fs)
             times.append(time.perf_counter() - t)
-        print(f"   scene update (RunScene.update)       {stats(times)}")
+        res["scene"] = summary(times)
+        print(f"   scene update (RunScene.update)       {fmt(res['scene'])}")
     finally:
         srv.stop()
 
 
-def bench_live(runs) -> None:
+def bench_live(runs, res: dict) -> None:
     from playwright.sync_api import sync_playwright
 
     from app.dashboard import Dashboard
 
-    print("2b/3. with a browser connected (in-process server)")
+    print("2b/3. with a browser connected (in-process server), playing with a compared run")
     port = free_port()
     with tempfile.TemporaryDirectory() as cache:
         dash = Dashboard(port=port, example="none", cache_dir=cache, verbose=False)
@@ -137,60 +195,118 @@ def bench_live(runs) -> None:
                 browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
                 page = browser.new_page(viewport={"width": 1600, "height": 1000})
                 page.goto(f"http://127.0.0.1:{port}/")
-                page.get_by_text("km/h ·").first.wait_for(timeout=60_000)
+                page.get_by_text("km/h ·").first.wait_for(timeout=120_000)
                 sess = next(iter(dash.sessions.values()))
-                page.wait_for_timeout(1000)
-                sess.frame_times.clear()
+                page.wait_for_timeout(1500)
+                real_cursor = sess.bridge.cursor
+                with_c, without_c = [], []
                 sess.toggle_play()
-                page.wait_for_timeout(5000)
+                for k in range(8):  # interleaved: 0.75 s with the plot cursor, 0.75 s without
+                    on = k % 2 == 0
+                    sess.bridge.cursor = real_cursor if on else (lambda *a, **kw: None)
+                    sess.frame_times.clear()
+                    page.wait_for_timeout(750)
+                    (with_c if on else without_c).extend(sess.frame_times[2:])
                 sess.toggle_play()
-                ft = list(sess.frame_times)
-                print(f"   Session.render while playing (30 Hz) {stats(ft)}")
+                sess.bridge.cursor = real_cursor
+                res["render"] = summary(with_c)
+                res["render_nocursor"] = summary(without_c)
+                print(f"   Session.render, cursor on  (30 Hz)  {fmt(res['render'])}")
+                print(f"   Session.render, cursor off (30 Hz)  {fmt(res['render_nocursor'])}")
+                print(f"   ratio of medians on/off             {res['render']['median'] / res['render_nocursor']['median']:8.2f}")
                 if len(stored) >= 2:
                     a, b = stored[0], stored[1]
-                    first, cached = [], []
                     page.wait_for_timeout(500)  # let the background pre-build finish, then drop it
                     for r in stored:
                         r._figures.clear()
-                    sess.select_run(b, a)  # builds the figures of the pair (b, a)
-                    first.append(sess.last_switch_s)
+                    sess.select_run(b, [a])  # builds the figures of the pair (b, a)
+                    res["switch_new_ms"] = 1e3 * sess.last_switch_s
                     page.wait_for_timeout(500)
+                    cached = []
                     for _ in range(10):
-                        sess.select_run(a, b)
+                        sess.select_run(a, [b])
                         cached.append(sess.last_switch_s)
-                        sess.select_run(b, a)
+                        sess.select_run(b, [a])
                         cached.append(sess.last_switch_s)
-                    print(f"   switch to a new run pair (plots built) {ms(first[0])}")
-                    print(f"   switch to a cached run              {stats(cached)}")
-                    # and what the browser sees: select via the GUI dropdown, wait for the readout
+                    res["switch_cached"] = summary(cached)
+                    print(f"   switch to a new run pair (plots built) {res['switch_new_ms']:8.1f} ms")
+                    print(f"   switch to a cached run              {fmt(res['switch_cached'])}")
                     t = time.perf_counter()
                     sess.select_run(a, None)
                     page.get_by_text("km/h ·").first.wait_for()
                     page.evaluate("() => new Promise(r => requestAnimationFrame(() => requestAnimationFrame(r)))")
-                    print(f"   switch incl. browser repaint (approx) {ms(time.perf_counter() - t)}")
-                else:
-                    print("   (fewer than two runs: switching not measured)")
+                    res["switch_browser_s"] = time.perf_counter() - t
+                    print(f"   switch incl. browser repaint (approx) {ms(res['switch_browser_s'])}")
                 browser.close()
         finally:
             dash.stop()
 
 
+def write(res: dict, m0: dict, m1: dict, runs) -> None:
+    from app import plots
+
+    path = ROOT / "docs" / "benchmarks.md"
+
+    def ok(v: float, tgt: float) -> str:
+        return "met" if v < tgt else "**missed**"
+
+    r, r0 = res["render"], res["render_nocursor"]
+    lines = [BEGIN, "## Dashboard (`benchmarks/dashboard.py`)", "",
+             f"Measured {m0['date']} on `{m0['host']}`: {m0['cpu']}, {m0['cores']} cores shared with other jobs "
+             f"(load average {m0['load'][0]:.1f} at the start, {m1['load'][0]:.1f} at the end); python {m0['python']}, "
+             f"viser {m0['viser']}, plotly {m0['plotly']}, {m0['chromium'] or 'headless Chromium'} rendering WebGL in "
+             f"software, so the browser-side figures are pessimistic. One run of the script; runs: the bundled hairpin "
+             f"optimal/causal pair ({runs[0].n_samples} samples), {len(plots.PANEL_LIST)} plot panels.", "",
+             "| measure | figure | target |", "|---|---|---|",
+             f"| `torquelab serve` → HTTP answering | {res['http_s']:.2f} s | |",
+             f"| → GUI visible in the browser (the first-screen hint) | {res['gui_s']:.2f} s | |",
+             f"| → first frame rendered (readout + 2 animation frames) | {res['frame_s']:.2f} s | |",
+             f"| → first useful screen: every plot drawn with its playback cursor | {res['useful_s']:.2f} s "
+             f"({res['useful_from_page_s']:.2f} s after the page was opened) | < {FIRST_SCREEN_GOAL_S:g} s: "
+             f"{ok(res['useful_s'], FIRST_SCREEN_GOAL_S)} |",
+             f"| one frame: interpolation (`PlaybackData.frame`) | {res['interp_ms']:.3f} ms | |",
+             f"| one frame: building the plot-cursor message | {res['cursor_js_ms']:.3f} ms | |",
+             f"| one frame: scene update with a ghost car, no client (`RunScene.update`) | {1e3 * res['scene']['median']:.2f} ms "
+             f"median, {1e3 * res['scene']['p95']:.2f} ms p95 | |",
+             f"| one frame: whole `Session.render` (scene, ghost, cursor in every plot, readout), browser playing at 30 Hz "
+             f"| {1e3 * r['median']:.2f} ms median, {1e3 * r['p95']:.2f} ms p95, {1e3 * r['max']:.1f} ms max | "
+             f"< {FRAME_TARGET_MS:g} ms: median {ok(1e3 * r['median'], FRAME_TARGET_MS)}, p95 {ok(1e3 * r['p95'], FRAME_TARGET_MS)} |",
+             f"| the same with the plot cursor off (same run, interleaved: the baseline) | {1e3 * r0['median']:.2f} ms median, "
+             f"{1e3 * r0['p95']:.2f} ms p95 | ratio of medians {r['median'] / r0['median']:.2f} |"]
+    if "switch_new_ms" in res:
+        sc = res["switch_cached"]
+        lines += [f"| switch to a new run pair ({len(plots.PANEL_LIST)} figures built and sent) | {res['switch_new_ms']:.0f} ms | |",
+                  f"| switch to a cached run (server side) | {1e3 * sc['median']:.2f} ms median, {1e3 * sc['p95']:.1f} ms p95 "
+                  f"| < {SWITCH_TARGET_MS:g} ms: {ok(1e3 * sc['p95'], SWITCH_TARGET_MS)} |",
+                  f"| switch incl. the browser redrawing the plots (software WebGL) | {res['switch_browser_s']:.2f} s | |"]
+    lines += ["", "The plot cursor is a DOM overlay moved by a ~100-byte message per frame (`app/dashboard/browser.py`); "
+              "the figures are never resent during playback. The p95 of a frame is set by the GIL (viser's websocket "
+              "thread serialising messages) and by the load of the shared machine.", END]
+    replace_doc_section(path, "\n".join(lines) + "\n", BEGIN, END)
+    print(f"wrote the dashboard section of {path}")
+
+
 def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--write", action="store_true", help="record the figures in docs/benchmarks.md")
+    args = ap.parse_args()
     runs = example_runs()
     if not runs:
         print("no bundled example runs in assets/examples/; run assets/examples/make_examples.py first")
         return 1
+    m0 = machine()
+    print(f"# {m0['date']} {m0['cpu']} x{m0['cores']}, load {m0['load'][0]:.1f}; viser {m0['viser']}, {m0['chromium']}")
     print(f"runs: {', '.join(r.label or '?' for r in runs)} ({runs[0].n_samples} samples)")
-    have_browser = Path(CHROMIUM).exists()
-    if have_browser:
-        bench_startup()
-    else:
-        print(f"1. skipped: {CHROMIUM} absent")
-    bench_frame_micro(runs)
-    if have_browser:
-        bench_live(runs)
-    else:
-        print(f"2b/3. skipped: {CHROMIUM} absent")
+    res: dict = {}
+    if not Path(CHROMIUM).exists():
+        print(f"{CHROMIUM} absent: only the server-side micro benchmark runs")
+        bench_frame_micro(runs, res)
+        return 0
+    bench_startup(res)
+    bench_frame_micro(runs, res)
+    bench_live(runs, res)
+    if args.write:
+        write(res, m0, machine(), runs)
     return 0
 
 

@@ -33,6 +33,7 @@ ROOT = Path(__file__).resolve().parents[2]
 EXAMPLES_DIR = ROOT / "assets" / "examples"
 FRAME_RATE_HZ = 30.0
 DEFAULT_EXAMPLE = "hairpin"
+TITLE_MD = "**TorqueLab** · minimum-time manoeuvres with four in-wheel motors"
 
 __all__ = ["serve", "Dashboard", "DashboardError", "SolveRequest", "EXAMPLES_DIR"]
 
@@ -180,6 +181,10 @@ class Dashboard:
         # right. (Docking per client races with the first plots: the dock re-parents a panel's
         # content, plotly.js is purged mid-draw and throws in the browser.) Each browser's own
         # plots go into the shared "Plots" tab (viser nests client elements in server containers).
+        # One server-level element in the controls before any browser connects: viser shows its
+        # own developer panel (server controls) while the root of the GUI is empty, which would
+        # flash until a browser's session has built its widgets.
+        self.server.gui.add_markdown(TITLE_MD)
         main = self.server.gui.main_panel
         main.dock_left()
         main.set_width(400)

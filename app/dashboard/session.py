@@ -35,8 +35,7 @@ log = logging.getLogger(__name__)
 
 CAMERAS = ("follow", "overhead", "free")
 X_AXIS_CHOICES = {"distance": "s", "time": "t"}
-HINT = ("**TorqueLab** · minimum-time manoeuvres with four in-wheel motors  \n"
-        "First: press **Play** to watch the bundled hairpin run; then pick a track and **Solve** "
+HINT = ("First: press **Play** to watch the bundled hairpin run; then pick a track and **Solve** "
         "(Scenario tab), compare runs in the Runs tab. Click a plot to jump there.")
 #: Kept for callers of the former single-module session.
 NO_RUN = "(no runs yet)"
@@ -68,6 +67,7 @@ class Session:
         self.first_frame_sent = threading.Event()
         self.last_switch_s = 0.0
         self.tabs: list[Tab] = []
+        self._camera_before_preview: str | None = None
         self.w_plots: dict[str, Any] = {}
 
     @property
@@ -190,6 +190,8 @@ class Session:
             if not same:
                 c = np.array([float(np.mean(track.x_m)), float(np.mean(track.y_m)), 0.0])
                 span = float(max(np.ptp(track.x_m), np.ptp(track.y_m), 20.0))
+                if self.camera_mode != "free":
+                    self._camera_before_preview = self.camera_mode
                 self.w_camera.value = "free"
                 self.camera_mode = "free"
                 self.client.camera.look_at = c
@@ -239,6 +241,10 @@ class Session:
         with self.lock:
             self.run, self.compares = run, cs
             data = run.data
+            if self._camera_before_preview is not None:  # back from a track preview
+                self.camera_mode, self._camera_before_preview = self._camera_before_preview, None
+                self.w_camera.value = self.camera_mode
+                self._cam_applied = False
             self.scene.set_geometry(run.geometry)
             with self.client.atomic():
                 self.scene.show_track(run.track, key=run.track_key)
@@ -288,8 +294,11 @@ class Session:
             self._last_tick = now
             if self.run is None:
                 return
-            if not self._cam_applied and self.camera_mode != "free":
-                self.dirty = True  # the browser has not reported its camera yet: retry
+            if not self._cam_applied and self.camera_mode != "free" and not self.playing and not self.dirty:
+                # the browser has not reported its camera yet: retry the camera only (a full frame
+                # 30 times a second would load a browser that is still drawing the first screen)
+                with self.client.atomic():
+                    self._update_camera(self.run.data.frame(self.t))
             if self.playing:
                 data = self.run.data
                 self.t += dt * self.speed
