@@ -98,18 +98,40 @@ def add_scenario_arguments(parser) -> None:
                     help="minimum time using at most E kWh net from the battery (per lap or manoeuvre)")
     en.add_argument("--time-s", type=cliutil.positive_float, metavar="T",
                     help="minimum battery energy within a manoeuvre time of at most T s")
+    # -- motor faults (core.faults) --
+    parser.add_argument("--fault", action="append", default=[], type=_mintime_fault, metavar="WHEEL:KIND",
+                        help="motor fault for the whole run (repeatable): WHEEL fl|fr|rl|rr, KIND lost | derated:F "
+                             "(needs --limits motors and the optimal allocation)")
+
+
+def _mintime_fault(text: str) -> str:
+    from core.faults import FaultError, parse_fault
+
+    try:
+        f = parse_fault(text, need_time=False)
+    except FaultError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    if f.kind == "stuck":
+        raise argparse.ArgumentTypeError("a stuck motor is a closed-loop fault (torquelab simulate --fault); use lost or derated:F")
+    return f.spec(with_time=False)
 
 
 def scenario_from_args(args: argparse.Namespace):
     """The :class:`core.mintime.Scenario` the options of :func:`add_scenario_arguments` and ``--track`` describe."""
     from core import mintime  # imports casadi
 
-    return mintime.Scenario(
-        track=args.track, vehicle=args.vehicle, powertrain=args.powertrain, allocation=args.allocation,
-        limits=args.limits, ds_m=args.ds_m, scheme=args.scheme, v0_kmh=args.v0_kmh, mu=args.mu,
-        closed=args.closed, run_in_m=args.run_in_m, energy=bool(getattr(args, "energy", False)),
-        energy_kwh=getattr(args, "energy_kwh", None), time_s=getattr(args, "time_s", None),
-    )
+    try:
+        return mintime.Scenario(
+            track=args.track, vehicle=args.vehicle, powertrain=args.powertrain, allocation=args.allocation,
+            limits=args.limits, ds_m=args.ds_m, scheme=args.scheme, v0_kmh=args.v0_kmh, mu=args.mu,
+            closed=args.closed, run_in_m=args.run_in_m, energy=bool(getattr(args, "energy", False)),
+            energy_kwh=getattr(args, "energy_kwh", None), time_s=getattr(args, "time_s", None),
+            faults=tuple(getattr(args, "fault", ()) or ()),
+        )
+    except mintime.MinTimeError as exc:
+        if str(exc).startswith("fault:") and getattr(args, "_parser", None) is not None:
+            args._parser.error(f"--{exc}")      # a usage error: exit 2
+        raise
 
 
 def _road(scenario: dict) -> object:

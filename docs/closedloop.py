@@ -215,6 +215,19 @@ def main() -> None:
         "l90b_w": write_fig(wheels_figure(res["l90-beta"], RUNS["l90-beta"][0] + " (rich plant): wheels", "s_m"),
                             "l90_beta_wheels"),
     }
+    # minimum-time cost of single-motor faults (core.mintime, cached)
+    from core.mintime import Scenario as MinTimeScenario
+    from core.mintime import solve as mintime_solve
+
+    mt_rows = []
+    for spec in ("", "rl:lost", "fl:lost", "rr:derated:0.5"):
+        msc = MinTimeScenario(track="hairpin", limits="motors", ds_m=5.0, faults=(spec,) if spec else ())
+        mtr = mintime_solve(msc)
+        mt_rows.append((spec or "none", mtr.stats.status, mtr.duration_s))
+        print(f"mintime hairpin {spec or 'healthy'}: {mtr.stats.status} {mtr.duration_s:.3f} s", flush=True)
+    t_ok = mt_rows[0][2]
+    mt_table = "\n".join(["| fault | status | hairpin time (s) | cost (s) |", "|---|---|---|---|"] + [
+        f"| {f} | {st} | {t:.3f} | {t - t_ok:+.3f} |" for f, st, t in mt_rows])
     for old in OUT.glob("*.html"):
         if f"closedloop/{old.name}" not in figs.values():
             old.unlink()
@@ -246,7 +259,7 @@ def main() -> None:
         marg={k: f"{v:+.2f}" for k, v in marg.items()}, total=time.perf_counter() - t0,
         susp=susp, roll_grad=roll_grad, dlc_r=1 / float(np.max(np.abs(dlc.curvature_1pm))),
         dlc_ay=float(np.max(np.abs(dlc.curvature_1pm))) * v80 ** 2, arcs_ay=float(np.max(np.abs(arcs.curvature_1pm))) * v80 ** 2,
-        spin=spin, pv=pr, dlc_ay_g=float(np.max(np.abs(dlc.curvature_1pm))) * v80 ** 2 / 9.81,
+        spin=spin, pv=pr, mt_table=mt_table, dlc_ay_g=float(np.max(np.abs(dlc.curvature_1pm))) * v80 ** 2 / 9.81,
     )
     atomic_write(MD, lambda fh: fh.write(text.encode()))
     MD.chmod(0o644)
@@ -399,8 +412,14 @@ L90 (0.6 g point-mass profile), fault at 3.0 s (braking into the corner):
 
 {l90_faults}
 
-Minimum-time cost of each single-motor fault (`torquelab solve --fault`): **not available yet**;
-the closed-loop fault schedule above is implemented, the OCP limits are not.
+Minimum-time cost of single-motor faults (`torquelab solve --fault`, the optimal allocation with the
+faulty motor's torque and power limits times 0 or F; the causal gamma rule refuses a fault: it has
+no way to redistribute). Hairpin, 5 m grid, 777 N m / 36 kW motors:
+
+{mt_table}
+
+The Norisring lap with a fault was not run for this page (each lap solve takes minutes on this
+shared machine); `torquelab solve --track norisring --limits motors --fault rl:lost` computes it.
 
 ## The design plant
 

@@ -100,6 +100,8 @@ class Structure:
     energy: EnergyParams | None = None
     """The energy model (``core.energy``): friction-brake torques, the battery energy state and
     its limits join the NLP (section "energy" of :class:`Transcription`); ``None``: as without."""
+    wheel_drive_scale: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
+    """Motor faults: factor on each wheel motor's torque and power limits (fl, fr, rl, rr; :mod:`core.faults`)."""
     objective: str = "time"
     """``time`` (minimum time, eq 21; an energy budget is a bound) or ``energy`` (minimum battery
     energy; a manoeuvre-time bound is a constraint row). ``energy`` needs :attr:`energy`."""
@@ -271,6 +273,7 @@ class Transcription:
         # motor limits as parameters: per wheel motor, twice that for an axle motor (st.limits)
         k_torque = None if lim.torque_max_nm is None else lim.torque_max_nm / p.motor_torque_max_nm
         k_power = None if lim.power_max_w is None else lim.power_max_w / p.motor_power_max_w
+        ws = ca.DM(st.wheel_drive_scale) if not pt.equal_axle_torques else 1.0    # motor faults, per wheel
 
         # ---- the model and the path constraints at one node (eqs 1, 3-11, 22-25) ----------------
         wz = ca.SX.sym("w", nw)  # scaled
@@ -297,13 +300,13 @@ class Transcription:
         # the motors deliver T_m = T - T_b (the whole wheel torque without the energy model)
         motor_tq = torque - x["brake"] if en is not None else torque
         if lim.torque_max_nm is not None:
-            rows.add("motor_torque", axle(motor_tq) - k_torque * par["motor_torque_max_nm"], lb=-np.inf, ub=0.0,
+            rows.add("motor_torque", axle(motor_tq) - ws * k_torque * par["motor_torque_max_nm"], lb=-np.inf, ub=0.0,
                      scale=t_ref)
         if lim.power_max_w is not None:
             # trapezoidal: checked at every node; Euler: at the mean speed of each step (below),
             # here only at the last node of an open manoeuvre (bounds set per column)
             motor_power = o["power"] if en is None else motor_tq * o["omega"]
-            rows.add("motor_power", axle(motor_power) - k_power * par["motor_power_max_w"], lb=-np.inf, ub=0.0,
+            rows.add("motor_power", axle(motor_power) - ws * k_power * par["motor_power_max_w"], lb=-np.inf, ub=0.0,
                      scale=lim.power_max_w)
         f_path = 0
         if en is not None:
@@ -364,7 +367,7 @@ class Transcription:
             if en is not None:
                 tqk = tqk - a["brake"]
             srows.add("motor_power", axle(tqk * vl_mid * (1 + a["kappa"]) / p.wheel_radius_m)
-                      - k_power * par["motor_power_max_w"], lb=-np.inf, ub=0.0, scale=lim.power_max_w)
+                      - ws * k_power * par["motor_power_max_w"], lb=-np.inf, ub=0.0, scale=lim.power_max_w)
         e_step = None
         if en is not None:
             # ---- energy over one step: the battery state (docs/pitfalls.md "Energy") -----------------

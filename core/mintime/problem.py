@@ -214,6 +214,7 @@ class MinTimeProblem:
             limits=self.powertrain.motor_limits(self.wheel_limits), allocation=scenario.allocation,
             scheme=scenario.scheme, options=scenario.options, end=scenario.end,
             energy=self.params.energy if scenario.energy_active else None, objective=scenario.objective,
+            wheel_drive_scale=scenario.wheel_drive_scale,
         )
         d = scenario.to_dict()
         for k in ("v0_kmh", "mu"):

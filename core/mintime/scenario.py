@@ -158,6 +158,11 @@ class Scenario:
     or the timed segment), kWh."""
     time_s: float | None = None
     """Minimum battery energy with a manoeuvre time of at most this, s (instead of minimum time)."""
+    faults: tuple[str, ...] = ()
+    """Motor faults for the whole run, ``WHEEL:lost`` or ``WHEEL:derated:F`` (:mod:`core.faults`): the
+    wheel's motor torque and power limits times 0 or F (its friction brake still works). Needs the
+    ``motors`` limit set, a wheel-motor powertrain and the optimal allocation (the causal rule has no
+    redistribution for a faulty motor)."""
 
     def __post_init__(self) -> None:
         if self.powertrain not in SUPPORTED_POWERTRAINS:
@@ -191,6 +196,39 @@ class Scenario:
             raise MinTimeError(f"time bound must be a positive number of seconds, got {self.time_s!r}")
         if self.energy_kwh is not None and self.time_s is not None:
             raise MinTimeError("give an energy budget (minimum time) or a time bound (minimum energy), not both")
+        if isinstance(self.faults, (str, list)):
+            object.__setattr__(self, "faults", (self.faults,) if isinstance(self.faults, str) else tuple(self.faults))
+        if self.faults:
+            from ..faults import FaultError, FaultSchedule, parse_fault
+
+            try:
+                parsed = FaultSchedule(tuple(parse_fault(f, need_time=False) for f in self.faults))
+            except FaultError as exc:
+                raise MinTimeError(f"fault: {exc}") from None
+            if any(f.kind == "stuck" for f in parsed.faults):
+                raise MinTimeError("fault: a stuck motor is a closed-loop fault (torquelab simulate --fault); "
+                                   "the minimum-time run takes lost or derated:F")
+            if self.allocation == "causal":
+                raise MinTimeError("fault: the causal gamma rule (eqs 22-26) has no way to redistribute around a faulty "
+                                   "motor; use the optimal allocation")
+            if self.limits != "motors":
+                raise MinTimeError("fault: a motor fault scales the motor limits; use --limits motors")
+            if self.powertrain == "axle-diff":
+                raise MinTimeError("fault: the axle-diff powertrain has axle motors, not wheel motors")
+            if self.energy_active:
+                raise MinTimeError("fault: motor faults with the energy model are not supported yet")
+            object.__setattr__(self, "faults", tuple(f.spec(with_time=False) for f in parsed.faults))
+
+    @property
+    def wheel_drive_scale(self) -> tuple[float, float, float, float]:
+        """Factor on each wheel motor's torque and power limits (fl, fr, rl, rr) from :attr:`faults`."""
+        from ..faults import parse_fault
+
+        scale = [1.0, 1.0, 1.0, 1.0]
+        for f in self.faults:
+            m = parse_fault(f, need_time=False)
+            scale[m.index] = m.drive_scale
+        return tuple(scale)
 
     @property
     def energy_active(self) -> bool:
@@ -233,6 +271,8 @@ class Scenario:
             text += f", <= {self.energy_kwh:g} kWh"
         elif self.time_s is not None:
             text += f", min energy in {self.time_s:g} s"
+        if self.faults:
+            text += ", fault " + " ".join(self.faults)
         return text
 
     def to_dict(self) -> dict[str, Any]:
@@ -257,6 +297,8 @@ class Scenario:
             "mu": None if self.mu is None else float(self.mu), "closed": self.closed,
             "end": self.end, "run_in_m": float(self.run_in_m), "options": opts,
         }
+        if self.faults:
+            out["faults"] = list(self.faults)
         # A track or vehicle given as a file path: the file's content is part of the scenario, so an
         # edited file (or the same relative path from another directory) never reuses a stale result.
         files = {key: digest for key, value in (("track", self.track), ("vehicle", self.vehicle))
