@@ -69,7 +69,7 @@ def row(traj) -> dict:
             "sim_s": float(traj["t_s"][-1])}
 
 
-def run_case(name: str, progress=print, checkpoint=None) -> dict:
+def run_case(name: str, progress=print, checkpoint=None, allocators=ALLOCATORS, causal: bool = True) -> dict:
     """The rows of one case: the closed-loop runs first, then the causal OCP (``checkpoint(res)``
     after each run, so a part can be saved as it grows)."""
     label, kw = CASES[name]
@@ -78,7 +78,7 @@ def run_case(name: str, progress=print, checkpoint=None) -> dict:
     res = {"label": label, "scenario": kw, "optimum_s": opt.duration_s, "causal_s": None,
            "optimum_friction_use": float(opt.stats.extra.get("max_friction_use", math.nan)),
            "ocp_wall_s": time.perf_counter() - t0, "runs": {}}
-    for alloc in ALLOCATORS:
+    for alloc in allocators:
         for F in SCALES:
             sc = follow_scenario(opt, F, allocator=alloc, follow=f"{name}-optimal", plant=PLANT)
             traj = simulate(sc, run=opt)
@@ -88,9 +88,10 @@ def run_case(name: str, progress=print, checkpoint=None) -> dict:
                      f"wall {r['wall_s']:.1f} s")
             if checkpoint is not None:
                 checkpoint(res)
-    t1 = time.perf_counter()
-    res["causal_s"] = optimum(kw, "causal").duration_s
-    res["ocp_wall_s"] += time.perf_counter() - t1
+    if causal:
+        t1 = time.perf_counter()
+        res["causal_s"] = optimum(kw, "causal").duration_s
+        res["ocp_wall_s"] += time.perf_counter() - t1
     return res
 
 
@@ -210,12 +211,24 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", default=",".join(CASES), help="comma-separated subset of: " + ", ".join(CASES))
     ap.add_argument("--save", metavar="PART.json", help="save this run's results to a file instead of writing the page")
+    ap.add_argument("--allocators", default=",".join(ALLOCATORS), help="comma-separated subset (with --save)")
+    ap.add_argument("--no-causal", action="store_true", help="skip the causal OCP (another part solves it)")
     ap.add_argument("--merge", nargs="+", metavar="PART.json",
                     help="write the page from saved parts (run in parallel processes) without simulating")
     a = ap.parse_args(argv)
     if a.merge:
         parts = [json.loads(Path(p).read_text()) for p in a.merge]
-        results = {k: v for p in parts for k, v in p["results"].items()}
+        results: dict = {}
+        for p in parts:   # parts may split a case by allocator: their runs are joined
+            for k, v in p["results"].items():
+                if k not in results:
+                    results[k] = v
+                    continue
+                r = results[k]
+                if abs(r["optimum_s"] - v["optimum_s"]) > 1e-9:
+                    ap.error(f"the parts of {k} followed different optima ({r['optimum_s']} and {v['optimum_s']} s)")
+                r["runs"].update(v["runs"])
+                r["causal_s"] = r["causal_s"] if r["causal_s"] is not None else v["causal_s"]
         missing = [c for c in CASES if c not in results]
         if missing:
             ap.error(f"the parts lack case(s): {', '.join(missing)}")
@@ -260,7 +273,9 @@ def main(argv=None) -> int:
             results[n] = res
             save(True)
 
-        results[n] = run_case(n, progress=lambda m: print(m, flush=True), checkpoint=checkpoint)
+        allocs = tuple(x for x in ALLOCATORS if x in a.allocators.split(","))
+        results[n] = run_case(n, progress=lambda m: print(m, flush=True), checkpoint=checkpoint, allocators=allocs,
+                              causal=not a.no_causal)
         results[n]["headline"] = headline(results[n])
         save(n != names[-1])
     meta = make_meta()
