@@ -1,0 +1,75 @@
+"""docs/bridge.md is fresh: its headline figures agree with bridge.json and with a re-run of the code.
+
+The page and its JSON are written together by ``docs/bridge.py``; a re-run of the hairpin rows
+(the cheapest case: the OCP in well under a second, each closed loop a few seconds) must give the
+same optimum, the same headline margin for QP(12) and for the causal rule, and the same lap time.
+"""
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+MD = ROOT / "docs" / "bridge.md"
+DATA = ROOT / "docs" / "bridge.json"
+
+
+def _bridge():
+    spec = importlib.util.spec_from_file_location("bridge", ROOT / "docs" / "bridge.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="module")
+def data():
+    return json.loads(DATA.read_text())
+
+
+def test_page_states_the_json_headline(data):
+    bridge = _bridge()
+    page = MD.read_text()
+    names = list(data["results"])
+    assert set(names) == set(bridge.CASES), "the page covers every case"
+    for alloc in bridge.ALLOCATORS:
+        cells = " | ".join(bridge.margin_text(data["results"][n]["headline"][alloc],
+                                              not any(m.startswith(alloc + "@") for m in bridge.missing(data["results"][n])))
+                           for n in names)
+        assert f"| {alloc} | {cells} |" in page
+    assert not bridge.missing(data["results"]["hairpin"]), "the hairpin rows are complete"
+    for n in names:
+        r = data["results"][n]
+        assert f"OCP optimum **{r['optimum_s']:.3f} s**" in page
+        # a headline scale is one at which the run completed, and no larger scale completed
+        assert r["headline"] == bridge.headline(r)
+        for key, x in r["runs"].items():
+            if x["outcome"] == "completed":
+                assert x["time_s"] > 0 and x["gap_s"] == pytest.approx(x["time_s"] - r["optimum_s"], abs=0.05)
+            else:
+                assert x["time_s"] is None and x["where"], key
+        for key in bridge.missing(r):
+            assert key in page, "runs not made are named on the page"
+    assert f"{data['meta']['total_wall_s'] / 60:.1f} min" in page
+
+
+@pytest.mark.slow
+def test_hairpin_headline_reproduces(data):
+    from core.closedloop import follow_scenario, simulate
+
+    bridge = _bridge()
+    r = data["results"]["hairpin"]
+    kw = bridge.CASES["hairpin"][1]
+    opt = bridge.optimum(kw)
+    assert opt.duration_s == pytest.approx(r["optimum_s"], rel=1e-6)
+    for alloc in ("qp12", "causal"):
+        F = r["headline"][alloc]
+        higher = [s for s in bridge.SCALES if F is None or s > F]
+        if F is not None:
+            t = simulate(follow_scenario(opt, F, allocator=alloc, follow="hairpin-optimal"), run=opt)
+            assert t.stats.extra["outcome"] == "completed"
+            assert t.stats.extra["follow"]["time_s"] == pytest.approx(r["runs"][f"{alloc}@{F:.2f}"]["time_s"], rel=1e-3)
+        if higher:
+            G = min(higher)
+            t = simulate(follow_scenario(opt, G, allocator=alloc, follow="hairpin-optimal"), run=opt)
+            assert t.stats.extra["outcome"] == r["runs"][f"{alloc}@{G:.2f}"]["outcome"] != "completed"
