@@ -108,12 +108,22 @@ def _start(tmp_path: Path, *argv: str) -> subprocess.Popen:
                             start_new_session=True)
 
 
-def _wait_until_working(proc: subprocess.Popen, seconds: float) -> None:
-    """Let the command get into its work (imports take a few seconds on a loaded machine)."""
+def _wait_until_working(proc: subprocess.Popen, seconds: float, settle_s: float = 0.5) -> None:
+    """Let the command get into its work: wait until CasADi is loaded (the imports are done; they take
+    from 2 s on an idle machine to over 10 s on a loaded one), then ``settle_s`` more; at most ``seconds``.
+    A fixed wait let fast commands finish before the signal on an idle machine."""
     end = time.monotonic() + seconds
+    maps = Path(f"/proc/{proc.pid}/maps")
     while time.monotonic() < end:
         assert proc.poll() is None, proc.communicate()
-        time.sleep(0.1)
+        try:
+            if "casadi" in maps.read_text():
+                break
+        except OSError:
+            pass
+        time.sleep(0.05)
+    time.sleep(settle_s)
+    assert proc.poll() is None, proc.communicate()
 
 
 @pytest.mark.slow
@@ -129,7 +139,7 @@ def _wait_until_working(proc: subprocess.Popen, seconds: float) -> None:
 def test_signals_stop_the_command_cleanly(tmp_path, argv, sig, files):
     proc = _start(tmp_path, *argv)
     try:
-        _wait_until_working(proc, 9.0)
+        _wait_until_working(proc, 60.0)
         for _ in range(4 if sig == signal.SIGINT else 1):  # repeated Ctrl-C: still one clean stop
             proc.send_signal(sig)
             time.sleep(0.05)
