@@ -1,8 +1,21 @@
-"""Write one benchmark's section of ``docs/benchmarks.md`` in place, between its markers."""
+"""Shared by the benchmarks: write one section of ``docs/benchmarks.md`` in place, between its
+markers, and name the machine's processor."""
 from __future__ import annotations
 
 import os
+import platform
 from pathlib import Path
+
+
+def cpu_model() -> str:
+    """The processor's model name (from /proc/cpuinfo on Linux, else what ``platform`` says)."""
+    try:
+        for ln in Path("/proc/cpuinfo").read_text().splitlines():
+            if ln.startswith("model name"):
+                return ln.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or ""
 
 
 def write_section(path: Path, block: str, begin: str, end: str) -> None:

@@ -33,6 +33,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from _docsection import cpu_model  # noqa: E402
 from _docsection import write_section as replace_doc_section  # noqa: E402
 
 CHROMIUM = "/usr/bin/chromium"
@@ -69,14 +70,7 @@ def machine() -> dict:
     import plotly
     import viser
 
-    cpu = platform.processor() or ""
-    try:
-        for ln in Path("/proc/cpuinfo").read_text().splitlines():
-            if ln.startswith("model name"):
-                cpu = ln.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_model()
     chromium = ""
     try:
         chromium = subprocess.run([CHROMIUM, "--version"], capture_output=True, text=True, timeout=20).stdout.strip()

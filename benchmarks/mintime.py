@@ -40,7 +40,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from _docsection import write_section as replace_doc_section  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
+from _docsection import cpu_model  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
+from _docsection import write_section as replace_doc_section  # noqa: E402
 
 from core.mintime import MinTimeProblem, Scenario, SolveOptions  # noqa: E402
 from core.mintime.problem import clear_transcription_cache  # noqa: E402
@@ -107,14 +108,7 @@ def _lscpu() -> str:
 def machine() -> dict:
     import casadi
 
-    cpu = platform.processor() or ""
-    try:
-        for ln in Path("/proc/cpuinfo").read_text().splitlines():
-            if ln.startswith("model name"):
-                cpu = ln.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_model()
     return {"cpu": cpu, "cores": os.cpu_count(), "load": os.getloadavg(), "python": platform.python_version(),
             "casadi": casadi.__version__, "ipopt": _ipopt_version(), "lscpu": _lscpu(),
             "date": _dt.datetime.now().strftime("%Y-%m-%d %H:%M"), "host": platform.node()}

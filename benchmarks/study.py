@@ -32,7 +32,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from _docsection import write_section  # noqa: E402
+from _docsection import cpu_model, write_section  # noqa: E402
 
 from core.study.run import run_study  # noqa: E402
 from core.study.spec import study_from_dict  # noqa: E402
@@ -125,14 +125,7 @@ def sensitivity_cost(ds_m: float = 5.0) -> dict:
 
 
 def machine() -> str:
-    cpu = platform.processor() or ""
-    try:
-        for ln in Path("/proc/cpuinfo").read_text().splitlines():
-            if ln.startswith("model name"):
-                cpu = ln.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_model()
     import distributed
 
     return (f"{platform.node()}, {cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, "
