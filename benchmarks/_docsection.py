@@ -18,6 +18,15 @@ def cpu_model() -> str:
     return platform.processor() or ""
 
 
+def machine_use(load_start: float, load_end: float | None = None) -> str:
+    """How busy the machine was, from the 1-minute load averages read before and after a run:
+    "otherwise idle" when the start was below 1.5 (a benchmark's own processes add up to the
+    cores' number), else "shared with other jobs", followed by the figures."""
+    end = "" if load_end is None else f", {load_end:.1f} at the end"
+    kind = "otherwise idle" if load_start < 1.5 else "shared with other jobs"
+    return f"{kind} (load average {load_start:.1f} at the start{end})"
+
+
 def write_section(path: Path, block: str, begin: str, end: str) -> None:
     """Replace the text from ``begin`` to ``end`` in ``path`` by ``block`` (which carries both
     markers), or append it; the file is replaced atomically."""

@@ -42,6 +42,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from _baseline import BASELINE_REF, baseline_core  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
+from _docsection import machine_use  # noqa: E402
 from _docsection import write_section as replace_doc_section  # noqa: E402
 
 from core.allocation import TyreInverter, make_allocator  # noqa: E402
@@ -245,7 +246,7 @@ def verdict(rows) -> list[str]:
         bp99 = max(r["best_p99"] for r in rs)
         tgt = TARGET_MEDIAN_US[name]
         out.append(f"* {name} ({backend}): median {med:.0f} us ({'meets' if med <= tgt else 'misses'} <= {tgt:.0f}); "
-                   f"p99 {p99:.0f} us raw ({'meets' if p99 <= TARGET_P99_US else 'misses'} <= 1 ms on this loaded machine), "
+                   f"p99 {p99:.0f} us raw ({'meets' if p99 <= TARGET_P99_US else 'misses'} <= 1 ms on this machine), "
                    f"{bp99:.0f} us best-of-R ({'meets' if bp99 <= TARGET_P99_US else 'misses'}).")
     out += ["", "Issue 13 goals (median per call, default backends; old and new measured in the same run, worst case "
             "over the cases):", ""]
@@ -276,8 +277,8 @@ def verdict(rows) -> list[str]:
 def write_section(rows, m, ref, args, pin) -> None:
     path = ROOT / "docs" / "benchmarks.md"
     lines = [BEGIN, "## Force allocation (`benchmarks/allocation.py`)", "",
-             f"Measured {m['date']} on `{m['host']}`: {m['cpu']}, {m['cores']} cores shared with other jobs "
-             f"(load average {m['load'][0]:.1f} at the start, {m['load_end'][0]:.1f} at the end), {pin}; "
+             f"Measured {m['date']} on `{m['host']}`: {m['cpu']}, {m['cores']} cores, "
+             f"{machine_use(m['load'][0], m['load_end'][0])}, {pin}; "
              + ", ".join(f"{k} {v}" for k, v in m["versions"].items()) + ".",
              f"Input: {ref.label}, {ref.n_samples} samples per lap; one warm-up lap, then {args.reps} timed laps per "
              "allocator, calls in lap order (warm starts carry over). Time per call of `allocate(..., invert=False)` "

@@ -31,7 +31,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _baseline import BASELINE_REF, baseline_tree  # noqa: E402
-from _docsection import write_section  # noqa: E402
+from _docsection import machine_use, write_section  # noqa: E402
 
 GOAL = 20.0
 BEGIN, END = "<!-- closedloop:begin -->", "<!-- closedloop:end -->"
@@ -98,8 +98,8 @@ def main() -> int:
           f"{'met' if med['new']['rate'] >= GOAL else 'not met on this run'}")
     if args.write:
         lines = [BEGIN, "## Closed loop (`benchmarks/closedloop.py`)", "",
-                 f"Measured {date} on `{platform.node()}`, {os.cpu_count()} cores shared with other developers' jobs "
-                 f"(load average {load0[0]:.1f} at the start, {load1[0]:.1f} at the end); python {platform.python_version()}. "
+                 f"Measured {date} on `{platform.node()}`, {os.cpu_count()} cores, "
+                 f"{machine_use(load0[0], load1[0])}; python {platform.python_version()}. "
                  f"Default `ClosedLoopScenario` (ISO DLC at 80 km/h, QP(12), sliding mode, design plant); old = "
                  f"{args.baseline} and new = this checkout in two processes, {args.reps} interleaved runs each after a warm-up run.",
                  "", "| code | simulated s per wall s | allocator share of the wall time | outcome |", "|---|---|---|---|"]

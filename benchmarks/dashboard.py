@@ -33,7 +33,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _docsection import cpu_model  # noqa: E402
+from _docsection import cpu_model, machine_use  # noqa: E402
 from _docsection import write_section as replace_doc_section  # noqa: E402
 
 CHROMIUM = "/usr/bin/chromium"
@@ -246,8 +246,8 @@ def write(res: dict, m0: dict, m1: dict, runs) -> None:
 
     r, r0 = res["render"], res["render_nocursor"]
     lines = [BEGIN, "## Dashboard (`benchmarks/dashboard.py`)", "",
-             f"Measured {m0['date']} on `{m0['host']}`: {m0['cpu']}, {m0['cores']} cores shared with other jobs "
-             f"(load average {m0['load'][0]:.1f} at the start, {m1['load'][0]:.1f} at the end); python {m0['python']}, "
+             f"Measured {m0['date']} on `{m0['host']}`: {m0['cpu']}, {m0['cores']} cores, "
+             f"{machine_use(m0['load'][0], m1['load'][0])}; python {m0['python']}, "
              f"viser {m0['viser']}, plotly {m0['plotly']}, {m0['chromium'] or 'headless Chromium'} rendering WebGL in "
              f"software, so the browser-side figures are pessimistic. One run of the script; runs: the bundled hairpin "
              f"optimal/causal pair ({runs[0].n_samples} samples), {len(plots.PANEL_LIST)} plot panels.", "",

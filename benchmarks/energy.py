@@ -28,7 +28,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from _docsection import write_section  # noqa: E402
+from _docsection import machine_use, write_section  # noqa: E402
 
 from core.mintime import MinTimeProblem, Scenario  # noqa: E402
 from core.mintime.problem import clear_transcription_cache  # noqa: E402
@@ -87,9 +87,8 @@ def main() -> int:
         now = _dt.datetime.now().strftime("%Y-%m-%d %H:%M")
         block = "\n".join([
             BEGIN, "## Energy-limited laps and Pareto fronts (`benchmarks/energy.py`)", "",
-            f"Measured {now} on `{platform.node()}`: {platform.processor() or platform.machine()}, {os.cpu_count()} cores "
-            f"shared with many other developers' jobs at the time (load average {load0:.1f} at the start, {load1:.1f} "
-            f"at the end, so wall times are several times the idle machine's; the ratios are within one run); "
+            f"Measured {now} on `{platform.node()}`: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+            f"{machine_use(load0, load1)} (the ratios are within one run); "
             f"python {platform.python_version()}, casadi {casadi.__version__}. One run of the script.", "",
             "Norisring 3 m, 4WIM + 2WS, optimal allocation, motor limits, forward Euler, cold (NLP built, point-mass "
             "guess). The budget is 0.9 x the energy of the unconstrained lap of the same run.", "",

@@ -27,7 +27,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
-from _docsection import write_section  # noqa: E402
+from _docsection import machine_use, write_section  # noqa: E402
 
 from core.closedloop import follow_scenario, simulate  # noqa: E402
 from core.mintime import Scenario, solve  # noqa: E402
@@ -82,8 +82,8 @@ def main(argv=None) -> int:
             BEGIN,
             "## Closed loop following the optimum (`benchmarks/follow.py`)",
             "",
-            f"Measured {when} on `{platform.node()}`: {cpu}, {os.cpu_count()} cores shared with other jobs "
-            f"(load average {load0:.1f} at the start, {load1:.1f} at the end); python {platform.python_version()}, "
+            f"Measured {when} on `{platform.node()}`: {cpu}, {os.cpu_count()} cores, "
+            f"{machine_use(load0, load1)}; python {platform.python_version()}, "
             f"numpy {np.__version__}, casadi {casadi.__version__}.",
             "",
             "| run | outcome | simulated (s) | wall (s) | simulated s per wall s | plant alone, wall (s) | loop / plant |",

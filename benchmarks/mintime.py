@@ -40,7 +40,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from _docsection import cpu_model  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
+from _docsection import cpu_model, machine_use  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 from _docsection import write_section as replace_doc_section  # noqa: E402
 
 from core.mintime import MinTimeProblem, Scenario, SolveOptions  # noqa: E402
@@ -187,8 +187,8 @@ def line(name: str, kind: str, pair: dict) -> str:
 def write_section(results, m, reps: int) -> None:
     path = ROOT / "docs" / "benchmarks.md"
     lines = [BEGIN, "## Minimum-time solver (`benchmarks/mintime.py`)", "",
-             f"Measured {m['date']} on `{m['host']}`: {m['cpu']}, {m['cores']} cores shared with other jobs "
-             f"(load average {m['load'][0]:.1f} at the end); python {m['python']}, casadi {m['casadi']}, "
+             f"Measured {m['date']} on `{m['host']}`: {m['cpu']}, {m['cores']} cores, "
+             f"{machine_use(m['load0'][0], m['load'][0])}; python {m['python']}, casadi {m['casadi']}, "
              f"IPOPT {m['ipopt']}. Median of {reps} repetitions, wall clock.", "", f"`lscpu`: {m['lscpu']}.",
              "", "All cases: 4WIM + 2WS, optimal allocation, friction limits, forward Euler, default options "
              "(smoothing weight 0.1, MUMPS; barrier update adaptive for cold open manoeuvres, monotone otherwise: Transcription.mu_strategy). *cold*: NLP and solver built from scratch, point-mass guess; "
@@ -230,6 +230,7 @@ def main() -> int:
             results.append(row)
             print(line(*row), flush=True)
     m = machine()
+    m["load0"] = m0["load"]
     print(f"# load average at the end {m['load'][0]:.1f}; for scale: {REFERENCE}")
     if args.write:
         write_section(results, m, args.reps)

@@ -27,7 +27,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from _docsection import write_section  # noqa: E402
+from _docsection import machine_use, write_section  # noqa: E402
 
 from core.closedloop import ClosedLoopScenario, simulate  # noqa: E402
 
@@ -70,8 +70,8 @@ def main(argv=None) -> int:
     if args.write:
         cpu = platform.processor() or platform.machine()
         lines = [BEGIN, "## Closed loop on the rich plant (`benchmarks/richplant.py`)", "",
-                 f"Measured {_dt.datetime.now():%Y-%m-%d %H:%M} on `{platform.node()}` ({cpu}, {os.cpu_count()} cores shared "
-                 f"with other jobs; load average {load0[0]:.1f} at the start, {load1[0]:.1f} at the end), Python "
+                 f"Measured {_dt.datetime.now():%Y-%m-%d %H:%M} on `{platform.node()}` ({cpu}, {os.cpu_count()} cores, "
+                 f"{machine_use(load0[0], load1[0])}), Python "
                  f"{platform.python_version()}. DLC at 80 km/h with the sliding-mode controller and QP(12), 10 ms control, "
                  f"RK4 at 1 ms; one warm-up run per plant, then {args.reps} runs each, interleaved.", "",
                  "| plant | simulated (s) | sim-s per wall-s, median | best | sim-s per CPU-s, median | wall per run, median (s) |",

@@ -32,7 +32,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from _docsection import cpu_model, write_section  # noqa: E402
+from _docsection import cpu_model, machine_use, write_section  # noqa: E402
 
 from core.study.run import run_study  # noqa: E402
 from core.study.spec import study_from_dict  # noqa: E402
@@ -56,7 +56,7 @@ def _load() -> str:
 
 def run_executors(mus, tmp: Path) -> dict:
     st = study(mus)
-    out = {}
+    out = {"load0": os.getloadavg()[0]}
     for name, kw in (("serial", {"executor": "serial"}), ("pool-2", {"executor": "pool", "workers": 2}),
                      ("dask-2", {"executor": "dask", "workers": 2})):
         load0 = _load()
@@ -146,9 +146,8 @@ def main() -> int:
     sens = None if args.skip_sensitivity else sensitivity_cost()
     ser = ex["serial"]["wall"]
     lines = [BEGIN, "## Studies (`benchmarks/study.py`)", "",
-             f"Measured {mach}; the machine is shared by about 8 developers working at the same time, so the "
-             "load average (1/5/15 min, before -> after each run) is given with each figure and the ratios, "
-             "not the absolute times, are the point. Wall times include starting the worker processes.", "",
+             f"Measured {mach}, {machine_use(ex['load0'], os.getloadavg()[0])}; the load average (1/5/15 min, before -> "
+             "after each run) is given with each figure. Wall times include starting the worker processes.", "",
              f"{ex['serial']['cases']}-case study: hairpin x 3 powertrains x optimal/causal x {len(mus)} mu values "
              f"({', '.join(f'{m:g}' for m in mus)}), 100 km/h, friction limits, 5 m Euler, warm-started along mu.", "",
              "| executor | solved | wall (s) | cases/min | scaling efficiency | IPOPT iterations | load |", "|---|---|---|---|---|---|---|"]
