@@ -33,6 +33,7 @@ import numpy as np
 import plotly.graph_objects as go
 
 from app.outcome import outcome_of
+from app.visual import fault_marks
 from core.trajectory import Trajectory
 
 WHEEL_LABELS = ("FL", "FR", "RL", "RR")
@@ -139,18 +140,7 @@ def _events(rs: list[Trajectory], x: str) -> list[dict]:
 
 def fault_times(traj: Trajectory) -> list[tuple[float, float, str]]:
     """(t_s, s_m, label) of each motor fault of a closed-loop run that happened within the run."""
-    faults = (traj.scenario or {}).get("faults") or []
-    t, s = np.asarray(traj["t_s"], float), np.asarray(traj["s_m"], float)
-    out = []
-    for spec in faults:
-        body, _, when = str(spec).partition("@")
-        try:
-            tf = float(when)
-        except ValueError:
-            continue
-        if t.size and t[0] <= tf <= t[-1]:
-            out.append((tf, float(np.interp(tf, t, s)), f"fault {body}"))
-    return out
+    return [(m.t_s, m.s_m, f"fault {m.text}") for m in fault_marks(traj) if m.timed]
 
 
 def _fault_marks(rs: list[Trajectory], x: str) -> list[dict]:

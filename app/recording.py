@@ -20,6 +20,11 @@ Entity layout (+Z up, metres, the world frame is the track's x/y plane)::
                                           1.35 m above the wheel's contact point (over the roof)
     world/car/wheels/{w}/force            Arrows3D over time: (F_L, F_C) * force_scale in the wheel frame,
                                           from the circle's centre
+    world/car/wheels/{w}/fault            LineStrips3D, a ring on the ground around a wheel whose motor is
+                                          faulted, logged at the fault time (runs with motor faults only)
+    world/faults                          Points3D + labels where each closed-loop fault happened, and
+    world/faults/posts                    LineStrips3D posts over them (static; runs with timed faults only)
+    events/faults                         TextLog at each fault time ("fault rl:lost @ 2.00 s", level WARN)
     plots/speed                           Scalars speed_mps
     plots/torque/{w}                      Scalars torque_nm
     plots/friction_use/{w}                Scalars friction_use (eta^2, mintime Fig. 11)
@@ -47,7 +52,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from app.visual import quat_z, speed_colors
+from app.visual import FAULT_COLOR, fault_marks, quat_z, speed_colors
 from core.params import VehicleParams
 from core.track import road_edges
 from core.trajectory import WHEELS, Trajectory, json_default
@@ -223,6 +228,7 @@ def blueprint() -> rrb.Blueprint:
             rrb.TimeSeriesView(origin="plots/accel", name="Acceleration (m/s^2)"),
             rrb.TimeSeriesView(origin="plots/sensitivity", name="Time sensitivity"),
             rrb.TextDocumentView(origin="info", name="Run"),
+            rrb.TextLogView(origin="events", name="Events (motor faults)"),
         ),
         row_shares=[1, 1, 1, 1],
     )
@@ -270,6 +276,7 @@ def log_trajectory(
     report(0.2, "car")
     idx = _indexes(traj)
     _log_car(rec, traj, veh, mu_eff, k, idx)
+    _log_faults(rec, traj, veh)
     report(0.7, "plots")
     _log_plots(rec, traj, idx)
     report(1.0, "done")
@@ -431,6 +438,37 @@ def _log_car(rec: rr.RecordingStream, traj: Trajectory, veh: VehicleParams, mu: 
             origins=[(0.0, 0.0, _Z_FORCES)], colors=[WHEEL_COLORS[w]], radii=rr.Radius.ui_points(3.0)), static=True)
         rec.send_columns(f"{base}/force", indexes=idx,
                          columns=rr.Arrows3D.columns(vectors=vec).partition(ones))
+
+
+_FAULT_RING_RADIUS_M = 0.55
+_FAULT_POST_HEIGHT_M = 2.5
+
+
+def _log_faults(rec: rr.RecordingStream, traj: Trajectory, veh: VehicleParams) -> None:
+    """Motor faults (:func:`app.visual.fault_marks`): from each fault's time a ring around the wheel,
+    a text-log event, and (for a fault that happened during the run) a labelled post on the track."""
+    marks = fault_marks(traj)
+    if not marks:
+        return
+    circle = np.linspace(0.0, 2 * np.pi, 49)
+    ring = np.column_stack([_FAULT_RING_RADIUS_M * np.cos(circle), _FAULT_RING_RADIUS_M * np.sin(circle),
+                            np.full(circle.size, 0.05)])
+    for m in marks:
+        rec.set_time(TIMELINE_TIME, duration=m.t_s)
+        rec.set_time(TIMELINE_DISTANCE, sequence=int(round(m.s_m * 1000.0)))
+        rec.log(f"world/car/wheels/{m.wheel_name}/fault", rr.LineStrips3D(
+            [ring], colors=[FAULT_COLOR], radii=rr.Radius.ui_points(3.0), labels=[m.text]))
+        rec.log("events/faults", rr.TextLog(m.label, level=rr.TextLogLevel.WARN))
+    rec.reset_time()
+    timed = [m for m in marks if m.timed]
+    if timed:
+        xy = np.array([[m.x_m, m.y_m] for m in timed])
+        rec.log("world/faults", rr.Points3D(_lift(xy, _FAULT_POST_HEIGHT_M), colors=[FAULT_COLOR],
+                                            radii=rr.Radius.ui_points(8.0), labels=[m.label for m in timed]),
+                static=True)
+        rec.log("world/faults/posts", rr.LineStrips3D(
+            [np.array([[x, y, 0.0], [x, y, _FAULT_POST_HEIGHT_M]]) for x, y in xy], colors=[FAULT_COLOR],
+            radii=rr.Radius.ui_points(2.0)), static=True)
 
 
 SENSITIVITY_CHANNELS = (

@@ -1,4 +1,4 @@
-"""The dashboard's 3D scene: road ribbon, racing line, car, friction circles, torque bars.
+"""The dashboard's 3D scene: road ribbon, racing line, car, friction circles, torque bars, motor faults.
 
 Two layers:
 
@@ -13,13 +13,14 @@ Wheel order (fl, fr, rl, rr) = (1l, 1r, 2l, 2r).
 """
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from app import carmesh
-from app.visual import TURBO, quat_z, speed_colors
+from app.visual import FAULT_COLOR, TURBO, FaultMark, fault_marks, faulted_at, quat_z, speed_colors
 from core.layout import VectorLayout
 from core.track import road_edges
 from core.trajectory import Trajectory
@@ -37,6 +38,9 @@ HUD_OUTBOARD_M = 0.45
 #: Height of a torque bar per N m of wheel torque (1 m per kN m, the same for every run).
 BAR_M_PER_NM = 1.0e-3
 CIRCLE_SEGMENTS = 40
+#: Radius of the ring on the ground around a faulted wheel (m) and height of the fault's post on the track (m).
+FAULT_RING_RADIUS_M = 0.55
+FAULT_POST_HEIGHT_M = 2.5
 
 
 # -- colours -----------------------------------------------------------------------------
@@ -78,7 +82,8 @@ def scene_legend_html() -> str:
         f"<b>bars</b> outboard of the wheels: torque, {1.0 / (BAR_M_PER_NM * 1000):.0f} m per kN m, "
         f'<span style="color:{_rgb(DRIVE_COLOR)}">■ drive</span> '
         f'<span style="color:{_rgb(BRAKE_COLOR)}">■ brake</span>; '
-        "ghost cars: compared runs in their plot colours</div>"
+        f'<span style="color:{_rgb(FAULT_COLOR)}">■ motor fault</span>: the wheel\'s ring and bar from the fault '
+        "time, a post where it happened; ghost cars: compared runs in their plot colours</div>"
     )
 
 
@@ -220,6 +225,8 @@ class FrameState:
     ax_mps2: float
     ay_mps2: float
     s_m: float
+    faulted: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(4, bool))
+    """Per wheel (4,): its motor is faulted at this instant (:func:`app.visual.faulted_at`)."""
 
 
 class PlaybackData:
@@ -265,6 +272,8 @@ class PlaybackData:
         for name, arr in blocks.items():
             m[:, self.ROW[name]] = np.asarray(arr, float).reshape(t.size, -1)
         self.m = np.nan_to_num(m)
+        #: The run's motor faults (wheel, time, place), :func:`app.visual.fault_marks`.
+        self.faults: list[FaultMark] = fault_marks(traj)
 
     @property
     def t0(self) -> float:
@@ -305,8 +314,9 @@ class PlaybackData:
             return float(r[L.index(name)])
 
         steer, spin = r[L["steer"]].copy(), r[L["spin"]]
+        tt = float(min(max(t_s, self.t0), self.t1))
         return FrameState(
-            t_s=float(min(max(t_s, self.t0), self.t1)),
+            t_s=tt,
             position_m=np.array([one("x"), one("y"), 0.0]),
             yaw_rad=one("psi"),
             speed_mps=one("v"),
@@ -320,6 +330,7 @@ class PlaybackData:
             ax_mps2=one("ax"),
             ay_mps2=one("ay"),
             s_m=one("s"),
+            faulted=faulted_at(self.faults, tt),
         )
 
 
@@ -392,6 +403,11 @@ class RunScene:
             f"{p}/car/torque_bars", v, f, batched_wxyzs=ident, batched_positions=self._bar_positions(np.zeros(4)),
             batched_scales=self._bar_scales(np.zeros(4)), batched_colors=self._bar_colors(np.zeros(4)),
             cast_shadow=False, receive_shadow=False, lod="off")
+        # a ring on the ground around each faulted wheel (collapsed onto the wheel while it is healthy)
+        self._faulted = np.zeros(4, bool)
+        self.handles["fault_rings"] = sc.add_line_segments(
+            f"{p}/car/fault_rings", self._fault_ring_points(self._faulted), FAULT_COLOR, thickness=5.0,
+            thickness_units="screen")
         # the torque-share label sits on the ground ahead of the front axle, never over the car
         self.handles["gamma_label"] = sc.add_label(
             f"{p}/car/gamma", "", position=(float(np.max(pos[:, 0])) + 2.2, 0.0, 0.1),
@@ -432,7 +448,8 @@ class RunScene:
         """Draw the run's racing line (coloured by speed) and, per compared run, its line and a
         ghost car in the run's plot colour (:data:`GHOST_COLORS`)."""
         sc, p = self.scene, self.prefix
-        for name in [n for n in self.handles if n == "line" or n.startswith(("compare_line", "ghost"))]:
+        for name in [n for n in self.handles if n == "line" or n.startswith(("compare_line", "ghost", "fault_"))
+                     and n != "fault_rings"]:
             self.handles.pop(name).remove()
         vmin = float(np.min(data.traj["speed_mps"]))
         vmax = float(np.max(data.traj["speed_mps"]))
@@ -457,6 +474,13 @@ class RunScene:
                 position=(0.0, 0.0, 0.45), cast_shadow=False, receive_shadow=False)
             self.n_ghosts += 1
         self.bar_m_per_nm = data.bar_m_per_nm
+        # where each fault of a closed-loop run happened: a post on the track with its label
+        for k, m in enumerate(f for f in data.faults if f.timed):
+            post = np.array([[[m.x_m, m.y_m, 0.0], [m.x_m, m.y_m, FAULT_POST_HEIGHT_M]]], np.float32)
+            self.handles[f"fault_post{k}"] = sc.add_line_segments(f"{p}/fault_post{k}", post, FAULT_COLOR, thickness=0.3)
+            self.handles[f"fault_label{k}"] = sc.add_label(
+                f"{p}/fault_label{k}", m.label, position=(m.x_m, m.y_m, FAULT_POST_HEIGHT_M + 0.2),
+                font_screen_scale=0.8, anchor="bottom-center")
 
     def update_ghosts(self, poses: Sequence[tuple[np.ndarray, float]]) -> None:
         """Move the ghost cars (one (position, yaw) per compared run)."""
@@ -468,7 +492,7 @@ class RunScene:
     def set_run_visible(self, visible: bool) -> None:
         """Show or hide the run's car, lines and ghosts (hidden while previewing another track)."""
         for name, h in self.handles.items():
-            if name in ("car", "line") or name.startswith(("compare_line", "ghost")):
+            if name in ("car", "line") or name.startswith(("compare_line", "ghost", "fault_post", "fault_label")):
                 if getattr(h, "visible", visible) != visible:
                     h.visible = visible
 
@@ -497,8 +521,18 @@ class RunScene:
         return np.stack([np.full(4, 0.16), np.full(4, 0.16), h], axis=1)
 
     @staticmethod
-    def _bar_colors(torque: np.ndarray) -> np.ndarray:
-        return np.where((np.asarray(torque) >= 0)[:, None], np.array(DRIVE_COLOR), np.array(BRAKE_COLOR)).astype(np.uint8)
+    def _bar_colors(torque: np.ndarray, faulted: np.ndarray | None = None) -> np.ndarray:
+        c = np.where((np.asarray(torque) >= 0)[:, None], np.array(DRIVE_COLOR), np.array(BRAKE_COLOR))
+        if faulted is not None:
+            c = np.where(np.asarray(faulted, bool)[:, None], np.array(FAULT_COLOR), c)
+        return c.astype(np.uint8)
+
+    def _fault_ring_points(self, faulted: np.ndarray) -> np.ndarray:
+        """Segments of a ground ring around each faulted wheel; a healthy wheel's ring has zero radius."""
+        pos = self.geom.wheel_positions_m
+        radius = np.where(np.asarray(faulted, bool), FAULT_RING_RADIUS_M, 0.0)
+        seg = self._circle[None, :, :, :] * radius[:, None, None, None] + pos[:, None, None, :2]
+        return np.concatenate([seg, np.full(seg.shape[:-1] + (1,), 0.05)], axis=-1).reshape(-1, 2, 3).astype(np.float32)
 
     def update(self, fs: FrameState) -> None:
         """Move the car and refresh its per-wheel overlays (call inside ``atomic()``)."""
@@ -514,7 +548,11 @@ class RunScene:
         h["arrows"].colors = utilisation_colors(fs.friction_use)
         h["bars"].batched_positions = self._bar_positions(fs.torque_nm)
         h["bars"].batched_scales = self._bar_scales(fs.torque_nm)
-        h["bars"].batched_colors = self._bar_colors(fs.torque_nm)
+        h["bars"].batched_colors = self._bar_colors(fs.torque_nm, fs.faulted)
+        faulted = np.asarray(fs.faulted, bool)
+        if not np.array_equal(faulted, self._faulted):  # only when a fault starts (or playback goes back)
+            self._faulted = faulted.copy()
+            h["fault_rings"].points = self._fault_ring_points(faulted)
         text = _shares_text(fs.torque_nm)
         if text != self._label_text:
             h["gamma_label"].text = text

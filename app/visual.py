@@ -1,9 +1,11 @@
 """Visual conventions shared by the dashboard scene and the Rerun recording.
 
-One speed colour map (a coarse turbo: slow = blue, fast = red) and one yaw quaternion, so a run
-looks the same in the browser and in the Rerun viewer.
+One speed colour map (a coarse turbo: slow = blue, fast = red), one yaw quaternion and one way of
+marking motor faults, so a run looks the same in the browser and in the Rerun viewer.
 """
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -45,4 +47,77 @@ def quat_z(angle, order: str = "wxyz") -> np.ndarray:
     raise ValueError(f"quaternion order must be 'wxyz' or 'xyzw', got {order!r}")
 
 
-__all__ = ["TURBO", "quat_z", "speed_colors"]
+FAULT_COLOR = (255, 0, 255)
+"""Motor faults: the faulted wheel's ring and torque bar and the mark on the track (magenta: none of
+the speed, friction-use, torque or car colours)."""
+
+
+@dataclass(frozen=True)
+class FaultMark:
+    """Where and when a run's motor fault acts, for drawing (the fault itself: :mod:`core.faults`)."""
+
+    wheel: int
+    """Wheel index in the project's order (fl, fr, rl, rr)."""
+    wheel_name: str
+    """``fl``, ``fr``, ``rl`` or ``rr``."""
+    text: str
+    """The fault as written, without its time (``rl:lost``, ``rr:derated:0.5``)."""
+    t_s: float
+    """When it starts acting, s: the fault time of a closed-loop run, the run's first sample for a
+    minimum-time run (whose faults hold for the whole run)."""
+    s_m: float
+    """Distance along the run at ``t_s``, m."""
+    x_m: float
+    """World x of the car at ``t_s``, m."""
+    y_m: float
+    """World y of the car at ``t_s``, m."""
+    timed: bool
+    """True when the fault happened during the run (closed loop, ``WHEEL:KIND@T``), False when it held
+    from the start (a minimum-time run with ``Scenario.faults``)."""
+
+    @property
+    def label(self) -> str:
+        """``fault rl:lost @ 2.00 s`` (or ``... (whole run)``)."""
+        return f"fault {self.text} @ {self.t_s:.2f} s" if self.timed else f"fault {self.text} (whole run)"
+
+
+def fault_marks(traj) -> list[FaultMark]:
+    """The motor faults of a run (its scenario's ``faults``) that act within it, in time order.
+
+    A closed-loop fault ``WHEEL:KIND@T`` acts from T on (one after the run's end is left out); a
+    minimum-time fault ``WHEEL:KIND`` holds from the first sample. Specifications that do not parse
+    are skipped (a run file is validated when it is loaded, not here).
+    """
+    from core.faults import WHEELS, FaultError, parse_fault
+
+    specs = (traj.scenario or {}).get("faults") or []
+    t = np.asarray(traj["t_s"], float)
+    if not t.size or isinstance(specs, str):
+        return []
+    s, x, y = (np.asarray(traj[k], float) for k in ("s_m", "x_m", "y_m"))
+    out = []
+    for spec in specs:
+        text = str(spec)
+        timed = "@" in text
+        try:
+            f = parse_fault(text, need_time=timed)
+        except FaultError:
+            continue
+        tf = float(f.time_s) if timed else float(t[0])
+        if not t[0] <= tf <= t[-1]:
+            continue
+        sf, xf, yf = (float(np.interp(tf, t, a)) for a in (s, x, y))
+        out.append(FaultMark(WHEELS.index(f.wheel), f.wheel, f.spec(with_time=False), tf, sf, xf, yf, timed))
+    return sorted(out, key=lambda m: (m.t_s, m.wheel))
+
+
+def faulted_at(marks: list[FaultMark], t_s) -> np.ndarray:
+    """Which wheels (4,) are faulted at ``t_s`` (or (n, 4) for an array of times)."""
+    t = np.asarray(t_s, float)
+    out = np.zeros(t.shape + (4,), bool)
+    for m in marks:
+        out[..., m.wheel] |= t >= m.t_s
+    return out
+
+
+__all__ = ["FAULT_COLOR", "TURBO", "FaultMark", "fault_marks", "faulted_at", "quat_z", "speed_colors"]

@@ -248,3 +248,33 @@ def test_stream_to_a_listening_viewer(tmp_path, run):
     np.testing.assert_array_equal(v, run["speed_mps"])
     entities = {c.entity_path for c in store.stream().to_chunks()}
     assert "/world/car/wheels/fl/force" in entities
+
+
+def test_motor_faults_are_marked_from_their_time_and_where_they_happened(tmp_path, run):
+    """A closed-loop fault at t_f: the wheel's ring and the event are logged at t_f (so the viewer shows
+    them from then on), the post stands where the car was at t_f; a run without faults has none of it."""
+    from core.trajectory import Trajectory
+
+    i = 70
+    tf = float(run["t_s"][i])
+    faulty = Trajectory(samples=dict(run.samples), scenario={**run.scenario, "kind": "closedloop",
+                                                             "faults": [f"rr:derated:0.5@{tf}"]},
+                        stats=run.stats, label=run.label)
+    path = record_trajectory(faulty, tmp_path / "fault.rrd", track=circle_track(30.0))
+    store = rc.RrdReader(path).store()
+    t, d, rb = temporal(store, "/world/car/wheels/rr/fault")
+    assert t.tolist() == pytest.approx([tf], abs=1e-9) and d.tolist() == [int(round(run["s_m"][i] * 1000))]
+    ring = np.array(rb.column("LineStrips3D:strips").to_pylist()[0][0])
+    assert np.hypot(ring[:, 0], ring[:, 1]) == pytest.approx(0.55, abs=1e-6)  # around the wheel's contact point
+    t, _, rb = temporal(store, "/events/faults")
+    assert t.tolist() == pytest.approx([tf], abs=1e-9)
+    assert rb.column("TextLog:text").to_pylist()[0] == [f"fault rr:derated:0.5 @ {tf:.2f} s"]
+    for w in ("fl", "fr", "rl"):
+        assert not store.stream().filter(content=f"/world/car/wheels/{w}/fault").to_chunks()
+    static = store.stream().filter(content="/world/faults", is_static=True).to_chunks()
+    pts = np.array(static[0].to_record_batch().column("Points3D:positions").to_pylist()[0])
+    np.testing.assert_allclose(pts[0, :2], [run["x_m"][i], run["y_m"][i]], atol=1e-4)
+    entities = {c.entity_path for c in rc.RrdReader(path).store().stream().to_chunks()}
+    assert "/world/faults/posts" in entities
+    clean = {c.entity_path for c in rc.RrdReader(record_trajectory(run, tmp_path / "ok.rrd")).store().stream().to_chunks()}
+    assert not [e for e in clean if "fault" in e]

@@ -167,3 +167,64 @@ def test_run_scene_builds_and_updates(server):
     np.testing.assert_allclose(pts[..., 2], scene.HUD_HEIGHT_M)
     rs.show_track(None, key=None)
     assert "road" not in rs.handles
+
+
+def _with_faults(traj, faults):
+    from core.trajectory import Trajectory
+
+    return Trajectory(samples=dict(traj.samples), scenario={**traj.scenario, "faults": list(faults)}, stats=traj.stats,
+                      label=traj.label)
+
+
+def test_fault_marks_are_where_the_car_was_at_the_fault_time():
+    from app.visual import fault_marks, faulted_at
+
+    a = circle_run(speed_mps=12.0)
+    t = a["t_s"]
+    tf = float(t[40] + 0.3 * (t[41] - t[40]))
+    m = fault_marks(_with_faults(a, [f"rl:lost@{tf}", "fr:derated:0.5@1e6", "zz:nonsense@1"]))
+    assert [(x.wheel, x.wheel_name, x.text, x.timed) for x in m] == [(2, "rl", "rl:lost", True)]  # after the end: left out
+    w = 0.3
+    for key, got in (("x_m", m[0].x_m), ("y_m", m[0].y_m), ("s_m", m[0].s_m)):
+        assert got == pytest.approx((1 - w) * a[key][40] + w * a[key][41], rel=1e-9)
+    assert m[0].label == f"fault rl:lost @ {tf:.2f} s"
+    np.testing.assert_array_equal(faulted_at(m, [tf - 1e-6, tf]), [[0, 0, 0, 0], [0, 0, 1, 0]])
+    # a minimum-time fault holds for the whole run: from the first sample, not a place on the track
+    whole = fault_marks(_with_faults(a, ["fl:lost"]))
+    assert [(x.wheel, x.t_s, x.timed) for x in whole] == [(0, float(t[0]), False)]
+
+
+def test_scene_marks_the_faulted_wheel_from_the_fault_time(server):
+    a = circle_run(speed_mps=12.0)
+    tf = float(a["t_s"][60])
+    data = scene.PlaybackData(_with_faults(a, [f"rl:lost@{tf}"]))
+    rs = scene.RunScene(server.scene, prefix="/fault")
+    rs.show_track(CircleTrack(), key="circle")
+    rs.show_run(data)
+    post = rs.handles["fault_post0"].points
+    np.testing.assert_allclose(post[0, :, :2], [[data.faults[0].x_m, data.faults[0].y_m]] * 2, atol=1e-5)
+    assert rs.handles["fault_label0"].text == data.faults[0].label
+    pos = rs.geom.wheel_positions_m
+
+    def ring_radii():
+        pts = rs.handles["fault_rings"].points.reshape(4, scene.CIRCLE_SEGMENTS, 2, 3)
+        return np.array([np.hypot(*(pts[i, :, 0, :2] - pos[i, :2]).T).max() for i in range(4)])
+
+    before, after = data.frame(tf - 0.05), data.frame(tf + 0.05)
+    assert not before.faulted.any() and after.faulted.tolist() == [False, False, True, False]
+    with server.atomic():
+        rs.update(before)
+    np.testing.assert_allclose(ring_radii(), 0.0, atol=1e-6)
+    assert not np.any(np.all(rs.handles["bars"].batched_colors == scene.FAULT_COLOR, axis=1))
+    with server.atomic():
+        rs.update(after)
+    np.testing.assert_allclose(ring_radii(), [0, 0, scene.FAULT_RING_RADIUS_M, 0], atol=1e-5)
+    colors = rs.handles["bars"].batched_colors
+    assert colors[2].tolist() == list(scene.FAULT_COLOR) and np.all(colors[[0, 1, 3]] != scene.FAULT_COLOR)
+    with server.atomic():  # playing back before the fault takes the mark away again
+        rs.update(before)
+    np.testing.assert_allclose(ring_radii(), 0.0, atol=1e-6)
+    # the next run without faults has no post
+    rs.show_run(scene.PlaybackData(a))
+    assert not [n for n in rs.handles if n.startswith("fault_post")]
+    assert "motor fault" in scene.scene_legend_html()
