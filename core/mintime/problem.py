@@ -404,7 +404,10 @@ class MinTimeProblem:
         if ok:
             best = min(ok, key=lambda a: a.time_s)
         else:
-            cands = [a for a in finals if a is not None] or attempts
+            # (a causal solve stopped in its optimal reference stage has only that sub-problem's
+            # attempts, whose variables are not this NLP's: they cannot be a result here)
+            cands = [a for a in finals if a is not None] or \
+                [a for a in attempts if np.size(a.z) == tr.n_variables]
             best = cands[-1] if cands else None
         if best is None:  # stopped before anything ran
             z0 = self._pack(self.point_mass_guess())

@@ -19,6 +19,10 @@ result cache (``core.mintime.cache_path``), so a rerun finds it; its row is appe
 a task rerun after a worker died is collected once). A rerun skips cases with a row (finished
 or failed) and retries failed ones only with ``retry_failed``.
 
+**Cancel.** ``run_study(cancel=event)`` starts no case once the event is set; in process (the
+serial executor, as the dashboard's worker runs a sweep) the running solve stops at its next
+IPOPT iteration too. A case stopped that way gets no row, so a rerun of the study runs it.
+
 **Thread safety.** The transcription cached per structure holds one iteration callback, so two
 solves of one structure in two threads of one process would overwrite each other's hooks: every
 solve in :func:`run_case` holds a process-wide lock (a Dask worker with several threads then runs
@@ -116,12 +120,16 @@ def _peak_rss_mb() -> float | None:
         return None
 
 
-def run_case(task: dict[str, Any]) -> dict[str, Any]:
+def run_case(task: dict[str, Any], *, progress: Callable[[Any], None] | None = None,
+             cancel: threading.Event | None = None) -> dict[str, Any]:
     """Run one case and return its row (without the axis values). Plain data in and out.
 
     ``task``: ``case`` (index), ``kind``, ``scenario`` (the dataclass), ``dir`` (the study
     directory), ``warm_path`` (the neighbour's trajectory relative to ``dir``, or None),
     ``warm_from`` (its case index), ``mode`` (``warm``/``cold``/``check``), ``max_wall_s``.
+    ``progress`` and ``cancel`` (in-process runs only: :class:`SerialExecutor`) go to
+    :meth:`core.mintime.MinTimeProblem.solve`: IPOPT's iterations are reported, and a set
+    ``cancel`` stops the solve (its row then has status ``cancelled``).
     """
     from core.trajectory import scenario_hash
 
@@ -132,12 +140,12 @@ def run_case(task: dict[str, Any]) -> dict[str, Any]:
     h = scenario_hash(sc.to_dict())
     row: dict[str, Any] = {"case": task["case"], "scenario_hash": h, "worker": _worker_name()}
     with _SOLVE_LOCK:
-        row.update(_solve_case(task, root, runs, sc, h))
+        row.update(_solve_case(task, root, runs, sc, h, progress, cancel))
         row["rss_mb"] = _peak_rss_mb()
     return row
 
 
-def _solve_case(task: dict[str, Any], root: Path, runs: Path, sc, h: str) -> dict[str, Any]:
+def _solve_case(task: dict[str, Any], root: Path, runs: Path, sc, h: str, progress=None, cancel=None) -> dict[str, Any]:
     from core.trajectory import Trajectory, TrajectoryError
 
     row: dict[str, Any] = {}
@@ -168,11 +176,11 @@ def _solve_case(task: dict[str, Any], root: Path, runs: Path, sc, h: str) -> dic
     warm = None
     if task.get("warm_path") and task.get("mode") in ("warm", "check"):
         warm = _load_warm(root / task["warm_path"])
-    traj = MinTimeProblem(sc).solve(warm_start=warm, max_wall_s=task.get("max_wall_s"))
+    traj = MinTimeProblem(sc).solve(warm_start=warm, max_wall_s=task.get("max_wall_s"), progress=progress, cancel=cancel)
     fields = _mintime_fields(traj)
     row["warm_from"] = task.get("warm_from") if warm is not None else None
     if task.get("mode") == "check" and warm is not None:
-        cold = MinTimeProblem(sc).solve(max_wall_s=task.get("max_wall_s"))
+        cold = MinTimeProblem(sc).solve(max_wall_s=task.get("max_wall_s"), progress=progress, cancel=cancel)
         cf = _mintime_fields(cold)
         row.update(cold_time_s=cf["time_s"], cold_iterations=cf["iterations"])
         if cf["ok"] and (not fields["ok"] or cf["time_s"] < fields["time_s"] - 1e-6 * cf["time_s"]):
@@ -195,17 +203,19 @@ def _solve_case(task: dict[str, Any], root: Path, runs: Path, sc, h: str) -> dic
 # Executors: slots that run run_case
 # -----------------------------------------------------------------------------------------
 class SerialExecutor:
-    """Every case in this process, one after the other."""
+    """Every case in this process, one after the other (``progress`` and ``cancel``: see :func:`run_case`)."""
 
     name = "serial"
 
-    def __init__(self) -> None:
+    def __init__(self, progress: Callable[[Any], None] | None = None, cancel: threading.Event | None = None) -> None:
         self.n_slots = 1
+        self.progress = progress
+        self.cancel = cancel
 
     def submit(self, slot: int, task: dict) -> Future:
         f: Future = Future()
         try:
-            f.set_result(run_case(task))
+            f.set_result(run_case(task, progress=self.progress, cancel=self.cancel))
         except (KeyboardInterrupt, SystemExit):
             raise
         except Exception as exc:  # becomes the case's error row
@@ -385,10 +395,12 @@ class StudyResult:
     """The executor's description."""
     iterations: int
     """IPOPT iterations of the cases run now."""
+    cancelled: bool = False
+    """The run was stopped by its ``cancel`` event (the cases not run have no row)."""
 
     @property
     def ok(self) -> bool:
-        return self.n_failed == 0 and self.n_ok == self.n_cases
+        return self.n_failed == 0 and self.n_ok == self.n_cases and not self.cancelled
 
 
 def chains(study: Study, cases: list[Case]) -> list[list[Case]]:
@@ -434,7 +446,8 @@ def _prepare_directory(study: Study, out: Path) -> None:
 
 def run_study(study: Study, out: str | os.PathLike, *, executor: str = "pool", workers: int | None = None,
               scheduler: str | None = None, retry_failed: bool = False, max_case_wall_s: float | None = None,
-              progress: Callable[[StudyProgress], None] | None = None, executor_obj=None) -> StudyResult:
+              progress: Callable[[StudyProgress], None] | None = None, executor_obj=None,
+              cancel: threading.Event | None = None, case_progress: Callable[[Any], None] | None = None) -> StudyResult:
     """Run every case of ``study`` not yet in ``out/results.csv`` and write one row per case.
 
     Parameters
@@ -453,6 +466,13 @@ def run_study(study: Study, out: str | os.PathLike, *, executor: str = "pool", w
         Called with a :class:`StudyProgress` after each case.
     executor_obj : optional
         An executor object made by :func:`make_executor` (kept open by the caller).
+    cancel : threading.Event, optional
+        Set it (from another thread, or from ``progress``) to stop: no case is started after it,
+        and a case it stopped gets no row (a rerun runs it). The serial executor also passes it to
+        the running solve (IPOPT stops at its next iteration); a pool or Dask run stops between cases.
+    case_progress : callable, optional
+        With the serial executor (made here): the :class:`core.mintime.SolveProgress` reports of the
+        running case's solve, at every IPOPT iteration.
     """
     cases = study.build_cases()  # StudyError before anything runs
     root = Path(out)
@@ -478,7 +498,10 @@ def run_study(study: Study, out: str | os.PathLike, *, executor: str = "pool", w
     n_done = len(cases) - todo
     t0 = time.monotonic()
     own = executor_obj is None
-    ex = make_executor(executor, workers, scheduler) if own else executor_obj
+    if own and executor == "serial" and not scheduler:
+        ex = SerialExecutor(progress=case_progress, cancel=cancel)
+    else:
+        ex = make_executor(executor, workers, scheduler) if own else executor_obj
     slot_chain: dict[int, list[Case] | None] = {s: None for s in range(ex.n_slots)}
     slot_warm: dict[int, tuple[int, str] | None] = {s: None for s in range(ex.n_slots)}
     running: dict[Any, tuple[int, Case, dict, int]] = {}
@@ -505,7 +528,12 @@ def run_study(study: Study, out: str | os.PathLike, *, executor: str = "pool", w
                     "warm_path": w[1] if w else None, "warm_from": w[0] if w else None,
                     "mode": study.continuation, "max_wall_s": max_case_wall_s}
 
+    def stopped() -> bool:
+        return cancel is not None and cancel.is_set()
+
     def fill() -> None:
+        if stopped():
+            return
         for slot in range(ex.n_slots):
             if any(v[0] == slot for v in running.values()):
                 continue
@@ -530,6 +558,8 @@ def run_study(study: Study, out: str | os.PathLike, *, executor: str = "pool", w
                 except Exception as exc:  # any failure of one case is that case's row
                     row = {"case": case.index, "status": "error", "ok": False, "scenario_hash": case.scenario_hash,
                            "message": f"{type(exc).__name__}: {' '.join(str(exc).split())}"[:300]}
+                if stopped() and row.get("status") in ("cancelled", "error"):
+                    continue  # stopped (or broken while stopping), not a result: no row, a rerun runs the case
                 row.update(dict(case.values))
                 table.append(row)
                 have[case.index] = row
@@ -557,4 +587,5 @@ def run_study(study: Study, out: str | os.PathLike, *, executor: str = "pool", w
     final = table.latest()
     n_ok = sum(1 for c in cases if final.get(c.index, {}).get("ok"))
     n_bad = sum(1 for c in cases if c.index in final and not final[c.index].get("ok"))
-    return StudyResult(root, table.path, len(cases), n_run, n_ok, n_bad, time.monotonic() - t0, ex.describe(), iterations)
+    return StudyResult(root, table.path, len(cases), n_run, n_ok, n_bad, time.monotonic() - t0, ex.describe(), iterations,
+                       cancelled=stopped() and len(final) < len(cases))

@@ -142,8 +142,12 @@ def local_contributions(problem, z: np.ndarray, lam_g: np.ndarray, pval: np.ndar
     return total
 
 
-def sensitivities(scenario, params: list[str], *, warm_start=None, max_wall_s: float | None = None) -> SensitivityResult:
+def sensitivities(scenario, params: list[str], *, warm_start=None, max_wall_s: float | None = None,
+                  progress=None, cancel=None) -> SensitivityResult:
     """Solve ``scenario`` and return d(time)/d(param) for each name of ``params`` (see the module doc).
+
+    ``warm_start``, ``max_wall_s``, ``progress`` and ``cancel`` go to
+    :meth:`core.mintime.MinTimeProblem.solve` (a cancelled solve is a result with status ``cancelled``).
 
     Raises :class:`~core.study.spec.StudyError` for a name without an NLP parameter; a solve that
     does not succeed gives a result with that status and NaN derivatives.
@@ -155,7 +159,7 @@ def sensitivities(scenario, params: list[str], *, warm_start=None, max_wall_s: f
     names = parse_parameters(params)
     prob = MinTimeProblem(scenario)
     t0 = time.monotonic()
-    traj = prob.solve(warm_start=warm_start, max_wall_s=max_wall_s)
+    traj = prob.solve(warm_start=warm_start, max_wall_s=max_wall_s, progress=progress, cancel=cancel)
     solve_s = time.monotonic() - t0
     st = traj.stats
     ok = st.status in OK_STATUSES

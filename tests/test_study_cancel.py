@@ -1,0 +1,62 @@
+"""Stopping a study and a solve (core.study.run_study's cancel, core.mintime's cancel in the causal
+mode's first stage): what was stopped leaves no result behind that looks like one."""
+from __future__ import annotations
+
+import threading
+
+from core.study.spec import Axis, Study
+
+
+def test_cancel_stops_the_study_and_writes_no_row_for_the_stopped_case(tmp_path):
+    from core.study.run import run_study as core_run_study
+    from core.study.table import read_table
+
+    st = Study(name="cancel", base=(("track", "hairpin"), ("ds_m", 10.0)), axes=(Axis("mu", (0.7, 0.8, 0.9)),),
+               continuation="cold")
+    stop = threading.Event()
+    seen = []
+
+    def progress(p):
+        if p.last is not None:
+            seen.append(p.last["case"])
+            stop.set()  # after the first case
+
+    res = core_run_study(st, tmp_path / "s", executor="serial", cancel=stop, progress=progress)
+    assert res.cancelled and not res.ok and res.n_run == 1
+    _, rows = read_table(tmp_path / "s" / "results.csv")
+    assert [r["case"] for r in rows] == seen == [0]
+    # a set cancel stops a running solve at its next iteration: that case gets no row
+    its = []
+    stop2 = threading.Event()
+
+    def case_progress(p):
+        its.append(p.iteration)
+        if p.iteration >= 2:
+            stop2.set()
+
+    res2 = core_run_study(st, tmp_path / "s", executor="serial", cancel=stop2, case_progress=case_progress)
+    assert res2.cancelled and res2.n_run == 0 and max(its) < 10
+    assert [r["case"] for r in read_table(tmp_path / "s" / "results.csv")[1]] == [0]
+    # resumed without a cancel: the two missing cases run, none is duplicated
+    res3 = core_run_study(st, tmp_path / "s", executor="serial")
+    assert res3.ok and res3.n_run == 2
+    assert [r["case"] for r in read_table(tmp_path / "s" / "results.csv")[1]] == [0, 1, 2]
+
+
+def test_a_causal_solve_cancelled_in_its_optimal_reference_stage_is_a_cancelled_result():
+    """The causal solve starts with the optimal problem (another NLP); stopped there, it used to
+    unpack that problem's variables with its own layout (a ValueError instead of a result)."""
+    from core.mintime import MinTimeProblem, Scenario
+
+    stop = threading.Event()
+    stages = []
+
+    def progress(p):
+        stages.append(p.stage)
+        if p.iteration >= 2:
+            stop.set()
+
+    traj = MinTimeProblem(Scenario(track="hairpin", allocation="causal", ds_m=10.0, mu=0.7)).solve(
+        progress=progress, cancel=stop)
+    assert stages and not any("eps" in s for s in stages)  # stopped in the reference stage (the causal ones have an eps)
+    assert traj.stats.status == "cancelled" and len(traj["s_m"]) > 0
