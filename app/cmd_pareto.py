@@ -3,7 +3,8 @@
 Epsilon-constraint method: the minimum-time run, the least energy within ``--slow-factor`` times
 its time, and ``--points`` budgets between, each a minimum-time solve warm-started from its
 neighbour; one front per configuration (``--fronts``: optimal and causal allocation, axle motors
-with open differentials) on one plotly chart (``--html``). ``--json`` ends stdout with one JSON
+with open differentials) on one plotly chart (``--html``); ``--save-runs DIR`` keeps every run
+(``torquelab serve --example DIR`` shows them, with the front in the Plots tab). ``--json`` ends stdout with one JSON
 object holding every front's points. Exit 1 if any front has no solved point beyond its first.
 """
 from __future__ import annotations
@@ -70,6 +71,9 @@ def register(subparsers) -> None:
                    help="speed at the start of an open manoeuvre, km/h (default: %(default)s)")
     p.add_argument("--max-wall-s", type=cliutil.positive_float, metavar="S", help="wall-time limit per front")
     p.add_argument("--html", metavar="FILE.html", help="write the front chart (self-contained HTML)")
+    p.add_argument("--save-runs", metavar="DIR",
+                   help="save every run of the fronts in DIR (FRONT-NN.npz + .json; `torquelab serve --example DIR` "
+                        "shows them with their front)")
     cliutil.add_json_flag(p)
     p.set_defaults(func=run)
 
@@ -85,9 +89,23 @@ def run(args: argparse.Namespace) -> int:
     base = mintime.Scenario(track=args.track, vehicle=args.vehicle, limits=args.limits, ds_m=args.ds_m,
                             scheme=args.scheme, v0_kmh=args.v0_kmh, energy=True)
     mintime.MinTimeProblem(base)  # bad input (track, vehicle without [energy]) fails here, before any solve
+    save = None
+    if args.save_runs is not None:
+        from pathlib import Path
+
+        save_dir = Path(args.save_runs)
+        if save_dir.exists() and not save_dir.is_dir():
+            print(f"{cliutil.PROG} pareto: error: --save-runs must name a directory, got {args.save_runs!r}",
+                  file=sys.stderr)
+            return cliutil.EXIT_USAGE
+        save_dir.mkdir(parents=True, exist_ok=True)
+
+        def save(front: str, index: int, traj) -> None:
+            traj.save(save_dir / f"{front}-{index:02d}.npz", force=True)
+
     with cliutil.progress(f"pareto {base.track_name}", enabled=not args.json) as bar:
         fronts = pareto_fronts(base, names=args.fronts, n_points=args.points, slow_factor=args.slow_factor,
-                               progress=bar, max_wall_s=args.max_wall_s)
+                               progress=bar, max_wall_s=args.max_wall_s, on_run=save)
     data = [f.to_dict() for f in fronts]
     fields = {"track": base.track_name, "ds_m": args.ds_m, "limits": args.limits, "fronts": data,
               "total_wall_s": sum(f.wall_s for f in fronts)}
@@ -103,6 +121,9 @@ def run(args: argparse.Namespace) -> int:
                      f"{'' if f.monotone else ' (NOT monotone)'}: {pts}")
     if "html" in fields:
         lines.append(f"saved {fields['html']}")
+    if args.save_runs is not None:
+        fields["runs_dir"] = str(args.save_runs)
+        lines.append(f"runs saved in {args.save_runs} (torquelab serve --example {args.save_runs})")
     if failed:
         msg = f"no front for {', '.join(failed)} (the minimum-time or the minimum-energy solve failed)"
         if args.json:

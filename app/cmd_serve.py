@@ -26,7 +26,8 @@ def register(subparsers) -> None:
     p.add_argument("--port", type=cliutil.port_number, default=8080, help="port to listen on (default: %(default)s)")
     ex = p.add_mutually_exclusive_group()
     ex.add_argument("--example", metavar="NAME_OR_PATH",
-                    help="the example run to load at start (default: the bundled hairpin runs)")
+                    help="the example run to load at start: a bundled example's name, a .npz run or a directory "
+                         "of runs, e.g. from `torquelab pareto --save-runs DIR` (default: the bundled hairpin runs)")
     ex.add_argument("--no-example", action="store_true", help="start with no run loaded")
     p.add_argument("--allow-origin", action="append", default=[], metavar="ORIGIN",
                    help="also accept pages of this origin (scheme://host[:port], e.g. a reverse proxy's "

@@ -20,7 +20,9 @@ Panels (:data:`PANELS`, in display order; add one by appending a :class:`Panel`)
 * ``friction_use``: eta^2 per wheel (mintime Fig. 11);
 * ``shares``: torque shares bounded to [0, 1] (front share, left share per axle), with the
   raw gammas of mintime eq (22) available in the legend (Fig. 10);
-* ``steering``: steer angle per wheel.
+* ``steering``: steer angle per wheel;
+* ``energy``, ``battery_power``, ``energy_split`` (runs of the energy model only,
+  :mod:`app.energy_plots`): cumulated energies, battery power with its limits, energy per wheel.
 """
 from __future__ import annotations
 
@@ -404,6 +406,28 @@ class Panel:
     """``build(runs, x="s"|"t", names=None) -> go.Figure``."""
     aspect: float = 0.62
     """Height / width in the dashboard's plots panel."""
+    shown: Callable[[Sequence[Trajectory]], bool] | None = None
+    """``shown(runs)``: whether the panel applies to these runs (the reference first); None: always."""
+
+    def applies(self, runs: Sequence[Trajectory]) -> bool:
+        return self.shown is None or bool(self.shown(runs))
+
+
+def _energy_panel(name: str) -> Callable[..., go.Figure]:
+    """A panel builder of :mod:`app.energy_plots` (imported when first drawn: it imports this module)."""
+    def build(runs, x: str = "s", names=None) -> go.Figure:
+        from app import energy_plots
+
+        return getattr(energy_plots, name)(runs, x=x, names=names)
+
+    build.__name__ = name
+    return build
+
+
+def _any_energy(runs: Sequence[Trajectory]) -> bool:
+    from app.energy_plots import has_energy
+
+    return any(has_energy(r) for r in _runs(list(runs)))
 
 
 PANEL_LIST: list[Panel] = [
@@ -415,6 +439,9 @@ PANEL_LIST: list[Panel] = [
     Panel("friction_use", friction_use_figure),
     Panel("shares", shares_figure),
     Panel("steering", steering_figure),
+    Panel("energy", _energy_panel("energy_figure"), shown=_any_energy),
+    Panel("battery_power", _energy_panel("battery_power_figure"), shown=_any_energy),
+    Panel("energy_split", _energy_panel("energy_split_figure"), shown=_any_energy),
 ]
 """The dashboard's panels in display order (append a :class:`Panel` to add one)."""
 PANELS = tuple(p.name for p in PANEL_LIST)
@@ -440,9 +467,9 @@ def write_html(runs, path: str | Path, title: str = "TorqueLab run", x: str = "s
         raise ValueError("write_html needs at least one trajectory")
     path = Path(path)
     parts = []
-    for k, p in enumerate(PANEL_LIST):
+    for p in (p for p in PANEL_LIST if p.applies(rs)):
         fig = p.build(rs, x=x)
-        parts.append(fig.to_html(full_html=False, include_plotlyjs=(k == 0)))
+        parts.append(fig.to_html(full_html=False, include_plotlyjs=not parts))
     body = "\n".join(f'<div style="max-width:900px">{p}</div>' for p in parts)
     doc = f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title></head><body>" \
           f"<h2>{html.escape(title)}</h2>{body}</body></html>"

@@ -121,14 +121,16 @@ def bench_startup(res: dict) -> None:
             page.get_by_text("km/h ·").first.wait_for(timeout=120_000)
             page.evaluate("() => new Promise(r => requestAnimationFrame(() => requestAnimationFrame(r)))")
             res["frame_s"] = time.perf_counter() - t0
-            page.wait_for_function(ALL_PLOTS_WITH_CURSOR_JS % len(plots.PANEL_LIST), timeout=180_000, polling=50)
+            # the bundled example has no energy model: its panels shown are those without a condition
+            n_shown = sum(p.shown is None for p in plots.PANEL_LIST)
+            page.wait_for_function(ALL_PLOTS_WITH_CURSOR_JS % n_shown, timeout=180_000, polling=50)
             page.evaluate("() => new Promise(r => requestAnimationFrame(() => requestAnimationFrame(r)))")
             res["useful_s"] = time.perf_counter() - t0
             res["useful_from_page_s"] = time.perf_counter() - t_goto
             print(f"   HTTP answering                    {res['http_s']:6.2f} s")
             print(f"   GUI visible (hint)                {res['gui_s']:6.2f} s")
             print(f"   first frame rendered              {res['frame_s']:6.2f} s")
-            print(f"   first useful screen (all {len(plots.PANEL_LIST)} plots with cursor) {res['useful_s']:6.2f} s "
+            print(f"   first useful screen (all {n_shown} plots with cursor) {res['useful_s']:6.2f} s "
                   f"({res['useful_from_page_s']:.2f} s after the page was opened; goal < {FIRST_SCREEN_GOAL_S:g} s)")
         finally:
             proc.terminate()

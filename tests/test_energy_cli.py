@@ -107,3 +107,11 @@ def test_recording_logs_energy_channels(tmp_path):
     store = rc.RrdReader(path).store()
     entities = {c.entity_path for c in store.stream().to_chunks()}
     assert {"/plots/energy/battery", "/plots/energy/regen", "/plots/energy/losses"} <= entities
+
+
+def test_save_runs_must_name_a_directory(tmp_path):
+    f = tmp_path / "file.txt"
+    f.write_text("x")
+    r = cli("pareto", "--track", "hairpin", "--save-runs", str(f), tmp_path=tmp_path)
+    assert r.returncode == 2 and "--save-runs must name a directory" in r.stderr
+    assert f.read_text() == "x"

@@ -31,7 +31,10 @@ def test_speed_figure_data_and_axes(runs):
 def test_overlay_gives_every_run_its_own_colour_and_legend_entry(runs):
     a, b = runs
     c, d = circle_run(speed_mps=13.0, label="C"), circle_run(speed_mps=14.0, label="D")
-    for name, fn in plots.FIGURES.items():
+    for panel in plots.PANEL_LIST:
+        name, fn = panel.name, panel.build
+        if not panel.applies([a, b, c, d]):  # the energy panels (tests/test_energy_dashboard.py)
+            continue
         one = fn([a])
         four = fn([a, b, c, d])
         aux = ("envelope", "legend", "start", "delta_t") + (("gamma0", "gamma1", "gamma2") if name == "shares" else ())
@@ -167,6 +170,6 @@ def test_dashboard_figures_and_html(runs, tmp_path):
     assert list(figs) == list(plots.PANELS)
     out = plots.write_html([a, b], tmp_path / "run.html")
     text = out.read_text()
-    assert text.count("plotly-graph-div") >= len(plots.PANELS)
+    assert text.count("plotly-graph-div") >= sum(p.applies([a, b]) for p in plots.PANEL_LIST)
     with pytest.raises(ValueError):
         plots.write_html([], tmp_path / "x.html")

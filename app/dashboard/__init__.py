@@ -80,6 +80,19 @@ def resolve_example(example: Any) -> tuple[list[Trajectory], str | None]:
     if example is None or example is True:
         example = DEFAULT_EXAMPLE
     p = Path(str(example))
+    if p.is_dir():  # a directory of runs (``torquelab pareto --save-runs DIR``): all of them, in name order
+        trajs, bad = [], []
+        for f in sorted(p.glob("*.npz"), key=lambda f: ("optimal" not in f.stem, f.stem)):
+            try:
+                trajs.append(Trajectory.load(f))
+            except TrajectoryError as exc:
+                bad.append(f"{f.name}: {exc}")
+        if not trajs:
+            raise DashboardError(f"example directory {str(p)!r} holds no readable run (.npz)"
+                                 + (f": {bad[0]}" if bad else ""))
+        for b in bad:
+            log.warning("example run not loaded: %s", b)
+        return trajs, None
     if p.suffix == ".npz":
         try:
             return [Trajectory.load(p)], None
@@ -120,7 +133,8 @@ class Dashboard:
         the bundled results ``assets/examples/hairpin*.npz`` (made by
         ``assets/examples/make_examples.py`` with the real solver) or, when there are none,
         solves the hairpin at start-up; another name loads ``assets/examples/NAME*.npz`` or
-        solves track NAME; a path to a ``.npz`` loads that Trajectory; ``"none"`` or ``False``
+        solves track NAME; a path to a ``.npz`` loads that Trajectory, a directory every ``.npz``
+        in it (``torquelab pareto --save-runs DIR``); ``"none"`` or ``False``
         starts empty.
     cache_dir : path, ``"default"`` or None
         Where finished runs are kept across restarts (:func:`default_cache_dir` for

@@ -11,7 +11,9 @@ that
   short call ``__tl.cursor({...})`` (:func:`cursor_js`), and the browser moves a few divs;
 * turns a click or a drag inside a plot's axes into a seek: the x value under the pointer is
   written into a hidden text field of the session (:class:`Bridge`), whose ``on_update`` the
-  session turns into a playback time;
+  session turns into a playback time; in a figure whose ``layout.meta.cursor`` is ``"pick"``
+  (the time-energy front) a click on a point sends ``pick:KEY`` instead, the point's
+  ``customdata`` (a run key), which the session turns into showing that run;
 * titles the tab "TorqueLab" and hides viser's own "File uploaded successfully" toast (the
   dashboard reports an upload's outcome itself, so the two cannot contradict each other).
 """
@@ -106,10 +108,32 @@ SCRIPT = r"""
     if (px < 0 || px > xa._length || py < 0 || py > ya._length) return null;
     return xa.p2l(px);
   };
+  tl.pick = function (key) {
+    const f = findSeek();
+    if (!f) return;
+    setter.call(f.inp, "pick:" + key + "|" + (++tl.n));
+    f.inp.dispatchEvent(new Event("input", { bubbles: true }));
+  };
+  const pickAt = (gd, ev) => {
+    const fl = gd._fullLayout;
+    if (!fl || !fl.xaxis || (fl.meta || {}).cursor !== "pick") return null;
+    const r = gd.getBoundingClientRect(), xa = fl.xaxis, ya = fl.yaxis;
+    let best = null, bd = 15 * 15;
+    (gd._fullData || []).forEach((t) => {
+      if (!t.customdata || t.visible !== true) return;
+      for (let i = 0; i < t.x.length; i++) {
+        const dx = r.left + xa._offset + xa.l2p(t.x[i]) - ev.clientX, dy = r.top + ya._offset + ya.l2p(t.y[i]) - ev.clientY;
+        if (dx * dx + dy * dy < bd) { bd = dx * dx + dy * dy; best = t.customdata[i]; }
+      }
+    });
+    return best;
+  };
   let dragging = null, lastSent = 0;
   document.addEventListener("mousedown", (ev) => {
     const gd = ev.target.closest && ev.target.closest(".js-plotly-plot");
     if (!gd || ev.button !== 0) return;
+    const key = pickAt(gd, ev);
+    if (key !== null) { tl.pick(key); return; }
     const x = xAt(gd, ev);
     if (x === null) return;
     dragging = gd;
@@ -144,12 +168,14 @@ class Bridge:
     """The script in one client and its way back (a hidden text field).
 
     ``on_seek(x)`` receives the plot x value (distance or time, whichever the plots show)
-    clicked or dragged to.
+    clicked or dragged to; ``on_pick(key)`` the ``customdata`` of a point clicked in a
+    ``"pick"`` figure.
     """
 
-    def __init__(self, client, on_seek: Callable[[float], None]) -> None:
+    def __init__(self, client, on_seek: Callable[[float], None], on_pick: Callable[[str], None] | None = None) -> None:
         self.client = client
         self.on_seek = on_seek
+        self.on_pick = on_pick
         self.w_seek = client.gui.add_text(SEEK_LABEL, "")
         self.w_seek.on_update(self._on_update)
         self._last_cursor = ""
@@ -171,7 +197,11 @@ class Bridge:
     def _on_update(self, event) -> None:
         if event.client is None:
             return
-        raw = str(self.w_seek.value).split("|", 1)[0].strip()
+        raw = str(self.w_seek.value).rsplit("|", 1)[0].strip()
+        if raw.startswith("pick:"):
+            if self.on_pick is not None and raw[5:]:
+                self.on_pick(raw[5:])
+            return
         try:
             x = float(raw)
         except ValueError:

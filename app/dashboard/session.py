@@ -23,6 +23,7 @@ import numpy as np
 from app import plots
 from app.dashboard.browser import Bridge
 from app.dashboard.fields import error_md, esc
+from app.dashboard.front import FrontPanel
 from app.dashboard.jobs import Job
 from app.dashboard.runs import Run
 from app.dashboard.tabs import TABS, Tab
@@ -69,6 +70,7 @@ class Session:
         self.tabs: list[Tab] = []
         self._camera_before_preview: str | None = None
         self.w_plots: dict[str, Any] = {}
+        self.front = FrontPanel(self)
 
     @property
     def compare(self) -> Run | None:
@@ -78,7 +80,7 @@ class Session:
     # construction --------------------------------------------------------------------
     def start(self) -> None:
         with self.lock:
-            self.bridge = Bridge(self.client, self.seek_x)
+            self.bridge = Bridge(self.client, self.seek_x, self.front.pick)
             self.scene = RunScene(self.client.scene)
             self._build_gui()
             self.on_runs_changed(select_latest=True)
@@ -219,6 +221,8 @@ class Session:
         with self.lock:
             for t in self.tabs:
                 t.on_runs_changed()
+            if self.w_plots:  # a new run may join the shown run's time-energy front
+                self.front.update()
             if select_latest and runs and self.run is None:
                 first = runs[0]
                 second = next((r for r in runs[1:] if r.origin == first.origin and r.track_key == first.track_key), None)
@@ -277,14 +281,20 @@ class Session:
             if not self.w_plots:
                 from app.dashboard.runs import PLOT_CONFIG
 
+                shown = [self.run.traj] + [c.traj for c in self.compares]
                 with self.dash.plots_tab:
                     for p in plots.PANEL_LIST:
                         self.w_plots[p.name] = self.client.gui.add_plotly(figs[p.name][0], config=PLOT_CONFIG,
-                                                                          aspect=p.aspect)
+                                                                          aspect=p.aspect, visible=p.applies(shown))
             else:
                 for name, h in self.w_plots.items():
                     if name in figs:
                         _set_plotly_json(h, figs[name][1])
+            shown = [self.run.traj] + [c.traj for c in self.compares]
+            for p in plots.PANEL_LIST:  # e.g. the energy panels only for runs of the energy model
+                if p.name in self.w_plots and self.w_plots[p.name].visible != p.applies(shown):
+                    self.w_plots[p.name].visible = p.applies(shown)
+            self.front.update()
         self._send_cursor(self.run.data.frame(self.t), force=True)
 
     # playback ------------------------------------------------------------------------

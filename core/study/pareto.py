@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 
 from core.energy import EnergyError
 from core.mintime import OK_STATUSES, MinTimeProblem, Scenario
+from core.trajectory import Trajectory
 
 FRONTS = {"optimal": ("4wim-2ws", "optimal"), "causal": ("4wim-2ws", "causal"), "axle-diff": ("axle-diff", "optimal")}
 """Named configurations of a front chart: (powertrain, allocation)."""
@@ -97,7 +98,8 @@ def _point(traj, budget, wall) -> FrontPoint:
 
 def pareto_front(base: Scenario, n_points: int = 10, slow_factor: float = 1.3, name: str | None = None,
                  progress: Callable[[float, str], None] | None = None, max_wall_s: float | None = None,
-                 fractions: tuple[float, ...] | None = None) -> ParetoFront:
+                 fractions: tuple[float, ...] | None = None,
+                 on_run: Callable[[str, int, Trajectory], None] | None = None) -> ParetoFront:
     """Time against energy for one scenario by the epsilon-constraint method.
 
     Parameters
@@ -116,6 +118,10 @@ def pareto_front(base: Scenario, n_points: int = 10, slow_factor: float = 1.3, n
         Budgets as fractions in (0, 1) of the unconstrained use E_0 instead of the even spacing
         down to E_low; the minimum-energy solve is then skipped (its figure is NaN): a cheaper
         front of a long lap.
+    on_run : callable(front name, index, Trajectory), optional
+        Called with every run solved for the front (the unconstrained one is index 0, the
+        minimum-energy end 1, then the budgets; failed runs too, with their status), e.g. to
+        save them (``torquelab pareto --save-runs``).
 
     Returns
     -------
@@ -144,17 +150,21 @@ def pareto_front(base: Scenario, n_points: int = 10, slow_factor: float = 1.3, n
     t0 = time.monotonic()
     fast = MinTimeProblem(base).solve(max_wall_s=left())
     points = [_point(fast, None, time.monotonic() - t0)]
+    if on_run is not None:
+        on_run(name, 0, fast)
     if not points[0].ok:
         return ParetoFront(name, base.label(), tuple(points), math.nan, math.nan, time.monotonic() - t_start)
     e0, t_fast = points[0].energy_kwh, points[0].time_s
     if fractions is not None:
         return _chain(base, name, points, fast, [f * e0 for f in sorted(fractions, reverse=True)], math.nan,
-                      math.nan, {}, t_start, deadline, say)
+                      math.nan, {}, t_start, deadline, say, on_run)
     say(1, "least energy")
     t_slow = slow_factor * t_fast
     t0 = time.monotonic()
     slow = MinTimeProblem(base.replace(energy=False, time_s=t_slow)).solve(warm_start=fast, max_wall_s=left())
     slow_wall = time.monotonic() - t0
+    if on_run is not None:
+        on_run(name, 1, slow)
     e_low = float(slow.stats.extra.get("energy_kwh", math.nan)) if slow.stats.status in OK_STATUSES else math.nan
     extra = {"slow_run": {"status": slow.stats.status, "time_s": slow.duration_s, "energy_kwh": e_low,
                           "iterations": slow.stats.iterations, "wall_s": slow_wall}}
@@ -163,10 +173,10 @@ def pareto_front(base: Scenario, n_points: int = 10, slow_factor: float = 1.3, n
     # budgets must be positive (an open manoeuvre can end slower than it started and harvest energy)
     lo = max(e_low, 0.02 * e0) if e0 > 0 else e_low
     budgets = [e0 - (e0 - lo) * i / (n_points - 1) for i in range(1, n_points)]
-    return _chain(base, name, points, fast, budgets, e_low, t_slow, extra, t_start, deadline, say)
+    return _chain(base, name, points, fast, budgets, e_low, t_slow, extra, t_start, deadline, say, on_run)
 
 
-def _chain(base, name, points, fast, budgets, e_low, t_slow, extra, t_start, deadline, say) -> ParetoFront:
+def _chain(base, name, points, fast, budgets, e_low, t_slow, extra, t_start, deadline, say, on_run=None) -> ParetoFront:
     """Solve the budgets in order, each warm-started from the last solved point."""
 
     def left():
@@ -180,6 +190,8 @@ def _chain(base, name, points, fast, budgets, e_low, t_slow, extra, t_start, dea
         t0 = time.monotonic()
         traj = MinTimeProblem(base.replace(energy=False, energy_kwh=b)).solve(warm_start=warm, max_wall_s=left())
         points.append(_point(traj, b, time.monotonic() - t0))
+        if on_run is not None:
+            on_run(name, 2 + i, traj)
         if traj.stats.status in OK_STATUSES:
             warm = traj
     return ParetoFront(name, base.label(), tuple(points), e_low, t_slow, time.monotonic() - t_start, extra)
