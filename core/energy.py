@@ -12,7 +12,9 @@ Per motor, with the motor torque T_m at the wheel (direct drive) and the wheel s
 
 * mechanical power        P_m = T_m omega  (> 0 traction, < 0 regeneration)
 * motor losses            P_loss = k_c T_m^2 + k_i |omega| + k_w omega^2
-  (copper losses; speed-dependent iron and friction/windage losses)
+  (copper losses; speed-dependent iron and friction/windage losses), plus or instead the
+  losses of a motor efficiency map on a torque x speed grid (:class:`EfficiencyMap`, a cubic
+  B-spline of the map's losses)
 * inverter losses         (1 - eta_inv) |P_m|   (|.| smoothed, ``ABS_EPS_W``)
 * electrical power        P_el = P_m + P_loss + (1 - eta_inv) |P_m|
 * battery power           P_b = sum over motors of P_el  (drawn from the battery when > 0)
@@ -37,6 +39,136 @@ J_PER_KWH = 3.6e6
 
 class EnergyError(ValueError):
     """Bad energy parameters or an energy budget no run can meet (one-line message)."""
+
+
+MAP_MIN_POINTS = 4
+"""Grid points per axis an efficiency map needs (a cubic B-spline: CasADi's ``bspline`` interpolant)."""
+MAP_ABS_EPS = (1.0, 1e-2)
+"""Smoothing of |T| (N m) and |omega| (rad/s) before the map is read, sqrt(x^2 + eps^2) (twice
+differentiable at 0; off by eps^2 / (2 |x|) elsewhere: 0.6 mN m at 800 N m)."""
+
+
+def _axis(values: Any, name: str) -> tuple[float, ...]:
+    """A map axis: at least MAP_MIN_POINTS finite numbers >= 0, strictly increasing."""
+    if not isinstance(values, (list, tuple)) or len(values) < MAP_MIN_POINTS:
+        raise EnergyError(f"energy.efficiency_map.{name} must be a list of at least {MAP_MIN_POINTS} numbers, got {values!r}")
+    out = []
+    for i, v in enumerate(values):
+        check_number(v, f"energy.efficiency_map.{name}[{i}]", EnergyError, what="a finite number")
+        if v < 0:
+            raise EnergyError(f"energy.efficiency_map.{name}[{i}] must be >= 0 (the map is read at |value|), got {v!r}")
+        if out and not v > out[-1]:
+            raise EnergyError(f"energy.efficiency_map.{name} must be strictly increasing: {name}[{i}] = {v!r} "
+                              f"after {out[-1]!r}")
+        out.append(float(v))
+    return tuple(out)
+
+
+@dataclass(frozen=True)
+class EfficiencyMap:
+    """A motor's efficiency on a torque x speed grid (``[energy.efficiency_map]`` of a vehicle TOML).
+
+    The efficiency eta(|T|, |omega|) = |P_m| / (|P_m| + P_loss) is read as the loss
+    P_loss = |T omega| (1 / eta - 1) at each grid point, and the losses are interpolated by a
+    cubic B-spline (CasADi ``bspline``: twice differentiable, the same function for the OCP and
+    the outputs) in |T| and |omega|, each smoothed at zero (:data:`MAP_ABS_EPS`). Stated
+    assumptions: regeneration loses what traction at the same |T|, |omega| loses (a map symmetric
+    in the four quadrants); outside the grid the loss of the nearest grid edge (clamped: give the
+    map over the whole operating range); a grid point at zero torque or speed has no power, so
+    its loss is 0 (start the grid above zero or add no-load losses by the coefficients).
+    """
+
+    torque_nm: tuple[float, ...]
+    """Torque grid |T_m|, N m: >= 0, strictly increasing, at least :data:`MAP_MIN_POINTS` values."""
+    speed_radps: tuple[float, ...]
+    """Speed grid |omega|, rad/s: >= 0, strictly increasing, at least :data:`MAP_MIN_POINTS` values."""
+    efficiency: tuple[tuple[float, ...], ...]
+    """eta in (0, 1], one row per torque, one column per speed."""
+
+    def __post_init__(self) -> None:
+        t = _axis(self.torque_nm, "torque_nm")
+        w = _axis(self.speed_radps, "speed_radps")
+        rows = self.efficiency
+        if not isinstance(rows, (list, tuple)) or len(rows) != len(t):
+            raise EnergyError(f"energy.efficiency_map.efficiency must have one row per torque ({len(t)} rows), "
+                              f"got {len(rows) if isinstance(rows, (list, tuple)) else type(rows).__name__}")
+        eta = []
+        for i, row in enumerate(rows):
+            if not isinstance(row, (list, tuple)) or len(row) != len(w):
+                raise EnergyError(f"energy.efficiency_map.efficiency[{i}] must have one value per speed ({len(w)}), "
+                                  f"got {row!r}")
+            for j, v in enumerate(row):
+                check_number(v, f"energy.efficiency_map.efficiency[{i}][{j}]", EnergyError, what="a finite number")
+                if not 0 < v <= 1:
+                    raise EnergyError(f"energy.efficiency_map.efficiency[{i}][{j}] must lie in (0, 1], got {v!r}")
+            eta.append(tuple(float(v) for v in row))
+        object.__setattr__(self, "torque_nm", t)
+        object.__setattr__(self, "speed_radps", w)
+        object.__setattr__(self, "efficiency", tuple(eta))
+
+    def loss_grid_w(self):
+        """The losses at the grid points, |T omega| (1 / eta - 1), W, shape (torques, speeds)."""
+        import numpy as np
+
+        p = np.outer(self.torque_nm, self.speed_radps)
+        return p * (1.0 / np.asarray(self.efficiency) - 1.0)
+
+    def to_dict(self) -> dict[str, list]:
+        return {"torque_nm": list(self.torque_nm), "speed_radps": list(self.speed_radps),
+                "efficiency": [list(r) for r in self.efficiency]}
+
+    @classmethod
+    def from_losses(cls, torque_nm, speed_radps, loss_w) -> EfficiencyMap:
+        """The map of given losses on a grid (torque and speed > 0): eta = P / (P + loss)."""
+        import numpy as np
+
+        p = np.outer(torque_nm, speed_radps)
+        eta = p / (p + np.asarray(loss_w, float))
+        return cls(tuple(float(v) for v in torque_nm), tuple(float(v) for v in speed_radps),
+                   tuple(tuple(float(v) for v in row) for row in eta))
+
+
+_MAP_FUNCTIONS: dict[EfficiencyMap, Any] = {}
+
+
+def map_loss_function(m: EfficiencyMap):
+    """The map's loss as a ``casadi.Function`` (T, omega) -> W (built once per map)."""
+    fn = _MAP_FUNCTIONS.get(m)
+    if fn is None:
+        import casadi as ca
+        import numpy as np
+
+        grid = m.loss_grid_w()
+        spline = ca.interpolant("efficiency_map_loss", "bspline", [list(m.torque_nm), list(m.speed_radps)],
+                                np.asarray(grid).ravel(order="F").tolist())
+        t, w = ca.SX.sym("torque_nm"), ca.SX.sym("omega_radps")
+        ta = (t * t + MAP_ABS_EPS[0] ** 2) ** 0.5  # |T| + eps^2 / (2 |T|): no offset where the map matters
+        wa = (w * w + MAP_ABS_EPS[1] ** 2) ** 0.5
+        tc = ca.fmin(ca.fmax(ta, m.torque_nm[0]), m.torque_nm[-1])
+        wc = ca.fmin(ca.fmax(wa, m.speed_radps[0]), m.speed_radps[-1])
+        fn = ca.Function("map_loss", [t, w], [spline(ca.vertcat(tc, wc))], ["torque_nm", "omega_radps"], ["loss_w"])
+        _MAP_FUNCTIONS[m] = fn
+    return fn
+
+
+def _map_loss_w(torque_nm, omega_radps, m: EfficiencyMap):
+    """The map's loss of CasADi expressions (elementwise) or numpy arrays (broadcast)."""
+    import casadi as ca
+    import numpy as np
+
+    fn = map_loss_function(m)
+    if isinstance(torque_nm, (ca.SX, ca.MX)) or isinstance(omega_radps, (ca.SX, ca.MX)):
+        t, w = ca.SX(torque_nm) if not isinstance(torque_nm, (ca.SX, ca.MX)) else torque_nm, omega_radps
+        w = ca.SX(w) if not isinstance(w, (ca.SX, ca.MX)) else w
+        n = max(t.numel(), w.numel())
+        if n == 1:
+            return fn(t, w)
+        return ca.vertcat(*[fn(t[i] if t.numel() > 1 else t, w[i] if w.numel() > 1 else w) for i in range(n)])
+    t, w = np.broadcast_arrays(np.asarray(torque_nm, float), np.asarray(omega_radps, float))
+    if t.size == 0:
+        return np.zeros(t.shape)
+    out = np.asarray(fn(t.reshape(1, -1), w.reshape(1, -1))).reshape(t.shape)
+    return out if out.ndim else float(out)
 
 
 @dataclass(frozen=True)
@@ -69,9 +201,18 @@ class EnergyParams:
     """P_charge: largest battery charge power, W (limits regeneration of all motors together)."""
     usable_energy_kwh: float = 20.0
     """Usable battery energy, kWh (the state of energy starts there; no run may use more)."""
+    efficiency_map: EfficiencyMap | None = None
+    """A motor efficiency map (:class:`EfficiencyMap`): its losses are added to the coefficient
+    losses above (set those to 0 for the map alone; in a TOML ``[energy]`` table with an
+    ``[energy.efficiency_map]`` the coefficients default to 0). The inverter loss applies on top
+    unless ``inverter_efficiency = 1`` (a map of motor and inverter together). None: coefficients only."""
 
     def __post_init__(self) -> None:
+        if self.efficiency_map is not None and not isinstance(self.efficiency_map, EfficiencyMap):
+            raise EnergyError(f"energy.efficiency_map must be an EfficiencyMap, got {type(self.efficiency_map).__name__}")
         for f in fields(self):
+            if f.name == "efficiency_map":
+                continue
             v = getattr(self, f.name)
             check_number(v, f"energy.{f.name}", EnergyError, what="a finite number")
             if v < 0:
@@ -87,13 +228,22 @@ class EnergyParams:
     def loss_free(self) -> bool:
         """No motor or inverter losses."""
         return (self.copper_loss_w_per_nm2 == 0 and self.iron_loss_w_per_radps == 0
-                and self.windage_loss_w_per_radps2 == 0 and self.inverter_efficiency == 1)
+                and self.windage_loss_w_per_radps2 == 0 and self.inverter_efficiency == 1
+                and self.efficiency_map is None)
 
     def replace(self, **changes) -> EnergyParams:
         return dataclasses.replace(self, **changes)
 
-    def to_dict(self) -> dict[str, float]:
-        return dataclasses.asdict(self)
+    def to_dict(self) -> dict[str, Any]:
+        """The ``[energy]`` table (the map only when there is one: a vehicle without describes itself as before)."""
+        d: dict[str, Any] = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "efficiency_map"}
+        if self.efficiency_map is not None:
+            d["efficiency_map"] = self.efficiency_map.to_dict()
+        return d
+
+
+COEFFICIENTS = ("copper_loss_w_per_nm2", "iron_loss_w_per_radps", "windage_loss_w_per_radps2")
+"""The loss coefficients, 0 by default in a TOML ``[energy]`` table that has an efficiency map."""
 
 
 def energy_from_dict(data: Any, *, source: str = "<dict>") -> EnergyParams:
@@ -104,7 +254,20 @@ def energy_from_dict(data: Any, *, source: str = "<dict>") -> EnergyParams:
     bad = [k for k in data if k not in known]
     if bad:
         raise EnergyError(f"{source}: unknown energy parameter {bad[0]!r}")
+    data = dict(data)
     try:
+        if "efficiency_map" in data:
+            m = data["efficiency_map"]
+            if not isinstance(m, dict):
+                raise EnergyError("[energy.efficiency_map] must be a table with torque_nm, speed_radps and efficiency")
+            mknown = {f.name for f in fields(EfficiencyMap)}
+            extra = [k for k in m if k not in mknown]
+            missing = [k for k in sorted(mknown) if k not in m]
+            if extra or missing:
+                raise EnergyError(f"energy.efficiency_map: {'unknown key ' + repr(extra[0]) if extra else 'missing ' + repr(missing[0])}")
+            data["efficiency_map"] = EfficiencyMap(**m)
+            for k in COEFFICIENTS:
+                data.setdefault(k, 0.0)
         return EnergyParams(**data)
     except EnergyError as exc:
         raise EnergyError(f"{source}: {exc}") from None
@@ -119,10 +282,13 @@ def _abs(x, eps: float):
 
 
 def motor_loss_w(torque_nm, omega_radps, e: EnergyParams):
-    """Motor losses P_loss = k_c T_m^2 + k_i |omega| + k_w omega^2, W (per motor)."""
+    """Motor losses P_loss = k_c T_m^2 + k_i |omega| + k_w omega^2 (+ the efficiency map's), W (per motor)."""
     w_abs = _abs(omega_radps, 1e-3)
-    return (e.copper_loss_w_per_nm2 * torque_nm * torque_nm + e.iron_loss_w_per_radps * w_abs
+    loss = (e.copper_loss_w_per_nm2 * torque_nm * torque_nm + e.iron_loss_w_per_radps * w_abs
             + e.windage_loss_w_per_radps2 * omega_radps * omega_radps)
+    if e.efficiency_map is not None:
+        loss = loss + _map_loss_w(torque_nm, omega_radps, e.efficiency_map)
+    return loss
 
 
 def inverter_loss_w(torque_nm, omega_radps, e: EnergyParams):

@@ -181,6 +181,8 @@ class VehicleParams:
         d["controller"] = {k: list(v) for k, v in d["controller"].items()}
         if d["energy"] is None:
             d.pop("energy")  # a vehicle without an energy model describes itself as before
+        else:
+            d["energy"] = self.energy.to_dict()  # an efficiency map only when there is one
         return d
 
 

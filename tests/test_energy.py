@@ -8,6 +8,7 @@ unconstrained use. Hairpin (open, 5 m) and a small oval (closed) keep it short.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -142,10 +143,9 @@ def test_loss_free_model_without_budget_equals_todays_time(hairpin_runs):
 
 
 def _balance(traj: Trajectory) -> dict[str, float]:
-    """The discrete energy balance of an Euler solution from its states and tyre forces (J)."""
-    from core.params import load_vehicle as lv
-
-    p = lv("mintime2014")
+    """The discrete energy balance of an Euler solution from its states and tyre forces (J), with
+    the run's own vehicle and loss model."""
+    p = traj.vehicle()
     vm = VehicleModel(p)
     s = traj.samples
     dt = np.diff(s["t_s"])
@@ -168,21 +168,26 @@ def _balance(traj: Trajectory) -> dict[str, float]:
         "resistance": float(np.sum(dt * (res[0] * vxm + res[1] * vym))),
         "tyre_slip": float(np.sum(dt[:, None] * (fl * vl * kappa - fc * vc))),
         "brake": float(np.sum(dt[:, None] * (-tb * omega_mid))),
-        "losses": float(np.sum(dt[:, None] * em.losses_w(tm, omega_mid, EnergyParams()))),
+        "losses": float(np.sum(dt[:, None] * em.losses_w(tm, omega_mid, p.energy))),
         "shaft": float(np.sum(dt[:, None] * tm * omega_mid)),
         "battery": float(s["battery_energy_j"][-1]),
     }
     return out
 
 
-def test_energy_balance_closes(hairpin_runs):
-    """battery = dKE + resistance work + tyre slip losses + friction braking + motor losses (Euler, to IPOPT's tolerance)."""
-    _, acct = hairpin_runs
-    b = _balance(acct)
+def _assert_balance(traj: Trajectory) -> dict[str, float]:
+    b = _balance(traj)
     assert b["tyre_slip"] > 0 and b["brake"] >= -1e-6 and b["losses"] > 0 and b["resistance"] > 0
     mech = b["kinetic"] + b["resistance"] + b["tyre_slip"] + b["brake"]
     assert b["shaft"] == pytest.approx(mech, rel=1e-4, abs=50.0)
     assert b["battery"] == pytest.approx(mech + b["losses"], rel=1e-4, abs=50.0)
+    return b
+
+
+def test_energy_balance_closes(hairpin_runs):
+    """battery = dKE + resistance work + tyre slip losses + friction braking + motor losses (Euler, to IPOPT's tolerance)."""
+    _, acct = hairpin_runs
+    _assert_balance(acct)
     # the stats agree with the samples: net = traction - regeneration + losses
     x = acct.stats.extra
     assert x["energy_kwh"] == pytest.approx(x["traction_kwh"] - x["regen_kwh"] + x["losses_kwh"], rel=1e-9)
@@ -277,3 +282,112 @@ def test_pareto_arguments_are_checked_before_solving():
         pareto_front(sc, fractions=(0.9, 1.2))
     with pytest.raises(EnergyError, match="unknown front 'warp'"):
         pareto_fronts(sc, names=("warp",))
+
+
+# -- all powertrains: 4WIM with four-wheel steering ---------------------------------------------------
+def test_four_wheel_steering_with_energy_balance_and_budget():
+    """4wim-4ws (rear steer free): the balance closes with every wheel's own steer, a binding budget
+    is met and costs time, and the steering does not make it slower than 4wim-2ws at equal energy."""
+    sc = dict(track="hairpin", limits="motors", ds_m=10.0, powertrain="4wim-4ws")
+    acct = MinTimeProblem(Scenario(**sc, energy=True)).solve()
+    assert acct.stats.status in mintime.OK_STATUSES
+    assert np.ptp(acct["steer_rad"][:, 2]) > 1e-3  # the rear wheels do steer
+    _assert_balance(acct)
+    e0 = acct.stats.extra["energy_kwh"]
+    b = MinTimeProblem(Scenario(**sc, energy_kwh=0.7 * e0)).solve(warm_start=acct)
+    assert b.stats.status in mintime.OK_STATUSES
+    assert b.stats.extra["energy_kwh"] <= 0.7 * e0 * (1 + 1e-6) and b.duration_s > acct.duration_s + 1e-3
+    _assert_balance(b)
+    two = MinTimeProblem(Scenario(**{**sc, "powertrain": "4wim-2ws"}, energy_kwh=0.7 * e0)).solve()
+    assert two.stats.status in mintime.OK_STATUSES
+    assert b.duration_s <= two.duration_s * (1 + 1e-4)  # 4ws has 2ws as a special case (rear steer 0)
+
+
+# -- the efficiency map ------------------------------------------------------------------------
+MAP_T = np.linspace(20.0, 800.0, 12)
+MAP_W = np.linspace(2.0, 250.0, 14)
+
+
+def _coefficient_map() -> em.EfficiencyMap:
+    """The default coefficient model's motor losses as an efficiency map."""
+    T, W = np.meshgrid(MAP_T, MAP_W, indexing="ij")
+    return em.EfficiencyMap.from_losses(MAP_T, MAP_W, em.motor_loss_w(T, W, EnergyParams()))
+
+
+def _map_toml(tmp_path, m: em.EfficiencyMap) -> Path:
+    rows = ",\n  ".join("[" + ", ".join(f"{v:.17g}" for v in r) + "]" for r in m.efficiency)
+    text = (f'base = "mintime2014"\n\n[energy]\ninverter_efficiency = 0.98\n\n[energy.efficiency_map]\n'
+            f'torque_nm = [{", ".join(f"{v:.17g}" for v in m.torque_nm)}]\n'
+            f'speed_radps = [{", ".join(f"{v:.17g}" for v in m.speed_radps)}]\nefficiency = [\n  {rows}\n]\n')
+    f = tmp_path / "map_car.toml"
+    f.write_text(text)
+    return f
+
+
+def test_efficiency_map_agrees_with_the_coefficients_it_was_made_from(tmp_path):
+    m = _coefficient_map()
+    coef = EnergyParams()
+    p = load_vehicle(_map_toml(tmp_path, m))
+    e = p.energy
+    assert e.efficiency_map == m and e.copper_loss_w_per_nm2 == e.iron_loss_w_per_radps == 0.0  # a map alone
+    rng = np.random.default_rng(1)
+    t = rng.uniform(MAP_T[0], MAP_T[-1], 2000) * rng.choice([-1.0, 1.0], 2000)  # both quadrants
+    w = rng.uniform(MAP_W[0], MAP_W[-1], 2000)
+    a, b = em.losses_w(t, w, coef), em.losses_w(t, w, e)
+    np.testing.assert_allclose(b, a, rtol=1e-4, atol=0.05)  # the spline reproduces the quadratic model
+    # the same numbers over CasADi (the OCP) and numpy (the outputs)
+    ts, ws = ca.SX.sym("t", 4), ca.SX.sym("w", 4)
+    f = ca.Function("p", [ts, ws], [em.electrical_power_w(ts, ws, e)])
+    np.testing.assert_allclose(np.asarray(f(t[:4], w[:4])).ravel(), em.electrical_power_w(t[:4], w[:4], e), rtol=1e-12)
+    # outside the grid: the edge's loss (clamped), never the spline's zero
+    assert em.motor_loss_w(5.0, 100.0, e) == pytest.approx(em.motor_loss_w(MAP_T[0], 100.0, e), rel=1e-4)
+    assert em.motor_loss_w(900.0, 100.0, e) == pytest.approx(em.motor_loss_w(MAP_T[-1], 100.0, e), rel=1e-9)
+    # the map's own efficiency where it was given
+    eta = MAP_T[5] * MAP_W[7] / (MAP_T[5] * MAP_W[7] + em.motor_loss_w(MAP_T[5], MAP_W[7], e))
+    assert eta == pytest.approx(m.efficiency[5][7], abs=1e-6)
+    # the vehicle describes itself with its map and comes back equal (scenario hash, run files)
+    assert p.replace(energy=None).to_dict().get("energy") is None
+    assert vehicle_from_dict(p.to_dict()).energy == e
+    assert "efficiency_map" not in load_vehicle("mintime2014").to_dict()["energy"]  # no map: as before
+
+
+def test_efficiency_map_in_the_ocp_energy_balance_and_agreement(tmp_path):
+    """The OCP with the map: the balance closes with the map's losses; the map made from the
+    coefficients gives the coefficient model's lap (time, energy, losses)."""
+    path = _map_toml(tmp_path, _coefficient_map())
+    sc = dict(track="hairpin", limits="motors", ds_m=10.0)
+    coef = MinTimeProblem(Scenario(**sc, energy=True)).solve()
+    mapped = MinTimeProblem(Scenario(**sc, vehicle=str(path), energy=True)).solve()
+    assert mapped.stats.status in mintime.OK_STATUSES and coef.stats.status in mintime.OK_STATUSES
+    assert mapped.vehicle().energy.efficiency_map is not None
+    _assert_balance(mapped)
+    assert mapped.duration_s == pytest.approx(coef.duration_s, rel=1e-5)
+    for k in ("energy_kwh", "losses_kwh", "regen_kwh"):
+        assert mapped.stats.extra[k] == pytest.approx(coef.stats.extra[k], rel=2e-3), k
+    e0 = coef.stats.extra["energy_kwh"]
+    b = MinTimeProblem(Scenario(**sc, vehicle=str(path), energy_kwh=0.7 * e0)).solve(warm_start=mapped)
+    assert b.stats.status in mintime.OK_STATUSES and b.stats.extra["energy_kwh"] <= 0.7 * e0 * (1 + 1e-6)
+    _assert_balance(b)
+
+
+@pytest.mark.parametrize("change,match", [
+    ({"torque_nm": [0, 100, 90, 300]}, r"torque_nm must be strictly increasing: torque_nm\[2\] = 90"),
+    ({"speed_radps": [0, 10, float("nan"), 30, 40]}, r"speed_radps\[2\] must be a finite number"),
+    ({"speed_radps": [-1, 10, 20, 30, 40]}, r"speed_radps\[0\] must be >= 0"),
+    ({"torque_nm": [0, 100, 200]}, "at least 4 numbers"),
+    ({"efficiency": [[0.9] * 5] * 3 + [[0.9, 0.9, 1.2, 0.9, 0.9]]}, r"efficiency\[3\]\[2\] must lie in \(0, 1\], got 1.2"),
+    ({"efficiency": [[0.9] * 5] * 3 + [[0.9, 0.9, float("nan"), 0.9, 0.9]]}, r"efficiency\[3\]\[2\] must be a finite"),
+    ({"efficiency": [[0.9] * 5] * 3}, "one row per torque"),
+    ({"efficiency": [[0.9] * 5] * 3 + [[0.9] * 4]}, r"efficiency\[3\] must have one value per speed"),
+    ({"losses": 1}, "unknown key 'losses'"),
+])
+def test_bad_efficiency_maps(change, match):
+    good = {"torque_nm": [50, 100, 200, 400], "speed_radps": [10, 20, 50, 100, 200], "efficiency": [[0.9] * 5] * 4}
+    table = {"efficiency_map": {**good, **change}}
+    with pytest.raises(EnergyError, match=match):
+        energy_from_dict(table, source="car.toml")
+    with pytest.raises(ParameterError, match=match):
+        vehicle_from_dict({"energy": table}, source="car.toml")
+    energy_from_dict({"efficiency_map": good})  # the good one loads
+    with pytest.raises(EnergyError, match="missing 'efficiency'"):
+        energy_from_dict({"efficiency_map": {"torque_nm": good["torque_nm"], "speed_radps": good["speed_radps"]}})
