@@ -272,6 +272,8 @@ def load_vehicle(name_or_path: str | Path) -> VehicleParams:
     p = Path(name_or_path)
     if p.suffix != ".toml":
         cand = VEHICLES_DIR / f"{name_or_path}.toml"
+        if not cand.exists() and p.is_dir():
+            raise ParameterError(f"{p}: is a directory, not a vehicle file (a preset name or a .toml file)")
         if not cand.exists():
             raise ParameterError(f"unknown vehicle {str(name_or_path)!r}; presets: {', '.join(vehicle_presets())}")
         p = cand

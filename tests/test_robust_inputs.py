@@ -73,10 +73,29 @@ def test_geojson_points_too_close_and_nesting_too_deep(tmp_path):
         load_track(d)
 
 
-def test_a_directory_as_a_track_says_so(tmp_path):
+def test_a_directory_as_a_track_says_so(tmp_path, monkeypatch):
     (tmp_path / "t.csv").mkdir()
     with pytest.raises(TrackError, match="is a directory"):
         load_track(tmp_path / "t.csv")
+    # without a track suffix too: a path, or a bare name that is not a track but a directory here
+    (tmp_path / "laps").mkdir()
+    monkeypatch.chdir(tmp_path)
+    for name in (str(tmp_path / "laps"), "laps", "laps/"):
+        with pytest.raises(TrackError, match="is a directory, not a track file"):
+            load_track(name)
+    with pytest.raises(TrackError, match="unknown track 'nowhere'"):
+        load_track("nowhere")
+
+
+def test_a_directory_as_a_vehicle_says_so(tmp_path, monkeypatch):
+    from core.params import ParameterError, load_vehicle
+
+    (tmp_path / "cars").mkdir()
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(ParameterError, match="is a directory, not a vehicle file"):
+        load_vehicle("cars")
+    with pytest.raises(ParameterError, match="unknown vehicle 'nocar'"):
+        load_vehicle("nocar")
 
 
 def test_serve_example_refuses_the_big_circle_at_once(tmp_path):

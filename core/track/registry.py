@@ -133,8 +133,12 @@ def load_track(name_or_path: str | os.PathLike, **options: Any) -> Track:
             opts = dict(options)
             width = opts.pop("width_m", MONACO_WIDTH_M)
             return _call(functools.partial(load_geojson, p, width), key, opts)
+        if p.is_dir():
+            raise TrackError(f"{key}: is a directory, not a track file")
         raise TrackError(f"{key}: unknown track file type {suffix or '(none)'!r}; use .csv, .geojson or .json")
     name = key.strip().lower()
+    if name not in track_names() and p.is_dir():
+        raise TrackError(f"{key}: is a directory, not a track file (a track name or a .csv/.geojson/.json file)")
     if name not in track_names():
         raise TrackError(f"unknown track {key!r}; valid names: {', '.join(track_names())} "
                          f"(or a path to a .csv/.geojson/.json file)")
