@@ -127,6 +127,19 @@ def test_dashboard_in_a_browser(server, shots):
             page.screenshot(path=str(shots / "dashboard-start.png"), timeout=180_000)
 
             step[0] = "upload"
+            # a file over the 20 MB limit is refused by the page before a byte is sent: the tab says
+            # so at once, the browser stays connected (no "dropped" line in the server log)
+            big = shots / "big_track.csv"
+            with open(big, "wb") as fh:
+                fh.truncate(21_000_000)
+            with page.expect_file_chooser() as fc:
+                page.get_by_role("button", name="Upload track (CSV / GeoJSON)").click()
+            t_big = time.monotonic()
+            fc.value.set_files(str(big))
+            expect(page.get_by_text(re.compile(r"big_track\.csv: not uploaded: file too large \(21\.0 MB")).first
+                   ).to_be_visible(timeout=30_000)
+            print(f"21 MB upload refused in the browser: message after {time.monotonic() - t_big:.2f} s")
+            assert "dropped" not in log.read_text()
             # upload tracks: a malformed CSV gives a readable error, a valid one becomes selectable
             bad = shots / "bad_track.csv"
             bad.write_text("x_m,y_m\n1,2\n3,4\n")

@@ -3,6 +3,7 @@ HTTP and websocket requests, security headers, the upload limit while receiving,
 on loopback only, upload names, no raw exception texts."""
 from __future__ import annotations
 
+import time
 import urllib.error
 import urllib.request
 
@@ -158,3 +159,71 @@ def test_upload_handlers_run_after_viasers(dash):
     hs = dash.server.gui._websock_interface._incoming_handlers
     for cls in (_messages.FileTransferStartUpload, _messages.FileTransferPart):
         assert len(hs[cls]) >= 2 and hs[cls][-1].__qualname__.startswith("limit_uploads")
+
+
+def _send(ws, message) -> None:
+    import msgspec
+
+    ws.send(msgspec.msgpack.encode(message.as_serializable_dict()))
+
+
+@pytest.mark.parametrize("how", ["declared", "sent"])
+def test_an_oversized_upload_ends_the_connection_at_once(dash, how):
+    """A client that bypasses the page's size check: the server drops the transfer and closes the
+    websocket (1009) on the start message (declared size over the limit) or on the first part past
+    the limit, so the rest of the file is never read; other browsers keep their connection."""
+    import viser
+    from viser import _messages
+    from websockets.exceptions import ConnectionClosed
+    from websockets.sync.client import connect
+
+    from app.dashboard.guard import CLOSE_MESSAGE_TOO_BIG
+    from app.dashboard.tabs.scenario import MAX_UPLOAD_BYTES, ScenarioTab
+
+    url, origin = f"ws://127.0.0.1:{dash.port}", f"http://127.0.0.1:{dash.port}"
+    proto = [f"viser-v{viser.__version__}"]
+    camera = _messages.ViewerCameraMessage(wxyz=(1.0, 0.0, 0.0, 0.0), position=(0.0, 0.0, 10.0), fov=1.0, near=0.1,
+                                           far=1000.0, image_height=600, image_width=800, look_at=(0.0, 0.0, 0.0),
+                                           up_direction=(0.0, 0.0, 1.0))
+    before = set(dash.sessions)
+    with connect(url, origin=origin, subprotocols=proto, open_timeout=10, max_size=None) as other, \
+            connect(url, origin=origin, subprotocols=proto, open_timeout=10, max_size=None) as ws:
+        for c in (other, ws):
+            _send(c, camera)  # viser starts a session at the browser's first camera report
+        end = time.monotonic() + 60
+        tab = None
+        while time.monotonic() < end:  # both sessions built (their upload buttons exist)
+            for c in (other, ws):
+                try:
+                    while True:
+                        c.recv(timeout=0.01)
+                except TimeoutError:
+                    pass
+            new = sorted(set(dash.sessions) - before)
+            tabs = [dash.sessions[k].tab(ScenarioTab) for k in new]
+            if len(new) == 2 and all(t is not None and hasattr(t, "w_upload") for t in tabs):
+                tab = tabs[-1]
+                break
+        assert tab is not None, "the two sessions were built"
+        button = tab.w_upload._impl.uuid
+        client = dash.server.get_clients()[max(set(dash.sessions) - before)]
+        hs = client.gui._websock_interface._incoming_handlers  # this browser's GUI: the limit after viser's own
+        for cls in (_messages.FileTransferStartUpload, _messages.FileTransferPart):
+            assert hs[cls][-1].__qualname__.startswith("limit_uploads")
+        part = 512 * 1024
+        size = MAX_UPLOAD_BYTES + 5 * part if how == "declared" else 2 * part  # "sent": a lie of two parts
+        _send(ws, _messages.FileTransferStartUpload(source_component_uuid=button, transfer_uuid="t1",
+                                                    filename="big.csv", mime_type="text/csv",
+                                                    part_count=-(-size // part), size_bytes=size))
+        t0 = time.monotonic()
+        if how == "sent":  # one part larger than the whole limit
+            _send(ws, _messages.FileTransferPart(source_component_uuid=button, transfer_uuid="t1", part_index=0,
+                                                 content=b"x" * (MAX_UPLOAD_BYTES + 1)))
+        with pytest.raises(ConnectionClosed) as ei:
+            while time.monotonic() - t0 < 30:
+                ws.recv(timeout=30)
+        print(f"upload over the limit ({how}): connection closed {time.monotonic() - t0:.2f} s after the "
+              f"{'start message' if how == 'declared' else 'oversized part'}")
+        assert ei.value.rcvd is not None and ei.value.rcvd.code == CLOSE_MESSAGE_TOO_BIG
+        assert "t1" not in dash.server.gui._current_file_upload_states
+        other.ping().wait(10)  # the other browser is still served

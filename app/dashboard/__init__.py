@@ -263,6 +263,11 @@ class Dashboard:
             return list(self.sessions.values())
 
     def _on_connect(self, client) -> None:
+        from app.dashboard import guard
+        from app.dashboard.tabs.scenario import MAX_UPLOAD_BYTES
+
+        # this browser's GUI has its own upload buffers: the limit is enforced on them, after viser's handlers
+        guard.limit_uploads(client, MAX_UPLOAD_BYTES, self._on_upload_refused)
         s = self._Session(self, client)
         with self._sessions_lock:
             self.sessions[client.client_id] = s

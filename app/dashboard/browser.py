@@ -15,13 +15,19 @@ that
   (the time-energy front) a click on a point sends ``pick:KEY`` instead, the point's
   ``customdata`` (a run key), which the session turns into showing that run;
 * titles the tab "TorqueLab" and hides viser's own "File uploaded successfully" toast (the
-  dashboard reports an upload's outcome itself, so the two cannot contradict each other).
+  dashboard reports an upload's outcome itself, so the two cannot contradict each other);
+* refuses a file chosen for upload that is larger than the server's limit before a byte is sent
+  (``__tl.maxUpload``): the choice never reaches viser's upload code, and the refusal goes back
+  through the same hidden field (``upload-refused|SIZE|NAME|n``), so the Scenario tab says so. A
+  client that sends an oversized file anyway is disconnected by the server
+  (:func:`app.dashboard.guard.limit_uploads`).
 """
 from __future__ import annotations
 
 import json
 import math
 from collections.abc import Callable
+from urllib.parse import unquote
 
 SEEK_LABEL = "tl-seek"
 
@@ -100,6 +106,27 @@ SCRIPT = r"""
     setter.call(inp, x.toFixed(4) + "|" + (++tl.n));
     inp.dispatchEvent(new Event("input", { bubbles: true }));
   };
+  tl.note = function (kind, parts) {
+    const f = findSeek();
+    if (!f) return;
+    setter.call(f.inp, kind + "|" + parts.join("|") + "|" + (++tl.n));
+    f.inp.dispatchEvent(new Event("input", { bubbles: true }));
+  };
+  // capture phase on window: runs before React's listeners on its root, so an oversized file never
+  // reaches viser's upload code (which would queue every part on the websocket at once)
+  window.addEventListener("change", (ev) => {
+    const t = ev.target;
+    if (!tl.maxUpload || !t || t.tagName !== "INPUT" || t.type !== "file" || !t.files) return;
+    for (const f of Array.from(t.files)) {
+      if (f.size > tl.maxUpload) {
+        ev.stopImmediatePropagation();
+        ev.preventDefault();
+        t.value = "";
+        tl.note("upload-refused", [String(f.size), encodeURIComponent(f.name)]);
+        return;
+      }
+    }
+  }, true);
   const xAt = (gd, ev) => {
     const fl = gd._fullLayout;
     if (!fl || !fl.xaxis || (fl.meta || {}).cursor !== "x") return null;
@@ -169,18 +196,24 @@ class Bridge:
 
     ``on_seek(x)`` receives the plot x value (distance or time, whichever the plots show)
     clicked or dragged to; ``on_pick(key)`` the ``customdata`` of a point clicked in a
-    ``"pick"`` figure.
+    ``"pick"`` figure; ``on_upload_refused(filename, size_bytes)`` a file the browser refused to
+    upload because it is larger than ``max_upload_bytes``.
     """
 
-    def __init__(self, client, on_seek: Callable[[float], None], on_pick: Callable[[str], None] | None = None) -> None:
+    def __init__(self, client, on_seek: Callable[[float], None], on_pick: Callable[[str], None] | None = None, *,
+                 max_upload_bytes: int | None = None,
+                 on_upload_refused: Callable[[str, int], None] | None = None) -> None:
         self.client = client
         self.on_seek = on_seek
         self.on_pick = on_pick
+        self.on_upload_refused = on_upload_refused
         self.w_seek = client.gui.add_text(SEEK_LABEL, "")
         self.w_seek.on_update(self._on_update)
         self._last_cursor = ""
         self.run_js(SCRIPT)
         self.run_js(f"window.__tl&&(__tl.seekId={json.dumps(self.w_seek._impl.uuid)});")
+        if max_upload_bytes is not None:
+            self.run_js(f"window.__tl&&(__tl.maxUpload={int(max_upload_bytes)});")
 
     def run_js(self, source: str) -> None:
         from viser._messages import RunJavascriptMessage
@@ -197,7 +230,17 @@ class Bridge:
     def _on_update(self, event) -> None:
         if event.client is None:
             return
-        raw = str(self.w_seek.value).rsplit("|", 1)[0].strip()
+        value = str(self.w_seek.value)
+        if value.startswith("upload-refused|"):
+            parts = value.split("|")
+            if len(parts) >= 3 and self.on_upload_refused is not None:
+                try:
+                    size = int(parts[1])
+                except ValueError:
+                    return
+                self.on_upload_refused(unquote(parts[2])[:300], size)
+            return
+        raw = value.rsplit("|", 1)[0].strip()
         if raw.startswith("pick:"):
             if self.on_pick is not None and raw[5:]:
                 self.on_pick(raw[5:])

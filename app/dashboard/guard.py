@@ -201,28 +201,48 @@ def guarded_serve(policy: OriginPolicy) -> Iterator[None]:
 # ---------------------------------------------------------------------------------------------
 # Uploads: the size limit enforced while the parts arrive
 # ---------------------------------------------------------------------------------------------
-def limit_uploads(server, max_bytes: int, on_refused: Callable[[int, str, int], None]) -> None:
-    """Drop an upload as soon as it is known to exceed ``max_bytes``.
+CLOSE_MESSAGE_TOO_BIG = 1009
+"""Websocket close code of a client disconnected for an oversized upload (RFC 6455: message too big)."""
+CLOSE_TIMEOUT_S = 1.0
+"""How long the closing handshake of such a client may take before its TCP connection is cut."""
 
-    viser (1.1) has no upload limit of its own: it buffers every part of a file in memory until
-    the last arrives. Its websocket handlers run in registration order, so handlers added here
-    after viser's run right after them: on the start message (declared size above the limit) and
-    on each part (bytes received above it) the transfer's buffer is discarded, so the parts still
-    in flight are ignored by viser and never assembled. ``on_refused(client_id, filename, bytes)``
-    is called once per dropped transfer. The browser still sends what it has queued (viser's
-    client cannot be told to stop); the server keeps none of it.
+
+def limit_uploads(owner, max_bytes: int, on_refused: Callable[[int, str, int], None], *,
+                  disconnect: bool = True) -> None:
+    """Drop an upload to ``owner``'s GUI as soon as it is known to exceed ``max_bytes``, and end its transfer.
+
+    ``owner`` is a ``viser.ClientHandle`` (call this in the connect callback, for the upload buttons
+    of that browser's ``client.gui``) or the ``viser.ViserServer`` (for server-level buttons): each
+    GUI keeps its own upload buffers and dispatches its own messages. viser (1.1) has no upload
+    limit of its own: it buffers every part of a file in memory until the last arrives. A GUI's
+    websocket handlers run in registration order, so handlers added here after viser's (which the
+    GUI registers when it is made) run right after them: on the start message (declared size above
+    the limit) and on each part (bytes received above it) the transfer's buffer is discarded, so the
+    parts still in flight are ignored by viser and never assembled. ``on_refused(client_id,
+    filename, bytes)`` is called once per dropped transfer.
+
+    viser's client puts every part of a file on the websocket at once and cannot be told to stop,
+    so with ``disconnect`` the client's connection is closed too (code
+    :data:`CLOSE_MESSAGE_TOO_BIG`, cut after :data:`CLOSE_TIMEOUT_S`): the rest of the transfer
+    is never read. The browser reconnects as a new session. The dashboard's page refuses an
+    oversized file before sending it (:mod:`app.dashboard.browser`), so only a client that
+    bypasses the page meets this.
     """
     from viser import _messages
 
-    gui = server.gui
+    gui = owner.gui
     states = gui._current_file_upload_states
     iface = gui._websock_interface
+    server = getattr(owner, "_viser_server", owner)  # a ClientHandle's server, or the server itself
 
     def drop(client_id, transfer_uuid: str, size: int) -> None:
         st = states.pop(transfer_uuid, None)
         if st is not None:
-            log.warning("upload %r dropped: %d bytes > limit %d", st.get("filename"), size, max_bytes)
+            log.warning("upload %r dropped: %d bytes > limit %d%s", st.get("filename"), size, max_bytes,
+                        "; client disconnected" if disconnect else "")
             on_refused(client_id, str(st.get("filename", "")), size)
+            if disconnect:
+                disconnect_client(server, client_id, f"upload over the {max_bytes / 1e6:.0f} MB limit")
 
     def on_start(client_id, message) -> None:
         if int(message.size_bytes) > max_bytes:
@@ -235,6 +255,35 @@ def limit_uploads(server, max_bytes: int, on_refused: Callable[[int, str, int], 
 
     iface.register_handler(_messages.FileTransferStartUpload, on_start)
     iface.register_handler(_messages.FileTransferPart, on_part)
+
+
+def disconnect_client(server, client_id, reason: str) -> bool:
+    """Close one client's websocket (code :data:`CLOSE_MESSAGE_TOO_BIG`, ``reason``), from any thread;
+    the TCP connection is cut if the closing handshake takes longer than :data:`CLOSE_TIMEOUT_S`.
+    False if that client has no live connection (or ``server`` is not a running viser server)."""
+    import asyncio
+
+    ws = getattr(server, "_websock_server", None)
+    conn = (getattr(ws, "_live_connections", None) or {}).get(client_id)
+    if conn is None:
+        return False
+
+    async def close() -> None:
+        conn.close_timeout = CLOSE_TIMEOUT_S
+        await conn.close(CLOSE_MESSAGE_TOO_BIG, reason[:120])
+
+    try:
+        running = asyncio.get_running_loop()
+    except RuntimeError:
+        running = None
+    loop = getattr(ws, "_background_event_loop", None)
+    if running is not None and (loop is None or running is loop):
+        running.create_task(close())
+    elif loop is not None:
+        asyncio.run_coroutine_threadsafe(close(), loop)
+    else:
+        return False
+    return True
 
 
 def upload_file_name(name: str | None, max_len: int = 80) -> str:

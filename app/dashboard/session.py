@@ -80,10 +80,20 @@ class Session:
     # construction --------------------------------------------------------------------
     def start(self) -> None:
         with self.lock:
-            self.bridge = Bridge(self.client, self.seek_x, self.front.pick)
+            from app.dashboard.tabs.scenario import MAX_UPLOAD_BYTES
+
+            self.bridge = Bridge(self.client, self.seek_x, self.front.pick, max_upload_bytes=MAX_UPLOAD_BYTES,
+                                 on_upload_refused=self._upload_refused_in_browser)
             self.scene = RunScene(self.client.scene)
             self._build_gui()
             self.on_runs_changed(select_latest=True)
+
+    def _upload_refused_in_browser(self, filename: str, size: int) -> None:
+        from app.dashboard.tabs.scenario import ScenarioTab
+
+        tab = self.tab(ScenarioTab)
+        if tab is not None:
+            tab.upload_refused(filename, size)
 
     def tab(self, cls: type) -> Any:
         """This session's instance of tab class ``cls`` (None if it is not in TABS)."""
