@@ -3,7 +3,9 @@
 1. First screen: ``torquelab serve`` start to HTTP answering, the GUI visible (the first-screen
    hint), the first playback frame (readout) plus two animation frames, and the first *useful*
    screen: every plot drawn with its playback cursor (goal: under 3 s on this machine with
-   software WebGL).
+   software WebGL). The baseline in the same run: the same cold start with viser's full
+   plotly.js bundle (``TORQUELAB_PLOTLY_BUNDLE=full``, what the dashboard sent before it shipped
+   the basic bundle), interleaved; and the floor, a bare viser page with one line of text.
 2. Server-side cost of one playback frame (target < 5 ms): interpolation alone, the scene
    update alone (no client), building the cursor message, and the whole ``Session.render``
    while a browser is connected and playing with a compared run (ghost car, cursors in every
@@ -89,17 +91,18 @@ def example_runs():
     return [Trajectory.load(f) for f in files]
 
 
-def bench_startup(res: dict) -> None:
+def _startup_once(bundle: str) -> dict:
+    """One cold start: ``torquelab serve`` with ``TORQUELAB_PLOTLY_BUNDLE=bundle``, a new browser."""
     from playwright.sync_api import sync_playwright
 
     from app import plots
 
-    print("1. torquelab serve -> first screen (headless Chromium, software WebGL)")
+    out: dict = {}
     port = free_port()
     with tempfile.TemporaryDirectory() as cache, sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
         page = browser.new_page(viewport={"width": 1600, "height": 1000})
-        env = dict(os.environ, TORQUELAB_CACHE=cache)
+        env = dict(os.environ, TORQUELAB_CACHE=cache, TORQUELAB_PLOTLY_BUNDLE=bundle)
         t0 = time.perf_counter()
         proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--port", str(port)], cwd=ROOT,
                                 env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -112,30 +115,72 @@ def bench_startup(res: dict) -> None:
                             break
                 except OSError:
                     time.sleep(0.02)
-            res["http_s"] = time.perf_counter() - t0
+            out["http_s"] = time.perf_counter() - t0
             t_goto = time.perf_counter()
             page.goto(url)
             page.wait_for_selector("canvas", timeout=120_000)
             page.get_by_text("First: press Play").first.wait_for(timeout=120_000)
-            res["gui_s"] = time.perf_counter() - t0
+            out["gui_s"] = time.perf_counter() - t0
             page.get_by_text("km/h ·").first.wait_for(timeout=120_000)
             page.evaluate("() => new Promise(r => requestAnimationFrame(() => requestAnimationFrame(r)))")
-            res["frame_s"] = time.perf_counter() - t0
+            out["frame_s"] = time.perf_counter() - t0
             # the bundled example has no energy model: its panels shown are those without a condition
             n_shown = sum(p.shown is None for p in plots.PANEL_LIST)
             page.wait_for_function(ALL_PLOTS_WITH_CURSOR_JS % n_shown, timeout=180_000, polling=50)
             page.evaluate("() => new Promise(r => requestAnimationFrame(() => requestAnimationFrame(r)))")
-            res["useful_s"] = time.perf_counter() - t0
-            res["useful_from_page_s"] = time.perf_counter() - t_goto
-            print(f"   HTTP answering                    {res['http_s']:6.2f} s")
-            print(f"   GUI visible (hint)                {res['gui_s']:6.2f} s")
-            print(f"   first frame rendered              {res['frame_s']:6.2f} s")
-            print(f"   first useful screen (all {n_shown} plots with cursor) {res['useful_s']:6.2f} s "
-                  f"({res['useful_from_page_s']:.2f} s after the page was opened; goal < {FIRST_SCREEN_GOAL_S:g} s)")
+            out["useful_s"] = time.perf_counter() - t0
+            out["useful_from_page_s"] = time.perf_counter() - t_goto
+            out["n_shown"] = n_shown
         finally:
             proc.terminate()
             proc.wait(timeout=10)
             browser.close()
+    return out
+
+
+def _bare_viser_gui_s() -> float:
+    """The floor: a viser server with one markdown line and nothing else, page opened to text visible."""
+    import viser
+    from playwright.sync_api import sync_playwright
+
+    port = free_port()
+    srv = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
+    srv.gui.add_markdown("bare viser page")
+    try:
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+            page = browser.new_page(viewport={"width": 1600, "height": 1000})
+            t0 = time.perf_counter()
+            page.goto(f"http://127.0.0.1:{port}/")
+            page.get_by_text("bare viser page").first.wait_for(timeout=120_000)
+            t = time.perf_counter() - t0
+            browser.close()
+    finally:
+        srv.stop()
+    return t
+
+
+def bench_startup(res: dict, reps: int = 2) -> None:
+    """First screen with the basic plotly.js bundle (new) and viser's full one (old, the baseline),
+    ``reps`` cold starts each, interleaved; medians. Also the bare-viser floor."""
+    print("1. torquelab serve -> first screen (headless Chromium, software WebGL); "
+          f"basic (new) and full (old) plotly.js bundle, {reps} cold starts each, interleaved")
+    runs: dict[str, list[dict]] = {"full": [], "basic": []}
+    for _ in range(reps):
+        for bundle in ("full", "basic"):
+            runs[bundle].append(_startup_once(bundle))
+    med = {b: {k: float(statistics.median([r[k] for r in rs])) for k in rs[0]} for b, rs in runs.items()}
+    res.update(med["basic"])
+    res["startup_old"] = med["full"]
+    res["startup_reps"] = reps
+    res["bare_gui_s"] = _bare_viser_gui_s()
+    n_shown = int(med["basic"]["n_shown"])
+    for label, key in (("HTTP answering", "http_s"), ("GUI visible (hint)", "gui_s"), ("first frame rendered", "frame_s"),
+                       (f"first useful screen (all {n_shown} plots with cursor)", "useful_s")):
+        o, n = med["full"][key], med["basic"][key]
+        print(f"   {label:48s} old {o:6.2f} s  new {n:6.2f} s  ratio {n / o:.2f}")
+    print(f"   new: {med['basic']['useful_from_page_s']:.2f} s after the page was opened (goal < {FIRST_SCREEN_GOAL_S:g} s); "
+          f"floor: a bare viser page shows its text {res['bare_gui_s']:.2f} s after it was opened")
 
 
 def bench_frame_micro(runs, res: dict) -> None:
@@ -247,19 +292,25 @@ def write(res: dict, m0: dict, m1: dict, runs) -> None:
         return "met" if v < tgt else "**missed**"
 
     r, r0 = res["render"], res["render_nocursor"]
+    old = res["startup_old"]
     lines = [BEGIN, "## Dashboard (`benchmarks/dashboard.py`)", "",
              f"Measured {m0['date']} on `{m0['host']}`: {m0['cpu']}, {m0['cores']} cores, "
              f"{machine_use(m0['load'][0], m1['load'][0])}; python {m0['python']}, "
              f"viser {m0['viser']}, plotly {m0['plotly']}, {m0['chromium'] or 'headless Chromium'} rendering WebGL in "
              f"software, so the browser-side figures are pessimistic. One run of the script; runs: the bundled hairpin "
-             f"optimal/causal pair ({runs[0].n_samples} samples), {len(plots.PANEL_LIST)} plot panels.", "",
+             f"optimal/causal pair ({runs[0].n_samples} samples), {len(plots.PANEL_LIST)} plot panels. First screen: "
+             f"median of {res['startup_reps']} cold starts (server and browser) each with the basic plotly.js bundle "
+             f"(new, `app/dashboard/plotlyjs.py`) and viser's full one (old: `TORQUELAB_PLOTLY_BUNDLE=full`), interleaved.", "",
              "| measure | figure | target |", "|---|---|---|",
              f"| `torquelab serve` → HTTP answering | {res['http_s']:.2f} s | |",
-             f"| → GUI visible in the browser (the first-screen hint) | {res['gui_s']:.2f} s | |",
-             f"| → first frame rendered (readout + 2 animation frames) | {res['frame_s']:.2f} s | |",
+             f"| → GUI visible in the browser (the first-screen hint) | {res['gui_s']:.2f} s (old {old['gui_s']:.2f} s, "
+             f"ratio {res['gui_s'] / old['gui_s']:.2f}) | |",
+             f"| → first frame rendered (readout + 2 animation frames) | {res['frame_s']:.2f} s (old {old['frame_s']:.2f} s, "
+             f"ratio {res['frame_s'] / old['frame_s']:.2f}) | |",
              f"| → first useful screen: every plot drawn with its playback cursor | {res['useful_s']:.2f} s "
-             f"({res['useful_from_page_s']:.2f} s after the page was opened) | < {FIRST_SCREEN_GOAL_S:g} s: "
-             f"{ok(res['useful_s'], FIRST_SCREEN_GOAL_S)} |",
+             f"({res['useful_from_page_s']:.2f} s after the page was opened; old {old['useful_s']:.2f} s, ratio "
+             f"{res['useful_s'] / old['useful_s']:.2f}) | < {FIRST_SCREEN_GOAL_S:g} s: {ok(res['useful_s'], FIRST_SCREEN_GOAL_S)} |",
+             f"| floor: a bare viser page (one line of text) from opening to the text shown | {res['bare_gui_s']:.2f} s | |",
              f"| one frame: interpolation (`PlaybackData.frame`) | {res['interp_ms']:.3f} ms | |",
              f"| one frame: building the plot-cursor message | {res['cursor_js_ms']:.3f} ms | |",
              f"| one frame: scene update with a ghost car, no client (`RunScene.update`) | {1e3 * res['scene']['median']:.2f} ms "

@@ -25,6 +25,7 @@ from app.dashboard.browser import Bridge
 from app.dashboard.fields import error_md, esc
 from app.dashboard.front import FrontPanel
 from app.dashboard.jobs import Job
+from app.dashboard.plotlyjs import send_plotly_js
 from app.dashboard.runs import Run
 from app.dashboard.tabs import TABS, Tab
 from app.scene import RunScene, follow_camera, gradient_html, scene_legend_html
@@ -80,6 +81,9 @@ class Session:
     # construction --------------------------------------------------------------------
     def start(self) -> None:
         with self.lock:
+            # plotly.js first (the basic bundle, app/dashboard/plotlyjs.py): the browser evaluates it
+            # while this thread builds the GUI, instead of behind the first plots
+            send_plotly_js(self.client)
             from app.dashboard.tabs.scenario import MAX_UPLOAD_BYTES
 
             self.bridge = Bridge(self.client, self.seek_x, self.front.pick, max_upload_bytes=MAX_UPLOAD_BYTES,
