@@ -20,6 +20,13 @@ the defaults now (adaptive for cold starts of open manoeuvres, ``Transcription.m
 load, and the manoeuvre times and statuses of both are printed (they must agree to the solver
 tolerance).
 
+``--fatrop`` (issue 13, item 1a) compares instead, on the open manoeuvres, IPOPT/MUMPS as the
+solver runs today (*ipopt*) with FATROP on the same NLP in stage order (*fatrop*,
+``core.mintime.stages``), both cold and interleaved in the same process: wall time (FATROP's
+includes building its stage form, its solver and the result), iterations, manoeuvre time, status,
+and FATROP's own split (``init``: its solver's construction, ``sd``: the search directions, i.e.
+the Riccati recursion, ``eval``: function and derivative evaluations).
+
 Each figure is the median of ``--reps`` repetitions (wall clock; the machine is shared, so the
 load average is printed too). Where the time goes comes from CasADi's timers: function and
 derivative evaluations (``eval``), IPOPT's own work (``ipopt``: MUMPS factorisations and
@@ -215,15 +222,75 @@ def write_section(results, m, reps: int) -> None:
     print(f"wrote the mintime section of {path}")
 
 
+def _fatrop_cold(sc: Scenario) -> dict:
+    """One cold FATROP solve of ``sc`` (open manoeuvre) from the first point-mass guess."""
+    import numpy as np
+
+    from core.mintime.output import trajectory_from_solution
+    from core.mintime.stages import FATROP_STATUS, StageNLP
+    from core.trajectory import SolverStats
+
+    clear_transcription_cache()
+    t0 = time.perf_counter()
+    prob = MinTimeProblem(sc)
+    tr = prob.transcription
+    opt = sc.options
+    t1 = time.perf_counter()
+    sn = StageNLP(tr)
+    solver = sn.solver(opt.tol, opt.acceptable_tol, opt.max_iter, 0)
+    init = time.perf_counter() - t1
+    z0 = prob._pack(prob.point_mass_guess(opt.guess_mu_scales[0]))
+    lbx, ubx = sn.bounds(*prob._bounds())
+    lbg, ubg = sn.gbounds(*prob._gbounds())
+    pval = tr.parameters(prob.params, opt.gamma0_eps, opt.smoothing_weight)
+    sol = solver(x0=np.clip(sn.to_stage(z0), lbx, ubx), p=pval, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+    st = solver.stats()
+    z = sn.from_stage(np.asarray(sol["x"]).ravel())
+    status = FATROP_STATUS.get(int(st["return_status"]), "failed")
+    t_man, _ = tr.time_and_penalty(z, pval)
+    traj = trajectory_from_solution(prob, z, opt.gamma0_eps, SolverStats(status=status, iterations=int(st["iter_count"])))
+    wall = time.perf_counter() - t0
+    fs = st.get("fatrop", {})
+    ev = sum(float(v) for k, v in st.items() if k.startswith("t_wall_nlp_"))
+    return {"wall": wall, "iterations": int(st["iter_count"]), "time": traj.duration_s, "status": status,
+            "objective": float(t_man), "init": init, "sd": float(fs.get("compute_sd_time", 0.0)), "eval": ev,
+            "n_variables": sn.n_variables, "n_constraints": sn.n_constraints, "build": init, "ipopt": 0.0, "hess": 0.0}
+
+
+def bench_fatrop(name: str, reps: int) -> dict:
+    """IPOPT (the solver as it runs today) against FATROP on the stage form, cold, interleaved."""
+    sc = Scenario(**CASES[name])
+    return _pair({"old": lambda: _run(sc)[0], "new": lambda: _fatrop_cold(sc)}, reps)
+
+
+def fatrop_line(name: str, pair: dict) -> str:
+    o, r = pair["old"], pair["new"]
+    return (f"fatrop {name:14s} cold wall ipopt {o['wall']:7.3f} fatrop {r['wall']:7.3f} s ratio {r['wall'] / o['wall']:.2f}  "
+            f"it ipopt {o['iterations']} fatrop {r['iterations']}  T ipopt {o['time']:.5f} fatrop {r['time']:.5f} s  "
+            f"status ipopt {o['status']} fatrop {r['status']}  (ipopt: build {o['build']:.3f}, eval {o['eval']:.3f}, "
+            f"ipopt {o['ipopt']:.3f}; fatrop: init {r['init']:.3f}, eval {r['eval']:.3f}, sd {r['sd']:.3f}; "
+            f"{r['n_variables']} var, {r['n_constraints']} con in stage form)")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--reps", type=int, default=3, help="repetitions per figure (median), default 3")
     ap.add_argument("--only", help="comma-separated case names: " + ", ".join(CASES))
     ap.add_argument("--write", action="store_true", help="record the table in docs/benchmarks.md")
+    ap.add_argument("--fatrop", action="store_true",
+                    help="compare IPOPT with FATROP on the stage form instead (open manoeuvres only)")
     args = ap.parse_args()
     names = args.only.split(",") if args.only else list(CASES)
     m0 = machine()
     print(f"# {m0['date']} {m0['cpu']} x{m0['cores']}, load {m0['load'][0]:.1f}; python {m0['python']}, casadi {m0['casadi']}")
+    if args.fatrop:
+        for name in names:
+            if CASES[name]["track"] == "norisring":
+                print(f"fatrop {name:14s} skipped: a periodic lap has no stage form (core/mintime/stages.py)")
+                continue
+            print(fatrop_line(name, bench_fatrop(name, args.reps)), flush=True)
+        print(f"# load average at the end {os.getloadavg()[0]:.1f}")
+        return 0
     results = []
     for name in names:
         for row in bench(name, args.reps):

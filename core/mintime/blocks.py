@@ -63,10 +63,28 @@ def _csc_positions(rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int]):
     return sp, pos
 
 
-class BlockNLP:
-    """An NLP sum of blocks; ``nlp`` and ``options`` go straight to ``casadi.nlpsol``."""
+FORMS = ("ipopt", "fatrop")
+"""Derivative layouts :class:`BlockNLP` builds: IPOPT's (the upper triangle of the Lagrangian
+Hessian) or FATROP's (the whole symmetric Hessian, with the Lagrangian's gradient first)."""
 
-    def __init__(self, n_x: int, blocks: list[Block], p_size: int):
+
+class BlockNLP:
+    """An NLP sum of blocks; ``nlp`` and ``options`` go straight to ``casadi.nlpsol``.
+
+    ``form`` is ``ipopt`` (``grad_f`` gives (f, grad f), ``hess_lag`` the upper triangle of the
+    Lagrangian Hessian) or ``fatrop`` (``grad_f`` gives grad f alone, ``hess_lag`` gives the
+    Lagrangian's gradient and its whole symmetric Hessian, as CasADi's FATROP interface reads
+    them). ``threads`` > 1 evaluates each block's instances with ``map(n, "thread", threads)``.
+    """
+
+    def __init__(self, n_x: int, blocks: list[Block], p_size: int, form: str = "ipopt", threads: int = 1):
+        if form not in FORMS:
+            raise ValueError(f"unknown derivative form {form!r}; use one of {', '.join(FORMS)}")
+        full = form == "fatrop"
+
+        def mapped(fn: ca.Function, n: int) -> ca.Function:
+            return fn.map(n, "thread", threads) if threads > 1 else fn.map(n)
+
         self.n_x = n_x
         self.blocks = blocks
         x = ca.MX.sym("x", n_x)
@@ -78,6 +96,7 @@ class BlockNLP:
         g_parts, f_total, grad_terms = [], 0, []
         jac_rows, jac_cols, jac_vals = [], [], []
         hes_rows, hes_cols, hes_vals = [], [], []
+        lag_terms = []
         g_off = 0
         for b in blocks:
             n_loc, n_inst, ng = b.index.shape[0], b.n_instances, b.n_g
@@ -93,19 +112,19 @@ class BlockNLP:
             gl, fl = b.fn(u, ps, ds_)
             J = ca.jacobian(gl, u)
             gf = ca.gradient(fl, u)
-            H = ca.hessian(lf * fl + ca.dot(lg, gl), u)[0]
+            H, g_lag = ca.hessian(lf * fl + ca.dot(lg, gl), u)
             jr, jc = J.sparsity().get_triplet()
             hr, hc = H.sparsity().get_triplet()
             jr, jc, hr, hc = (np.asarray(a, dtype=np.int64) for a in (jr, jc, hr, hc))
             fj = ca.Function(f"{b.name}_jac", [u, ps, ds_], [_nonzeros(J)])
             fg = ca.Function(f"{b.name}_grad", [u, ps, ds_], [gf])
-            fh = ca.Function(f"{b.name}_hess", [u, ps, ds_, lf, lg], [_nonzeros(H)])
+            fh = ca.Function(f"{b.name}_hess", [u, ps, ds_, lf, lg], [_nonzeros(H), g_lag] if full else [_nonzeros(H)])
             # values and objective
-            G, F = b.fn.map(n_inst)(U, p, D)
+            G, F = mapped(b.fn, n_inst)(U, p, D)
             g_parts.append(ca.vec(G))
             f_total = f_total + ca.sum2(F)
             # objective gradient: scatter-add local gradients
-            GF = fg.map(n_inst)(U, p, D)
+            GF = mapped(fg, n_inst)(U, p, D)
             A = sps.coo_matrix((np.ones(n_loc * n_inst), (b.index.ravel(order="F"), np.arange(n_loc * n_inst))),
                                shape=(n_x, n_loc * n_inst)).tocsc()
             grad_terms.append(ca.mtimes(_dm(A), ca.vec(GF)))
@@ -114,18 +133,22 @@ class BlockNLP:
                 inst = np.repeat(np.arange(n_inst), jr.size)
                 jac_rows.append(g_off + inst * ng + np.tile(jr, n_inst))
                 jac_cols.append(b.index[np.tile(jc, n_inst), inst])
-                jac_vals.append(ca.vec(fj.map(n_inst)(U, p, D)))
-            # Lagrangian Hessian: keep the entries in the global upper triangle, sum duplicates
+                jac_vals.append(ca.vec(mapped(fj, n_inst)(U, p, D)))
+            # Lagrangian Hessian: keep the entries in the global upper triangle (IPOPT) or all of
+            # them (FATROP), sum duplicates; FATROP also takes the Lagrangian's gradient
+            LG = ca.reshape(lam_g[g_off:g_off + ng * n_inst], ng, n_inst)
+            hv = mapped(fh, n_inst)(U, p, D, lam_f, LG)
+            HV = hv[0] if full else hv
+            if full:
+                lag_terms.append(ca.mtimes(_dm(A), ca.vec(hv[1])))
             if hr.size:
-                LG = ca.reshape(lam_g[g_off:g_off + ng * n_inst], ng, n_inst)
                 inst = np.repeat(np.arange(n_inst), hr.size)
                 gr = b.index[np.tile(hr, n_inst), inst]
                 gc = b.index[np.tile(hc, n_inst), inst]
-                keep = gr <= gc
+                keep = np.ones(gr.size, bool) if full else gr <= gc
                 hes_rows.append(gr[keep])
                 hes_cols.append(gc[keep])
-                vals = ca.vec(fh.map(n_inst)(U, p, D, lam_f, LG))
-                hes_vals.append((vals, np.flatnonzero(keep)))
+                hes_vals.append((ca.vec(HV), np.flatnonzero(keep)))
             g_off += ng * n_inst
         self.n_g = g_off
         g = ca.vertcat(*g_parts)
@@ -139,7 +162,7 @@ class BlockNLP:
         jac_nz = ca.vertcat(*jac_vals)[perm.tolist()]
         jac = ca.MX(sp_j, jac_nz)
 
-        # assemble the Hessian's upper triangle (sum of the block contributions)
+        # assemble the Hessian (its upper triangle or all of it: sum of the block contributions)
         rows, cols = np.concatenate(hes_rows), np.concatenate(hes_cols)
         sp_h, pos = _csc_positions(rows, cols, (n_x, n_x))
         hz, off = 0, 0
@@ -153,6 +176,18 @@ class BlockNLP:
         self.x, self.p = x, p
         self.f, self.g = f_total, g
         self.nlp = {"x": x, "p": p, "f": f_total, "g": g}
+        self.hessian_sparsity = sp_h
+        if full:
+            grad_lag = sum(lag_terms[1:], lag_terms[0])
+            # FATROP's interface takes them through the function cache, by name; the objective's
+            # gradient is left to CasADi's reverse mode (one sweep; a cached nlp_grad_f gave FATROP
+            # wrong gradients in CasADi 3.8.2: 30 iterations to another point instead of 18)
+            self.options = {
+                "nlp_jac_g": ca.Function("nlp_jac_g", [x, p], [g, jac], ["x", "p"], ["g", "jac_g_x"]),
+                "nlp_hess_l": ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [grad_lag, hess],
+                                          ["x", "p", "lam_f", "lam_g"], ["grad_gamma_x", "hess_gamma_x_x"]),
+            }
+            return
         self.options = {
             "grad_f": ca.Function("nlp_grad_f", [x, p], [f_total, grad_f], ["x", "p"], ["f", "grad_f_x"]),
             "jac_g": ca.Function("nlp_jac_g", [x, p], [g, jac], ["x", "p"], ["g", "jac_g_x"]),
