@@ -181,6 +181,29 @@ def test_pool_of_two_gives_the_serial_table(tmp_path):
 
 
 @pytest.mark.slow
+def test_one_long_chain_is_split_across_two_workers(tmp_path):
+    """Fewer chains than slots: the idle worker takes the upper half of the chain (warm-started from
+    the nearest solved case it can see), so both workers solve, and each case's optimum is the
+    serial one (warm and cold both solved: continuation check)."""
+    st = study_from_dict({"name": "one-chain", "continuation": "check",
+                          "base": {"track": "hairpin", "limits": "motors", "ds_m": 10.0},
+                          "axes": {"mu": [0.8, 0.9, 1.0, 1.1, 1.2]}})
+    assert len(chains(st, st.build_cases())) == 1
+    a = run_study(st, tmp_path / "serial", executor="serial")
+    b = run_study(st, tmp_path / "pool", executor="pool", workers=2)
+    assert a.ok and b.ok and b.n_run == 5
+    ra = sorted(read_table(a.table_path)[1], key=lambda r: r["case"])
+    rb = sorted(read_table(b.table_path)[1], key=lambda r: r["case"])
+    assert len({r["worker"] for r in rb}) == 2  # the chain was split
+    _cmp(ra, rb, tol=2e-3)
+    solved = {r["case"] for r in rb}
+    assert all(r["warm_from"] is None or r["warm_from"] in solved for r in rb)
+    # the split half starts cold (nothing was solved yet) or from a solved case: one cold start more
+    # than the serial run at most (check mode also clears warm_from where the cold start was kept)
+    assert sum(r["warm_from"] is None for r in rb) <= sum(r["warm_from"] is None for r in ra) + 1
+
+
+@pytest.mark.slow
 def test_dask_scheduler_two_workers_one_killed_mid_study(tmp_path):
     """A real `dask scheduler` and two `dask worker` processes on 127.0.0.1; one is killed once the
     first rows are in: the study completes with every case once, and the table matches the serial one."""

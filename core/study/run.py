@@ -6,8 +6,10 @@ data (a scenario dataclass and paths) and return plain data (a row); every worke
 caches its own NLP (docs/pitfalls.md "Studies on several workers").
 
 **Continuation.** Cases that differ only in the last numeric axis form a chain, sorted by that
-value. A chain is run case after case in one slot, each case warm-started from its solved
-neighbour: in the same process the warm start is exact (IPOPT's primal and dual solution of the
+value. Chains are queued longest first; a chain is run case after case in one slot, each case
+warm-started from its solved neighbour, and a slot with nothing queued takes the upper half of the
+not-yet-started cases of the longest chain another slot holds (its first case warm-started from
+that chain's latest solved case, a farther neighbour), so few long chains still use every slot: in the same process the warm start is exact (IPOPT's primal and dual solution of the
 neighbour, ``core.mintime``'s in-process duals); if the case lands on another worker (a Dask
 worker died) it starts from the neighbour's saved trajectory, interpolated. Chains run in
 parallel in the slots. ``continuation = "check"`` also solves each warm-started case cold and
@@ -492,7 +494,9 @@ def run_study(study: Study, out: str | os.PathLike, *, executor: str = "pool", w
         return r.get("trajectory") if r is not None and r.get("ok") else None
 
     plan = chains(study, cases)
-    queue = [[c for c in ch] for ch in plan]
+    # longest chains first (fewer idle slots at the end); a slot with nothing left takes half of
+    # another slot's chain (next_task), so a few long chains still keep every slot busy
+    queue = sorted(([c for c in ch] for ch in plan), key=lambda ch: -sum(not finished(c) for c in ch))
     todo = sum(1 for c in cases if not finished(c))
     n_failed = sum(1 for c in cases if c.index in have and not have[c.index].get("ok") and finished(c))
     n_done = len(cases) - todo
@@ -513,10 +517,22 @@ def run_study(study: Study, out: str | os.PathLike, *, executor: str = "pool", w
         while True:
             ch = slot_chain[slot]
             if not ch:
-                if not queue:
-                    return None
-                slot_chain[slot] = ch = queue.pop(0)
-                slot_warm[slot] = None
+                if queue:
+                    slot_chain[slot] = ch = queue.pop(0)
+                    slot_warm[slot] = None
+                else:  # nothing queued: take the upper half of the longest chain another slot still has
+                    victim = max((s for s in slot_chain if s != slot and slot_chain[s]),
+                                 key=lambda s: len(slot_chain[s]), default=None)
+                    if victim is None:
+                        return None
+                    vch = slot_chain[victim]
+                    k = max(1, len(vch) // 2)
+                    slot_chain[slot] = ch = vch[-k:]
+                    del vch[-k:]
+                    # warm from the nearer of the chain's latest solved case and this slot's own last
+                    # one (cases of a chain are numbered along its axis)
+                    near = [w for w in (slot_warm[victim], slot_warm[slot]) if w is not None]
+                    slot_warm[slot] = min(near, key=lambda w: abs(w[0] - ch[0].index), default=None)
             c = ch.pop(0)
             if finished(c):
                 p = done_path(c)
