@@ -242,8 +242,8 @@ class Dashboard:
 
     def _on_job(self, job: Job) -> None:
         run = None
-        if job.state == DONE and job.result_path:
-            try:
+        if job.state == DONE and job.result_path and getattr(job.request, "kind", "solve") == "solve":
+            try:  # (a sweep's or a sensitivity's result is read by the Study tab)
                 traj = Trajectory.load(job.result_path)
                 run = self.store.add(traj, track=self._job_tracks.pop(job.id, None), request=job.request,
                                      origin="example" if job.owner is None else "solved")

@@ -98,6 +98,8 @@ class Job:
     watchers: set = field(default_factory=set)
     """Client ids that joined this job (asked for the identical request while it ran); they see
     its progress and result but cannot cancel it."""
+    rows: list = field(default_factory=list)
+    """A sweep (``request.kind == "study"``): the results-table rows received so far, in arrival order."""
     _fraction_seen: float = 0.0
 
     @property
@@ -333,7 +335,8 @@ class JobRunner:
             self.current = job
         self._notify(job)
         # wait for "ready" is implicit: stdin is buffered by the pipe until the worker reads it
-        if not self._write({"cmd": "solve", "job": job.id, "request": job.request.to_dict(), "out": str(out)}):
+        job_kind = getattr(job.request, "kind", "solve")  # solve | study | sensitivity (app.dashboard.worker)
+        if not self._write({"cmd": "solve", "job": job.id, "kind": job_kind, "request": job.request.to_dict(), "out": str(out)}):
             self._finish(job, FAILED, "the solver process could not be started")
             return
         if job.cancel_requested:
@@ -377,6 +380,10 @@ class JobRunner:
                 now = time.time()
                 if now - last_notify > 0.1:
                     last_notify = now
+                    self._notify(job)
+            elif kind == "case":  # a sweep's case finished: its results-table row
+                if isinstance(ev.get("row"), dict):
+                    job.rows.append(ev["row"])
                     self._notify(job)
             elif kind == "done":
                 job.result_path = ev.get("path")

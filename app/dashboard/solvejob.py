@@ -234,3 +234,287 @@ def simulate(req: SolveRequest, *, progress: Callable[[Any], None], cancel: thre
 
     traj = run_closed_loop(sc, progress=on_fraction, track=track)
     return dataclasses.replace(traj, label=req.label)
+
+
+# -----------------------------------------------------------------------------------------
+# Studies (the Study tab): a sweep of one parameter, and the per-node sensitivity of a run
+# -----------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SweepParameter:
+    """A scenario parameter the Study tab can sweep, in the GUI's unit."""
+
+    name: str
+    """The study axis name (:mod:`core.study.spec`: a scenario field or ``vehicle.<field>``)."""
+    label: str
+    """What the GUI calls it."""
+    unit: str
+    """The GUI's unit (empty: none)."""
+    si_per_unit: float
+    """SI value of one GUI unit (1000 for kW -> W)."""
+    lo: float
+    """Smallest value the GUI accepts, in its unit."""
+    hi: float
+    """Largest value the GUI accepts, in its unit."""
+    default: tuple[float, float]
+    """The range offered first (from, to), in the GUI's unit."""
+    needs_motors: bool = False
+    """True for a motor limit: it only matters with the ``motors`` limit set."""
+
+    def text(self, si_value: float) -> str:
+        """``0.8`` / ``120 km/h`` / ``36 kW`` of an SI value."""
+        v = float(si_value) / self.si_per_unit
+        return f"{v:.4g} {self.unit}".rstrip()
+
+
+SWEEP_PARAMETERS: dict[str, SweepParameter] = {p.name: p for p in (
+    SweepParameter("mu", "Friction μ", "", 1.0, 0.2, 1.5, (0.6, 1.2)),
+    SweepParameter("v0_kmh", "Entry speed", "km/h", 1.0, 5.0, 300.0, (60.0, 120.0)),
+    SweepParameter("vehicle.mass_kg", "Mass", "kg", 1.0, 300.0, 5000.0, (900.0, 1300.0)),
+    SweepParameter("vehicle.motor_power_max_w", "Motor power (each)", "kW", 1000.0, 1.0, 300.0, (20.0, 60.0),
+                   needs_motors=True),
+    SweepParameter("vehicle.motor_torque_max_nm", "Motor torque (each)", "N m", 1.0, 50.0, 3000.0, (400.0, 1000.0),
+                   needs_motors=True),
+)}
+"""What the Study tab sweeps (the study axis names of ``torquelab study``)."""
+MAX_SWEEP_CASES = 25
+"""More cases than this in one dashboard sweep is refused (``torquelab study run`` has no such limit)."""
+SWEEP_CONTINUATIONS = ("check", "warm", "cold")
+"""``core.study.spec.CONTINUATIONS`` (listed here so the dashboard process need not import core.study)."""
+
+
+def sweep_values(parameter: str, lo: float, hi: float, n: int) -> tuple[float, ...]:
+    """``n`` evenly spaced SI values from ``lo`` to ``hi`` (GUI units), rounded to 6 significant digits."""
+    p = SWEEP_PARAMETERS.get(parameter)
+    if p is None:
+        raise RequestError(f"unknown sweep parameter {parameter!r}; choose one of {', '.join(SWEEP_PARAMETERS)}")
+    if not isinstance(n, int) or isinstance(n, bool) or not 2 <= n <= MAX_SWEEP_CASES:
+        raise RequestError(f"number of cases must be a whole number from 2 to {MAX_SWEEP_CASES}, got {n!r}")
+    if lo == hi:
+        raise RequestError(f"{p.label}: from and to are both {lo:g}; give a range")
+    vals = [lo + (hi - lo) * k / (n - 1) for k in range(n)]
+    return tuple(float(f"{v * p.si_per_unit:.6g}") for v in vals)
+
+
+@dataclass(frozen=True)
+class StudyRequest:
+    """A one-parameter sweep around the Scenario tab's settings (a :class:`core.study.spec.Study`)."""
+
+    base: SolveRequest
+    """The scenario every case shares (a minimum-time request)."""
+    parameter: str
+    """The swept axis, a key of :data:`SWEEP_PARAMETERS`."""
+    values: tuple[float, ...]
+    """Its values, SI (the study's axis values)."""
+    continuation: str = "check"
+    """``check`` (warm start and cold start, the faster kept), ``warm`` or ``cold``."""
+    out: str = ""
+    """The study directory (results.csv, runs/); the dashboard sets it from :attr:`key`."""
+
+    kind = "study"
+    closed_loop = False
+
+    def __post_init__(self) -> None:
+        if isinstance(self.base, dict):
+            object.__setattr__(self, "base", SolveRequest.from_dict(self.base))
+        object.__setattr__(self, "values", tuple(self.values))
+        p = SWEEP_PARAMETERS.get(self.parameter)
+        if p is None:
+            raise RequestError(f"unknown sweep parameter {self.parameter!r}; choose one of {', '.join(SWEEP_PARAMETERS)}")
+        b = self.base
+        if b.closed_loop:
+            raise RequestError("a sweep runs minimum-time solves: choose the allocation optimal or causal")
+        if b.track.lower().endswith((".geojson", ".json")):
+            raise RequestError("a sweep of a GeoJSON upload is not supported: upload the track as a TUM CSV")
+        if p.needs_motors and b.limits != "motors":
+            raise RequestError(f"{p.label} only matters with the motor limits: choose Limits = motors")
+        if self.continuation not in SWEEP_CONTINUATIONS:
+            raise RequestError(f"continuation must be one of {', '.join(SWEEP_CONTINUATIONS)}, got {self.continuation!r}")
+        if not 2 <= len(self.values) <= MAX_SWEEP_CASES:
+            raise RequestError(f"a sweep has 2 to {MAX_SWEEP_CASES} cases, got {len(self.values)}")
+        for v in self.values:
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not \
+                    p.lo * p.si_per_unit - 1e-9 <= v <= p.hi * p.si_per_unit + 1e-9:
+                raise RequestError(f"{p.label}: {v!r} refused, valid range {p.lo:g} to {p.hi:g} {p.unit}".rstrip())
+        if len(set(self.values)) != len(self.values):
+            raise RequestError(f"{p.label}: a value is given twice")
+
+    @property
+    def sweep(self) -> SweepParameter:
+        return SWEEP_PARAMETERS[self.parameter]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"base": self.base.to_dict(), "parameter": self.parameter, "values": list(self.values),
+                "continuation": self.continuation, "out": self.out}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> StudyRequest:
+        return cls(base=SolveRequest.from_dict(d["base"]), parameter=d["parameter"], values=tuple(d["values"]),
+                   continuation=d.get("continuation", "check"), out=d.get("out", ""))
+
+    @property
+    def key(self) -> str:
+        """Hash of the sweep (the same sweep resumes in the same directory)."""
+        d = self.to_dict()
+        d.pop("out")
+        d["base"] = {k: v for k, v in d["base"].items() if k not in ("track_label", "follow_label")}
+        return scenario_hash({"dashboard-study": d})
+
+    @property
+    def label(self) -> str:
+        b, p = self.base, self.sweep
+        name = b.track_label or b.track
+        return (f"{name} · {b.powertrain} · {b.allocation} · sweep {p.label} {p.text(min(self.values))} to "
+                f"{p.text(max(self.values))} ({len(self.values)} cases)")
+
+
+def study_of(req: StudyRequest):
+    """The :class:`core.study.spec.Study` of a sweep request: the base request's fields, one axis."""
+    from core.study.spec import Axis, Study
+
+    b = req.base
+    base = {"track": b.track, "vehicle": b.vehicle, "powertrain": b.powertrain, "allocation": b.allocation,
+            "limits": b.limits, "ds_m": b.ds_m, "v0_kmh": b.v0_kmh, "mu": b.mu}
+    base.pop(req.parameter, None)
+    return Study(name=f"dashboard-{req.parameter}", base=tuple(base.items()),
+                 axes=(Axis(req.parameter, tuple(req.values)),), continuation=req.continuation,
+                 description=f"dashboard sweep: {req.label}")
+
+
+@dataclass(frozen=True)
+class StudyProgressReport:
+    """The running case's solver progress, shaped like :class:`core.mintime.SolveProgress`."""
+
+    stage: str
+    iteration: int
+    objective: float
+    infeasibility: float
+    fraction: float
+
+
+def run_study(request: dict[str, Any] | StudyRequest, *, progress: Callable[[Any], None], cancel: threading.Event,
+              on_case: Callable[[dict], None], max_case_wall_s: float = MAX_WALL_S) -> dict[str, Any]:
+    """Run a sweep with :func:`core.study.run.run_study` in this process (the serial executor).
+
+    ``on_case(row)`` gets each results-table row: the rows already in the directory first (a
+    resumed sweep), then each case as it finishes. ``progress`` gets the running case's IPOPT
+    iterations (stage ``case k of n``, fraction of the whole sweep). Returns ``path`` (the study
+    directory), ``status`` (``done`` or ``cancelled``) and ``message`` (``3 of 3 cases solved``).
+    """
+    from core.study.run import TABLE_NAME
+    from core.study.run import run_study as core_run_study
+    from core.study.table import TableError, read_table
+
+    req = request if isinstance(request, StudyRequest) else StudyRequest.from_dict(request)
+    if not req.out:
+        raise RequestError("a sweep needs its directory (StudyRequest.out)")
+    study = study_of(req)
+    state = {"done": 0, "total": len(req.values)}
+
+    def on_progress(p) -> None:
+        state["done"], state["total"] = p.done, p.total
+        if p.last is None:  # the first report: the rows a previous run of this sweep left
+            try:
+                for row in read_table(f"{req.out}/{TABLE_NAME}")[1]:
+                    on_case(row)
+            except TableError:
+                pass
+        else:
+            on_case(p.last)
+
+    def on_case_progress(p) -> None:
+        n, k = state["total"], min(state["done"] + 1, state["total"])
+        frac = getattr(p, "fraction", float("nan"))
+        frac = float(frac) if frac == frac else 0.0
+        progress(StudyProgressReport(f"case {k} of {n}", int(getattr(p, "iteration", 0)),
+                                     float(getattr(p, "objective", float("nan"))),
+                                     float(getattr(p, "infeasibility", float("nan"))),
+                                     (state["done"] + min(max(frac, 0.0), 1.0)) / max(n, 1)))
+
+    res = core_run_study(study, req.out, executor="serial", progress=on_progress, cancel=cancel,
+                         case_progress=on_case_progress, max_case_wall_s=max_case_wall_s)
+    if res.cancelled:
+        return {"path": str(res.directory), "status": "cancelled", "message": f"{res.n_ok + res.n_failed} of "
+                f"{res.n_cases} cases done before the cancel"}
+    return {"path": str(res.directory), "status": "done",
+            "message": f"{res.n_ok} of {res.n_cases} cases solved" + (f", {res.n_failed} not" if res.n_failed else "")}
+
+
+@dataclass(frozen=True)
+class SensitivityRequest:
+    """Where on the road the shown run's time is won or lost (:mod:`core.study.sensitivity`)."""
+
+    run: str
+    """The run's Trajectory file (the dashboard saves the shown run there)."""
+    label: str = ""
+    """Display name of the run."""
+
+    kind = "sensitivity"
+    closed_loop = False
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"run": self.run, "label": self.label}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> SensitivityRequest:
+        return cls(run=str(d["run"]), label=str(d.get("label", "")))
+
+    @property
+    def key(self) -> str:
+        return scenario_hash({"dashboard-sensitivity": self.run})
+
+    @property
+    def label_text(self) -> str:
+        return f"sensitivity of {self.label or self.run}"
+
+
+SENSITIVITY_PARAMETERS = ("mu", "vehicle.mass_kg")
+"""Global derivatives shown with the per-node split (motor power too under the motor limits)."""
+
+
+def scenario_of_run(traj: Trajectory):
+    """The :class:`core.mintime.Scenario` a minimum-time run was solved for, rebuilt from its
+    stored description (its hash must equal the run's, else :class:`RequestError`)."""
+    from core.mintime import Scenario, SolveOptions
+
+    sc = dict(traj.scenario or {})
+    if sc.get("kind") != "mintime":
+        raise RequestError("the sensitivity needs a minimum-time run (not a closed-loop run)")
+    if not isinstance(sc.get("track"), str):
+        raise RequestError("the sensitivity needs a run on a named track or a CSV file (not a GeoJSON upload)")
+    if "energy" in sc:
+        raise RequestError("the sensitivity of an energy-model run is not offered here (torquelab sensitivity)")
+    opts = dict(sc.get("options") or {})
+    known = {f.name for f in dataclasses.fields(SolveOptions)}
+    opts = {k: (tuple(tuple(x) for x in v) if k == "ipopt" else tuple(v) if isinstance(v, list) else v)
+            for k, v in opts.items() if k in known}
+    vehicle = sc.get("vehicle")
+    scenario = Scenario(track=sc["track"], vehicle=vehicle if isinstance(vehicle, str) else traj.vehicle(),
+                        powertrain=sc.get("powertrain", "4wim-2ws"), allocation=sc.get("allocation", "optimal"),
+                        limits=sc.get("limits", "friction"), ds_m=float(sc.get("ds_m", 5.0)),
+                        scheme=sc.get("scheme", "euler"), v0_kmh=sc.get("v0_kmh"), mu=sc.get("mu"),
+                        closed=sc.get("closed"), end=sc.get("end", "free"), run_in_m=float(sc.get("run_in_m", 0.0)),
+                        options=SolveOptions(**opts), faults=tuple(sc.get("faults", ())))
+    if scenario_hash(scenario.to_dict()) != scenario_hash(sc):
+        raise RequestError("this run's scenario cannot be rebuilt exactly (made by another version?)")
+    return scenario
+
+
+def run_sensitivity(request: dict[str, Any] | SensitivityRequest, *, out: str, progress: Callable[[Any], None],
+                    cancel: threading.Event) -> Trajectory:
+    """Solve the run's scenario again from the run (warm start) and return it with the channels of
+    ``torquelab sensitivity --out``: ``time_density_spm`` (dt/ds) and ``d_time_d_mu_local`` (the
+    per-node split of d time / d mu), and ``stats.extra["sensitivity"]`` (the global derivatives)."""
+    from core.study.sensitivity import sensitivities
+
+    req = request if isinstance(request, SensitivityRequest) else SensitivityRequest.from_dict(request)
+    run_traj = Trajectory.load(req.run)
+    scenario = scenario_of_run(run_traj)
+    params = list(SENSITIVITY_PARAMETERS) + (["vehicle.motor_power_max_w"] if scenario.limits == "motors" else [])
+    res = sensitivities(scenario, params, warm_start=run_traj, max_wall_s=MAX_WALL_S, progress=progress, cancel=cancel)
+    traj = res.trajectory
+    if res.status not in ("solved", "acceptable"):
+        return dataclasses.replace(traj, label=run_traj.label)
+    samples = {**traj.samples, "time_density_spm": res.time_density_spm, "d_time_d_mu_local": res.d_time_d_mu_local}
+    extra = {**traj.stats.extra, "sensitivity": {**res.to_dict(), "run_time_s": run_traj.duration_s}}
+    return Trajectory(samples=samples, scenario=traj.scenario, stats=dataclasses.replace(traj.stats, extra=extra),
+                      label=run_traj.label)

@@ -10,6 +10,12 @@ Parent -> worker (stdin)::
     {"cmd": "cancel", "job": 3}
     {"cmd": "quit"}
 
+``"kind"`` in a solve message (default ``"solve"``): ``"study"`` runs a
+:class:`~app.dashboard.solvejob.StudyRequest` sweep (its directory in the request, one
+``{"event": "case", "job": 3, "row": {...}}`` per results-table row before ``done``), and
+``"sensitivity"`` a :class:`~app.dashboard.solvejob.SensitivityRequest` (a run with the
+sensitivity channels saved to ``out``).
+
 Worker -> parent (stdout)::
 
     {"event": "ready"}
@@ -127,12 +133,25 @@ def main() -> int:
                        "stage_number": int(getattr(p, "stage_number", 0)),
                        "n_stages": int(getattr(p, "n_stages", 0))})
 
+            def on_case(row: dict, job: Any = job) -> None:
+                poll_cancel()
+                _send({"event": "case", "job": job, "row": row})
+
             try:
                 poll_cancel()
-                traj = solvejob.run(msg.get("request", {}), progress=progress, cancel=cancel)
-                path = traj.save(msg["out"])
-                _send({"event": "done", "job": job, "path": str(path), "status": traj.stats.status,
-                       "message": traj.stats.message, "cancelled": cancel.is_set()})
+                kind = msg.get("kind", "solve")
+                if kind == "study":  # a sweep (the Study tab): one "case" event per results-table row
+                    res = solvejob.run_study(msg.get("request", {}), progress=progress, cancel=cancel, on_case=on_case)
+                    _send({"event": "done", "job": job, **res, "cancelled": cancel.is_set()})
+                else:
+                    if kind == "sensitivity":
+                        traj = solvejob.run_sensitivity(msg.get("request", {}), out=msg["out"], progress=progress,
+                                                        cancel=cancel)
+                    else:
+                        traj = solvejob.run(msg.get("request", {}), progress=progress, cancel=cancel)
+                    path = traj.save(msg["out"])
+                    _send({"event": "done", "job": job, "path": str(path), "status": traj.stats.status,
+                           "message": traj.stats.message, "cancelled": cancel.is_set()})
             except solvejob.Cancelled:
                 _send({"event": "error", "job": job, "message": "cancelled", "cancelled": True})
             except Exception as exc:  # reported to the GUI as one line

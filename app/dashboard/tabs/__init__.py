@@ -9,7 +9,8 @@ from app.dashboard.tabs.base import Tab
 from app.dashboard.tabs.drive import DriveTab
 from app.dashboard.tabs.runs import RunsTab
 from app.dashboard.tabs.scenario import ScenarioTab
+from app.dashboard.tabs.study import StudyTab
 
-TABS: list[type[Tab]] = [ScenarioTab, RunsTab, DriveTab]
+TABS: list[type[Tab]] = [ScenarioTab, RunsTab, DriveTab, StudyTab]
 
-__all__ = ["TABS", "Tab", "ScenarioTab", "RunsTab", "DriveTab"]
+__all__ = ["TABS", "Tab", "ScenarioTab", "RunsTab", "DriveTab", "StudyTab"]

@@ -264,6 +264,8 @@ class ScenarioTab(Tab):
 
     def on_job(self, job: Job, run: Run | None) -> None:
         """Any job changed state: show this browser's own job, or its place in the queue."""
+        if getattr(job.request, "kind", "solve") != "solve":
+            return  # a sweep or a sensitivity: the Study tab's
         s = self.session
         mine = job.concerns(s.client_id)
         if not mine and job.owner is None and (self.job is None or self.job.owner is None):

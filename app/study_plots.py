@@ -1,0 +1,143 @@
+"""Plotly figures of a study for the dashboard: manoeuvre time against a swept parameter, and
+where on the road a run's time is won or lost (:mod:`core.study.sensitivity`'s per-node split).
+
+A case that did not solve (infeasible, failed, timeout, error; spun or left the road in a
+closed-loop study) never appears as a time: it is a cross on a separate strip under the time
+axis, labelled with its status; cases still to come are open grey circles on the same strip.
+Every point of a case carries its case index as ``customdata`` (the dashboard's click-to-load,
+:mod:`app.dashboard.tabs.study`); the figure is marked ``layout.meta.study``.
+"""
+from __future__ import annotations
+
+import html
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import plotly.graph_objects as go
+
+from app.outcome import COLOR
+
+OK_COLOR = "#0072B2"
+PENDING_COLOR = "#999999"
+LINE_COLORS = ("#0072B2", "#D55E00", "#009E73", "#CC79A7", "#E69F00", "#56B4E9", "#000000")
+
+
+def _is_num(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(float(v))
+
+
+def row_ok(row: dict) -> bool:
+    """A results-table row that has a manoeuvre time (its case solved or completed)."""
+    return bool(row.get("ok")) and _is_num(row.get("time_s"))
+
+
+def _status_color(status: str) -> str:
+    if status in ("spun",):
+        return COLOR["spun"]
+    if status in ("left_road", "left the road"):
+        return COLOR["left_road"]
+    if status == "cancelled":
+        return COLOR["cancelled"]
+    return COLOR["failed"]
+
+
+def sweep_figure(rows: Sequence[dict], axis: str, *, label: str | None = None, unit: str = "",
+                 si_per_unit: float = 1.0, group_by: Sequence[str] = (), pending: Sequence[float] = (),
+                 title: str | None = None, height: int = 360) -> go.Figure:
+    """Manoeuvre time against ``axis`` (its values divided by ``si_per_unit``, shown in ``unit``).
+
+    Parameters
+    ----------
+    rows : sequence of dict
+        Results-table rows (:mod:`core.study.table`); other axes' values become one line each.
+    axis : str
+        The column on the x axis (a numeric axis of the study).
+    group_by : sequence of str
+        The study's other axes: one line per combination of their values.
+    pending : sequence of float
+        Axis values (SI) of cases not yet finished, drawn on the strip.
+    """
+    label = label or axis
+    xt = f"{label} [{unit}]" if unit else label
+    by_case = {r.get("case"): r for r in rows}
+    rows = [by_case[k] for k in sorted(by_case, key=lambda k: (not isinstance(k, int), k if isinstance(k, int) else 0))]
+    others = [a for a in group_by if a != axis]
+    ok = [r for r in rows if row_ok(r) and _is_num(r.get(axis))]
+    bad = [r for r in rows if not row_ok(r)]
+    traces: list[go.Scatter] = []
+    groups: dict[tuple, list[dict]] = {}
+    for r in ok:
+        groups.setdefault(tuple(str(r.get(a)) for a in others), []).append(r)
+    for g, (key, rs) in enumerate(sorted(groups.items())):
+        rs = sorted(rs, key=lambda r: float(r[axis]))
+        name = ", ".join(f"{a} {v}" for a, v in zip(others, key)) or "manoeuvre time"
+        traces.append(go.Scatter(
+            x=[float(r[axis]) / si_per_unit for r in rs], y=[float(r["time_s"]) for r in rs], mode="lines+markers",
+            name=name, customdata=[int(r["case"]) for r in rs], marker=dict(size=9, color=LINE_COLORS[g % len(LINE_COLORS)]),
+            line=dict(color=LINE_COLORS[g % len(LINE_COLORS)]),
+            hovertemplate=f"{html.escape(xt)} %{{x:.4g}}<br>time %{{y:.3f}} s<br>case %{{customdata}} · click to show"
+                          f"<extra>{html.escape(name)}</extra>"))
+    if bad:
+        xs = [float(r[axis]) / si_per_unit if _is_num(r.get(axis)) else None for r in bad]
+        status = [str(r.get("status") or "failed") for r in bad]
+        traces.append(go.Scatter(
+            x=xs, y=[0.0] * len(bad), yaxis="y2", mode="markers+text", name="not solved: no time",
+            customdata=[int(r["case"]) for r in bad], text=status, textposition="top center",
+            textfont=dict(size=10, color=COLOR["failed"]),
+            marker=dict(symbol="x", size=11, color=[_status_color(s) for s in status], line=dict(width=1)),
+            hovertemplate=f"{html.escape(xt)} %{{x:.4g}}<br>%{{text}}: no manoeuvre time<br>case %{{customdata}}"
+                          "<extra></extra>"))
+    if len(pending):
+        traces.append(go.Scatter(
+            x=[float(v) / si_per_unit for v in pending], y=[0.0] * len(pending), yaxis="y2", mode="markers",
+            name="to come", marker=dict(symbol="circle-open", size=9, color=PENDING_COLOR),
+            hovertemplate=f"{html.escape(xt)} %{{x:.4g}}: not solved yet<extra></extra>"))
+    n_all = len(rows) + len(pending)
+    head = title or f"manoeuvre time against {label}"
+    sub = f"{len(ok)} solved, {len(bad)} not solved" + (f", {len(pending)} to come" if len(pending) else "") + \
+        f" of {n_all}"
+    fig = go.Figure(traces)
+    fig.update_layout(
+        title=dict(text=f"{html.escape(head)}<br><sub>{sub}</sub>", font=dict(size=13)), height=height,
+        margin=dict(l=55, r=10, t=55, b=45), template="plotly_white", hovermode="closest",
+        xaxis=dict(title=xt, zeroline=False), yaxis=dict(title="time [s]", domain=[0.24, 1.0], zeroline=False),
+        yaxis2=dict(domain=[0.0, 0.12], range=[-1, 1.6], showticklabels=False, showgrid=False, zeroline=False,
+                    title=dict(text="no time", font=dict(size=10))),
+        legend=dict(orientation="h", y=-0.22, font=dict(size=10)), meta={"study": True}, clickmode="event")
+    return fig
+
+
+def sensitivity_figure(s_m: np.ndarray, time_density_spm: np.ndarray, d_time_d_mu_local: np.ndarray, *,
+                       title: str = "", height: int = 420) -> go.Figure:
+    """Where the time goes along s: dt/ds (ms per m) above, d T / d μ of the local friction (ms per
+    0.01 μ per metre of road: the per-node split divided by the node's step, so its integral over s is
+    the whole run's d T / d μ) below."""
+    from plotly.subplots import make_subplots
+
+    s = np.asarray(s_m, float)
+    dens = np.asarray(time_density_spm, float)
+    local = np.asarray(d_time_d_mu_local, float)
+    step = np.diff(s)
+    step = np.concatenate([step, step[-1:]]) if step.size else np.ones_like(s)
+    per_m = np.where(step > 0, local / np.where(step > 0, step, 1.0), 0.0) * 1e3 * 0.01
+    total_ms = float(np.nansum(local)) * 1e3 * 0.01
+    fig = make_subplots(rows=2, cols=1, shared_xaxes=True, vertical_spacing=0.09,
+                        subplot_titles=("time density dt/ds [ms/m]",
+                                        f"d T / d μ of the local friction [ms per 0.01 μ per m] · whole run "
+                                        f"{total_ms:+.1f} ms per 0.01 μ"))
+    fig.add_trace(go.Scatter(x=s, y=dens * 1e3, mode="lines", name="dt/ds", line=dict(color=OK_COLOR),
+                             hovertemplate="s %{x:.0f} m<br>%{y:.2f} ms/m<extra></extra>"), row=1, col=1)
+    fig.add_trace(go.Scatter(x=s, y=per_m, mode="lines", name="d T / d μ local", line=dict(color="#D55E00"),
+                             fill="tozeroy", hovertemplate="s %{x:.0f} m<br>%{y:+.3f} ms per 0.01 μ per m<extra></extra>"),
+                  row=2, col=1)
+    fig.update_xaxes(title_text="distance s [m]", row=2, col=1)
+    fig.update_layout(title=dict(text=html.escape(title), font=dict(size=13)) if title else None, height=height,
+                      margin=dict(l=55, r=10, t=60 if title else 35, b=45), template="plotly_white", showlegend=False,
+                      meta={"sensitivity": True})
+    fig.update_annotations(font_size=11)
+    return fig
+
+
+__all__ = ["sweep_figure", "sensitivity_figure", "row_ok"]
