@@ -125,8 +125,7 @@ def sensitivity_figure(s_m: np.ndarray, time_density_spm: np.ndarray, d_time_d_m
     total_ms = float(np.nansum(local)) * 1e3 * 0.01
     fig = make_subplots(rows=2, cols=1, shared_xaxes=True, vertical_spacing=0.09,
                         subplot_titles=("time density dt/ds [ms/m]",
-                                        f"d T / d μ of the local friction [ms per 0.01 μ per m] · whole run "
-                                        f"{total_ms:+.1f} ms per 0.01 μ"))
+                                        f"local dT/dμ [ms per 0.01 μ per m] · Σ {total_ms:+.1f} ms"))
     fig.add_trace(go.Scatter(x=s, y=dens * 1e3, mode="lines", name="dt/ds", line=dict(color=OK_COLOR),
                              hovertemplate="s %{x:.0f} m<br>%{y:.2f} ms/m<extra></extra>"), row=1, col=1)
     fig.add_trace(go.Scatter(x=s, y=per_m, mode="lines", name="d T / d μ local", line=dict(color="#D55E00"),

@@ -178,7 +178,7 @@ def test_sensitivity_figure_integrates_to_the_whole_run():
     fig = sensitivity_figure(s, np.full(11, 0.05), local)
     per_m = np.asarray(fig.data[1].y)  # ms per 0.01 mu per m
     assert np.sum(per_m[:-1] * 10.0) == pytest.approx(1e3 * 0.01 * local.sum())
-    assert "-10.0 ms per 0.01 μ" in fig.layout.annotations[1].text
+    assert "Σ -10.0 ms" in fig.layout.annotations[1].text
     assert list(fig.data[0].y) == pytest.approx([50.0] * 11)
 
 
@@ -431,3 +431,33 @@ def test_worker_runs_a_sweep_live_cancels_one_and_computes_a_sensitivity(tmp_pat
     finally:
         r.stop()
 
+
+
+def test_a_finished_sensitivity_is_plotted_and_joins_the_runs_channels(tmp_path, mu_study):
+    """The Study tab's button: the job's result is plotted for the shown run, its global derivatives
+    listed, and the run itself gets the channels (so Stream to Rerun logs plots/sensitivity/*)."""
+    from app.dashboard.solvejob import run_sensitivity
+    from app.recording import SENSITIVITY_CHANNELS
+
+    req, _, rows, _ = mu_study
+    tab, submitted, _ = _tab(tmp_path)
+    tab.w_dir.value = req.out
+    tab.open_dir()
+    run = tab.show_case(1)  # mu 0.8
+    tab.sensitivity()
+    (job,) = submitted
+    assert isinstance(job.request, SensitivityRequest) and Trajectory.load(job.request.run).duration_s == \
+        pytest.approx(run.traj.duration_s)
+    out = run_sensitivity(job.request, out=str(tmp_path / "s.npz"), progress=lambda p: None, cancel=threading.Event())
+    job.state, job.result_path = DONE, str(out.save(tmp_path / "s.npz"))
+    tab.on_job(job, None)
+    fig = tab.gui.plots[-1].figure
+    assert fig.layout.meta["sensitivity"] is True
+    assert "d T / d mu: **-" in tab.w_sens_msg.content and "d T / d vehicle.mass_kg" in tab.w_sens_msg.content
+    assert {name for name, *_ in SENSITIVITY_CHANNELS} <= set(run.traj.samples)
+    np.testing.assert_allclose(run.traj["d_time_d_mu_local"], out["d_time_d_mu_local"])
+    # another run shown: the plot goes; back to this one: it returns without a new job
+    tab.on_run_selected(SimpleNamespace(key="other", traj=SimpleNamespace(samples={})), [])
+    assert tab.gui.plots[-1].visible is False
+    tab.on_run_selected(run, [])
+    assert tab.gui.plots[-1].visible is True and len(submitted) == 1

@@ -43,6 +43,8 @@ from app.dashboard.tabs.base import Tab
 log = logging.getLogger(__name__)
 
 PICK_LABEL = "tl-study-pick"
+SENSITIVITY_CHANNELS = ("time_density_spm", "d_time_d_mu_local")
+"""The sample channels of a sensitivity result (``torquelab sensitivity --out``, ``app.recording``)."""
 OK_STATUSES = ("solved", "acceptable")
 STEPS = {"mu": 0.05, "v0_kmh": 5.0, "vehicle.mass_kg": 50.0, "vehicle.motor_power_max_w": 1.0,
          "vehicle.motor_torque_max_nm": 10.0}
@@ -443,11 +445,11 @@ class StudyTab(Tab):
         if run is None or (run.traj.scenario or {}).get("kind") != "mintime" or run.traj.stats.status not in OK_STATUSES:
             self.w_sens_msg.content = error_md("show a solved minimum-time run first (not a closed-loop or failed run)")
             return
-        if "d_time_d_mu_local" in run.traj.samples:  # a run saved by torquelab sensitivity --out
-            self._show_sens(run.key, run.traj)
-            return
         if run.key in self._sens:
             self._show_sens(run.key, self._sens[run.key])
+            return
+        if "d_time_d_mu_local" in run.traj.samples:  # a run saved by torquelab sensitivity --out
+            self._show_sens(run.key, run.traj)
             return
         path = s.dash.uploads_dir / f"sensitivity-{run.key}.npz"
         try:
@@ -482,17 +484,20 @@ class StudyTab(Tab):
         key = self._sens_run_key or ""
         self._sens[key] = traj
         s = self.session
+        run = s.dash.store.get(key)
+        if run is not None and len(run.traj["s_m"]) == len(traj["s_m"]):
+            # the run itself carries the channels from now on: Stream to Rerun logs plots/sensitivity/*
+            run.traj = replace(run.traj, samples={**run.traj.samples, **{k: traj[k] for k in SENSITIVITY_CHANNELS}})
         if s.run is not None and s.run.key == key:
             self._show_sens(key, traj)
 
     def _show_sens(self, key: str, traj) -> None:
         from app.study_plots import sensitivity_figure
 
-        name = self.session.run.name if self.session.run is not None else ""
         fig = sensitivity_figure(traj["s_m"], traj["time_density_spm"], traj["d_time_d_mu_local"],
-                                 title=f"where the time goes: {name}")
+                                 title="where the time goes")
         self.w_sens_msg.content = sensitivity_text(traj) if (traj.stats.extra or {}).get("sensitivity") else \
-            "channels saved by torquelab sensitivity --out"
+            "this run carries its sensitivity channels (torquelab sensitivity --out, or computed here before)"
         if self.w_sens_plot is None:
             with self.w_sens_box:
                 self.w_sens_plot = self.gui.add_plotly(fig, config=PLOT_CONFIG, aspect=0.95)
