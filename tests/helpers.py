@@ -14,7 +14,7 @@ ratios of eqs (22, 25b).
 * :func:`circle_trajectory`: whole lap(s) counter-clockwise about the origin (the speed series
   varies by 1 cm/s so that it is a real check), with :func:`circle_track` its closed track;
   its scenario carries the vehicle.
-* :func:`free_port`, and for Rerun: :func:`listening_viewer` (a headless viewer that saves what
+* :func:`free_port`; :func:`scene_canvas_box` (the dashboard's 3D canvas in a browser page); for Rerun: :func:`listening_viewer` (a headless viewer that saves what
   it receives), :func:`read_received`, :func:`temporal` and :func:`scalars` (read entities back).
 """
 from __future__ import annotations
@@ -162,6 +162,25 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+# -- browsers (headless Chromium through Playwright) -----------------------------------------------
+_SCENE_CANVAS_JS = """() => {
+  const boxes = [...document.querySelectorAll("canvas")]
+    .filter((c) => !c.closest(".js-plotly-plot"))
+    .map((c) => c.getBoundingClientRect())
+    .filter((r) => r.width > 0 && r.height > 0)
+    .sort((a, b) => b.width * b.height - a.width * a.height);
+  return boxes.length ? { x: boxes[0].x, y: boxes[0].y, width: boxes[0].width, height: boxes[0].height } : null;
+}"""
+
+
+def scene_canvas_box(page, timeout_ms: float = 60_000) -> dict:
+    """The bounding box of the dashboard's 3D scene: the largest visible canvas outside the plotly
+    figures (the first canvas in the page may be a zero-size one, e.g. of a plot in a hidden tab)."""
+    page.wait_for_function(f"() => {{ const b = ({_SCENE_CANVAS_JS})(); return b && b.width > 300; }}",
+                           timeout=timeout_ms)
+    return page.evaluate(_SCENE_CANVAS_JS)
 
 
 # -- Rerun ------------------------------------------------------------------------------------

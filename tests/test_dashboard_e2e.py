@@ -16,7 +16,7 @@ import urllib.request
 from pathlib import Path
 
 import pytest
-from helpers import free_port
+from helpers import free_port, scene_canvas_box
 
 CHROMIUM = "/usr/bin/chromium"
 ROOT = Path(__file__).resolve().parents[1]
@@ -121,7 +121,7 @@ def test_dashboard_in_a_browser(server, shots):
             expect(page.get_by_text(re.compile(r"^t \d+\.\d\d s")).first).to_be_visible(timeout=120_000)
             page.wait_for_timeout(1000)
             _dismiss_notifications(page)
-            box = page.locator("canvas").first.bounding_box()
+            box = scene_canvas_box(page)  # the 3D scene's canvas, not the first canvas of the page
             assert box and box["width"] > 300 and box["height"] > 300
             _dismiss_notifications(page)
             page.screenshot(path=str(shots / "dashboard-start.png"), timeout=180_000)

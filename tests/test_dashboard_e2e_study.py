@@ -1,0 +1,171 @@
+"""End to end, the Study tab (issue 10 items 5 and 7): ``torquelab serve`` in a subprocess driven
+by headless Chromium (Playwright, Debian's ``/usr/bin/chromium``; nothing is downloaded).
+
+A small real sweep (hairpin, three friction values, ds 10 m) runs in the dashboard's worker; its
+three points arrive in the plot; a click on the μ = 0.6 point shows that run in the 3D view (the
+time slider now spans its manoeuvre time) and the run lists; "Where is the time won?" computes
+the per-node sensitivity of the shown run in the worker and plots it. Screenshots go to
+``$TORQUELAB_SCREENSHOT_DIR`` if set, else pytest's tmp dir.
+"""
+from __future__ import annotations
+
+import math
+import os
+import re
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+from helpers import free_port, scene_canvas_box
+
+CHROMIUM = "/usr/bin/chromium"
+ROOT = Path(__file__).resolve().parents[1]
+ARGS = ["--no-sandbox", "--headless", "--disable-gpu", "--disable-background-networking",
+        "--disable-component-update", "--disable-sync", "--no-first-run"]
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+
+# the study plot's points in page coordinates: [{case, x, y, px, py, timed}] (timed: on the time axis)
+POINTS_JS = """() => {
+  const gd = [...document.querySelectorAll(".js-plotly-plot")].find((g) => ((g._fullLayout || {}).meta || {}).study);
+  if (!gd) return null;
+  gd.scrollIntoView({ block: "center" });
+  const fl = gd._fullLayout, r = gd.getBoundingClientRect(), out = [];
+  (gd._fullData || []).forEach((tr) => {
+    if (!tr.customdata) return;
+    const xa = fl["xaxis" + (tr.xaxis || "x").slice(1)], ya = fl["yaxis" + (tr.yaxis || "y").slice(1)];
+    for (let i = 0; i < tr.x.length; i++) {
+      out.push({ case: tr.customdata[i], x: tr.x[i], y: tr.y[i], timed: (tr.yaxis || "y") === "y",
+                 px: r.left + xa._offset + xa.l2p(tr.x[i]), py: r.top + ya._offset + ya.l2p(tr.y[i]) });
+    }
+  });
+  return out;
+}"""
+
+
+def _wait_http(url: str, proc: subprocess.Popen, timeout: float = 60.0) -> None:
+    end = time.time() + timeout
+    while time.time() < end:
+        if proc.poll() is not None:
+            raise AssertionError(f"server exited with {proc.returncode}")
+        try:
+            with urllib.request.urlopen(url, timeout=2) as r:
+                if r.status == 200:
+                    return
+        except OSError:
+            time.sleep(0.2)
+    raise AssertionError(f"{url} did not answer within {timeout} s")
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    if not Path(CHROMIUM).exists():
+        pytest.skip(f"{CHROMIUM} is absent (install Debian's chromium: apt-get install -y chromium)")
+    port = free_port()
+    cache = tmp_path_factory.mktemp("cache")
+    log = tmp_path_factory.mktemp("log") / "server.log"
+    env = dict(os.environ, TORQUELAB_CACHE=str(cache), PYTHONUNBUFFERED="1")
+    fh = open(log, "w")
+    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--host", "127.0.0.1", "--port", str(port)],
+                            cwd=ROOT, env=env, stdout=fh, stderr=subprocess.STDOUT)
+    try:
+        _wait_http(f"http://127.0.0.1:{port}/", proc)
+        yield f"http://127.0.0.1:{port}/", proc, log
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+        fh.close()
+
+
+def _dismiss_notifications(page) -> None:
+    for btn in page.locator(".mantine-Notification-root button").all():
+        try:
+            btn.click(timeout=2000)
+        except Exception:  # already gone
+            pass
+
+
+def _fill(page, label: str, value: str) -> None:
+    box = page.get_by_label(label, exact=True)
+    box.fill(value)
+    box.press("Enter")
+
+
+def test_study_sweep_in_a_browser(server, tmp_path):
+    from playwright.sync_api import expect, sync_playwright
+
+    shots = Path(os.environ.get("TORQUELAB_SCREENSHOT_DIR") or tmp_path)
+    shots.mkdir(parents=True, exist_ok=True)
+    url, proc, log = server
+    errors: list[str] = []
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1680, "height": 1000})
+            page.on("console", lambda m: errors.append(f"console {m.type}: {m.text}") if m.type == "error" else None)
+            page.on("pageerror", lambda e: errors.append(f"pageerror: {e}\n{(e.stack or '')[:800]}"))
+            page.goto(url)
+            expect(page.get_by_text(re.compile(r"^t \d+\.\d\d s")).first).to_be_visible(timeout=120_000)
+            box = scene_canvas_box(page)  # the 3D view is there with the Study tab's plots in the page
+            assert box["width"] > 300 and box["height"] > 300
+            _dismiss_notifications(page)
+            _fill(page, "Step ds [m]", "10")  # the Scenario tab's settings are the sweep's base
+
+            page.get_by_role("tab", name="Study").click()
+            _fill(page, "From", "0.6")
+            _fill(page, "To", "1.0")
+            _fill(page, "Cases", "3")
+            # a bad field is refused next to it and the sweep does not start
+            _fill(page, "To", "3")
+            expect(page.get_by_text("To: 3 refused, valid range 0.2 to 1.5").first).to_be_visible(timeout=10_000)
+            page.get_by_role("button", name="Run sweep").click()
+            expect(page.get_by_text(re.compile(r"not run: To: 3 refused")).first).to_be_visible(timeout=10_000)
+            _fill(page, "To", "1.0")
+            page.get_by_role("button", name="Run sweep").click()
+            expect(page.get_by_text(re.compile(r"3 of 3 cases solved")).first).to_be_visible(timeout=300_000)
+
+            # the three points arrived in the plot, on the time axis, faster with more grip
+            page.wait_for_function(f"() => {{ const p = ({POINTS_JS})(); return p && p.filter((q) => q.timed).length === 3; }}",
+                                   timeout=30_000)
+            pts = sorted((p for p in page.evaluate(POINTS_JS) if p["timed"]), key=lambda p: p["x"])
+            assert [p["x"] for p in pts] == pytest.approx([0.6, 0.8, 1.0])
+            assert pts[0]["y"] > pts[1]["y"] > pts[2]["y"]
+            page.wait_for_timeout(500)
+            _dismiss_notifications(page)
+            page.screenshot(path=str(shots / "dashboard-study-sweep.png"), timeout=180_000)
+
+            # a click on the mu = 0.6 point shows that run in the 3D view and the run lists
+            pts = sorted((p for p in page.evaluate(POINTS_JS) if p["timed"]), key=lambda p: p["x"])
+            page.mouse.click(pts[0]["px"], pts[0]["py"])
+            msg = page.get_by_text(re.compile(r"showing case \d+ \(Friction μ 0\.6\): \d+\.\d{3} s")).first
+            expect(msg).to_be_visible(timeout=30_000)
+            t_run = float(re.search(r": (\d+\.\d{3}) s", msg.inner_text()).group(1))
+            assert t_run == pytest.approx(pts[0]["y"], abs=1e-3)
+            for_id = page.locator("label", has_text=re.compile(r"^Time \[s\]$")).first.get_attribute("for")
+            slider = page.locator(f"[id='{for_id}']").get_by_role("slider")
+            expect(slider).to_have_attribute("aria-valuemax", str(math.ceil(t_run * 100) / 100).rstrip("0").rstrip("."),
+                                             timeout=30_000)
+
+            # where on the road the time is won or lost, computed in the worker for the shown run
+            page.get_by_role("button", name="Where is the time won? (shown run)").click()
+            expect(page.get_by_text(re.compile(r"d T / d mu: \*?\*?[+-]?\d")).first).to_be_visible(timeout=300_000)
+            page.wait_for_function("() => [...document.querySelectorAll('.js-plotly-plot')]"
+                                   ".some((g) => ((g._fullLayout || {}).meta || {}).sensitivity)", timeout=30_000)
+            page.get_by_role("tab", name="Runs").click()
+            expect(page.get_by_label("Show run", exact=True)).to_have_value(re.compile(r"Friction μ 0\.6"), timeout=10_000)
+            page.get_by_role("tab", name="Study").click()
+            page.evaluate("() => [...document.querySelectorAll('.js-plotly-plot')].find((g) => "
+                          "((g._fullLayout || {}).meta || {}).sensitivity).scrollIntoView({ block: 'end' })")
+            page.wait_for_timeout(500)
+            _dismiss_notifications(page)
+            page.screenshot(path=str(shots / "dashboard-study-sensitivity.png"), timeout=180_000)
+        finally:
+            browser.close()
+    assert proc.poll() is None, "the server died"
+    assert not errors, "\n".join(errors) + "\n--- server log ---\n" + log.read_text()[-3000:]
