@@ -27,6 +27,10 @@ includes building its stage form, its solver and the result), iterations, manoeu
 and FATROP's own split (``init``: its solver's construction, ``sd``: the search directions, i.e.
 the Riccati recursion, ``eval``: function and derivative evaluations).
 
+*cpu* is the process's CPU time (all its threads) over the same span as the wall time: on a
+shared machine a job that waits for a core keeps its CPU time, so the cpu ratio shows what a
+change buys with less of the other jobs' noise than the wall ratio.
+
 Each figure is the median of ``--reps`` repetitions (wall clock; the machine is shared, so the
 load average is printed too). Where the time goes comes from CasADi's timers: function and
 derivative evaluations (``eval``), IPOPT's own work (``ipopt``: MUMPS factorisations and
@@ -124,12 +128,12 @@ def machine() -> dict:
 def _run(sc: Scenario, warm=None, cold: bool = True):
     if cold:
         clear_transcription_cache()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     traj = MinTimeProblem(sc).solve(warm_start=warm)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     st = traj.stats
     tm = st.extra.get("timing", {})
-    return {"wall": wall, "iterations": st.iterations, "n_variables": st.n_variables, "n_constraints": st.n_constraints,
+    return {"wall": wall, "cpu": cpu, "iterations": st.iterations, "n_variables": st.n_variables, "n_constraints": st.n_constraints,
             "time": traj.duration_s, "status": st.status, "build": st.extra.get("build_s", 0.0),
             "eval": tm.get("evaluations_s", 0.0), "ipopt": tm.get("internal_s", 0.0) + tm.get("callback_s", 0.0),
             "hess": tm.get("nlp_hess_l_s", 0.0)}, traj
@@ -137,7 +141,7 @@ def _run(sc: Scenario, warm=None, cold: bool = True):
 
 def _median(rows: list[dict]) -> dict:
     out = dict(rows[0])
-    for k in ("wall", "build", "eval", "ipopt", "hess"):
+    for k in ("wall", "cpu", "build", "eval", "ipopt", "hess"):
         out[k] = statistics.median(r[k] for r in rows)
     return out
 
@@ -186,6 +190,7 @@ def line(name: str, kind: str, pair: dict) -> str:
     g13 = TARGETS13_S.get((name, kind))
     verdict += "" if g13 is None else f" [issue 13 goal <= {g13:g} s: {'met' if r['wall'] <= g13 else 'not met'}]"
     return (f"mintime {name:14s} {kind:14s} wall old {o['wall']:7.3f} new {r['wall']:7.3f} s ratio {r['wall'] / o['wall']:.2f}  "
+            f"cpu old {o['cpu']:.3f} new {r['cpu']:.3f} s ratio {r['cpu'] / o['cpu']:.2f}  "
             f"it old {o['iterations']} new {r['iterations']}  T old {o['time']:.4f} new {r['time']:.4f} s  "
             f"status old {o['status']} new {r['status']}  (new: build {r['build']:.3f}, eval {r['eval']:.3f}, "
             f"ipopt {r['ipopt']:.3f}; {r['n_variables']} var, {r['n_constraints']} con){verdict}")
@@ -231,7 +236,7 @@ def _fatrop_cold(sc: Scenario) -> dict:
     from core.trajectory import SolverStats
 
     clear_transcription_cache()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     prob = MinTimeProblem(sc)
     tr = prob.transcription
     opt = sc.options
@@ -249,10 +254,10 @@ def _fatrop_cold(sc: Scenario) -> dict:
     status = FATROP_STATUS.get(int(st["return_status"]), "failed")
     t_man, _ = tr.time_and_penalty(z, pval)
     traj = trajectory_from_solution(prob, z, opt.gamma0_eps, SolverStats(status=status, iterations=int(st["iter_count"])))
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     fs = st.get("fatrop", {})
     ev = sum(float(v) for k, v in st.items() if k.startswith("t_wall_nlp_"))
-    return {"wall": wall, "iterations": int(st["iter_count"]), "time": traj.duration_s, "status": status,
+    return {"wall": wall, "cpu": cpu, "iterations": int(st["iter_count"]), "time": traj.duration_s, "status": status,
             "objective": float(t_man), "init": init, "sd": float(fs.get("compute_sd_time", 0.0)), "eval": ev,
             "n_variables": sn.n_variables, "n_constraints": sn.n_constraints, "build": init, "ipopt": 0.0, "hess": 0.0}
 
@@ -266,6 +271,7 @@ def bench_fatrop(name: str, reps: int) -> dict:
 def fatrop_line(name: str, pair: dict) -> str:
     o, r = pair["old"], pair["new"]
     return (f"fatrop {name:14s} cold wall ipopt {o['wall']:7.3f} fatrop {r['wall']:7.3f} s ratio {r['wall'] / o['wall']:.2f}  "
+            f"cpu ipopt {o['cpu']:.3f} fatrop {r['cpu']:.3f} s ratio {r['cpu'] / o['cpu']:.2f}  "
             f"it ipopt {o['iterations']} fatrop {r['iterations']}  T ipopt {o['time']:.5f} fatrop {r['time']:.5f} s  "
             f"status ipopt {o['status']} fatrop {r['status']}  (ipopt: build {o['build']:.3f}, eval {o['eval']:.3f}, "
             f"ipopt {o['ipopt']:.3f}; fatrop: init {r['init']:.3f}, eval {r['eval']:.3f}, sd {r['sd']:.3f}; "
