@@ -12,6 +12,8 @@ import math
 
 import numpy as np
 
+from core import energy as energy_model
+from core.energy import EnergyParams
 from core.params import VehicleParams
 from core.powertrain import MotorLimits
 from core.trajectory import Trajectory
@@ -110,7 +112,35 @@ def guess_from_speed(grid: Grid, p: VehicleParams, v: np.ndarray) -> dict[str, n
         "n": np.zeros(grid.n_nodes), "xi": np.zeros(grid.n_nodes), "vx": v.copy(), "vy": np.zeros(grid.n_nodes),
         "r": r, "delta_f": np.arctan(p.wheelbase_m * kap), "delta_r": np.zeros(grid.n_nodes),
         "kappa": kappa, "ax": ax, "ay": ay, "mz": mz, "u_t": p.wheel_radius_m * fx_total, "dt": dt,
+        "torque": p.wheel_radius_m * fx_total[:, None] * fz / fz.sum(1, keepdims=True),
     }
+
+
+def energy_guess(grid: Grid, p: VehicleParams, en: EnergyParams, guess: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The energy model's node values from a guess with wheel torques (``torque``, (N, 4)).
+
+    Without a brake split of its own (``brake`` in ``guess``) the motors regenerate first and the
+    friction brakes take the rest (:func:`core.energy.regen_first_split`), so the guess meets the
+    regeneration limits; the battery energy ``e_batt`` is the sum of each step's electrical power
+    at node k times dt_k from the start of the timed part (node ``grid.timed_from``), and
+    ``e_lap`` (closed laps) the whole lap's. Without these rows the NLP starts with every brake
+    at zero (the motors then brake beyond their regeneration limits) and a flat battery state.
+    """
+    n, m = grid.n_nodes, grid.n_steps
+    tq = np.asarray(guess["torque"], float)
+    omega = np.maximum(np.asarray(guess["vx"], float), 0.0)[:, None] * np.ones((1, 4)) / p.wheel_radius_m
+    if "brake" in guess:
+        tb = np.minimum(np.asarray(guess["brake"], float), 0.0)
+        tm = tq - tb
+    else:
+        tm, tb = energy_model.regen_first_split(tq, omega, en)
+    p_batt = np.sum(energy_model.electrical_power_w(tm, omega, en), axis=1)
+    e_step = np.asarray(guess["dt"], float)[:m] * p_batt[:m]
+    e = np.concatenate([[0.0], np.cumsum(e_step)])[:n]
+    out = {"brake": tb, "e_batt": e - e[grid.timed_from]}
+    if grid.closed:
+        out["e_lap"] = np.array([[float(np.sum(e_step))]])
+    return out
 
 
 def guess_from_trajectory(grid: Grid, traj: Trajectory, offset_m: float = 0.0,
@@ -147,7 +177,10 @@ def guess_from_trajectory(grid: Grid, traj: Trajectory, offset_m: float = 0.0,
         "r": interp(smp["yaw_rate_radps"]), "delta_f": interp(steer[:, 0]), "delta_r": interp(steer[:, 2]),
         "kappa": np.stack([interp(smp["slip"][:, i]) for i in range(4)], 1), "ax": interp(smp["ax_mps2"]),
         "ay": interp(smp["ay_mps2"]), "mz": interp(smp["mz_nm"]), "u_t": interp(smp["u_t_nm"]),
+        "torque": np.stack([interp(smp["torque_nm"][:, i]) for i in range(4)], 1),
     }
+    if "brake_torque_nm" in smp:  # an energy run: its own regeneration / friction-brake split
+        g["brake"] = np.stack([interp(smp["brake_torque_nm"][:, i]) for i in range(4)], 1)
     # step times from the interpolated time stamps (monotone)
     if grid.closed:
         s_ext = np.append(grid.s_m, grid.length_m)

@@ -357,12 +357,24 @@ class Transcription:
         srows.add("velocity", _rot(dpsi, vj) - vk - dvel, scale=p.gravity_mps2 * dt_ref)
         srows.add("heading", dpsi - turn, scale=dt_ref)
         srows.add("yaw_rate", b["r"] - a["r"] - dyaw, scale=2.0 * dt_ref)
+        def node_out(c):
+            return dict(zip(node_p.name_out(), node_p(c["vx"], c["vy"], c["r"], c["steer"], c["kappa"], c["ax"],
+                                                      c["ay"], mu, veh)))
+
+        node_k: list = []
+
+        def node_out_k():
+            """The node model at node k, built once per step function (two copies of the tyre model in one
+            SX graph are evaluated and differentiated twice: CasADi does not merge them)."""
+            if not node_k:
+                node_k.append(node_out(a))
+            return node_k[0]
+
         if lim.power_max_w is not None and st.scheme == "euler":
             # wheel speed at the mean velocity of the step (docs/pitfalls.md "Power limit under Euler")
             dk = pt.wheel_steers(a["steer"])
             vl_mid, _ = wheel_velocities(0.5 * (a["vx"] + b["vx"]), 0.5 * (a["vy"] + b["vy"]), 0.5 * (a["r"] + b["r"]), dk, p)
-            o_k = dict(zip(node_p.name_out(), node_p(a["vx"], a["vy"], a["r"], a["steer"], a["kappa"], a["ax"], a["ay"],
-                                                      mu, veh)))
+            o_k = node_out_k()
             tqk = p.wheel_radius_m * o_k["f_l"]
             if en is not None:
                 tqk = tqk - a["brake"]
@@ -384,11 +396,7 @@ class Transcription:
                 pm = tm * omega
                 return ca.horzcat(ca.fmax(pm, 0), ca.fmax(-pm, 0), energy_model.losses_w(tm, omega, en), -brake * omega)
 
-            def node_out(c):
-                return dict(zip(node_p.name_out(), node_p(c["vx"], c["vy"], c["r"], c["steer"], c["kappa"], c["ax"],
-                                                          c["ay"], mu, veh)))
-
-            ok_ = node_out(a)
+            ok_ = node_out_k()
             if st.scheme == "euler":
                 v_mid = 0.5 * (vk + _rot(dpsi, vj))
                 vl_e, _ = wheel_velocities(v_mid[0], v_mid[1], 0.5 * (a["r"] + b["r"]), pt.wheel_steers(a["steer"]), p)

@@ -38,7 +38,7 @@ from core.powertrain import limit_set
 from core.trajectory import SolverStats, Trajectory
 
 from .grid import Grid, make_grid
-from .guess import guess_from_speed, guess_from_trajectory, point_mass_speed
+from .guess import energy_guess, guess_from_speed, guess_from_trajectory, point_mass_speed
 from .ocp import NLP_PARAMETERS, Structure, Transcription
 from .scenario import MinTimeError, Scenario
 
@@ -245,7 +245,13 @@ class MinTimeProblem:
     def point_mass_guess(self, mu_scale: float = 1.0) -> dict[str, np.ndarray]:
         """Node values from the quasi-steady point-mass profile at ``mu_scale`` mu."""
         v = point_mass_speed(self.grid, self.params, self.wheel_limits, mu_scale, self.v0_mps)
-        return guess_from_speed(self.grid, self.params, v)
+        return self._with_energy(guess_from_speed(self.grid, self.params, v))
+
+    def _with_energy(self, guess: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Energy model: add the brake torques and the battery state to a guess (``guess.energy_guess``)."""
+        if self.structure.energy is not None:
+            guess.update(energy_guess(self.grid, self.params, self.structure.energy, guess))
+        return guess
 
     def _pack(self, guess: dict[str, np.ndarray]) -> np.ndarray:
         z = self.transcription.pack(guess)
@@ -520,7 +526,7 @@ class MinTimeProblem:
             if name == "from-optimal":
                 ref = self._optimal_reference(ctx, attempts)
                 if ref is not None:
-                    finals.append(start("from optimal", guess_from_trajectory(self.grid, ref)))
+                    finals.append(start("from optimal", self._with_energy(guess_from_trajectory(self.grid, ref))))
             elif name == "from-guess":
                 finals.append(start("from point mass", self.point_mass_guess()))
             else:
@@ -544,8 +550,8 @@ class MinTimeProblem:
         """A warm-start guess from a result of this scenario's kind (segment results skip the run-in)."""
         g = self.grid
         if g.timed_from and traj.stats.extra.get("timed_from_node"):
-            return guess_from_trajectory(g, traj, float(g.s_m[g.timed_from]), self.point_mass_guess())
-        return guess_from_trajectory(g, traj)
+            return self._with_energy(guess_from_trajectory(g, traj, float(g.s_m[g.timed_from]), self.point_mass_guess()))
+        return self._with_energy(guess_from_trajectory(g, traj))
 
 
 def _sum_timing(attempts: list[_Attempt]) -> dict:
