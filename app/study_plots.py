@@ -102,7 +102,8 @@ def sweep_figure(rows: Sequence[dict], axis: str, *, label: str | None = None, u
     fig.update_layout(
         title=dict(text=f"{html.escape(head)}<br><sub>{sub}</sub>", font=dict(size=13)), height=height,
         margin=dict(l=55, r=10, t=55, b=45), template="plotly_white", hovermode="closest",
-        xaxis=dict(title=xt, zeroline=False), yaxis=dict(title="time [s]", domain=[0.24, 1.0], zeroline=False),
+        xaxis=dict(title=xt, zeroline=False, anchor="y2"),  # ticks under the "no time" strip
+        yaxis=dict(title="time [s]", domain=[0.24, 1.0], zeroline=False),
         yaxis2=dict(domain=[0.0, 0.12], range=[-1, 1.6], showticklabels=False, showgrid=False, zeroline=False,
                     title=dict(text="no time", font=dict(size=10))),
         legend=dict(orientation="h", y=-0.22, font=dict(size=10)), meta={"study": True}, clickmode="event")

@@ -4,8 +4,10 @@ by headless Chromium (Playwright, Debian's ``/usr/bin/chromium``; nothing is dow
 A small real sweep (hairpin, three friction values, ds 10 m) runs in the dashboard's worker; its
 three points arrive in the plot; a click on the μ = 0.6 point shows that run in the 3D view (the
 time slider now spans its manoeuvre time) and the run lists; "Where is the time won?" computes
-the per-node sensitivity of the shown run in the worker and plots it. Screenshots go to
-``$TORQUELAB_SCREENSHOT_DIR`` if set, else pytest's tmp dir.
+the per-node sensitivity of the shown run in the worker and plots it; a directory written by
+``torquelab study run --out`` opens and its points load their runs; a sweep of Norisring laps
+is cancelled in its first case. Screenshots go to ``$TORQUELAB_SCREENSHOT_DIR`` if set, else
+pytest's tmp dir.
 """
 from __future__ import annotations
 
@@ -83,6 +85,32 @@ def server(tmp_path_factory):
         fh.close()
 
 
+@pytest.fixture(scope="module")
+def study_dir(tmp_path_factory):
+    """A finished study written by the command line: two friction values on the hairpin at ds 10 m."""
+    d = tmp_path_factory.mktemp("cli-study")
+    toml = d / "grip.toml"
+    toml.write_text('name = "grip"\ncontinuation = "cold"\n[base]\ntrack = "hairpin"\nds_m = 10.0\n'
+                    '[axes]\nmu = [0.7, 0.9]\n')
+    env = dict(os.environ, TORQUELAB_CACHE=str(d / "cache"))
+    r = subprocess.run([sys.executable, "-m", "app.cli", "study", "run", str(toml), "--executor", "serial",
+                        "--out", str(d / "out")], cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    return d / "out"
+
+
+def _pick(page, label: str, option: str) -> None:
+    page.get_by_label(label, exact=True).click()
+    page.get_by_role("option", name=option, exact=True).click()
+    assert page.get_by_label(label, exact=True).input_value() == option
+
+
+def _timed_points(page, n: int) -> list[dict]:
+    page.wait_for_function(f"() => {{ const p = ({POINTS_JS})(); return p && p.filter((q) => q.timed).length === {n}; }}",
+                           timeout=30_000)
+    return sorted((p for p in page.evaluate(POINTS_JS) if p["timed"]), key=lambda p: p["x"])
+
+
 def _dismiss_notifications(page) -> None:
     for btn in page.locator(".mantine-Notification-root button").all():
         try:
@@ -97,7 +125,7 @@ def _fill(page, label: str, value: str) -> None:
     box.press("Enter")
 
 
-def test_study_sweep_in_a_browser(server, tmp_path):
+def test_study_sweep_in_a_browser(server, study_dir, tmp_path):
     from playwright.sync_api import expect, sync_playwright
 
     shots = Path(os.environ.get("TORQUELAB_SCREENSHOT_DIR") or tmp_path)
@@ -131,9 +159,7 @@ def test_study_sweep_in_a_browser(server, tmp_path):
             expect(page.get_by_text(re.compile(r"3 of 3 cases solved")).first).to_be_visible(timeout=300_000)
 
             # the three points arrived in the plot, on the time axis, faster with more grip
-            page.wait_for_function(f"() => {{ const p = ({POINTS_JS})(); return p && p.filter((q) => q.timed).length === 3; }}",
-                                   timeout=30_000)
-            pts = sorted((p for p in page.evaluate(POINTS_JS) if p["timed"]), key=lambda p: p["x"])
+            pts = _timed_points(page, 3)
             assert [p["x"] for p in pts] == pytest.approx([0.6, 0.8, 1.0])
             assert pts[0]["y"] > pts[1]["y"] > pts[2]["y"]
             page.wait_for_timeout(500)
@@ -165,6 +191,30 @@ def test_study_sweep_in_a_browser(server, tmp_path):
             page.wait_for_timeout(500)
             _dismiss_notifications(page)
             page.screenshot(path=str(shots / "dashboard-study-sensitivity.png"), timeout=180_000)
+
+            # a directory written by `torquelab study run --out` opens the same way, and its points load their runs
+            # (viser's text inputs are not tied to their labels: the input next to the label)
+            lab = page.locator("label", has_text=re.compile(r"^Study directory$")).first
+            box = lab.locator("xpath=ancestor::*[.//input][1]").locator("input").first
+            box.fill(str(study_dir))
+            box.press("Enter")
+            page.get_by_role("button", name="Open study").click()
+            expect(page.get_by_text(re.compile(r"opened .*: 2 cases, 2 solved")).first).to_be_visible(timeout=30_000)
+            pts = _timed_points(page, 2)
+            assert [p["x"] for p in pts] == pytest.approx([0.7, 0.9]) and pts[0]["y"] > pts[1]["y"]
+            page.mouse.click(pts[1]["px"], pts[1]["py"])
+            expect(page.get_by_text(re.compile(r"showing case 1 \(Friction μ 0\.9\): \d+\.\d{3} s")).first) \
+                .to_be_visible(timeout=30_000)
+
+            # Cancel: a sweep of Norisring laps stopped while its first case solves
+            page.get_by_role("tab", name="Scenario").click()
+            _pick(page, "Track", "norisring")
+            page.get_by_role("tab", name="Study").click()
+            page.get_by_role("button", name="Run sweep").click()
+            expect(page.get_by_text(re.compile(r"case 1 of 3 · iteration \d+")).first).to_be_visible(timeout=120_000)
+            page.get_by_role("button", name="Cancel sweep").click()
+            expect(page.get_by_text(re.compile(r"⏹ cancelled: norisring")).first).to_be_visible(timeout=60_000)
+            assert page.get_by_role("button", name="Cancel sweep").is_disabled()
         finally:
             browser.close()
     assert proc.poll() is None, "the server died"
