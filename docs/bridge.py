@@ -2,12 +2,14 @@
 
     .venv/bin/python docs/bridge.py                      # every case, then the page
     .venv/bin/python docs/bridge.py --cases norisring --save /tmp/b.json   # a part (no page)
+    .venv/bin/python docs/bridge.py --plants rich --save /tmp/r.json       # one plant's part
     .venv/bin/python docs/bridge.py --merge /tmp/a.json /tmp/b.json        # the page from parts
 
 For the hairpin, Monaco's last 900 m and the Norisring lap (all with motor limits), the OCP
 optimum and the OCP with the causal rule (``core.mintime.solve``, cached in the result cache) and
 the closed loop (``core.closedloop.simulate`` following the optimum, :mod:`core.control.follow`)
-with each online allocator at speed scales 1.00, 0.98, 0.95 and 0.90 on the design plant: time,
+with each online allocator at speed scales 1.00, 0.98, 0.95 and 0.90 on the design plant and on
+the rich plant (``assets/plants/rich.toml``, each with its own headline): time,
 gap to the optimum, completed or not (and where not), peak path error, peak friction use, mean
 allocation residual. The headline is the smallest margin 1 - F at which each allocator completes.
 Every number on the page comes from the runs of one invocation; the generation time is stated.
@@ -45,6 +47,10 @@ CASES = {
 ALLOCATORS = ("pinv-qp", "qp6", "qp12", "socp", "causal")
 SCALES = (1.00, 0.98, 0.95, 0.90)
 PLANT = "design"
+"""The plant of the main table (``runs``, ``headline``)."""
+RICH = "rich"
+"""The second plant (``assets/plants/rich.toml``: suspension, tyre relaxation, actuator lags, sensor
+delay and noise, parameters off the controller's): each case's ``rich`` entry, its own headline."""
 
 
 def optimum(kw: dict, allocation: str = "optimal"):
@@ -69,25 +75,29 @@ def row(traj) -> dict:
             "sim_s": float(traj["t_s"][-1])}
 
 
-def run_case(name: str, progress=print, checkpoint=None, allocators=ALLOCATORS, causal: bool = True) -> dict:
-    """The rows of one case: the closed-loop runs first, then the causal OCP (``checkpoint(res)``
-    after each run, so a part can be saved as it grows)."""
+def run_case(name: str, progress=print, checkpoint=None, allocators=ALLOCATORS, causal: bool = True,
+             plants=(PLANT, RICH)) -> dict:
+    """The rows of one case: the closed-loop runs on each plant first, then the causal OCP
+    (``checkpoint(res)`` after each run, so a part can be saved as it grows). The design plant's
+    runs are ``res["runs"]``, the rich plant's ``res["rich"]["runs"]``."""
     label, kw = CASES[name]
     t0 = time.perf_counter()
     opt = optimum(kw)
     res = {"label": label, "scenario": kw, "optimum_s": opt.duration_s, "causal_s": None,
            "optimum_friction_use": float(opt.stats.extra.get("max_friction_use", math.nan)),
            "ocp_wall_s": time.perf_counter() - t0, "runs": {}}
-    for alloc in allocators:
-        for F in SCALES:
-            sc = follow_scenario(opt, F, allocator=alloc, follow=f"{name}-optimal", plant=PLANT)
-            traj = simulate(sc, run=opt)
-            r = row(traj)
-            res["runs"][f"{alloc}@{F:.2f}"] = r
-            progress(f"{name} {alloc} x{F:.2f}: {r['outcome']} {r['time_s'] or float('nan'):.2f} s, "
-                     f"wall {r['wall_s']:.1f} s")
-            if checkpoint is not None:
-                checkpoint(res)
+    for plant in plants:
+        runs = res["runs"] if plant == PLANT else res.setdefault(plant, {"runs": {}})["runs"]
+        for alloc in allocators:
+            for F in SCALES:
+                sc = follow_scenario(opt, F, allocator=alloc, follow=f"{name}-optimal", plant=plant)
+                traj = simulate(sc, run=opt)
+                r = row(traj)
+                runs[f"{alloc}@{F:.2f}"] = r
+                progress(f"{name} {plant} {alloc} x{F:.2f}: {r['outcome']} {r['time_s'] or float('nan'):.2f} s, "
+                         f"wall {r['wall_s']:.1f} s")
+                if checkpoint is not None:
+                    checkpoint(res)
     if causal:
         t1 = time.perf_counter()
         res["causal_s"] = optimum(kw, "causal").duration_s
@@ -121,6 +131,26 @@ def margin_text(F: float | None, complete: bool = True) -> str:
     return f"none down to F = {min(SCALES):.2f}" if complete else "not run"
 
 
+def _run_rows(w, runs: dict) -> None:
+    """The table rows of one plant's closed-loop runs, then where the failed ones ended."""
+    for alloc in ALLOCATORS:
+        for F in SCALES:
+            x = runs.get(f"{alloc}@{F:.2f}")
+            if x is None:
+                continue
+            out = x["outcome"] if x["outcome"] == "completed" else (
+                f"**{x['outcome']}** after {x['distance_m']:.0f} of {x['line_length_m']:.0f} m")
+            res = x["mean_abs_residual"]
+            w(f"| {alloc} | {F:.2f} | {out} | {_f(x['time_s'], 3)} | {_f(x['gap_s'], 3, True)} | "
+              f"{_f(x['gap_pct'], 2, True)} | {_f(x['gap_to_scaled_pct'], 2, True)} | {x['max_path_error_m']:.2f} | "
+              f"{x['max_friction_use']:.2f} | {res[0]:.0f}, {res[1]:.0f}, {res[2]:.0f} | {x['wall_s']:.1f} |")
+    fails = [(k, x["where"]) for k, x in runs.items() if x["where"]]
+    if fails:
+        w("")
+        w("Where the runs that did not complete ended: " + "; ".join(f"{k}: {m}" for k, m in fails) + ".")
+    w("")
+
+
 def write(results: dict, meta: dict) -> None:
     names = list(results)
     L = []
@@ -146,6 +176,21 @@ def write(results: dict, meta: dict) -> None:
         w(f"| {alloc} | " + " | ".join(
             margin_text(results[n]["headline"][alloc],
                         not any(m.startswith(alloc + "@") for m in missing(results[n]))) for n in names) + " |")
+    if any(RICH in results[n] for n in names):
+        w("")
+        w(f"On the rich plant (`assets/plants/{RICH}.toml`: roll and pitch, tyre relaxation, motor, brake and steer "
+          "lags and rate limits, sensor delay and noise, plant parameters off the controller's), same controller "
+          "and references:")
+        w("")
+        w("| allocator | " + " | ".join(results[n]["label"].split(",")[0] for n in names) + " |")
+        w("|---|" + "---|" * len(names))
+        for alloc in ALLOCATORS:
+            cells = []
+            for n in names:
+                rr = results[n].get(RICH)
+                cells.append("not run" if rr is None else margin_text(
+                    rr["headline"][alloc], not any(m.startswith(alloc + "@") for m in missing(rr))))
+            w(f"| {alloc} | " + " | ".join(cells) + " |")
     w("")
     w("Margin 1 - F: the closed loop asked for F times the optimum's speed everywhere; the largest F of "
       f"{', '.join(f'{F:.2f}' for F in SCALES)} at which the run completes (the whole lap or manoeuvre without the "
@@ -171,22 +216,19 @@ def write(results: dict, meta: dict) -> None:
         if cau is not None:
             w(f"| OCP causal rule | 1 | optimum | {cau:.3f} | {cau - r['optimum_s']:+.3f} | "
               f"{100 * (cau / r['optimum_s'] - 1):+.2f} | - | - | - | - | - |")
-        for alloc in ALLOCATORS:
-            for F in SCALES:
-                x = r["runs"].get(f"{alloc}@{F:.2f}")
-                if x is None:
-                    continue
-                out = x["outcome"] if x["outcome"] == "completed" else (
-                    f"**{x['outcome']}** after {x['distance_m']:.0f} of {x['line_length_m']:.0f} m")
-                res = x["mean_abs_residual"]
-                w(f"| {alloc} | {F:.2f} | {out} | {_f(x['time_s'], 3)} | {_f(x['gap_s'], 3, True)} | "
-                  f"{_f(x['gap_pct'], 2, True)} | {_f(x['gap_to_scaled_pct'], 2, True)} | {x['max_path_error_m']:.2f} | "
-                  f"{x['max_friction_use']:.2f} | {res[0]:.0f}, {res[1]:.0f}, {res[2]:.0f} | {x['wall_s']:.1f} |")
-        fails = [(k, x["where"]) for k, x in r["runs"].items() if x["where"]]
-        if fails:
+        _run_rows(w, r["runs"])
+        rr = r.get(RICH)
+        if rr is not None:
+            w(f"On the rich plant (`{RICH}`):")
             w("")
-            w("Where the runs that did not complete ended: " + "; ".join(f"{k}: {m}" for k, m in fails) + ".")
-        w("")
+            gone = missing(rr)
+            if gone:
+                w(f"**Not run in this generation**: {', '.join(gone)}.")
+                w("")
+            w("| run | F | outcome | time (s) | gap (s) | gap (%) | vs optimum / F (%) | peak path error (m) "
+              "| peak friction use | mean residual Fx, Fy (N), Mz (N m) | sim wall (s) |")
+            w("|---|---|---|---|---|---|---|---|---|---|---|")
+            _run_rows(w, rr["runs"])
     w("## Reading the table")
     w("")
     w("* *gap*: time minus the optimum's over the same distance; *vs optimum / F*: against what an exact follower")
@@ -200,8 +242,9 @@ def write(results: dict, meta: dict) -> None:
     w("  four independent steers (the optimum's 4WIM+2WS car cannot steer its rear wheels: the closed loop has")
     w("  more actuators than the OCP here, see follow.md). Design plant: `body_ode` with wheel dynamics, motor")
     w("  limits, slip limiter, RK4 at 1 ms, control at 10 ms.")
-    if PLANT == "design":
-        w("* Not yet on the rich plant (`core.plant`, `--plant rich`): the table would double the runtime.")
+    w(f"* Rich plant (`core.plant`, `--plant {RICH}`): the design plant plus roll and pitch on springs, bars and")
+    w("  dampers, tyre relaxation, motor, brake and steer actuator lags and rate limits, sensor delay and noise,")
+    w("  and plant parameters off the controller's; the controller and allocators are the same (closedloop.md).")
     w("")
     atomic_write(MD, lambda fh: fh.write(("\n".join(L) + "\n").encode()))
     atomic_write(DATA, lambda fh: fh.write(json.dumps({"meta": meta, "results": results}, indent=1).encode()))
@@ -213,6 +256,7 @@ def main(argv=None) -> int:
     ap.add_argument("--save", metavar="PART.json", help="save this run's results to a file instead of writing the page")
     ap.add_argument("--allocators", default=",".join(ALLOCATORS), help="comma-separated subset (with --save)")
     ap.add_argument("--no-causal", action="store_true", help="skip the causal OCP (another part solves it)")
+    ap.add_argument("--plants", default=f"{PLANT},{RICH}", help="comma-separated subset of: design, rich")
     ap.add_argument("--merge", nargs="+", metavar="PART.json",
                     help="write the page from saved parts (run in parallel processes) without simulating")
     a = ap.parse_args(argv)
@@ -228,6 +272,8 @@ def main(argv=None) -> int:
                 if abs(r["optimum_s"] - v["optimum_s"]) > 1e-9:
                     ap.error(f"the parts of {k} followed different optima ({r['optimum_s']} and {v['optimum_s']} s)")
                 r["runs"].update(v["runs"])
+                if RICH in v:
+                    r.setdefault(RICH, {"runs": {}})["runs"].update(v[RICH]["runs"])
                 r["causal_s"] = r["causal_s"] if r["causal_s"] is not None else v["causal_s"]
         missing = [c for c in CASES if c not in results]
         if missing:
@@ -235,6 +281,8 @@ def main(argv=None) -> int:
         results = {c: results[c] for c in CASES}
         for r in results.values():
             r["headline"] = headline(r)
+            if RICH in r:
+                r[RICH]["headline"] = headline(r[RICH])
         metas = [p["meta"] for p in parts]
         meta = dict(metas[0])
         meta["processes"] = len(metas)
@@ -255,13 +303,13 @@ def main(argv=None) -> int:
     def make_meta() -> dict:
         import os
 
-        runs = [x for r in results.values() for x in r["runs"].values()]
+        runs = [x for r in results.values() for x in [*r["runs"].values(), *r.get(RICH, {}).get("runs", {}).values()]]
         return {"date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
                 "machine": f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}",
                 "load": ", ".join(f"{v:.1f}" for v in os.getloadavg()),
                 "total_wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
                 "sim_wall_s": sum(x["wall_s"] for x in runs), "processes": 1,
-                "sim_s": sum(x["sim_s"] for x in runs), "plant": PLANT, "scales": list(SCALES),
+                "sim_s": sum(x["sim_s"] for x in runs), "plants": [PLANT, RICH], "scales": list(SCALES),
                 "allocators": list(ALLOCATORS)}
 
     def save(partial: bool) -> None:
@@ -275,8 +323,10 @@ def main(argv=None) -> int:
 
         allocs = tuple(x for x in ALLOCATORS if x in a.allocators.split(","))
         results[n] = run_case(n, progress=lambda m: print(m, flush=True), checkpoint=checkpoint, allocators=allocs,
-                              causal=not a.no_causal)
+                              causal=not a.no_causal, plants=tuple(x for x in (PLANT, RICH) if x in a.plants.split(",")))
         results[n]["headline"] = headline(results[n])
+        if RICH in results[n]:
+            results[n][RICH]["headline"] = headline(results[n][RICH])
         save(n != names[-1])
     meta = make_meta()
     if a.save:
