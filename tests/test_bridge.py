@@ -53,6 +53,26 @@ def test_page_states_the_json_headline(data):
     assert f"{data['meta']['total_wall_s'] / 60:.1f} min" in page
 
 
+def test_page_states_the_rich_plant_headline(data):
+    """Every case has its rich-plant runs; their headline row per allocator is on the page."""
+    bridge = _bridge()
+    page = MD.read_text()
+    names = list(data["results"])
+    for n in names:
+        rr = data["results"][n].get(bridge.RICH)
+        assert rr is not None, f"{n}: no rich-plant runs"
+        assert rr["headline"] == bridge.headline(rr)
+        for key, x in rr["runs"].items():
+            assert (x["time_s"] is None) == (x["outcome"] != "completed"), key
+    rich_table = page.split("On the rich plant (`assets/plants/", 1)[1].split("Margin 1 - F", 1)[0]
+    for alloc in bridge.ALLOCATORS:
+        cells = " | ".join(bridge.margin_text(data["results"][n][bridge.RICH]["headline"][alloc],
+                                              not any(m.startswith(alloc + "@")
+                                                      for m in bridge.missing(data["results"][n][bridge.RICH])))
+                           for n in names)
+        assert f"| {alloc} | {cells} |" in rich_table
+
+
 @pytest.mark.slow
 def test_hairpin_headline_reproduces(data):
     from core.closedloop import follow_scenario, simulate
