@@ -106,3 +106,20 @@ def test_fatrop_finds_the_ipopt_optimum_on_the_hairpin(stage):
     assert abs(t_man - ref.stats.objective) < 1e-4
     d_mu = -float(np.asarray(sol["lam_p"]).ravel()[0])
     assert d_mu == pytest.approx(ref.stats.extra["d_objective_d_param"]["mu"], rel=1e-2)
+
+
+def test_threaded_maps_give_the_same_derivatives(stage):
+    """``BlockNLP(threads=2)`` (CasADi ``map(n, "thread", 2)``, measured in issue 13 and not used by
+    default) evaluates the same constraint Jacobian and Hessian as the serial maps."""
+    prob, _ = stage
+    tr = prob.transcription
+    serial = BlockNLP(tr.n_variables, tr.blocks, tr.nlp_p_size)
+    threaded = BlockNLP(tr.n_variables, tr.blocks, tr.nlp_p_size, threads=2)
+    z = prob._pack(prob.point_mass_guess())
+    p = tr.parameters(prob.params, 0.25, 0.1)
+    lam = np.random.default_rng(2).standard_normal(serial.n_g)
+    for name, args in (("jac_g", (z, p)), ("hess_lag", (z, p, 1.0, lam))):
+        a, b = serial.options[name](*args), threaded.options[name](*args)
+        a, b = (a if isinstance(a, (list, tuple)) else [a]), (b if isinstance(b, (list, tuple)) else [b])
+        for x, y in zip(a, b):
+            np.testing.assert_array_equal(ca.DM(x).full(), ca.DM(y).full())
