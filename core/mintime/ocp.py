@@ -239,8 +239,9 @@ class Transcription:
         t_ref = p.wheel_radius_m * p.mass_kg * p.gravity_mps2 / 4  # scales only (numeric)
         dt_ref = ds / 20.0
         lim = st.limits
-        self.node = node_function(p, pt)  # numeric (the result's samples, ``output.py``)
-        node_p = node_function(p, pt, parametric=True)  # the NLP's: vehicle parameters from p
+        # the NLP's node model, vehicle parameters from p (also the result's samples, ``output.py``,
+        # with the parameters' values: one node function to build, not two)
+        node_p = self.node_p = node_function(p, pt, parametric=True)
 
         # ---- variables ------------------------------------------------------------------
         # one column of W per node (states n, xi, vx, vy, r; inputs steer, slips, accelerations,

@@ -27,8 +27,9 @@ def trajectory_from_solution(problem, z: np.ndarray, eps: float, stats: SolverSt
     N = g.n_nodes
     row = v.__getitem__
     mu = p.mu_max
-    o = dict(zip(tr.node.name_out(), tr.node.map(N)(row("vx"), row("vy"), row("r"), v["steer"], v["kappa"],
-                                                      row("ax"), row("ay"), mu)))
+    veh = tr.parameters(p, eps, 0.0)[3:]  # the values of VEHICLE_NLP_PARAMETERS
+    o = dict(zip(tr.node_p.name_out(), tr.node_p.map(N)(row("vx"), row("vy"), row("r"), v["steer"], v["kappa"],
+                                                          row("ax"), row("ay"), mu, veh)))
     o = {k: np.asarray(a) for k, a in o.items()}
     dt = row("dt")
     t = np.concatenate([[0.0], np.cumsum(dt)])
