@@ -222,6 +222,22 @@ def test_front_in_the_browser_click_shows_that_run(tmp_path):
                     return ring && Math.abs(ring.y[0] - {pt['y'][k]}) < 1e-9; }}""", timeout=60_000)
                 speed = page.evaluate("Array.from(document.querySelectorAll('.js-plotly-plot')).find(g => g._fullLayout.meta.panel === 'speed')._fullData.map(t => t.name)")
                 assert f"({pt['y'][k]:.2f} s)" in speed[0]  # the reference of every plot is now the picked run
+                # the Scenario tab: a budget solved here joins the family (one more point on the line)
+                budget = 0.5 * (min(pt["x"]) + max(pt["x"]))
+                for label, option in (("Limits", "motors"), ("Energy", "budget")):
+                    page.get_by_label(label, exact=True).click()
+                    page.get_by_role("option", name=option, exact=True).click()
+                for label, value in (("Step ds [m]", "10"), ("Energy budget [kWh]", f"{budget:.4f}")):
+                    box = page.get_by_label(label, exact=True)
+                    box.fill(value)
+                    box.press("Enter")
+                page.wait_for_timeout(500)
+                page.get_by_role("button", name="Solve").click()
+                n = len(pt["x"])
+                page.wait_for_function(f"""() => {{ const gd = {front_js}; const t = gd && gd._fullData.find(t => t.name === '4wim-2ws · optimal');
+                    return t && t.x.length === {n + 1}; }}""", timeout=300_000)
+                ring = page.evaluate(f"() => {{ const gd = {front_js}; const r = gd._fullData.find(t => (t.meta || {{}}).quantity === 'current'); return r.x[0]; }}")
+                assert ring <= budget * (1 + 1e-6)  # the new run is shown, within its budget
                 assert not errors, errors
             finally:
                 browser.close()
@@ -229,3 +245,38 @@ def test_front_in_the_browser_click_shows_that_run(tmp_path):
         proc.terminate()
         proc.wait(timeout=10)
         log.close()
+
+
+# -- the Scenario tab's energy options (SolveRequest) ------------------------------------------------
+def test_energy_requests():
+    from app.dashboard.solvejob import RequestError, SolveRequest, scenario_for
+    from core.trajectory import scenario_hash
+
+    plain = SolveRequest(track="hairpin", limits="motors")
+    d = {k: v for k, v in plain.to_dict().items() if k not in ("track_label", "follow_label", "energy", "energy_kwh")}
+    assert plain.key == scenario_hash({"dashboard-request": d})  # requests without energy keep their keys
+    assert "energy" not in scenario_for(plain).to_dict()
+    acc = SolveRequest(track="hairpin", limits="motors", energy="account")
+    bud = SolveRequest(track="hairpin", limits="motors", energy="budget", energy_kwh=0.05)
+    assert len({plain.key, acc.key, bud.key, SolveRequest(track="hairpin", limits="motors", energy="budget",
+                                                          energy_kwh=0.06).key}) == 4
+    assert acc.key == SolveRequest(track="hairpin", limits="motors", energy="account", energy_kwh=3.0).key
+    assert scenario_for(acc).energy_active and scenario_for(acc).energy_kwh is None
+    assert scenario_for(bud).energy_kwh == 0.05 and "≤ 0.05 kWh" in bud.label
+    for kw, match in (({"energy": "maybe"}, "unknown energy mode 'maybe'"),
+                      ({"energy": "budget", "energy_kwh": 0.0}, r"energy_kwh must lie in \[0.001, 100\], got 0.0"),
+                      ({"energy": "budget", "energy_kwh": float("nan")}, "energy_kwh must lie in"),
+                      ({"energy": "account", "allocation": "online qp12"}, "apply to minimum-time solves")):
+        with pytest.raises(RequestError, match=match):
+            SolveRequest(track="hairpin", **kw)
+
+
+def test_a_dashboard_budget_run_joins_the_pareto_family(fam):
+    """A run solved from the Scenario tab (mu stated) and runs of `torquelab pareto` (mu of the
+    vehicle) on the same road are one family."""
+    from app.dashboard.solvejob import SolveRequest, scenario_for
+
+    sc = scenario_for(SolveRequest(track="hairpin", limits="motors", ds_m=10.0, energy="budget", energy_kwh=0.08))
+    d = {**fam[1].traj.scenario, "mu": sc.to_dict()["mu"]}
+    twin = _run(dataclasses.replace(fam[1].traj, scenario=d), 9)
+    assert family_key(twin) == family_key(fam[1]) and sc.to_dict()["mu"] == 1.0

@@ -32,7 +32,10 @@ def family_key(run: Run) -> str | None:
     sc = run.traj.scenario or {}
     if sc.get("kind") != "mintime" or "energy" not in sc or not has_energy(run.traj):
         return None
-    return json.dumps({k: v for k, v in sc.items() if k not in _VARYING}, sort_keys=True, default=str)
+    d = {k: v for k, v in sc.items() if k not in _VARYING}
+    if "mu" in d:  # "the vehicle's own" (None) and that value stated are the same road
+        d["mu"] = round(run.traj.friction_coefficient(), 9)
+    return json.dumps(d, sort_keys=True, default=str)
 
 
 def family(runs: list[Run], ref: Run) -> list[Run]:

@@ -31,6 +31,10 @@ class RequestError(ValueError):
     """A solve request that cannot be run (bad value, unknown name)."""
 
 
+ENERGY_MODES = ("off", "account", "budget")
+"""Energy model of a minimum-time request (``core.energy``): none, with it but no budget, or with a budget."""
+ENERGY_RANGE_KWH = (1e-3, 100.0)
+"""Accepted energy budgets, kWh."""
 CLOSED_LOOP_PLANTS = ("design", "rich")
 """Plants of a closed-loop run (:mod:`core.plant`)."""
 CLOSED_LOOP_CONTROLLERS = ("sliding-mode", "driver-2ws")
@@ -76,6 +80,11 @@ class SolveRequest:
     """Closed loop only: ``sliding-mode`` or ``driver-2ws`` (:mod:`core.control.driver`)."""
     fault: str = ""
     """Closed loop only: one motor fault ``WHEEL:KIND@T_S`` (:mod:`core.faults`), or empty."""
+    energy: str = "off"
+    """Minimum-time solves only: ``off`` (no energy model), ``account`` (losses, regeneration and the
+    battery energy, no budget) or ``budget`` (minimum time with at most :attr:`energy_kwh`)."""
+    energy_kwh: float = 0.5
+    """With ``energy = "budget"``: the net battery energy allowed over the manoeuvre or lap, kWh."""
 
     def __post_init__(self) -> None:
         if self.powertrain not in POWERTRAINS:
@@ -95,6 +104,15 @@ class SolveRequest:
             raise RequestError(f"unknown plant {self.plant!r}; choose one of {', '.join(CLOSED_LOOP_PLANTS)}")
         if self.controller not in CLOSED_LOOP_CONTROLLERS:
             raise RequestError(f"unknown controller {self.controller!r}; choose one of {', '.join(CLOSED_LOOP_CONTROLLERS)}")
+        if self.energy not in ENERGY_MODES:
+            raise RequestError(f"unknown energy mode {self.energy!r}; choose one of {', '.join(ENERGY_MODES)}")
+        if self.energy != "off" and self.closed_loop:
+            raise RequestError("the energy model and budget apply to minimum-time solves (optimal / causal), "
+                               "not to closed-loop runs")
+        lo, hi = ENERGY_RANGE_KWH
+        if not isinstance(self.energy_kwh, (int, float)) or isinstance(self.energy_kwh, bool) \
+                or not lo <= self.energy_kwh <= hi:
+            raise RequestError(f"energy_kwh must lie in [{lo:g}, {hi:g}], got {self.energy_kwh!r}")
         if self.fault:
             from core.faults import FaultError, parse_fault
 
@@ -119,6 +137,10 @@ class SolveRequest:
         d = self.to_dict()
         d.pop("track_label")
         d.pop("follow_label")
+        if self.energy != "budget":
+            d.pop("energy_kwh")
+        if self.energy == "off":  # requests without the energy model keep their keys
+            d.pop("energy")
         return scenario_hash({"dashboard-request": d})
 
     @property
@@ -135,7 +157,8 @@ class SolveRequest:
             return f"{self.follow_label or name} · driven by {alloc} at {self.speed_scale:g} × its speed"
         if self.closed_loop:
             return f"{name} · {self.allocation} · closed loop · {self.v0_kmh:g} km/h · μ {self.mu:g}{lim}"
-        return f"{name} · {self.powertrain} · {self.allocation} · {self.v0_kmh:g} km/h · μ {self.mu:g}{lim}"
+        en = {"off": "", "account": " · energy", "budget": f" · ≤ {self.energy_kwh:g} kWh"}[self.energy]
+        return f"{name} · {self.powertrain} · {self.allocation} · {self.v0_kmh:g} km/h · μ {self.mu:g}{lim}{en}"
 
 
 def warm_up() -> None:
@@ -159,7 +182,8 @@ def scenario_for(req: SolveRequest):
     elif low.endswith(".csv"):
         track = load_track(req.track)
     return Scenario(track=track, vehicle=req.vehicle, powertrain=req.powertrain, allocation=req.allocation,
-                    limits=req.limits, ds_m=req.ds_m, v0_kmh=req.v0_kmh, mu=req.mu)
+                    limits=req.limits, ds_m=req.ds_m, v0_kmh=req.v0_kmh, mu=req.mu, energy=req.energy == "account",
+                    energy_kwh=req.energy_kwh if req.energy == "budget" else None)
 
 
 def run(request: dict[str, Any] | SolveRequest, *, progress: Callable[[Any], None],

@@ -1,5 +1,5 @@
-"""The Scenario tab: track (or upload), powertrain, allocation, entry speed, μ, step, limits;
-Solve / Cancel and this browser's own job status.
+"""The Scenario tab: track (or upload), powertrain, allocation, entry speed, μ, step, limits, the
+energy model (off / account / budget); Solve / Cancel and this browser's own job status.
 
 Per-browser jobs: the status line and the progress bar follow only the job this browser
 submitted (or joined: the identical request already queued or running elsewhere). Other
@@ -19,6 +19,8 @@ from app.dashboard.solvejob import (
     CLOSED_LOOP_CONTROLLERS,
     CLOSED_LOOP_PLANTS,
     CLOSED_LOOP_VEHICLE,
+    ENERGY_MODES,
+    ENERGY_RANGE_KWH,
     LIMITS,
     MINTIME_ALLOCATIONS,
     ONLINE_PREFIX,
@@ -97,6 +99,12 @@ class ScenarioTab(Tab):
                                   hint="grid step of the minimum-time problem")
         self.w_limits = gui.add_dropdown("Limits", LIMITS, initial_value="friction",
                                          hint="friction: tyres only; motors: 777 N m / 36 kW per motor as well")
+        self.w_energy = gui.add_dropdown("Energy", ENERGY_MODES, initial_value="off",
+                                         hint="off: no energy model; account: motor losses, regeneration and battery "
+                                              "energy (docs/energy.md); budget: minimum time with at most the budget")
+        self.f_energy = CheckedNumber(gui, "Energy budget [kWh]", 0.5, *ENERGY_RANGE_KWH, 0.01, "kWh",
+                                      hint="net battery energy of the manoeuvre or lap")
+        self.f_energy.disabled = True
         self.w_solve = gui.add_button("Solve", icon="player-play", color="red")
         self.w_cancel = gui.add_button("Cancel", icon="x", disabled=True, hint="cancel this browser's job")
         self.w_progress = gui.add_progress_bar(0.0, visible=False, animated=True)
@@ -104,6 +112,7 @@ class ScenarioTab(Tab):
 
         self.w_track.on_update(lambda e: self._on_track_change(preview=e.client is not None))
         self.w_allocation.on_update(lambda e: self._on_allocation())
+        self.w_energy.on_update(lambda e: self._on_allocation())
         self.w_upload.on_upload(self._on_upload)
         self.w_solve.on_click(lambda e: self.solve())
         self.w_cancel.on_click(lambda e: self.cancel())
@@ -111,12 +120,15 @@ class ScenarioTab(Tab):
 
     @property
     def fields(self) -> list[CheckedNumber]:
-        return [self.f_width, self.f_v0, self.f_mu, self.f_ds]
+        budget = self.w_energy.value == "budget" and not self.w_allocation.value.startswith(ONLINE_PREFIX)
+        return [self.f_width, self.f_v0, self.f_mu, self.f_ds] + ([self.f_energy] if budget else [])
 
     def _on_allocation(self) -> None:
         online = self.w_allocation.value.startswith(ONLINE_PREFIX)
         self.w_powertrain.disabled = online
         self.f_ds.disabled = online
+        self.w_energy.disabled = online  # the energy options are the minimum-time problem's
+        self.f_energy.disabled = online or self.w_energy.value != "budget"
         for w in (self.w_plant, self.w_controller, self.w_fault):
             w.disabled = not online
         if online:
@@ -229,7 +241,8 @@ class ScenarioTab(Tab):
             v0_kmh=float(self.f_v0.value), mu=float(self.f_mu.value), ds_m=float(self.f_ds.value),
             limits=self.w_limits.value, track_width_m=float(self.f_width.value),
             **({"plant": self.w_plant.value, "controller": self.w_controller.value, "fault": self.w_fault.value.strip()}
-               if self.w_allocation.value.startswith(ONLINE_PREFIX) else {}),
+               if self.w_allocation.value.startswith(ONLINE_PREFIX) else
+               {"energy": self.w_energy.value, "energy_kwh": float(self.f_energy.value)}),
         )
         return req, track
 
