@@ -63,16 +63,18 @@ def main() -> int:
     front = pareto_front(Scenario(track="hairpin", ds_m=5.0, limits="motors"), n_points=10, name="optimal")
     w_front = time.perf_counter() - t0
     load1 = os.getloadavg()[0]
-    lines = ["| case | run | wall (s) | wall / baseline | iterations | iterations / baseline | lap time (s) | energy (kWh) | status |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| case | run | wall (s) | wall / baseline | iterations | iterations / baseline | wall per iteration (s) | "
+             "lap time (s) | energy (kWh) | status |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for case, run, tr, wall, _b in rows:
         e = tr.stats.extra.get("energy_kwh")
         lines.append(f"| {case} | {run} | {wall:.1f} | {wall / w_base:.2f} | {tr.stats.iterations} | "
-                     f"{tr.stats.iterations / max(base.stats.iterations, 1):.2f} | {tr.duration_s:.4f} | "
+                     f"{tr.stats.iterations / max(base.stats.iterations, 1):.2f} | "
+                     f"{wall / max(tr.stats.iterations, 1):.2f} | {tr.duration_s:.4f} | "
                      f"{'' if e is None else f'{e:.4f}'} | {tr.stats.status} |")
     its = sum(p.iterations for p in front.points) + front.extra.get("slow_run", {}).get("iterations", 0)
     lines.append(f"| hairpin-5 | 10-point optimal front ({len(front.solved)}/{len(front.points)} solved, "
-                 f"monotone: {front.monotone}) | {w_front:.1f} | {w_front / w_base:.2f} | {its} | | "
+                 f"monotone: {front.monotone}) | {w_front:.1f} | {w_front / w_base:.2f} | {its} | | | "
                  f"{front.points[0].time_s:.3f}-{front.solved[-1].time_s:.3f} | "
                  f"{front.solved[-1].energy_kwh:.4f}-{front.points[0].energy_kwh:.4f} | |")
     ratio_w, ratio_i = w_bud / w_base, bud.stats.iterations / max(base.stats.iterations, 1)
@@ -98,7 +100,12 @@ def main() -> int:
             f"x{acct.stats.iterations / max(base.stats.iterations, 1):.2f} the iterations with "
             f"{acct.stats.n_variables} instead of {base.stats.n_variables} variables and {acct.stats.n_constraints} "
             f"instead of {base.stats.n_constraints} constraints (brake torques, battery state, regeneration, battery-power, "
-            "tyre-dissipation and mid-step wheel-speed rows); the binding budget adds little to that.", END, ""])
+            "tyre-dissipation and mid-step wheel-speed rows); the binding budget adds little to that.",
+            *([f"The load changed from {load0:.1f} to {load1:.1f} during the run and the processes share 2 cores, so "
+               "the wall ratios carry the load's changes (the wall per iteration shows it: a larger NLP cannot be "
+               "cheaper per iteration on an unchanged machine); the iteration ratios do not depend on the load."]
+              if abs(load1 - load0) > 0.1 * max(load0, 1.0) else []),
+            END, ""])
         write_section(ROOT / "docs" / "benchmarks.md", block, BEGIN, END)
         print("wrote docs/benchmarks.md")
     return 0
