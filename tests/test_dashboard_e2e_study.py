@@ -111,6 +111,13 @@ def _timed_points(page, n: int) -> list[dict]:
     return sorted((p for p in page.evaluate(POINTS_JS) if p["timed"]), key=lambda p: p["x"])
 
 
+def _open_tab(page, name: str) -> None:
+    """Click a controls tab (waiting for it: on a loaded machine the panel may still be laying out)."""
+    tab = page.get_by_role("tab", name=name, exact=True)
+    tab.wait_for(state="visible", timeout=120_000)
+    tab.click(timeout=120_000)
+
+
 def _dismiss_notifications(page) -> None:
     for btn in page.locator(".mantine-Notification-root button").all():
         try:
@@ -145,7 +152,7 @@ def test_study_sweep_in_a_browser(server, study_dir, tmp_path):
             _dismiss_notifications(page)
             _fill(page, "Step ds [m]", "10")  # the Scenario tab's settings are the sweep's base
 
-            page.get_by_role("tab", name="Study").click()
+            _open_tab(page, "Study")
             _fill(page, "From", "0.6")
             _fill(page, "To", "1.0")
             _fill(page, "Cases", "3")
@@ -183,9 +190,9 @@ def test_study_sweep_in_a_browser(server, study_dir, tmp_path):
             expect(page.get_by_text(re.compile(r"d T / d mu: \*?\*?[+-]?\d")).first).to_be_visible(timeout=300_000)
             page.wait_for_function("() => [...document.querySelectorAll('.js-plotly-plot')]"
                                    ".some((g) => ((g._fullLayout || {}).meta || {}).sensitivity)", timeout=30_000)
-            page.get_by_role("tab", name="Runs").click()
+            _open_tab(page, "Runs")
             expect(page.get_by_label("Show run", exact=True)).to_have_value(re.compile(r"Friction μ 0\.6"), timeout=10_000)
-            page.get_by_role("tab", name="Study").click()
+            _open_tab(page, "Study")
             page.evaluate("() => [...document.querySelectorAll('.js-plotly-plot')].find((g) => "
                           "((g._fullLayout || {}).meta || {}).sensitivity).scrollIntoView({ block: 'end' })")
             page.wait_for_timeout(500)
@@ -207,9 +214,9 @@ def test_study_sweep_in_a_browser(server, study_dir, tmp_path):
                 .to_be_visible(timeout=30_000)
 
             # Cancel: a sweep of Norisring laps stopped while its first case solves
-            page.get_by_role("tab", name="Scenario").click()
+            _open_tab(page, "Scenario")
             _pick(page, "Track", "norisring")
-            page.get_by_role("tab", name="Study").click()
+            _open_tab(page, "Study")
             page.get_by_role("button", name="Run sweep").click()
             expect(page.get_by_text(re.compile(r"case 1 of 3 · iteration \d+")).first).to_be_visible(timeout=120_000)
             page.get_by_role("button", name="Cancel sweep").click()
