@@ -97,6 +97,14 @@ def test_the_sweep_is_a_core_study_around_the_scenario_tab_settings():
         assert sc.vehicle.motor_power_max_w == 36000.0  # the rest of the preset is kept
     mu = study_of(StudyRequest(base=base, parameter="mu", values=(0.7, 0.9))).build_cases()
     assert [c.scenario.mu for c in mu] == [0.7, 0.9]
+    # the energy model of the Scenario tab goes with the sweep (as with a solve: solvejob.scenario_for)
+    from app.dashboard.solvejob import scenario_for
+
+    for energy in ("account", "budget"):
+        b = SolveRequest(track="hairpin", ds_m=10.0, energy=energy, energy_kwh=0.3)
+        (c,) = [c for c in study_of(StudyRequest(base=b, parameter="mu", values=(1.0, 0.9))).build_cases()
+                if c.scenario.mu == 1.0]
+        assert c.scenario.to_dict() == scenario_for(b).to_dict()
 
 
 def test_tab_request_refuses_a_fractional_case_count(tmp_path):

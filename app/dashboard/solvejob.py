@@ -398,6 +398,10 @@ def study_of(req: StudyRequest):
     b = req.base
     base = {"track": b.track, "vehicle": b.vehicle, "powertrain": b.powertrain, "allocation": b.allocation,
             "limits": b.limits, "ds_m": b.ds_m, "v0_kmh": b.v0_kmh, "mu": b.mu}
+    if b.energy == "account":  # the Scenario tab's energy model (SolveRequest.energy), as scenario_for
+        base["energy"] = True
+    elif b.energy == "budget":
+        base["energy_kwh"] = b.energy_kwh
     base.pop(req.parameter, None)
     return Study(name=f"dashboard-{req.parameter}", base=tuple(base.items()),
                  axes=(Axis(req.parameter, tuple(req.values)),), continuation=req.continuation,
