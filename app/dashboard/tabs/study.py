@@ -231,7 +231,7 @@ class StudyTab(Tab):
     def build(self) -> None:
         gui = self.gui
         gui.add_markdown("Sweep one parameter around the **Scenario** tab's settings (track, powertrain, "
-                         "allocation, speed, μ, step, limits). Click a point to show that run.")
+                         "allocation, speed, μ, step, limits, energy). Click a point to show that run.")
         labels = tuple(p.label for p in SWEEP_PARAMETERS.values())
         self.w_param = gui.add_dropdown("Sweep", labels, initial_value=labels[0])
         p = next(iter(SWEEP_PARAMETERS.values()))
