@@ -303,6 +303,19 @@ def test_four_wheel_steering_with_energy_balance_and_budget():
     assert b.duration_s <= two.duration_s * (1 + 1e-4)  # 4ws has 2ws as a special case (rear steer 0)
 
 
+@pytest.mark.parametrize("powertrain,allocation", [("4wim-2ws", "causal"), ("axle-diff", "optimal")])
+def test_energy_balance_closes_for_causal_and_axle_motors(powertrain, allocation):
+    """The balance with the causal rule's torques and with axle motors (equal brakes per axle)."""
+    t = MinTimeProblem(Scenario(track="hairpin", limits="motors", ds_m=10.0, powertrain=powertrain,
+                                allocation=allocation, energy=True)).solve()
+    assert t.stats.status in mintime.OK_STATUSES
+    _assert_balance(t)
+    if powertrain == "axle-diff":
+        b = t["brake_torque_nm"]
+        np.testing.assert_allclose(b[:, 0], b[:, 1], atol=1e-6)
+        np.testing.assert_allclose(b[:, 2], b[:, 3], atol=1e-6)
+
+
 # -- the efficiency map ------------------------------------------------------------------------
 MAP_T = np.linspace(20.0, 800.0, 12)
 MAP_W = np.linspace(2.0, 250.0, 14)
