@@ -220,7 +220,7 @@ class StageNLP:
                 self._nlp = BlockNLP(self.n_variables, self.blocks, self.p_size, form="fatrop")
             self._solvers[key] = ca.nlpsol("mintime_fatrop", "fatrop", self._nlp.nlp, {
                 "structure_detection": "manual", **self.dims, "print_time": False, "error_on_fail": False,
-                "fatrop": {"tol": tol,
+                "fatrop": {"tol": tol, "tol_acceptable": acceptable_tol, "acceptable_iter": 10,  # as IPOPT's
                            "max_iter": max_iter, "print_level": print_level},
                 "cache": self._nlp.options,
             })
