@@ -34,6 +34,7 @@ bench: $(STAMP)
 repro: $(STAMP)
 	$(BIN)/python docs/reproduce.py
 	$(BIN)/python docs/allocation.py
+	$(BIN)/python docs/faultcost.py
 	$(BIN)/python docs/closedloop.py
 
 image-check: $(STAMP)

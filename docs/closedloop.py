@@ -187,6 +187,16 @@ def l90_figure(res) -> go.Figure:
     return fig
 
 
+def _faultcost():
+    """docs/faultcost.py as a module (the Norisring fault-cost section, rendered from its JSON)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("faultcost", ROOT / "docs" / "faultcost.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
 def main() -> None:
     t0 = time.perf_counter()
     res = {}
@@ -259,7 +269,7 @@ def main() -> None:
         marg={k: f"{v:+.2f}" for k, v in marg.items()}, total=time.perf_counter() - t0,
         susp=susp, roll_grad=roll_grad, dlc_r=1 / float(np.max(np.abs(dlc.curvature_1pm))),
         dlc_ay=float(np.max(np.abs(dlc.curvature_1pm))) * v80 ** 2, arcs_ay=float(np.max(np.abs(arcs.curvature_1pm))) * v80 ** 2,
-        spin=spin, pv=pr, mt_table=mt_table, dlc_ay_g=float(np.max(np.abs(dlc.curvature_1pm))) * v80 ** 2 / 9.81,
+        spin=spin, pv=pr, mt_table=mt_table, norisring_faults=_faultcost().render(_faultcost().load_data()), dlc_ay_g=float(np.max(np.abs(dlc.curvature_1pm))) * v80 ** 2 / 9.81,
     )
     atomic_write(MD, lambda fh: fh.write(text.encode()))
     MD.chmod(0o644)
@@ -418,8 +428,10 @@ no way to redistribute). Hairpin, 5 m grid, 777 N m / 36 kW motors:
 
 {mt_table}
 
-The Norisring lap with a fault was not run for this page (each lap solve takes minutes on this
-shared machine); `torquelab solve --track norisring --limits motors --fault rl:lost` computes it.
+The same on the Norisring lap (solved by `docs/faultcost.py`, which rewrites only this section;
+this page's generator renders it from `docs/faultcost.json`):
+
+{norisring_faults}
 
 ## The design plant
 
