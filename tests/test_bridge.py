@@ -93,3 +93,27 @@ def test_hairpin_headline_reproduces(data):
             G = min(higher)
             t = simulate(follow_scenario(opt, G, allocator=alloc, follow="hairpin-optimal"), run=opt)
             assert t.stats.extra["outcome"] == r["runs"][f"{alloc}@{G:.2f}"]["outcome"] != "completed"
+
+
+@pytest.mark.slow
+def test_rich_norisring_fails_by_its_steering_lag(tmp_path):
+    """The page's explanation of the rich plant's Norisring result: with QP(12) at F = 0.90 the rich plant
+    leaves the road before the hairpin (as in the table), and the same plant without the steering lag and
+    rate limit completes the lap close to the optimum's line."""
+    from core.closedloop import follow_scenario, simulate
+
+    bridge = _bridge()
+    kw = bridge.CASES["norisring"][1]
+    opt = bridge.optimum(kw)
+    rich = (ROOT / "assets" / "plants" / "rich.toml").read_text()
+    fast = rich.replace("steer_time_constant_s = 0.030", "steer_time_constant_s = 0.001").replace(
+        "steer_rate_radps = 1.0", "steer_rate_radps = 20.0")
+    assert fast != rich
+    (tmp_path / "rich-fast-steer.toml").write_text(fast)
+    out = {}
+    for name, plant in (("rich", "rich"), ("fast", str(tmp_path / "rich-fast-steer.toml"))):
+        t = simulate(follow_scenario(opt, 0.90, allocator="qp12", follow="norisring-optimal", plant=plant), run=opt)
+        out[name] = t.stats.extra
+    assert out["rich"]["outcome"] != "completed"
+    assert out["fast"]["outcome"] == "completed"
+    assert out["fast"]["follow"]["max_path_error_m"] < 1.0
