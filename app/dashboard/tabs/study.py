@@ -64,9 +64,11 @@ PICK_SCRIPT = r"""
     }
     return null;
   };
+  let hidden = null;  // the hidden field's box: once hidden, a DOM change costs one check
   new MutationObserver(() => {
+    if (hidden && hidden.isConnected && hidden.style.display === "none") return;
     const f = find();
-    if (f && f.box.style.display !== "none") f.box.style.display = "none";
+    if (f) { f.box.style.display = "none"; hidden = f.box; }
   }).observe(document.body, { childList: true, subtree: true });
   const setter = Object.getOwnPropertyDescriptor(HTMLInputElement.prototype, "value").set;
   // the case under the pointer: the nearest point (within 14 px) of a trace that carries case indices
