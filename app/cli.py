@@ -104,13 +104,32 @@ def _cancelled(signum: int, json_mode: bool) -> int:
     return cliutil.exit_status_for_signal(signum)
 
 
+def _exit_now(status: int) -> None:
+    """End the process at once with ``status``: stdout and stderr flushed, the interpreter's teardown
+    skipped (freeing CasADi's expression graphs and solvers, joining library threads took 0.1-1 s,
+    most of the time from a signal to the exit). Only after a signal: by then the command has
+    written its last line and leaves no file behind (files are written to temporary names and
+    renamed, and nothing is saved after a signal)."""
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(status)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run ``torquelab``; return the exit status.
 
     0 success; 1 a failed run (one line on stderr); 2 a usage error; 130 / 143 stopped by
     SIGINT / SIGTERM. Under ``--json`` the last stdout line is one JSON object in every case
     (``"ok": false`` with ``"status": "usage"`` or ``"cancelled"`` for the last two).
+
+    Called as the program (``argv`` None: the console script, ``python -m app.cli``), a command
+    stopped by a signal exits through :func:`_exit_now` right after its last line; called with an
+    ``argv`` list (tests, other Python code) it always returns.
     """
+    as_program = argv is None
     argv = sys.argv[1:] if argv is None else list(argv)
     json_mode = "--json" in argv
     cliutil.ArgumentParser.last_error = None
@@ -127,7 +146,10 @@ def main(argv: list[str] | None = None) -> int:
         while True:  # a re-raise timer may fire once more before stop_handling() takes effect
             try:
                 cliutil.stop_handling()
-                return _cancelled(signum, json_mode)
+                status = _cancelled(signum, json_mode)
+                if as_program and cliutil.SIGNALS.fast_exit:
+                    _exit_now(status)
+                return status
             except cliutil.Cancelled:
                 continue
     finally:

@@ -98,15 +98,20 @@ class _SignalState:
         self.event = threading.Event()
         self.signum: int | None = None
         self.cooperative = 0
+        self.polling = 0
         self.raised = False
         self.done = False
         self.previous: dict = {}
+        self.fast_exit = True
+        """Run as a program, a command stopped by a signal ends with ``os._exit`` after its last line
+        (``app.cli.main``); a command that leaves cleanup to the interpreter's exit sets this False."""
 
 
 SIGNALS = _SignalState()
 COOPERATIVE_GRACE_S = 0.8
-"""How long a cooperative section (:func:`cancellable`) has to stop by itself after a signal
-before the handler raises :class:`Cancelled` anyway (the work must stop within a second)."""
+"""How long a solver inside a cooperative section (:func:`cancellable`) has to stop by itself
+after a signal before the handler raises :class:`Cancelled` anyway (the work must stop within a
+second); outside the solver call the section is interrupted at once."""
 
 
 RERAISE_INTERVAL_S = 0.3
@@ -127,14 +132,24 @@ def _arm(first_s: float) -> None:
         signal.setitimer(signal.ITIMER_REAL, first_s, RERAISE_INTERVAL_S)
 
 
+def _solver_running() -> bool:
+    """The main thread is inside a minimum-time NLP solver call (``core.mintime.problem.solver_running``;
+    False if that module was never imported: then no solve is running)."""
+    mod = sys.modules.get("core.mintime.problem")
+    running = getattr(mod, "solver_running", None)
+    return bool(running is not None and running(threading.main_thread().ident))
+
+
 def _on_signal(signum, frame) -> None:
     if SIGNALS.signum is not None:  # a repeated Ctrl-C: the stop is already under way
         return
     SIGNALS.signum = signum
     SIGNALS.event.set()
-    if SIGNALS.cooperative > 0:
-        # the solver polls SIGNALS.event and stops by itself; if it has not within the grace
-        # time (e.g. still building its problem), Cancelled is raised anyway
+    if SIGNALS.cooperative > 0 and (SIGNALS.polling > 0 or _solver_running()):
+        # inside IPOPT: the solver polls SIGNALS.event at its next iteration and stops by itself
+        # (an exception raised there would be swallowed by CasADi); if it has not within the grace
+        # time, Cancelled is raised anyway. Outside the solver (building the NLP, the outputs, the
+        # sensitivity analysis) nothing is gained by waiting: Cancelled is raised at once.
         _arm(COOPERATIVE_GRACE_S)
         return
     _arm(RERAISE_INTERVAL_S)
@@ -179,15 +194,20 @@ def restore_signal_handlers() -> None:
 
 
 @contextlib.contextmanager
-def cancellable():
+def cancellable(*, polls: bool = False):
     """A section whose work polls a cancel event (``core.mintime``'s ``cancel=``): yields the
-    event. A signal sets it; the section then has :data:`COOPERATIVE_GRACE_S` to return, and on
-    leaving it :class:`Cancelled` is raised (so no file is written after a signal)."""
+    event. A signal sets it; if the main thread is inside an NLP solver call (or ``polls``: the
+    section's own code polls the event and cleans up, as ``run_study`` does) the section then has
+    :data:`COOPERATIVE_GRACE_S` to return (the solver stops at its next iteration), otherwise
+    :class:`Cancelled` is raised at once; on leaving the section it is raised too (so no file is
+    written after a signal)."""
     SIGNALS.cooperative += 1
+    SIGNALS.polling += int(polls)
     try:
         yield SIGNALS.event
     finally:
         SIGNALS.cooperative -= 1
+        SIGNALS.polling -= int(polls)
     if SIGNALS.signum is not None:
         SIGNALS.raised = True
         raise Cancelled(SIGNALS.signum)

@@ -87,9 +87,10 @@ def run(args) -> int:
         alloc = make_allocator(args.allocator, params, **options)
     except AllocationError as exc:
         raise cliutil.CliError(str(exc)) from None
-    with cliutil.progress("reference lap", enabled=not args.json) as bar:
+    # SIGINT / SIGTERM: the lap's solve stops at its next IPOPT iteration (exit 130 / 143)
+    with cliutil.cancellable() as cancel, cliutil.progress("reference lap", enabled=not args.json) as bar:
         ref = lap_reference(params, track=args.track, source=args.reference, ds_m=args.ds_m, limits=args.limits,
-                            progress=bar, cache=not args.no_cache)
+                            progress=bar, cache=not args.no_cache, cancel=cancel)
     case = make_case(ref, args.case, params)
     with cliutil.progress(f"{args.allocator} {args.case}", total=case.n_samples, enabled=not args.json) as bar:
         res = evaluate(alloc, case, invert=True, progress=lambda i, n: bar.update(i))

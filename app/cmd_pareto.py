@@ -103,9 +103,11 @@ def run(args: argparse.Namespace) -> int:
         def save(front: str, index: int, traj) -> None:
             traj.save(save_dir / f"{front}-{index:02d}.npz", force=True)
 
-    with cliutil.progress(f"pareto {base.track_name}", enabled=not args.json) as bar:
+    # SIGINT / SIGTERM set `cancel`: the running solve stops at its next IPOPT iteration, no run is
+    # saved after it; leaving the block raises cliutil.Cancelled (exit 130 / 143, app.cli.main)
+    with cliutil.cancellable() as cancel, cliutil.progress(f"pareto {base.track_name}", enabled=not args.json) as bar:
         fronts = pareto_fronts(base, names=args.fronts, n_points=args.points, slow_factor=args.slow_factor,
-                               progress=bar, max_wall_s=args.max_wall_s, on_run=save)
+                               progress=bar, max_wall_s=args.max_wall_s, on_run=save, cancel=cancel)
     data = [f.to_dict() for f in fronts]
     fields = {"track": base.track_name, "ds_m": args.ds_m, "limits": args.limits, "fronts": data,
               "total_wall_s": sum(f.wall_s for f in fronts)}

@@ -34,9 +34,11 @@ def register(subparsers) -> None:
     add_scenario_arguments(p)
     p.add_argument("--param", required=True, metavar="NAMES",
                    help="comma-separated parameter names, e.g. mass,mu,power,torque,h_cog")
-    p.add_argument("--out", metavar="RUN.npz", help="save the solution with the sensitivity channels along s")
+    p.add_argument("--out", metavar="RUN.npz", type=cliutil.run_file_name,
+                   help="save the solution with the sensitivity channels along s")
+    cliutil.add_force_flag(p)
     cliutil.add_json_flag(p)
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, _parser=p)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -51,8 +53,12 @@ def run(args: argparse.Namespace) -> int:
     from core.study.sensitivity import sensitivities
 
     scenario = scenario_from_args(args)
+    cliutil.check_run_output(args._parser, args.out, force=args.force, out=out)  # before the solve
     out.info(f"solving {scenario.label()} ...")
-    res = sensitivities(scenario, names)
+    # SIGINT / SIGTERM set `cancel`: IPOPT stops at its next iteration; leaving the block raises
+    # cliutil.Cancelled (exit 130 / 143, nothing saved)
+    with cliutil.cancellable() as cancel:
+        res = sensitivities(scenario, names, cancel=cancel)
     if res.status not in ("solved", "acceptable"):
         raise cliutil.CliError(f"{scenario.label()}: the solve ended {res.status}; no sensitivities")
     saved = None
@@ -61,7 +67,8 @@ def run(args: argparse.Namespace) -> int:
         samples = {**traj.samples, "time_density_spm": res.time_density_spm, "d_time_d_mu_local": res.d_time_d_mu_local}
         from core.trajectory import Trajectory
 
-        saved = str(Trajectory(samples=samples, scenario=traj.scenario, stats=traj.stats, label=traj.label).save(args.out))
+        saved = str(Trajectory(samples=samples, scenario=traj.scenario, stats=traj.stats, label=traj.label).save(
+            args.out, force=args.force))
     lines = [f"{scenario.label()}: {res.status}, T = {res.time_s:.4f} s (solve {res.solve_s:.1f} s, "
              f"per-node analysis {res.analysis_s:.3f} s)"]
     w = max(len(n) for n in names)

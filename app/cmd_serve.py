@@ -46,6 +46,7 @@ def run(args: argparse.Namespace) -> int:
             normalise_origin(origin)
         except GuardError as exc:
             args._parser.error(f"--allow-origin: {exc}")
+    cliutil.SIGNALS.fast_exit = False  # the dashboard's temporary directory and worker are cleaned up on the way out
     try:
         dashboard.serve(host=args.host, port=args.port, example=False if args.no_example else args.example,
                         allowed_origins=tuple(args.allow_origin), allow_remote_rerun=args.allow_remote_rerun)

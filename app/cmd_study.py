@@ -2,7 +2,8 @@
 
 ``study run STUDY.toml --out DIR`` runs every case of the study (serial, a local process pool
 or Dask), writing ``DIR/results.csv`` row by row; a rerun resumes (finished and failed cases
-are skipped, failed ones retried with ``--retry-failed``). ``study report DIR`` prints the
+are skipped, failed ones retried with ``--retry-failed``). SIGINT / SIGTERM stop the running
+cases at once (exit 130 / 143): the finished rows stay, a rerun resumes. ``study report DIR`` prints the
 table and writes ``DIR/report.html``. See ``docs/studies.md``.
 """
 from __future__ import annotations
@@ -76,9 +77,12 @@ def run_study_command(args: argparse.Namespace) -> int:
     def progress(p) -> None:
         bar.update(p.fraction, p.message)
 
-    with bar:
+    # SIGINT / SIGTERM set `cancel`: run_study kills the running cases, keeps every finished row and
+    # returns; leaving the block raises cliutil.Cancelled (exit 130 / 143, app.cli.main)
+    with cliutil.cancellable(polls=True) as cancel, bar:  # run_study polls `cancel` 10 times a second
         res = run_study(study, args.out, executor=executor, workers=args.workers, scheduler=args.scheduler,
-                        retry_failed=args.retry_failed, max_case_wall_s=args.case_timeout, progress=progress)
+                        retry_failed=args.retry_failed, max_case_wall_s=args.case_timeout, progress=progress,
+                        cancel=cancel)
     fields = {
         "study": study.name, "dir": str(res.directory), "table": str(res.table_path), "cases": res.n_cases,
         "run": res.n_run, "solved": res.n_ok, "failed": res.n_failed, "wall_s": res.wall_s, "executor": res.executor,

@@ -135,6 +135,8 @@ def _wait_until_working(proc: subprocess.Popen, seconds: float, settle_s: float 
     (("pareto", "--track", "hairpin", "--ds", "5", "--points", "4"), signal.SIGINT, ()),
     (("simulate", "--track", "l90", "--speed-profile", "point-mass", "--allocator", "socp", "--out", "s.npz"),
      signal.SIGTERM, ("s.npz", "s.json")),
+    (("sensitivity", "--track", "norisring", "--ds", "3", "--param", "mu,mass", "--out", "z.npz"), signal.SIGTERM,
+     ("z.npz", "z.json")),
 ])
 def test_signals_stop_the_command_cleanly(tmp_path, argv, sig, files):
     proc = _start(tmp_path, *argv)
@@ -153,3 +155,71 @@ def test_signals_stop_the_command_cleanly(tmp_path, argv, sig, files):
     assert "Traceback" not in err
     left = sorted(p.name for p in tmp_path.iterdir() if p.name != "cache")
     assert not any(f in left for f in files) and not any(n.endswith(".tmp") for n in left), left
+
+
+def _children(pid: int) -> set[int]:
+    """Every descendant process of ``pid`` (from /proc)."""
+    out, todo = set(), [pid]
+    while todo:
+        p = todo.pop()
+        for task in Path(f"/proc/{p}/task").glob("*"):
+            try:
+                kids = {int(c) for c in (task / "children").read_text().split()}
+            except OSError:
+                continue
+            todo += sorted(kids - out)
+            out |= kids
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_study_run_stops_its_running_pool_cases_and_keeps_the_finished_rows(tmp_path, sig):
+    """A pool of two: the hairpin case finishes (its row is kept), the Norisring lap is still solving
+    when the signal comes and is killed, not waited for: no row, no run file, no worker left,
+    no temporary file; exit 130 / 143 with the cancelled JSON line."""
+    study = tmp_path / "st.toml"
+    study.write_text('name = "stop"\n[base]\nlimits = "motors"\nds_m = 3.0\n[axes]\ntrack = ["hairpin", "norisring"]\n')
+    proc = _start(tmp_path, "study", "run", str(study), "--workers", "2", "--out", "o")
+    table = tmp_path / "o" / "results.csv"
+    try:
+        end = time.monotonic() + 300
+        while time.monotonic() < end:  # the hairpin row is in: the lap is still being solved
+            assert proc.poll() is None, proc.communicate()
+            if table.exists() and len(table.read_text().splitlines()) >= 2:
+                break
+            time.sleep(0.05)
+        workers = _children(proc.pid)
+        assert workers, "the pool's worker processes"
+        if sig == signal.SIGINT:  # Ctrl-C in a terminal reaches the whole process group
+            os.killpg(proc.pid, sig)
+        else:
+            proc.send_signal(sig)
+        t_sig = time.monotonic()
+        out, err = proc.communicate(timeout=60)
+        gone_s = time.monotonic() - t_sig
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    print(f"study run: {sig.name} -> exit {proc.returncode} after {gone_s:.2f} s")
+    assert proc.returncode == (130 if sig == signal.SIGINT else 143), (out, err)
+    doc = json.loads(out.strip().splitlines()[-1])
+    assert doc == {"ok": False, "status": "cancelled", "signal": sig.name, "error": f"stopped by {sig.name}"}
+    assert "Traceback" not in err, err
+    assert not [p for p in workers if _alive(p)], "no worker process outlives the command"
+    from core.study.table import read_table
+
+    _, rows = read_table(table)
+    assert [(r["case"], r["track"], r["ok"]) for r in rows] == [(0, "hairpin", True)]
+    assert table.read_text().endswith("\n")
+    files = [p.relative_to(tmp_path / "o").as_posix() for p in (tmp_path / "o").rglob("*")]
+    assert not [f for f in files if f.endswith(".tmp")], files
+    runs = sorted(f for f in files if f.startswith("runs/") and f.endswith(".npz"))
+    assert runs == [rows[0]["trajectory"]], runs  # the lap stopped before it was saved

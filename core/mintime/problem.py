@@ -158,6 +158,17 @@ _DUALS: weakref.WeakKeyDictionary[Trajectory, tuple] = weakref.WeakKeyDictionary
 """IPOPT's solution and multipliers of each result of this process, for exact warm starts."""
 _CACHE_LOCK = threading.Lock()
 _CACHE_SIZE = 8
+_SOLVING: set[int] = set()
+"""Idents of the threads inside an NLP solver call (:func:`solver_running`)."""
+
+
+def solver_running(thread_ident: int | None = None) -> bool:
+    """Whether a thread (default: the calling one) is inside an NLP solver call (IPOPT, FATROP) of
+    this module. A signal handler that wants a solve to stop waits for the solver's next iteration
+    callback then (CasADi turns an exception raised in its callback into a stopped solve that
+    carries on), and may interrupt at once otherwise (building the NLP, computing the outputs)."""
+    return (threading.get_ident() if thread_ident is None else thread_ident) in _SOLVING
+
 
 
 def _transcription(st: Structure, key: str) -> Transcription:
@@ -315,6 +326,8 @@ class MinTimeProblem:
         if warm:
             args.update(lam_x0=lam[0], lam_g0=lam[1])
         t0 = time.monotonic()
+        me = threading.get_ident()
+        _SOLVING.add(me)
         try:
             sol = solver(**args)
             st = solver.stats()
@@ -323,6 +336,7 @@ class MinTimeProblem:
             return _Attempt(label, "failed", f"IPOPT raised: {' '.join(str(exc).split())[:300]}", z0, None, None,
                             cb.iteration, time.monotonic() - t0, math.nan, eps)
         finally:
+            _SOLVING.discard(me)
             cb.hook = None
         ret = st.get("return_status", "unknown")
         if ret == "User_Requested_Stop" or ctx.stopped():

@@ -296,14 +296,16 @@ def error_against_n(ref: Reference, params: VehicleParams, ns=(4, 6, 8, 12, 16, 
 
 
 def lap_reference(params: VehicleParams, *, track: str = "norisring", source: str = "mintime", ds_m: float = 3.0,
-                  limits: str = "motors", powertrain: str = "4wim-2ws", progress=None, cache: bool = True) -> Reference:
+                  limits: str = "motors", powertrain: str = "4wim-2ws", progress=None, cache: bool = True,
+                  cancel=None) -> Reference:
     """The ``limit`` reference of a closed track: its minimum-time lap (``source="mintime"``, solved by
     core.mintime or read from its cache) or the quasi-steady point-mass lap (``source="pointmass"``).
 
     The minimum-time lap is solved for ``params`` (its Table A1 car with 777 N m / 36 kW motors
     under ``limits="motors"``) with the ``powertrain`` the minimum-time problem supports
     (4WIM + 2WS by default); every allocator's car (four torques, four steers) can produce its
-    tyre forces, so its F* is a feasible demand right at the limit.
+    tyre forces, so its F* is a feasible demand right at the limit. ``progress`` and ``cancel`` go to
+    the solve (a cancelled solve is an :class:`AllocationError`).
     """
 
     if source == "pointmass":
@@ -317,7 +319,7 @@ def lap_reference(params: VehicleParams, *, track: str = "norisring", source: st
     sc = Scenario(track=track, vehicle=params, powertrain=powertrain, limits=limits, ds_m=ds_m)
     if not sc.is_closed():
         raise AllocationError(f"track {track!r} is not a closed lap")
-    traj = solve(sc, progress=progress, cache=cache)
+    traj = solve(sc, progress=progress, cache=cache, cancel=cancel)
     if traj.stats.status not in ("solved", "acceptable"):
         raise AllocationError(f"the {track} minimum-time lap did not solve ({traj.stats.status}: {traj.stats.message})")
     return reference_from_trajectory(traj, params, label=f"{track} mintime {powertrain} {limits} limit")

@@ -16,6 +16,7 @@ axle-differential fronts is what torque vectoring is worth.
 from __future__ import annotations
 
 import math
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -99,7 +100,8 @@ def _point(traj, budget, wall) -> FrontPoint:
 def pareto_front(base: Scenario, n_points: int = 10, slow_factor: float = 1.3, name: str | None = None,
                  progress: Callable[[float, str], None] | None = None, max_wall_s: float | None = None,
                  fractions: tuple[float, ...] | None = None,
-                 on_run: Callable[[str, int, Trajectory], None] | None = None) -> ParetoFront:
+                 on_run: Callable[[str, int, Trajectory], None] | None = None,
+                 cancel: threading.Event | None = None) -> ParetoFront:
     """Time against energy for one scenario by the epsilon-constraint method.
 
     Parameters
@@ -121,7 +123,10 @@ def pareto_front(base: Scenario, n_points: int = 10, slow_factor: float = 1.3, n
     on_run : callable(front name, index, Trajectory), optional
         Called with every run solved for the front (the unconstrained one is index 0, the
         minimum-energy end 1, then the budgets; failed runs too, with their status), e.g. to
-        save them (``torquelab pareto --save-runs``).
+        save them (``torquelab pareto --save-runs``); not called for a run stopped by ``cancel``.
+    cancel : threading.Event, optional
+        Set it to stop: the running solve stops at its next IPOPT iteration and no further point
+        is solved; the front returned holds the points solved before (the stopped run is not one).
 
     Returns
     -------
@@ -146,9 +151,14 @@ def pareto_front(base: Scenario, n_points: int = 10, slow_factor: float = 1.3, n
         if progress is not None:
             progress(i / total, f"{name}: {text}")
 
+    def stopped() -> bool:
+        return cancel is not None and cancel.is_set()
+
     say(0, "minimum time")
     t0 = time.monotonic()
-    fast = MinTimeProblem(base).solve(max_wall_s=left())
+    fast = MinTimeProblem(base).solve(max_wall_s=left(), cancel=cancel)
+    if stopped():
+        return ParetoFront(name, base.label(), (), math.nan, math.nan, time.monotonic() - t_start)
     points = [_point(fast, None, time.monotonic() - t0)]
     if on_run is not None:
         on_run(name, 0, fast)
@@ -157,11 +167,14 @@ def pareto_front(base: Scenario, n_points: int = 10, slow_factor: float = 1.3, n
     e0, t_fast = points[0].energy_kwh, points[0].time_s
     if fractions is not None:
         return _chain(base, name, points, fast, [f * e0 for f in sorted(fractions, reverse=True)], math.nan,
-                      math.nan, {}, t_start, deadline, say, on_run)
+                      math.nan, {}, t_start, deadline, say, on_run, cancel)
     say(1, "least energy")
     t_slow = slow_factor * t_fast
     t0 = time.monotonic()
-    slow = MinTimeProblem(base.replace(energy=False, time_s=t_slow)).solve(warm_start=fast, max_wall_s=left())
+    slow = MinTimeProblem(base.replace(energy=False, time_s=t_slow)).solve(warm_start=fast, max_wall_s=left(),
+                                                                           cancel=cancel)
+    if stopped():
+        return ParetoFront(name, base.label(), tuple(points), math.nan, t_slow, time.monotonic() - t_start)
     slow_wall = time.monotonic() - t0
     if on_run is not None:
         on_run(name, 1, slow)
@@ -173,10 +186,11 @@ def pareto_front(base: Scenario, n_points: int = 10, slow_factor: float = 1.3, n
     # budgets must be positive (an open manoeuvre can end slower than it started and harvest energy)
     lo = max(e_low, 0.02 * e0) if e0 > 0 else e_low
     budgets = [e0 - (e0 - lo) * i / (n_points - 1) for i in range(1, n_points)]
-    return _chain(base, name, points, fast, budgets, e_low, t_slow, extra, t_start, deadline, say, on_run)
+    return _chain(base, name, points, fast, budgets, e_low, t_slow, extra, t_start, deadline, say, on_run, cancel)
 
 
-def _chain(base, name, points, fast, budgets, e_low, t_slow, extra, t_start, deadline, say, on_run=None) -> ParetoFront:
+def _chain(base, name, points, fast, budgets, e_low, t_slow, extra, t_start, deadline, say, on_run=None,
+           cancel=None) -> ParetoFront:
     """Solve the budgets in order, each warm-started from the last solved point."""
 
     def left():
@@ -184,11 +198,14 @@ def _chain(base, name, points, fast, budgets, e_low, t_slow, extra, t_start, dea
 
     warm = fast
     for i, b in enumerate(budgets):
-        if time.monotonic() > deadline or b <= 0:
+        if time.monotonic() > deadline or b <= 0 or (cancel is not None and cancel.is_set()):
             break
         say(2 + i, f"budget {b:.4f} kWh")
         t0 = time.monotonic()
-        traj = MinTimeProblem(base.replace(energy=False, energy_kwh=b)).solve(warm_start=warm, max_wall_s=left())
+        traj = MinTimeProblem(base.replace(energy=False, energy_kwh=b)).solve(warm_start=warm, max_wall_s=left(),
+                                                                              cancel=cancel)
+        if cancel is not None and cancel.is_set():
+            break
         points.append(_point(traj, b, time.monotonic() - t0))
         if on_run is not None:
             on_run(name, 2 + i, traj)
@@ -203,7 +220,10 @@ def pareto_fronts(base: Scenario, names=("optimal", "causal", "axle-diff"), **kw
     if bad:
         raise EnergyError(f"unknown front {bad[0]!r}; choose from {', '.join(FRONTS)}")
     out = []
+    cancel = kw.get("cancel")
     for n in names:
+        if cancel is not None and cancel.is_set():
+            break
         pt, alloc = FRONTS[n]
         out.append(pareto_front(base.replace(powertrain=pt, allocation=alloc), name=n, **kw))
     return out

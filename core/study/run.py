@@ -21,9 +21,14 @@ result cache (``core.mintime.cache_path``), so a rerun finds it; its row is appe
 a task rerun after a worker died is collected once). A rerun skips cases with a row (finished
 or failed) and retries failed ones only with ``retry_failed``.
 
-**Cancel.** ``run_study(cancel=event)`` starts no case once the event is set; in process (the
-serial executor, as the dashboard's worker runs a sweep) the running solve stops at its next
-IPOPT iteration too. A case stopped that way gets no row, so a rerun of the study runs it.
+**Cancel.** ``run_study(cancel=event)`` starts no case once the event is set (it looks ten
+times a second); in process (the serial executor, as the dashboard's worker runs a sweep) the
+running solve stops at its next IPOPT iteration too; the running cases of a process pool are
+stopped at once (its worker processes killed), those of Dask cancelled (a ``LocalCluster`` of
+this run has its worker processes killed; a remote worker finishes its case, whose row is
+dropped). Every row of a case that finished before stays in the table (appended whole, then the
+table compacted atomically), and the temporary files of a killed worker are removed from
+``DIR/runs``. A case stopped that way gets no row, so a rerun of the study runs it.
 
 **Thread safety.** The transcription cached per structure holds one iteration callback, so two
 solves of one structure in two threads of one process would overwrite each other's hooks: every
@@ -35,6 +40,8 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
+import signal
 import socket
 import threading
 import time
@@ -65,6 +72,8 @@ _SOLVE_LOCK = threading.Lock()
 _MEMO: OrderedDict[str, Any] = OrderedDict()
 """Trajectories this process solved (path -> Trajectory): keeps their exact duals alive for warm starts."""
 _MEMO_SIZE = 16
+POLL_S = 0.1
+"""How often the runner looks at its futures and the cancel event, s."""
 
 
 # -----------------------------------------------------------------------------------------
@@ -224,17 +233,26 @@ class SerialExecutor:
             f.set_exception(exc)
         return f
 
-    def wait(self, futures) -> set:
+    def wait(self, futures, timeout_s: float = POLL_S) -> set:
         return {f for f in futures if f.done()}
 
     def restart(self, slot: int) -> None:
         pass
+
+    def abort(self, futures=()) -> None:
+        pass  # the case runs in this thread: it has returned (or stopped at its cancel) already
 
     def close(self) -> None:
         pass
 
     def describe(self) -> str:
         return "serial (in process)"
+
+
+def _pool_worker_init() -> None:
+    """A pool worker ignores SIGINT: a Ctrl-C in the terminal reaches the whole process group, and
+    the runner, not each worker, decides what stops (it kills the workers)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 class PoolExecutor:
@@ -250,18 +268,34 @@ class PoolExecutor:
         self._pools = [self._new() for _ in range(self.n_slots)]
 
     def _new(self) -> ProcessPoolExecutor:
-        return ProcessPoolExecutor(max_workers=1, mp_context=self._ctx)
+        return ProcessPoolExecutor(max_workers=1, mp_context=self._ctx, initializer=_pool_worker_init)
 
     def submit(self, slot: int, task: dict) -> Future:
         return self._pools[slot].submit(run_case, task)
 
-    def wait(self, futures) -> set:
-        done, _ = _cf_wait(list(futures), timeout=1.0, return_when=FIRST_COMPLETED)
+    def wait(self, futures, timeout_s: float = POLL_S) -> set:
+        done, _ = _cf_wait(list(futures), timeout=timeout_s, return_when=FIRST_COMPLETED)
         return set(done)
 
     def restart(self, slot: int) -> None:
         self._pools[slot].shutdown(wait=False, cancel_futures=True)
         self._pools[slot] = self._new()
+
+    def abort(self, futures=()) -> None:
+        """Kill every worker process now (their running cases are lost, nothing else)."""
+        procs = [pr for p in self._pools for pr in list((getattr(p, "_processes", None) or {}).values())]
+        for pr in procs:
+            try:
+                pr.kill()
+            except (OSError, ValueError):  # already gone
+                pass
+        for pr in procs:
+            try:
+                pr.join(timeout=1.0)
+            except (OSError, ValueError, AssertionError):
+                pass
+        for p in self._pools:
+            p.shutdown(wait=False, cancel_futures=True)
 
     def close(self) -> None:
         for p in self._pools:
@@ -306,18 +340,36 @@ class DaskExecutor:
         return self.client.submit(run_case, task, key=key, workers=[self.workers[slot]], allow_other_workers=True,
                                   pure=False, retries=MAX_TASK_RETRIES)
 
-    def wait(self, futures) -> set:
+    def wait(self, futures, timeout_s: float = POLL_S) -> set:
         from distributed import wait
 
         if futures:
             try:
-                wait(list(futures), timeout=1.0, return_when="FIRST_COMPLETED")
-            except TimeoutError:  # nothing finished within the second: report none
+                wait(list(futures), timeout=timeout_s, return_when="FIRST_COMPLETED")
+            except TimeoutError:  # nothing finished within the timeout: report none
                 pass
         return {f for f in futures if f.done()}
 
     def restart(self, slot: int) -> None:
         pass  # the scheduler reruns a task of a dead worker elsewhere
+
+    def abort(self, futures=()) -> None:
+        """Cancel ``futures`` on the scheduler; the worker processes of a ``LocalCluster`` of this
+        executor are killed (a remote worker finishes its running case, whose row is dropped)."""
+        try:
+            if futures:
+                self.client.cancel(list(futures), force=True)
+        except Exception:  # the scheduler may be gone already
+            pass
+        if self._cluster is not None:
+            for nanny in list(getattr(self._cluster, "workers", {}).values()):
+                proc = getattr(getattr(nanny, "process", None), "process", None)  # the nanny's AsyncProcess
+                pid = getattr(proc, "pid", None)
+                if pid:
+                    try:
+                        os.kill(pid, signal.SIGKILL)
+                    except OSError:
+                        pass
 
     def close(self) -> None:
         try:
@@ -442,8 +494,12 @@ def _prepare_directory(study: Study, out: Path) -> None:
             raise StudyError(f"{out} holds another study ({old.get('study', {}).get('name')!r}); use a new --out")
         return
     tmp = meta.with_name(f".{meta.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps({"study": desc, "version": 1}, indent=1, default=str), encoding="utf-8")
-    os.replace(tmp, meta)
+    try:
+        tmp.write_text(json.dumps({"study": desc, "version": 1}, indent=1, default=str), encoding="utf-8")
+        os.replace(tmp, meta)
+    except BaseException:  # a signal or a full disk: never leave the temporary file behind
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def run_study(study: Study, out: str | os.PathLike, *, executor: str = "pool", workers: int | None = None,
@@ -559,12 +615,14 @@ def run_study(study: Study, out: str | os.PathLike, *, executor: str = "pool", w
 
     try:
         fill()
-        while running:
-            for fut in ex.wait(running.keys()):
+        while running and not stopped():
+            for fut in ex.wait(running.keys(), POLL_S):  # a case done as the stop came still gets its row
                 slot, case, task, tries = running.pop(fut)
                 try:
                     row = fut.result()
                 except BrokenProcessPool:
+                    if stopped():
+                        continue
                     ex.restart(slot)
                     if tries < MAX_TASK_RETRIES:
                         running[ex.submit(slot, task)] = (slot, case, task, tries + 1)
@@ -592,11 +650,15 @@ def run_study(study: Study, out: str | os.PathLike, *, executor: str = "pool", w
                     progress(StudyProgress(n_done, len(cases), n_failed, el, eta, row))
             fill()
     finally:
+        halted = stopped() and bool(running)
         for fut in list(running):
             try:
                 fut.cancel()
             except Exception:
                 pass
+        if halted:  # the running cases are stopped, not waited for
+            ex.abort(list(running))
+            _remove_partial_files(root / RUNS_DIR)
         if own:
             ex.close()
         compact(table)
@@ -605,3 +667,23 @@ def run_study(study: Study, out: str | os.PathLike, *, executor: str = "pool", w
     n_bad = sum(1 for c in cases if c.index in final and not final[c.index].get("ok"))
     return StudyResult(root, table.path, len(cases), n_run, n_ok, n_bad, time.monotonic() - t0, ex.describe(), iterations,
                        cancelled=stopped() and len(final) < len(cases))
+
+
+_TEMP_NAME = re.compile(r"^\..+\.[0-9a-f]{12}\.tmp$")
+"""The temporary names of ``core.trajectory``'s atomic writes (``.NAME.HEX.tmp``)."""
+
+
+def _remove_partial_files(runs: Path) -> None:
+    """After killing workers: remove their temporary files and any run npz left without its sidecar
+    (a kill between the two renames of ``Trajectory.save``) from the study's ``runs`` directory."""
+    try:
+        entries = list(runs.iterdir())
+    except OSError:
+        return
+    for f in entries:
+        orphan = f.suffix == ".npz" and not f.with_suffix(".json").exists()
+        if _TEMP_NAME.match(f.name) or orphan:
+            try:
+                f.unlink()
+            except OSError:
+                pass
