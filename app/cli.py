@@ -13,13 +13,29 @@ of a failed run instead of the one-line message.
 """
 from __future__ import annotations
 
-import argparse
-import importlib
-import os
+import signal as _signal
 import sys
-from types import ModuleType
 
-from app import cliutil
+_EARLY_SIGNALS: list[int] = []
+"""SIGINT / SIGTERM received while this module and its imports load, before :func:`main` installs
+its handlers (run as the program only): main() then stops at once with the usual exit status and
+JSON line instead of a KeyboardInterrupt traceback."""
+
+
+def _early_signal(signum, frame) -> None:
+    _EARLY_SIGNALS.append(signum)
+
+
+if __name__ == "__main__" or sys.argv[0].rsplit("/", 1)[-1] == "torquelab":
+    for _sig in (_signal.SIGINT, _signal.SIGTERM):
+        _signal.signal(_sig, _early_signal)
+
+import argparse  # noqa: E402
+import importlib  # noqa: E402
+import os  # noqa: E402
+from types import ModuleType  # noqa: E402
+
+from app import cliutil  # noqa: E402
 
 #: The command modules, in the order ``--help`` lists them: ``app/cmd_<name>.py``.
 COMMANDS = ("solve", "simulate", "record", "serve", "allocation_bench", "study", "sensitivity", "pareto")
@@ -136,6 +152,9 @@ def main(argv: list[str] | None = None) -> int:
     installed = cliutil.install_signal_handlers()
     try:
         try:
+            if _EARLY_SIGNALS:  # a signal while the program was still loading: nothing has run yet
+                cliutil.SIGNALS.signum = _EARLY_SIGNALS[0]
+                raise cliutil.Cancelled(_EARLY_SIGNALS[0])
             return _main(argv, json_mode)
         except cliutil.Cancelled as exc:
             signum = exc.signum

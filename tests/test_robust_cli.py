@@ -223,3 +223,15 @@ def test_study_run_stops_its_running_pool_cases_and_keeps_the_finished_rows(tmp_
     assert not [f for f in files if f.endswith(".tmp")], files
     runs = sorted(f for f in files if f.startswith("runs/") and f.endswith(".npz"))
     assert runs == [rows[0]["trajectory"]], runs  # the lap stopped before it was saved
+
+
+def test_a_signal_while_the_program_loads_is_a_clean_stop(tmp_path):
+    """SIGINT arriving while app.cli and its imports load (before main() installs its handlers) is kept
+    and main() stops at once: exit 130 and the cancelled JSON line, not a KeyboardInterrupt traceback."""
+    code = ("import os, signal, sys; sys.argv = ['torquelab', 'solve', '--track', 'hairpin', '--json']; "
+            "import app.cli; os.kill(os.getpid(), signal.SIGINT); sys.exit(app.cli.main())")
+    env = {**os.environ, "TORQUELAB_CACHE": str(tmp_path / "cache")}
+    r = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 130, r
+    assert json.loads(r.stdout.strip().splitlines()[-1])["status"] == "cancelled"
+    assert "Traceback" not in r.stderr and not (tmp_path / "cache").exists()  # nothing ran
