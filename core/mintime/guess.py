@@ -120,7 +120,8 @@ def energy_guess(grid: Grid, p: VehicleParams, en: EnergyParams, guess: dict[str
     """The energy model's node values from a guess with wheel torques (``torque``, (N, 4)).
 
     Without a brake split of its own (``brake`` in ``guess``) the motors regenerate first and the
-    friction brakes take the rest (:func:`core.energy.regen_first_split`), so the guess meets the
+    friction brakes take the rest (:func:`core.energy.regen_first_split`, then less regeneration
+    where the four motors would charge the battery beyond its limit), so the guess meets the
     regeneration limits; the battery energy ``e_batt`` is the sum of each step's electrical power
     at node k times dt_k from the start of the timed part (node ``grid.timed_from``), and
     ``e_lap`` (closed laps) the whole lap's. Without these rows the NLP starts with every brake
@@ -134,6 +135,14 @@ def energy_guess(grid: Grid, p: VehicleParams, en: EnergyParams, guess: dict[str
         tm = tq - tb
     else:
         tm, tb = energy_model.regen_first_split(tq, omega, en)
+        for _ in range(3):  # the battery's charge limit: regenerate less, brake the rest
+            p_batt = np.sum(energy_model.electrical_power_w(tm, omega, en), axis=1)
+            over = p_batt < -en.battery_charge_max_w
+            if not np.any(over):
+                break
+            f = np.where(over, en.battery_charge_max_w / np.maximum(-p_batt, 1.0), 1.0)[:, None]
+            tm_new = np.where(tm < 0, tm * f, tm)
+            tb, tm = tb + (tm - tm_new), tm_new
     p_batt = np.sum(energy_model.electrical_power_w(tm, omega, en), axis=1)
     e_step = np.asarray(guess["dt"], float)[:m] * p_batt[:m]
     e = np.concatenate([[0.0], np.cumsum(e_step)])[:n]
