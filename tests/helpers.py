@@ -14,12 +14,16 @@ ratios of eqs (22, 25b).
 * :func:`circle_trajectory`: whole lap(s) counter-clockwise about the origin (the speed series
   varies by 1 cm/s so that it is a real check), with :func:`circle_track` its closed track;
   its scenario carries the vehicle.
+* :func:`dashboard_server` (``torquelab serve`` in a subprocess with its own cache) and the
+  Playwright helpers of the browser tests (:func:`first_screen`, :func:`pick`, :func:`status_recorder`, ...).
 * :func:`free_port`; :func:`scene_canvas_box` (the dashboard's 3D canvas in a browser page); for Rerun: :func:`listening_viewer` (a headless viewer that saves what
   it receives), :func:`read_received`, :func:`temporal` and :func:`scalars` (read entities back).
 """
 from __future__ import annotations
 
 import contextlib
+import os
+import re
 import shutil
 import signal
 import socket
@@ -257,3 +261,184 @@ def read_received(out: Path):
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message="RRD file has no footer")
         return rc.RrdReader(out).stream().collect()
+
+
+# -- the dashboard in a browser ---------------------------------------------------------------
+CHROMIUM = "/usr/bin/chromium"
+"""Debian's Chromium (``.ci/run`` installs it); Playwright drives it, nothing is downloaded."""
+CHROMIUM_ARGS = ["--no-sandbox", "--headless", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--no-first-run"]
+ROOT = Path(__file__).resolve().parents[1]
+READOUT = re.compile(r"^t (\d+\.\d\d) s · s (\d+) m")
+"""The playback readout's first line (``t 1.23 s · s 45 m · ...``)."""
+
+
+def _wait_http(url: str, proc: subprocess.Popen, timeout_s: float) -> None:
+    import urllib.request
+
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if proc.poll() is not None:
+            raise AssertionError(f"server exited with {proc.returncode}")
+        try:
+            with urllib.request.urlopen(url, timeout=2) as r:
+                if r.status == 200:
+                    return
+        except OSError:
+            time.sleep(0.2)
+    raise AssertionError(f"{url} did not answer within {timeout_s} s")
+
+
+@contextlib.contextmanager
+def dashboard_server(tmp: Path, *args: str, timeout_s: float = 120.0):
+    """``python -m app.cli serve`` on a free loopback port with ``$TORQUELAB_CACHE`` = ``tmp/cache``
+    (runs put in ``tmp/cache/dashboard`` beforehand are listed at start-up); yields (url, proc, log path).
+    Skips the test when ``/usr/bin/chromium`` is absent."""
+    if not Path(CHROMIUM).exists():
+        pytest.skip(f"{CHROMIUM} is absent (install Debian's chromium: apt-get install -y chromium)")
+    port = free_port()
+    (tmp / "cache").mkdir(parents=True, exist_ok=True)
+    log = tmp / "server.log"
+    env = dict(os.environ, TORQUELAB_CACHE=str(tmp / "cache"), PYTHONUNBUFFERED="1")
+    with open(log, "w") as fh:
+        proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--host", "127.0.0.1", "--port", str(port),
+                                 *args], cwd=ROOT, env=env, stdout=fh, stderr=subprocess.STDOUT)
+        try:
+            _wait_http(f"http://127.0.0.1:{port}/", proc, timeout_s)
+            yield f"http://127.0.0.1:{port}/", proc, log
+        finally:
+            proc.terminate()
+            try:
+                proc.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+
+def first_screen(page, url: str, timeout_ms: float = 180_000) -> None:
+    """Open the dashboard and wait until a run is shown (readout) and every plot has its cursor."""
+    page.goto(url)
+    page.wait_for_selector("canvas", timeout=timeout_ms)
+    page.get_by_text(READOUT).first.wait_for(timeout=timeout_ms)
+    page.wait_for_function("() => document.querySelectorAll('.js-plotly-plot').length >= 8 && "
+                           "document.querySelectorAll('.tl-cursor').length >= 6", timeout=timeout_ms)
+    dismiss_notifications(page)
+
+
+def dismiss_notifications(page) -> None:
+    """Close viser's toasts (headless Chromium renders WebGL in software and viser says so)."""
+    for btn in page.locator(".mantine-Notification-root button").all():
+        try:
+            btn.click(timeout=2000)
+        except Exception:  # already gone
+            pass
+
+
+def readout(page) -> tuple[float, float]:
+    """(t_s, s_m) of the playback readout."""
+    m = READOUT.match(page.get_by_text(READOUT).first.inner_text())
+    return float(m.group(1)), float(m.group(2))
+
+
+def pick(page, label: str, option, timeout_ms: float = 240_000) -> str:
+    """Choose ``option`` (text or compiled regex; write ``/`` as ``\\/`` in a regex, Playwright
+    sends it as a ``/.../`` literal) in the dropdown ``label``; returns the value shown."""
+    box = page.get_by_label(label, exact=True)
+    box.click(timeout=timeout_ms)
+    exact = isinstance(option, str)
+    page.get_by_role("option", name=option, exact=exact).first.click(timeout=timeout_ms)
+    value = box.input_value()
+    assert (value == option) if exact else option.search(value), (label, option, value)
+    return value
+
+
+def set_number(page, label: str, value: str) -> None:
+    """Type ``value`` into the number field ``label`` and commit it (Enter)."""
+    box = page.get_by_label(label, exact=True)
+    box.fill(value)
+    box.press("Enter")
+
+
+def slider_box(page, label: str):
+    """The number box beside viser's slider ``label``."""
+    for_id = page.locator("label", has_text=re.compile(f"^{re.escape(label)}$")).first.get_attribute("for")
+    return page.locator(f"[id='{for_id}']").locator("xpath=..").locator("input:not([type=hidden])").first
+
+
+def open_tab(page, name: str) -> None:
+    page.get_by_role("tab", name=name).click()
+
+
+STATUS_RECORDER = r"""
+(pattern) => {
+  const re = new RegExp(pattern);
+  window.__statusLog = window.__statusLog || [];
+  const seen = (t) => {
+    t = (t || "").trim();
+    if (t && re.test(t) && window.__statusLog[window.__statusLog.length - 1] !== t) window.__statusLog.push(t);
+  };
+  new MutationObserver((ms) => {
+    for (const m of ms) {
+      const el = m.target.nodeType === 1 ? m.target : m.target.parentElement;
+      if (el) seen(el.textContent.slice(0, 400));
+    }
+  }).observe(document.body, { childList: true, subtree: true, characterData: true });
+}
+"""
+
+
+def status_recorder(page, pattern: str) -> None:
+    """Record, in the page, every text that appears and matches ``pattern`` (read with
+    :func:`recorded`): a short state (a queue position) is seen even if no poll lands on it."""
+    page.evaluate(STATUS_RECORDER, pattern)
+
+
+def recorded(page) -> list[str]:
+    return list(page.evaluate("() => window.__statusLog || []"))
+
+
+PLOT_JS = r"""
+(panel) => {
+  const gd = [...document.querySelectorAll('.js-plotly-plot')].find(
+    (g) => g._fullLayout && g._fullLayout.meta && g._fullLayout.meta.panel === panel);
+  if (!gd) return null;
+  const fl = gd._fullLayout, xa = fl.xaxis, ya = fl.yaxis, r = gd.getBoundingClientRect();
+  const cur = gd.querySelector(':scope > .tl-cursor');
+  return {
+    left: r.left, top: r.top, x0: xa._offset, xlen: xa._length, y0: ya._offset, ylen: ya._length,
+    range: xa.range, cursor_x: cur ? parseFloat(cur.dataset.x) : null,
+    cursor_left: cur ? parseFloat(cur.style.left) : null, cursor_shown: cur ? cur.style.display !== 'none' : false,
+    traces: (gd._fullData || []).map((t) => ({ name: t.name, meta: t.meta || {}, color: (t.line || {}).color || null,
+                                  n: t.y ? t.y.length : 0, y_last: t.y && t.y.length ? t.y[t.y.length - 1] : null })),
+    legend: [...gd.querySelectorAll('.legendtext')].map((e) => e.textContent),
+    shapes: (fl.shapes || []).map((s) => ((s.label || {}).text || '')),
+    annotations: (fl.annotations || []).map((a) => a.text || ''),
+  };
+}
+"""
+
+
+def plot(page, panel: str) -> dict | None:
+    """What the browser draws for the plot of ``panel`` (``layout.meta.panel``): its axes in
+    pixels, the cursor overlay's x and position, its traces, legend texts, shape labels."""
+    return page.evaluate(PLOT_JS, panel)
+
+
+BLOCK_JS = r"""
+([prefix, needle]) => {
+  const all = [...document.querySelectorAll('body *')].filter(
+    (e) => e.textContent.trim().startsWith(prefix) && e.textContent.includes(needle));
+  return all.length ? all[0].textContent.trim() : null;
+}
+"""
+
+
+def block_text(page, prefix: str, needle: str = "") -> str | None:
+    """The whole text of the outermost element that starts with ``prefix`` and contains ``needle``
+    (a markdown block whose first line is ``prefix``: a heading and its list, say)."""
+    return page.evaluate(BLOCK_JS, [prefix, needle or prefix])
+
+
+def text_box(page, label: str):
+    """viser's text input ``label`` (its label is not tied to the input: the nearest input beside it)."""
+    return page.locator(f"xpath=//label[normalize-space()='{label}']/ancestor::div[.//input][1]//input").first

@@ -67,6 +67,8 @@ class ScenarioTab(Tab):
         self._uploads: dict[str, tuple[str, Any]] = {}
         self._track_cache: dict[str, Any] = {}
         self._closed = False
+        self._refused_status = False
+        """The status line shows a refused field (cleared once every field is valid again)."""
 
     # construction --------------------------------------------------------------------
     def build(self) -> None:
@@ -76,7 +78,8 @@ class ScenarioTab(Tab):
         self.w_upload = gui.add_upload_button("Upload track (CSV / GeoJSON)", icon="upload", mime_type="*/*",
                                               hint="TUM CSV with the header x_m,y_m,w_tr_right_m,w_tr_left_m "
                                                    "(with or without '# '), or a GeoJSON centre line")
-        self.f_width = CheckedNumber(gui, "GeoJSON width [m]", 8.0, *WIDTH_RANGE_M, 0.5, "m")
+        self.f_width = CheckedNumber(gui, "GeoJSON width [m]", 8.0, *WIDTH_RANGE_M, 0.5, "m",
+                                     on_change=self._field_fixed)
         self.w_track_info = gui.add_markdown("")
         self.w_upload_msg = gui.add_markdown("", visible=False)
         self.w_powertrain = gui.add_dropdown("Powertrain", POWERTRAINS, initial_value="4wim-2ws")
@@ -93,9 +96,10 @@ class ScenarioTab(Tab):
         self.w_fault = gui.add_text("Motor fault", initial_value="", disabled=True,
                                     hint="closed loop: WHEEL:KIND@T_S, e.g. rl:lost@2, fr:derated:0.5@1, rr:stuck:300@1 "
                                          "(allocator told 0.05 s later); empty: none")
-        self.f_v0 = CheckedNumber(gui, "Entry speed [km/h]", 100.0, *V0_RANGE_KMH, 5.0, "km/h")
-        self.f_mu = CheckedNumber(gui, "Friction μ", 1.0, *MU_RANGE, 0.05, "", slider=True)
-        self.f_ds = CheckedNumber(gui, "Step ds [m]", 5.0, *DS_RANGE_M, 0.5, "m",
+        self.f_v0 = CheckedNumber(gui, "Entry speed [km/h]", 100.0, *V0_RANGE_KMH, 5.0, "km/h",
+                                  on_change=self._field_fixed)
+        self.f_mu = CheckedNumber(gui, "Friction μ", 1.0, *MU_RANGE, 0.05, "", slider=True, on_change=self._field_fixed)
+        self.f_ds = CheckedNumber(gui, "Step ds [m]", 5.0, *DS_RANGE_M, 0.5, "m", on_change=self._field_fixed,
                                   hint="grid step of the minimum-time problem")
         self.w_limits = gui.add_dropdown("Limits", LIMITS, initial_value="friction",
                                          hint="friction: tyres only; motors: 777 N m / 36 kW per motor as well")
@@ -122,6 +126,13 @@ class ScenarioTab(Tab):
     def fields(self) -> list[CheckedNumber]:
         budget = self.w_energy.value == "budget" and not self.w_allocation.value.startswith(ONLINE_PREFIX)
         return [self.f_width, self.f_v0, self.f_mu, self.f_ds] + ([self.f_energy] if budget else [])
+
+    def _field_fixed(self, value: float) -> None:
+        """A field took a valid value: a "not solved: <field> refused" status no longer applies once
+        no field is refused (like an upload error once a good track is chosen)."""
+        if self._refused_status and not any(f.error for f in self.fields):
+            self._refused_status = False
+            self.w_status.content = ""
 
     def _on_allocation(self) -> None:
         online = self.w_allocation.value.startswith(ONLINE_PREFIX)
@@ -231,6 +242,7 @@ class ScenarioTab(Tab):
         """The request the widgets describe; raises RequestError (a refused field) or TrackError."""
         bad = [f.error for f in self.fields if f.error]
         if bad:
+            self._refused_status = True
             raise RequestError(f"not solved: {bad[0]}")
         track_str, label, track = self.resolve_track()
         if self.w_allocation.value.startswith(ONLINE_PREFIX) and track.closed:
@@ -248,6 +260,7 @@ class ScenarioTab(Tab):
 
     def solve(self) -> None:
         s = self.session
+        self._refused_status = False
         try:
             req, track = self.request()
         except Exception as exc:  # RequestError, TrackError: shown in the GUI
