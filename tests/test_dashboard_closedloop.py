@@ -32,3 +32,16 @@ def test_fault_time_is_marked_in_the_plots():
         assert marks[0].x0 == pytest.approx(want)
     healthy = simulate(ClosedLoopScenario(duration_s=0.3))
     assert plots.fault_times(healthy) == []
+
+
+def test_low_friction_closed_loop_plans_within_the_friction():
+    """The GUI offers mu down to 0.2: the point-mass profile then plans at mu g (at 0.6 g it was refused)."""
+    for mu, want in ((1.0, 0.6), (0.6, 0.6), (0.4, 0.4), (0.2, 0.2)):
+        sc = closed_loop_scenario(SolveRequest(track="hairpin", allocation="online qp12", v0_kmh=60.0, mu=mu))
+        assert sc.accel_max_g == pytest.approx(want) and sc.accel_max_g <= sc.mu_estimate
+    # planned within the grip, the car completes the corner on a 0.4 road (slower than on a dry one)
+    wet = simulate(closed_loop_scenario(SolveRequest(track="l90", allocation="online qp12", v0_kmh=60.0, mu=0.4)))
+    dry = simulate(closed_loop_scenario(SolveRequest(track="l90", allocation="online qp12", v0_kmh=60.0, mu=1.0)))
+    assert wet.stats.extra["outcome"] == "completed" and dry.stats.extra["outcome"] == "completed"
+    assert wet.duration_s > dry.duration_s
+    assert float(wet["friction_use"].max()) <= 1.0 + 1e-6

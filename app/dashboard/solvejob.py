@@ -221,13 +221,19 @@ class SimulationProgress:
 
 
 def closed_loop_scenario(req: SolveRequest):
-    """The :class:`core.closedloop.ClosedLoopScenario` of an ``online ...`` request."""
+    """The :class:`core.closedloop.ClosedLoopScenario` of an ``online ...`` request.
+
+    The point-mass speed profile plans with the scenario's default 0.6 g, or with the road's
+    friction below mu = 0.6 (the GUI offers mu down to 0.2; planning beyond the friction the
+    controller expects is refused by :mod:`core.closedloop`)."""
     from core.closedloop import ClosedLoopScenario
 
     name = req.track.lower()
+    accel = min(ClosedLoopScenario.accel_max_g, float(req.mu))
     return ClosedLoopScenario(
         track=req.track, allocator=req.allocation[len(ONLINE_PREFIX):], speed_kmh=req.v0_kmh,
-        speed_profile="constant" if name == "dlc" else "point-mass", mu_true=req.mu, mu_estimate=req.mu,
+        speed_profile="constant" if name == "dlc" else "point-mass", accel_max_g=accel,
+        mu_true=req.mu, mu_estimate=req.mu,
         vehicle=CLOSED_LOOP_VEHICLE, limits=req.limits, plant=req.plant, controller=req.controller,
         faults=(req.fault,) if req.fault else (),
     )
