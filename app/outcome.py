@@ -4,8 +4,10 @@ A minimum-time solve stores IPOPT's status (``stats.status``: ``solved``, ``acce
 ``infeasible``, ``failed``, ``timeout``, ``cancelled``, ...); a closed-loop simulation
 (:func:`core.closedloop.simulate`) stores ``stats.extra["outcome"]`` (``completed``,
 ``spun``, ``left_road``, ``diverged``, ``timeout``) and stops where it happened, so the last
-sample is the place. :func:`outcome_of` maps both onto the five outcomes the dashboard shows.
-Only a ``completed`` run has a time that may be ranked or compared.
+sample is the place. :func:`outcome_of` maps both onto the five outcomes the dashboard shows;
+a double lane change that reached its end with cones hit (``stats.extra["cone_hits"] > 0``, as
+``torquelab simulate`` reports it) is ``failed``, not completed. Only a ``completed`` run has a
+time that may be ranked or compared.
 """
 from __future__ import annotations
 
@@ -80,6 +82,13 @@ def outcome_of(traj: Trajectory) -> Outcome:
         return Outcome(CANCELLED, st.message)
     if isinstance(cl, str):
         kind = {"completed": COMPLETED, "spun": SPUN, "left_road": LEFT_ROAD}.get(cl, FAILED)
+        hits = extra.get("cone_hits")
+        if kind == COMPLETED and isinstance(hits, int) and not isinstance(hits, bool) and hits > 0:
+            # ISO 3888-1: a double lane change with a cone hit (or passed on the wrong side) is no valid run
+            margin = extra.get("min_cone_margin_m")
+            m = f" (cone margin {margin:+.2f} m)" if isinstance(margin, (int, float)) and math.isfinite(margin) else ""
+            return Outcome(FAILED, f"{hits} cone{'s' if hits != 1 else ''} hit or passed on the wrong side{m}: "
+                                   f"not a valid double lane change")
         if kind == COMPLETED:
             return Outcome(COMPLETED, st.message)
         return Outcome(kind, st.message, where_s, where_t)
