@@ -354,14 +354,14 @@ class DaskExecutor:
         pass  # the scheduler reruns a task of a dead worker elsewhere
 
     def abort(self, futures=()) -> None:
-        """Cancel ``futures`` on the scheduler; the worker processes of a ``LocalCluster`` of this
-        executor are killed (a remote worker finishes its running case, whose row is dropped)."""
-        try:
-            if futures:
-                self.client.cancel(list(futures), force=True)
-        except Exception:  # the scheduler may be gone already
-            pass
-        if self._cluster is not None:
+        """Stop the running cases: the worker processes of a ``LocalCluster`` of this executor are
+        killed; on another scheduler ``futures`` are cancelled (a remote worker finishes its running
+        case, whose row is dropped)."""
+        import logging
+
+        for name in [n for n in logging.root.manager.loggerDict if n.startswith("distributed")]:
+            logging.getLogger(name).setLevel(logging.ERROR)  # the lost workers and tasks are expected now
+        if self._cluster is not None:  # our own workers: killed first (a cancel would only log from them)
             for nanny in list(getattr(self._cluster, "workers", {}).values()):
                 proc = getattr(getattr(nanny, "process", None), "process", None)  # the nanny's AsyncProcess
                 pid = getattr(proc, "pid", None)
@@ -370,6 +370,12 @@ class DaskExecutor:
                         os.kill(pid, signal.SIGKILL)
                     except OSError:
                         pass
+            return
+        try:
+            if futures:
+                self.client.cancel(list(futures), force=True)
+        except Exception:  # the scheduler may be gone already
+            pass
 
     def close(self) -> None:
         try:
