@@ -235,3 +235,32 @@ def test_a_signal_while_the_program_loads_is_a_clean_stop(tmp_path):
     assert r.returncode == 130, r
     assert json.loads(r.stdout.strip().splitlines()[-1])["status"] == "cancelled"
     assert "Traceback" not in r.stderr and not (tmp_path / "cache").exists()  # nothing ran
+
+
+def test_killed_workers_leave_no_partial_run_files(tmp_path):
+    """What a study removes after killing its workers: temporary files of an atomic write and an npz
+    whose sidecar never came; whole pairs and other files stay."""
+    from core.study.run import _remove_partial_files
+
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    keep = ["mintime-aaaa.npz", "mintime-aaaa.json", "notes.txt", ".hidden"]
+    drop = [".mintime-bbbb.npz.0123456789ab.tmp", ".mintime-bbbb.json.ba9876543210.tmp", "mintime-cccc.npz"]
+    for name in keep + drop:
+        (runs / name).write_bytes(b"x")
+    _remove_partial_files(runs)
+    assert sorted(p.name for p in runs.iterdir()) == sorted(keep)
+    _remove_partial_files(tmp_path / "missing")  # no runs directory yet: nothing to do
+
+
+def test_solver_running_is_true_only_inside_the_nlp_solve():
+    """The signal handler waits for IPOPT only while the solver call runs (mintime's solver_running):
+    true in IPOPT's iteration callback (the progress hook), false before and after."""
+    from core.mintime import MinTimeProblem, Scenario
+    from core.mintime.problem import solver_running
+
+    seen = []
+    prob = MinTimeProblem(Scenario(track="hairpin", ds_m=10.0))
+    assert not solver_running()
+    traj = prob.solve(progress=lambda p: seen.append(solver_running()))
+    assert traj.stats.status == "solved" and seen and all(seen) and not solver_running()
