@@ -78,7 +78,9 @@ def main() -> int:
                  f"{front.points[0].time_s:.3f}-{front.solved[-1].time_s:.3f} | "
                  f"{front.solved[-1].energy_kwh:.4f}-{front.points[0].energy_kwh:.4f} | |")
     ratio_w, ratio_i = w_bud / w_base, bud.stats.iterations / max(base.stats.iterations, 1)
-    goal = "met" if ratio_w <= 1.5 and ratio_i <= 1.5 else "NOT met"
+    goal = (f"iterations {'met' if ratio_i <= 1.5 else 'NOT met'}, wall {'met' if ratio_w <= 1.5 else 'NOT met'}")
+    per_it = ratio_w / ratio_i
+    kkt = ((bud.stats.n_variables + bud.stats.n_constraints) / max(base.stats.n_variables + base.stats.n_constraints, 1))
     table = "\n".join(lines)
     print(table)
     print(f"budget vs baseline: wall x{ratio_w:.2f}, iterations x{ratio_i:.2f} (goal <= 1.5x: {goal}); "
@@ -100,10 +102,13 @@ def main() -> int:
             f"x{acct.stats.iterations / max(base.stats.iterations, 1):.2f} the iterations with "
             f"{acct.stats.n_variables} instead of {base.stats.n_variables} variables and {acct.stats.n_constraints} "
             f"instead of {base.stats.n_constraints} constraints (brake torques, battery state, regeneration, battery-power, "
-            "tyre-dissipation and mid-step wheel-speed rows); the binding budget adds little to that.",
+            "tyre-dissipation and mid-step wheel-speed rows); the binding budget adds little to that. "
+            f"Per iteration the budget run costs x{per_it:.2f} the baseline's: IPOPT's KKT system has x{kkt:.2f} "
+            "the rows and columns, and each iteration evaluates and factorises the energy rows too (the cost per "
+            "iteration, not the iterations, stands between this run and the wall goal).",
             *([f"The load changed from {load0:.1f} to {load1:.1f} during the run and the processes share 2 cores, so "
-               "the wall ratios carry the load's changes (the wall per iteration shows it: a larger NLP cannot be "
-               "cheaper per iteration on an unchanged machine); the iteration ratios do not depend on the load."]
+               "the wall ratios carry the load's changes as well as the NLP's (see the wall per iteration); the "
+               "iteration ratios do not depend on the load."]
               if abs(load1 - load0) > 0.1 * max(load0, 1.0) else []),
             END, ""])
         write_section(ROOT / "docs" / "benchmarks.md", block, BEGIN, END)
