@@ -230,8 +230,14 @@ def test_refused_inputs_are_shown_next_to_the_field(pages, tmp_path):
     t_before = readout(page)[0]
     box = slider_box(page, "Time [s]")
     box.fill("99")
-    expect(page.get_by_text(re.compile(r"time 99 s refused: this run lasts 0\.00 to 8\.7\d s"))).to_be_visible()
+    refused_t = page.get_by_text(re.compile(r"time 99 s refused: this run lasts 0\.00 to 8\.7\d s"))
+    expect(refused_t).to_be_visible()
     assert readout(page)[0] == pytest.approx(t_before, abs=1e-9)
+    # the line goes once playback moves (here: a click in the speed plot)
+    p = plot(page, "speed")
+    page.mouse.click(p["left"] + p["x0"] + 0.5 * p["xlen"], p["top"] + p["y0"] + 0.5 * p["ylen"])
+    expect(refused_t).to_have_count(0)
+    assert readout(page)[0] > t_before
 
     # a bad upload: one red line naming the file, viser's success toast hidden
     bad = tmp_path / "bad_track.csv"

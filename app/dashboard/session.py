@@ -152,6 +152,8 @@ class Session:
                 return
             d = self.run.data
             self.t = min(max(float(t_s), d.t0), d.t1)
+            if self.w_time_msg.visible:  # a refused time no longer applies once playback moved
+                self.w_time_msg.visible = False
             self._cam_heading = None  # snap the follow camera behind the car after a jump
             self.dirty = True
             if not self.playing:
@@ -188,6 +190,8 @@ class Session:
             if self.run is None:
                 return
             self.playing = not self.playing
+            if self.w_time_msg.visible:
+                self.w_time_msg.visible = False
             if self.playing and self.t >= self.run.data.t1 - 1e-6:
                 self.t = self.run.data.t0
             self._last_tick = time.perf_counter()
