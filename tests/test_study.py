@@ -176,14 +176,17 @@ def test_pool_of_two_gives_the_serial_table(tmp_path):
     a = run_study(st, tmp_path / "serial", executor="serial")
     b = run_study(st, tmp_path / "pool", executor="pool", workers=2)
     assert a.ok and b.ok
-    _cmp(read_table(a.table_path)[1], read_table(b.table_path)[1], tol=1e-9)
+    # a case that the idle worker takes from the other's chain starts cold: the same optimum to the
+    # solver's tolerance, not to round-off
+    _cmp(sorted(read_table(a.table_path)[1], key=lambda r: r["case"]),
+         sorted(read_table(b.table_path)[1], key=lambda r: r["case"]), tol=1e-4)
     assert len({r["worker"] for r in read_table(b.table_path)[1]}) == 2
 
 
 @pytest.mark.slow
 def test_one_long_chain_is_split_across_two_workers(tmp_path):
-    """Fewer chains than slots: the idle worker takes the upper half of the chain (warm-started from
-    the nearest solved case it can see), so both workers solve, and each case's optimum is the
+    """Fewer chains than slots: the idle worker takes the upper half of the chain (its first case
+    cold), so both workers solve, and each case's optimum is the
     serial one (warm and cold both solved: continuation check)."""
     st = study_from_dict({"name": "one-chain", "continuation": "check",
                           "base": {"track": "hairpin", "limits": "motors", "ds_m": 10.0},

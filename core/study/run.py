@@ -8,8 +8,8 @@ caches its own NLP (docs/pitfalls.md "Studies on several workers").
 **Continuation.** Cases that differ only in the last numeric axis form a chain, sorted by that
 value. Chains are queued longest first; a chain is run case after case in one slot, each case
 warm-started from its solved neighbour, and a slot with nothing queued takes the upper half of the
-not-yet-started cases of the longest chain another slot holds (its first case warm-started from
-that chain's latest solved case, a farther neighbour), so few long chains still use every slot: in the same process the warm start is exact (IPOPT's primal and dual solution of the
+not-yet-started cases of the longest chain another slot holds (its first case starts cold: its
+neighbour is the case being solved), so few long chains still use every slot: in the same process the warm start is exact (IPOPT's primal and dual solution of the
 neighbour, ``core.mintime``'s in-process duals); if the case lands on another worker (a Dask
 worker died) it starts from the neighbour's saved trajectory, interpolated. Chains run in
 parallel in the slots. ``continuation = "check"`` also solves each warm-started case cold and
@@ -591,10 +591,10 @@ def run_study(study: Study, out: str | os.PathLike, *, executor: str = "pool", w
                     k = max(1, len(vch) // 2)
                     slot_chain[slot] = ch = vch[-k:]
                     del vch[-k:]
-                    # warm from the nearer of the chain's latest solved case and this slot's own last
-                    # one (cases of a chain are numbered along its axis)
-                    near = [w for w in (slot_warm[victim], slot_warm[slot]) if w is not None]
-                    slot_warm[slot] = min(near, key=lambda w: abs(w[0] - ch[0].index), default=None)
+                    # cold: the taken half's first case has no solved neighbour (the victim is solving the
+                    # case before it), and a farther one, or a case of another chain, starts it worse than
+                    # the point-mass guess (measured: 4056 IPOPT iterations against 3852 all cold)
+                    slot_warm[slot] = None
             c = ch.pop(0)
             if finished(c):
                 p = done_path(c)
