@@ -336,6 +336,7 @@ def write(res: dict, m0: dict, m1: dict, runs) -> None:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--write", action="store_true", help="record the figures in docs/benchmarks.md")
+    ap.add_argument("--startup-reps", type=int, default=3, help="cold starts per plotly.js bundle (default 3)")
     args = ap.parse_args()
     runs = example_runs()
     if not runs:
@@ -349,7 +350,7 @@ def main() -> int:
         print(f"{CHROMIUM} absent: only the server-side micro benchmark runs")
         bench_frame_micro(runs, res)
         return 0
-    bench_startup(res)
+    bench_startup(res, reps=args.startup_reps)
     bench_frame_micro(runs, res)
     bench_live(runs, res)
     if args.write:

@@ -150,12 +150,20 @@ def main() -> int:
              "after each run) is given with each figure. Wall times include starting the worker processes.", "",
              f"{ex['serial']['cases']}-case study: hairpin x 3 powertrains x optimal/causal x {len(mus)} mu values "
              f"({', '.join(f'{m:g}' for m in mus)}), 100 km/h, friction limits, 5 m Euler, warm-started along mu.", "",
-             "| executor | solved | wall (s) | cases/min | scaling efficiency | IPOPT iterations | load |", "|---|---|---|---|---|---|---|"]
+             "| executor | solved | wall (s) | cases/min | scaling efficiency | per IPOPT iteration | IPOPT iterations | load |",
+             "|---|---|---|---|---|---|---|---|"]
+    it_ser = max(ex["serial"]["iterations"], 1)
     for name in ("serial", "pool-2", "dask-2"):
         e = ex[name]
         eff = "1 (baseline)" if name == "serial" else f"{ser / (2 * e['wall']):.2f}"
+        eff_it = "1" if name == "serial" else f"{(ser / it_ser) / (2 * e['wall'] / max(e['iterations'], 1)):.2f}"
         lines.append(f"| {name} | {e['ok']}/{e['cases']} | {e['wall']:.1f} | {60 * e['cases'] / e['wall']:.1f} | {eff} | "
-                     f"{e['iterations']} | {e['load']} |")
+                     f"{eff_it} | {e['iterations']} | {e['load']} |")
+    lines += ["", "Scaling efficiency: serial wall / (2 x parallel wall), the goal's measure (>= 0.85). *Per IPOPT "
+              "iteration*: the same with each wall time divided by the run's IPOPT iterations, which differ because a "
+              "worker with nothing queued takes the upper half of another worker's chain and starts it cold (the "
+              "warm starts along mu follow a slower branch of local optima from mu 0.5 on, docs/studies.md, so the "
+              "split chains also take fewer iterations)."]
     warm_rows = {r["case"]: r for r in ex["pool-2"]["rows"]}
     cold_rows = {r["case"]: r for r in ex["cold"]["rows"]}
     warmed = [c for c, r in warm_rows.items() if r.get("warm_from") is not None]

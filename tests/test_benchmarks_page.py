@@ -1,0 +1,57 @@
+"""docs/benchmarks.md: every benchmark script's section is on the page, dated, with its machine's load,
+and the issue-13 summary table is the one benchmarks/issue13.py makes from those sections."""
+from __future__ import annotations
+
+import importlib.util
+import re
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+PAGE = (ROOT / "docs" / "benchmarks.md").read_text()
+
+
+def _issue13():
+    spec = importlib.util.spec_from_file_location("issue13", ROOT / "benchmarks" / "issue13.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _sections() -> dict[str, str]:
+    out = {}
+    for script in sorted((ROOT / "benchmarks").glob("[!_]*.py")):
+        if "--write" not in script.read_text():  # prints only (e.g. signals.py)
+            continue
+        m = re.search(r'BEGIN, END = "(<!-- [\w-]+:begin -->)", "(<!-- [\w-]+:end -->)"', script.read_text())
+        assert m, f"{script.name} names no section markers"
+        begin, end = m.groups()
+        assert begin in PAGE and end in PAGE, f"{script.name}: section {begin} missing from docs/benchmarks.md"
+        out[script.stem] = PAGE.split(begin, 1)[1].split(end, 1)[0]
+    return out
+
+
+def test_every_section_is_dated_with_its_load():
+    for name, text in _sections().items():
+        if name == "issue13":  # a summary of the others, measured by none
+            continue
+        assert re.search(r"Measured (on )?.*20\d\d-\d\d-\d\d", text), f"{name}: no measurement date"
+        assert "load average" in text, f"{name}: no load average"
+
+
+def test_issue13_table_is_made_from_the_sections():
+    mod = _issue13()
+    assert mod.table(PAGE) in PAGE
+
+
+def test_issue13_table_follows_a_changed_figure():
+    mod = _issue13()
+    b, e = mod.SECTIONS["closedloop"]
+    cl = PAGE.split(b, 1)[1].split(e, 1)[0]
+    new = re.search(r"\| new \| ([\d.]+) \|", cl).group(1)
+    changed = PAGE.replace(cl, cl.replace(f"| new | {new} |", "| new | 1.00 |"))
+    t = mod.table(changed)
+    assert t != mod.table(PAGE) and "1.00 sim-s/s" in t and ">= 20: **not met**" in t
+    with pytest.raises(mod.SummaryError, match="no mintime section"):
+        mod.table(PAGE.replace("<!-- mintime:begin -->", ""))
