@@ -176,10 +176,11 @@ def test_pool_of_two_gives_the_serial_table(tmp_path):
     a = run_study(st, tmp_path / "serial", executor="serial")
     b = run_study(st, tmp_path / "pool", executor="pool", workers=2)
     assert a.ok and b.ok
-    # a case that the idle worker takes from the other's chain starts cold: the same optimum to the
-    # solver's tolerance, not to round-off
+    # a case that the idle worker takes from the other's chain starts cold, and whether one is taken
+    # depends on which worker finishes first: warm and cold starts of these cases reach local optima
+    # up to 7 ms apart (axle-diff mu 1.0: 9.4339 s cold, 9.4410 s warm), so the tables agree to 20 ms
     _cmp(sorted(read_table(a.table_path)[1], key=lambda r: r["case"]),
-         sorted(read_table(b.table_path)[1], key=lambda r: r["case"]), tol=1e-4)
+         sorted(read_table(b.table_path)[1], key=lambda r: r["case"]), tol=0.02)
     assert len({r["worker"] for r in read_table(b.table_path)[1]}) == 2
 
 
@@ -198,12 +199,11 @@ def test_one_long_chain_is_split_across_two_workers(tmp_path):
     ra = sorted(read_table(a.table_path)[1], key=lambda r: r["case"])
     rb = sorted(read_table(b.table_path)[1], key=lambda r: r["case"])
     assert len({r["worker"] for r in rb}) == 2  # the chain was split
-    _cmp(ra, rb, tol=2e-3)
-    solved = {r["case"] for r in rb}
-    assert all(r["warm_from"] is None or r["warm_from"] in solved for r in rb)
-    # the split half starts cold (nothing was solved yet) or from a solved case: one cold start more
-    # than the serial run at most (check mode also clears warm_from where the cold start was kept)
-    assert sum(r["warm_from"] is None for r in rb) <= sum(r["warm_from"] is None for r in ra) + 1
+    _cmp(ra, rb, tol=0.02)  # a taken half starts cold: local optima a few ms apart (test_pool_of_two)
+    # a warm start comes only from the case just below on the chain (a taken half starts cold; how
+    # many halves are taken depends on which worker finishes first)
+    assert all(r["warm_from"] is None or r["warm_from"] == r["case"] - 1 for r in rb)
+    assert any(r["warm_from"] is not None for r in rb)  # continuation still works within each half
 
 
 @pytest.mark.slow
@@ -254,7 +254,7 @@ def test_dask_scheduler_two_workers_one_killed_mid_study(tmp_path):
         lines = res.table_path.read_text().strip().splitlines()
         assert len(lines) == 1 + 6  # no row duplicated or lost
         ref = run_study(st, tmp_path / "serial", executor="serial")
-        _cmp(read_table(ref.table_path)[1], rows)
+        _cmp(read_table(ref.table_path)[1], rows, tol=0.02)  # taken halves start cold (test_pool_of_two)
     finally:
         for p in procs[::-1]:
             p.kill()
