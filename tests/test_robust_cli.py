@@ -213,6 +213,11 @@ def test_study_run_stops_its_running_pool_cases_and_keeps_the_finished_rows(tmp_
     doc = json.loads(out.strip().splitlines()[-1])
     assert doc == {"ok": False, "status": "cancelled", "signal": sig.name, "error": f"stopped by {sig.name}"}
     assert "Traceback" not in err, err
+    # the command's children (pool workers, multiprocessing's resource tracker, which exits when it
+    # reads its parent's end of file) are gone within 3 s of the command
+    end = time.monotonic() + 3.0
+    while [p for p in workers if _alive(p)] and time.monotonic() < end:
+        time.sleep(0.05)
     assert not [p for p in workers if _alive(p)], "no worker process outlives the command"
     from core.study.table import read_table
 
