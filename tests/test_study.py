@@ -184,6 +184,33 @@ def test_pool_of_two_gives_the_serial_table(tmp_path):
     assert len({r["worker"] for r in read_table(b.table_path)[1]}) == 2
 
 
+def _worker_threads_env():
+    return os.environ.get("OPENBLAS_NUM_THREADS"), os.environ.get("OMP_NUM_THREADS"), len(os.listdir("/proc/self/task"))
+
+
+def test_pool_workers_run_one_blas_thread_and_are_gone_after_the_study(tmp_path):
+    """A pool worker starts with one BLAS/OpenMP thread (two workers on two cores would otherwise run
+    four OpenBLAS threads), this process's environment is left as it was, and every worker process has
+    exited when the study returns (a slot with nothing left lets its worker go early)."""
+    import multiprocessing
+
+    from core.study.run import WORKER_ENV, PoolExecutor
+
+    before = {k: os.environ.get(k) for k in WORKER_ENV}
+    ex = PoolExecutor(2)
+    try:
+        got = [ex._pools[i].submit(_worker_threads_env).result(timeout=60) for i in range(2)]
+    finally:
+        ex.close()
+    assert all(g[:2] == ("1", "1") for g in got), got
+    assert all(g[2] == 1 for g in got), got  # numpy and CasADi imported (warm-up), still one thread
+    assert {k: os.environ.get(k) for k in WORKER_ENV} == before
+    assert not multiprocessing.active_children()
+    res = run_study(study_from_dict(SMALL), tmp_path / "pool", executor="pool", workers=2)
+    assert res.ok and res.n_run == 4
+    assert not multiprocessing.active_children()
+
+
 @pytest.mark.slow
 def test_one_long_chain_is_split_across_two_workers(tmp_path):
     """Fewer chains than slots: the idle worker takes the upper half of the chain (its first case

@@ -74,6 +74,11 @@ _MEMO: OrderedDict[str, Any] = OrderedDict()
 _MEMO_SIZE = 16
 POLL_S = 0.1
 """How often the runner looks at its futures and the cancel event, s."""
+WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+"""The environment a pool worker starts with: one BLAS/OpenMP thread per process (n workers on n
+cores; numpy's and CasADi's OpenBLAS would otherwise start a thread per core in every worker).
+Dask's nanny gives its workers the same (``distributed.nanny.pre-spawn-environ``)."""
+_ENV_LOCK = threading.Lock()
 
 
 # -----------------------------------------------------------------------------------------
@@ -239,6 +244,9 @@ class SerialExecutor:
     def restart(self, slot: int) -> None:
         pass
 
+    def release(self, slot: int) -> None:
+        pass
+
     def abort(self, futures=()) -> None:
         pass  # the case runs in this thread: it has returned (or stopped at its cancel) already
 
@@ -255,6 +263,12 @@ def _pool_worker_init() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+def _warm_worker() -> None:
+    """A pool worker's first task: import the solvers (what every case needs first)."""
+    import core.mintime
+    import core.trajectory  # noqa: F401
+
+
 class PoolExecutor:
     """Local worker processes, one single-process pool per slot (a chain stays in its process)."""
 
@@ -266,9 +280,25 @@ class PoolExecutor:
         self.n_slots = max(1, int(workers or os.cpu_count() or 1))
         self._ctx = multiprocessing.get_context("spawn")
         self._pools = [self._new() for _ in range(self.n_slots)]
+        self._leaving: list = []  # worker processes told to exit (release, close), joined by close
 
     def _new(self) -> ProcessPoolExecutor:
-        return ProcessPoolExecutor(max_workers=1, mp_context=self._ctx, initializer=_pool_worker_init)
+        """A one-process pool whose worker is started now, with :data:`WORKER_ENV` (a spawned child
+        takes this process's environment at its start), importing the solver while the runner
+        prepares its first cases."""
+        pool = ProcessPoolExecutor(max_workers=1, mp_context=self._ctx, initializer=_pool_worker_init)
+        with _ENV_LOCK:
+            saved = {k: os.environ.get(k) for k in WORKER_ENV}
+            os.environ.update(WORKER_ENV)
+            try:
+                pool.submit(_warm_worker)  # spawns the process (ProcessPoolExecutor starts it on a submit)
+            finally:
+                for k, v in saved.items():
+                    if v is None:
+                        os.environ.pop(k, None)
+                    else:
+                        os.environ[k] = v
+        return pool
 
     def submit(self, slot: int, task: dict) -> Future:
         return self._pools[slot].submit(run_case, task)
@@ -283,7 +313,7 @@ class PoolExecutor:
 
     def abort(self, futures=()) -> None:
         """Kill every worker process now (their running cases are lost, nothing else)."""
-        procs = [pr for p in self._pools for pr in list((getattr(p, "_processes", None) or {}).values())]
+        procs = [pr for p in self._pools for pr in self._workers(p)]
         for pr in procs:
             try:
                 pr.kill()
@@ -297,9 +327,24 @@ class PoolExecutor:
         for p in self._pools:
             p.shutdown(wait=False, cancel_futures=True)
 
+    def release(self, slot: int) -> None:
+        """The slot has nothing left to run: its worker process exits now, while the others still
+        work (a worker's exit, the interpreter tearing down CasADi's solvers, takes 0.2-0.6 s)."""
+        self._leaving.extend(self._workers(self._pools[slot]))
+        self._pools[slot].shutdown(wait=False, cancel_futures=True)
+
+    @staticmethod
+    def _workers(pool: ProcessPoolExecutor) -> list:
+        return list((getattr(pool, "_processes", None) or {}).values())
+
     def close(self) -> None:
+        """Every worker is told to exit first, then all are waited for together (one exit's time, not n)."""
         for p in self._pools:
-            p.shutdown(wait=True, cancel_futures=True)
+            self._leaving.extend(self._workers(p))
+            p.shutdown(wait=False, cancel_futures=True)
+        for pr in self._leaving:
+            pr.join()
+        self._leaving.clear()
 
     def describe(self) -> str:
         return f"process pool of {self.n_slots}"
@@ -352,6 +397,9 @@ class DaskExecutor:
 
     def restart(self, slot: int) -> None:
         pass  # the scheduler reruns a task of a dead worker elsewhere
+
+    def release(self, slot: int) -> None:
+        pass  # the workers are the scheduler's (or the LocalCluster's, closed with it)
 
     def abort(self, futures=()) -> None:
         """Stop the running cases: the worker processes of a ``LocalCluster`` of this executor are
@@ -609,15 +657,20 @@ def run_study(study: Study, out: str | os.PathLike, *, executor: str = "pool", w
     def stopped() -> bool:
         return cancel is not None and cancel.is_set()
 
+    released: set[int] = set()
+
     def fill() -> None:
         if stopped():
             return
         for slot in range(ex.n_slots):
-            if any(v[0] == slot for v in running.values()):
+            if slot in released or any(v[0] == slot for v in running.values()):
                 continue
             task = next_task(slot)
             if task is not None:
                 running[ex.submit(slot, task)] = (slot, by_index[task["case"]], task, 0)
+            elif own:  # nothing left for this slot, ever (no chain to split): its worker may go
+                ex.release(slot)
+                released.add(slot)
 
     try:
         fill()
