@@ -54,20 +54,34 @@ def _load() -> str:
     return "/".join(f"{x:.1f}" for x in os.getloadavg())
 
 
-def run_executors(mus, tmp: Path) -> dict:
+EXECUTOR_RUNS = (("serial", {"executor": "serial"}), ("pool-2", {"executor": "pool", "workers": 2}),
+                 ("dask-2", {"executor": "dask", "workers": 2}))
+
+
+def run_executors(mus, tmp: Path, rounds: int = 2) -> dict:
+    """Each executor ``rounds`` times, interleaved (serial, pool, dask, then dask, pool, serial, ...) so
+    that a drift of the host's speed during the benchmark touches all three alike; medians reported."""
     st = study(mus)
-    out = {"load0": os.getloadavg()[0]}
-    for name, kw in (("serial", {"executor": "serial"}), ("pool-2", {"executor": "pool", "workers": 2}),
-                     ("dask-2", {"executor": "dask", "workers": 2})):
-        load0 = _load()
-        t0 = time.perf_counter()
-        res = run_study(st, tmp / name, **kw)
-        wall = time.perf_counter() - t0
-        rows = read_table(res.table_path)[1]
-        out[name] = {"wall": wall, "ok": res.n_ok, "cases": res.n_cases, "iterations": res.iterations, "rows": rows,
-                     "load": f"{load0} -> {_load()}"}
-        print(f"{name:8s} {res.n_ok}/{res.n_cases} solved, {wall:7.1f} s, {60 * res.n_cases / wall:6.1f} cases/min, "
-              f"{res.iterations} iterations, load {out[name]['load']}", flush=True)
+    out = {"load0": os.getloadavg()[0], "rounds": rounds}
+    runs: dict[str, list] = {name: [] for name, _ in EXECUTOR_RUNS}
+    for r in range(rounds):
+        for name, kw in (EXECUTOR_RUNS if r % 2 == 0 else EXECUTOR_RUNS[::-1]):
+            load0 = _load()
+            t0 = time.perf_counter()
+            res = run_study(st, tmp / f"{name}-{r}", **kw)
+            wall = time.perf_counter() - t0
+            rows = read_table(res.table_path)[1]
+            runs[name].append({"wall": wall, "ok": res.n_ok, "cases": res.n_cases, "iterations": res.iterations,
+                               "rows": rows, "load": f"{load0} -> {_load()}"})
+            print(f"{name:8s} round {r + 1}: {res.n_ok}/{res.n_cases} solved, {wall:7.1f} s, "
+                  f"{60 * res.n_cases / wall:6.1f} cases/min, {res.iterations} iterations, load {runs[name][-1]['load']}",
+                  flush=True)
+    for name, rr in runs.items():
+        walls = sorted(x["wall"] for x in rr)
+        med = walls[len(walls) // 2] if len(walls) % 2 else 0.5 * (walls[len(walls) // 2 - 1] + walls[len(walls) // 2])
+        its = [x["iterations"] for x in rr]
+        out[name] = dict(rr[0], wall=med, walls=[x["wall"] for x in rr], iterations_all=its, iterations=sum(its) / len(its),
+                         ok=min(x["ok"] for x in rr), load="; ".join(x["load"] for x in rr))
     load0 = _load()
     t0 = time.perf_counter()
     cold = run_study(study(mus, "cold"), tmp / "cold", executor="pool", workers=2)
@@ -137,12 +151,13 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="12 cases instead of 48")
     ap.add_argument("--write", action="store_true", help="record the figures in docs/benchmarks.md")
     ap.add_argument("--skip-sensitivity", action="store_true")
+    ap.add_argument("--rounds", type=int, default=2, help="interleaved rounds of the three executors (medians)")
     args = ap.parse_args()
     mus = MU_48[4:6] if args.quick else MU_48
     mach = machine()
     print(mach, flush=True)
     with tempfile.TemporaryDirectory() as td:
-        ex = run_executors(mus, Path(td))
+        ex = run_executors(mus, Path(td), max(1, args.rounds))
     sens = None if args.skip_sensitivity else sensitivity_cost()
     ser = ex["serial"]["wall"]
     lines = [BEGIN, "## Studies (`benchmarks/study.py`)", "",
@@ -150,16 +165,22 @@ def main() -> int:
              "after each run) is given with each figure. Wall times include starting the worker processes.", "",
              f"{ex['serial']['cases']}-case study: hairpin x 3 powertrains x optimal/causal x {len(mus)} mu values "
              f"({', '.join(f'{m:g}' for m in mus)}), 100 km/h, friction limits, 5 m Euler, warm-started along mu.", "",
-             "| executor | solved | wall (s) | cases/min | scaling efficiency | per IPOPT iteration | IPOPT iterations | load |",
-             "|---|---|---|---|---|---|---|---|"]
+             "| executor | solved | wall (s), median | each round (s) | cases/min | scaling efficiency | each round | "
+             "per IPOPT iteration | IPOPT iterations | load |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     it_ser = max(ex["serial"]["iterations"], 1)
     for name in ("serial", "pool-2", "dask-2"):
         e = ex[name]
         eff = "1 (baseline)" if name == "serial" else f"{ser / (2 * e['wall']):.2f}"
+        eff_r = "" if name == "serial" else ", ".join(f"{a / (2 * b):.2f}" for a, b in zip(ex["serial"]["walls"], e["walls"]))
         eff_it = "1" if name == "serial" else f"{(ser / it_ser) / (2 * e['wall'] / max(e['iterations'], 1)):.2f}"
-        lines.append(f"| {name} | {e['ok']}/{e['cases']} | {e['wall']:.1f} | {60 * e['cases'] / e['wall']:.1f} | {eff} | "
-                     f"{eff_it} | {e['iterations']} | {e['load']} |")
-    lines += ["", "Scaling efficiency: serial wall / (2 x parallel wall), the goal's measure (>= 0.85). *Per IPOPT "
+        lines.append(f"| {name} | {e['ok']}/{e['cases']} | {e['wall']:.1f} | {', '.join(f'{w:.1f}' for w in e['walls'])} | "
+                     f"{60 * e['cases'] / e['wall']:.1f} | {eff} | {eff_r} | {eff_it} | "
+                     f"{', '.join(map(str, e['iterations_all']))} | {e['load']} |")
+    lines += ["", f"{ex['rounds']} rounds, interleaved (serial, pool, dask, then in reverse order), so that a drift of the "
+              "shared host's speed touches every executor alike; *each round*: the round's serial wall against the same "
+              "round's parallel wall. Pool workers run one BLAS/OpenMP thread each, as Dask's workers do.",
+              "", "Scaling efficiency: serial wall / (2 x parallel wall), the goal's measure (>= 0.85). *Per IPOPT "
               "iteration*: the same with each wall time divided by the run's IPOPT iterations, which differ because a "
               "worker with nothing queued takes the upper half of another worker's chain and starts it cold (the "
               "warm starts along mu follow a slower branch of local optima from mu 0.5 on, docs/studies.md, so the "
@@ -175,7 +196,7 @@ def main() -> int:
                 if warm_rows[c]["ok"] and cold_rows[c]["ok"]), default=0.0)
     lines += ["", f"Continuation: the {len(warmed)} warm-started cases took {it_w} IPOPT iterations, "
               f"{it_c} from cold starts ({100 * (1 - it_w / max(it_c, 1)):.0f} % saved; whole study "
-              f"{ex['pool-2']['iterations']} against {ex['cold']['iterations']}, cold wall {ex['cold']['wall']:.1f} s on the "
+              f"{ex['pool-2']['iterations_all'][0]} against {ex['cold']['iterations']}, cold wall {ex['cold']['wall']:.1f} s on the "
               f"pool of 2, load {ex['cold']['load']}). Warm start slower than cold (a worse local optimum): "
               f"{len(worse)} of {len(warmed)} cases{' (' + ', '.join(map(str, worse)) + ')' if worse else ''}; "
               f"largest |warm - cold| manoeuvre time {dmax:.2e} s."]
