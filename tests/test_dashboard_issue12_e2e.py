@@ -11,7 +11,8 @@ a fresh browser context per test:
   and without "# ", the error cleared by a good track, closed-loop runs not offered on a closed
   track with the reason (and offered again on an open one);
 * two browsers solving at once: each ends with its own result, neither status line ever shows
-  the other's job, one of them waited in the queue ("waiting: 1 job ahead");
+  the other's job, the second (asking while the first's job runs) waited in the queue
+  ("waiting: 1 job ahead");
 * four runs compared: a legend entry and a colour per run, the time-difference plot against
   the reference, "B is x s slower than A" consistent with the two times and with the plot;
 * a closed-loop run that spins (a rear-left motor stuck at -700 N m at t = 1 s on the hairpin
@@ -286,10 +287,15 @@ def test_two_browsers_solving_at_once_each_see_their_own_job(pages):
     from playwright.sync_api import expect
 
     a, b = pages.open(), pages.open(1280, 860)
-    # a's job takes seconds (the causal rule on a 2 m grid, in stages), b's a fraction of one
-    _prepare(a, "4wim-4ws", "causal", "2")
+    # a's job takes seconds (the causal rule on a 1.5 m grid, in stages: 4.4 s on an idle machine),
+    # b's a fraction of one
+    _prepare(a, "4wim-4ws", "causal", "1.5")
     _prepare(b, "axle-diff", "optimal", "10")
+    # b asks once a's job runs (its first stage shown in a), so b's job is queued behind it for the
+    # rest of a's solve, seconds: clicked together, either click could reach the server first and a
+    # 0.4 s queue state could pass between two of a loaded page's renders, unseen (a fresh-clone CI run)
     a.get_by_role("button", name="Solve").click()
+    expect(a.get_by_text(re.compile(r"^solving hairpin · 4wim-4ws · causal · 100 km/h"))).to_be_visible(timeout=600_000)
     b.get_by_role("button", name="Solve").click()
     done_a = re.compile(r"^✔ completed (solved|acceptable) in [\d.]+ s: hairpin · 4wim-4ws · causal · 100 km/h")
     done_b = re.compile(r"^✔ completed (solved|acceptable) in [\d.]+ s: hairpin · axle-diff · optimal · 100 km/h")
@@ -301,14 +307,16 @@ def test_two_browsers_solving_at_once_each_see_their_own_job(pages):
     assert log_a and all("4wim-4ws · causal" in t for t in log_a), log_a
     assert log_b and all("axle-diff · optimal" in t for t in log_b), log_b
     assert done_a.match(log_a[-1]) and done_b.match(log_b[-1]), (log_a[-1], log_b[-1])
-    # the one that came second waited behind the other's job, shown as a queue position only
-    waited = [t for t in log_a + log_b if t.startswith("waiting: 1 job ahead")]
-    assert waited, (log_a, log_b)
+    # b, second, waited behind a's job, shown as a queue position only (never a's label), then ran;
+    # a, first, never waited
+    waited = [k for k, t in enumerate(log_b) if t.startswith("waiting: 1 job ahead · hairpin · axle-diff · optimal")]
+    assert waited and waited[0] < len(log_b) - 1, log_b
+    assert not any(t.startswith("waiting: ") for t in log_a), log_a
     # progress in the user's words (a stage of the causal solve), never solver jargon
     assert any(re.search(r"causal allocation|optimal allocation", t) for t in log_a), log_a
     assert not any("eps" in t or " mu" in t for t in log_a + log_b)
     # each browser shows its own new run
-    for page, pat in ((a, r"4wim-4ws · causal .*ds 2 m"), (b, r"axle-diff · optimal .*ds 10 m")):
+    for page, pat in ((a, r"4wim-4ws · causal .*ds 1\.5 m"), (b, r"axle-diff · optimal .*ds 10 m")):
         open_tab(page, "Runs")
         expect(page.get_by_label("Show run", exact=True)).to_have_value(re.compile(pat))
 
