@@ -259,6 +259,18 @@ def write(results: dict, meta: dict) -> None:
     atomic_write(DATA, lambda fh: fh.write(json.dumps({"meta": meta, "results": results}, indent=1).encode()))
 
 
+def _subset(ap: argparse.ArgumentParser, flag: str, value: str, known) -> tuple[str, ...]:
+    """The names of a comma-separated option in ``known``'s order; an unknown or empty one is a
+    one-line usage error naming it (before anything runs)."""
+    names = [x.strip() for x in value.split(",") if x.strip()]
+    bad = [x for x in names if x not in known]
+    if bad:
+        ap.error(f"{flag}: unknown {', '.join(map(repr, bad))} (choose from {', '.join(known)})")
+    if not names:
+        ap.error(f"{flag}: empty (choose from {', '.join(known)})")
+    return tuple(x for x in known if x in names)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", default=",".join(CASES), help="comma-separated subset of: " + ", ".join(CASES))
@@ -302,10 +314,9 @@ def main(argv=None) -> int:
         write(results, meta)
         print(f"wrote {MD.relative_to(ROOT)} from {len(parts)} parts")
         return 0
-    names = [c.strip() for c in a.cases.split(",") if c.strip()]
-    bad = [c for c in names if c not in CASES]
-    if bad:
-        ap.error(f"unknown case(s): {', '.join(bad)}")
+    names = _subset(ap, "--cases", a.cases, CASES)
+    allocators = _subset(ap, "--allocators", a.allocators, ALLOCATORS)
+    plants = _subset(ap, "--plants", a.plants, (PLANT, RICH))
     t0, c0 = time.perf_counter(), time.process_time()
     results: dict = {}
 
@@ -330,9 +341,8 @@ def main(argv=None) -> int:
             results[n] = res
             save(True)
 
-        allocs = tuple(x for x in ALLOCATORS if x in a.allocators.split(","))
-        results[n] = run_case(n, progress=lambda m: print(m, flush=True), checkpoint=checkpoint, allocators=allocs,
-                              causal=not a.no_causal, plants=tuple(x for x in (PLANT, RICH) if x in a.plants.split(",")))
+        results[n] = run_case(n, progress=lambda m: print(m, flush=True), checkpoint=checkpoint, allocators=allocators,
+                              causal=not a.no_causal, plants=plants)
         results[n]["headline"] = headline(results[n])
         if RICH in results[n]:
             results[n][RICH]["headline"] = headline(results[n][RICH])

@@ -161,6 +161,18 @@ def circle_trajectory(speed_mps: float = 12.0, radius_m: float = 30.0, n: int = 
 
 
 # -- processes and ports ----------------------------------------------------------------------
+def load_script(path: Path | str, name: str | None = None):
+    """A script of the repository (``docs/*.py``, ``benchmarks/*.py``, ``assets/examples/*.py``),
+    which is no package module, imported from its file."""
+    import importlib.util
+
+    path = Path(path)
+    spec = importlib.util.spec_from_file_location(name or path.stem, path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
 def free_port() -> int:
     """A TCP port on 127.0.0.1 that was free a moment ago."""
     with socket.socket() as s:

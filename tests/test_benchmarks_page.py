@@ -2,21 +2,18 @@
 and the issue-13 summary table is the one benchmarks/issue13.py makes from those sections."""
 from __future__ import annotations
 
-import importlib.util
 import re
 from pathlib import Path
 
 import pytest
+from helpers import load_script
 
 ROOT = Path(__file__).resolve().parent.parent
 PAGE = (ROOT / "docs" / "benchmarks.md").read_text()
 
 
 def _issue13():
-    spec = importlib.util.spec_from_file_location("issue13", ROOT / "benchmarks" / "issue13.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script(ROOT / "benchmarks" / "issue13.py")
 
 
 def _sections() -> dict[str, str]:

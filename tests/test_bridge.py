@@ -4,11 +4,11 @@ The page and its JSON are written together by ``docs/bridge.py``; a re-run of th
 (the cheapest case: the OCP in well under a second, each closed loop a few seconds) must give the
 same optimum, the same headline margin for QP(12) and for the causal rule, and the same lap time.
 """
-import importlib.util
 import json
 from pathlib import Path
 
 import pytest
+from helpers import load_script
 
 ROOT = Path(__file__).resolve().parents[1]
 MD = ROOT / "docs" / "bridge.md"
@@ -16,10 +16,7 @@ DATA = ROOT / "docs" / "bridge.json"
 
 
 def _bridge():
-    spec = importlib.util.spec_from_file_location("bridge", ROOT / "docs" / "bridge.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script(ROOT / "docs" / "bridge.py")
 
 
 @pytest.fixture(scope="module")
@@ -117,3 +114,17 @@ def test_rich_norisring_fails_by_its_steering_lag(tmp_path):
     assert out["rich"]["outcome"] != "completed"
     assert out["fast"]["outcome"] == "completed"
     assert out["fast"]["follow"]["max_path_error_m"] < 1.0
+
+
+@pytest.mark.parametrize("argv, msg", [
+    (["--plants", "design,richh"], "--plants: unknown 'richh' (choose from design, rich)"),
+    (["--plants", ","], "--plants: empty"),
+    (["--cases", "hairpin,monza"], "--cases: unknown 'monza'"),
+    (["--allocators", "qp13"], "--allocators: unknown 'qp13'"),
+])
+def test_bad_options_are_one_line_usage_errors_before_anything_runs(argv, msg, capsys):
+    with pytest.raises(SystemExit) as e:
+        _bridge().main([*argv, "--save", "/nonexistent/dir/part.json"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert msg in err[-1]

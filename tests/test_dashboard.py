@@ -60,14 +60,13 @@ def test_bundled_examples_match_the_current_formulation():
     """The bundled runs must be what the solver would produce today (else the first screen
     shows a stale result): their scenario equals the one make_examples.py builds now.
     Regenerate with ``.venv/bin/python assets/examples/make_examples.py`` when this fails."""
-    import importlib.util
     import json
+
+    from helpers import load_script
 
     from app.dashboard.solvejob import scenario_for
 
-    spec = importlib.util.spec_from_file_location("make_examples", EXAMPLES_DIR / "make_examples.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_script(EXAMPLES_DIR / "make_examples.py")
     for name, req in mod.EXAMPLES.items():
         traj = Trajectory.load(EXAMPLES_DIR / f"{name}.npz")
         now = json.loads(json.dumps(scenario_for(req).to_dict()))

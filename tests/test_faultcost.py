@@ -4,10 +4,10 @@ The page section must be exactly what the generator renders from the JSON; the f
 what losing a motor means (a smaller feasible set cannot give a faster lap; rear steer cannot
 make the healthy lap slower), and a cold re-solve of the headline cases must give the same laps.
 """
-import importlib.util
 from pathlib import Path
 
 import pytest
+from helpers import load_script
 
 ROOT = Path(__file__).resolve().parents[1]
 TOL_S = 0.01
@@ -16,10 +16,7 @@ case a hair above its healthy one."""
 
 
 def _faultcost():
-    spec = importlib.util.spec_from_file_location("faultcost", ROOT / "docs" / "faultcost.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script(ROOT / "docs" / "faultcost.py")
 
 
 @pytest.fixture(scope="module")
