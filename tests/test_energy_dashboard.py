@@ -280,3 +280,18 @@ def test_a_dashboard_budget_run_joins_the_pareto_family(fam):
     d = {**fam[1].traj.scenario, "mu": sc.to_dict()["mu"]}
     twin = _run(dataclasses.replace(fam[1].traj, scenario=d), 9)
     assert family_key(twin) == family_key(fam[1]) and sc.to_dict()["mu"] == 1.0
+
+
+def test_runs_from_a_user_directory_are_not_called_bundled_examples(tmp_path, fam):
+    """``serve --example DIR`` (or a .npz): the run info says where the run came from; only the
+    bundled examples are labelled as solved by assets/examples/make_examples.py."""
+    from app.dashboard import _is_user_file
+    from app.dashboard.tabs.runs import run_info
+
+    fam[0].traj.save(tmp_path / "optimal-00.npz")
+    assert _is_user_file(str(tmp_path)) and _is_user_file(str(tmp_path / "optimal-00.npz"))
+    assert not _is_user_file("hairpin") and not _is_user_file(None) and not _is_user_file(True)
+    loaded = dataclasses.replace(fam[0], origin="loaded")
+    bundled = dataclasses.replace(fam[0], origin="example")
+    assert "bundled example" not in run_info(loaded, []) and "torquelab serve --example" in run_info(loaded, [])
+    assert "bundled example" in run_info(bundled, [])

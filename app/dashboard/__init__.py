@@ -121,6 +121,14 @@ def resolve_example(example: Any) -> tuple[list[Trajectory], str | None]:
     return [], str(example)
 
 
+def _is_user_file(example: Any) -> bool:
+    """Whether ``--example`` named a run file or a directory of runs (not a bundled example's name)."""
+    if example is None or isinstance(example, bool):
+        return False
+    p = Path(str(example))
+    return p.is_dir() or p.suffix == ".npz"
+
+
 class Dashboard:
     """The running dashboard (use :func:`serve`, or this class directly in tests and benchmarks).
 
@@ -176,7 +184,7 @@ class Dashboard:
         self.jobs = JobRunner(self._on_job, self.workdir / "jobs", worker_cmd=worker_cmd)
         self.jobs.prestart()
         self.store.on_add(self._on_run_added)
-        self._load_example(example_plan)
+        self._load_example(example_plan, bundled=not _is_user_file(example))
         if cdir is not None:
             self.store.load_cache()
         threading.Thread(target=self._warm_up, name="torquelab-warmup", daemon=True).start()
@@ -215,11 +223,12 @@ class Dashboard:
         self._ticker.start()
 
     # example -------------------------------------------------------------------------
-    def _load_example(self, plan: tuple[list[Trajectory], str | None]) -> None:
-        """Show the runs :func:`resolve_example` loaded, or solve its track now (coarse, seconds)."""
+    def _load_example(self, plan: tuple[list[Trajectory], str | None], bundled: bool = True) -> None:
+        """Show the runs :func:`resolve_example` loaded (``bundled``: from ``assets/examples``, else
+        the user's own file or directory), or solve its track now (coarse, seconds)."""
         trajs, solve_track = plan
         for traj in trajs:
-            self.store.add(traj, origin="example", persist=False)
+            self.store.add(traj, origin="example" if bundled else "loaded", persist=False)
         if solve_track is not None:
             for alloc in ("optimal", "causal"):
                 self.submit(SolveRequest(track=solve_track, allocation=alloc, ds_m=5.0), owner=None)

@@ -159,6 +159,8 @@ def run_info(run: Run, compares: list[Run]) -> str:
         lines.append(esc(st.message))
     if run.origin == "example":
         lines.append("(bundled example, solved by `assets/examples/make_examples.py`)")
+    elif run.origin == "loaded":
+        lines.append("(loaded at start from the file or directory given to `torquelab serve --example`)")
     for k, c in enumerate(compares, start=1):
         chip = f'<span style="color:{RUN_COLORS[k % len(RUN_COLORS)]}">■</span>'
         lines.append(f"{chip} {esc(time_difference_text(run, c))}")
