@@ -13,8 +13,9 @@ friction estimate; ``core.closedloop.check_reference``) is refused as a usage er
 
 ``--follow RUN.npz`` drives a minimum-time run instead (:mod:`core.control.follow`): its racing
 line at ``--speed-scale`` times its speed, a flying lap on a closed track, reported with the
-lap time and its gap to the optimum; the run's track, vehicle, limits and friction are the
-defaults.
+lap time and its gap to the optimum; the run's track, vehicle, powertrain, limits and friction
+are the defaults (a ``4wim-2ws`` run is driven with the rear steers at zero, ``--powertrain``
+overrides).
 """
 from __future__ import annotations
 
@@ -76,6 +77,9 @@ def register(subparsers) -> None:
     p.add_argument("--policy", choices=("zero-slip", "zero-yaw", "follow-beta"),
                    help="side-slip policy of the reference (default: zero-slip; with --follow: follow-beta, "
                         "the run's own side slip)")
+    p.add_argument("--powertrain", choices=("4wim-4ws", "4wim-4ws-indep", "4wim-2ws"),
+                   help="the car the allocator drives: four free steers (4wim-4ws, the safety paper's allocation) "
+                        "or the rear steers fixed at zero (4wim-2ws) (default: 4wim-4ws, or the followed run's)")
     p.add_argument("--limits", choices=("motors", "friction"),
                    help="777 N m / 36 kW per motor, or tyres only (default: motors, or the followed run's)")
     p.add_argument("--vehicle", metavar="NAME|TOML", help="vehicle (default: safety2014, or the followed run's)")
@@ -159,6 +163,7 @@ def run(args: argparse.Namespace) -> int:
         feedback=not args.feedforward_only, reference=ReferenceOptions(policy=policy),
         plant=args.plant, controller=args.controller, faults=tuple(args.fault), fault_detect_s=args.fault_detect_s,
         follow=args.follow, speed_scale=args.speed_scale,
+        powertrain=args.powertrain or base.get("powertrain", "4wim-4ws"),
     )
     cliutil.check_run_output(args._parser, args.out, force=args.force, out=out)
     try:
@@ -180,6 +185,7 @@ def run(args: argparse.Namespace) -> int:
         "mean_alloc_solve_us": 1e6 * ex["mean_alloc_solve_s"],
         "max_beta_deg": ex["max_beta_deg"], "max_yaw_rate_error_degps": ex["max_yaw_rate_error_degps"],
         "plant": ex["plant"], "controller": ex["controller"], "faults": ex["faults"],
+        "powertrain": scenario.powertrain,
     }
     fol = ex.get("follow")
     if fol is not None:

@@ -3,9 +3,12 @@
     .venv/bin/python benchmarks/follow.py [--scale 0.95] [--allocator qp12] [--write]
 
 Target (issue 16): >= 5 simulated seconds per wall second on the design plant. The lap (the
-Norisring optimum with motor limits on a 3 m grid, from the result cache) is driven once at the
-given speed scale; the figure is simulated time / wall time of :func:`core.closedloop.simulate`
-(reference built from the run, the loop, the assembly of the Trajectory).
+Norisring optimum with motor limits on a 3 m grid, a 4WIM+2WS run, from the result cache) is
+driven at the given speed scale twice in the same run: as its own powertrain, the rear steers
+fixed at zero (the default, :mod:`core.allocation.rear`), and with four free steers
+(``powertrain="4wim-4ws"``, the safety paper's allocation); the figure is simulated time / wall
+time of :func:`core.closedloop.simulate` (reference built from the run, the loop, the assembly of
+the Trajectory), the target judged on the default.
 
 Because the machine is shared, the same run also times a **baseline**: the plant alone (the same
 number of control periods of ``Plant.step``, 10 RK4 steps each, with the lap's recorded inputs),
@@ -46,14 +49,17 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     load0 = os.getloadavg()[0]
     run = solve(Scenario(track="norisring", ds_m=3.0, limits="motors"))
-    sc = follow_scenario(run, a.scale, allocator=a.allocator, follow="norisring-ds3-motors")
-    simulate(follow_scenario(run, a.scale, allocator=a.allocator, follow="warm-up", duration_s=0.2), run=run)
-    t0 = time.perf_counter()
-    traj = simulate(sc, run=run)
-    loop_wall = time.perf_counter() - t0
-    sim_s = float(traj["t_s"][-1])
-    ex = traj.stats.extra
-    # baseline: the plant alone, the same control periods with the lap's inputs
+    rows = []
+    for powertrain in ("4wim-2ws", "4wim-4ws"):
+        sc = follow_scenario(run, a.scale, allocator=a.allocator, follow="norisring-ds3-motors", powertrain=powertrain)
+        simulate(follow_scenario(run, a.scale, allocator=a.allocator, follow="warm-up", duration_s=0.2,
+                                 powertrain=powertrain), run=run)
+        t0 = time.perf_counter()
+        traj = simulate(sc, run=run)
+        loop_wall = time.perf_counter() - t0
+        rows.append((powertrain, sc, traj, loop_wall))
+    _, sc, traj, _ = rows[0]
+    # baseline: the plant alone, the same control periods with the (2WS) lap's inputs
     plant = make_plant(load_vehicle(sc.vehicle), "design", plant_dt_s=sc.plant_dt_s, substeps=sc.substeps,
                        limits=sc.limits)
     u = np.column_stack([traj["torque_cmd_nm"], traj["steer_rad"]])
@@ -65,18 +71,29 @@ def main(argv=None) -> int:
         x = plant.step(x, u[k], sc.mu_true)
     plant_wall = time.perf_counter() - t0
     load1 = os.getloadavg()[0]
-    rate = sim_s / loop_wall
-    ratio = loop_wall / plant_wall
-    print(f"norisring flying lap, {a.allocator} at F = {a.scale:g}: {ex['outcome']}, {sim_s:.2f} s simulated "
-          f"in {loop_wall:.2f} s wall -> {rate:.2f} simulated s per wall s (target >= {TARGET:g})")
+    steer = {"4wim-2ws": "rear steers zero", "4wim-4ws": "four free steers"}
+    table = []
+    for powertrain, _sc, traj_i, loop_wall in rows:
+        sim_s = float(traj_i["t_s"][-1])
+        rate = sim_s / loop_wall
+        # the plant alone for this run's number of control periods
+        plant_i = plant_wall * traj_i["t_s"].size / u.shape[0]
+        ratio = loop_wall / plant_i
+        ex = traj_i.stats.extra
+        print(f"norisring flying lap, {a.allocator} at F = {a.scale:g}, {powertrain} ({steer[powertrain]}): "
+              f"{ex['outcome']}, {sim_s:.2f} s simulated in {loop_wall:.2f} s wall -> {rate:.2f} simulated s per "
+              f"wall s (target >= {TARGET:g}); loop / plant = {ratio:.2f}")
+        table.append((powertrain, ex["outcome"], sim_s, loop_wall, rate, plant_i, ratio))
     print(f"baseline, the plant alone for the same {u.shape[0]} control periods: {plant_wall:.2f} s "
-          f"({sim_s / plant_wall:.2f} simulated s per wall s); loop / plant = {ratio:.2f}")
+          f"({float(traj['t_s'][-1]) / plant_wall:.2f} simulated s per wall s)")
+    print(f"2WS / 4WS wall time: {rows[0][3] / rows[1][3]:.2f}")
     print(f"load average {load0:.1f} at the start, {load1:.1f} at the end")
     if a.write:
         import casadi
 
         when = _dt.datetime.now().strftime("%Y-%m-%d %H:%M")
         cpu = platform.processor() or platform.machine()
+        rate = table[0][4]
         verdict = "meets" if rate >= TARGET else "misses"
         block = "\n".join([
             BEGIN,
@@ -88,10 +105,11 @@ def main(argv=None) -> int:
             "",
             "| run | outcome | simulated (s) | wall (s) | simulated s per wall s | plant alone, wall (s) | loop / plant |",
             "|---|---|---|---|---|---|---|",
-            f"| Norisring flying lap, {a.allocator}, F = {a.scale:g}, design plant | {ex['outcome']} | {sim_s:.2f} | "
-            f"{loop_wall:.2f} | {rate:.2f} | {plant_wall:.2f} | {ratio:.2f} |",
+            *[f"| Norisring flying lap, {a.allocator}, F = {a.scale:g}, {pt} ({steer[pt]}), design plant | {oc} | "
+              f"{sim:.2f} | {w:.2f} | {r:.2f} | {pw:.2f} | {rt:.2f} |" for pt, oc, sim, w, r, pw, rt in table],
             "",
-            f"Target >= {TARGET:g} simulated s per wall s: {verdict} on this machine at this load. The plant alone "
+            f"Target >= {TARGET:g} simulated s per wall s (the run's own powertrain, rear steers zero): {verdict} "
+            "on this machine at this load; both rows from the same invocation. The plant alone "
             "(10 RK4 steps per control period) is the floor no controller or allocator can go under; the ratio "
             "loop / plant is the overhead of the reference, the controller, the allocator and the recording.",
             END,

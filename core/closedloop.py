@@ -42,6 +42,7 @@ import casadi as ca
 import numpy as np
 
 from . import tyre, vehicle
+from .allocation.rear import POWERTRAIN_REAR_STEER
 from .control import PathFollowingReference, ReferenceOptions, SlidingModeController, SpeedProfile, point_mass_profile
 from .control.follow import RoadCheck, build_reference, check_speed_scale, load_run, scenario_defaults
 from .layout import VectorLayout
@@ -65,12 +66,18 @@ feedforward F_r, allocation residual z, sliding variables and integrator states,
 time, allocator status (index into :data:`core.allocation.STATUSES`), and the smallest distance of
 a body corner to the road edge / cone line (negative: outside), and the rich plant's roll and pitch
 angles (zero on the design plant, :mod:`core.plant`)."""
-EXTRA_WHEEL_FIELDS = ("torque_cmd_nm", "friction_use_alloc")
-"""Per-wheel extras (N, 4): the allocator's torque command before the actuator limits, and the
-friction use |F| / (mu_estimate F_z) the allocator planned."""
+EXTRA_WHEEL_FIELDS = ("torque_cmd_nm", "steer_cmd_rad", "friction_use_alloc", "fx_alloc_n", "fy_alloc_n",
+                      "fz_alloc_n", "kappa_cmd")
+"""Per-wheel extras (N, 4): the torque and steer commands before the actuator limits, the friction
+use |F| / (mu_estimate F_z) the allocator planned, its body-frame tyre forces and loads, and the
+slip kappa its tyre force inversion expects (NaN where no allocator runs, ``driver-2ws``)."""
 
 
 CONTROLLERS = ("sliding-mode", "driver-2ws")
+
+CLOSED_LOOP_POWERTRAINS = POWERTRAIN_REAR_STEER
+"""Powertrains the closed loop drives, and the allocator's ``rear_steer`` for each
+(:mod:`core.allocation.rear`): four free steers, or the rear steers fixed at zero."""
 """Motion controllers of :attr:`ClosedLoopScenario.controller`."""
 
 
@@ -153,6 +160,11 @@ class ClosedLoopScenario:
     the track's centre line at ``speed_kmh``. :func:`follow_scenario` fills the run's defaults."""
     speed_scale: float = 1.0
     """F: the followed run's speed profile times F, in (0, 1.2] (only with ``follow``)."""
+    powertrain: str = "4wim-4ws"
+    """The car the sliding-mode controller's allocator drives (:data:`CLOSED_LOOP_POWERTRAINS`):
+    ``4wim-4ws`` (or ``4wim-4ws-indep``) four free steers, the safety paper's 4WIM+4WS allocation;
+    ``4wim-2ws`` the rear steers fixed at zero, the rear forces on their combined-slip curves
+    (:mod:`core.allocation.rear`). Following a run, the run's powertrain is the default."""
 
     def __post_init__(self) -> None:
         def pos(name):
@@ -181,6 +193,9 @@ class ClosedLoopScenario:
         check_speed_scale(self.speed_scale)
         if self.follow is None and self.reference.policy == "follow-beta":
             raise ClosedLoopError("the follow-beta policy needs a run to follow (follow=RUN)")
+        if self.powertrain not in CLOSED_LOOP_POWERTRAINS:
+            raise ClosedLoopError(f"powertrain {self.powertrain!r} cannot be driven in closed loop; choose one of: "
+                                  f"{', '.join(CLOSED_LOOP_POWERTRAINS)} (the allocators command each wheel's torque)")
         if self.controller not in CONTROLLERS:
             raise ClosedLoopError(f"unknown controller {self.controller!r}; choose one of: {', '.join(CONTROLLERS)}")
         from .faults import FaultSchedule
@@ -226,10 +241,13 @@ class ClosedLoopScenario:
         fb = "" if self.feedback else " FF-only"
         if self.follow is not None:
             run = self.follow if len(self.follow) <= 40 else "..." + self.follow[-37:]
-            return f"{self.track} following {run} x{self.speed_scale:g} {self.allocator} {self.reference.policy}{fb}"
+            pt = " 2WS" if CLOSED_LOOP_POWERTRAINS[self.powertrain] == "zero" else ""
+            return f"{self.track} following {run} x{self.speed_scale:g} {self.allocator}{pt} {self.reference.policy}{fb}"
         mu = f"mu {self.mu_true:g}" + ("" if self.mu_estimate == self.mu_true else f" (est. {self.mu_estimate:g})")
         ctl = self.allocator if self.controller == "sliding-mode" else self.controller
         extra = ("" if self.plant == "design" else f" plant {Path(self.plant).stem}") + "".join(f" {f}" for f in self.faults)
+        if CLOSED_LOOP_POWERTRAINS[self.powertrain] == "zero" and self.controller == "sliding-mode":
+            extra += " 2WS"
         return f"{self.track} {self.speed_kmh:g} km/h {mu} {ctl} {self.reference.policy}{fb}{extra}"
 
 
@@ -639,13 +657,18 @@ def simulate(scenario: ClosedLoopScenario, *, progress: Callable[[float], None] 
     track = track or load_track(sc.track)
     follow = road = None
     if sc.follow is not None:
-        follow = build_reference(run if run is not None else load_run(sc.follow), track, sc.speed_scale, sc.follow)
+        follow = build_reference(run if run is not None else load_run(sc.follow), track, sc.speed_scale, sc.follow,
+                                 rear_steer_zero=CLOSED_LOOP_POWERTRAINS[sc.powertrain] == "zero")
         road = RoadCheck(track)
     elif track.closed:
         raise ClosedLoopError(f"{track.name}: closed-loop runs need an open track (a manoeuvre with an end), "
                               "or a run to follow (follow=RUN: a flying lap)")
     profile = check_reference(sc, track, params, follow.speed if follow else None)
-    allocator = make_allocator(sc.allocator, params, limits=sc.limits)
+    try:
+        allocator = make_allocator(sc.allocator, params, limits=sc.limits,
+                                   rear_steer=CLOSED_LOOP_POWERTRAINS[sc.powertrain])
+    except ValueError as exc:
+        raise ClosedLoopError(f"{sc.allocator} for {sc.powertrain}: {exc}") from None
     controller = SlidingModeController(params, feedback=sc.feedback)
     path = follow.line if follow else track
     ref = PathFollowingReference(path, profile, sc.reference, beta_profile=follow.beta if follow else None)
@@ -783,6 +806,10 @@ class _NoAllocationStep:
     solve_time_s: float = 0.0
     status: str = "exact"
     friction_use: np.ndarray = field(default_factory=lambda: np.full(4, np.nan))
+    fx_n: np.ndarray = field(default_factory=lambda: np.full(4, np.nan))
+    fy_n: np.ndarray = field(default_factory=lambda: np.full(4, np.nan))
+    fz_n: np.ndarray = field(default_factory=lambda: np.full(4, np.nan))
+    commands: None = None
 
 
 _NO_ALLOCATION = _NoAllocationStep()
@@ -833,7 +860,11 @@ def _assemble(sc, track, params, plant, rec, status_index, outcome, message, wal
         "alloc_status": np.array([status_index[a.status] for a in alc], float),
         "road_margin_m": margin,
         "roll_rad": rich_state("roll"), "pitch_rad": rich_state("pitch"),
-        "torque_cmd_nm": u[:, INPUT["torque"]], "friction_use_alloc": np.array([a.friction_use for a in alc]),
+        "torque_cmd_nm": u[:, INPUT["torque"]], "steer_cmd_rad": u[:, INPUT["steer"]],
+        "friction_use_alloc": np.array([a.friction_use for a in alc]),
+        "fx_alloc_n": np.array([a.fx_n for a in alc]), "fy_alloc_n": np.array([a.fy_n for a in alc]),
+        "fz_alloc_n": np.array([a.fz_n for a in alc]),
+        "kappa_cmd": np.array([a.commands.kappa if a.commands is not None else np.full(4, np.nan) for a in alc]),
     })
     samples = {**samples, **extra_s}
     energy_totals = {}

@@ -46,6 +46,10 @@ CASES = {
 """The manoeuvres: label and :class:`core.mintime.Scenario` keywords (the optimum; ``allocation='causal'`` for the causal row)."""
 ALLOCATORS = ("pinv-qp", "qp6", "qp12", "socp", "causal")
 SCALES = (1.00, 0.98, 0.95, 0.90)
+POWERTRAIN = "4wim-4ws"
+"""The car the closed loop drives (``ClosedLoopScenario.powertrain``): four free steers, as when this
+page was last generated (the runs themselves are 4WIM+2WS optima; driving them with the rear steers
+at zero, their own powertrain, is the closed loop's default since the 2WS allocation)."""
 PLANT = "design"
 """The plant of the main table (``runs``, ``headline``)."""
 RICH = "rich"
@@ -90,7 +94,8 @@ def run_case(name: str, progress=print, checkpoint=None, allocators=ALLOCATORS, 
         runs = res["runs"] if plant == PLANT else res.setdefault(plant, {"runs": {}})["runs"]
         for alloc in allocators:
             for F in SCALES:
-                sc = follow_scenario(opt, F, allocator=alloc, follow=f"{name}-optimal", plant=plant)
+                sc = follow_scenario(opt, F, allocator=alloc, follow=f"{name}-optimal", plant=plant,
+                                     powertrain=POWERTRAIN)
                 traj = simulate(sc, run=opt)
                 r = row(traj)
                 runs[f"{alloc}@{F:.2f}"] = r

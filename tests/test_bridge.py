@@ -83,12 +83,14 @@ def test_hairpin_headline_reproduces(data):
         F = r["headline"][alloc]
         higher = [s for s in bridge.SCALES if F is None or s > F]
         if F is not None:
-            t = simulate(follow_scenario(opt, F, allocator=alloc, follow="hairpin-optimal"), run=opt)
+            t = simulate(follow_scenario(opt, F, allocator=alloc, follow="hairpin-optimal",
+                                                powertrain=bridge.POWERTRAIN), run=opt)
             assert t.stats.extra["outcome"] == "completed"
             assert t.stats.extra["follow"]["time_s"] == pytest.approx(r["runs"][f"{alloc}@{F:.2f}"]["time_s"], rel=1e-3)
         if higher:
             G = min(higher)
-            t = simulate(follow_scenario(opt, G, allocator=alloc, follow="hairpin-optimal"), run=opt)
+            t = simulate(follow_scenario(opt, G, allocator=alloc, follow="hairpin-optimal",
+                                                powertrain=bridge.POWERTRAIN), run=opt)
             assert t.stats.extra["outcome"] == r["runs"][f"{alloc}@{G:.2f}"]["outcome"] != "completed"
 
 
@@ -109,7 +111,8 @@ def test_rich_norisring_fails_by_its_steering_lag(tmp_path):
     (tmp_path / "rich-fast-steer.toml").write_text(fast)
     out = {}
     for name, plant in (("rich", "rich"), ("fast", str(tmp_path / "rich-fast-steer.toml"))):
-        t = simulate(follow_scenario(opt, 0.90, allocator="qp12", follow="norisring-optimal", plant=plant), run=opt)
+        t = simulate(follow_scenario(opt, 0.90, allocator="qp12", follow="norisring-optimal", plant=plant,
+                                               powertrain=bridge.POWERTRAIN), run=opt)
         out[name] = t.stats.extra
     assert out["rich"]["outcome"] != "completed"
     assert out["fast"]["outcome"] == "completed"

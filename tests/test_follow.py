@@ -3,6 +3,8 @@
 Physics checked: following the optimum's racing line at F times its speed on the design plant
 takes about the optimum's time divided by F (an exact follower takes exactly that), and the car
 stays on the racing line within a stated path error; the flying lap starts at the optimum's state.
+Both runs followed here are 4WIM+2WS optima, so they are driven with the rear steers at zero
+(core.allocation.rear; more in tests/test_follow_2ws.py).
 """
 import dataclasses
 import json
@@ -29,9 +31,11 @@ from core.trajectory import SolverStats, Trajectory
 HAIRPIN = "hairpin-optimal"
 
 PATH_ERROR_HAIRPIN_M = 0.10
-"""Stated path error of a QP(12) follower on the hairpin at F = 0.9 (measured 0.03 m)."""
+"""Stated path error of a QP(12) follower on the hairpin at F = 0.9 (measured 0.04 m with the rear
+steers at zero, 0.03 m with four free steers)."""
 PATH_ERROR_NORISRING_M = 0.40
-"""Stated path error of a QP(12) follower on the Norisring lap at F = 0.9 (measured 0.17 m)."""
+"""Stated path error of a QP(12) follower on the Norisring lap at F = 0.9 (measured 0.19 m with the
+rear steers at zero, 0.17 m with four free steers)."""
 TIME_TOL = 0.12
 """The issue's tolerance: the manoeuvre time within 12 % of the optimum / F."""
 
@@ -110,6 +114,7 @@ def test_following_the_hairpin_at_0p9_keeps_the_line_and_the_scaled_time(hairpin
     # the time gap along s ends at the reported gap (to the 10 ms sampling)
     assert traj["time_gap_s"][-1] == pytest.approx(f["gap_s"], abs=0.02)
     assert traj.scenario["follow"] == HAIRPIN and traj.scenario["speed_scale"] == 0.9
+    assert traj.scenario["powertrain"] == "4wim-2ws" and np.all(traj["steer_cmd_rad"][:, 2:] == 0.0)
 
 
 def test_saved_follow_run_round_trips(hairpin_follow, tmp_path):
@@ -130,6 +135,7 @@ def test_following_the_norisring_lap_at_0p9_with_qp12():
     ex = traj.stats.extra
     f = ex["follow"]
     assert ex["outcome"] == "completed", traj.stats.message
+    assert traj.scenario["powertrain"] == "4wim-2ws" and np.all(traj["steer_cmd_rad"][:, 2:] == 0.0)
     assert f["closed"] and f["distance_m"] >= f["line_length_m"]
     assert f["time_s"] == pytest.approx(run.duration_s / 0.9, rel=TIME_TOL)
     assert f["max_path_error_m"] < PATH_ERROR_NORISRING_M

@@ -105,15 +105,22 @@ class Allocator(ABC):
         Load transfer from F / m (the paper's eqs 27e, 29d, 40d; default) or (F - R(v)) / m (eq 12e).
     fz_weight_bounds : (float, float)
         Saturation of the loads in the weights R(F*) (eq 31), fractions of m g / 4.
+    rear_steer : {"free", "zero"}
+        ``free`` (four steered wheels, the paper's 4WIM+4WS) or ``zero`` (4WIM+2WS: the rear
+        forces on their combined-slip curve at the body's slip angle, linearised at the previous
+        step, and inverted with delta = 0; :mod:`.rear`). Not every allocator serves ``zero``:
+        see :data:`REAR_ZERO_UNSUPPORTED`.
     """
 
     name = "?"
 
     def __init__(self, params: VehicleParams, *, limits: str = "motors", q_weights=None,
-                 include_resistance: bool = False, fz_weight_bounds=(0.05, 3.0)):
+                 include_resistance: bool = False, fz_weight_bounds=(0.05, 3.0), rear_steer: str = "free"):
         self.params = params
         self.model = AllocationModel(params, limits=limits, q_weights=q_weights,
-                                     include_resistance=include_resistance, fz_weight_bounds=fz_weight_bounds)
+                                     include_resistance=include_resistance, fz_weight_bounds=fz_weight_bounds,
+                                     rear_steer=rear_steer)
+        self.rear_steer = rear_steer
         self.s = self.model.scale_n
         self._inverter = None
         self._data = None
@@ -168,13 +175,19 @@ class Allocator(ABC):
         self.model.set_wheel_limits(scale, offset_n)
 
     def reset(self) -> None:
-        """Drop warm-start information (a new manoeuvre)."""
+        """Drop warm-start information (a new manoeuvre); the rear curve is linearised at zero slip again."""
+        if self.model.rear_fixed:
+            self.model.set_rear_slip(np.zeros(2))
+        self._reset_solver()
+
+    def _reset_solver(self) -> None:
+        """Drop the solver's warm-start information (subclasses)."""
 
     def describe(self) -> dict:
         """A JSON-able description of the allocator's choices."""
         m = self.model
         return {"allocator": self.name, "limits": m.limits.name, "q_weights": [float(v) for v in m.q],
-                "include_resistance": m.include_resistance}
+                "include_resistance": m.include_resistance, "rear_steer": m.rear_steer}
 
     # ------------------------------------------------------------------------------
     def allocate(self, demand, state: VehicleState, *, invert: bool = True) -> Allocation:
@@ -214,13 +227,18 @@ class Allocator(ABC):
         kw = self._assemble(ci, out, p, demand)
         t1 = time.perf_counter()
         commands, t_inv = None, math.nan
-        if invert:
+        rear_fixed = self.model.rear_fixed
+        if invert or rear_fixed:
             if self._inverter is None:
                 from .inversion import TyreInverter
 
-                self._inverter = TyreInverter(self.params)
-            commands = self._inverter.invert(kw["fx_n"], kw["fy_n"], kw["fz_n"], ci.mu, ci.vx, ci.vy, ci.yaw_rate)
-            t_inv = time.perf_counter() - t1
+                self._inverter = TyreInverter(self.params, self.rear_steer)
+            wc = self._inverter.invert(kw["fx_n"], kw["fy_n"], kw["fz_n"], ci.mu, ci.vx, ci.vy, ci.yaw_rate)
+            if rear_fixed:              # the next call linearises the rear curve at this step's slip
+                self.model.set_rear_slip(self._inverter.rear_t)
+            if invert:
+                commands = wc
+                t_inv = time.perf_counter() - t1
         return Allocation.trusted(allocator=self.name, solve_time_s=t1 - t0, commands=commands, inversion_time_s=t_inv, **kw)
 
     def _assemble(self, ci: CallInput, out: SolveOutput, p: dict, demand) -> dict:

@@ -101,7 +101,7 @@ class CircleCutsAllocator(SocpAllocator):
         d.update(backend="cuts", n_cuts=self.n_cuts, tol=self.tol)
         return d
 
-    def reset(self) -> None:
+    def _reset_solver(self) -> None:
         self._model = None
 
     def _rows(self, mu_g: np.ndarray, wheels) -> None:

@@ -23,6 +23,12 @@ come from :func:`core.vehicle.wheel_velocities`, so the whole inversion is one c
 (a few microseconds, against ~0.4 ms per ``tyre.invert`` call on four wheels here). The tests check
 it against ``core.tyre.invert`` and round-trip it through the forward model.
 
+With the rear steers fixed at zero (``rear_steer="zero"``, a 4WIM+2WS car, :mod:`.rear`) the rear
+wheels are not inverted this way: their steer is 0, so F_L = F_x (eq 3 at delta = 0) and only the
+slip t = kappa / (1 + kappa) is solved, h(t) = F_x / (mu F_z) on the combined-slip curve at the
+slip angle the body motion sets (:func:`.rear.solve_slip`); their F_C is the curve's at that t,
+and ``lateral_error_n`` says how far it is from the F_y the allocator assumed.
+
 Forward motion is assumed (|beta_i| < pi/2). Below ``V_MIN`` m/s at a wheel the velocity
 direction is taken as the body x axis. A steer beyond the steering range is clipped and flagged:
 that wheel's force is then not produced exactly (``consistency_rad`` shows by how much).
@@ -36,7 +42,8 @@ import numpy as np
 
 from .. import tyre, vehicle
 from ..params import VehicleParams
-from .types import WheelCommands
+from . import rear
+from .types import AllocationError, WheelCommands
 
 V_MIN = 0.1
 """Wheel-point speed (m/s) below which the velocity direction is taken as the body x axis."""
@@ -71,10 +78,17 @@ def _combined_slip(ratio, saturated, b: float, c: float):
 
 
 class TyreInverter:
-    """Reusable inversion for one vehicle (one compiled CasADi function evaluated via a buffer)."""
+    """Reusable inversion for one vehicle (one compiled CasADi function evaluated via a buffer).
 
-    def __init__(self, params: VehicleParams):
+    ``rear_steer="zero"``: the rear wheels keep delta = 0 and only their slip is solved (see the
+    module docstring); :attr:`rear_t` then holds the last call's rear t = kappa / (1 + kappa).
+    """
+
+    def __init__(self, params: VehicleParams, rear_steer: str = "free"):
+        if rear_steer not in rear.REAR_STEERS:
+            raise AllocationError(f"rear_steer must be one of {', '.join(rear.REAR_STEERS)}, got {rear_steer!r}")
         self.params = params
+        self.rear_steer = rear_steer
         p = params
         fx, fy, fz = ca.SX.sym("fx", 4), ca.SX.sym("fy", 4), ca.SX.sym("fz", 4)
         mu, vx, vy, r = ca.SX.sym("mu"), ca.SX.sym("vx"), ca.SX.sym("vy"), ca.SX.sym("r")
@@ -100,13 +114,31 @@ class TyreInverter:
         sc = ca.if_else(nz, s * f_c / ca.fmax(mag, 1e-300), 0)
         kappa = sl / (1 - sl)                      # inverse of tyre.theoretical_slips
         alpha = ca.atan(sc / (1 - sl))
-        consistency = ca.mmax(ca.fabs(_wrap(alpha - (delta - beta))))
+        wrong = ca.fabs(_wrap(alpha - (delta - beta)))
+        lateral_error = ca.SX.zeros(4)
+        rear_t = ca.SX.zeros(2)
+        if rear_steer == "zero":      # delta = 0 at the rear: solve the slip on the combined-slip curve
+            tan_a = rear.tan_alpha(vx, vy, r, p)
+            delta, f_l, f_c, kappa, alpha = (ca.SX(e) for e in (delta, f_l, f_c, kappa, alpha))
+            saturated, steer_limited, wrong = ca.SX(saturated), ca.SX(steer_limited), ca.SX(wrong)
+            for j, i in enumerate(rear.REAR):
+                cap_i = mu * ca.fmax(fz[i], 0)
+                target = ca.if_else(cap_i > 0, fx[i] / ca.fmax(cap_i, 1e-300), 0)
+                t_i, miss = rear.solve_slip(target, tan_a[j], p)
+                _, g_i = rear.curve(t_i, tan_a[j], p)
+                delta[i], f_l[i], f_c[i] = 0, fx[i], cap_i * g_i
+                kappa[i], alpha[i] = t_i / (1 - t_i), ca.atan(tan_a[j])
+                saturated[i] = ca.logic_or(miss > 1e-6, util[i] > RATIO_MAX)
+                steer_limited[i], wrong[i] = 0, 0
+                lateral_error[i] = cap_i * g_i - fy[i]
+                rear_t[j] = t_i
+        consistency = ca.mmax(wrong)
         v_l, _ = vehicle.wheel_velocities(vx, vy, r, delta, p)
         torque = p.wheel_radius_m * f_l
         omega = v_l * (1 + kappa) / p.wheel_radius_m
         outs = {"torque": torque, "delta": delta, "kappa": kappa, "alpha": alpha, "f_l": f_l, "f_c": f_c,
                 "omega": omega, "power": torque * omega, "saturated": saturated, "steer_limited": steer_limited,
-                "consistency": consistency}
+                "consistency": consistency, "lateral_error": lateral_error, "rear_t": rear_t}
         self.fn = ca.Function("tyre_inversion", [fx, fy, fz, mu, vx, vy, r], list(outs.values()),
                               ["fx", "fy", "fz", "mu", "vx", "vy", "r"], list(outs))
         buf, ev = self.fn.buffer()
@@ -142,9 +174,15 @@ class TyreInverter:
         return WheelCommands(torque_nm=o["torque"], steer_rad=o["delta"], kappa=o["kappa"], alpha_rad=o["alpha"],
                              f_l_n=o["f_l"], f_c_n=o["f_c"], omega_radps=o["omega"], power_w=o["power"],
                              saturated=o["saturated"] > 0.5, steer_limited=o["steer_limited"] > 0.5,
-                             consistency_rad=cons if math.isfinite(cons) else math.inf)
+                             consistency_rad=cons if math.isfinite(cons) else math.inf,
+                             lateral_error_n=o["lateral_error"])
+
+    @property
+    def rear_t(self) -> np.ndarray:
+        """The last call's rear t = kappa / (1 + kappa) (``rear_steer='zero'``; zeros otherwise) (2,)."""
+        return self._out["rear_t"]
 
 
-def invert_forces(params: VehicleParams, fx, fy, fz, mu, vx, vy, yaw_rate) -> WheelCommands:
+def invert_forces(params: VehicleParams, fx, fy, fz, mu, vx, vy, yaw_rate, rear_steer: str = "free") -> WheelCommands:
     """One-off tyre force inversion (see :class:`TyreInverter`)."""
-    return TyreInverter(params).invert(fx, fy, fz, mu, vx, vy, yaw_rate)
+    return TyreInverter(params, rear_steer).invert(fx, fy, fz, mu, vx, vy, yaw_rate)

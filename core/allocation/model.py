@@ -30,6 +30,7 @@ import numpy as np
 from .. import vehicle
 from ..params import VehicleParams
 from ..powertrain import MotorLimits, limit_set
+from . import rear
 from .types import AllocationError, VehicleState
 
 V_MIN_POWER_MPS = 1.0
@@ -135,6 +136,11 @@ class AllocationModel:
         Saturation of the loads in R(F*) (eq 31) as fractions of the mean static load m g / 4:
         "we may saturate the calculation of the vertical forces ... avoiding negative or excessive
         vertical loads". Default (0.05, 3.0).
+    rear_steer : {"free", "zero"}
+        ``free``: four independently steered wheels (4WIM+4WS, safety section 2); ``zero``: the
+        rear steers are fixed at zero (4WIM+2WS) and the rear tyres' forces lie on their
+        combined-slip curve at the slip angle the body motion sets, linearised at the previous
+        step (:mod:`.rear`; :meth:`rear_rows`, :meth:`rear_explicit`).
 
     Attributes
     ----------
@@ -147,8 +153,11 @@ class AllocationModel:
 
     def __init__(self, params: VehicleParams, *, limits: str | MotorLimits = "motors",
                  q_weights=None, include_resistance: bool = False,
-                 fz_weight_bounds: tuple[float, float] = (0.05, 3.0)):
+                 fz_weight_bounds: tuple[float, float] = (0.05, 3.0), rear_steer: str = "free"):
         self.params = params
+        if rear_steer not in rear.REAR_STEERS:
+            raise AllocationError(f"rear_steer must be one of {', '.join(rear.REAR_STEERS)}, got {rear_steer!r}")
+        self.rear_steer = rear_steer
         self.limits = limit_set(limits, params) if isinstance(limits, str) else limits
         q = params.controller.q_weights if q_weights is None else tuple(float(v) for v in q_weights)
         if len(q) != 3 or not all(math.isfinite(v) and v > 0 for v in q):
@@ -175,6 +184,7 @@ class AllocationModel:
         fstar = ca.SX.sym("fstar", 3)
         vx, vy, yaw_rate, mu = ca.SX.sym("vx"), ca.SX.sym("vy"), ca.SX.sym("yaw_rate"), ca.SX.sym("mu")
         fz_est, use_est = ca.SX.sym("fz_est", 4), ca.SX.sym("use_est")
+        rear_t0 = ca.SX.sym("rear_t0", 2)
         fx_scale, fx_offset = ca.SX.sym("fx_scale", 4), ca.SX.sym("fx_offset", 4)
         k = 1.0 if self.include_resistance else 0.0
 
@@ -199,10 +209,99 @@ class AllocationModel:
         # Per-wheel drive bound (eq 40f); motor faults (core.faults) scale it or replace it by a held torque.
         fx_max = fx_scale * fx_max + fx_offset
         self.sym = {"fstar": fstar, "vx": vx, "vy": vy, "yaw_rate": yaw_rate, "mu": mu, "fz_est": fz_est, "use_est": use_est,
-                    "fz_bar": fz_bar, "g": g, "fz_weight": fz_weight, "fx_max": fx_max, "b": ca.DM(self.b)}
+                    "fz_bar": fz_bar, "g": g, "fz_weight": fz_weight, "fx_max": fx_max, "b": ca.DM(self.b),
+                    "rear_t0": rear_t0}
         self._in_syms = [fstar, vx, vy, yaw_rate, mu, fz_est, use_est, fx_scale, fx_offset]
         self.inputs = [np.zeros(3), np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(4), np.zeros(1),
                        np.ones(4), np.zeros(4)]
+        if self.rear_steer == "zero":
+            self.sym["rear"] = rear.tangent(rear_t0, rear.tan_alpha(vx, vy, yaw_rate, p), p)
+            self._in_syms.append(rear_t0)
+            self.inputs.append(np.zeros(2))
+
+    @property
+    def rear_fixed(self) -> bool:
+        """True when the rear steers are fixed at zero (``rear_steer='zero'``)."""
+        return self.rear_steer == "zero"
+
+    def set_rear_slip(self, t) -> None:
+        """The rear wheels' t = kappa / (1 + kappa) to linearise the next call's curve at (2,)."""
+        self.inputs[9][:] = t
+
+    def rear_rows(self, s: float):
+        """The rear curve's equalities in the scaled variables x = F_xy / s: ``a x = b`` (2 x 8, 2).
+
+        n_x x_x,i + n_y x_y,i + n_0 mu (f_z,bar,i / s + G_i x) = 0 for i = rl, rr (:mod:`.rear`, eq 40d).
+        """
+        sym = self.sym
+        r = sym["rear"]
+        rows, rhs = [], []
+        for j, i in enumerate(rear.REAR):
+            e = ca.SX.zeros(1, 8)
+            e[2 * i], e[2 * i + 1] = r["nx"][j], r["ny"][j]
+            rows.append(e + r["n0"][j] * sym["mu"] * sym["g"][i, :])
+            rhs.append(-r["n0"][j] * sym["mu"] * sym["fz_bar"][i] / s)
+        return ca.vertcat(*rows), ca.vertcat(*rhs)
+
+    def rear_reach_rows(self, s: float):
+        """The rear forces within the curve's reach and the trust region: ``a x <= b`` (8 x 8, 8), scaled.
+
+        Per rear wheel i: x_x,i - h_hi,i mu (f_z,bar,i / s + G_i x) <= 0 and h_lo,i mu (...) - x_x,i <= 0
+        (:func:`.rear.reach`), and +-(x_x,i - h0,i mu (...)) <= TRUST_H mu (...) (:data:`.rear.TRUST_H`);
+        the loads by eq (40d).
+        """
+        sym = self.sym
+        r = sym["rear"]
+        rows, rhs = [], []
+        for j, i in enumerate(rear.REAR):
+            mg, mfz = sym["mu"] * sym["g"][i, :], sym["mu"] * sym["fz_bar"][i] / s
+            for bound, sgn in ((r["h_hi"][j], 1.0), (r["h_lo"][j], -1.0)):
+                e = ca.SX.zeros(1, 8)
+                e[2 * i] = sgn
+                rows.append(e - sgn * bound * mg)
+                rhs.append(sgn * bound * mfz)
+            for sgn in (1.0, -1.0):        # sgn (x_x,i - h0 mu F_z,i / s) <= TRUST_H mu F_z,i / s
+                e = ca.SX.zeros(1, 8)
+                e[2 * i] = sgn
+                coef = sgn * r["h0"][j] + rear.TRUST_H
+                rows.append(e - coef * mg)
+                rhs.append(coef * mfz)
+        return ca.vertcat(*rows), ca.vertcat(*rhs)
+
+    def rear_explicit(self, s: float):
+        """The rear lateral forces as an affine map of the other six: x = T y + c (scaled units).
+
+        y = (x_x,fl, x_y,fl, x_x,fr, x_y,fr, x_x,rl, x_x,rr); the rear x_y,i solve
+        x_y,i = m_i x_x,i + k_i mu (f_z,bar,i / s + G_i x) (the explicit form of :mod:`.rear`).
+        Returns (T (8 x 6), c (8)) as CasADi SX.
+        """
+        sym = self.sym
+        r = sym["rear"]
+        free = [0, 1, 2, 3, 4, 6]
+        ry = [5, 7]
+        g = sym["g"]
+        # rows: x_y,i - k_i mu G_i[ry] x_ry = m_i x_x,i + k_i mu (fz_bar_i/s + G_i[free] x_free)
+        a = ca.SX.zeros(2, 2)
+        rhs_y = ca.SX.zeros(2, 6)
+        rhs_c = ca.SX.zeros(2)
+        for j, i in enumerate(rear.REAR):
+            kmu = r["k"][j] * sym["mu"]
+            for jj, col in enumerate(ry):
+                a[j, jj] = (1.0 if jj == j else 0.0) - kmu * g[i, col]
+            for ff, col in enumerate(free):
+                rhs_y[j, ff] = kmu * g[i, col] + (r["m"][j] if col == 2 * i else 0.0)
+            rhs_c[j] = kmu * sym["fz_bar"][i] / s
+        ainv = ca.inv(a)
+        ty = ca.mtimes(ainv, rhs_y)
+        cy = ca.mtimes(ainv, rhs_c)
+        T = ca.SX.zeros(8, 6)
+        c = ca.SX.zeros(8)
+        for ff, col in enumerate(free):
+            T[col, ff] = 1.0
+        for jj, col in enumerate(ry):
+            T[col, :] = ty[jj, :]
+            c[col] = cy[jj]
+        return T, c
 
     def pseudo_inverse_expr(self):
         """F_xy^0 = W^-1 B' (B W^-1 B')^-1 F* (eq 33) in N, W = R'R = diag(1/(mu F_z,i)^2) (mu cancels)."""

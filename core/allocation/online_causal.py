@@ -18,6 +18,12 @@ minimum-time problem's ``causal`` mode); this module only wraps it behind the al
    the quasi-static loads of the allocated forces (twelve passes: the load loop gain is ~h/c, so the last pass changes the loads by ~1e-8).
 
 Whatever is left unmet is the residual; nothing is optimised, so there is no solver to fail.
+
+With the rear steers fixed at zero (``rear_steer="zero"``, 4WIM+2WS, :mod:`.rear`) the rear lateral
+forces are not chosen: each is its tyre's combined-slip curve at the rear F_x and load,
+F_y,i = m_i F_x,i + k_i mu F_z,i (linearised at the previous step), and the front axle's lateral
+force (split by gamma1) is the Q-weighted least-squares fit of F_y* and M_z* that is left. In the
+limit passes a rear F_x is cut to the curve's reach and the linearisation's trust region.
 """
 from __future__ import annotations
 
@@ -25,6 +31,7 @@ import casadi as ca
 import numpy as np
 
 from .. import causal, vehicle
+from . import rear
 from .base import Allocator, SolveOutput
 
 
@@ -64,8 +71,23 @@ class CausalAllocator(Allocator):
         e_f[1], e_f[3] = 1 - g1, g1
         e_r[5], e_r[7] = 1 - g2, g2
         m2 = ca.horzcat(ca.mtimes(b[1:, :], e_f), ca.mtimes(b[1:, :], e_r))       # [B_y; B_psi] [e_f e_r]
-        lat = ca.solve(m2, fstar[1:] - ca.mtimes(b[1:, :], base))
-        fxy = base + lat[0] * e_f + lat[1] * e_r
+        rear_fixed = self.model.rear_fixed
+        if rear_fixed:
+            rr = sym["rear"]
+
+            def rear_fy(fx_r, fz_r):         # the curve's lateral force at F_x and F_z (explicit form)
+                return rr["m"] * fx_r + rr["k"] * mu * fz_r
+
+            rear_y = ca.SX.zeros(8)
+            rear_y[5], rear_y[7] = rear_fy(fx[2:], fz_dem[2:])[0], rear_fy(fx[2:], fz_dem[2:])[1]
+            mf = ca.mtimes(b[1:, :], e_f)
+            q2 = ca.DM(self.model.q[1:] ** 2)
+            res_f = fstar[1:] - ca.mtimes(b[1:, :], base + rear_y)
+            lat_f = ca.dot(mf, q2 * res_f) / ca.dot(mf, q2 * mf)                   # least squares, Q-weighted
+            fxy = base + rear_y + lat_f * e_f
+        else:
+            lat = ca.solve(m2, fstar[1:] - ca.mtimes(b[1:, :], base))
+            fxy = base + lat[0] * e_f + lat[1] * e_r
         # Limits: drive limit on F_x, then each tyre into its friction circle at the quasi-static loads.
         fxl = fxy[0::2]
         fyl = fxy[1::2]
@@ -79,6 +101,14 @@ class CausalAllocator(Allocator):
             cap = mu * ca.fmax(fz, 0)
             k = ca.if_else(mag > cap, cap / ca.fmax(mag, 1e-9), 1)
             fxl, fyl = fx_req * k, fy_req * k
+            if rear_fixed:                   # rear: F_x within the curve's reach and trust region, F_y on the curve
+                cr = cap[2:]
+                hi = ca.fmin(rr["h_hi"], rr["h0"] + rear.TRUST_H) * cr
+                lo = ca.fmax(rr["h_lo"], rr["h0"] - rear.TRUST_H) * cr
+                fx_r = ca.fmin(ca.fmax(fx_req[2:], lo), hi)
+                fy_r = rear_fy(fx_r, fz[2:])
+                fxl = ca.vertcat(fxl[:2], fx_r)
+                fyl = ca.vertcat(fyl[:2], fy_r)
             cur = ca.SX.zeros(8)
             cur[0::2], cur[1::2] = fxl, fyl
             fz = sym["fz_bar"] + ca.mtimes(sym["g"], cur)

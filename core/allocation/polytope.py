@@ -17,13 +17,16 @@ import numpy as np
 from .base import Allocator, SolveOutput
 from .model import friction_polygon
 from .qp import INF, make_backend
+from .types import AllocationError
 
 
-def ls_outputs(sym, s: float, q: np.ndarray, w, M, A_rows, bu_rows, ub, lb=None) -> dict:
+def ls_outputs(sym, s: float, q: np.ndarray, w, M, A_rows, bu_rows, ub, lb=None, bl_rows=None) -> dict:
     """The least-squares QP data of :mod:`.qp` (both forms) from its pieces (CasADi).
 
     ``daqp_bu``/``daqp_bl`` are the bounds as DAQP takes them (simple bounds first, then the rows,
-    clipped to +-INF), so the DAQP backend passes the function's output buffers as they are."""
+    clipped to +-INF), so the DAQP backend passes the function's output buffers as they are.
+    ``bl_rows``: lower bounds of the rows (default none; equal to ``bu_rows`` for an equality,
+    DAQP only)."""
     wz = ca.DM(s * s * q ** 2)
     t = sym["fstar"] / s
     H = 2 * (ca.diag(w) + ca.mtimes([M.T, ca.diag(wz), M]))
@@ -33,7 +36,7 @@ def ls_outputs(sym, s: float, q: np.ndarray, w, M, A_rows, bu_rows, ub, lb=None)
     m = A_rows.shape[0]
     return {"w": w, "M": M, "t": t, "wz": wz, "H": H, "f": f, "A": A_rows, "bu": bu_rows, "lb": lb, "ub": ub,
             "daqp_bu": ca.vertcat(ca.fmin(ub, INF), ca.fmin(bu_rows, INF)),
-            "daqp_bl": ca.vertcat(ca.fmax(lb, -INF), ca.DM.ones(m) * -INF)}
+            "daqp_bl": ca.vertcat(ca.fmax(lb, -INF), ca.DM.ones(m) * -INF if bl_rows is None else ca.fmax(bl_rows, -INF))}
 
 
 class PolytopeQP(Allocator):
@@ -51,6 +54,11 @@ class PolytopeQP(Allocator):
         Angle of the first facet normal (default: a facet facing sideways for even N).
     backend : {"daqp", "osqp"}
         QP solver; its options in ``solver_settings``.
+    rear_steer : {"free", "zero"}
+        ``zero`` (4WIM+2WS) adds the rear tyres' combined-slip curves as two equality rows
+        (:meth:`~.model.AllocationModel.rear_rows`; DAQP backend only) and eight rows keeping the rear
+        forces within the curve's reach and the linearisation's trust region (:meth:`~.model.AllocationModel.rear_reach_rows`); the rear polygons are then
+        circumscribed (the curve lies inside the circle, and its tangent always meets the polygon).
     **kwargs
         Passed to :class:`~.base.Allocator` (limits, q_weights, include_resistance, ...).
     """
@@ -65,6 +73,11 @@ class PolytopeQP(Allocator):
         self.c, self.d = c, d
         self.backend_name = backend
         m = 4 * self.n_sides
+        if self.model.rear_fixed:
+            if backend != "daqp":
+                raise AllocationError(f"{self.name} with the rear steers fixed at zero needs the daqp backend "
+                                      f"(equality rows), got {backend!r}")
+            m += 2 + 8
         self.backend = make_backend(backend, 8, m, np.ones((m, 8), dtype=bool), **(solver_settings or {}))
         self._compile()
 
@@ -75,13 +88,23 @@ class PolytopeQP(Allocator):
         for i in range(4):
             sel = ca.DM.zeros(2, 8)
             sel[0, 2 * i], sel[1, 2 * i + 1] = 1, 1
+            # A rear tyre on its curve (rear_steer="zero") stays inside its circle by the curve itself;
+            # its polygon only bounds the tangent line, circumscribed so that the line always meets it.
+            d = np.ones_like(self.d) if self.model.rear_fixed and i >= 2 else self.d
             # c_k . x_i - mu D_k G_i x <= mu D_k fz_bar_i / s      (eqs 40c-d, scaled by s)
-            rows.append(ca.mtimes(ca.DM(self.c), sel) - sym["mu"] * ca.mtimes(ca.DM(self.d), sym["g"][i, :]))
-            bus.append(sym["mu"] * ca.DM(self.d) * sym["fz_bar"][i] / s)
+            rows.append(ca.mtimes(ca.DM(self.c), sel) - sym["mu"] * ca.mtimes(ca.DM(d), sym["g"][i, :]))
+            bus.append(sym["mu"] * ca.DM(d) * sym["fz_bar"][i] / s)
         ub = ca.SX.ones(8) * INF
         for i in range(4):
             ub[2 * i] = sym["fx_max"][i] / s                                            # eq (40f)
-        return ls_outputs(sym, s, self.model.q, w, sym["b"], ca.vertcat(*rows), ca.vertcat(*bus), ub)
+        bls = None
+        if self.model.rear_fixed:          # the rear forces on their combined-slip curves (equalities), in reach
+            a_r, b_r = self.model.rear_rows(s)
+            a_h, b_h = self.model.rear_reach_rows(s)
+            bls = ca.vertcat(ca.DM.ones(4 * self.n_sides) * -INF, b_r, ca.DM.ones(8) * -INF)
+            rows += [a_r, a_h]
+            bus += [b_r, b_h]
+        return ls_outputs(sym, s, self.model.q, w, sym["b"], ca.vertcat(*rows), ca.vertcat(*bus), ub, bl_rows=bls)
 
     def describe(self) -> dict:
         d = super().describe()
@@ -89,7 +112,7 @@ class PolytopeQP(Allocator):
                  first_facet_normal_deg=float(np.degrees(np.arctan2(self.c[0, 1], self.c[0, 0]))))
         return d
 
-    def reset(self) -> None:
+    def _reset_solver(self) -> None:
         self.backend.reset()
 
     def _solve(self, d: dict) -> SolveOutput:

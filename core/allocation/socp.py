@@ -10,6 +10,10 @@ here (slack form, x = F_xy / s scaled as for the QPs; see :class:`SocpAllocator`
 (presolve, chordal decomposition and zero dropping off, so the sparsity pattern with its explicit
 zeros stays fixed). Clarabel can stop at ``AlmostSolved``; every answer is checked against the
 conic KKT conditions (:func:`conic_kkt`) and accepted only if they hold.
+
+With the rear steers fixed at zero (``rear_steer="zero"``, 4WIM+2WS, :mod:`.rear`) the rear tyres'
+combined-slip curves (linearised at the previous step) are two more rows of the zero cone,
+K = {0}^5 x ..., and two equalities with free multipliers in the polish's KKT system.
 """
 from __future__ import annotations
 
@@ -121,21 +125,35 @@ class SocpAllocator(Allocator):
         super().__init__(params, **kwargs)
         import clarabel
 
+        if self.model.rear_fixed and type(self) is not SocpAllocator:
+            from .types import AllocationError
+
+            raise AllocationError("the cutting-plane SOCP backend does not take the rear steers fixed at zero; "
+                                  "use backend='clarabel'")
+        ne = 2 if self.model.rear_fixed else 0
+        nh = 8 if self.model.rear_fixed else 0         # the rear reach and trust rows (.model.rear_reach_rows)
+        self.N_ZERO = 3 + ne
+        self.N_NONNEG = 4 + nh
+        self._ne, self._nh = ne, nh
+
         self.active_tol = float(active_tol)
         self.polish_enabled = bool(polish)
         self._clarabel = clarabel
         self._settings = dict(self.SETTINGS)
         self._settings.update(solver_settings or {})
         self.kkt_tol = float(kkt_tol)
-        nv, m = 11, 3 + 4 + 12
+        nv, m = 11, 3 + ne + 4 + nh + 12
+        k0 = 7 + ne + nh                                  # first cone row
         mask = np.zeros((m, nv), dtype=bool)
         mask[:3, :8] = True                               # M = B (scaled)
         mask[:3, 8:] = np.eye(3, dtype=bool)              # z = u / sqrt(w_z)
+        mask[3:3 + ne, :8] = True                         # the rear curves (rear_steer="zero")
+        mask[7 + ne:k0, :8] = True                        # their reach and trust region
         for i in range(4):
-            mask[3 + i, 2 * i] = True                     # drive limit
-            mask[7 + 3 * i, :8] = True                    # -mu G_i (explicit zeros with a load estimate)
-            mask[7 + 3 * i + 1, 2 * i] = True
-            mask[7 + 3 * i + 2, 2 * i + 1] = True
+            mask[3 + ne + i, 2 * i] = True                # drive limit
+            mask[k0 + 3 * i, :8] = True                   # -mu G_i (explicit zeros with a load estimate)
+            mask[k0 + 3 * i + 1, 2 * i] = True
+            mask[k0 + 3 * i + 2, 2 * i + 1] = True
         self._a_idx, self._a_ptr, self._a_flat = csc_pattern(mask)
         self._p_idx, self._p_ptr, self._p_flat = csc_pattern(np.eye(nv, dtype=bool))
         self._solver = None
@@ -146,8 +164,10 @@ class SocpAllocator(Allocator):
     def _compile_polish(self) -> None:
         """The KKT residual of the squared-cone problem on a given active set, and its Jacobian."""
         sym, s = self.model.sym, self.s
-        x, lam, nu = ca.SX.sym("x", 8), ca.SX.sym("lam", 4), ca.SX.sym("nu", 4)
-        act_f, act_d = ca.SX.sym("act_f", 4), ca.SX.sym("act_d", 4)
+        ne, nd = self._ne, 4 + self._nh
+        x, lam, nu = ca.SX.sym("x", 8), ca.SX.sym("lam", 4), ca.SX.sym("nu", nd)
+        eta = ca.SX.sym("eta", ne)
+        act_f, act_d = ca.SX.sym("act_f", 4), ca.SX.sym("act_d", nd)
         w = ca.repmat(((s / (sym["mu"] * sym["fz_weight"])) ** 2).T, 2, 1).reshape((8, 1))
         wz = ca.DM(s * s * self.model.q ** 2)
         t = sym["fstar"] / s
@@ -156,21 +176,30 @@ class SocpAllocator(Allocator):
         cap = sym["mu"] * (sym["fz_bar"] / s + ca.mtimes(sym["g"], x))            # mu F_z,i / s
         c_f = 0.5 * (x[0::2] ** 2 + x[1::2] ** 2 - cap ** 2)                    # <= 0, squared cone
         c_d = x[0::2] - sym["fx_max"] / s                                          # <= 0, drive limit
+        if self._nh:                                                               # <= 0, rear reach and trust
+            a_h, b_h = self.model.rear_reach_rows(s)
+            c_d = ca.vertcat(c_d, ca.mtimes(a_h, x) - b_h)
         lag = cost + ca.dot(lam, c_f) + ca.dot(nu, c_d)
+        c_e = ca.SX.zeros(0)
+        if ne:                                                                     # the rear curves, = 0
+            a_r, b_r = self.model.rear_rows(s)
+            c_e = ca.mtimes(a_r, x) - b_r
+            lag = lag + ca.dot(eta, c_e)
         r_x = ca.gradient(lag, x)
-        r = ca.vertcat(r_x, act_f * c_f + (1 - act_f) * lam, act_d * c_d + (1 - act_d) * nu)
-        z = ca.vertcat(x, lam, nu)
+        r = ca.vertcat(r_x, act_f * c_f + (1 - act_f) * lam, act_d * c_d + (1 - act_d) * nu, c_e)
+        z = ca.vertcat(x, lam, nu, eta)
         # stationarity in the null space of B (where only the friction-use term lives) and its scale
         u_svd, _, vt = np.linalg.svd(self.model.b)
         null = ca.DM(vt[3:].T)                                                     # (8, 5)
         r_null = ca.mtimes(null.T, r_x)
         scale_null = ca.mmax(ca.fabs(2 * w * x))                                  # size of the friction-use gradient
-        self._pol_in = [np.zeros(8), np.zeros(4), np.zeros(4), np.zeros(4), np.zeros(4)]
+        self._pol_in = [np.zeros(8), np.zeros(4), np.zeros(nd), np.zeros(4), np.zeros(nd), np.zeros(ne)]
         self._pol = self.model.compile("socp_polish", {"r": r, "J": ca.jacobian(r, z), "c_f": c_f, "c_d": c_d,
+                                                       "c_e": c_e if ne else ca.SX.zeros(1),
                                                        "cap": cap, "r_null": r_null, "scale_null": scale_null,
                                                        "grad_scale": ca.fmax(ca.mmax(ca.fabs(2 * w * x)),
                                                                              ca.mmax(ca.fabs(2 * ca.mtimes(sym["b"].T, wz * e))))},
-                                       [x, lam, nu, act_f, act_d], self._pol_in)
+                                       [x, lam, nu, act_f, act_d, eta], self._pol_in)
 
     def polish(self, x0: np.ndarray, max_newton: int = 10, max_rounds: int = 6) -> tuple[np.ndarray | None, dict]:
         """Newton on the KKT system of an active set, starting from Clarabel's point x0 (scaled).
@@ -180,17 +209,20 @@ class SocpAllocator(Allocator):
         negative multiplier dropped. Returns (x or None, report). The model inputs must hold the
         current call (as inside :meth:`allocate`).
         """
-        xi, lam, nu, act_f, act_d = self._pol_in
+        xi, lam, nu, act_f, act_d, eta = self._pol_in
+        ne, nd = self._ne, 4 + self._nh
         xi[:] = x0
         lam[:] = 0.0
         nu[:] = 0.0
+        eta[:] = 0.0
         act_f[:] = 1.0
         act_d[:] = 1.0
         o = self._pol()
         cap = o["cap"].copy()
-        fxm = x0[0::2] - o["c_d"]                                          # fx_max / s
+        dscale = np.ones(nd)
+        dscale[:4] = np.abs(x0[0::2] - o["c_d"][:4])                       # fx_max / s (the rear rows: O(1))
         act_f[:] = (cap - np.hypot(x0[0::2], x0[1::2]) <= self.active_tol * np.maximum(cap, 1e-9)).astype(float)
-        act_d[:] = (-o["c_d"] <= self.active_tol * np.maximum(np.abs(fxm), 1e-9)).astype(float)
+        act_d[:] = (-o["c_d"] <= self.active_tol * np.maximum(dscale, 1e-9)).astype(float)
         rep: dict = {"rounds": 0, "newton_steps": 0}
         for rnd in range(max_rounds):
             rep["rounds"] = rnd + 1
@@ -199,13 +231,16 @@ class SocpAllocator(Allocator):
             xi[:] = x0
             lam[:] = 0.0
             nu[:] = 0.0
+            eta[:] = 0.0
             o = self._pol()
-            cols = np.concatenate([8 + np.flatnonzero(act_f), 12 + np.flatnonzero(act_d)]).astype(int)
+            cols = np.concatenate([8 + np.flatnonzero(act_f), 12 + np.flatnonzero(act_d),
+                                   12 + nd + np.arange(ne)]).astype(int)
             if cols.size:    # multipliers of the active constraints by least squares at x0
                 y, *_ = np.linalg.lstsq(o["J"][:8, cols], -o["r"][:8], rcond=None)
-                z = np.zeros(8)
+                z = np.zeros(4 + nd + ne)
                 z[cols - 8] = y
-                lam[:], nu[:] = z[:4], z[4:]
+                lam[:], nu[:] = z[:4], z[4:4 + nd]
+                eta[:] = z[4 + nd:]
             for _ in range(max_newton):
                 o = self._pol()
                 try:
@@ -214,9 +249,10 @@ class SocpAllocator(Allocator):
                     return None, dict(rep, reason="singular KKT matrix", ok=False)
                 xi += step[:8]
                 lam += step[8:12]
-                nu += step[12:]
+                nu += step[12:12 + nd]
+                eta += step[12 + nd:]
                 rep["newton_steps"] += 1
-                if np.max(np.abs(step[:8])) < 1e-11 and np.max(np.abs(step[8:])) < 1e-9 * (1.0 + np.max(np.abs(step[8:]) + np.abs(np.concatenate([lam, nu])))):
+                if np.max(np.abs(step[:8])) < 1e-11 and np.max(np.abs(step[8:])) < 1e-9 * (1.0 + np.max(np.abs(step[8:]) + np.abs(np.concatenate([lam, nu, eta])))):
                     break
             o = self._pol()
             viol_f = np.where(act_f > 0, -np.inf, o["c_f"] / np.maximum(o["cap"], 1e-9) ** 2 * 2)
@@ -242,7 +278,8 @@ class SocpAllocator(Allocator):
         rep.update(
             stationarity=float(np.max(np.abs(r[:8]))) / max(1.0, float(o["grad_scale"][0])),
             stationarity_null=float(np.max(np.abs(o["r_null"]))) / max(1e-9, float(o["scale_null"][0])),
-            primal=float(max(np.max(o["c_f"] / np.maximum(o["cap"], 1e-9) ** 2 * 2), np.max(o["c_d"]))),
+            primal=float(max(np.max(o["c_f"] / np.maximum(o["cap"], 1e-9) ** 2 * 2), np.max(o["c_d"]),
+                             np.max(np.abs(o["c_e"])) if ne else 0.0)),
             min_multiplier=float(min(np.min(lam[act_f > 0], initial=0.0), np.min(nu[act_d > 0], initial=0.0))),
             active_cones=int(act_f.sum()), active_drive=int(act_d.sum()),
         )
@@ -256,18 +293,27 @@ class SocpAllocator(Allocator):
         w = ca.repmat(((s / (sym["mu"] * sym["fz_weight"])) ** 2).T, 2, 1).reshape((8, 1))
         ls = ls_outputs(sym, s, self.model.q, w, sym["b"], ca.SX.zeros(0, 8), ca.SX.zeros(0, 1), ca.SX.zeros(8))
         sz = 1.0 / np.sqrt(np.array(ls["wz"]).ravel())
-        a = ca.SX.zeros(19, 11)
-        b = ca.SX.zeros(19)
+        ne, nh = self._ne, self._nh
+        k0 = 7 + ne + nh
+        a = ca.SX.zeros(19 + ne + nh, 11)
+        b = ca.SX.zeros(19 + ne + nh)
         a[:3, :8] = sym["b"]
         a[:3, 8:] = ca.diag(ca.DM(sz))
         b[:3] = ls["t"]                                                     # M x + z = t
+        if ne:                                                              # the rear curves (zero cone)
+            a_r, b_r = self.model.rear_rows(s)
+            a[3:3 + ne, :8] = a_r
+            b[3:3 + ne] = b_r
+            a_h, b_h = self.model.rear_reach_rows(s)                        # their reach, trust region (R+)
+            a[7 + ne:k0, :8] = a_h
+            b[7 + ne:k0] = b_h
         for i in range(4):
-            a[3 + i, 2 * i] = 1.0
-            b[3 + i] = ca.fmin(sym["fx_max"][i] / s, BIG)                     # eq (29f)
-            a[7 + 3 * i, :8] = -sym["mu"] * sym["g"][i, :]                 # s_0 = mu F_z,i / s   (29c-d)
-            b[7 + 3 * i] = sym["mu"] * sym["fz_bar"][i] / s
-            a[7 + 3 * i + 1, 2 * i] = -1.0                                 # s_1 = x_xi
-            a[7 + 3 * i + 2, 2 * i + 1] = -1.0                             # s_2 = x_yi
+            a[3 + ne + i, 2 * i] = 1.0
+            b[3 + ne + i] = ca.fmin(sym["fx_max"][i] / s, BIG)                # eq (29f)
+            a[k0 + 3 * i, :8] = -sym["mu"] * sym["g"][i, :]                # s_0 = mu F_z,i / s   (29c-d)
+            b[k0 + 3 * i] = sym["mu"] * sym["fz_bar"][i] / s
+            a[k0 + 3 * i + 1, 2 * i] = -1.0                                # s_1 = x_xi
+            a[k0 + 3 * i + 2, 2 * i + 1] = -1.0                            # s_2 = x_yi
         pdiag = ca.vertcat(2 * w, 2 * ca.DM.ones(3))
         return {"H": ls["H"], "f": ls["f"], "Pdiag": pdiag, "Acone": a, "bcone": b}
 
@@ -276,7 +322,7 @@ class SocpAllocator(Allocator):
         d.update(backend="clarabel", kkt_tol=self.kkt_tol)
         return d
 
-    def reset(self) -> None:
+    def _reset_solver(self) -> None:
         self._solver = None
 
     def _solve(self, d: dict) -> SolveOutput:

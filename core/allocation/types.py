@@ -95,9 +95,16 @@ class WheelCommands:
     """True where |delta_i| would exceed the steering range and was clipped (force not produced)."""
     consistency_rad: float
     """max |alpha_i - (delta_i - beta_i)| after inversion (0 up to round-off unless clipped)."""
+    lateral_error_n: np.ndarray | None = None
+    """With the rear steers fixed at zero (``rear_steer='zero'``): the tyre model's F_C at the
+    solved rear slip minus the F_y the allocator assumed (the linearisation error of the
+    combined-slip curve, :mod:`.rear`), N (4,; 0 at the front); zeros otherwise."""
 
     def __post_init__(self) -> None:
-        for name in ("torque_nm", "steer_rad", "kappa", "alpha_rad", "f_l_n", "f_c_n", "omega_radps", "power_w"):
+        if self.lateral_error_n is None:
+            object.__setattr__(self, "lateral_error_n", np.zeros(4))
+        for name in ("torque_nm", "steer_rad", "kappa", "alpha_rad", "f_l_n", "f_c_n", "omega_radps", "power_w",
+                     "lateral_error_n"):
             object.__setattr__(self, name, _ro(getattr(self, name)))
         for name in ("saturated", "steer_limited"):
             a = np.array(getattr(self, name), dtype=bool)

@@ -14,8 +14,18 @@ follows a path at a speed profile with a side-slip policy. :func:`build_referenc
   sin beta] and psi_dot_cmd = V kappa_line - V beta' + heading feedback, which is the run's own
   yaw rate when the car is on the line at scale 1 (the course rate V kappa of a path equals
   psi_dot + beta_dot);
+  for a car whose rear steers are fixed at zero (``4wim-2ws``, ``rear_steer_zero``) at F != 1 it
+  is corrected so the rear tyres keep the share of their grip the slower run needs: with zero
+  rear steer the rear slip angle is alpha_r = l_r r / v_x - beta (mintime eq 6), fixed by the
+  side slip and the path (r / v = the curvature, the same at any F), so driving the optimum's
+  beta* at F < 1 would keep the rear at the optimum's slip angle and lateral force while the
+  lateral acceleration is only F^2 times the optimum's. The reference is therefore
+  beta_r = beta* + (1 - F^2) alpha_r*, i.e. the rear slip angle F^2 alpha_r* (alpha_r* the run's
+  rear slip angle, the mean of its two rear wheels; proportional to the lateral force in the
+  linear range of the tyre, less than that at the limit). A four-steer car needs no such
+  correction (its rear steer sets the rear slip angle);
 * **the start** is the run's state at s = 0 with every speed scaled by F (a flying lap on a
-  closed track, the run's entry on an open one).
+  closed track, the run's entry on an open one), its v_y set by the reference's side slip there.
 
 The run's demanded force F*(s) is *not* added as feedforward: eq (14)'s F_r = M (g(v_r) + v_r') +
 R(v_r) computed from this reference is already the force that keeps the car on the line at the
@@ -93,17 +103,24 @@ def check_run(run: Trajectory, where: str = "run") -> None:
 
 
 def scenario_defaults(run: Trajectory, where: str = "run") -> dict:
-    """The closed-loop settings a run implies: its track, vehicle, limit set and friction.
+    """The closed-loop settings a run implies: its track, vehicle, powertrain, limit set and friction.
 
-    The run's powertrain is not one of them: the online allocators command four wheel torques
-    and four independent steers (safety paper section 2), so a ``4wim-2ws`` run is driven with
-    the allocator free to steer the rear wheels (see ``docs/follow.md``).
+    A ``4wim-2ws`` run is driven with the rear steers fixed at zero (the allocators' rear forces
+    on their combined-slip curves, :mod:`core.allocation.rear`); a ``4wim-4ws`` run with four
+    free steers. A run of a powertrain the closed loop cannot drive (``axle-diff``) is refused.
     """
     check_run(run, where)
     sc = run.scenario
     mu = run.friction_coefficient()
+    powertrain = str(sc.get("powertrain") or "4wim-2ws")
+    from ..allocation.rear import POWERTRAIN_REAR_STEER
+
+    if powertrain not in POWERTRAIN_REAR_STEER:
+        raise FollowError(f"{where}: a {powertrain} run cannot be driven in closed loop (the allocators command "
+                          f"each wheel's torque); solve it with one of: {', '.join(POWERTRAIN_REAR_STEER)}")
     return {"track": str(sc["track"]), "vehicle": str(sc.get("vehicle") or "mintime2014"),
-            "limits": str(sc.get("limits") or "friction"), "mu_true": float(mu), "mu_estimate": float(mu)}
+            "limits": str(sc.get("limits") or "friction"), "mu_true": float(mu), "mu_estimate": float(mu),
+            "powertrain": powertrain}
 
 
 @dataclass(frozen=True, eq=False)
@@ -117,7 +134,8 @@ class RunReference:
     beta_s_m: np.ndarray
     """Line positions of the side-slip samples, m (increasing)."""
     beta_rad: np.ndarray
-    """The run's side slip atan(v_y / v_x) at ``beta_s_m``, rad."""
+    """The reference side slip at ``beta_s_m``, rad: the run's atan(v_y / v_x), corrected for a
+    zero rear steer at F != 1 (see the module docstring)."""
     optimum_time_s: np.ndarray
     """The run's time t*(s) at ``beta_s_m``, s (0 at the start)."""
     speed_scale: float
@@ -217,7 +235,8 @@ def _run_state(run: Trajectory, i: int, scale: float) -> dict:
             "x": float(S["x_m"][i]), "y": float(S["y_m"][i]), "psi": float(S["psi_rad"][i])}
 
 
-def build_reference(run: Trajectory, road: Track, speed_scale: float = 1.0, where: str = "run") -> RunReference:
+def build_reference(run: Trajectory, road: Track, speed_scale: float = 1.0, where: str = "run",
+                    rear_steer_zero: bool = False) -> RunReference:
     """The reference of a closed loop that drives ``run`` on ``road`` at ``speed_scale`` times its speed.
 
     Parameters
@@ -231,6 +250,9 @@ def build_reference(run: Trajectory, road: Track, speed_scale: float = 1.0, wher
         F in (0, 1.2].
     where : str
         How to name the run in error messages (its file or name).
+    rear_steer_zero : bool
+        The car that drives it has its rear steers fixed at zero (``4wim-2ws``): the side slip
+        is corrected for F != 1 (beta* + (1 - F^2) alpha_r*, see the module docstring).
 
     Raises
     ------
@@ -279,6 +301,11 @@ def build_reference(run: Trajectory, road: Track, speed_scale: float = 1.0, wher
     t = np.asarray(S["t_s"], float)
     speed = np.asarray(S["speed_mps"], float) * F
     beta = np.arctan2(np.asarray(S["vy_mps"], float), np.asarray(S["vx_mps"], float))
+    if rear_steer_zero and F != 1.0:     # the rear slip angle F^2 alpha_r* (zero rear steer, mintime eq 6)
+        alpha_r = np.mean(np.asarray(S["slip_angle_rad"], float)[:, 2:4], axis=1)
+        beta = beta + (1.0 - F * F) * alpha_r
+    start = _run_state(run, 0, F)
+    start["vy"] = start["vx"] * math.tan(float(beta[0]))
     good = np.concatenate([[True], np.diff(s_line) > 1e-3])
     s_line, t, speed, beta = s_line[good], t[good], speed[good], beta[good]
     if closed:   # close the periodic tables at the loop length
@@ -291,7 +318,7 @@ def build_reference(run: Trajectory, road: Track, speed_scale: float = 1.0, wher
         raise FollowError("the run stands still somewhere: its speed profile cannot be followed")
     return RunReference(
         line=line, speed=SpeedProfile(s_line, speed, label=f"{F:g} x the speed of {run.label or 'the run'}"),
-        beta_s_m=s_line, beta_rad=beta, optimum_time_s=t, speed_scale=F, initial_state=_run_state(run, 0, F),
+        beta_s_m=s_line, beta_rad=beta, optimum_time_s=t, speed_scale=F, initial_state=start,
         road=road, run_label=run.label, run_time_s=float(S["t_s"][-1] - S["t_s"][0]),
     )
 
