@@ -9,58 +9,21 @@ from __future__ import annotations
 
 import os
 import re
-import subprocess
-import sys
 import time
-import urllib.request
 from pathlib import Path
 
 import pytest
-from helpers import free_port, scene_canvas_box
+from helpers import CHROMIUM, CHROMIUM_ARGS, dashboard_server, dismiss_notifications, scene_canvas_box
 
-CHROMIUM = "/usr/bin/chromium"
-ROOT = Path(__file__).resolve().parents[1]
-ARGS = ["--no-sandbox", "--headless", "--disable-gpu", "--disable-background-networking",
-        "--disable-component-update", "--disable-sync", "--no-first-run"]
+ARGS = CHROMIUM_ARGS
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
 
-def _wait_http(url: str, proc: subprocess.Popen, timeout: float = 60.0) -> None:
-    end = time.time() + timeout
-    while time.time() < end:
-        if proc.poll() is not None:
-            raise AssertionError(f"server exited with {proc.returncode}")
-        try:
-            with urllib.request.urlopen(url, timeout=2) as r:
-                if r.status == 200:
-                    return
-        except OSError:
-            time.sleep(0.2)
-    raise AssertionError(f"{url} did not answer within {timeout} s")
-
-
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    if not Path(CHROMIUM).exists():
-        pytest.skip(f"{CHROMIUM} is absent (install Debian's chromium: apt-get install -y chromium)")
-    port = free_port()
-    cache = tmp_path_factory.mktemp("cache")
-    log = tmp_path_factory.mktemp("log") / "server.log"
-    env = dict(os.environ, TORQUELAB_CACHE=str(cache), PYTHONUNBUFFERED="1")
-    fh = open(log, "w")
-    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--host", "127.0.0.1", "--port", str(port)],
-                            cwd=ROOT, env=env, stdout=fh, stderr=subprocess.STDOUT)
-    try:
-        _wait_http(f"http://127.0.0.1:{port}/", proc)
-        yield f"http://127.0.0.1:{port}/", proc, log
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-        fh.close()
+    with dashboard_server(tmp_path_factory.mktemp("server")) as srv:
+        yield srv
 
 
 @pytest.fixture(scope="module")
@@ -87,15 +50,6 @@ def _readout_time(page) -> float:
     return float(re.match(r"t (\d+\.\d\d) s", text).group(1))
 
 
-def _dismiss_notifications(page) -> None:
-    """Close viser's toasts (headless Chromium renders WebGL in software and viser says so)."""
-    for btn in page.locator(".mantine-Notification-root button").all():
-        try:
-            btn.click(timeout=2000)
-        except Exception:  # already gone
-            pass
-
-
 def _pick(page, label: str, option: str) -> None:
     page.get_by_label(label, exact=True).click()
     page.get_by_role("option", name=option, exact=True).click()
@@ -120,10 +74,10 @@ def test_dashboard_in_a_browser(server, shots):
             # the start-up example is a real solve: a run is selected and played back
             expect(page.get_by_text(re.compile(r"^t \d+\.\d\d s")).first).to_be_visible(timeout=120_000)
             page.wait_for_timeout(1000)
-            _dismiss_notifications(page)
+            dismiss_notifications(page)
             box = scene_canvas_box(page)  # the 3D scene's canvas, not the first canvas of the page
             assert box and box["width"] > 300 and box["height"] > 300
-            _dismiss_notifications(page)
+            dismiss_notifications(page)
             page.screenshot(path=str(shots / "dashboard-start.png"), timeout=180_000)
 
             step[0] = "upload"
@@ -175,7 +129,7 @@ def test_dashboard_in_a_browser(server, shots):
             other.on("pageerror", lambda e: errors.append(f"pageerror (2nd client): {e}"))
             other.goto(url)
             expect(other.get_by_text(re.compile(r"^t \d+\.\d\d s")).first).to_be_visible(timeout=60_000)
-            _dismiss_notifications(other)
+            dismiss_notifications(other)
             t_other = _readout_time(other)
 
             step[0] = "scrub"
@@ -202,9 +156,9 @@ def test_dashboard_in_a_browser(server, shots):
             expect(page.locator(".js-plotly-plot").first).to_be_visible(timeout=30_000)
             assert page.locator(".js-plotly-plot").count() >= 6
             page.wait_for_timeout(500)
-            _dismiss_notifications(page)
+            dismiss_notifications(page)
             page.screenshot(path=str(shots / "dashboard-solved.png"), timeout=180_000)
-            _dismiss_notifications(other)
+            dismiss_notifications(other)
             other.screenshot(path=str(shots / "dashboard-second-client.png"), timeout=180_000)
         finally:
             browser.close()

@@ -16,17 +16,12 @@ import os
 import re
 import subprocess
 import sys
-import time
-import urllib.request
 from pathlib import Path
 
 import pytest
-from helpers import free_port, scene_canvas_box
+from helpers import CHROMIUM, CHROMIUM_ARGS, ROOT, dashboard_server, dismiss_notifications, scene_canvas_box
 
-CHROMIUM = "/usr/bin/chromium"
-ROOT = Path(__file__).resolve().parents[1]
-ARGS = ["--no-sandbox", "--headless", "--disable-gpu", "--disable-background-networking",
-        "--disable-component-update", "--disable-sync", "--no-first-run"]
+ARGS = CHROMIUM_ARGS
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -48,41 +43,10 @@ POINTS_JS = """() => {
 }"""
 
 
-def _wait_http(url: str, proc: subprocess.Popen, timeout: float = 60.0) -> None:
-    end = time.time() + timeout
-    while time.time() < end:
-        if proc.poll() is not None:
-            raise AssertionError(f"server exited with {proc.returncode}")
-        try:
-            with urllib.request.urlopen(url, timeout=2) as r:
-                if r.status == 200:
-                    return
-        except OSError:
-            time.sleep(0.2)
-    raise AssertionError(f"{url} did not answer within {timeout} s")
-
-
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    if not Path(CHROMIUM).exists():
-        pytest.skip(f"{CHROMIUM} is absent (install Debian's chromium: apt-get install -y chromium)")
-    port = free_port()
-    cache = tmp_path_factory.mktemp("cache")
-    log = tmp_path_factory.mktemp("log") / "server.log"
-    env = dict(os.environ, TORQUELAB_CACHE=str(cache), PYTHONUNBUFFERED="1")
-    fh = open(log, "w")
-    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--host", "127.0.0.1", "--port", str(port)],
-                            cwd=ROOT, env=env, stdout=fh, stderr=subprocess.STDOUT)
-    try:
-        _wait_http(f"http://127.0.0.1:{port}/", proc)
-        yield f"http://127.0.0.1:{port}/", proc, log
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-        fh.close()
+    with dashboard_server(tmp_path_factory.mktemp("server")) as srv:
+        yield srv
 
 
 @pytest.fixture(scope="module")
@@ -118,14 +82,6 @@ def _open_tab(page, name: str) -> None:
     tab.click(timeout=120_000)
 
 
-def _dismiss_notifications(page) -> None:
-    for btn in page.locator(".mantine-Notification-root button").all():
-        try:
-            btn.click(timeout=2000)
-        except Exception:  # already gone
-            pass
-
-
 def _fill(page, label: str, value: str) -> None:
     box = page.get_by_label(label, exact=True)
     box.fill(value)
@@ -149,7 +105,7 @@ def test_study_sweep_in_a_browser(server, study_dir, tmp_path):
             expect(page.get_by_text(re.compile(r"^t \d+\.\d\d s")).first).to_be_visible(timeout=120_000)
             box = scene_canvas_box(page)  # the 3D view is there with the Study tab's plots in the page
             assert box["width"] > 300 and box["height"] > 300
-            _dismiss_notifications(page)
+            dismiss_notifications(page)
             _fill(page, "Step ds [m]", "10")  # the Scenario tab's settings are the sweep's base
 
             _open_tab(page, "Study")
@@ -170,7 +126,7 @@ def test_study_sweep_in_a_browser(server, study_dir, tmp_path):
             assert [p["x"] for p in pts] == pytest.approx([0.6, 0.8, 1.0])
             assert pts[0]["y"] > pts[1]["y"] > pts[2]["y"]
             page.wait_for_timeout(500)
-            _dismiss_notifications(page)
+            dismiss_notifications(page)
             page.screenshot(path=str(shots / "dashboard-study-sweep.png"), timeout=180_000)
 
             # a click on the mu = 0.6 point shows that run in the 3D view and the run lists
@@ -196,7 +152,7 @@ def test_study_sweep_in_a_browser(server, study_dir, tmp_path):
             page.evaluate("() => [...document.querySelectorAll('.js-plotly-plot')].find((g) => "
                           "((g._fullLayout || {}).meta || {}).sensitivity).scrollIntoView({ block: 'end' })")
             page.wait_for_timeout(500)
-            _dismiss_notifications(page)
+            dismiss_notifications(page)
             page.screenshot(path=str(shots / "dashboard-study-sensitivity.png"), timeout=180_000)
 
             # a directory written by `torquelab study run --out` opens the same way, and its points load their runs

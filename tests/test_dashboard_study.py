@@ -293,6 +293,20 @@ def test_tab_refuses_bad_fields_visibly_and_submits_a_sweep(tmp_path):
     assert job.cancel_requested
 
 
+def test_only_the_browser_that_started_a_sweep_cancels_it(tmp_path):
+    tab, submitted, _ = _tab(tmp_path)
+    tab.f_to.submit("1.0") and tab.f_n.submit("3")
+    tab.run_sweep()
+    (job,) = submitted
+    job.owner = 8  # another browser's sweep, joined by this one
+    tab.cancel()
+    assert not getattr(job, "cancel_requested", False)
+    assert "this sweep was started by another browser: only that browser can cancel it" in tab.w_status.content
+    job.owner = 7
+    tab.cancel()
+    assert job.cancel_requested
+
+
 def test_tab_refuses_a_motor_sweep_under_friction_limits(tmp_path):
     tab, submitted, _ = _tab(tmp_path)
     tab.w_param.value = "Motor power (each)"

@@ -42,3 +42,15 @@ class Tab:
 
     def on_track_picked(self, track: Any) -> None:
         """The Scenario tab's track choice changed (``track``: a ``core.track.Track``)."""
+
+    def cancel_own_job(self, job: Job | None, what: str = "job") -> None:
+        """Cancel ``job`` if it is this browser's and still running; another browser's is refused in
+        ``self.w_status`` (only the browser that started a job may cancel it)."""
+        if job is None or job.final:
+            return
+        if job.owner != self.session.client_id:
+            from app.dashboard.fields import error_md
+
+            self.w_status.content = error_md(f"this {what} was started by another browser: only that browser can cancel it")
+            return
+        self.session.dash.jobs.cancel(job.id, by=self.session.client_id)

@@ -280,13 +280,7 @@ class ScenarioTab(Tab):
         self.on_job(self.job, None)
 
     def cancel(self) -> None:
-        j = self.job
-        if j is None or j.final:
-            return
-        if j.owner != self.session.client_id:
-            self.w_status.content = error_md("this job was started by another browser: only that browser can cancel it")
-            return
-        self.session.dash.jobs.cancel(j.id, by=self.session.client_id)
+        self.cancel_own_job(self.job, "job")
 
     def on_job(self, job: Job, run: Run | None) -> None:
         """Any job changed state: show this browser's own job, or its place in the queue."""

@@ -315,13 +315,7 @@ class StudyTab(Tab):
         self.on_job(self.job, None)
 
     def cancel(self) -> None:
-        j = self.job
-        if j is None or j.final:
-            return
-        if j.owner != self.session.client_id:
-            self.w_status.content = error_md("this sweep was started by another browser: only that browser can cancel it")
-            return
-        self.session.dash.jobs.cancel(j.id, by=self.session.client_id)
+        self.cancel_own_job(self.job, "sweep")
 
     def _show_job(self, j: Job) -> None:
         s = self.session
