@@ -1,11 +1,15 @@
 """Dashboard performance figures (printed, not asserted; ``--write`` records them in docs/benchmarks.md).
 
-1. First screen: ``torquelab serve`` start to HTTP answering, the GUI visible (the first-screen
-   hint), the first playback frame (readout) plus two animation frames, and the first *useful*
-   screen: every plot drawn with its playback cursor (goal: under 3 s on this machine with
-   software WebGL). The baseline in the same run: the same cold start with viser's full
-   plotly.js bundle (``TORQUELAB_PLOTLY_BUNDLE=full``, what the dashboard sent before it shipped
-   the basic bundle), interleaved; and the floor, a bare viser page with one line of text.
+1. First screen, timed in the page (a script installed before viser's: the moment a condition
+   first holds plus two animation frames, i.e. drawn) from ``torquelab serve``'s start: HTTP
+   answering, the GUI with the first-screen hint drawn, the **first useful frame** (the GUI with
+   the hint, the playback readout and the 3D scene with the car: the canvas opaque, viser keeps
+   it at 5 % until its environment map has faded in; goal: under 3 s on this machine with
+   software WebGL) and every plot drawn with its playback cursor. The baseline in the same run:
+   the same cold start with ``TORQUELAB_FIRST_SCREEN=viser`` (viser's environment map and
+   shadowed lights, plotly.js and the plots sent with the first frame: the dashboard before
+   ``app/dashboard/firstscreen.py``), interleaved; and the floor, a bare viser page with one
+   line of text.
 2. Server-side cost of one playback frame (target < 5 ms): interpolation alone, the scene
    update alone (no client), building the cursor message, and the whole ``Session.render``
    while a browser is connected and playing with a compared run (ghost car, cursors in every
@@ -45,8 +49,6 @@ BEGIN, END = "<!-- dashboard:begin -->", "<!-- dashboard:end -->"
 FRAME_TARGET_MS = 5.0
 FIRST_SCREEN_GOAL_S = 3.0
 SWITCH_TARGET_MS = 200.0
-ALL_PLOTS_WITH_CURSOR_JS = """() => { const g = [...document.querySelectorAll('.js-plotly-plot')];
-    return g.length >= %d && g.every(gd => gd.querySelector(':scope > .tl-cursor, :scope > .tl-dot')); }"""
 
 
 def free_port() -> int:
@@ -91,19 +93,70 @@ def example_runs():
     return [Trajectory.load(f) for f in files]
 
 
-def _startup_once(bundle: str) -> dict:
-    """One cold start: ``torquelab serve`` with ``TORQUELAB_PLOTLY_BUNDLE=bundle``, a new browser."""
+MARKS_JS = r"""
+(() => {
+  // installed before the page's own scripts: when each first-screen condition first holds, two
+  // animation frames later (drawn), in ms since navigation start (performance.timeOrigin)
+  const marks = window.__tlMarks = {};
+  const at = (key) => {
+    if (key in marks) return;
+    marks[key] = -1;
+    requestAnimationFrame(() => requestAnimationFrame(() => { marks[key] = performance.now(); }));
+  };
+  const has = (t) => (document.body ? document.body.textContent : "").includes(t);
+  const opaque = () => {  // viser keeps the 3D canvas at 5 % opacity until its environment map faded in
+    const c = [...document.querySelectorAll("canvas")];
+    return c.length > 0 && c.every((e) => !e.style.opacity || parseFloat(e.style.opacity) >= 0.99);
+  };
+  const check = () => {
+    const hint = has(window.__tlHint || "First: press Play");
+    if (hint) at("gui");
+    if (hint && has("km/h ·") && opaque()) at("frame");
+    const g = [...document.querySelectorAll(".js-plotly-plot")];
+    if (g.length >= (window.__tlPlots || 1e9) &&
+        g.every((gd) => gd.querySelector(":scope > .tl-cursor, :scope > .tl-dot"))) at("plots");
+  };
+  let queued = false;
+  const soon = () => { if (!queued) { queued = true; setTimeout(() => { queued = false; check(); }, 0); } };
+  document.addEventListener("DOMContentLoaded", () => {
+    new MutationObserver(soon).observe(document.body, { childList: true, subtree: true, characterData: true });
+    setInterval(check, 50);  // the canvas' opacity is a style change, not a DOM mutation
+  });
+})();
+"""
+"""The first-screen milestones, timed in the page. Waiting for them from Playwright instead adds
+its own polling latency, which on the loaded 2-core machine was seconds (the canvas found 12 s
+after the page had created it)."""
+
+
+def _marks(page, keys: tuple[str, ...], timeout_s: float) -> dict[str, float]:
+    """Wait until the page has timed ``keys``; their epoch times in s."""
+    page.wait_for_function("(ks) => ks.every((k) => (window.__tlMarks || {})[k] > 0)", arg=list(keys),
+                           timeout=1e3 * timeout_s, polling=100)
+    origin, marks = page.evaluate("() => [performance.timeOrigin, window.__tlMarks]")
+    return {k: (origin + marks[k]) / 1e3 for k in keys}
+
+
+FIRST_SCREEN_VARIANTS = ("viser", "fast")
+"""``TORQUELAB_FIRST_SCREEN`` of the baseline (the former first screen) and of the new one."""
+
+
+def _startup_once(variant: str) -> dict:
+    """One cold start: ``torquelab serve`` with ``TORQUELAB_FIRST_SCREEN=variant``, a new browser."""
     from playwright.sync_api import sync_playwright
 
     from app import plots
 
     out: dict = {}
     port = free_port()
+    # the bundled example has no energy model: its panels shown are those without a condition
+    n_shown = sum(p.shown is None for p in plots.PANEL_LIST)
     with tempfile.TemporaryDirectory() as cache, sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
         page = browser.new_page(viewport={"width": 1600, "height": 1000})
-        env = dict(os.environ, TORQUELAB_CACHE=cache, TORQUELAB_PLOTLY_BUNDLE=bundle)
-        t0 = time.perf_counter()
+        page.add_init_script(MARKS_JS.replace("window.__tlPlots || 1e9", str(n_shown)))
+        env = dict(os.environ, TORQUELAB_CACHE=cache, TORQUELAB_FIRST_SCREEN=variant)
+        t0_wall, t0 = time.time(), time.perf_counter()
         proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--port", str(port)], cwd=ROOT,
                                 env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
@@ -116,20 +169,14 @@ def _startup_once(bundle: str) -> dict:
                 except OSError:
                     time.sleep(0.02)
             out["http_s"] = time.perf_counter() - t0
-            t_goto = time.perf_counter()
             page.goto(url)
-            page.wait_for_selector("canvas", timeout=120_000)
-            page.get_by_text("First: press Play").first.wait_for(timeout=120_000)
-            out["gui_s"] = time.perf_counter() - t0
-            page.get_by_text("km/h ·").first.wait_for(timeout=120_000)
-            page.evaluate("() => new Promise(r => requestAnimationFrame(() => requestAnimationFrame(r)))")
-            out["frame_s"] = time.perf_counter() - t0
-            # the bundled example has no energy model: its panels shown are those without a condition
-            n_shown = sum(p.shown is None for p in plots.PANEL_LIST)
-            page.wait_for_function(ALL_PLOTS_WITH_CURSOR_JS % n_shown, timeout=180_000, polling=50)
-            page.evaluate("() => new Promise(r => requestAnimationFrame(() => requestAnimationFrame(r)))")
-            out["useful_s"] = time.perf_counter() - t0
-            out["useful_from_page_s"] = time.perf_counter() - t_goto
+            m = _marks(page, ("gui", "frame", "plots"), 240)
+            t_open = page.evaluate("() => performance.timeOrigin") / 1e3
+            out["open_s"] = t_open - t0_wall
+            for k in ("gui", "frame", "plots"):
+                out[f"{k}_s"] = m[k] - t0_wall
+            out["frame_from_page_s"] = m["frame"] - t_open
+            out["plots_from_page_s"] = m["plots"] - t_open
             out["n_shown"] = n_shown
         finally:
             proc.terminate()
@@ -139,7 +186,8 @@ def _startup_once(bundle: str) -> dict:
 
 
 def _bare_viser_gui_s() -> float:
-    """The floor: a viser server with one markdown line and nothing else, page opened to text visible."""
+    """The floor: a viser server with one markdown line and nothing else, page opened to text drawn
+    (timed in the page as the dashboard's milestones are)."""
     import viser
     from playwright.sync_api import sync_playwright
 
@@ -150,10 +198,10 @@ def _bare_viser_gui_s() -> float:
         with sync_playwright() as pw:
             browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
             page = browser.new_page(viewport={"width": 1600, "height": 1000})
-            t0 = time.perf_counter()
+            page.add_init_script("window.__tlHint = 'bare viser page';" + MARKS_JS)
             page.goto(f"http://127.0.0.1:{port}/")
-            page.get_by_text("bare viser page").first.wait_for(timeout=120_000)
-            t = time.perf_counter() - t0
+            m = _marks(page, ("gui",), 120)
+            t = m["gui"] - page.evaluate("() => performance.timeOrigin") / 1e3
             browser.close()
     finally:
         srv.stop()
@@ -161,25 +209,30 @@ def _bare_viser_gui_s() -> float:
 
 
 def bench_startup(res: dict, reps: int = 2) -> None:
-    """First screen with the basic plotly.js bundle (new) and viser's full one (old, the baseline),
-    ``reps`` cold starts each, interleaved; medians. Also the bare-viser floor."""
-    print("1. torquelab serve -> first screen (headless Chromium, software WebGL); "
-          f"basic (new) and full (old) plotly.js bundle, {reps} cold starts each, interleaved")
-    runs: dict[str, list[dict]] = {"full": [], "basic": []}
+    """First screen of the new dashboard (``TORQUELAB_FIRST_SCREEN=fast``) and of the former one
+    (``viser``: viser's environment map and shadows, plotly.js and the plots with the first
+    frame; the baseline), ``reps`` cold starts each, interleaved; medians. Also the bare-viser floor."""
+    print("1. torquelab serve -> first screen (headless Chromium, software WebGL; timed in the page); "
+          f"TORQUELAB_FIRST_SCREEN=fast (new) and viser (old), {reps} cold starts each, interleaved")
+    runs: dict[str, list[dict]] = {v: [] for v in FIRST_SCREEN_VARIANTS}
     for _ in range(reps):
-        for bundle in ("full", "basic"):
-            runs[bundle].append(_startup_once(bundle))
-    med = {b: {k: float(statistics.median([r[k] for r in rs])) for k in rs[0]} for b, rs in runs.items()}
-    res.update(med["basic"])
-    res["startup_old"] = med["full"]
+        for v in FIRST_SCREEN_VARIANTS:
+            runs[v].append(_startup_once(v))
+    med = {v: {k: float(statistics.median([r[k] for r in rs])) for k in rs[0]} for v, rs in runs.items()}
+    res.update(med["fast"])
+    res["startup_old"] = med["viser"]
+    res["startup_runs"] = runs
     res["startup_reps"] = reps
     res["bare_gui_s"] = _bare_viser_gui_s()
-    n_shown = int(med["basic"]["n_shown"])
-    for label, key in (("HTTP answering", "http_s"), ("GUI visible (hint)", "gui_s"), ("first frame rendered", "frame_s"),
-                       (f"first useful screen (all {n_shown} plots with cursor)", "useful_s")):
-        o, n = med["full"][key], med["basic"][key]
-        print(f"   {label:48s} old {o:6.2f} s  new {n:6.2f} s  ratio {n / o:.2f}")
-    print(f"   new: {med['basic']['useful_from_page_s']:.2f} s after the page was opened (goal < {FIRST_SCREEN_GOAL_S:g} s); "
+    n_shown = int(med["fast"]["n_shown"])
+    for label, key in (("HTTP answering", "http_s"), ("page opened", "open_s"), ("GUI with the hint drawn", "gui_s"),
+                       ("first useful frame (GUI, readout, 3D scene)", "frame_s"),
+                       (f"every plot drawn ({n_shown}, with cursor)", "plots_s")):
+        o, n = med["viser"][key], med["fast"][key]
+        print(f"   {label:48s} old {o:6.2f} s  new {n:6.2f} s  ratio {n / o:.2f}   "
+              f"(new: {' '.join(f'{r[key]:.2f}' for r in runs['fast'])}; old: {' '.join(f'{r[key]:.2f}' for r in runs['viser'])})")
+    print(f"   new: first useful frame {med['fast']['frame_from_page_s']:.2f} s after the page was opened, every plot "
+          f"{med['fast']['plots_from_page_s']:.2f} s (goal < {FIRST_SCREEN_GOAL_S:g} s from torquelab serve); "
           f"floor: a bare viser page shows its text {res['bare_gui_s']:.2f} s after it was opened")
 
 
@@ -293,23 +346,29 @@ def write(res: dict, m0: dict, m1: dict, runs) -> None:
 
     r, r0 = res["render"], res["render_nocursor"]
     old = res["startup_old"]
+
+    def vs(key: str) -> str:
+        return f"(old {old[key]:.2f} s, ratio {res[key] / old[key]:.2f})"
+
     lines = [BEGIN, "## Dashboard (`benchmarks/dashboard.py`)", "",
              f"Measured {m0['date']} on `{m0['host']}`: {m0['cpu']}, {m0['cores']} cores, "
              f"{machine_use(m0['load'][0], m1['load'][0])}; python {m0['python']}, "
              f"viser {m0['viser']}, plotly {m0['plotly']}, {m0['chromium'] or 'headless Chromium'} rendering WebGL in "
              f"software, so the browser-side figures are pessimistic. One run of the script; runs: the bundled hairpin "
              f"optimal/causal pair ({runs[0].n_samples} samples), {len(plots.PANEL_LIST)} plot panels. First screen: "
-             f"median of {res['startup_reps']} cold starts (server and browser) each with the basic plotly.js bundle "
-             f"(new, `app/dashboard/plotlyjs.py`) and viser's full one (old: `TORQUELAB_PLOTLY_BUNDLE=full`), interleaved.", "",
+             f"median of {res['startup_reps']} cold starts (server and browser) each of the new first screen "
+             f"(`app/dashboard/firstscreen.py`) and the old one (`TORQUELAB_FIRST_SCREEN=viser`: viser's environment map "
+             f"and shadowed lights, plotly.js and the plots with the first frame), interleaved; each milestone timed in "
+             f"the page when it is first drawn (two animation frames after it holds), from `torquelab serve`'s start.", "",
              "| measure | figure | target |", "|---|---|---|",
              f"| `torquelab serve` → HTTP answering | {res['http_s']:.2f} s | |",
-             f"| → GUI visible in the browser (the first-screen hint) | {res['gui_s']:.2f} s (old {old['gui_s']:.2f} s, "
-             f"ratio {res['gui_s'] / old['gui_s']:.2f}) | |",
-             f"| → first frame rendered (readout + 2 animation frames) | {res['frame_s']:.2f} s (old {old['frame_s']:.2f} s, "
-             f"ratio {res['frame_s'] / old['frame_s']:.2f}) | |",
-             f"| → first useful screen: every plot drawn with its playback cursor | {res['useful_s']:.2f} s "
-             f"({res['useful_from_page_s']:.2f} s after the page was opened; old {old['useful_s']:.2f} s, ratio "
-             f"{res['useful_s'] / old['useful_s']:.2f}) | < {FIRST_SCREEN_GOAL_S:g} s: {ok(res['useful_s'], FIRST_SCREEN_GOAL_S)} |",
+             f"| → GUI with the first-screen hint drawn | {res['gui_s']:.2f} s {vs('gui_s')} | |",
+             f"| → first useful frame: GUI with the hint, playback readout, 3D scene with the car (canvas opaque) "
+             f"| {res['frame_s']:.2f} s ({res['frame_from_page_s']:.2f} s after the page was opened; old "
+             f"{old['frame_s']:.2f} s, ratio {res['frame_s'] / old['frame_s']:.2f}) "
+             f"| < {FIRST_SCREEN_GOAL_S:g} s: {ok(res['frame_s'], FIRST_SCREEN_GOAL_S)} |",
+             f"| → every plot drawn with its playback cursor | {res['plots_s']:.2f} s "
+             f"({res['plots_from_page_s']:.2f} s after the page was opened) {vs('plots_s')} | |",
              f"| floor: a bare viser page (one line of text) from opening to the text shown | {res['bare_gui_s']:.2f} s | |",
              f"| one frame: interpolation (`PlaybackData.frame`) | {res['interp_ms']:.3f} ms | |",
              f"| one frame: building the plot-cursor message | {res['cursor_js_ms']:.3f} ms | |",

@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from app.dashboard import firstscreen
 from app.dashboard.jobs import DONE, Job, JobRunner
 from app.dashboard.runs import Run, RunStore
 from app.dashboard.solvejob import SolveRequest
@@ -159,6 +160,8 @@ class Dashboard:
 
         from app.dashboard.session import Session
 
+        firstscreen.mode()  # a bad TORQUELAB_FIRST_SCREEN fails here, before anything starts
+
         self._Session = Session
         self.t_created = time.perf_counter()
         check_port_free(host, port)
@@ -197,6 +200,7 @@ class Dashboard:
             self.server = viser.ViserServer(host=host, port=port, label="TorqueLab", verbose=verbose)
         guard.limit_uploads(self.server, MAX_UPLOAD_BYTES, self._on_upload_refused)
         self.server.scene.set_up_direction("+z")
+        firstscreen.configure_lighting(self.server.scene)  # no environment map, no shadow maps
         self.server.gui.configure_theme(control_width="large", show_share_button=False,
                                         brand_color=(214, 40, 40))
         # The layout is set here, before any browser connects: controls docked left, plots docked
@@ -234,12 +238,17 @@ class Dashboard:
                 self.submit(SolveRequest(track=solve_track, allocation=alloc, ds_m=5.0), owner=None)
 
     def _warm_up(self) -> None:
-        """Build what the first browser will need (plotly's validators, the example's figures)."""
+        """Build what the first browser will need (viser's icons, the example's car, plotly's
+        validators and the example's figures)."""
+        from app.dashboard.tabs import TABS
+
+        firstscreen.warm_icons(firstscreen.GUI_ICONS + tuple(t.icon for t in TABS))
         runs = self.store.list()
         if runs:
             first = runs[0]
             second = next((r for r in runs[1:] if r.origin == first.origin), None)
             first.data  # noqa: B018
+            first.geometry  # noqa: B018 (imports the vehicle parameters' module)
             first.figures_json(second)
 
     # jobs ----------------------------------------------------------------------------

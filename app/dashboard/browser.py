@@ -16,6 +16,9 @@ that
   ``customdata`` (a run key), which the session turns into showing that run;
 * titles the tab "TorqueLab" and hides viser's own "File uploaded successfully" toast (the
   dashboard reports an upload's outcome itself, so the two cannot contradict each other);
+* reports the first frame drawn (``__tl.painted()``, queued by the server behind the first
+  frame's messages: two animation frames after it ran, ``painted|n`` in the hidden field), so
+  the session sends the plots only then (:mod:`app.dashboard.firstscreen`);
 * refuses a file chosen for upload that is larger than the server's limit before a byte is sent
   (``__tl.maxUpload``): the choice never reaches viser's upload code, and the refusal goes back
   through the same hidden field (``upload-refused|SIZE|NAME|n``), so the Scenario tab says so. A
@@ -28,6 +31,8 @@ import json
 import math
 from collections.abc import Callable
 from urllib.parse import unquote
+
+from app.dashboard.firstscreen import PAINTED_NOTE
 
 SEEK_LABEL = "tl-seek"
 
@@ -111,6 +116,13 @@ SCRIPT = r"""
     if (!f) return;
     setter.call(f.inp, kind + "|" + parts.join("|") + "|" + (++tl.n));
     f.inp.dispatchEvent(new Event("input", { bubbles: true }));
+  };
+  // the first frame is drawn two animation frames after this runs (it is queued behind the
+  // first frame's messages): say so, once the hidden field is in the page
+  tl.painted = function () {
+    let k = 0;
+    const go = () => { if (findSeek()) tl.note("painted", []); else if (++k < 600) requestAnimationFrame(go); };
+    requestAnimationFrame(() => requestAnimationFrame(go));
   };
   // capture phase on window: runs before React's listeners on its root, so an oversized file never
   // reaches viser's upload code (which would queue every part on the websocket at once)
@@ -197,13 +209,16 @@ class Bridge:
     ``on_seek(x)`` receives the plot x value (distance or time, whichever the plots show)
     clicked or dragged to; ``on_pick(key)`` the ``customdata`` of a point clicked in a
     ``"pick"`` figure; ``on_upload_refused(filename, size_bytes)`` a file the browser refused to
-    upload because it is larger than ``max_upload_bytes``.
+    upload because it is larger than ``max_upload_bytes``; ``on_painted()`` the browser's report
+    that it drew the frame before :meth:`report_painted` was called.
     """
 
     def __init__(self, client, on_seek: Callable[[float], None], on_pick: Callable[[str], None] | None = None, *,
                  max_upload_bytes: int | None = None,
-                 on_upload_refused: Callable[[str, int], None] | None = None) -> None:
+                 on_upload_refused: Callable[[str, int], None] | None = None,
+                 on_painted: Callable[[], None] | None = None) -> None:
         self.client = client
+        self.on_painted = on_painted
         self.on_seek = on_seek
         self.on_pick = on_pick
         self.on_upload_refused = on_upload_refused
@@ -220,6 +235,10 @@ class Bridge:
 
         self.client._websock_connection.queue_message(RunJavascriptMessage(source=source))
 
+    def report_painted(self) -> None:
+        """Ask the browser to report (``on_painted``) once it has drawn what was sent before this."""
+        self.run_js("window.__tl&&__tl.painted();")
+
     def cursor(self, x: float, gx: float, gy: float, mx: float, my: float, force: bool = False) -> None:
         """Move the plots' cursor (a few dozen bytes to the browser; nothing if it did not move)."""
         js = cursor_js(x, gx, gy, mx, my)
@@ -231,6 +250,10 @@ class Bridge:
         if event.client is None:
             return
         value = str(self.w_seek.value)
+        if value.startswith(PAINTED_NOTE + "|"):
+            if self.on_painted is not None:
+                self.on_painted()
+            return
         if value.startswith("upload-refused|"):
             parts = value.split("|")
             if len(parts) >= 3 and self.on_upload_refused is not None:

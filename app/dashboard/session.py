@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from app import plots
+from app.dashboard import firstscreen
 from app.dashboard.browser import Bridge
 from app.dashboard.fields import error_md, esc
 from app.dashboard.front import FrontPanel
@@ -71,6 +72,10 @@ class Session:
         self.tabs: list[Tab] = []
         self._camera_before_preview: str | None = None
         self.w_plots: dict[str, Any] = {}
+        self._plots_held = False
+        """The plots wait for the browser's first frame (see :meth:`start`)."""
+        self.plots_released_by = ""
+        """Why the held plots were sent: ``"painted"``, ``"fallback"`` ("": not held, or not yet)."""
         self.front = FrontPanel(self)
 
     @property
@@ -81,16 +86,42 @@ class Session:
     # construction --------------------------------------------------------------------
     def start(self) -> None:
         with self.lock:
-            # plotly.js first (the basic bundle, app/dashboard/plotlyjs.py): the browser evaluates it
-            # while this thread builds the GUI, instead of behind the first plots
-            send_plotly_js(self.client)
+            # fast (app/dashboard/firstscreen.py): the GUI, the scene and the first frame go out first,
+            # plotly.js and the plots once the browser has drawn that frame. viser (the former way):
+            # plotly.js first (the browser evaluates it while this thread builds the GUI), the plots
+            # right behind the first frame.
+            self._plots_held = firstscreen.mode() == "fast"
+            if not self._plots_held:
+                send_plotly_js(self.client)
             from app.dashboard.tabs.scenario import MAX_UPLOAD_BYTES
 
             self.bridge = Bridge(self.client, self.seek_x, self.front.pick, max_upload_bytes=MAX_UPLOAD_BYTES,
-                                 on_upload_refused=self._upload_refused_in_browser)
+                                 on_upload_refused=self._upload_refused_in_browser,
+                                 on_painted=lambda: self.release_plots("painted"))
             self.scene = RunScene(self.client.scene)
             self._build_gui()
             self.on_runs_changed(select_latest=True)
+            if self._plots_held:
+                self.bridge.report_painted()  # queued behind the first frame
+                timer = threading.Timer(firstscreen.PLOTS_FALLBACK_S, self.release_plots, args=("fallback",))
+                timer.daemon = True
+                timer.start()
+
+    def release_plots(self, reason: str) -> None:
+        """Send plotly.js and the plots, once: ``reason`` ``"painted"`` (the browser drew its first
+        frame) or ``"fallback"`` (it has not said so within
+        :data:`~app.dashboard.firstscreen.PLOTS_FALLBACK_S`)."""
+        with self.lock:
+            if not self._plots_held:
+                return
+            self._plots_held = False
+            self.plots_released_by = reason
+            try:
+                send_plotly_js(self.client)
+                if self.run is not None:
+                    self._send_plots()
+            except Exception:  # the browser went away meanwhile
+                log.debug("plots not sent", exc_info=True)
 
     def _upload_refused_in_browser(self, filename: str, size: int) -> None:
         from app.dashboard.tabs.scenario import ScenarioTab
@@ -293,7 +324,10 @@ class Session:
     def _send_plots(self) -> None:
         """Create the plotly elements with their first figures (no empty placeholder: replacing a
         figure while plotly.js is still laying out the previous one raises in the browser), then
-        replace their JSON on later switches."""
+        replace their JSON on later switches. Nothing while the plots are held back for the first
+        frame (:meth:`release_plots` sends those of the run shown by then)."""
+        if self._plots_held:
+            return
         figs = self.run.figures_json(self.compares, self.x_axis)
         with self.client.atomic():
             if not self.w_plots:

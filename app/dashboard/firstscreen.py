@@ -1,0 +1,74 @@
+"""What makes the dashboard's first screen quick in a browser rendering WebGL in software.
+
+Profiled in headless Chromium with SwiftShader (Chrome DevTools Protocol: tracing, JS CPU
+profile; ``benchmarks/dashboard.py`` gives the figures), the first screen cost the browser:
+
+* **viser's default environment map**: the client decodes an HDR JPEG, turns it into a
+  prefiltered radiance map (PMREM: many full-screen blur passes) and keeps the 3D canvas at 5 %
+  opacity until it has faded in over 5 rendered frames. In software WebGL that was one GPU
+  flush of 12 s under load, more than the rest of the first screen together. The dashboard's
+  materials are flat-shaded colours, so an ambient light of the same strength replaces it
+  (screenshots side by side look the same, the road a shade greyer);
+* **the default lights' shadow maps** (three cascades rendered every frame, while nothing in
+  the dashboard's scene casts a shadow);
+* **the plots drawn in the same burst as the GUI and the scene**: plotly.js evaluation and
+  8-11 plots drawn (SVG layout: a third of the page's JavaScript time) held back the hint, the
+  readout and the car until all plots were drawn. The plots now go out once the browser
+  reports its first frame drawn (:data:`PAINTED_NOTE` through the session's hidden field,
+  :mod:`app.dashboard.browser`), or after :data:`PLOTS_FALLBACK_S` without that report (a
+  background tab draws no frames); plotly.js goes out with them.
+
+``TORQUELAB_FIRST_SCREEN=viser`` restores the former behaviour (viser's environment map and
+shadowed lights, plotly.js first and the plots with the first frame): the same-run baseline of
+the dashboard benchmark.
+"""
+from __future__ import annotations
+
+import os
+
+ENV = "TORQUELAB_FIRST_SCREEN"
+"""Environment variable: ``fast`` (default) or ``viser`` (the former first screen, for comparison)."""
+PLOTS_FALLBACK_S = 5.0
+"""Seconds after a browser connected when its plots are sent even without its first-frame report."""
+AMBIENT_INTENSITY = 1.0
+"""Strength of the ambient light that stands in for viser's default environment map (intensity 1)."""
+PAINTED_NOTE = "painted"
+"""What the browser writes into the session's hidden field once it has drawn its first frame."""
+
+
+class FirstScreenError(ValueError):
+    """A bad :data:`ENV` value."""
+
+
+def mode() -> str:
+    """``"fast"`` or ``"viser"`` from :data:`ENV` (anything else is an error naming the value)."""
+    v = os.environ.get(ENV, "fast").strip().lower() or "fast"
+    if v not in ("fast", "viser"):
+        raise FirstScreenError(f"{ENV}={v!r}: use 'fast' or 'viser'")
+    return v
+
+
+def configure_lighting(scene) -> None:
+    """Light a viser ``server.scene`` without the environment map and shadow maps (``fast``), or
+    leave viser's defaults (``viser``)."""
+    if mode() != "fast":
+        return
+    scene.configure_environment_map(None)
+    scene.configure_default_lights(True, cast_shadow=False)
+    scene.add_light_ambient("/ambient", intensity=AMBIENT_INTENSITY)
+
+
+GUI_ICONS = ("player-play", "player-pause", "upload", "x", "send", "steering-wheel", "folder-open", "route",
+             "chart-line")
+"""The icons of the dashboard's buttons and panels besides its tabs' (``tests/test_dashboard_firstscreen.py``
+checks that every ``icon="..."`` in ``app/dashboard`` is here or a tab's)."""
+
+
+def warm_icons(names) -> None:
+    """Read the icons ``names`` into viser's icon cache at start-up. viser opens its 1.9 MB icon zip
+    (4000 entries) once per icon on first use: 10 icons took 1.5 s of a 2.0 s connect of the first
+    browser under load (cProfile), before any of its GUI went out."""
+    from viser import _icons
+
+    for name in names:
+        _icons.svg_from_icon(name)

@@ -1,0 +1,154 @@
+"""The dashboard's first screen (app/dashboard/firstscreen.py): no environment map and no shadow maps,
+viser's icons read at start-up, the plots sent once the browser reports its first frame drawn."""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+from app.dashboard import firstscreen
+from app.dashboard.browser import SCRIPT, Bridge
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def test_mode_from_the_environment(monkeypatch):
+    monkeypatch.delenv(firstscreen.ENV, raising=False)
+    assert firstscreen.mode() == "fast"
+    monkeypatch.setenv(firstscreen.ENV, " Viser ")
+    assert firstscreen.mode() == "viser"
+    monkeypatch.setenv(firstscreen.ENV, "quick")
+    with pytest.raises(firstscreen.FirstScreenError, match="TORQUELAB_FIRST_SCREEN='quick': use 'fast' or 'viser'"):
+        firstscreen.mode()
+
+
+def _lighting_messages(monkeypatch) -> list:
+    """The messages ``configure_lighting`` queues on a real viser server's scene."""
+    import viser
+
+    from tests.helpers import free_port
+
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    try:
+        sent: list = []
+        real = server.scene._websock_interface.queue_message
+
+        def spy(msg):
+            sent.append(msg)
+            real(msg)
+
+        monkeypatch.setattr(server.scene._websock_interface, "queue_message", spy)
+        firstscreen.configure_lighting(server.scene)
+        return sent
+    finally:
+        server.stop()
+
+
+def test_fast_lighting_has_no_environment_map_and_no_shadow_maps(monkeypatch):
+    monkeypatch.delenv(firstscreen.ENV, raising=False)
+    by_type = {type(m).__name__: m for m in _lighting_messages(monkeypatch)}
+    assert by_type["EnvironmentMapMessage"].hdri_data is None  # viser's client then mounts no map, no fade-in
+    lights = by_type["EnableLightsMessage"]
+    assert lights.enabled is True and lights.cast_shadow is False
+    amb = next(m for m in by_type.values() if "Ambient" in type(m).__name__)
+    assert firstscreen.AMBIENT_INTENSITY > 0 and amb.props.intensity == pytest.approx(firstscreen.AMBIENT_INTENSITY)
+    # the former first screen: viser's defaults untouched
+    monkeypatch.setenv(firstscreen.ENV, "viser")
+    assert _lighting_messages(monkeypatch) == []
+
+
+def test_every_icon_of_the_gui_is_read_at_start_up():
+    from viser import _icons
+
+    from app.dashboard.tabs import TABS
+
+    warmed = set(firstscreen.GUI_ICONS) | {t.icon for t in TABS}
+    used = set()
+    for src in (ROOT / "app" / "dashboard").rglob("*.py"):
+        text = src.read_text()
+        used |= set(re.findall(r"""\bicon\s*=\s*["']([a-z0-9-]+)["']""", text))  # icon="x", a tab's icon = "x"
+        for rhs in re.findall(r"\.icon\s*=\s*(.+)", text):  # handle.icon = "a" if ... else "b"
+            used |= set(re.findall(r"""["']([a-z0-9-]+)["']""", rhs))
+    assert used and used <= warmed, used - warmed
+    _icons.svg_from_icon.cache_clear()
+    firstscreen.warm_icons(sorted(warmed))
+    before = _icons.svg_from_icon.cache_info()
+    assert before.currsize == len(warmed)
+    for name in sorted(used):
+        assert _icons.svg_from_icon(name).lstrip().startswith("<svg")
+    after = _icons.svg_from_icon.cache_info()
+    assert after.misses == before.misses and after.hits == before.hits + len(used)  # no zip opened on connect
+
+
+def test_the_browser_reports_its_first_frame_through_the_hidden_field():
+    got: list[str] = []
+    b = object.__new__(Bridge)
+    b.on_seek, b.on_pick, b.on_upload_refused = got.append, got.append, None
+    b.on_painted = lambda: got.append("painted")
+
+    class Field:
+        value = ""
+
+    b.w_seek = Field()
+    ev = type("Ev", (), {"client": object()})()
+    for v in (f"{firstscreen.PAINTED_NOTE}|1", "12.5|2"):
+        b.w_seek.value = v
+        b._on_update(ev)
+    assert got == ["painted", 12.5]
+    assert f'tl.note("{firstscreen.PAINTED_NOTE}", [])' in SCRIPT
+
+
+ORDER_JS = r"""
+(() => {
+  const m = window.__order = {};
+  const check = () => {
+    const t = document.body ? document.body.textContent : "";
+    const c = [...document.querySelectorAll("canvas")];
+    if (!("frame" in m) && t.includes("First: press Play") && t.includes("km/h ·") && c.length) {
+      m.frame = performance.now();  // and how opaque the 3D canvas is then (viser's environment map: 5 %)
+      m.opacity = Math.min(...c.map((e) => (e.style.opacity ? parseFloat(e.style.opacity) : 1)));
+    }
+    if (!("plot" in m) && document.querySelector(".js-plotly-plot")) m.plot = performance.now();
+  };
+  document.addEventListener("DOMContentLoaded", () => {
+    new MutationObserver(check).observe(document.body, { childList: true, subtree: true, characterData: true,
+                                                           attributes: true, attributeFilter: ["style"] });
+  });
+})();
+"""
+
+
+@pytest.mark.browser
+@pytest.mark.slow
+def test_the_plots_follow_the_first_frame_in_a_browser(monkeypatch, tmp_path):
+    """In headless Chromium: the GUI with the hint, the readout and the 3D canvas are in the page
+    before the first plot, the canvas opaque by then (no environment map fading in); the plots came because
+    the browser reported its frame (the fallback pushed out of reach), with their cursors."""
+    from playwright.sync_api import sync_playwright
+
+    from app.dashboard import Dashboard
+    from tests.helpers import CHROMIUM, CHROMIUM_ARGS, first_screen, free_port
+
+    if not Path(CHROMIUM).exists():
+        pytest.skip(f"{CHROMIUM} is absent (install Debian's chromium: apt-get install -y chromium)")
+    monkeypatch.delenv(firstscreen.ENV, raising=False)
+    monkeypatch.setattr(firstscreen, "PLOTS_FALLBACK_S", 900.0)
+    dash = Dashboard(port=free_port(), example=None, cache_dir=tmp_path / "cache", verbose=False)
+    try:
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+            try:
+                page = browser.new_page(viewport={"width": 1600, "height": 1000})
+                page.add_init_script(ORDER_JS)
+                first_screen(page, f"http://127.0.0.1:{dash.port}/", timeout_ms=240_000)
+                order = page.evaluate("() => window.__order")
+                assert order["frame"] < order["plot"], order
+                assert order["opacity"] == 1, order
+                (sess,) = dash.sessions.values()
+                assert sess.plots_released_by == "painted"
+                assert len(sess.w_plots) >= 8
+            finally:
+                browser.close()
+    finally:
+        dash.stop()
