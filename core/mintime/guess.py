@@ -117,15 +117,16 @@ def guess_from_speed(grid: Grid, p: VehicleParams, v: np.ndarray) -> dict[str, n
 
 
 def energy_guess(grid: Grid, p: VehicleParams, en: EnergyParams, guess: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """The energy model's node values from a guess with wheel torques (``torque``, (N, 4)).
+    """The energy model's node values (motor torques ``motor`` (N, 4), battery energy ``e_batt``)
+    from a guess with wheel torques (``torque``, (N, 4)).
 
     Without a brake split of its own (``brake`` in ``guess``) the motors regenerate first and the
     friction brakes take the rest (:func:`core.energy.regen_first_split`, then less regeneration
     where the four motors would charge the battery beyond its limit), so the guess meets the
     regeneration limits; the battery energy ``e_batt`` is the sum of each step's electrical power
     at node k times dt_k from the start of the timed part (node ``grid.timed_from``), and
-    ``e_lap`` (closed laps) the whole lap's. Without these rows the NLP starts with every brake
-    at zero (the motors then brake beyond their regeneration limits) and a flat battery state.
+    ``e_lap`` (closed laps) the whole lap's. Without these rows the NLP starts with every motor
+    torque at zero (the friction brakes then take all the braking and drive) and a flat battery state.
     """
     n, m = grid.n_nodes, grid.n_steps
     tq = np.asarray(guess["torque"], float)
@@ -146,7 +147,7 @@ def energy_guess(grid: Grid, p: VehicleParams, en: EnergyParams, guess: dict[str
     p_batt = np.sum(energy_model.electrical_power_w(tm, omega, en), axis=1)
     e_step = np.asarray(guess["dt"], float)[:m] * p_batt[:m]
     e = np.concatenate([[0.0], np.cumsum(e_step)])[:n]
-    out = {"brake": tb, "e_batt": e - e[grid.timed_from]}
+    out = {"motor": tm, "e_batt": e - e[grid.timed_from]}
     if grid.closed:
         out["e_lap"] = np.array([[float(np.sum(e_step))]])
     return out

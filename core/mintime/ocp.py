@@ -149,10 +149,13 @@ def node_function(p: VehicleParams, pt: Powertrain, parametric: bool = False) ->
                        ["vx", "vy", "r", "steer", "kappa", "ax", "ay", "mu"], names)
 
 
-BRAKE_ROWS = ("tb_fl", "tb_fr", "tb_rl", "tb_rr")
-"""Friction-brake torque per wheel (<= 0), N m: node rows of the energy model."""
-ENERGY_ROWS = (*BRAKE_ROWS, "e_batt")
-"""Node rows the energy model adds: the brake torques and the battery energy drawn since the
+MOTOR_ROWS = ("tm_fl", "tm_fr", "tm_rl", "tm_rr")
+"""Motor torque T_m per wheel, N m: node rows of the energy model. The friction brake takes the
+rest of the wheel torque, T_b = T - T_m <= 0 (a path row). With T_m as the variable (not T_b) the
+regeneration torque limit is a bound, the motor-torque rows read one variable each, and the motor,
+regeneration and battery power rows of a step do not contain the tyre model."""
+ENERGY_ROWS = (*MOTOR_ROWS, "e_batt")
+"""Node rows the energy model adds: the motor torques and the battery energy drawn since the
 start of the timed part, J (the state of energy along s)."""
 E_SCALE_J = 1.0e5
 """Scale of the battery-energy variables (1 kWh = 36 scaled units)."""
@@ -179,7 +182,7 @@ class NodeLayout:
         self.index = {name: i for i, name in enumerate(self.rows)}
         self.steer = [self.index[n] for n in steer]
         self.kappa = [self.index[n] for n in ("kappa_fl", "kappa_fr", "kappa_rl", "kappa_rr")]
-        self.brake = [self.index[n] for n in BRAKE_ROWS] if energy else []
+        self.motor = [self.index[n] for n in MOTOR_ROWS] if energy else []
 
     def __len__(self) -> int:
         return len(self.rows)
@@ -189,8 +192,8 @@ class NodeLayout:
         d = {name: w[i] for name, i in self.index.items()}
         d["steer"] = ca.vertcat(*[w[i] for i in self.steer])
         d["kappa"] = ca.vertcat(*[w[i] for i in self.kappa])
-        if self.brake:
-            d["brake"] = ca.vertcat(*[w[i] for i in self.brake])
+        if self.motor:
+            d["motor"] = ca.vertcat(*[w[i] for i in self.motor])
         return d
 
 
@@ -253,9 +256,9 @@ class Transcription:
                "ay": (5.0, -40.0, 40.0), "mz": (1000.0, -5e4, 5e4), "u_t": (1000.0, -3e4, 3e4)}
         for k in ("kappa_fl", "kappa_fr", "kappa_rl", "kappa_rr"):
             box[k] = (0.05, -opt.slip_bound, opt.slip_bound)
-        if en is not None:  # energy: brake torques <= 0, battery energy within the usable energy
+        if en is not None:  # energy: motor torques above the regeneration limit, battery energy within the usable energy
             e_use = en.usable_energy_kwh * energy_model.J_PER_KWH
-            box.update({k: (500.0, -2.0e4, 0.0) for k in BRAKE_ROWS})
+            box.update({k: (500.0, -en.regen_torque_max_nm, 2.0e4) for k in MOTOR_ROWS})
             box["e_batt"] = (E_SCALE_J, -e_use, e_use)
         scale = np.array([box[r][0] for r in L.rows])
         lbw = np.repeat(np.array([[box[r][1]] for r in L.rows]), N, axis=1)
@@ -298,8 +301,9 @@ class Transcription:
         elif pt.equal_axle_torques:
             rows.add("differential", ca.vertcat(torque[0] - torque[1], torque[2] - torque[3]), scale=t_ref)
         axle = (lambda v: ca.vertcat(v[0] + v[1], v[2] + v[3])) if pt.equal_axle_torques else (lambda v: v)
-        # the motors deliver T_m = T - T_b (the whole wheel torque without the energy model)
-        motor_tq = torque - x["brake"] if en is not None else torque
+        # the motors deliver T_m (a variable of the energy model, T - T_m the friction brake; the whole
+        # wheel torque without the energy model)
+        motor_tq = x["motor"] if en is not None else torque
         if lim.torque_max_nm is not None:
             rows.add("motor_torque", axle(motor_tq) - ws * k_torque * par["motor_torque_max_nm"], lb=-np.inf, ub=0.0,
                      scale=t_ref)
@@ -312,10 +316,13 @@ class Transcription:
         f_path = 0
         if en is not None:
             # ---- energy at one node: regeneration limits, battery power, brake split ----------
+            # (the regeneration torque limit T_m >= -T_regen is the bound of T_m; an axle motor's,
+            # 2 T_regen on equal wheel torques, is the same bound on each wheel)
             n_axle = 2 if pt.equal_axle_torques else 1  # an axle motor carries two wheel motors' rating
-            rows.add("regen_torque", axle(motor_tq), lb=-n_axle * en.regen_torque_max_nm, ub=np.inf, scale=t_ref)
-            if pt.equal_axle_torques:  # an open differential: equal torques, so equal brakes too
-                rows.add("brake_differential", ca.vertcat(x["brake"][0] - x["brake"][1], x["brake"][2] - x["brake"][3]),
+            brake = torque - motor_tq
+            rows.add("brake", brake, lb=-np.inf, ub=0.0, scale=t_ref)
+            if pt.equal_axle_torques:  # an open differential: equal torques, so equal motor torques and brakes
+                rows.add("motor_differential", ca.vertcat(motor_tq[0] - motor_tq[1], motor_tq[2] - motor_tq[3]),
                          scale=t_ref)
             if st.scheme == "trapezoidal":  # the power checks at the nodes, like the motor power
                 p_batt = ca.sum1(energy_model.electrical_power_w(motor_tq, o["omega"], en))
@@ -323,7 +330,7 @@ class Transcription:
                          scale=en.regen_power_max_w)
                 rows.add("battery_power", p_batt, lb=-en.battery_charge_max_w, ub=en.battery_discharge_max_w,
                          scale=en.battery_discharge_max_w)
-            f_path = BRAKE_PENALTY_S * ds / g.length_m * ca.sumsqr(x["brake"] / t_ref)
+            f_path = BRAKE_PENALTY_S * ds / g.length_m * ca.sumsqr(brake / t_ref)
         self.path = ca.Function("path", [wz, pp, ca.SX.sym("d", 0)], [rows.expr(), f_path])
         self.gamma_node = ca.Function("gamma", [wz, pp], [gamma])
         lbp, ubp = (np.repeat(b[:, None], N, 1) for b in rows.bounds())
@@ -334,10 +341,8 @@ class Transcription:
         self.path_rows = rows.names
 
         # ---- the dynamics of one step (eqs 1, 14-16, earth frame, written in node k's frame) ----
-        lap_var = en is not None and g.closed
-        uz = ca.SX.sym("u", 2 * nw + 1 + lap_var)  # scaled [w_k; w_j; dt_k] (+ e_lap)
-        geo = ca.SX.sym("geometry", 3 + (en is not None))  # centre-line step along T_k and N_k, heading change
-        # (+ 1 on the step that closes a lap, energy model only)
+        uz = ca.SX.sym("u", 2 * nw + 1)  # scaled [w_k; w_j; dt_k]
+        geo = ca.SX.sym("geometry", 3)  # centre-line step along T_k and N_k, heading change
         a, b = L.split(w_scale * uz[:nw]), L.split(w_scale * uz[nw:2 * nw])
         h = dt_scale * uz[2 * nw]
         mzk, mzj = a["mz"], b["mz"]
@@ -376,9 +381,7 @@ class Transcription:
             dk = pt.wheel_steers(a["steer"])
             vl_mid, _ = wheel_velocities(0.5 * (a["vx"] + b["vx"]), 0.5 * (a["vy"] + b["vy"]), 0.5 * (a["r"] + b["r"]), dk, p)
             o_k = node_out_k()
-            tqk = p.wheel_radius_m * o_k["f_l"]
-            if en is not None:
-                tqk = tqk - a["brake"]
+            tqk = p.wheel_radius_m * o_k["f_l"] if en is None else a["motor"]
             srows.add("motor_power", axle(tqk * vl_mid * (1 + a["kappa"]) / p.wheel_radius_m)
                       - ws * k_power * par["motor_power_max_w"], lb=-np.inf, ub=0.0, scale=lim.power_max_w)
         e_step = None
@@ -387,39 +390,43 @@ class Transcription:
             # Euler: the step's power at its mean velocity, node k's velocity and node k+1's written
             # in node k's body frame (the kinetic energy gained over a step is then exactly
             # h (m a_k + resistance) . v_mid, so the balance closes); trapezoidal: the mean of the nodes.
-            def battery_power(tq_wheel, brake, omega):
-                tm = tq_wheel - brake
+            def battery_power(tm, omega):
                 return ca.sum1(energy_model.electrical_power_w(tm, omega, en)), tm * omega
 
-            def wheel_energies(tq_wheel, brake, omega):
+            def wheel_energies(tq_wheel, tm, omega):
                 """Per wheel: traction, regenerated, lost and friction-braked power (outputs only)."""
-                tm = tq_wheel - brake
+                brake = tq_wheel - tm
                 pm = tm * omega
                 return ca.horzcat(ca.fmax(pm, 0), ca.fmax(-pm, 0), energy_model.losses_w(tm, omega, en), -brake * omega)
 
             ok_ = node_out_k()
             if st.scheme == "euler":
-                v_mid = 0.5 * (vk + _rot(dpsi, vj))
-                vl_e, _ = wheel_velocities(v_mid[0], v_mid[1], 0.5 * (a["r"] + b["r"]), pt.wheel_steers(a["steer"]), p)
+                # the mean velocity 0.5 (v_k + R v_k+1) and yaw rate 0.5 (r_k + r_k+1) of the step, written
+                # through the step's own dynamics rows (R v_k+1 = v_k + h a_k, r_k+1 = r_k + h M_z,k / I_z):
+                # equal on the feasible set, but the energy rows then read node k and dt only, which keeps
+                # node k+1 out of their Jacobian and Hessian (fewer nonzeros, a cheaper factorisation)
+                v_mid = vk + 0.5 * h * ak
+                r_mid = a["r"] + 0.5 * h * mzk / iz
+                vl_e, _ = wheel_velocities(v_mid[0], v_mid[1], r_mid, pt.wheel_steers(a["steer"]), p)
                 om_mid = vl_e * (1 + a["kappa"]) / p.wheel_radius_m
                 # the wheels roll forwards at the quadrature point too (or a friction brake could drive)
                 srows.add("wheel_speed_mid", vl_e, lb=WHEEL_V_MIN_MPS, ub=np.inf, scale=10.0)
-                p_step, pm_step = battery_power(ok_["torque"], a["brake"], om_mid)
+                p_step, pm_step = battery_power(a["motor"], om_mid)
                 srows.add("regen_power", axle(pm_step), lb=-n_axle * en.regen_power_max_w, ub=np.inf,
                           scale=en.regen_power_max_w)
                 srows.add("battery_power", p_step, lb=-en.battery_charge_max_w, ub=en.battery_discharge_max_w,
                           scale=en.battery_discharge_max_w)
                 e_step = h * p_step
-                e_wheels = h * wheel_energies(ok_["torque"], a["brake"], om_mid)
+                e_wheels = h * wheel_energies(ok_["torque"], a["motor"], om_mid)
                 shaft = h * ca.dot(ok_["torque"], om_mid)
                 res_work = h * ca.dot(ok_["res"], v_mid)
             else:
                 oj = node_out(b)
-                pk_, _ = battery_power(ok_["torque"], a["brake"], ok_["omega"])
-                pj_, _ = battery_power(oj["torque"], b["brake"], oj["omega"])
+                pk_, _ = battery_power(a["motor"], ok_["omega"])
+                pj_, _ = battery_power(b["motor"], oj["omega"])
                 e_step = 0.5 * h * (pk_ + pj_)
-                e_wheels = 0.5 * h * (wheel_energies(ok_["torque"], a["brake"], ok_["omega"])
-                                      + wheel_energies(oj["torque"], b["brake"], oj["omega"]))
+                e_wheels = 0.5 * h * (wheel_energies(ok_["torque"], a["motor"], ok_["omega"])
+                                      + wheel_energies(oj["torque"], b["motor"], oj["omega"]))
                 shaft = 0.5 * h * (ca.dot(ok_["torque"], ok_["omega"]) + ca.dot(oj["torque"], oj["omega"]))
                 res_work = 0.5 * h * (ca.dot(ok_["res"], vk) + ca.dot(oj["res"], vj))
             # the tyres never give energy back: the wheels' shaft work over a step pays for the kinetic
@@ -429,8 +436,9 @@ class Transcription:
             srows.add("tyre_dissipation", shaft - d_ke - res_work, lb=0.0, ub=np.inf, scale=1000.0)
             self.energy_step = ca.Function("energy_step", [uz, pp, geo], [e_wheels, e_step], ["u", "p", "geometry"],
                                            ["wheels", "battery"])
-            wrap = geo[3] * uz[2 * nw + 1] * E_SCALE_J if lap_var else 0
-            srows.add("battery_energy", b["e_batt"] - a["e_batt"] - e_step + wrap, scale=1000.0)
+            # (the step that closes a lap reads the lap's energy e_lap in place of node 0's state: see
+            # "the NLP" below, so e_lap is a column of that one step's row, not of every step's)
+            srows.add("battery_energy", b["e_batt"] - a["e_batt"] - e_step, scale=1000.0)
         self.step_rows = srows.names
         lbs, ubs = (np.repeat(b_[:, None], M, 1) for b_ in srows.bounds())
 
@@ -459,12 +467,10 @@ class Transcription:
         idx_w = V.block("w").indices()
         idx_step = np.vstack([idx_w[:, :M], idx_w[:, g.next_index()], V.block("dt").indices()])
         geom = np.vstack([g.step_dt_m, g.step_dn_m, g.step_dtheta_rad])
-        if en is not None:
-            wrap_flag = np.zeros((1, M))
-            if g.closed:
-                wrap_flag[0, -1] = 1.0
-                idx_step = np.vstack([idx_step, np.repeat(V.block("e_lap").indices(), M, axis=1)])
-            geom = np.vstack([geom, wrap_flag])
+        if en is not None and g.closed:
+            # the battery state is not periodic: the step closing the lap ends on e_lap, the energy of
+            # the whole lap, instead of on node 0's state (which is 0)
+            idx_step[nw + L.index["e_batt"], M - 1] = V.block("e_lap").indices()[0, 0]
         self.blocks = [Block("path", self.path, idx_w, np.zeros((0, N))), Block("step", self.step, idx_step, geom)]
         self.lbg = np.concatenate([lbp.ravel(order="F"), lbs.ravel(order="F")])
         self.ubg = np.concatenate([ubp.ravel(order="F"), ubs.ravel(order="F")])
@@ -513,8 +519,8 @@ class Transcription:
         for name, i in L.index.items():
             if name.startswith("kappa_"):
                 W[i] = kap[:, ("kappa_fl", "kappa_fr", "kappa_rl", "kappa_rr").index(name)]
-            elif name in BRAKE_ROWS and "brake" in guess:
-                W[i] = np.asarray(guess["brake"])[:, BRAKE_ROWS.index(name)]
+            elif name in MOTOR_ROWS and "motor" in guess:
+                W[i] = np.asarray(guess["motor"])[:, MOTOR_ROWS.index(name)]
             elif name in guess:
                 W[i] = guess[name]
         blocks = {"w": W, "dt": guess["dt"]}
@@ -531,8 +537,8 @@ class Transcription:
         out["steer"] = W[L.steer]
         out["kappa"] = W[L.kappa]
         out["dt"] = v["dt"][0]
-        if L.brake:
-            out["brake"] = W[L.brake]
+        if L.motor:
+            out["motor"] = W[L.motor]
         if "e_lap" in v:
             out["e_lap"] = float(v["e_lap"][0, 0])
         return out

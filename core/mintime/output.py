@@ -47,8 +47,8 @@ def trajectory_from_solution(problem, z: np.ndarray, eps: float, stats: SolverSt
         omega_radps=o["omega"].T, gamma=gamma,
     )
     if tr.energy is not None:  # energy model: the motor / friction-brake split
-        samples["motor_torque_nm"] = (o["torque"] - v["brake"]).T
-        samples["brake_torque_nm"] = v["brake"].T
+        samples["motor_torque_nm"] = v["motor"].T
+        samples["brake_torque_nm"] = (o["torque"] - v["motor"]).T
     if g.closed:  # the closing sample: node 0 again, one lap later
         samples = {k: np.concatenate([a, a[:1]], axis=0) for k, a in samples.items()}
         samples["t_s"][-1] = t[-1]
