@@ -46,10 +46,9 @@ CASES = {
 """The manoeuvres: label and :class:`core.mintime.Scenario` keywords (the optimum; ``allocation='causal'`` for the causal row)."""
 ALLOCATORS = ("pinv-qp", "qp6", "qp12", "socp", "causal")
 SCALES = (1.00, 0.98, 0.95, 0.90)
-POWERTRAIN = "4wim-4ws"
-"""The car the closed loop drives (``ClosedLoopScenario.powertrain``): four free steers, as when this
-page was last generated (the runs themselves are 4WIM+2WS optima; driving them with the rear steers
-at zero, their own powertrain, is the closed loop's default since the 2WS allocation)."""
+POWERTRAIN = None
+"""The car the closed loop drives (``ClosedLoopScenario.powertrain``): ``None``, the followed run's
+own, i.e. 4WIM+2WS with the rear steers fixed at zero (:mod:`core.allocation.rear`)."""
 PLANT = "design"
 """The plant of the main table (``runs``, ``headline``)."""
 RICH = "rich"
@@ -94,8 +93,8 @@ def run_case(name: str, progress=print, checkpoint=None, allocators=ALLOCATORS, 
         runs = res["runs"] if plant == PLANT else res.setdefault(plant, {"runs": {}})["runs"]
         for alloc in allocators:
             for F in SCALES:
-                sc = follow_scenario(opt, F, allocator=alloc, follow=f"{name}-optimal", plant=plant,
-                                     powertrain=POWERTRAIN)
+                pt = {} if POWERTRAIN is None else {"powertrain": POWERTRAIN}
+                sc = follow_scenario(opt, F, allocator=alloc, follow=f"{name}-optimal", plant=plant, **pt)
                 traj = simulate(sc, run=opt)
                 r = row(traj)
                 runs[f"{alloc}@{F:.2f}"] = r
@@ -171,7 +170,9 @@ def write(results: dict, meta: dict) -> None:
     w("How much of the optimum does a real-time controller keep, and how much margin does each online allocator")
     w("need? The closed loop (sliding-mode controller, `core.closedloop`, design plant) drives the OCP optimum's")
     w("racing line at F times its speed with the optimum's side slip as its reference (`core.control.follow`,")
-    w("[follow.md](follow.md)); each allocator turns the controller's demand into wheel torques and steers.")
+    w("[follow.md](follow.md)); each allocator turns the controller's demand into wheel torques and front steers")
+    w("(the runs are 4WIM+2WS optima and are driven as such: the rear steers stay at zero, the rear tyres' forces")
+    w("on their combined-slip curves, follow.md \"Rear steers at zero\").")
     w("")
     w("## Headline: the smallest speed margin at which each allocator completes")
     w("")
@@ -243,21 +244,23 @@ def write(results: dict, meta: dict) -> None:
     w("  |F| / (mu F_z) of the plant's tyres (1 = at the friction circle; the slip limiter caps the longitudinal")
     w("  slip at the magic formula's peak); *residual*: the mean |F* - F| the allocator left of the")
     w("  controller's demand (its constraint set could not deliver it).")
-    w("* The car: the run's vehicle (`mintime2014`, motor limits 777 N m / 36 kW per wheel), with the allocators'")
-    w("  four independent steers (the optimum's 4WIM+2WS car cannot steer its rear wheels: the closed loop has")
-    w("  more actuators than the OCP here, see follow.md). Design plant: `body_ode` with wheel dynamics, motor")
-    w("  limits, slip limiter, RK4 at 1 ms, control at 10 ms.")
+    w("* The car: the run's vehicle (`mintime2014`, motor limits 777 N m / 36 kW per wheel) and powertrain,")
+    w("  4WIM+2WS: the rear steers are fixed at zero, the allocators' rear tyre forces lie on their combined-slip")
+    w("  curves at the slip angle the body motion sets (linearised at the previous step), and the side-slip")
+    w("  reference keeps the rear slip angle at F^2 times the optimum's (follow.md, \"Rear steers at zero\").")
+    w("  Design plant: `body_ode` with wheel dynamics, motor limits, slip limiter, RK4 at 1 ms, control at 10 ms.")
     w(f"* Rich plant (`core.plant`, `--plant {RICH}`): the design plant plus roll and pitch on springs, bars and")
     w("  dampers, tyre relaxation, motor, brake and steer actuator lags and rate limits, sensor delay and noise,")
     w("  and plant parameters off the controller's; the controller and allocators are the same (closedloop.md).")
-    w("* Why the rich plant leaves Monaco and the Norisring: its steering actuators (`[actuators]`: 30 ms lag and")
-    w("  1 rad/s at each wheel) with the 20 ms sensor delay. On the Norisring the yaw rate starts to oscillate on the")
-    w("  straight near 185 km/h (alternating +-0.4-0.6 rad/s from about s = 320 m) and the oscillation grows under")
-    w("  braking until the car leaves the road before the hairpin (s = 494 m), at every F down to 0.90 and with every")
-    w("  allocator: the sliding-mode controller's yaw and lateral loops (sections 4-5 of the safety paper, tuned for")
-    w("  the DLC at 80 km/h with ideal actuators) have no margin for that lag at that speed. With the same plant but")
-    w("  the steering lag and rate limit removed the lap completes (`tests/test_bridge.py`,")
-    w("  `test_rich_norisring_fails_by_its_steering_lag`); the rate limit alone raised to 5 rad/s does not help.")
+    w("* The rich plant and its steering actuators (`[actuators]`: 30 ms lag and 1 rad/s at each wheel, with the")
+    w("  20 ms sensor delay): with four free steers (`powertrain=\"4wim-4ws\"`, how this page was generated before")
+    w("  the 2WS allocation) the yaw rate started to oscillate on the Norisring straight near 185 km/h and the car")
+    w("  left the road before the hairpin (s = 494 m) at every F down to 0.90 with every allocator; the same plant")
+    w("  without the steering lag and rate limit completes that lap. With the rear steers at zero (the runs' own")
+    w("  car, this table) only the front wheels steer through the lag, and QP(12) completes the Norisring at")
+    w("  F = 0.90 on the rich plant (`tests/test_bridge.py`, `test_rich_norisring_fails_by_its_steering_lag`,")
+    w("  checks all three). The sliding-mode controller's yaw and lateral loops (sections 4-5 of the safety paper,")
+    w("  tuned for the DLC at 80 km/h with ideal actuators) still have little margin for that lag at speed.")
     w("  Gain scheduling with speed or a lag-aware steering law is the next step (not done).")
     w("")
     atomic_write(MD, lambda fh: fh.write(("\n".join(L) + "\n").encode()))

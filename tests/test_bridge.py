@@ -19,6 +19,11 @@ def _bridge():
     return load_script(ROOT / "docs" / "bridge.py")
 
 
+def _pt(bridge) -> dict:
+    """The page's powertrain override (none: the followed run's own)."""
+    return {} if bridge.POWERTRAIN is None else {"powertrain": bridge.POWERTRAIN}
+
+
 @pytest.fixture(scope="module")
 def data():
     return json.loads(DATA.read_text())
@@ -83,22 +88,21 @@ def test_hairpin_headline_reproduces(data):
         F = r["headline"][alloc]
         higher = [s for s in bridge.SCALES if F is None or s > F]
         if F is not None:
-            t = simulate(follow_scenario(opt, F, allocator=alloc, follow="hairpin-optimal",
-                                                powertrain=bridge.POWERTRAIN), run=opt)
+            t = simulate(follow_scenario(opt, F, allocator=alloc, follow="hairpin-optimal", **_pt(bridge)), run=opt)
             assert t.stats.extra["outcome"] == "completed"
             assert t.stats.extra["follow"]["time_s"] == pytest.approx(r["runs"][f"{alloc}@{F:.2f}"]["time_s"], rel=1e-3)
         if higher:
             G = min(higher)
-            t = simulate(follow_scenario(opt, G, allocator=alloc, follow="hairpin-optimal",
-                                                powertrain=bridge.POWERTRAIN), run=opt)
+            t = simulate(follow_scenario(opt, G, allocator=alloc, follow="hairpin-optimal", **_pt(bridge)), run=opt)
             assert t.stats.extra["outcome"] == r["runs"][f"{alloc}@{G:.2f}"]["outcome"] != "completed"
 
 
 @pytest.mark.slow
 def test_rich_norisring_fails_by_its_steering_lag(tmp_path):
     """The page's explanation of the rich plant's Norisring result: with QP(12) at F = 0.90 the rich plant
-    leaves the road before the hairpin (as in the table), and the same plant without the steering lag and
-    rate limit completes the lap close to the optimum's line."""
+    with four free steers leaves the road before the hairpin, the same plant without the steering lag and
+    rate limit completes the lap close to the optimum's line, and so does the rich plant with the rear
+    steers at zero (the run's own 4WIM+2WS car, as in the table: only the front wheels steer through the lag)."""
     from core.closedloop import follow_scenario, simulate
 
     bridge = _bridge()
@@ -110,13 +114,18 @@ def test_rich_norisring_fails_by_its_steering_lag(tmp_path):
     assert fast != rich
     (tmp_path / "rich-fast-steer.toml").write_text(fast)
     out = {}
-    for name, plant in (("rich", "rich"), ("fast", str(tmp_path / "rich-fast-steer.toml"))):
+    for name, plant, pt in (("rich", "rich", "4wim-4ws"), ("fast", str(tmp_path / "rich-fast-steer.toml"), "4wim-4ws"),
+                            ("rich-2ws", "rich", "4wim-2ws")):
         t = simulate(follow_scenario(opt, 0.90, allocator="qp12", follow="norisring-optimal", plant=plant,
-                                               powertrain=bridge.POWERTRAIN), run=opt)
+                                     powertrain=pt), run=opt)
         out[name] = t.stats.extra
     assert out["rich"]["outcome"] != "completed"
     assert out["fast"]["outcome"] == "completed"
     assert out["fast"]["follow"]["max_path_error_m"] < 1.0
+    assert out["rich-2ws"]["outcome"] == "completed"
+    data = json.loads(DATA.read_text())
+    if bridge.POWERTRAIN is None:     # the table's own run is the 2WS one
+        assert data["results"]["norisring"][bridge.RICH]["runs"]["qp12@0.90"]["outcome"] == "completed"
 
 
 @pytest.mark.parametrize("argv, msg", [

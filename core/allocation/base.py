@@ -108,8 +108,9 @@ class Allocator(ABC):
     rear_steer : {"free", "zero"}
         ``free`` (four steered wheels, the paper's 4WIM+4WS) or ``zero`` (4WIM+2WS: the rear
         forces on their combined-slip curve at the body's slip angle, linearised at the previous
-        step, and inverted with delta = 0; :mod:`.rear`). Not every allocator serves ``zero``:
-        see :data:`REAR_ZERO_UNSUPPORTED`.
+        step, and inverted with delta = 0; :mod:`.rear`). Every named allocator serves ``zero``;
+        the OSQP backend of QP(N) and PINV+QP and the cutting-plane SOCP refuse it with an
+        :class:`~.types.AllocationError`.
     """
 
     name = "?"
