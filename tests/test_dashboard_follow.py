@@ -67,6 +67,19 @@ def test_drive_button_refuses_a_closed_loop_run(tmp_path):
     assert "show a solved minimum-time run first" in tab.w_info.content and "\n" not in tab.w_info.content
 
 
+def test_drive_button_refuses_an_axle_differential_run_before_submitting(tmp_path):
+    """An axle-diff optimum cannot be driven by the per-wheel allocators: said in the tab at once,
+    in one line, nothing submitted (not a failed job in the worker)."""
+    import dataclasses
+
+    traj = Trajectory.load(OPTIMUM)
+    traj = dataclasses.replace(traj, scenario=dict(traj.scenario, powertrain="axle-diff"))
+    tab, submitted = _fake_tab(Run(key="ad", traj=traj), tmp_path)
+    assert not submitted and tab.job is None
+    assert "axle-diff run cannot be driven in closed loop" in tab.w_info.content
+    assert "\n" not in tab.w_info.content
+
+
 @pytest.mark.slow
 def test_drive_runs_in_the_worker_and_compares_with_the_optimum(tmp_path):
     import os

@@ -38,7 +38,7 @@ class Run:
     index: int = 0
     """Order of arrival (1, 2, ...), shown in the run list."""
     origin: str = ""
-    """``example``, ``solved``, ``cache``."""
+    """``example`` (bundled), ``loaded`` (``serve --example FILE|DIR``), ``solved``, ``cache``, ``study``."""
     _data: PlaybackData | None = None
     _figures: dict[tuple, dict[str, tuple[Any, str]]] = field(default_factory=dict)
     _lock: threading.Lock = field(default_factory=threading.Lock)

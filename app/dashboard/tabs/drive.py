@@ -57,12 +57,15 @@ class DriveTab(Tab):
             return
         path = s.dash.uploads_dir / f"follow-{run.key}.npz"
         try:
+            from core.control.follow import scenario_defaults
+
+            scenario_defaults(run.traj, run.name)  # FollowError: a powertrain the closed loop cannot drive
             if not path.exists():
                 run.traj.save(path)
             req = SolveRequest(track=str(run.traj.scenario.get("track")), allocation=ONLINE_PREFIX + self.w_alloc.value,
                                limits=str(run.traj.scenario.get("limits") or "friction"), follow=str(path),
                                speed_scale=round(float(self.w_scale.value), 3), follow_label=run.name)
-        except Exception as exc:  # RequestError, TrajectoryError, OSError: shown in the GUI
+        except Exception as exc:  # FollowError, RequestError, TrajectoryError, OSError: shown in the GUI
             self.w_info.content = error_md(" ".join(str(exc).split()))
             return
         self.w_info.content = f"driving {esc(run.name)} with {esc(self.w_alloc.value)} in the worker …"
