@@ -195,10 +195,11 @@ class CircleCutsAllocator(SocpAllocator):
         """
         a = self.allocate(demand, state, invert=False)
         x = a.f_xy / self.s
-        xi, lam, nu, act_f, act_d = self._pol_in
+        xi, lam, nu, act_f, act_d, eta = self._pol_in  # eta: rear-curve rows (none: cuts refuse rear_steer="zero")
         xi[:] = x
         lam[:] = 0.0
         nu[:] = 0.0
+        eta[:] = 0.0
         act_f[:] = 1.0
         act_d[:] = 1.0
         o = self._pol()
