@@ -1,8 +1,9 @@
 """Cost of energy-limited laps and of a Pareto front (core.energy, core.study.pareto).
 
-    .venv/bin/python benchmarks/energy.py [--write]
+    .venv/bin/python benchmarks/energy.py [--before REF] [--write]
 
-In one process, same run (the machine is shared, so only ratios within a run mean much):
+In one run (the machine is shared, so only ratios within a run mean much), each Norisring solve in
+a fresh process (cold: the NLP built, the point-mass guess), wall and CPU time of the solve:
 
 * **baseline**: the Norisring at 3 m, motor limits, no energy model, cold (today's lap);
 * **energy, no budget**: the same with the energy model (brake split, battery state): its lap
@@ -12,6 +13,11 @@ In one process, same run (the machine is shared, so only ratios within a run mea
 * **front**: a 10-point optimal-allocation front of the hairpin at 5 m (``pareto_front``: the
   minimum-time run, the least energy within 1.3x its time, 9 budgets), its total wall time.
 
+``--before REF`` also solves the two energy runs with the code of the git revision REF (its
+``core`` and ``assets`` extracted by ``benchmarks/_baseline.py``), interleaved with this code's,
+so that a change's effect is measured in the same run (the baseline lap, without the energy model,
+is this code's).
+
 ``--write`` records the table with machine, date and load in the energy section of
 docs/benchmarks.md (between its markers).
 """
@@ -19,8 +25,10 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
+import json
 import os
 import platform
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -28,86 +36,122 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from _baseline import baseline_tree, resolve  # noqa: E402
 from _docsection import machine_use, write_section  # noqa: E402
 
-from core.mintime import MinTimeProblem, Scenario  # noqa: E402
-from core.mintime.problem import clear_transcription_cache  # noqa: E402
+from core.mintime import Scenario  # noqa: E402
 from core.study.pareto import pareto_front  # noqa: E402
 
 BEGIN, END = "<!-- energy:begin -->", "<!-- energy:end -->"
 NORI = dict(track="norisring", ds_m=3.0, limits="motors")
 
+_SOLVE = r"""
+import json, sys, time
+from core.mintime import MinTimeProblem, Scenario
+t0, c0 = time.perf_counter(), time.process_time()
+prob = MinTimeProblem(Scenario(**json.loads(sys.argv[1])))
+tr = prob.solve()
+wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+nlp = prob.transcription._nlp
+print(json.dumps({"wall_s": wall, "cpu_s": cpu, "iterations": tr.stats.iterations, "time_s": tr.duration_s,
+                  "energy_kwh": tr.stats.extra.get("energy_kwh"), "status": tr.stats.status,
+                  "n_variables": tr.stats.n_variables, "n_constraints": tr.stats.n_constraints,
+                  "jac_nnz": nlp.options["jac_g"].sparsity_out(1).nnz(), "hess_nnz": nlp.hessian_sparsity.nnz()}))
+"""
 
-def _cold(sc: Scenario):
-    clear_transcription_cache()
-    t0 = time.perf_counter()
-    traj = MinTimeProblem(sc).solve()
-    return traj, time.perf_counter() - t0
+
+def _cold(tree: Path, **kw) -> dict:
+    """One Norisring solve with the ``core`` under ``tree``, in a fresh process (cold: NLP built, point-mass guess)."""
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    r = subprocess.run([sys.executable, "-c", _SOLVE, json.dumps({**NORI, **kw})], cwd=tree, env=env,
+                       capture_output=True, text=True)
+    if r.returncode != 0:
+        raise SystemExit(f"solve {kw} with {tree} failed: {r.stderr.strip().splitlines()[-1:]}")
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def _row(case: str, code: str, run: str, r: dict, base: dict) -> str:
+    e = r["energy_kwh"]
+    return (f"| {case} | {code} | {run} | {r['wall_s']:.1f} | {r['wall_s'] / base['wall_s']:.2f} | {r['cpu_s']:.1f} | "
+            f"{r['cpu_s'] / base['cpu_s']:.2f} | {r['iterations']} | {r['iterations'] / max(base['iterations'], 1):.2f} | "
+            f"{r['wall_s'] / max(r['iterations'], 1):.3f} | {r['time_s']:.4f} | {'' if e is None else f'{e:.4f}'} | "
+            f"{r['jac_nnz']} / {r['hess_nnz']} | {r['status']} |")
+
+
+def _goal(r: dict, base: dict) -> str:
+    rw, rc, ri = (r[k] / max(base[k], 1e-9) for k in ("wall_s", "cpu_s", "iterations"))
+    return (f"wall x{rw:.2f} ({'met' if rw <= 1.5 else 'NOT met'}), CPU x{rc:.2f}, iterations x{ri:.2f} "
+            f"({'met' if ri <= 1.5 else 'NOT met'})")
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--before", metavar="REF", help="also solve the energy runs with the code of git revision REF")
     ap.add_argument("--write", action="store_true", help="record the table in docs/benchmarks.md")
     args = ap.parse_args()
+    old = None if args.before is None else (baseline_tree(args.before), resolve(args.before)[:7])
     load0 = os.getloadavg()[0]
-    rows = []
-    base, w_base = _cold(Scenario(**NORI))
-    rows.append(("norisring-3", "baseline (no energy model)", base, w_base, None))
-    acct, w_acct = _cold(Scenario(**NORI, energy=True))
-    e0 = acct.stats.extra["energy_kwh"]
-    rows.append(("norisring-3", "energy model, no budget", acct, w_acct, None))
-    budget = 0.9 * e0
-    bud, w_bud = _cold(Scenario(**NORI, energy_kwh=budget))
-    rows.append(("norisring-3", f"budget 0.9 E_0 = {budget:.4f} kWh, cold", bud, w_bud, budget))
+    base = _cold(ROOT)
+    runs = {}  # (code, run) -> result; the old code's run just before the new code's
+    for code, tree in ([("before", old[0])] if old else []) + [("this", ROOT)]:
+        runs[code, "energy"] = _cold(tree, energy=True)
+    for code, tree in ([("before", old[0])] if old else []) + [("this", ROOT)]:
+        runs[code, "budget"] = _cold(tree, energy_kwh=0.9 * runs[code, "energy"]["energy_kwh"])
     t0 = time.perf_counter()
     front = pareto_front(Scenario(track="hairpin", ds_m=5.0, limits="motors"), n_points=10, name="optimal")
     w_front = time.perf_counter() - t0
     load1 = os.getloadavg()[0]
-    lines = ["| case | run | wall (s) | wall / baseline | iterations | iterations / baseline | wall per iteration (s) | "
-             "lap time (s) | energy (kWh) | status |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
-    for case, run, tr, wall, _b in rows:
-        e = tr.stats.extra.get("energy_kwh")
-        lines.append(f"| {case} | {run} | {wall:.1f} | {wall / w_base:.2f} | {tr.stats.iterations} | "
-                     f"{tr.stats.iterations / max(base.stats.iterations, 1):.2f} | "
-                     f"{wall / max(tr.stats.iterations, 1):.2f} | {tr.duration_s:.4f} | "
-                     f"{'' if e is None else f'{e:.4f}'} | {tr.stats.status} |")
+    this = "this" if old is None else "this checkout"
+    lines = ["| case | code | run | wall (s) | wall / baseline | CPU (s) | CPU / baseline | iterations | "
+             "iterations / baseline | wall per iteration (s) | lap time (s) | energy (kWh) | "
+             "Jacobian / Hessian nonzeros | status |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+             _row("norisring-3", this, "baseline (no energy model)", base, base)]
+    for kind in ("energy", "budget"):
+        for code in (("before", "this") if old else ("this",)):
+            r = runs[code, kind]
+            label = ("energy model, no budget" if kind == "energy" else
+                     f"budget 0.9 E_0 = {0.9 * runs[code, 'energy']['energy_kwh']:.4f} kWh, cold")
+            lines.append(_row("norisring-3", old[1] if code == "before" else this, label, r, base))
     its = sum(p.iterations for p in front.points) + front.extra.get("slow_run", {}).get("iterations", 0)
-    lines.append(f"| hairpin-5 | 10-point optimal front ({len(front.solved)}/{len(front.points)} solved, "
-                 f"monotone: {front.monotone}) | {w_front:.1f} | {w_front / w_base:.2f} | {its} | | | "
+    lines.append(f"| hairpin-5 | {this} | 10-point optimal front ({len(front.solved)}/{len(front.points)} solved, "
+                 f"monotone: {front.monotone}) | {w_front:.1f} | {w_front / base['wall_s']:.2f} | | | {its} | | | | "
                  f"{front.points[0].time_s:.3f}-{front.solved[-1].time_s:.3f} | "
-                 f"{front.solved[-1].energy_kwh:.4f}-{front.points[0].energy_kwh:.4f} | |")
-    ratio_w, ratio_i = w_bud / w_base, bud.stats.iterations / max(base.stats.iterations, 1)
-    goal = (f"iterations {'met' if ratio_i <= 1.5 else 'NOT met'}, wall {'met' if ratio_w <= 1.5 else 'NOT met'}")
-    per_it = ratio_w / ratio_i
-    kkt = ((bud.stats.n_variables + bud.stats.n_constraints) / max(base.stats.n_variables + base.stats.n_constraints, 1))
+                 f"{front.solved[-1].energy_kwh:.4f}-{front.points[0].energy_kwh:.4f} | | |")
     table = "\n".join(lines)
+    bud, acct = runs["this", "budget"], runs["this", "energy"]
+    summary = f"Binding budget against the baseline lap: {_goal(bud, base)} (goal <= 1.5x)"
+    if old:
+        summary += (f"; with the code of {old[1]} in the same run: {_goal(runs['before', 'budget'], base)}; no budget: "
+                    f"{_goal(acct, base)} against {_goal(runs['before', 'energy'], base)} before")
     print(table)
-    print(f"budget vs baseline: wall x{ratio_w:.2f}, iterations x{ratio_i:.2f} (goal <= 1.5x: {goal}); "
-          f"load {load0:.1f} -> {load1:.1f}")
+    print(summary + f"; load {load0:.1f} -> {load1:.1f}")
     if args.write:
         import casadi
 
         now = _dt.datetime.now().strftime("%Y-%m-%d %H:%M")
+        per_it = (bud["cpu_s"] / max(bud["iterations"], 1)) / (base["cpu_s"] / max(base["iterations"], 1))
         block = "\n".join([
             BEGIN, "## Energy-limited laps and Pareto fronts (`benchmarks/energy.py`)", "",
             f"Measured {now} on `{platform.node()}`: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
             f"{machine_use(load0, load1)} (the ratios are within one run); "
             f"python {platform.python_version()}, casadi {casadi.__version__}. One run of the script.", "",
             "Norisring 3 m, 4WIM + 2WS, optimal allocation, motor limits, forward Euler, cold (NLP built, point-mass "
-            "guess). The budget is 0.9 x the energy of the unconstrained lap of the same run.", "",
+            "guess), each solve in a fresh process; CPU is the solving process's CPU time (what the load changes "
+            "least). The budget is 0.9 x the energy of the unconstrained lap of the same code in the same run."
+            + (f" Rows of code {old[1]}: the code before the change, run interleaved with this checkout's." if old else ""),
+            "",
             table, "",
-            f"Binding budget against the baseline lap: wall x{ratio_w:.2f}, iterations x{ratio_i:.2f} "
-            f"(goal <= 1.5x: {goal}). The energy model itself costs most of it: without a budget it needs "
-            f"x{acct.stats.iterations / max(base.stats.iterations, 1):.2f} the iterations with "
-            f"{acct.stats.n_variables} instead of {base.stats.n_variables} variables and {acct.stats.n_constraints} "
-            f"instead of {base.stats.n_constraints} constraints (brake torques, battery state, regeneration, battery-power, "
-            "tyre-dissipation and mid-step wheel-speed rows); the binding budget adds little to that. "
-            f"Per iteration the budget run costs x{per_it:.2f} the baseline's: IPOPT's KKT system has x{kkt:.2f} "
-            "the rows and columns, and each iteration evaluates and factorises the energy rows too (the cost per "
-            "iteration, not the iterations, stands between this run and the wall goal).",
+            summary + ".",
+            f"The energy model adds {acct['n_variables'] - base['n_variables']} variables (four motor torques and the "
+            f"battery state per node) and {acct['n_constraints'] - base['n_constraints']} constraints (friction-brake "
+            "sign, regeneration power, battery power, tyre dissipation, battery state and mid-step wheel speed rows): "
+            f"IPOPT's KKT system has x{(acct['n_variables'] + acct['n_constraints']) / (base['n_variables'] + base['n_constraints']):.2f} "
+            f"the rows and columns of the baseline's, x{acct['jac_nnz'] / base['jac_nnz']:.2f} its Jacobian and "
+            f"x{acct['hess_nnz'] / base['hess_nnz']:.2f} its Hessian nonzeros. Per iteration the budget run costs "
+            f"x{per_it:.2f} the baseline's CPU time.",
             *([f"The load changed from {load0:.1f} to {load1:.1f} during the run and the processes share 2 cores, so "
-               "the wall ratios carry the load's changes as well as the NLP's (see the wall per iteration); the "
+               "the wall ratios carry the load's changes as well as the NLP's (see the CPU columns); the "
                "iteration ratios do not depend on the load."]
               if abs(load1 - load0) > 0.1 * max(load0, 1.0) else []),
             END, ""])
