@@ -277,6 +277,7 @@ def bench_frame_micro(runs, res: dict) -> None:
 def bench_live(runs, res: dict) -> None:
     from playwright.sync_api import sync_playwright
 
+    from app import plots
     from app.dashboard import Dashboard
 
     print("2b/3. with a browser connected (in-process server), playing with a compared run")
@@ -290,6 +291,11 @@ def bench_live(runs, res: dict) -> None:
                 page = browser.new_page(viewport={"width": 1600, "height": 1000})
                 page.goto(f"http://127.0.0.1:{port}/")
                 page.get_by_text("km/h ·").first.wait_for(timeout=120_000)
+                # the first screen complete (the plots follow the first frame), then a moment of quiet
+                page.wait_for_function("(n) => { const g = [...document.querySelectorAll('.js-plotly-plot')]; "
+                                       "return g.length >= n && g.every((gd) => gd.querySelector("
+                                       "':scope > .tl-cursor, :scope > .tl-dot')); }",
+                                       arg=sum(p.shown is None for p in plots.PANEL_LIST), timeout=180_000, polling=100)
                 sess = next(iter(dash.sessions.values()))
                 page.wait_for_timeout(1500)
                 real_cursor = sess.bridge.cursor
@@ -368,7 +374,8 @@ def write(res: dict, m0: dict, m1: dict, runs) -> None:
              f"{old['frame_s']:.2f} s, ratio {res['frame_s'] / old['frame_s']:.2f}) "
              f"| < {FIRST_SCREEN_GOAL_S:g} s: {ok(res['frame_s'], FIRST_SCREEN_GOAL_S)} |",
              f"| → every plot drawn with its playback cursor | {res['plots_s']:.2f} s "
-             f"({res['plots_from_page_s']:.2f} s after the page was opened) {vs('plots_s')} | |",
+             f"({res['plots_from_page_s']:.2f} s after the page was opened; old {old['plots_s']:.2f} s, ratio "
+             f"{res['plots_s'] / old['plots_s']:.2f}) | |",
              f"| floor: a bare viser page (one line of text) from opening to the text shown | {res['bare_gui_s']:.2f} s | |",
              f"| one frame: interpolation (`PlaybackData.frame`) | {res['interp_ms']:.3f} ms | |",
              f"| one frame: building the plot-cursor message | {res['cursor_js_ms']:.3f} ms | |",
@@ -385,7 +392,13 @@ def write(res: dict, m0: dict, m1: dict, runs) -> None:
                   f"| switch to a cached run (server side) | {1e3 * sc['median']:.2f} ms median, {1e3 * sc['p95']:.1f} ms p95 "
                   f"| < {SWITCH_TARGET_MS:g} ms: {ok(1e3 * sc['p95'], SWITCH_TARGET_MS)} |",
                   f"| switch incl. the browser redrawing the plots (software WebGL) | {res['switch_browser_s']:.2f} s | |"]
-    lines += ["", "The plot cursor is a DOM overlay moved by a ~100-byte message per frame (`app/dashboard/browser.py`); "
+    lines += ["", "First screen: viser's default environment map kept the 3D canvas at 5 % opacity until its HDR "
+              "image was decoded, prefiltered and faded in over five rendered frames (the old first useful frame; in the "
+              "CDP trace one GPU flush of 12 s); `app/dashboard/firstscreen.py` lights the scene without it and without "
+              "shadow maps, reads viser's icons at start-up and sends plotly.js and the plots once the browser reports "
+              f"its first frame drawn. The floor says what is left to viser: its bare page takes {res['bare_gui_s']:.2f} s "
+              f"from opening to text drawn, the dashboard's first useful frame {res['frame_from_page_s']:.2f} s.",
+              "", "The plot cursor is a DOM overlay moved by a ~100-byte message per frame (`app/dashboard/browser.py`); "
               "the figures are never resent during playback. The p95 of a frame is set by the GIL (viser's websocket "
               "thread serialising messages) and by the load of the shared machine.", END]
     replace_doc_section(path, "\n".join(lines) + "\n", BEGIN, END)

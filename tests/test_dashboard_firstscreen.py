@@ -152,3 +152,24 @@ def test_the_plots_follow_the_first_frame_in_a_browser(monkeypatch, tmp_path):
                 browser.close()
     finally:
         dash.stop()
+
+
+def test_benchmarks_page_states_the_first_screen_it_measured():
+    """docs/benchmarks.md's dashboard section (benchmarks/dashboard.py --write): the first useful frame
+    against the same run's old first screen, its ratio and its verdict consistent with the figures,
+    every plot on its own line, the bare-viser floor."""
+    page = (ROOT / "docs" / "benchmarks.md").read_text()
+    sec = page.split("<!-- dashboard:begin -->", 1)[1].split("<!-- dashboard:end -->", 1)[0]
+    assert "TORQUELAB_FIRST_SCREEN=viser" in sec
+    m = re.search(r"\| → first useful frame: [^|]*\| ([\d.]+) s \(([\d.]+) s after the page was opened; old ([\d.]+) s, "
+                  r"ratio ([\d.]+)\) \| < 3 s: (met|\*\*missed\*\*) \|", sec)
+    assert m, "no first-useful-frame row"
+    new, from_page, old, ratio = (float(x) for x in m.groups()[:4])
+    assert from_page < new and ratio == pytest.approx(new / old, abs=0.006)
+    assert (m.group(5) == "met") == (new < 3.0)
+    p = re.search(r"\| → every plot drawn with its playback cursor \| ([\d.]+) s \(([\d.]+) s after the page was opened; "
+                  r"old ([\d.]+) s, ratio ([\d.]+)\)", sec)
+    assert p and float(p.group(1)) >= new and float(p.group(4)) == pytest.approx(float(p.group(1)) / float(p.group(3)),
+                                                                                  abs=0.006)
+    floor = re.search(r"\| floor: a bare viser page [^|]*\| ([\d.]+) s \|", sec)
+    assert floor and 0 < float(floor.group(1)) < from_page

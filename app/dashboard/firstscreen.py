@@ -6,7 +6,7 @@ profile; ``benchmarks/dashboard.py`` gives the figures), the first screen cost t
 * **viser's default environment map**: the client decodes an HDR JPEG, turns it into a
   prefiltered radiance map (PMREM: many full-screen blur passes) and keeps the 3D canvas at 5 %
   opacity until it has faded in over 5 rendered frames. In software WebGL that was one GPU
-  flush of 12 s under load, more than the rest of the first screen together. The dashboard's
+  flush of 12 s (of a 41 s first screen, under load) after the first frame. The dashboard's
   materials are flat-shaded colours, so an ambient light of the same strength replaces it
   (screenshots side by side look the same, the road a shade greyer);
 * **the default lights' shadow maps** (three cascades rendered every frame, while nothing in
