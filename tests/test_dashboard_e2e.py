@@ -138,9 +138,12 @@ def test_dashboard_in_a_browser(server, shots):
             slider = page.locator(f"[id='{for_id}']")
             sb = slider.bounding_box()
             page.mouse.click(sb["x"] + 0.6 * sb["width"], sb["y"] + sb["height"] / 2)
-            page.wait_for_timeout(800)
-            t_scrub = _readout_time(page)
             t_max = float(slider.get_by_role("slider").get_attribute("aria-valuemax"))
+            # the seek travels to the server and the readout back: up to seconds on a loaded machine
+            # (a fixed 800 ms wait read 0.00 s in a CI run at load 8)
+            end = time.monotonic() + 20.0
+            while (t_scrub := _readout_time(page)) <= 0.4 * t_max and time.monotonic() < end:
+                page.wait_for_timeout(200)
             assert 0.4 * t_max < t_scrub < 0.8 * t_max, (t_scrub, t_max)
 
             step[0] = "play"
