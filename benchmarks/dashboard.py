@@ -7,9 +7,9 @@
    it at 5 % until its environment map has faded in; goal: under 3 s on this machine with
    software WebGL) and every plot drawn with its playback cursor. The baseline in the same run:
    the same cold start with ``TORQUELAB_FIRST_SCREEN=viser`` (viser's environment map and
-   shadowed lights, plotly.js and the plots sent with the first frame: the dashboard before
-   ``app/dashboard/firstscreen.py``), interleaved; and the floor, a bare viser page with one
-   line of text.
+   shadowed lights, icons read on the first connect, plotly.js and the plots sent with the first
+   frame: the dashboard before ``app/dashboard/firstscreen.py``), interleaved; and the floor, a
+   bare viser page with one line of text.
 2. Server-side cost of one playback frame (target < 5 ms): interpolation alone, the scene
    update alone (no client), building the cursor message, and the whole ``Session.render``
    while a browser is connected and playing with a compared run (ghost car, cursors in every
@@ -210,8 +210,8 @@ def _bare_viser_gui_s() -> float:
 
 def bench_startup(res: dict, reps: int = 2) -> None:
     """First screen of the new dashboard (``TORQUELAB_FIRST_SCREEN=fast``) and of the former one
-    (``viser``: viser's environment map and shadows, plotly.js and the plots with the first
-    frame; the baseline), ``reps`` cold starts each, interleaved; medians. Also the bare-viser floor."""
+    (``viser``: viser's environment map and shadows, icons read on the first connect, plotly.js
+    and the plots with the first frame; the baseline), ``reps`` cold starts each, interleaved; medians. Also the bare-viser floor."""
     print("1. torquelab serve -> first screen (headless Chromium, software WebGL; timed in the page); "
           f"TORQUELAB_FIRST_SCREEN=fast (new) and viser (old), {reps} cold starts each, interleaved")
     runs: dict[str, list[dict]] = {v: [] for v in FIRST_SCREEN_VARIANTS}
@@ -364,7 +364,7 @@ def write(res: dict, m0: dict, m1: dict, runs) -> None:
              f"optimal/causal pair ({runs[0].n_samples} samples), {len(plots.PANEL_LIST)} plot panels. First screen: "
              f"median of {res['startup_reps']} cold starts (server and browser) each of the new first screen "
              f"(`app/dashboard/firstscreen.py`) and the old one (`TORQUELAB_FIRST_SCREEN=viser`: viser's environment map "
-             f"and shadowed lights, plotly.js and the plots with the first frame), interleaved; each milestone timed in "
+             f"and shadowed lights, viser's icons read on the first connect, plotly.js and the plots with the first frame), interleaved; each milestone timed in "
              f"the page when it is first drawn (two animation frames after it holds), from `torquelab serve`'s start.", "",
              "| measure | figure | target |", "|---|---|---|",
              f"| `torquelab serve` → HTTP answering | {res['http_s']:.2f} s | |",

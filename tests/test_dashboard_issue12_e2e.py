@@ -238,7 +238,8 @@ def test_refused_inputs_are_shown_next_to_the_field(pages, tmp_path):
     p = plot(page, "speed")
     page.mouse.click(p["left"] + p["x0"] + 0.5 * p["xlen"], p["top"] + p["y0"] + 0.5 * p["ylen"])
     expect(refused_t).to_have_count(0)
-    assert readout(page)[0] > t_before
+    # (the line is hidden at the seek, the readout follows with the next playback frame)
+    wait_until(lambda: readout(page)[0] > t_before, what="the readout past the time before the click")
 
     # a bad upload: one red line naming the file, viser's success toast hidden
     bad = tmp_path / "bad_track.csv"

@@ -242,13 +242,16 @@ class Dashboard:
         validators and the example's figures)."""
         from app.dashboard.tabs import TABS
 
-        firstscreen.warm_icons(firstscreen.GUI_ICONS + tuple(t.icon for t in TABS))
+        fast = firstscreen.mode() == "fast"  # (viser: the former warm-up, the benchmark's baseline)
+        if fast:
+            firstscreen.warm_icons(firstscreen.GUI_ICONS + tuple(t.icon for t in TABS))
         runs = self.store.list()
         if runs:
             first = runs[0]
             second = next((r for r in runs[1:] if r.origin == first.origin), None)
             first.data  # noqa: B018
-            first.geometry  # noqa: B018 (imports the vehicle parameters' module)
+            if fast:
+                first.geometry  # noqa: B018 (imports the vehicle parameters' module)
             first.figures_json(second)
 
     # jobs ----------------------------------------------------------------------------

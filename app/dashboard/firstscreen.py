@@ -19,8 +19,8 @@ profile; ``benchmarks/dashboard.py`` gives the figures), the first screen cost t
   background tab draws no frames); plotly.js goes out with them.
 
 ``TORQUELAB_FIRST_SCREEN=viser`` restores the former behaviour (viser's environment map and
-shadowed lights, plotly.js first and the plots with the first frame): the same-run baseline of
-the dashboard benchmark.
+shadowed lights, plotly.js first and the plots with the first frame, no icons read at start-up):
+the same-run baseline of the dashboard benchmark.
 """
 from __future__ import annotations
 
