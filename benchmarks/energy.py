@@ -1,6 +1,6 @@
 """Cost of energy-limited laps and of a Pareto front (core.energy, core.study.pareto).
 
-    .venv/bin/python benchmarks/energy.py [--before REF] [--write]
+    .venv/bin/python benchmarks/energy.py [--reps N] [--before REF] [--write]
 
 In one run (the machine is shared, so only ratios within a run mean much), each Norisring solve in
 a fresh process (cold: the NLP built, the point-mass guess), wall and CPU time of the solve:
@@ -13,7 +13,9 @@ a fresh process (cold: the NLP built, the point-mass guess), wall and CPU time o
 * **front**: a 10-point optimal-allocation front of the hairpin at 5 m (``pareto_front``: the
   minimum-time run, the least energy within 1.3x its time, 9 budgets), its total wall time.
 
-``--before REF`` also solves the two energy runs with the code of the git revision REF (its
+``--reps N`` repeats the Norisring solves N times (in reverse order every other time) and
+reports each row's median wall and CPU time: one cold solve on a shared machine can be slowed
+by half by a neighbour's burst. ``--before REF`` also solves the two energy runs with the code of the git revision REF (its
 ``core`` and ``assets`` extracted by ``benchmarks/_baseline.py``), interleaved with this code's,
 so that a change's effect is measured in the same run (the baseline lap, without the energy model,
 is this code's).
@@ -28,6 +30,7 @@ import datetime as _dt
 import json
 import os
 import platform
+import statistics
 import subprocess
 import sys
 import time
@@ -70,6 +73,12 @@ def _cold(tree: Path, **kw) -> dict:
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
+def _median(results: list[dict]) -> dict:
+    """The first repetition's result with the median wall and CPU time of all of them."""
+    return {**results[0], "wall_s": statistics.median(r["wall_s"] for r in results),
+            "cpu_s": statistics.median(r["cpu_s"] for r in results), "reps": len(results)}
+
+
 def _row(case: str, code: str, run: str, r: dict, base: dict) -> str:
     e = r["energy_kwh"]
     return (f"| {case} | {code} | {run} | {r['wall_s']:.1f} | {r['wall_s'] / base['wall_s']:.2f} | {r['cpu_s']:.1f} | "
@@ -87,16 +96,23 @@ def _goal(r: dict, base: dict) -> str:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--before", metavar="REF", help="also solve the energy runs with the code of git revision REF")
+    ap.add_argument("--reps", type=int, default=1, help="repeat the Norisring solves, report median times")
     ap.add_argument("--write", action="store_true", help="record the table in docs/benchmarks.md")
     args = ap.parse_args()
+    if args.reps < 1:
+        ap.error(f"--reps must be a positive integer, got {args.reps}")
     old = None if args.before is None else (baseline_tree(args.before), resolve(args.before)[:7])
     load0 = os.getloadavg()[0]
-    base = _cold(ROOT)
-    runs = {}  # (code, run) -> result; the old code's run just before the new code's
-    for code, tree in ([("before", old[0])] if old else []) + [("this", ROOT)]:
-        runs[code, "energy"] = _cold(tree, energy=True)
-    for code, tree in ([("before", old[0])] if old else []) + [("this", ROOT)]:
-        runs[code, "budget"] = _cold(tree, energy_kwh=0.9 * runs[code, "energy"]["energy_kwh"])
+    codes = ([("before", old[0])] if old else []) + [("this", ROOT)]
+    samples: dict = {}  # (code, run) -> results of the repetitions; the old code's run next to the new code's
+    for rep in range(args.reps):  # the first in this order: a budget needs its code's E_0
+        order = [("this", ROOT, "baseline")] + [(c, t, "energy") for c, t in codes] + [(c, t, "budget") for c, t in codes]
+        for code, tree, kind in (order if rep % 2 == 0 else order[::-1]):
+            kw = ({} if kind == "baseline" else {"energy": True} if kind == "energy"
+                  else {"energy_kwh": 0.9 * samples[code, "energy"][0]["energy_kwh"]})
+            samples.setdefault((code, kind), []).append(_cold(tree, **kw))
+    runs = {key: _median(rs) for key, rs in samples.items()}
+    base = runs["this", "baseline"]
     t0 = time.perf_counter()
     front = pareto_front(Scenario(track="hairpin", ds_m=5.0, limits="motors"), n_points=10, name="optimal")
     w_front = time.perf_counter() - t0
@@ -135,7 +151,8 @@ def main() -> int:
             BEGIN, "## Energy-limited laps and Pareto fronts (`benchmarks/energy.py`)", "",
             f"Measured {now} on `{platform.node()}`: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
             f"{machine_use(load0, load1)} (the ratios are within one run); "
-            f"python {platform.python_version()}, casadi {casadi.__version__}. One run of the script.", "",
+            f"python {platform.python_version()}, casadi {casadi.__version__}. One run of the script"
+            + (f", {args.reps} repetitions of each Norisring solve (median times)." if args.reps > 1 else "."), "",
             "Norisring 3 m, 4WIM + 2WS, optimal allocation, motor limits, forward Euler, cold (NLP built, point-mass "
             "guess), each solve in a fresh process; CPU is the solving process's CPU time (what the load changes "
             "least). The budget is 0.9 x the energy of the unconstrained lap of the same code in the same run."
