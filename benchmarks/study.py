@@ -1,6 +1,6 @@
 """Studies on one machine: serial against a pool of 2 against Dask with 2 workers; continuation; sensitivities.
 
-    .venv/bin/python benchmarks/study.py [--quick] [--write]
+    .venv/bin/python benchmarks/study.py [--quick] [--rounds N] [--write]
 
 1. **Executors** (issue 10 item 9): the 48-case study hairpin x 3 powertrains x 2 allocations x 8
    friction values (0.5 to 1.2; 100 km/h entry, friction limits, 5 m Euler), run in a fresh
@@ -58,7 +58,7 @@ EXECUTOR_RUNS = (("serial", {"executor": "serial"}), ("pool-2", {"executor": "po
                  ("dask-2", {"executor": "dask", "workers": 2}))
 
 
-def run_executors(mus, tmp: Path, rounds: int = 2) -> dict:
+def run_executors(mus, tmp: Path, rounds: int = 3) -> dict:
     """Each executor ``rounds`` times, interleaved (serial, pool, dask, then dask, pool, serial, ...) so
     that a drift of the host's speed during the benchmark touches all three alike; medians reported."""
     st = study(mus)
@@ -80,7 +80,7 @@ def run_executors(mus, tmp: Path, rounds: int = 2) -> dict:
         walls = sorted(x["wall"] for x in rr)
         med = walls[len(walls) // 2] if len(walls) % 2 else 0.5 * (walls[len(walls) // 2 - 1] + walls[len(walls) // 2])
         its = [x["iterations"] for x in rr]
-        out[name] = dict(rr[0], wall=med, walls=[x["wall"] for x in rr], iterations_all=its, iterations=sum(its) / len(its),
+        out[name] = dict(rr[0], rows_all=[x["rows"] for x in rr], wall=med, walls=[x["wall"] for x in rr], iterations_all=its, iterations=sum(its) / len(its),
                          ok=min(x["ok"] for x in rr), load="; ".join(x["load"] for x in rr))
     load0 = _load()
     t0 = time.perf_counter()
@@ -90,6 +90,35 @@ def run_executors(mus, tmp: Path, rounds: int = 2) -> dict:
     print(f"cold     {cold.n_ok}/{cold.n_cases} solved, {out['cold']['wall']:7.1f} s, {cold.iterations} iterations "
           f"(pool of 2, no continuation)", flush=True)
     return out
+
+
+def _schedule_notes(ex: dict) -> list[str]:
+    """Why a parallel round took more IPOPT iterations than the executor's quickest round: the
+    cases whose iterations differ most, and whether each was warm-started (from which case) or cold."""
+    notes = []
+    for name in ("pool-2", "dask-2"):
+        e = ex[name]
+        its = e["iterations_all"]
+        best = its.index(min(its))
+        ref = {r["case"]: r for r in e["rows_all"][best]}
+        for k, rows in enumerate(e["rows_all"]):
+            if its[k] == its[best]:
+                continue
+            diffs = sorted(((int(r["iterations"] or 0) - int(ref[r["case"]]["iterations"] or 0), r) for r in rows
+                            if r["case"] in ref), key=lambda d: -abs(d[0]))
+            d, r = diffs[0]
+            o = ref[r["case"]]
+
+            def how(row):
+                return "cold" if row.get("warm_from") is None else f"warm-started from case {row['warm_from']}"
+            notes.append(f"{name} round {k + 1}: {its[k]} IPOPT iterations against {its[best]} in round {best + 1}; "
+                         f"most of it case {r['case']} ({r['powertrain']}, {r['allocation']}, mu {r['mu']:g}): "
+                         f"{r['iterations']} iterations {how(r)} against {o['iterations']} {how(o)} "
+                         f"({d:+d}; the worker that took its chain's upper half decides which).")
+    if notes:
+        notes = ["", "Which worker runs a case depends on the timing (a worker with nothing queued takes the upper half "
+                 "of another's chain), and so does whether a case is warm-started: " + " ".join(notes)]
+    return notes
 
 
 def sensitivity_cost(ds_m: float = 5.0) -> dict:
@@ -151,7 +180,7 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="12 cases instead of 48")
     ap.add_argument("--write", action="store_true", help="record the figures in docs/benchmarks.md")
     ap.add_argument("--skip-sensitivity", action="store_true")
-    ap.add_argument("--rounds", type=int, default=2, help="interleaved rounds of the three executors (medians)")
+    ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds of the three executors (medians)")
     args = ap.parse_args()
     mus = MU_48[4:6] if args.quick else MU_48
     mach = machine()
@@ -185,6 +214,7 @@ def main() -> int:
               "worker with nothing queued takes the upper half of another worker's chain and starts it cold (the "
               "warm starts along mu follow a slower branch of local optima from mu 0.5 on, docs/studies.md, so the "
               "split chains also take fewer iterations)."]
+    lines += _schedule_notes(ex)
     warm_rows = {r["case"]: r for r in ex["pool-2"]["rows"]}
     cold_rows = {r["case"]: r for r in ex["cold"]["rows"]}
     warmed = [c for c, r in warm_rows.items() if r.get("warm_from") is not None]

@@ -52,3 +52,25 @@ def test_issue13_table_follows_a_changed_figure():
     assert t != mod.table(PAGE) and "1.00 sim-s/s" in t and ">= 20: **not met**" in t
     with pytest.raises(mod.SummaryError, match="no mintime section"):
         mod.table(PAGE.replace("<!-- mintime:begin -->", ""))
+
+
+def test_study_benchmark_names_the_case_a_slower_schedule_spent_on():
+    """benchmarks/study.py explains a parallel round with more IPOPT iterations than the executor's
+    quickest: the case whose iterations differ most, warm-started or cold in each round."""
+    mod = load_script(ROOT / "benchmarks" / "study.py")
+
+    def rows(warm42: bool) -> list[dict]:
+        base = [{"case": c, "iterations": 20, "warm_from": c - 1, "powertrain": "axle-diff", "allocation": "causal",
+                 "mu": 0.5 + 0.1 * (c - 40)} for c in (40, 41, 42, 43)]
+        base[0]["warm_from"] = None
+        base[2].update(iterations=999 if warm42 else 104, warm_from=41 if warm42 else None)
+        return base
+
+    quick = {"iterations_all": [884, 1779], "rows_all": [rows(False), rows(True)]}
+    notes = mod._schedule_notes({"pool-2": quick, "dask-2": {"iterations_all": [884], "rows_all": [rows(False)]}})
+    text = " ".join(notes)
+    assert "pool-2 round 2: 1779 IPOPT iterations against 884 in round 1" in text
+    assert "case 42 (axle-diff, causal, mu 0.7): 999 iterations warm-started from case 41 against 104 cold (+895" in text
+    assert "dask-2" not in text
+    assert mod._schedule_notes({"pool-2": {"iterations_all": [5, 5], "rows_all": [rows(False), rows(False)]},
+                                "dask-2": {"iterations_all": [5], "rows_all": [rows(False)]}}) == []
