@@ -288,3 +288,23 @@ def test_a_solve_never_runs_in_the_dashboard_process():
     assert out["state"] == DONE, out["message"]
     assert out["worker"] is not None and out["worker"] != out["me"]
     assert out["solver_here"] == []
+
+
+def test_worker_whose_dashboard_is_gone_exits_quietly():
+    """The dashboard stopped (closed the pipe) while its worker was still starting: the worker's
+    "ready" meets a closed pipe and it exits 0 with nothing on stderr (no BrokenPipeError traceback
+    in the server log of a `make serve` stopped with Ctrl-C or SIGTERM)."""
+    import os
+    import subprocess
+
+    root = Path(__file__).resolve().parent.parent
+    proc = subprocess.Popen([sys.executable, "-m", "app.dashboard.worker"], cwd=root, stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            env=dict(os.environ, PYTHONPATH=str(root)))
+    proc.stdout.close()  # the reader is gone before the worker says "ready"
+    try:
+        _, err = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, err.decode()[-2000:]
+    assert b"Traceback" not in err and b"BrokenPipe" not in err, err.decode()[-2000:]

@@ -167,5 +167,21 @@ def main() -> int:
             break
 
 
+def _quiet_exit_on_closed_pipe() -> int:
+    """The dashboard closed our stdout (stopped, killed, or gone while we started): there is nobody
+    to report to. Point the protocol stream at /dev/null so that the interpreter's final flush does
+    not raise again, and exit without a traceback."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
+    return 0
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    try:
+        code = main()
+    except BrokenPipeError:
+        code = _quiet_exit_on_closed_pipe()
+    sys.exit(code)
