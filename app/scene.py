@@ -342,9 +342,21 @@ class RunScene:
     :class:`FrameState` each playback frame.
     """
 
-    def __init__(self, scene, geom: carmesh.CarGeometry | None = None, prefix: str = "/tl") -> None:
+    OVERLAYS = ("circles", "arrows", "bars", "fault_rings", "gamma_label")
+    """Handles of the per-wheel overlays (friction circles, force arrows, torque bars, fault rings,
+    the torque-share label): built hidden when ``overlays_visible`` is False, shown by
+    :meth:`show_overlays`."""
+
+    def __init__(self, scene, geom: carmesh.CarGeometry | None = None, prefix: str = "/tl", *,
+                 material: str = "standard", overlays_visible: bool = True) -> None:
+        """``material``: viser's mesh material for the car, the road and the ghosts (``standard``,
+        ``toon3``, ``toon5``); ``overlays_visible``: False builds the :data:`OVERLAYS` hidden (a
+        hidden object's shaders are compiled when it is first shown: the first screen,
+        ``app/dashboard/firstscreen.py``)."""
         self.scene = scene
         self.prefix = prefix
+        self.material = material
+        self.overlays_visible = bool(overlays_visible)
         self.geom = geom or carmesh.CarGeometry()
         self.track_key: object = None
         self.handles: dict[str, object] = {}
@@ -374,27 +386,30 @@ class RunScene:
         self.handles["car"] = car
         for i, part in enumerate(carmesh.body_parts(g)):
             sc.add_mesh_simple(f"{p}/car/body{i}", part.vertices, part.faces, color=part.color,
-                               flat_shading=True, cast_shadow=False, receive_shadow=False)
+                               flat_shading=True, cast_shadow=False, receive_shadow=False, material=self.material)
         tyre, rim = carmesh.wheel_parts(g)
         pos = g.wheel_positions_m
         ident = np.tile([1.0, 0, 0, 0], (4, 1))
         self.handles["tyres"] = sc.add_batched_meshes_simple(
             f"{p}/car/tyres", tyre.vertices, tyre.faces, batched_wxyzs=ident, batched_positions=pos,
-            batched_colors=tyre.color, flat_shading=True, cast_shadow=False, receive_shadow=False, lod="off")
+            batched_colors=tyre.color, flat_shading=True, cast_shadow=False, receive_shadow=False, lod="off",
+            material=self.material)
         self.handles["rims"] = sc.add_batched_meshes_simple(
             f"{p}/car/rims", rim.vertices, rim.faces, batched_wxyzs=ident, batched_positions=pos,
-            batched_colors=rim.color, flat_shading=True, cast_shadow=False, receive_shadow=False, lod="off")
+            batched_colors=rim.color, flat_shading=True, cast_shadow=False, receive_shadow=False, lod="off",
+            material=self.material)
         # Friction circles and force arrows float above each wheel, in the body frame, pushed
         # outboard so that neighbouring circles do not overlap.
         side = np.sign(pos[:, 1])
         self._hud_xy = np.stack([pos[:, 0], pos[:, 1] + side * HUD_OUTBOARD_M], axis=1)
         self._circle = unit_circle()
         pts, cols = self._circle_geometry(np.full(4, CIRCLE_RADIUS_STATIC_M), np.zeros(4))
+        shown = self.overlays_visible
         self.handles["circles"] = sc.add_line_segments(f"{p}/car/circles", pts, cols, thickness=3.0,
-                                                       thickness_units="screen")
+                                                       thickness_units="screen", visible=shown)
         self.handles["arrows"] = sc.add_arrows(
             f"{p}/car/forces", self._arrow_points(np.zeros((4, 2))), utilisation_colors(np.zeros(4)),
-            shaft_radius=0.035, head_radius=0.08, head_length=0.14)
+            shaft_radius=0.035, head_radius=0.08, head_length=0.14, visible=shown)
         # Torque bars: outboard of each wheel, standing on the ground; green drive, red brake.
         side = np.sign(pos[:, 1])
         self._bar_xy = np.stack([pos[:, 0], pos[:, 1] + side * (g.wheel_width_m / 2 + 0.22)], axis=1)
@@ -402,17 +417,25 @@ class RunScene:
         self.handles["bars"] = sc.add_batched_meshes_simple(
             f"{p}/car/torque_bars", v, f, batched_wxyzs=ident, batched_positions=self._bar_positions(np.zeros(4)),
             batched_scales=self._bar_scales(np.zeros(4)), batched_colors=self._bar_colors(np.zeros(4)),
-            cast_shadow=False, receive_shadow=False, lod="off")
+            cast_shadow=False, receive_shadow=False, lod="off", material=self.material, visible=shown)
         # a ring on the ground around each faulted wheel (collapsed onto the wheel while it is healthy)
         self._faulted = np.zeros(4, bool)
         self.handles["fault_rings"] = sc.add_line_segments(
             f"{p}/car/fault_rings", self._fault_ring_points(self._faulted), FAULT_COLOR, thickness=5.0,
-            thickness_units="screen")
+            thickness_units="screen", visible=shown)
         # the torque-share label sits on the ground ahead of the front axle, never over the car
         self.handles["gamma_label"] = sc.add_label(
             f"{p}/car/gamma", "", position=(float(np.max(pos[:, 0])) + 2.2, 0.0, 0.1),
-            font_screen_scale=0.8, anchor="center-left")
+            font_screen_scale=0.8, anchor="center-left", visible=shown)
         self._label_text = ""
+
+    def show_overlays(self) -> None:
+        """Show the per-wheel :data:`OVERLAYS` built hidden (and build any later car with them shown)."""
+        self.overlays_visible = True
+        for name in self.OVERLAYS:
+            h = self.handles.get(name)
+            if h is not None and not h.visible:
+                h.visible = True
 
     def set_geometry(self, geom: carmesh.CarGeometry) -> None:
         """Rebuild the car if the vehicle's dimensions changed."""
@@ -434,7 +457,8 @@ class RunScene:
         sc, p = self.scene, self.prefix
         rg = road_geometry(track)
         self.handles["road"] = sc.add_mesh_simple(f"{p}/road", rg.vertices, rg.faces, color=(95, 98, 105),
-                                                  side="double", cast_shadow=False, receive_shadow=False)
+                                                  side="double", cast_shadow=False, receive_shadow=False,
+                                                  material=self.material)
         lift = np.array([0.0, 0.0, 0.02], np.float32)
         edges = np.concatenate([polyline_segments(rg.left + lift, rg.closed), polyline_segments(rg.right + lift, rg.closed)])
         self.handles["edges"] = sc.add_line_segments(f"{p}/edges", edges, (245, 245, 245), thickness=0.25)
@@ -471,7 +495,7 @@ class RunScene:
             length = float(g.cog_to_front_m + g.cog_to_rear_m + 1.0)
             self.handles[f"ghost{k}"] = sc.add_box(
                 f"{p}/ghost{k}", color=color, dimensions=(length, float(g.track_width_m) + 0.3, 0.9), opacity=0.3,
-                position=(0.0, 0.0, 0.45), cast_shadow=False, receive_shadow=False)
+                position=(0.0, 0.0, 0.45), cast_shadow=False, receive_shadow=False, material=self.material)
             self.n_ghosts += 1
         self.bar_m_per_nm = data.bar_m_per_nm
         # where each fault of a closed-loop run happened: a post on the track with its label

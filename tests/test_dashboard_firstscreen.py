@@ -23,6 +23,13 @@ def test_mode_from_the_environment(monkeypatch):
         firstscreen.mode()
 
 
+def test_mesh_material_follows_the_mode(monkeypatch):
+    monkeypatch.delenv(firstscreen.ENV, raising=False)
+    assert firstscreen.mesh_material() == firstscreen.FAST_MESH_MATERIAL == "toon3"
+    monkeypatch.setenv(firstscreen.ENV, "viser")
+    assert firstscreen.mesh_material() == "standard"
+
+
 def _lighting_messages(monkeypatch) -> list:
     """The messages ``configure_lighting`` queues on a real viser server's scene."""
     import viser
@@ -148,6 +155,9 @@ def test_the_plots_follow_the_first_frame_in_a_browser(monkeypatch, tmp_path):
                 (sess,) = dash.sessions.values()
                 assert sess.plots_released_by == "painted"
                 assert len(sess.w_plots) >= 8
+                # the per-wheel overlays, built hidden, were shown with the plots; the meshes are toon
+                assert sess.scene.material == firstscreen.FAST_MESH_MATERIAL
+                assert all(sess.scene.handles[n].visible for n in sess.scene.OVERLAYS)
             finally:
                 browser.close()
     finally:

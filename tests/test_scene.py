@@ -228,3 +228,37 @@ def test_scene_marks_the_faulted_wheel_from_the_fault_time(server):
     rs.show_run(scene.PlaybackData(a))
     assert not [n for n in rs.handles if n.startswith("fault_post")]
     assert "motor fault" in scene.scene_legend_html()
+
+
+def test_overlays_built_hidden_are_shown_once_and_meshes_take_the_material(server, monkeypatch):
+    """The first screen (app/dashboard/firstscreen.py): a RunScene built with overlays_visible=False
+    has every per-wheel overlay hidden (the car itself shown) until show_overlays(); a car rebuilt
+    afterwards has them shown; every mesh is sent with the material asked for."""
+    sent: list = []
+    real = server.scene._websock_interface.queue_message
+
+    def spy(msg):
+        sent.append(msg)
+        real(msg)
+
+    monkeypatch.setattr(server.scene._websock_interface, "queue_message", spy)
+    rs = scene.RunScene(server.scene, prefix="/hidden", material="toon3", overlays_visible=False)
+    rs.show_track(CircleTrack(), key="circle")
+    rs.show_run(scene.PlaybackData(circle_run(speed_mps=12.0)), [scene.PlaybackData(circle_run(speed_mps=13.0))])
+    for name in scene.RunScene.OVERLAYS:
+        assert rs.handles[name].visible is False, name
+    assert rs.handles["car"].visible and rs.handles["tyres"].visible and rs.handles["road"].visible
+    materials = {getattr(m.props, "material", None) for m in sent if hasattr(getattr(m, "props", None), "material")}
+    assert materials == {"toon3"}, materials  # body parts, tyres, rims, bars, road, ghost
+    with server.atomic():
+        rs.update(scene.PlaybackData(circle_run(speed_mps=12.0)).frame(0.5))  # the hidden overlays still follow
+    rs.show_overlays()
+    for name in scene.RunScene.OVERLAYS:
+        assert rs.handles[name].visible is True, name
+    rs.set_geometry(carmesh.CarGeometry(track_width_m=1.7))
+    assert all(rs.handles[name].visible for name in scene.RunScene.OVERLAYS)
+    # the default: shown from the start, viser's standard material
+    sent.clear()
+    rs2 = scene.RunScene(server.scene, prefix="/shown")
+    assert all(rs2.handles[name].visible for name in scene.RunScene.OVERLAYS)
+    assert {m.props.material for m in sent if hasattr(getattr(m, "props", None), "material")} == {"standard"}

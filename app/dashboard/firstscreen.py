@@ -18,8 +18,19 @@ profile; ``benchmarks/dashboard.py`` gives the figures), the first screen cost t
   :mod:`app.dashboard.browser`), or after :data:`PLOTS_FALLBACK_S` without that report (a
   background tab draws no frames); plotly.js goes out with them.
 
+* **the scene's shader programs**: SwiftShader compiles each WebGL program on the CPU before
+  the first frame. Skipping the whole 3D scene took 1.2-1.3 s off the first useful frame (the
+  car, road and lines being what that frame is for); drawing the meshes with three.js'
+  ``MeshToonMaterial`` (viser's ``toon3``; flat colours, as the dashboard's are) instead of its
+  physically based ``MeshStandardMaterial`` about 0.55 s, and building the per-wheel overlays
+  (friction circles, force arrows, torque bars, fault rings, the torque-share label) hidden, so
+  that their programs compile only when they are shown with the plots, about 0.35 s more
+  (median of 4 cold starts each, interleaved, load 2: 4.31 s -> 3.75 s -> 3.42 s from the page
+  opening to the first useful frame).
+
 ``TORQUELAB_FIRST_SCREEN=viser`` restores the former behaviour (viser's environment map and
-shadowed lights, plotly.js first and the plots with the first frame, no icons read at start-up):
+shadowed lights, plotly.js first and the plots with the first frame, no icons read at start-up,
+physically based materials and the overlays drawn with the first frame):
 the same-run baseline of the dashboard benchmark.
 """
 from __future__ import annotations
@@ -36,6 +47,11 @@ PAINTED_NOTE = "painted"
 """What the browser writes into the session's hidden field once it has drawn its first frame."""
 
 
+FAST_MESH_MATERIAL = "toon3"
+"""viser's mesh material for the car, the road and the ghost cars in ``fast`` mode (three.js'
+``MeshToonMaterial``: a smaller shader than the default ``standard``, ``MeshStandardMaterial``)."""
+
+
 class FirstScreenError(ValueError):
     """A bad :data:`ENV` value."""
 
@@ -46,6 +62,11 @@ def mode() -> str:
     if v not in ("fast", "viser"):
         raise FirstScreenError(f"{ENV}={v!r}: use 'fast' or 'viser'")
     return v
+
+
+def mesh_material() -> str:
+    """The scene's mesh material: :data:`FAST_MESH_MATERIAL` (``fast``) or viser's ``standard``."""
+    return FAST_MESH_MATERIAL if mode() == "fast" else "standard"
 
 
 def configure_lighting(scene) -> None:

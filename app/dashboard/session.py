@@ -98,7 +98,9 @@ class Session:
             self.bridge = Bridge(self.client, self.seek_x, self.front.pick, max_upload_bytes=MAX_UPLOAD_BYTES,
                                  on_upload_refused=self._upload_refused_in_browser,
                                  on_painted=lambda: self.release_plots("painted"))
-            self.scene = RunScene(self.client.scene)
+            # fast: the per-wheel overlays are built hidden and shown with the plots (release_plots)
+            self.scene = RunScene(self.client.scene, material=firstscreen.mesh_material(),
+                                  overlays_visible=not self._plots_held)
             self._build_gui()
             self.on_runs_changed(select_latest=True)
             if self._plots_held:
@@ -108,15 +110,17 @@ class Session:
                 timer.start()
 
     def release_plots(self, reason: str) -> None:
-        """Send plotly.js and the plots, once: ``reason`` ``"painted"`` (the browser drew its first
-        frame) or ``"fallback"`` (it has not said so within
-        :data:`~app.dashboard.firstscreen.PLOTS_FALLBACK_S`)."""
+        """Show the scene's per-wheel overlays and send plotly.js and the plots, once: ``reason``
+        ``"painted"`` (the browser drew its first frame) or ``"fallback"`` (it has not said so
+        within :data:`~app.dashboard.firstscreen.PLOTS_FALLBACK_S`)."""
         with self.lock:
             if not self._plots_held:
                 return
             self._plots_held = False
             self.plots_released_by = reason
             try:
+                if getattr(self, "scene", None) is not None:
+                    self.scene.show_overlays()
                 send_plotly_js(self.client)
                 if self.run is not None:
                     self._send_plots()
