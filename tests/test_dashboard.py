@@ -157,3 +157,40 @@ def test_serve_with_a_bad_example_is_a_one_line_error(example, tmp_path):
     assert "Traceback" not in res.stderr
     (line,) = [l for l in res.stderr.splitlines() if l.strip()]
     assert line.startswith("torquelab: error: example") and example in line
+
+
+def test_the_page_is_served_while_the_solver_side_starts_and_a_failed_start_frees_the_port(tmp_path, monkeypatch):
+    """viser's server answers first (the browser loads the page while the runs, the worker and the
+    session's modules start); a start that fails (a bad --example) stops the server it had started."""
+    import threading
+    import urllib.request
+
+    import app.dashboard as dmod
+
+    gate, entered = threading.Event(), threading.Event()
+    real = dmod.resolve_example
+
+    def slow(example):
+        entered.set()
+        assert gate.wait(60)
+        return real(example)
+
+    monkeypatch.setattr(dmod, "resolve_example", slow)
+    port = free_port()
+    box: dict = {}
+    t = threading.Thread(target=lambda: box.setdefault("dash", Dashboard(port=port, example=None, cache_dir=None,
+                                                                          verbose=False)))
+    t.start()
+    try:
+        assert entered.wait(60)
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=10) as r:  # solver side not started yet
+            assert r.status == 200
+        assert "dash" not in box
+    finally:
+        gate.set()
+        t.join(60)
+    box["dash"].stop()
+    monkeypatch.setattr(dmod, "resolve_example", real)
+    with pytest.raises(DashboardError, match="no-such-track"):
+        Dashboard(port=port, example="no-such-track", cache_dir=None, verbose=False)
+    check_port_free("127.0.0.1", port)  # the failed start's server is gone

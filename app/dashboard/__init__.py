@@ -20,13 +20,18 @@ import tempfile
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from app.dashboard import firstscreen
-from app.dashboard.jobs import DONE, Job, JobRunner
-from app.dashboard.runs import Run, RunStore
-from app.dashboard.solvejob import SolveRequest
-from core.trajectory import Trajectory, TrajectoryError
+
+# Only the standard library and firstscreen at import: `torquelab serve` starts viser's server
+# first and imports the solver side (jobs, runs, the scene, core) while the browser loads the page
+# (Dashboard.__init__); the solver's worker process imports this package too.
+if TYPE_CHECKING:
+    from app.dashboard.jobs import Job
+    from app.dashboard.runs import Run
+    from app.dashboard.solvejob import SolveRequest
+    from core.trajectory import Trajectory
 
 log = logging.getLogger(__name__)
 
@@ -37,6 +42,17 @@ DEFAULT_EXAMPLE = "hairpin"
 TITLE_MD = "**TorqueLab** · minimum-time manoeuvres with four in-wheel motors"
 
 __all__ = ["serve", "Dashboard", "DashboardError", "SolveRequest", "EXAMPLES_DIR"]
+
+READY_TIMEOUT_S = 120.0
+"""How long a browser that connected while the dashboard was still starting waits for it."""
+
+
+def __getattr__(name: str) -> Any:
+    if name == "SolveRequest":  # re-exported, imported on first use (see the imports above)
+        from app.dashboard.solvejob import SolveRequest
+
+        return SolveRequest
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 class DashboardError(ValueError):
@@ -76,6 +92,8 @@ def resolve_example(example: Any) -> tuple[list[Trajectory], str | None]:
     name that is neither a bundled example nor a track ``core.track.load_track`` knows, so that
     ``torquelab serve --example ...`` fails at once instead of serving an empty page.
     """
+    from core.trajectory import Trajectory, TrajectoryError
+
     if example is False or (isinstance(example, str) and example.strip().lower() in ("", "none")):
         return [], None
     if example is None or example is True:
@@ -158,47 +176,40 @@ class Dashboard:
                  allow_remote_rerun: bool = False) -> None:
         import viser
 
-        from app.dashboard.session import Session
+        from app.dashboard import guard
 
         firstscreen.mode()  # a bad TORQUELAB_FIRST_SCREEN fails here, before anything starts
-
-        self._Session = Session
         self.t_created = time.perf_counter()
         check_port_free(host, port)
-        example_plan = resolve_example(example)  # a bad --example fails here, before anything starts
-        cdir = default_cache_dir() if cache_dir == "default" else (Path(cache_dir) if cache_dir else None)
-        if cdir is not None:
-            try:
-                cdir.mkdir(parents=True, exist_ok=True)
-            except OSError as exc:
-                log.warning("run cache disabled (%s): %s", cdir, exc)
-                cdir = None
-        self._tmp = tempfile.TemporaryDirectory(prefix="torquelab-dashboard-")
-        self.workdir = Path(self._tmp.name)
-        self.uploads_dir = self.workdir / "uploads"
-        self.uploads_dir.mkdir()
-        self.store = RunStore(cdir)
         self.sessions: dict[int, Any] = {}
         self._sessions_lock = threading.Lock()
         self._job_tracks: dict[int, Any] = {}
         self.status_lines: list[str] = []
-        # Runs and the solver process first, then the server: a browser that connects at once must
-        # find the layout below already in place (see the comment on docking).
-        self.jobs = JobRunner(self._on_job, self.workdir / "jobs", worker_cmd=worker_cmd)
-        self.jobs.prestart()
-        self.store.on_add(self._on_run_added)
-        self._load_example(example_plan, bundled=not _is_user_file(example))
-        if cdir is not None:
-            self.store.load_cache()
-        threading.Thread(target=self._warm_up, name="torquelab-warmup", daemon=True).start()
-        from app.dashboard import guard
-        from app.dashboard.tabs.scenario import MAX_UPLOAD_BYTES
-
+        self._stop = threading.Event()
+        self._ready = threading.Event()  # set once the runs, the solver and the GUI's modules are in place
+        self._failed: str | None = None
         self.policy = guard.OriginPolicy(allowed_origins=tuple(allowed_origins))
         self.allow_remote_rerun = bool(allow_remote_rerun)
+        # The server first, with its layout, so that the browser loads viser's page while the rest
+        # starts (below): a browser that connects meanwhile waits in _on_connect for _ready.
         with guard.guarded_serve(self.policy):  # Origin/Host checks and security headers (guard.py)
             self.server = viser.ViserServer(host=host, port=port, label="TorqueLab", verbose=verbose)
-        guard.limit_uploads(self.server, MAX_UPLOAD_BYTES, self._on_upload_refused)
+        try:
+            self._layout()
+            self.server.on_client_connect(self._on_connect)
+            self.server.on_client_disconnect(self._on_disconnect)
+            self._start_solver_side(example, cache_dir, worker_cmd)
+        except BaseException as exc:
+            self._failed = " ".join(str(exc).split()) or type(exc).__name__
+            self._ready.set()
+            self.stop()
+            raise
+        self._ready.set()
+        self._ticker = threading.Thread(target=self._tick_loop, name="torquelab-playback", daemon=True)
+        self._ticker.start()
+
+    def _layout(self) -> None:
+        """The server-level layout, in place before any browser's session builds its widgets."""
         self.server.scene.set_up_direction("+z")
         firstscreen.configure_lighting(self.server.scene)  # no environment map, no shadow maps
         self.server.gui.configure_theme(control_width="large", show_share_button=False,
@@ -220,11 +231,38 @@ class Dashboard:
         self.plots_panel.set_width(470)
         self.server.initial_camera.position = (-40.0, -60.0, 45.0)
         self.server.initial_camera.look_at = (40.0, 20.0, 0.0)
-        self._stop = threading.Event()
-        self.server.on_client_connect(self._on_connect)
-        self.server.on_client_disconnect(self._on_disconnect)
-        self._ticker = threading.Thread(target=self._tick_loop, name="torquelab-playback", daemon=True)
-        self._ticker.start()
+
+    def _start_solver_side(self, example: Any, cache_dir: Any, worker_cmd: list[str] | None) -> None:
+        """The example runs, the run store and cache, the solver's worker process and the session's
+        modules: imported and started while the browser loads the page."""
+        from app.dashboard import guard
+        from app.dashboard.jobs import JobRunner
+        from app.dashboard.runs import RunStore
+        from app.dashboard.session import Session
+        from app.dashboard.tabs.scenario import MAX_UPLOAD_BYTES
+
+        self._Session = Session
+        example_plan = resolve_example(example)  # a bad --example fails here (and the server stops)
+        cdir = default_cache_dir() if cache_dir == "default" else (Path(cache_dir) if cache_dir else None)
+        if cdir is not None:
+            try:
+                cdir.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                log.warning("run cache disabled (%s): %s", cdir, exc)
+                cdir = None
+        self._tmp = tempfile.TemporaryDirectory(prefix="torquelab-dashboard-")
+        self.workdir = Path(self._tmp.name)
+        self.uploads_dir = self.workdir / "uploads"
+        self.uploads_dir.mkdir()
+        self.store = RunStore(cdir)
+        self.jobs = JobRunner(self._on_job, self.workdir / "jobs", worker_cmd=worker_cmd)
+        self.jobs.prestart()
+        self.store.on_add(self._on_run_added)
+        self._load_example(example_plan, bundled=not _is_user_file(example))
+        if cdir is not None:
+            self.store.load_cache()
+        guard.limit_uploads(self.server, MAX_UPLOAD_BYTES, self._on_upload_refused)
+        threading.Thread(target=self._warm_up, name="torquelab-warmup", daemon=True).start()
 
     # example -------------------------------------------------------------------------
     def _load_example(self, plan: tuple[list[Trajectory], str | None], bundled: bool = True) -> None:
@@ -234,6 +272,8 @@ class Dashboard:
         for traj in trajs:
             self.store.add(traj, origin="example" if bundled else "loaded", persist=False)
         if solve_track is not None:
+            from app.dashboard.solvejob import SolveRequest
+
             for alloc in ("optimal", "causal"):
                 self.submit(SolveRequest(track=solve_track, allocation=alloc, ds_m=5.0), owner=None)
 
@@ -262,6 +302,9 @@ class Dashboard:
         return job
 
     def _on_job(self, job: Job) -> None:
+        from app.dashboard.jobs import DONE
+        from core.trajectory import Trajectory, TrajectoryError
+
         run = None
         if job.state == DONE and job.result_path and getattr(job.request, "kind", "solve") == "solve":
             try:  # (a sweep's or a sensitivity's result is read by the Study tab)
@@ -284,6 +327,10 @@ class Dashboard:
             return list(self.sessions.values())
 
     def _on_connect(self, client) -> None:
+        # (viser runs this on its thread pool: a browser that connected while the dashboard was
+        # starting waits here, its page already loaded)
+        if not self._ready.wait(READY_TIMEOUT_S) or self._failed is not None or self._stop.is_set():
+            return
         from app.dashboard import guard
         from app.dashboard.tabs.scenario import MAX_UPLOAD_BYTES
 
@@ -337,12 +384,17 @@ class Dashboard:
 
     def stop(self) -> None:
         self._stop.set()
-        self.jobs.stop()
+        self._ready.set()  # a browser waiting in _on_connect goes
+        jobs = getattr(self, "jobs", None)
+        if jobs is not None:
+            jobs.stop()
         try:
             self.server.stop()
         except Exception:
             pass
-        self._tmp.cleanup()
+        tmp = getattr(self, "_tmp", None)
+        if tmp is not None:
+            tmp.cleanup()
 
 
 def serve(host: str = "127.0.0.1", port: int = 8080, example: Any = None, *,

@@ -28,6 +28,13 @@ profile; ``benchmarks/dashboard.py`` gives the figures), the first screen cost t
   (median of 4 cold starts each, interleaved, load 2: 4.31 s -> 3.75 s -> 3.42 s from the page
   opening to the first useful frame).
 
+* **the server's own start**: ``torquelab serve`` answered HTTP 1.1-1.3 s after it started, having
+  imported the solver side (jobs, runs, the scene, ``core``, casadi and SciPy: 0.7 s) and the
+  session's modules first. viser's server now starts first (``app.dashboard`` imports only the
+  standard library and this module), the rest while the browser loads viser's page: HTTP at
+  0.5 s, the first useful frame 0.8 s sooner (4.71 -> 3.91 s from serve, median of 4 cold
+  starts each, interleaved, load ~2).
+
 ``TORQUELAB_FIRST_SCREEN=viser`` restores the former behaviour (viser's environment map and
 shadowed lights, plotly.js first and the plots with the first frame, no icons read at start-up,
 physically based materials and the overlays drawn with the first frame):
