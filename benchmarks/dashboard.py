@@ -7,8 +7,9 @@
    it at 5 % until its environment map has faded in; goal: under 3 s on this machine with
    software WebGL) and every plot drawn with its playback cursor. The baseline in the same run:
    the same cold start with ``TORQUELAB_FIRST_SCREEN=viser`` (viser's environment map and
-   shadowed lights, icons read on the first connect, plotly.js and the plots sent with the first
-   frame: the dashboard before ``app/dashboard/firstscreen.py``), interleaved; and the floor, a
+   shadowed lights, icons read on the first connect, standard materials, the overlays, plotly.js
+   and the plots sent with the first frame, the server started after the solver side: the
+   dashboard before ``app/dashboard/firstscreen.py``), interleaved; and the floor, a
    bare viser page with one line of text.
 2. Server-side cost of one playback frame (target < 5 ms): interpolation alone, the scene
    update alone (no client), building the cursor message, and the whole ``Session.render``
@@ -364,10 +365,11 @@ def write(res: dict, m0: dict, m1: dict, runs) -> None:
              f"optimal/causal pair ({runs[0].n_samples} samples), {len(plots.PANEL_LIST)} plot panels. First screen: "
              f"median of {res['startup_reps']} cold starts (server and browser) each of the new first screen "
              f"(`app/dashboard/firstscreen.py`) and the old one (`TORQUELAB_FIRST_SCREEN=viser`: viser's environment map "
-             f"and shadowed lights, viser's icons read on the first connect, plotly.js and the plots with the first frame), interleaved; each milestone timed in "
+             f"and shadowed lights, viser's icons read on the first connect, standard materials, the overlays and plotly.js and the plots with the first frame, "
+             f"the server started after the solver side), interleaved; each milestone timed in "
              f"the page when it is first drawn (two animation frames after it holds), from `torquelab serve`'s start.", "",
              "| measure | figure | target |", "|---|---|---|",
-             f"| `torquelab serve` → HTTP answering | {res['http_s']:.2f} s | |",
+             f"| `torquelab serve` → HTTP answering | {res['http_s']:.2f} s {vs('http_s')} | |",
              f"| → GUI with the first-screen hint drawn | {res['gui_s']:.2f} s {vs('gui_s')} | |",
              f"| → first useful frame: GUI with the hint, playback readout, 3D scene with the car (canvas opaque) "
              f"| {res['frame_s']:.2f} s ({res['frame_from_page_s']:.2f} s after the page was opened; old "
@@ -395,9 +397,13 @@ def write(res: dict, m0: dict, m1: dict, runs) -> None:
     lines += ["", "First screen: viser's default environment map kept the 3D canvas at 5 % opacity until its HDR "
               "image was decoded, prefiltered and faded in over five rendered frames (the old first useful frame; in the "
               "CDP trace one GPU flush of 12 s); `app/dashboard/firstscreen.py` lights the scene without it and without "
-              "shadow maps, reads viser's icons at start-up and sends plotly.js and the plots once the browser reports "
-              f"its first frame drawn. The floor says what is left to viser: its bare page takes {res['bare_gui_s']:.2f} s "
-              f"from opening to text drawn, the dashboard's first useful frame {res['frame_from_page_s']:.2f} s.",
+              "shadow maps, reads viser's icons at start-up, draws the meshes with the toon material (a smaller shader "
+              "for SwiftShader to compile), builds the per-wheel overlays hidden and shows them, with plotly.js and the "
+              "plots, once the browser reports its first frame drawn; `torquelab serve` starts viser's server before "
+              "the solver side, which starts while the browser loads the page. The floor says what is left to viser: "
+              f"its bare page takes {res['bare_gui_s']:.2f} s from opening to text drawn, the dashboard's first useful "
+              f"frame {res['frame_from_page_s']:.2f} s (without any 3D scene, 2.3-2.9 s in the probes of "
+              "`app/dashboard/firstscreen.py`).",
               "", "The plot cursor is a DOM overlay moved by a ~100-byte message per frame (`app/dashboard/browser.py`); "
               "the figures are never resent during playback. The p95 of a frame is set by the GIL (viser's websocket "
               "thread serialising messages) and by the load of the shared machine.", END]

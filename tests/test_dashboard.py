@@ -194,3 +194,41 @@ def test_the_page_is_served_while_the_solver_side_starts_and_a_failed_start_free
     with pytest.raises(DashboardError, match="no-such-track"):
         Dashboard(port=port, example="no-such-track", cache_dir=None, verbose=False)
     check_port_free("127.0.0.1", port)  # the failed start's server is gone
+
+
+def test_the_former_first_screen_starts_the_server_last(tmp_path, monkeypatch):
+    """TORQUELAB_FIRST_SCREEN=viser (the dashboard benchmark's baseline): the solver side first,
+    nothing listening until it is done."""
+    import threading
+    import urllib.error
+    import urllib.request
+
+    import app.dashboard as dmod
+
+    monkeypatch.setenv("TORQUELAB_FIRST_SCREEN", "viser")
+    gate, entered = threading.Event(), threading.Event()
+    real = dmod.resolve_example
+
+    def slow(example):
+        entered.set()
+        assert gate.wait(60)
+        return real(example)
+
+    monkeypatch.setattr(dmod, "resolve_example", slow)
+    port = free_port()
+    box: dict = {}
+    t = threading.Thread(target=lambda: box.setdefault("dash", Dashboard(port=port, example=None, cache_dir=None,
+                                                                          verbose=False)))
+    t.start()
+    try:
+        assert entered.wait(60)
+        with pytest.raises(urllib.error.URLError):
+            urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=5)
+    finally:
+        gate.set()
+        t.join(60)
+    try:
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=10) as r:
+            assert r.status == 200
+    finally:
+        box["dash"].stop()

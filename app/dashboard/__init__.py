@@ -192,13 +192,19 @@ class Dashboard:
         self.allow_remote_rerun = bool(allow_remote_rerun)
         # The server first, with its layout, so that the browser loads viser's page while the rest
         # starts (below): a browser that connects meanwhile waits in _on_connect for _ready.
-        with guard.guarded_serve(self.policy):  # Origin/Host checks and security headers (guard.py)
-            self.server = viser.ViserServer(host=host, port=port, label="TorqueLab", verbose=verbose)
+        # (TORQUELAB_FIRST_SCREEN=viser: the former order, the server last, for the benchmark's baseline)
+        server_first = firstscreen.mode() == "fast"
         try:
+            if not server_first:
+                self._start_solver_side(example, cache_dir, worker_cmd)
+            with guard.guarded_serve(self.policy):  # Origin/Host checks and security headers (guard.py)
+                self.server = viser.ViserServer(host=host, port=port, label="TorqueLab", verbose=verbose)
             self._layout()
             self.server.on_client_connect(self._on_connect)
             self.server.on_client_disconnect(self._on_disconnect)
-            self._start_solver_side(example, cache_dir, worker_cmd)
+            if server_first:
+                self._start_solver_side(example, cache_dir, worker_cmd)
+            self._limit_uploads()
         except BaseException as exc:
             self._failed = " ".join(str(exc).split()) or type(exc).__name__
             self._ready.set()
@@ -235,11 +241,9 @@ class Dashboard:
     def _start_solver_side(self, example: Any, cache_dir: Any, worker_cmd: list[str] | None) -> None:
         """The example runs, the run store and cache, the solver's worker process and the session's
         modules: imported and started while the browser loads the page."""
-        from app.dashboard import guard
         from app.dashboard.jobs import JobRunner
         from app.dashboard.runs import RunStore
         from app.dashboard.session import Session
-        from app.dashboard.tabs.scenario import MAX_UPLOAD_BYTES
 
         self._Session = Session
         example_plan = resolve_example(example)  # a bad --example fails here (and the server stops)
@@ -261,8 +265,13 @@ class Dashboard:
         self._load_example(example_plan, bundled=not _is_user_file(example))
         if cdir is not None:
             self.store.load_cache()
-        guard.limit_uploads(self.server, MAX_UPLOAD_BYTES, self._on_upload_refused)
         threading.Thread(target=self._warm_up, name="torquelab-warmup", daemon=True).start()
+
+    def _limit_uploads(self) -> None:
+        from app.dashboard import guard
+        from app.dashboard.tabs.scenario import MAX_UPLOAD_BYTES
+
+        guard.limit_uploads(self.server, MAX_UPLOAD_BYTES, self._on_upload_refused)
 
     # example -------------------------------------------------------------------------
     def _load_example(self, plan: tuple[list[Trajectory], str | None], bundled: bool = True) -> None:
@@ -388,10 +397,12 @@ class Dashboard:
         jobs = getattr(self, "jobs", None)
         if jobs is not None:
             jobs.stop()
-        try:
-            self.server.stop()
-        except Exception:
-            pass
+        server = getattr(self, "server", None)
+        if server is not None:
+            try:
+                server.stop()
+            except Exception:
+                pass
         tmp = getattr(self, "_tmp", None)
         if tmp is not None:
             tmp.cleanup()

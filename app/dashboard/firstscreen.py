@@ -37,7 +37,8 @@ profile; ``benchmarks/dashboard.py`` gives the figures), the first screen cost t
 
 ``TORQUELAB_FIRST_SCREEN=viser`` restores the former behaviour (viser's environment map and
 shadowed lights, plotly.js first and the plots with the first frame, no icons read at start-up,
-physically based materials and the overlays drawn with the first frame):
+physically based materials and the overlays drawn with the first frame, the server started
+after the solver side):
 the same-run baseline of the dashboard benchmark.
 """
 from __future__ import annotations
