@@ -232,3 +232,46 @@ def test_the_former_first_screen_starts_the_server_last(tmp_path, monkeypatch):
             assert r.status == 200
     finally:
         box["dash"].stop()
+
+
+def test_a_browser_gone_while_it_waited_for_the_start_leaves_no_session(monkeypatch):
+    """A browser that connected while the dashboard was starting (waiting in _on_connect) and went
+    away before the start was done (a reload of the empty page): viser has already run the
+    disconnect callback, so its session must not be kept (it would be ticked, and sent frames, for
+    ever). A browser still connected gets its session as before."""
+    import threading
+    from types import SimpleNamespace
+
+    from app.dashboard import guard
+
+    monkeypatch.setattr(guard, "limit_uploads", lambda *a, **k: None)
+    dash = Dashboard(port=free_port(), example="none", cache_dir=None, verbose=False)
+    try:
+        started: list[int] = []
+
+        class FakeSession:
+            def __init__(self, d, client):
+                self.client_id = client.client_id
+
+            def start(self):
+                started.append(self.client_id)
+
+            def tick(self, t):
+                pass
+
+        dash._Session = FakeSession
+        gone, here = SimpleNamespace(client_id=10**6), SimpleNamespace(client_id=10**6 + 1)
+        monkeypatch.setattr(dash.server, "get_clients", lambda: {here.client_id: here})
+        dash._ready.clear()  # as while the solver side starts
+        t = threading.Thread(target=dash._on_connect, args=(gone,))
+        t.start()
+        time.sleep(0.2)  # it waits for _ready
+        dash._on_disconnect(gone)  # viser: the browser went away meanwhile
+        dash._ready.set()
+        t.join(10)
+        assert not t.is_alive()
+        assert gone.client_id not in dash.sessions and gone.client_id not in started
+        dash._on_connect(here)
+        assert here.client_id in dash.sessions and started == [here.client_id]
+    finally:
+        dash.stop()

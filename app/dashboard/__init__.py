@@ -348,6 +348,12 @@ class Dashboard:
         s = self._Session(self, client)
         with self._sessions_lock:
             self.sessions[client.client_id] = s
+        # Gone meanwhile (a reload while it waited for _ready)? viser drops a client from
+        # get_clients() before it runs the disconnect callbacks: either that callback comes after
+        # the insertion above and removes the session, or the client is already missing here.
+        if client.client_id not in self.server.get_clients():
+            self._on_disconnect(client)
+            return
         s.start()
 
     def _on_upload_refused(self, client_id: int, filename: str, size: int) -> None:
