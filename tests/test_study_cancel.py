@@ -60,3 +60,31 @@ def test_a_causal_solve_cancelled_in_its_optimal_reference_stage_is_a_cancelled_
         progress=progress, cancel=stop)
     assert stages and not any("eps" in s for s in stages)  # stopped in the reference stage (the causal ones have an eps)
     assert traj.stats.status == "cancelled" and len(traj["s_m"]) > 0
+
+
+def test_a_study_that_fails_while_a_case_runs_kills_its_pool_and_returns_at_once(tmp_path):
+    """An exception out of the runner (here its progress callback; in the dashboard's worker a
+    BrokenPipeError once the dashboard is gone) while another case still solves: the pool's workers
+    are killed, as on a stop, instead of close() waiting for that solve to end."""
+    import multiprocessing
+    import time
+
+    import pytest
+
+    from core.study.run import run_study as core_run_study
+
+    st = Study(name="fail", base=(("ds_m", 3.0),), axes=(Axis("track", ("hairpin", "norisring")),),
+               continuation="cold")
+    t_raised = []
+
+    def progress(p):
+        if p.last is not None:  # the hairpin's row; the Norisring (15-20 s at 3 m) is still solving
+            t_raised.append(time.monotonic())
+            raise RuntimeError("progress callback failed")
+
+    with pytest.raises(RuntimeError, match="progress callback failed"):
+        core_run_study(st, tmp_path / "s", executor="pool", workers=2, progress=progress)
+    assert t_raised, "no case finished"
+    assert time.monotonic() - t_raised[0] < 6.0  # not the rest of the Norisring solve
+    assert not multiprocessing.active_children()
+    assert not [p for p in (tmp_path / "s" / "runs").glob("*.tmp")]

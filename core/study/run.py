@@ -672,6 +672,7 @@ def run_study(study: Study, out: str | os.PathLike, *, executor: str = "pool", w
                 ex.release(slot)
                 released.add(slot)
 
+    failed = False
     try:
         fill()
         while running and not stopped():
@@ -708,8 +709,11 @@ def run_study(study: Study, out: str | os.PathLike, *, executor: str = "pool", w
                 if progress is not None:
                     progress(StudyProgress(n_done, len(cases), n_failed, el, eta, row))
             fill()
+    except BaseException:
+        failed = True  # (an exception out of the loop: the running cases are abandoned as on a stop)
+        raise
     finally:
-        halted = stopped() and bool(running)
+        halted = (stopped() or failed) and bool(running)
         for fut in list(running):
             try:
                 fut.cancel()
