@@ -308,3 +308,31 @@ def test_worker_whose_dashboard_is_gone_exits_quietly():
         proc.kill()
     assert proc.returncode == 0, err.decode()[-2000:]
     assert b"Traceback" not in err and b"BrokenPipe" not in err, err.decode()[-2000:]
+
+
+def test_a_worker_prestarted_while_the_runner_stops_is_not_left_running(tmp_path):
+    """stop() right after prestart() (a dashboard whose start failed, or stopped at once): the
+    prestart thread, descheduled before it took the runner's lock, must not start a worker after
+    stop() has looked for one to stop."""
+    r = JobRunner(lambda job: None, tmp_path / "jobs",
+                  worker_cmd=[sys.executable, "-c", "import sys; sys.stdin.read()"])
+    real = r._ensure_worker
+    started: list = []
+
+    def late():  # the prestart thread runs after stop() (a loaded machine)
+        time.sleep(0.5)
+        started.append(real())
+
+    r._ensure_worker = late
+    r.prestart()
+    r.stop()
+    time.sleep(1.5)
+    try:
+        assert started, "the prestart thread did not run"
+        assert all(p is None or p.poll() is not None for p in started), "a worker was started after stop()"
+        assert r._proc is None
+    finally:
+        for p in started:
+            if p is not None:
+                p.kill()
+                p.wait(5)

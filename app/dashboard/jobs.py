@@ -248,10 +248,12 @@ class JobRunner:
         self._thread.join(timeout=5)
 
     # worker process ------------------------------------------------------------------
-    def _ensure_worker(self) -> subprocess.Popen:
+    def _ensure_worker(self) -> subprocess.Popen | None:
         with self._lock:
             if self._proc is not None and self._proc.poll() is None:
                 return self._proc
+            if self._stop.is_set():  # stopped (a prestart that ran after stop()): no worker that nobody stops
+                return None
             env = dict(os.environ if self.env is None else self.env)
             root = str(Path(__file__).resolve().parents[2])
             env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
