@@ -336,3 +336,40 @@ def test_a_worker_prestarted_while_the_runner_stops_is_not_left_running(tmp_path
             if p is not None:
                 p.kill()
                 p.wait(5)
+
+
+def test_a_worker_whose_dashboard_died_mid_solve_stops_the_solve(tmp_path):
+    """The dashboard is gone (killed: its ends of the pipes closed) while the worker solves: the
+    worker stops the solve at its next iteration and exits, instead of solving on for nobody (a
+    failed progress report only switched the reports off)."""
+    import os
+    import subprocess
+
+    root = Path(__file__).resolve().parent.parent
+    proc = subprocess.Popen([sys.executable, "-m", "app.dashboard.worker"], cwd=root, stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            env=dict(os.environ, PYTHONPATH=str(root), TORQUELAB_CACHE=str(tmp_path / "cache")))
+    try:  # (an empty result cache: the lap is solved, not read)
+        req = {"track": "norisring", "allocation": "optimal", "ds_m": 3.0}  # 15-20 s of IPOPT
+        proc.stdin.write((json.dumps({"cmd": "solve", "job": 1, "request": req,
+                                      "out": str(tmp_path / "job1.npz")}) + "\n").encode())
+        proc.stdin.flush()
+        while True:
+            line = proc.stdout.readline()
+            assert line, proc.stderr.read().decode()[-2000:]
+            ev = json.loads(line).get("event")
+            assert ev in ("ready", "progress"), line
+            if ev == "progress":
+                break
+        proc.stdin.close()  # the dashboard is gone
+        proc.stdout.close()
+        t0 = time.monotonic()
+        proc.wait(timeout=120)
+        waited = time.monotonic() - t0
+        err = proc.stderr.read()
+    finally:
+        proc.kill()
+        proc.wait(5)
+    assert waited < 5.0, f"the worker solved on for {waited:.1f} s"
+    assert proc.returncode == 0, err.decode()[-2000:]
+    assert b"Traceback" not in err, err.decode()[-2000:]

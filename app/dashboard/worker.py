@@ -122,6 +122,8 @@ def main() -> int:
                         pending.append(m)
                     elif m.get("cmd") == "solve":
                         pending.append(m)
+                if reader.eof:  # the dashboard is gone (its end of our stdin closed): nobody to solve for
+                    cancel.set()
 
             def progress(p: Any, job: Any = job) -> None:
                 poll_cancel()
