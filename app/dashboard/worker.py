@@ -25,8 +25,9 @@ Worker -> parent (stdout)::
     {"event": "error", "job": 3, "message": "one readable line"}
 
 Cancellation: at every IPOPT iteration the progress callback polls stdin (non-blocking) and
-sets the solver's cancel event when a cancel arrives; a worker that does not answer within a
-grace period is killed and restarted by the parent.
+sets the solver's cancel event when a cancel arrives, or when stdin is closed (the dashboard is
+gone: nobody to solve for); a worker that does not answer within a grace period is killed and
+restarted by the parent.
 """
 from __future__ import annotations
 
