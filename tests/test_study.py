@@ -211,6 +211,25 @@ def test_pool_workers_run_one_blas_thread_and_are_gone_after_the_study(tmp_path)
     assert not multiprocessing.active_children()
 
 
+def test_close_waits_for_the_workers_of_restarted_slots_too():
+    """A restarted slot (its pool broken: a worker died) leaves its former pool's worker behind; close()
+    waits for it as for the others, so no worker process outlives the executor."""
+    import multiprocessing
+    import time
+
+    from core.study.run import PoolExecutor
+
+    ex = PoolExecutor(1)
+    try:
+        ex._pools[0].submit(os.getpid).result(timeout=60)  # the worker is up
+        ex._pools[0].submit(time.sleep, 4.0)  # ... and busy when its slot is restarted
+        time.sleep(0.5)
+        ex.restart(0)
+    finally:
+        ex.close()
+    assert not multiprocessing.active_children()
+
+
 @pytest.mark.slow
 def test_one_long_chain_is_split_across_two_workers(tmp_path):
     """Fewer chains than slots: the idle worker takes the upper half of the chain (its first case

@@ -279,8 +279,10 @@ class PoolExecutor:
 
         self.n_slots = max(1, int(workers or os.cpu_count() or 1))
         self._ctx = multiprocessing.get_context("spawn")
-        self._pools = [self._new() for _ in range(self.n_slots)]
+        self._spawned: list = []  # every worker process this executor started (joined by close)
+        self._threads: list = []  # the manager threads of the pools let go (joined by close)
         self._leaving: list = []  # worker processes told to exit (release, close), joined by close
+        self._pools = [self._new() for _ in range(self.n_slots)]
 
     def _new(self) -> ProcessPoolExecutor:
         """A one-process pool whose worker is started now, with :data:`WORKER_ENV` (a spawned child
@@ -292,6 +294,7 @@ class PoolExecutor:
             os.environ.update(WORKER_ENV)
             try:
                 pool.submit(_warm_worker)  # spawns the process (ProcessPoolExecutor starts it on a submit)
+                self._spawned.extend(self._workers(pool))
             finally:
                 for k, v in saved.items():
                     if v is None:
@@ -307,8 +310,18 @@ class PoolExecutor:
         done, _ = _cf_wait(list(futures), timeout=timeout_s, return_when=FIRST_COMPLETED)
         return set(done)
 
+    def _let_go(self, pool: ProcessPoolExecutor) -> None:
+        """Tell ``pool``'s worker to exit without waiting; :meth:`close` waits for the worker and for
+        the pool's manager thread (which joins the worker too: until it has, the worker's exit
+        status can be missing from the Process object, which then still reads as alive)."""
+        self._leaving.extend(self._workers(pool))
+        t = getattr(pool, "_executor_manager_thread", None)
+        if t is not None:
+            self._threads.append(t)
+        pool.shutdown(wait=False, cancel_futures=True)
+
     def restart(self, slot: int) -> None:
-        self._pools[slot].shutdown(wait=False, cancel_futures=True)
+        self._let_go(self._pools[slot])
         self._pools[slot] = self._new()
 
     def abort(self, futures=()) -> None:
@@ -325,26 +338,44 @@ class PoolExecutor:
             except (OSError, ValueError, AssertionError):
                 pass
         for p in self._pools:
+            t = getattr(p, "_executor_manager_thread", None)
+            if t is not None:
+                self._threads.append(t)
             p.shutdown(wait=False, cancel_futures=True)
 
     def release(self, slot: int) -> None:
         """The slot has nothing left to run: its worker process exits now, while the others still
         work (a worker's exit, the interpreter tearing down CasADi's solvers, takes 0.2-0.6 s)."""
-        self._leaving.extend(self._workers(self._pools[slot]))
-        self._pools[slot].shutdown(wait=False, cancel_futures=True)
+        self._let_go(self._pools[slot])
 
     @staticmethod
     def _workers(pool: ProcessPoolExecutor) -> list:
         return list((getattr(pool, "_processes", None) or {}).values())
 
+    CLOSE_GRACE_S = 60.0
+    """How long :meth:`close` waits for the workers told to exit before it kills what is left."""
+
     def close(self) -> None:
-        """Every worker is told to exit first, then all are waited for together (one exit's time, not n)."""
+        """Every worker is told to exit first, then all are waited for together (one exit's time, not
+        n): those of the current pools, of released and restarted slots, and any other process this
+        executor started; one still running after :data:`CLOSE_GRACE_S` is killed."""
         for p in self._pools:
-            self._leaving.extend(self._workers(p))
-            p.shutdown(wait=False, cancel_futures=True)
-        for pr in self._leaving:
-            pr.join()
+            self._let_go(p)
+        procs = list({id(pr): pr for pr in self._leaving + self._spawned}.values())
+        end = time.monotonic() + self.CLOSE_GRACE_S
+        for pr in procs:
+            try:
+                pr.join(timeout=max(0.0, end - time.monotonic()))
+                if pr.is_alive():
+                    pr.kill()
+                    pr.join(timeout=5.0)
+            except (OSError, ValueError, AssertionError):  # never started, or closed already
+                pass
+        for t in self._threads:
+            t.join(timeout=max(1.0, end - time.monotonic()))
         self._leaving.clear()
+        self._spawned.clear()
+        self._threads.clear()
 
     def describe(self) -> str:
         return f"process pool of {self.n_slots}"
