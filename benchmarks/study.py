@@ -106,6 +106,8 @@ def _schedule_notes(ex: dict) -> list[str]:
                 continue
             diffs = sorted(((int(r["iterations"] or 0) - int(ref[r["case"]]["iterations"] or 0), r) for r in rows
                             if r["case"] in ref), key=lambda d: -abs(d[0]))
+            if not diffs:  # no case in common with the quickest round (cannot happen for one study)
+                continue
             d, r = diffs[0]
             o = ref[r["case"]]
 

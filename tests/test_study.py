@@ -339,3 +339,25 @@ def test_cli_errors_are_one_line(tmp_path):
     assert r.returncode == 1 and "no such study directory" in r.stderr
     r = _cli("study", "run", str(p))
     assert r.returncode == 2
+
+
+def test_a_pool_whose_second_worker_cannot_start_leaves_no_first_worker(monkeypatch):
+    """PoolExecutor(2) whose second worker fails to start: the error comes out and the first worker,
+    already started, is gone with it."""
+    import multiprocessing
+
+    from core.study.run import PoolExecutor
+
+    real, calls = PoolExecutor._new, []
+
+    def flaky(self):
+        calls.append(1)
+        if len(calls) == 2:
+            raise OSError("no more processes")
+        return real(self)
+
+    monkeypatch.setattr(PoolExecutor, "_new", flaky)
+    with pytest.raises(OSError, match="no more processes"):
+        PoolExecutor(2)
+    assert len(calls) == 2
+    assert not multiprocessing.active_children()

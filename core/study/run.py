@@ -282,7 +282,13 @@ class PoolExecutor:
         self._spawned: list = []  # every worker process this executor started (joined by close)
         self._threads: list = []  # the manager threads of the pools let go (joined by close)
         self._leaving: list = []  # worker processes told to exit (release, close), joined by close
-        self._pools = [self._new() for _ in range(self.n_slots)]
+        self._pools: list[ProcessPoolExecutor] = []
+        try:
+            for _ in range(self.n_slots):
+                self._pools.append(self._new())
+        except BaseException:  # a later worker could not start: the earlier ones go with it
+            self.close()
+            raise
 
     def _new(self) -> ProcessPoolExecutor:
         """A one-process pool whose worker is started now, with :data:`WORKER_ENV` (a spawned child
