@@ -184,11 +184,13 @@ def main() -> int:
     ap.add_argument("--skip-sensitivity", action="store_true")
     ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds of the three executors (medians)")
     args = ap.parse_args()
+    if args.rounds < 1:
+        ap.error(f"--rounds must be a positive integer, got {args.rounds}")
     mus = MU_48[4:6] if args.quick else MU_48
     mach = machine()
     print(mach, flush=True)
     with tempfile.TemporaryDirectory() as td:
-        ex = run_executors(mus, Path(td), max(1, args.rounds))
+        ex = run_executors(mus, Path(td), args.rounds)
     sens = None if args.skip_sensitivity else sensitivity_cost()
     ser = ex["serial"]["wall"]
     lines = [BEGIN, "## Studies (`benchmarks/study.py`)", "",

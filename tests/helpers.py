@@ -173,6 +173,19 @@ def load_script(path: Path | str, name: str | None = None):
     return mod
 
 
+def spy_scene_messages(monkeypatch, scene) -> list:
+    """The messages a viser ``server.scene`` queues from now on (they are still sent)."""
+    sent: list = []
+    real = scene._websock_interface.queue_message
+
+    def spy(msg):
+        sent.append(msg)
+        real(msg)
+
+    monkeypatch.setattr(scene._websock_interface, "queue_message", spy)
+    return sent
+
+
 def free_port() -> int:
     """A TCP port on 127.0.0.1 that was free a moment ago."""
     with socket.socket() as s:

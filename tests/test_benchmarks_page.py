@@ -74,3 +74,17 @@ def test_study_benchmark_names_the_case_a_slower_schedule_spent_on():
     assert "dask-2" not in text
     assert mod._schedule_notes({"pool-2": {"iterations_all": [5, 5], "rows_all": [rows(False), rows(False)]},
                                 "dask-2": {"iterations_all": [5], "rows_all": [rows(False)]}}) == []
+
+
+@pytest.mark.parametrize("script, flag", [("study.py", "--rounds"), ("energy.py", "--reps")])
+def test_benchmark_repetition_flags_refuse_zero_with_one_line(script, flag):
+    """A count of 0 is a usage error naming the flag, before anything is measured or written."""
+    import subprocess
+    import sys
+
+    before = PAGE
+    res = subprocess.run([sys.executable, str(ROOT / "benchmarks" / script), flag, "0", "--write"],
+                         capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert res.returncode == 2, (res.stdout, res.stderr)
+    assert f"{flag} must be a positive integer, got 0" in res.stderr.strip().splitlines()[-1]
+    assert (ROOT / "docs" / "benchmarks.md").read_text() == before

@@ -159,11 +159,10 @@ def test_serve_with_a_bad_example_is_a_one_line_error(example, tmp_path):
     assert line.startswith("torquelab: error: example") and example in line
 
 
-def test_the_page_is_served_while_the_solver_side_starts_and_a_failed_start_frees_the_port(tmp_path, monkeypatch):
-    """viser's server answers first (the browser loads the page while the runs, the worker and the
-    session's modules start); a start that fails (a bad --example) stops the server it had started."""
+def _start_held_at_the_example(monkeypatch, port: int):
+    """Start a Dashboard on ``port`` in a thread, held inside ``resolve_example`` (the solver side's
+    first step) until the returned ``release()``; returns (release, box) with ``box["dash"]`` once built."""
     import threading
-    import urllib.request
 
     import app.dashboard as dmod
 
@@ -176,21 +175,34 @@ def test_the_page_is_served_while_the_solver_side_starts_and_a_failed_start_free
         return real(example)
 
     monkeypatch.setattr(dmod, "resolve_example", slow)
-    port = free_port()
     box: dict = {}
     t = threading.Thread(target=lambda: box.setdefault("dash", Dashboard(port=port, example=None, cache_dir=None,
                                                                           verbose=False)))
     t.start()
+    assert entered.wait(60)
+
+    def release():
+        gate.set()
+        t.join(60)
+        monkeypatch.setattr(dmod, "resolve_example", real)
+
+    return release, box
+
+
+def test_the_page_is_served_while_the_solver_side_starts_and_a_failed_start_frees_the_port(tmp_path, monkeypatch):
+    """viser's server answers first (the browser loads the page while the runs, the worker and the
+    session's modules start); a start that fails (a bad --example) stops the server it had started."""
+    import urllib.request
+
+    port = free_port()
+    release, box = _start_held_at_the_example(monkeypatch, port)
     try:
-        assert entered.wait(60)
         with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=10) as r:  # solver side not started yet
             assert r.status == 200
         assert "dash" not in box
     finally:
-        gate.set()
-        t.join(60)
+        release()
     box["dash"].stop()
-    monkeypatch.setattr(dmod, "resolve_example", real)
     with pytest.raises(DashboardError, match="no-such-track"):
         Dashboard(port=port, example="no-such-track", cache_dir=None, verbose=False)
     check_port_free("127.0.0.1", port)  # the failed start's server is gone
@@ -199,34 +211,17 @@ def test_the_page_is_served_while_the_solver_side_starts_and_a_failed_start_free
 def test_the_former_first_screen_starts_the_server_last(tmp_path, monkeypatch):
     """TORQUELAB_FIRST_SCREEN=viser (the dashboard benchmark's baseline): the solver side first,
     nothing listening until it is done."""
-    import threading
     import urllib.error
     import urllib.request
 
-    import app.dashboard as dmod
-
     monkeypatch.setenv("TORQUELAB_FIRST_SCREEN", "viser")
-    gate, entered = threading.Event(), threading.Event()
-    real = dmod.resolve_example
-
-    def slow(example):
-        entered.set()
-        assert gate.wait(60)
-        return real(example)
-
-    monkeypatch.setattr(dmod, "resolve_example", slow)
     port = free_port()
-    box: dict = {}
-    t = threading.Thread(target=lambda: box.setdefault("dash", Dashboard(port=port, example=None, cache_dir=None,
-                                                                          verbose=False)))
-    t.start()
+    release, box = _start_held_at_the_example(monkeypatch, port)
     try:
-        assert entered.wait(60)
         with pytest.raises(urllib.error.URLError):
             urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=5)
     finally:
-        gate.set()
-        t.join(60)
+        release()
     try:
         with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=10) as r:
             assert r.status == 200

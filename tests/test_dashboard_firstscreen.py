@@ -34,18 +34,11 @@ def _lighting_messages(monkeypatch) -> list:
     """The messages ``configure_lighting`` queues on a real viser server's scene."""
     import viser
 
-    from tests.helpers import free_port
+    from tests.helpers import free_port, spy_scene_messages
 
     server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
     try:
-        sent: list = []
-        real = server.scene._websock_interface.queue_message
-
-        def spy(msg):
-            sent.append(msg)
-            real(msg)
-
-        monkeypatch.setattr(server.scene._websock_interface, "queue_message", spy)
+        sent = spy_scene_messages(monkeypatch, server.scene)
         firstscreen.configure_lighting(server.scene)
         return sent
     finally:

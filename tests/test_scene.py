@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from helpers import CircleTrack, circle_run, free_port
+from helpers import CircleTrack, circle_run, free_port, spy_scene_messages
 
 from app import carmesh, scene
 
@@ -234,14 +234,7 @@ def test_overlays_built_hidden_are_shown_once_and_meshes_take_the_material(serve
     """The first screen (app/dashboard/firstscreen.py): a RunScene built with overlays_visible=False
     has every per-wheel overlay hidden (the car itself shown) until show_overlays(); a car rebuilt
     afterwards has them shown; every mesh is sent with the material asked for."""
-    sent: list = []
-    real = server.scene._websock_interface.queue_message
-
-    def spy(msg):
-        sent.append(msg)
-        real(msg)
-
-    monkeypatch.setattr(server.scene._websock_interface, "queue_message", spy)
+    sent = spy_scene_messages(monkeypatch, server.scene)
     rs = scene.RunScene(server.scene, prefix="/hidden", material="toon3", overlays_visible=False)
     rs.show_track(CircleTrack(), key="circle")
     rs.show_run(scene.PlaybackData(circle_run(speed_mps=12.0)), [scene.PlaybackData(circle_run(speed_mps=13.0))])

@@ -85,6 +85,9 @@ def test_a_study_that_fails_while_a_case_runs_kills_its_pool_and_returns_at_once
     with pytest.raises(RuntimeError, match="progress callback failed"):
         core_run_study(st, tmp_path / "s", executor="pool", workers=2, progress=progress)
     assert t_raised, "no case finished"
-    assert time.monotonic() - t_raised[0] < 6.0  # not the rest of the Norisring solve
     assert not multiprocessing.active_children()
-    assert not [p for p in (tmp_path / "s" / "runs").glob("*.tmp")]
+    runs = tmp_path / "s" / "runs"
+    assert not list(runs.glob("*.tmp"))
+    # the Norisring case was killed, not waited for: had close() let it finish, its worker would
+    # have saved its run next to the hairpin's
+    assert len(list(runs.glob("*.npz"))) == 1, sorted(p.name for p in runs.iterdir())

@@ -26,14 +26,16 @@ profile; ``benchmarks/dashboard.py`` gives the figures), the first screen cost t
   (friction circles, force arrows, torque bars, fault rings, the torque-share label) hidden, so
   that their programs compile only when they are shown with the plots, about 0.35 s more
   (median of 4 cold starts each, interleaved, load 2: 4.31 s -> 3.75 s -> 3.42 s from the page
-  opening to the first useful frame).
+  opening to the first useful frame; a one-off probe on 2026-12-23, vm, AMD EPYC, 2 cores, built
+  on ``benchmarks/dashboard.py``'s cold start with the scene's calls switched off one kind at a
+  time: ``benchmarks/dashboard.py`` itself measures the whole first screen against the former one).
 
 * **the server's own start**: ``torquelab serve`` answered HTTP 1.1-1.3 s after it started, having
   imported the solver side (jobs, runs, the scene, ``core``, casadi and SciPy: 0.7 s) and the
   session's modules first. viser's server now starts first (``app.dashboard`` imports only the
   standard library and this module), the rest while the browser loads viser's page: HTTP at
   0.5 s, the first useful frame 0.8 s sooner (4.71 -> 3.91 s from serve, median of 4 cold
-  starts each, interleaved, load ~2).
+  starts each, interleaved, load ~2; the same one-off probe, this commit against its parent).
 
 ``TORQUELAB_FIRST_SCREEN=viser`` restores the former behaviour (viser's environment map and
 shadowed lights, plotly.js first and the plots with the first frame, no icons read at start-up,
