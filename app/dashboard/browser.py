@@ -203,6 +203,43 @@ def cursor_js(x: float, gx: float, gy: float, mx: float, my: float) -> str:
         {"x": _num(x), "gx": _num(gx), "gy": _num(gy), "mx": _num(mx), "my": _num(my)}) + ")"
 
 
+def move_camera(camera, position, look_at) -> None:
+    """Put a browser's camera at ``position`` looking at ``look_at`` (the follow camera, each frame).
+
+    The same end state as viser's ``camera.position = position; camera.look_at = look_at``, on the
+    server (position, look-at point, orientation, timestamp) and in the browser, for less: the
+    position setter moves the look-at point along, so the pair solves the camera orientation
+    twice and queues three messages; this solves it once and queues two (position, then look-at
+    point). In the dashboard's playback that pair was a third of ``Session.render``'s time (1.7
+    of 5.4 ms median, a browser playing at 30 Hz; ``benchmarks/dashboard.py``). A non-finite
+    point or a look-at point on the camera is refused (ValueError) before anything changes.
+    ``tests/test_dashboard_camera.py`` checks the equivalence against viser's setters.
+    """
+    import time
+
+    import numpy as np
+    from viser import _messages
+
+    st = camera._state
+    if st.update_timestamp == 0.0:
+        raise ValueError("the browser has not reported its camera yet")
+    pos, look = np.asarray(position, dtype=np.float64), np.asarray(look_at, dtype=np.float64)
+    if pos.shape != (3,) or look.shape != (3,) or not (np.all(np.isfinite(pos)) and np.all(np.isfinite(look))):
+        raise ValueError(f"camera position and look-at point must be finite 3-vectors, got {pos} and {look}")
+    if np.array_equal(pos, st.position) and np.array_equal(look, st.look_at):
+        return
+    old = (st.position, st.look_at, st.wxyz, st.update_timestamp)
+    st.position, st.look_at, st.update_timestamp = pos, look, time.time()
+    try:
+        camera._update_wxyz()  # viser's own orientation from position, look-at point and up direction
+    except Exception:
+        st.position, st.look_at, st.wxyz, st.update_timestamp = old
+        raise
+    conn = st.client._websock_connection
+    conn.queue_message(_messages.SetCameraPositionMessage((float(pos[0]), float(pos[1]), float(pos[2]))))
+    conn.queue_message(_messages.SetCameraLookAtMessage((float(look[0]), float(look[1]), float(look[2]))))
+
+
 class Bridge:
     """The script in one client and its way back (a hidden text field).
 

@@ -12,6 +12,7 @@ selected run, compared runs, playback clock, speed factor, camera and jobs. Layo
 """
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import threading
@@ -22,7 +23,7 @@ import numpy as np
 
 from app import plots
 from app.dashboard import firstscreen
-from app.dashboard.browser import Bridge
+from app.dashboard.browser import Bridge, move_camera
 from app.dashboard.fields import error_md, esc
 from app.dashboard.front import FrontPanel
 from app.dashboard.jobs import Job
@@ -249,8 +250,10 @@ class Session:
                     self._camera_before_preview = self.camera_mode
                 self.w_camera.value = "free"
                 self.camera_mode = "free"
-                self.client.camera.look_at = c
-                self.client.camera.position = c + np.array([-0.3 * span, -0.6 * span, 0.8 * span])
+                # (viser's position setter moves the look-at point along: set both at once, or the
+                # preview looks past the track's centre)
+                with contextlib.suppress(ValueError):  # a browser that has not reported its camera yet
+                    move_camera(self.client.camera, c + np.array([-0.3 * span, -0.6 * span, 0.8 * span]), c)
 
     # jobs ----------------------------------------------------------------------------
     def on_job(self, job: Job, run: Run | None) -> None:
@@ -425,8 +428,7 @@ class Session:
         else:
             d = np.array([math.cos(self._cam_heading), math.sin(self._cam_heading), 0.0])
             pos, look = fs.position_m - 8.0 * d + np.array([0.0, 0.0, 60.0]), fs.position_m
-        cam.position = pos
-        cam.look_at = look
+        move_camera(cam, pos, look)
         self._cam_applied = True
 
 
