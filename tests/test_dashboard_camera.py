@@ -164,3 +164,29 @@ def test_a_track_preview_looks_at_the_tracks_centre():
             assert look == pytest.approx(tuple(centre))
     finally:
         dash.stop()
+
+
+def test_the_orientation_is_viasers_on_every_branch():
+    """``_look_at_wxyz`` against viser's ``CameraHandle._update_wxyz`` over random poses (all four
+    branches of the matrix conversion); viser's degenerate cases are left to viser (None)."""
+    from types import SimpleNamespace
+
+    from viser._viser import CameraHandle
+
+    from app.dashboard.browser import _look_at_wxyz
+
+    rng = np.random.default_rng(3)
+    branches = set()
+    for _ in range(4000):
+        pos, look = rng.normal(size=3) * 20, rng.normal(size=3) * 20
+        up = rng.normal(size=3) if rng.random() < 0.5 else np.array([0.0, 0.0, 1.0])
+        cam = SimpleNamespace(_state=SimpleNamespace(position=pos, look_at=look, up_direction=up,
+                                                     wxyz=np.array([1.0, 0.0, 0.0, 0.0])))
+        CameraHandle._update_wxyz(cam)
+        got = _look_at_wxyz(pos, look, up)
+        np.testing.assert_allclose(got, cam._state.wxyz, atol=1e-12)
+        branches.add(int(np.argmax(np.abs(got))))  # the branch taken has the largest component
+    assert branches == {0, 1, 2, 3}
+    assert _look_at_wxyz(np.zeros(3), np.zeros(3), np.array([0.0, 0.0, 1.0])) is None  # look-at on the camera
+    assert _look_at_wxyz(np.zeros(3), np.array([0.0, 0.0, -5.0]), np.array([0.0, 0.0, 1.0])) is None  # up along the view
+    assert _look_at_wxyz(np.zeros(3), np.ones(3), np.array([np.nan, 0.0, 1.0])) is None

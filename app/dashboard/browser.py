@@ -203,14 +203,54 @@ def cursor_js(x: float, gx: float, gy: float, mx: float, my: float) -> str:
         {"x": _num(x), "gx": _num(gx), "gy": _num(gy), "mx": _num(mx), "my": _num(my)}) + ")"
 
 
+def _look_at_wxyz(pos, look, up):
+    """The camera orientation viser's ``CameraHandle._update_wxyz`` computes (view axis z towards
+    the look-at point, y opposite the up direction's part across it, x = y cross z), as a
+    quaternion (w, x, y, z) with viser's choice among the four branches of its matrix conversion;
+    scalar arithmetic instead of viser's array transforms (about 10 us instead of 0.5 ms). None
+    where viser's degenerate cases apply (it then handles them itself)."""
+    dx, dy, dz = look[0] - pos[0], look[1] - pos[1], look[2] - pos[2]
+    n = math.sqrt(dx * dx + dy * dy + dz * dz)
+    ux, uy, uz = float(up[0]), float(up[1]), float(up[2])
+    if not n > 0.0 or not all(map(math.isfinite, (n, ux, uy, uz))):
+        return None
+    zx, zy, zz = dx / n, dy / n, dz / n
+    c = zx * ux + zy * uy + zz * uz
+    yx, yy, yz = c * zx - ux, c * zy - uy, c * zz - uz  # viser: R_z(pi) up, minus its part along z
+    m = math.sqrt(yx * yx + yy * yy + yz * yz)
+    if not m > 1e-9:
+        return None
+    yx, yy, yz = yx / m, yy / m, yz / m
+    xx, xy, xz = yy * zz - yz * zy, yz * zx - yx * zz, yx * zy - yy * zx
+    # rotation matrix with columns x, y, z: r[i][j]
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = xx, yx, zx, xy, yy, zy, xz, yz, zz
+    if r22 < 0:
+        if r00 > r11:
+            t = 1 + r00 - r11 - r22
+            q = (r21 - r12, t, r10 + r01, r02 + r20)
+        else:
+            t = 1 - r00 + r11 - r22
+            q = (r02 - r20, r10 + r01, t, r21 + r12)
+    elif r00 < -r11:
+        t = 1 - r00 - r11 + r22
+        q = (r10 - r01, r02 + r20, r21 + r12, t)
+    else:
+        t = 1 + r00 + r11 + r22
+        q = (t, r21 - r12, r02 - r20, r10 - r01)
+    k = 0.5 / math.sqrt(t)
+    import numpy as np
+
+    return np.array([q[0] * k, q[1] * k, q[2] * k, q[3] * k], dtype=np.float64)
+
+
 def move_camera(camera, position, look_at) -> None:
     """Put a browser's camera at ``position`` looking at ``look_at`` (the follow camera, each frame).
 
     The same end state as viser's ``camera.position = position; camera.look_at = look_at``, on the
     server (position, look-at point, orientation, timestamp) and in the browser, for less: the
     position setter moves the look-at point along, so the pair solves the camera orientation
-    twice and queues three messages; this solves it once and queues two (position, then look-at
-    point). In the dashboard's playback that pair was a third of ``Session.render``'s time (1.7
+    twice (with viser's array transforms) and queues three messages; this solves it once, in scalar
+    arithmetic (:func:`_look_at_wxyz`), and queues two (position, then look-at point). In the dashboard's playback that pair was a third of ``Session.render``'s time (1.7
     of 5.4 ms median, a browser playing at 30 Hz; ``benchmarks/dashboard.py``). A non-finite
     point or a look-at point on the camera is refused (ValueError) before anything changes.
     ``tests/test_dashboard_camera.py`` checks the equivalence against viser's setters.
@@ -230,11 +270,15 @@ def move_camera(camera, position, look_at) -> None:
         return
     old = (st.position, st.look_at, st.wxyz, st.update_timestamp)
     st.position, st.look_at, st.update_timestamp = pos, look, time.time()
-    try:
-        camera._update_wxyz()  # viser's own orientation from position, look-at point and up direction
-    except Exception:
-        st.position, st.look_at, st.wxyz, st.update_timestamp = old
-        raise
+    wxyz = _look_at_wxyz(pos, look, np.asarray(st.up_direction, dtype=np.float64))
+    if wxyz is not None:
+        st.wxyz = wxyz
+    else:  # look-at point on the camera, up along the view, ...: viser's own checks and fallbacks
+        try:
+            camera._update_wxyz()
+        except Exception:
+            st.position, st.look_at, st.wxyz, st.update_timestamp = old
+            raise
     conn = st.client._websock_connection
     conn.queue_message(_messages.SetCameraPositionMessage((float(pos[0]), float(pos[1]), float(pos[2]))))
     conn.queue_message(_messages.SetCameraLookAtMessage((float(look[0]), float(look[1]), float(look[2]))))
