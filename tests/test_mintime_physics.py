@@ -78,6 +78,23 @@ def test_motor_limits_respected_and_cost_time(trap_friction, trap_motors):
     assert trap_motors.duration_s > trap_friction.duration_s
 
 
+def test_euler_power_rows_are_the_steps_and_the_last_node():
+    """Under Euler the motor power is checked at each step's mean speed and at the last node of an
+    open manoeuvre, nowhere else: no unbounded rows at the other nodes (docs/pitfalls.md
+    "Unbounded rows"). The hairpin's exit ends at full power, so its last node binds."""
+    prob = MinTimeProblem(Scenario(track="hairpin", v0_kmh=100.0, ds_m=5.0, limits="motors"))
+    traj = prob.solve()
+    assert traj.stats.status == "solved"
+    tr = prob.transcription
+    assert "motor_power" not in tr.path_rows and tr.step_rows.count("motor_power") == 4
+    g = tr.st.grid
+    assert tr.n_constraints == g.n_nodes * len(tr.path_rows) + g.n_steps * len(tr.step_rows) + 4
+    assert np.all(np.isfinite(tr.ubg) | np.isfinite(tr.lbg))  # every row has a bound
+    last = traj["power_w"][-1]
+    assert np.max(last) <= P.motor_power_max_w * (1 + 1e-6)
+    assert np.max(last) >= 0.999 * P.motor_power_max_w  # binding: without the row it goes over
+
+
 def test_friction_circle_loads_and_road(trap_friction):
     t = trap_friction
     assert np.max(t["friction_use"]) <= 1 + 1e-9

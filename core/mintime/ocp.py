@@ -307,12 +307,18 @@ class Transcription:
         if lim.torque_max_nm is not None:
             rows.add("motor_torque", axle(motor_tq) - ws * k_torque * par["motor_torque_max_nm"], lb=-np.inf, ub=0.0,
                      scale=t_ref)
+        motor_power = None
         if lim.power_max_w is not None:
             # trapezoidal: checked at every node; Euler: at the mean speed of each step (below),
-            # here only at the last node of an open manoeuvre (bounds set per column)
-            motor_power = o["power"] if en is None else motor_tq * o["omega"]
-            rows.add("motor_power", axle(motor_power) - ws * k_power * par["motor_power_max_w"], lb=-np.inf, ub=0.0,
-                     scale=lim.power_max_w)
+            # and at the last node of an open manoeuvre (the block "last_power" below)
+            motor_power = axle(o["power"] if en is None else motor_tq * o["omega"]) - ws * k_power * par["motor_power_max_w"]
+        if motor_power is not None and (st.scheme == "trapezoidal" or en is not None):
+            # (Euler with the energy model: the rows stay at every node, unbounded but the last node's
+            # of an open manoeuvre: with them IPOPT's Hessian regularisation acts along their gradients
+            # too, and the binding-budget Norisring lap takes 57 iterations, 74 without; without the
+            # energy model the same unbounded rows cost 54 instead of 49 iterations and a fifth of the
+            # wall time: docs/pitfalls.md "Unbounded rows")
+            rows.add("motor_power", motor_power, lb=-np.inf, ub=0.0, scale=lim.power_max_w)
         f_path = 0
         if en is not None:
             # ---- energy at one node: regeneration limits, battery power, brake split ----------
@@ -334,11 +340,19 @@ class Transcription:
         self.path = ca.Function("path", [wz, pp, ca.SX.sym("d", 0)], [rows.expr(), f_path])
         self.gamma_node = ca.Function("gamma", [wz, pp], [gamma])
         lbp, ubp = (np.repeat(b[:, None], N, 1) for b in rows.bounds())
-        if lim.power_max_w is not None and st.scheme == "euler":
+        if lim.power_max_w is not None and st.scheme == "euler" and en is not None:
             prow = [i for i, n in enumerate(rows.names) if n == "motor_power"]
             cols = slice(None) if g.closed else slice(0, N - 1)
             ubp[np.ix_(prow, range(N)[cols])] = np.inf
         self.path_rows = rows.names
+        # Euler without the energy model: the motor power at the last node of an open manoeuvre (no
+        # step after it checks it), one row per motor of one node only
+        self.last_power = None
+        if motor_power is not None and st.scheme == "euler" and en is None and not g.closed:
+            last = _Rows()
+            last.add("motor_power", motor_power, lb=-np.inf, ub=0.0, scale=lim.power_max_w)
+            self.last_power = ca.Function("last_power", [wz, pp, ca.SX.sym("d", 0)], [last.expr(), ca.SX(0)])
+            self.last_power_bounds = last.bounds()
 
         # ---- the dynamics of one step (eqs 1, 14-16, earth frame, written in node k's frame) ----
         uz = ca.SX.sym("u", 2 * nw + 1)  # scaled [w_k; w_j; dt_k]
@@ -474,6 +488,12 @@ class Transcription:
         self.blocks = [Block("path", self.path, idx_w, np.zeros((0, N))), Block("step", self.step, idx_step, geom)]
         self.lbg = np.concatenate([lbp.ravel(order="F"), lbs.ravel(order="F")])
         self.ubg = np.concatenate([ubp.ravel(order="F"), ubs.ravel(order="F")])
+        self.last_power_row = None
+        if self.last_power is not None:  # after the path and step rows
+            self.last_power_row = self.lbg.size
+            self.blocks.append(Block("last_power", self.last_power, idx_w[:, N - 1:N], np.zeros((0, 1))))
+            self.lbg = np.concatenate([self.lbg, self.last_power_bounds[0]])
+            self.ubg = np.concatenate([self.ubg, self.last_power_bounds[1]])
         self.energy_index = self.time_row = None
         if en is not None:
             # ---- energy: where the budget sits, the energy objective and the time bound ------------

@@ -20,7 +20,10 @@ from core.track import Track, load_track
 from core.validation import check_positive, is_number, is_positive
 
 FORMULATION_VERSION = 1
-"""Bumped whenever the transcription changes, so cached results of older code are not reused."""
+"""Bumped whenever the transcription changes what it solves (its feasible set, its objective, so its
+optima), so cached results of older code are not reused. Not bumped for a change of form alone,
+such as dropping rows without bounds (docs/pitfalls.md "Unbounded rows"): a result of the older
+code is a solution of the same NLP."""
 
 ALLOCATIONS = ("optimal", "causal")
 """``optimal``: wheel torques free (mintime Section 3); ``causal``: torques follow eq (22)."""

@@ -22,7 +22,8 @@ open manoeuvres under forward Euler, as the same NLP in other coordinates:
   orthogonal combination: the same feasible set), whose normal component gives n_{k+1} and whose
   tangential component is a constraint of stage k alone (it fixes dt_k);
 * every other row of a step (the motor power at the step's mean speed) reads node k + 1's states
-  through F_k, so it is a constraint of stage k too.
+  through F_k, so it is a constraint of stage k too; the last node's motor power
+  (``Transcription.last_power``) is a constraint of the last stage.
 
 Closed laps do not fit: their last step ends on node 0 (x_N = x_0), a coupling of the last stage
 with the first that the Riccati recursion has no place for. Carrying a copy of x_0 along the
@@ -138,6 +139,11 @@ class StageNLP:
                             [ca.vertcat(xn - F, prow, srows[other], tangent), f_step + f_path])
         ul = ca.SX.sym("u_last", nc)
         prow_l, f_l = tr.path(node_column(xs, ul), pp, ca.SX(0, 1))
+        n_last = 0
+        if tr.last_power is not None:  # the motor power at the last node (no step after it checks it)
+            plast, _ = tr.last_power(node_column(xs, ul), pp, ca.SX(0, 1))
+            n_last = plast.numel()
+            prow_l = ca.vertcat(prow_l, plast)
         last = ca.Function("last", [ca.vertcat(xs, ul), pp, ca.SX.sym("d", 0)], [prow_l, f_l])
 
         # ---- the stage-ordered decision vector and its map to the transcription's -----------------
@@ -173,10 +179,12 @@ class StageNLP:
             g_orig += [-1] * nx + list(k * npath + np.arange(npath)) + list(N * npath + k * nstep + np.array(other, int))
             g_orig.append(-1)
         g_orig += list((N - 1) * npath + np.arange(npath))
+        if n_last:
+            g_orig += list(tr.last_power_row + np.arange(n_last))
         self._g_orig = np.asarray(g_orig, dtype=np.int64)
         self.n_constraints = int(self._g_orig.size)
         ng = int(stage.size1_out(0)) - nx
-        self.dims = {"N": N - 1, "nx": [nx] * N, "nu": [nu] * (N - 1) + [nc], "ng": [ng] * (N - 1) + [npath]}
+        self.dims = {"N": N - 1, "nx": [nx] * N, "nu": [nu] * (N - 1) + [nc], "ng": [ng] * (N - 1) + [npath + n_last]}
         self._nlp: BlockNLP | None = None
         self._solvers: dict[tuple, ca.Function] = {}
         self.build_s = 0.0
