@@ -162,7 +162,9 @@ def main() -> int:
             summary + ".",
             f"The energy model adds {acct['n_variables'] - base['n_variables']} variables (four motor torques and the "
             f"battery state per node) and {acct['n_constraints'] - base['n_constraints']} constraints (friction-brake "
-            "sign, regeneration power, battery power, tyre dissipation, battery state and mid-step wheel speed rows): "
+            "sign, regeneration power, battery power, tyre dissipation, battery state and mid-step wheel speed rows, "
+            "and the nodes' motor-power rows, unbounded under Euler, which the baseline drops and the energy NLP keeps: "
+            "docs/pitfalls.md \"Unbounded rows\"): "
             f"IPOPT's KKT system has x{(acct['n_variables'] + acct['n_constraints']) / (base['n_variables'] + base['n_constraints']):.2f} "
             f"the rows and columns of the baseline's, x{acct['jac_nnz'] / base['jac_nnz']:.2f} its Jacobian and "
             f"x{acct['hess_nnz'] / base['hess_nnz']:.2f} its Hessian nonzeros. Per iteration the budget run costs "
