@@ -107,9 +107,10 @@ def test_friction_circle_loads_and_road(trap_friction):
     np.testing.assert_allclose(t["fy_n"], m_ay, atol=1e-3 * P.mass_kg * P.gravity_mps2)
 
 
-def test_blocks_and_flat_sx_give_the_same_solution():
-    a = solve(track="hairpin", v0_kmh=100.0, ds_m=10.0)
-    b = solve(track="hairpin", v0_kmh=100.0, ds_m=10.0, options=SolveOptions(symbolics="sx"))
+@pytest.mark.parametrize("limits", ["friction", "motors"])  # motors: the last node's power block too
+def test_blocks_and_flat_sx_give_the_same_solution(limits):
+    a = solve(track="hairpin", v0_kmh=100.0, ds_m=10.0, limits=limits)
+    b = solve(track="hairpin", v0_kmh=100.0, ds_m=10.0, limits=limits, options=SolveOptions(symbolics="sx"))
     assert a.duration_s == pytest.approx(b.duration_s, rel=1e-7)
     np.testing.assert_allclose(a["n_m"], b["n_m"], atol=1e-5)
 
