@@ -175,6 +175,39 @@ def _balance(traj: Trajectory) -> dict[str, float]:
     return out
 
 
+def _mid_step_power(traj: Trajectory) -> tuple[np.ndarray, np.ndarray]:
+    """Per step of an Euler solution: each motor's shaft power T_m omega and the battery power
+    (sum of the electrical powers), both at the step's mean speed (the OCP's quadrature point), W."""
+    p = traj.vehicle()
+    vm = VehicleModel(p)
+    s = traj.samples
+    dt = np.diff(s["t_s"])
+    vx, vy, r, psi = s["vx_mps"], s["vy_mps"], s["yaw_rate_radps"], s["psi_rad"]
+    dpsi = np.diff(psi)
+    vxm = 0.5 * (vx[:-1] + np.cos(dpsi) * vx[1:] - np.sin(dpsi) * vy[1:])
+    vym = 0.5 * (vy[:-1] + np.sin(dpsi) * vx[1:] + np.cos(dpsi) * vy[1:])
+    vl, _ = (np.asarray(a).T for a in vm.wheel_velocities.map(dt.size)(vxm, vym, 0.5 * (r[:-1] + r[1:]),
+                                                                       s["steer_rad"][:-1].T))
+    omega = vl * (1 + s["slip"][:-1]) / p.wheel_radius_m
+    tm = s["motor_torque_nm"][:-1]
+    return tm * omega, np.sum(em.electrical_power_w(tm, omega, p.energy), axis=1)
+
+
+def test_regeneration_and_battery_power_limits_hold_and_are_reached(hairpin_runs):
+    """The hairpin brakes from 100 km/h with regeneration first: each motor regenerates at most
+    36 kW and the battery takes at most 100 kW (charge) or gives 160 kW, at the step's quadrature
+    point (where the battery energy is integrated); both regeneration limits are reached to 1 %
+    (without them the motors' 777 N m at 93 rad/s would regenerate 72 kW each)."""
+    _, acct = hairpin_runs
+    e = acct.vehicle().energy
+    shaft, batt = _mid_step_power(acct)
+    tol = 1e-6 * e.battery_discharge_max_w  # IPOPT's constraint tolerance on the scaled rows
+    assert shaft.min() >= -e.regen_power_max_w - tol
+    assert batt.min() >= -e.battery_charge_max_w - tol and batt.max() <= e.battery_discharge_max_w + tol
+    assert shaft.min() < -0.99 * e.regen_power_max_w  # the motors' regeneration power (35.8 kW)
+    assert batt.min() < -0.99 * e.battery_charge_max_w  # the battery's charge power (99.0 kW)
+
+
 def _assert_balance(traj: Trajectory) -> dict[str, float]:
     b = _balance(traj)
     assert b["tyre_slip"] > 0 and b["brake"] >= -1e-6 and b["losses"] > 0 and b["resistance"] > 0
