@@ -599,9 +599,13 @@ class Transcription:
         Measured (benchmarks/mintime.py, issue 13): the adaptive update cuts the cold iterations on
         the hairpin at 5 m from 18 to 12, at 1 m from 26 to 17, on the last 900 m of Monaco from 44
         to 30, with the same manoeuvre times (to 1e-4 s, the solver tolerance). The monotone update
-        stays where it was chosen or not re-measured: the closed laps (docs/reproduction.md,
-        "Iterations"), warm starts (mu starts at 1e-4), the causal rule's NLP with its many local
-        optima, and the energy state.
+        stays for warm starts (mu starts at 1e-4), for the causal rule's open manoeuvres (many local
+        optima; not re-measured) and where adaptive was measured and lost on balance. Cold closed
+        laps with motor limits (2026-12-24, iterations monotone -> adaptive): Norisring 3 m
+        49 -> 37, but 5 m 51 -> 94 (T +9 ms), 10 m 47 -> 55 (T +167 ms), 4WS 5 m 93 -> 121
+        (T -104 ms), axle-diff 3 m 138 -> 135, causal 5 m 976 -> 1238 (T -469 ms), Budapest 10 m
+        68 -> 57, Zandvoort 10 m 49 -> 57, Monaco 10 m 51 -> 76 (T +184 ms). The energy state: the
+        Norisring budget lap at 3 m 57 -> 66 (142-149 with the probing or LOQO oracles).
         """
         g = self.st.grid
         if warm or g.closed or self.st.allocation != "optimal" or self.st.energy is not None:
