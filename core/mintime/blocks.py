@@ -26,6 +26,8 @@ import casadi as ca
 import numpy as np
 import scipy.sparse as sps
 
+from core import compiled
+
 
 @dataclass(frozen=True)
 class Block:
@@ -119,6 +121,10 @@ class BlockNLP:
             fj = ca.Function(f"{b.name}_jac", [u, ps, ds_], [_nonzeros(J)])
             fg = ca.Function(f"{b.name}_grad", [u, ps, ds_], [gf])
             fh = ca.Function(f"{b.name}_hess", [u, ps, ds_, lf, lg], [_nonzeros(H), g_lag] if full else [_nonzeros(H)])
+            if compiled.wanted(n_inst):  # C instead of CasADi's SX interpreter (core/compiled.py)
+                # (the derivatives only: the values stay SX, which CasADi differentiates again for
+                # the parameter multipliers, nlp_grad; a loaded library has no derivatives)
+                fj, fg, fh = (compiled.compile_function(f) for f in (fj, fg, fh))
             # values and objective
             G, F = mapped(b.fn, n_inst)(U, p, D)
             g_parts.append(ca.vec(G))

@@ -1,0 +1,132 @@
+"""Compiled block functions (core.compiled): the same numbers as CasADi's SX interpreter, built
+once and reused, and a solve that never fails for lack of a compiler or because of a bad cache."""
+from __future__ import annotations
+
+import logging
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from core import compiled
+from core.mintime import MinTimeProblem, Scenario
+from core.mintime.problem import clear_transcription_cache
+
+needs_cc = pytest.mark.skipif(compiled.compiler() is None, reason="no C compiler on this machine")
+
+
+@pytest.fixture(autouse=True)
+def _own_dir(tmp_path, monkeypatch):
+    monkeypatch.setenv(compiled.DIR_ENV, str(tmp_path / "compiled"))
+    compiled._WARNED.clear()
+
+
+def _step_hessian() -> tuple[ca.Function, list]:
+    """The hairpin step's Lagrangian Hessian (the largest block function) and random inputs."""
+    tr = MinTimeProblem(Scenario(track="hairpin", ds_m=5.0, limits="motors", energy=True)).transcription
+    b = tr.blocks[1]
+    u, p, d = ca.SX.sym("u", b.index.shape[0]), ca.SX.sym("p", tr.nlp_p_size), ca.SX.sym("d", b.data.shape[0])
+    lg = ca.SX.sym("lg", b.n_g)
+    g, f = b.fn(u, p, d)
+    h, _ = ca.hessian(f + ca.dot(lg, g), u)
+    fn = ca.Function("test_step_hess", [u, p, d, lg], [h])
+    rng = np.random.default_rng(3)
+    args = [rng.normal(size=b.index.shape[0]), rng.uniform(0.5, 2.0, tr.nlp_p_size), b.data[:, 5], rng.normal(size=b.n_g)]
+    return fn, args
+
+
+@needs_cc
+def test_compiled_function_gives_bitwise_the_interpreters_numbers_and_is_built_once(monkeypatch):
+    fn, args = _step_hessian()
+    builds = []
+    real_build = compiled._build
+    monkeypatch.setattr(compiled, "_build", lambda *a: (builds.append(a), real_build(*a)))
+    c1 = compiled.compile_function(fn)
+    assert c1 is not fn and len(builds) == 1
+    np.testing.assert_array_equal(np.asarray(c1(*args)), np.asarray(fn(*args)))  # bitwise, no -ffast-math
+    c2 = compiled.compile_function(fn)  # from the cache: no second build
+    assert len(builds) == 1
+    np.testing.assert_array_equal(np.asarray(c2(*args)), np.asarray(fn(*args)))
+    libs = list(compiled.compiled_dir().iterdir())
+    assert [p.name for p in libs] == [compiled.library_path(fn, compiled.compiler()).name]  # no temporary left
+
+
+@needs_cc
+def test_a_damaged_library_in_the_cache_is_rebuilt(caplog):
+    fn, args = _step_hessian()
+    path = compiled.library_path(fn, compiled.compiler())
+    path.parent.mkdir(parents=True)
+    path.write_bytes(b"not a shared library")
+    with caplog.at_level(logging.WARNING, logger="core.compiled"):
+        c = compiled.compile_function(fn)
+    assert c is not fn and "does not load; rebuilding" in caplog.text
+    np.testing.assert_array_equal(np.asarray(c(*args)), np.asarray(fn(*args)))
+
+
+def test_without_a_compiler_the_interpreted_function_is_used(monkeypatch, caplog):
+    fn, _ = _step_hessian()
+    monkeypatch.setenv("CC", "no-such-compiler-torquelab")
+    with caplog.at_level(logging.WARNING, logger="core.compiled"):
+        assert compiled.compile_function(fn) is fn
+        assert compiled.compile_function(fn) is fn
+    assert caplog.text.count("no C compiler") == 1  # one warning per reason
+
+
+def test_a_failing_compiler_leaves_no_file_and_falls_back(monkeypatch, tmp_path, caplog):
+    fn, _ = _step_hessian()
+    monkeypatch.setenv("CC", "false")  # exits 1 without output
+    with caplog.at_level(logging.WARNING, logger="core.compiled"):
+        assert compiled.compile_function(fn) is fn
+    assert "false exit 1" in caplog.text
+    d = compiled.compiled_dir()
+    assert not d.exists() or list(d.iterdir()) == []
+
+
+@pytest.mark.parametrize("value, expect", [("", "auto"), ("auto", "auto"), ("ON", "on"), ("1", "on"), ("off", "off"),
+                                           ("no", "off")])
+def test_mode_values(monkeypatch, value, expect):
+    monkeypatch.setenv(compiled.ENV, value)
+    assert compiled.mode() == expect
+
+
+def test_bad_mode_is_one_line_naming_the_variable(monkeypatch):
+    monkeypatch.setenv(compiled.ENV, "fast")
+    with pytest.raises(compiled.CompileSettingError, match=r"TORQUELAB_COMPILE='fast': use auto, on or off"):
+        compiled.wanted(1000)
+
+
+def test_auto_compiles_large_blocks_only(monkeypatch):
+    monkeypatch.setenv(compiled.ENV, "auto")
+    assert compiled.wanted(compiled.MIN_INSTANCES) and not compiled.wanted(compiled.MIN_INSTANCES - 1)
+    monkeypatch.setenv(compiled.ENV, "on")
+    assert compiled.wanted(1)
+    monkeypatch.setenv(compiled.ENV, "off")
+    assert not compiled.wanted(10**6)
+
+
+@needs_cc
+@pytest.mark.parametrize("energy_kwh", [None, 0.1])
+def test_a_solve_with_compiled_functions_is_the_interpreted_solve(monkeypatch, energy_kwh):
+    """Same iterations and the same manoeuvre time and energy, to the last digit (hairpin, 5 m)."""
+    sc = Scenario(track="hairpin", ds_m=5.0, limits="motors", energy_kwh=energy_kwh)
+    out = {}
+    for m in ("off", "on"):
+        monkeypatch.setenv(compiled.ENV, m)
+        clear_transcription_cache()  # the setting is read when a process first builds an NLP
+        t = MinTimeProblem(sc).solve()
+        out[m] = (t.stats.status, t.stats.iterations, t.duration_s, t.stats.extra.get("energy_kwh"))
+    clear_transcription_cache()
+    assert out["on"] == out["off"]
+    assert len(list(compiled.compiled_dir().glob("*.so"))) >= 3  # path and step: jac, grad, hess
+
+
+def test_a_bad_setting_fails_the_solve_with_its_name_and_caches_nothing(monkeypatch, tmp_path):
+    from core.mintime import solve
+
+    monkeypatch.setenv("TORQUELAB_CACHE", str(tmp_path / "results"))
+    monkeypatch.setenv(compiled.ENV, "fast")
+    clear_transcription_cache()
+    t = solve(Scenario(track="hairpin", ds_m=5.0))
+    clear_transcription_cache()
+    assert t.stats.status == "failed" and "TORQUELAB_COMPILE='fast': use auto, on or off" in t.stats.message
+    assert not (tmp_path / "results").exists() or not list((tmp_path / "results").glob("mintime-*"))
