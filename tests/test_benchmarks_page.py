@@ -76,7 +76,7 @@ def test_study_benchmark_names_the_case_a_slower_schedule_spent_on():
                                 "dask-2": {"iterations_all": [5], "rows_all": [rows(False)]}}) == []
 
 
-@pytest.mark.parametrize("script, flag", [("study.py", "--rounds"), ("energy.py", "--reps")])
+@pytest.mark.parametrize("script, flag", [("study.py", "--rounds"), ("energy.py", "--reps"), ("compiled.py", "--reps")])
 def test_benchmark_repetition_flags_refuse_zero_with_one_line(script, flag):
     """A count of 0 is a usage error naming the flag, before anything is measured or written."""
     import subprocess
@@ -88,3 +88,15 @@ def test_benchmark_repetition_flags_refuse_zero_with_one_line(script, flag):
     assert res.returncode == 2, (res.stdout, res.stderr)
     assert f"{flag} must be a positive integer, got 0" in res.stderr.strip().splitlines()[-1]
     assert (ROOT / "docs" / "benchmarks.md").read_text() == before
+
+
+def test_compiled_section_shows_the_same_solves_and_a_gain():
+    """benchmarks/compiled.py: the compiled solves took the interpreter's iterations to the same
+    manoeuvre times, and with the functions built each lap took less wall time than interpreted."""
+    text = _sections()["compiled"]
+    assert "Same iterations and manoeuvre times in all three runs of each case: yes." in text
+    rows = [ln.split("|")[1:-1] for ln in text.splitlines() if ln.startswith("| norisring")]
+    assert len(rows) == 6
+    for case in {r[0].strip() for r in rows}:
+        by_run = {r[1].strip(): float(r[3]) for r in rows if r[0].strip() == case}
+        assert by_run["interpreted"] == 1.0 and by_run["compiled"] < 1.0, (case, by_run)
