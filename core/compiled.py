@@ -18,7 +18,8 @@ interrupted build never leaves a half-written file that another process could lo
 Whether to compile is :envvar:`TORQUELAB_COMPILE` (:data:`ENV`): ``auto`` (default) compiles the
 functions of blocks mapped over at least :data:`MIN_INSTANCES` instances (where the saving
 outweighs a first compile), ``on`` every block's, ``off`` none. Without a working compiler, or
-when a build or a load fails, the interpreted function is used (one warning per reason), so a
+when a build or a load fails, the interpreted function is used (said once per reason: a warning
+for a failure, an info line for a machine without a compiler, such as the Docker image), so a
 solve never fails for lack of a compiler.
 """
 from __future__ import annotations
@@ -90,12 +91,12 @@ def compiler() -> str | None:
     return shutil.which("cc") or shutil.which("gcc")
 
 
-def _warn_once(reason: str) -> None:
+def _warn_once(reason: str, level: int = logging.WARNING) -> None:
     with _LOCK:
         if reason in _WARNED:
             return
         _WARNED.add(reason)
-    log.warning("block functions interpreted (not compiled): %s", reason)
+    log.log(level, "block functions interpreted (not compiled): %s", reason)
 
 
 def source(fn: ca.Function) -> str:
@@ -136,7 +137,8 @@ def compile_function(fn: ca.Function) -> ca.Function:
     The returned function has ``fn``'s name, inputs and outputs (``casadi.external``)."""
     cc = compiler()
     if cc is None:
-        _warn_once("no C compiler (cc, gcc or $CC) on the PATH")
+        # (an expected setting, e.g. the Docker image: said once, not as a warning)
+        _warn_once("no C compiler (cc, gcc or $CC) on the PATH", logging.INFO)
         return fn
     try:
         src = source(fn)

@@ -66,7 +66,7 @@ def test_a_damaged_library_in_the_cache_is_rebuilt(caplog):
 def test_without_a_compiler_the_interpreted_function_is_used(monkeypatch, caplog):
     fn, _ = _step_hessian()
     monkeypatch.setenv("CC", "no-such-compiler-torquelab")
-    with caplog.at_level(logging.WARNING, logger="core.compiled"):
+    with caplog.at_level(logging.INFO, logger="core.compiled"):
         assert compiled.compile_function(fn) is fn
         assert compiled.compile_function(fn) is fn
     assert caplog.text.count("no C compiler") == 1  # one warning per reason
