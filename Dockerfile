@@ -38,6 +38,14 @@ ENV PATH=/opt/torquelab/venv/bin:$PATH \
     PYTHONUNBUFFERED=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1
 RUN useradd --create-home --uid 10001 --shell /usr/sbin/nologin torquelab
+# A C compiler for core/compiled.py: large solves (laps at 3-5 m) evaluate the NLP's derivatives
+# as C built once per container and cached in ~/.cache/torquelab/compiled (a fifth to a third
+# off a lap; docs/docker.md). A base without apt-get keeps CasADi's interpreter.
+RUN if command -v apt-get > /dev/null; then \
+      apt-get update \
+      && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends gcc libc6-dev \
+      && rm -rf /var/lib/apt/lists/*; \
+    else echo "no apt-get in the base image: solves use CasADi's interpreter"; fi
 COPY --from=builder /opt/torquelab /opt/torquelab
 USER torquelab
 WORKDIR /home/torquelab

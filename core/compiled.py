@@ -19,7 +19,7 @@ Whether to compile is :envvar:`TORQUELAB_COMPILE` (:data:`ENV`): ``auto`` (defau
 functions of blocks mapped over at least :data:`MIN_INSTANCES` instances (where the saving
 outweighs a first compile), ``on`` every block's, ``off`` none. Without a working compiler, or
 when a build or a load fails, the interpreted function is used (said once per reason: a warning
-for a failure, an info line for a machine without a compiler, such as the Docker image), so a
+for a failure, an info line for a machine without a compiler, such as a slim container), so a
 solve never fails for lack of a compiler.
 """
 from __future__ import annotations
@@ -137,7 +137,7 @@ def compile_function(fn: ca.Function) -> ca.Function:
     The returned function has ``fn``'s name, inputs and outputs (``casadi.external``)."""
     cc = compiler()
     if cc is None:
-        # (an expected setting, e.g. the Docker image: said once, not as a warning)
+        # (an expected setting, e.g. a slim container: said once, not as a warning)
         _warn_once("no C compiler (cc, gcc or $CC) on the PATH", logging.INFO)
         return fn
     try:
