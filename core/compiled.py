@@ -31,6 +31,7 @@ import shutil
 import subprocess
 import tempfile
 import threading
+import time
 from pathlib import Path
 
 import casadi as ca
@@ -113,9 +114,25 @@ def library_path(fn: ca.Function, cc: str, src: str | None = None) -> Path:
     return compiled_dir() / f"{fn.name()}-{key}.so"
 
 
+STALE_TMP_S = 3600.0
+"""A temporary library older than this (a build killed before its rename) is removed by the next build."""
+
+
+def _remove_stale(directory: Path) -> None:
+    """Remove temporaries of builds that were killed (never loaded: they are not named like a library)."""
+    now = time.time()
+    for tmp in directory.glob(".*.tmp"):
+        try:
+            if now - tmp.stat().st_mtime > STALE_TMP_S:
+                tmp.unlink()
+        except OSError:
+            pass
+
+
 def _build(src: str, cc: str, target: Path) -> None:
     """Compile ``src`` into ``target`` (written under a temporary name, then renamed into place)."""
     target.parent.mkdir(parents=True, exist_ok=True)
+    _remove_stale(target.parent)
     with tempfile.TemporaryDirectory(prefix="torquelab-cc-") as tmp:
         c_file = Path(tmp) / "fn.c"
         c_file.write_text(src)

@@ -130,3 +130,22 @@ def test_a_bad_setting_fails_the_solve_with_its_name_and_caches_nothing(monkeypa
     clear_transcription_cache()
     assert t.stats.status == "failed" and "TORQUELAB_COMPILE='fast': use auto, on or off" in t.stats.message
     assert not (tmp_path / "results").exists() or not list((tmp_path / "results").glob("mintime-*"))
+
+
+@needs_cc
+def test_a_killed_builds_temporary_is_removed_by_the_next_build_and_never_loaded():
+    import os
+    import time
+
+    fn, args = _step_hessian()
+    d = compiled.compiled_dir()
+    d.mkdir(parents=True)
+    old = d / f".{compiled.library_path(fn, compiled.compiler()).name}.1.1.tmp"
+    fresh = d / ".other.so.2.2.tmp"  # another process's build in progress: left alone
+    for p in (old, fresh):
+        p.write_bytes(b"half a library")
+    past = time.time() - 2 * compiled.STALE_TMP_S
+    os.utime(old, (past, past))
+    c = compiled.compile_function(fn)
+    np.testing.assert_array_equal(np.asarray(c(*args)), np.asarray(fn(*args)))
+    assert not old.exists() and fresh.exists()
