@@ -142,31 +142,39 @@ def test_loss_free_model_without_budget_equals_todays_time(hairpin_runs):
     assert t.stats.extra["losses_kwh"] == pytest.approx(0.0, abs=1e-12)
 
 
-def _balance(traj: Trajectory) -> dict[str, float]:
-    """The discrete energy balance of an Euler solution from its states and tyre forces (J), with
-    the run's own vehicle and loss model."""
+def _mid_step(traj: Trajectory) -> dict:
+    """Per step of an Euler solution: the step's mean velocity (node k+1's in node k's body frame
+    averaged with node k's) and yaw rate, each wheel's longitudinal and lateral speed and spin rate
+    there (the OCP's quadrature point), with the run's own vehicle."""
     p = traj.vehicle()
     vm = VehicleModel(p)
     s = traj.samples
     dt = np.diff(s["t_s"])
     vx, vy, r, psi = s["vx_mps"], s["vy_mps"], s["yaw_rate_radps"], s["psi_rad"]
     dpsi = np.diff(psi)
-    # node k+1's velocity in node k's body frame, the mean of the step
     vxj = np.cos(dpsi) * vx[1:] - np.sin(dpsi) * vy[1:]
     vyj = np.sin(dpsi) * vx[1:] + np.cos(dpsi) * vy[1:]
     vxm, vym, rm = 0.5 * (vx[:-1] + vxj), 0.5 * (vy[:-1] + vyj), 0.5 * (r[:-1] + r[1:])
-    steer = s["steer_rad"][:-1]
-    vl, vc = (np.asarray(a).T for a in vm.wheel_velocities.map(dt.size)(vxm, vym, rm, steer.T))
+    vl, vc = (np.asarray(a).T for a in vm.wheel_velocities.map(dt.size)(vxm, vym, rm, s["steer_rad"][:-1].T))
     kappa = s["slip"][:-1]
-    omega_mid = vl * (1 + kappa) / p.wheel_radius_m
+    return {"p": p, "vm": vm, "s": s, "dt": dt, "vxm": vxm, "vym": vym, "vl": vl, "vc": vc, "kappa": kappa,
+            "omega": vl * (1 + kappa) / p.wheel_radius_m, "tm": s["motor_torque_nm"][:-1]}
+
+
+def _balance(traj: Trajectory) -> dict[str, float]:
+    """The discrete energy balance of an Euler solution from its states and tyre forces (J), with
+    the run's own vehicle and loss model."""
+    m = _mid_step(traj)
+    p, s, dt, omega_mid, tm = m["p"], m["s"], m["dt"], m["omega"], m["tm"]
+    vx, vy, r = s["vx_mps"], s["vy_mps"], s["yaw_rate_radps"]
     fl, fc = s["fl_n"][:-1], s["fc_n"][:-1]
-    res = np.asarray(vm.resistance.map(dt.size)(vx[:-1], vy[:-1]))
-    tm, tb = s["motor_torque_nm"][:-1], s["brake_torque_nm"][:-1]
+    res = np.asarray(m["vm"].resistance.map(dt.size)(vx[:-1], vy[:-1]))
+    tb = s["brake_torque_nm"][:-1]
     ke = 0.5 * p.mass_kg * (vx**2 + vy**2) + 0.5 * p.yaw_inertia_kgm2 * r**2
     out = {
         "kinetic": ke[-1] - ke[0],
-        "resistance": float(np.sum(dt * (res[0] * vxm + res[1] * vym))),
-        "tyre_slip": float(np.sum(dt[:, None] * (fl * vl * kappa - fc * vc))),
+        "resistance": float(np.sum(dt * (res[0] * m["vxm"] + res[1] * m["vym"]))),
+        "tyre_slip": float(np.sum(dt[:, None] * (fl * m["vl"] * m["kappa"] - fc * m["vc"]))),
         "brake": float(np.sum(dt[:, None] * (-tb * omega_mid))),
         "losses": float(np.sum(dt[:, None] * em.losses_w(tm, omega_mid, p.energy))),
         "shaft": float(np.sum(dt[:, None] * tm * omega_mid)),
@@ -177,20 +185,9 @@ def _balance(traj: Trajectory) -> dict[str, float]:
 
 def _mid_step_power(traj: Trajectory) -> tuple[np.ndarray, np.ndarray]:
     """Per step of an Euler solution: each motor's shaft power T_m omega and the battery power
-    (sum of the electrical powers), both at the step's mean speed (the OCP's quadrature point), W."""
-    p = traj.vehicle()
-    vm = VehicleModel(p)
-    s = traj.samples
-    dt = np.diff(s["t_s"])
-    vx, vy, r, psi = s["vx_mps"], s["vy_mps"], s["yaw_rate_radps"], s["psi_rad"]
-    dpsi = np.diff(psi)
-    vxm = 0.5 * (vx[:-1] + np.cos(dpsi) * vx[1:] - np.sin(dpsi) * vy[1:])
-    vym = 0.5 * (vy[:-1] + np.sin(dpsi) * vx[1:] + np.cos(dpsi) * vy[1:])
-    vl, _ = (np.asarray(a).T for a in vm.wheel_velocities.map(dt.size)(vxm, vym, 0.5 * (r[:-1] + r[1:]),
-                                                                       s["steer_rad"][:-1].T))
-    omega = vl * (1 + s["slip"][:-1]) / p.wheel_radius_m
-    tm = s["motor_torque_nm"][:-1]
-    return tm * omega, np.sum(em.electrical_power_w(tm, omega, p.energy), axis=1)
+    (sum of the electrical powers), both at the step's quadrature point (:func:`_mid_step`), W."""
+    m = _mid_step(traj)
+    return m["tm"] * m["omega"], np.sum(em.electrical_power_w(m["tm"], m["omega"], m["p"].energy), axis=1)
 
 
 def test_regeneration_and_battery_power_limits_hold_and_are_reached(hairpin_runs):
