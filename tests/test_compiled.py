@@ -149,3 +149,15 @@ def test_a_killed_builds_temporary_is_removed_by_the_next_build_and_never_loaded
     c = compiled.compile_function(fn)
     np.testing.assert_array_equal(np.asarray(c(*args)), np.asarray(fn(*args)))
     assert not old.exists() and fresh.exists()
+
+
+@needs_cc
+def test_an_unusable_directory_falls_back_with_one_warning_naming_it(monkeypatch, tmp_path, caplog):
+    fn, args = _step_hessian()
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a directory")
+    monkeypatch.setenv(compiled.DIR_ENV, str(blocker / "compiled"))
+    with caplog.at_level(logging.WARNING, logger="core.compiled"):
+        assert compiled.compile_function(fn) is fn
+    assert "test_step_hess" in caplog.text and "a-file" in caplog.text
+    assert len(caplog.records) == 1 and "\n" not in caplog.records[0].getMessage()
