@@ -39,8 +39,8 @@ ENV PATH=/opt/torquelab/venv/bin:$PATH \
     PIP_DISABLE_PIP_VERSION_CHECK=1
 RUN useradd --create-home --uid 10001 --shell /usr/sbin/nologin torquelab
 # A C compiler for core/compiled.py: large solves (laps at 3-5 m) evaluate the NLP's derivatives
-# as C built once per container and cached in ~/.cache/torquelab/compiled (a fifth to a third
-# off a lap; docs/docker.md). A base without apt-get keeps CasADi's interpreter.
+# as C built once per container and cached in ~/.cache/torquelab/compiled (0.7-0.9 x the
+# interpreted wall time of a lap; docs/docker.md). A base without apt-get keeps CasADi's interpreter.
 RUN if command -v apt-get > /dev/null; then \
       apt-get update \
       && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends gcc libc6-dev \

@@ -11,7 +11,8 @@ unconstrained lap, 1.5539 kWh: the case of ``benchmarks/energy.py``), each
   includes building the structure's libraries once per machine),
 * **compiled** (``auto`` with that directory filled: every later solve of the structure),
 
-interleaved over ``--reps`` rounds (medians), with IPOPT's iterations and the manoeuvre time,
+interleaved over ``--reps`` rounds (medians), with the NLP's build time (the first compile's cost
+shows there), IPOPT's iterations and the manoeuvre time,
 which must be the same in all three (the compiled code computes the interpreter's numbers).
 ``--write`` records the table with machine, date and load in docs/benchmarks.md.
 """
@@ -95,11 +96,12 @@ def main() -> int:
             wall = statistics.median(r["wall_s"] for r in rs)
             its = sorted({r["iterations"] for r in rs})
             ts = sorted({round(r["time_s"], 6) for r in rs})
-            rows.append((case, mode, wall, wall / base, its, ts, sorted({r["status"] for r in rs})))
+            build = statistics.median(r["build_s"] for r in rs)
+            rows.append((case, mode, wall, wall / base, its, ts, sorted({r["status"] for r in rs}), build))
     print(f"\n# {t_start:%Y-%m-%d %H:%M} UTC, {cpu_model()}, load {load0:.1f} -> {load1:.1f}; compiler {cc}")
-    for case, mode, wall, ratio, its, ts, st in rows:
-        print(f"{case:32s} {mode:14s} wall {wall:6.2f} s  x{ratio:.2f}  iterations {its}  T {ts}  {st}")
-    same = all(len({(tuple(r[4]), tuple(r[5])) for r in rows if r[0] == c}) == 1 for c in CASES)
+    for case, mode, wall, ratio, its, ts, st, build in rows:
+        print(f"{case:32s} {mode:14s} wall {wall:6.2f} s  x{ratio:.2f}  build {build:5.2f} s  iterations {its}  T {ts}  {st}")
+    same = all(len({(tuple(r[4]), tuple(r[5])) for r in rows if r[0] == c}) == 1 for c in CASES)  # iterations, T
     print(f"same iterations and manoeuvre times in all three: {same}")
     if args.write:
         lines = [BEGIN, "## Compiled block functions (`benchmarks/compiled.py`)", "",
@@ -110,10 +112,11 @@ def main() -> int:
                  "motor limits, forward Euler. *interpreted*: `TORQUELAB_COMPILE=off` (CasADi's SX interpreter, the "
                  "baseline); *first compile*: `auto` with no compiled functions yet (the wall time includes building "
                  "them); *compiled*: `auto` with them built.", "",
-                 "| case | run | wall (s) | wall / interpreted | iterations | manoeuvre time (s) | status |",
-                 "|---|---|---|---|---|---|---|"]
-        for case, mode, wall, ratio, its, ts, st in rows:
-            lines.append(f"| {case} | {mode} | {wall:.2f} | {ratio:.2f} | {', '.join(map(str, its))} | "
+                 "| case | run | wall (s) | wall / interpreted | NLP and solver build, incl. compiling (s) | iterations | "
+                 "manoeuvre time (s) | status |",
+                 "|---|---|---|---|---|---|---|---|"]
+        for case, mode, wall, ratio, its, ts, st, build in rows:
+            lines.append(f"| {case} | {mode} | {wall:.2f} | {ratio:.2f} | {build:.2f} | {', '.join(map(str, its))} | "
                          f"{', '.join(f'{t:.4f}' for t in ts)} | {', '.join(st)} |")
         lines += ["", f"Same iterations and manoeuvre times in all three runs of each case: {'yes' if same else '**no**'}.",
                   END, ""]

@@ -11,7 +11,7 @@ results (the generated code performs the interpreter's operations in its order; 
 
 A compiled function is cached as ``<name>-<hash>.so`` in :func:`compiled_dir`, keyed by the
 SHA-256 of its C source, the compiler command and CasADi's version, so a structure is compiled
-once per machine (about 0.2-0.8 s per function) and every later solve loads it in milliseconds.
+once per machine (2-4 s for a lap's six functions: ``benchmarks/compiled.py``) and every later solve loads it in milliseconds.
 The library is written under a temporary name and renamed into place, so a concurrent or
 interrupted build never leaves a half-written file that another process could load.
 

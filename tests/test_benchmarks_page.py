@@ -98,5 +98,5 @@ def test_compiled_section_shows_the_same_solves_and_a_gain():
     rows = [ln.split("|")[1:-1] for ln in text.splitlines() if ln.startswith("| norisring")]
     assert len(rows) == 6
     for case in {r[0].strip() for r in rows}:
-        by_run = {r[1].strip(): float(r[3]) for r in rows if r[0].strip() == case}
+        by_run = {r[1].strip(): float(r[3]) for r in rows if r[0].strip() == case}  # wall / interpreted
         assert by_run["interpreted"] == 1.0 and by_run["compiled"] < 1.0, (case, by_run)
