@@ -5,8 +5,9 @@ dynamics, their Jacobians and Lagrangian Hessians: :mod:`core.mintime.blocks`) o
 nodes at every IPOPT iteration. CasADi's SX virtual machine interprets them; ``perf`` on the
 Norisring energy lap at 3 m put 30 % of the process's CPU time in ``SXFunction::eval``. The same
 functions generated as C (``casadi.CodeGenerator``), compiled with the system's C compiler and
-loaded back (``casadi.external``) evaluate four to five times faster with bitwise the same
-results (the generated code performs the interpreter's operations in its order; no
+loaded back (``casadi.external``) evaluate four to five times faster (a one-off probe,
+2026-12-24: the energy lap's step Hessian over 780 nodes 42.3 -> 9.2 ms, its Jacobian 16.3 -> 3.9
+ms; whole solves: ``benchmarks/compiled.py``) with bitwise the same results (the generated code performs the interpreter's operations in its order; no
 ``-ffast-math``).
 
 A compiled function is cached as ``<name>-<hash>.so`` in :func:`compiled_dir`, keyed by the
