@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from app import carmesh
+from app.sceneprops import set_pose, set_props
 from app.visual import FAULT_COLOR, TURBO, FaultMark, fault_marks, faulted_at, quat_z, speed_colors
 from core.layout import VectorLayout
 from core.track import road_edges
@@ -509,9 +510,7 @@ class RunScene:
     def update_ghosts(self, poses: Sequence[tuple[np.ndarray, float]]) -> None:
         """Move the ghost cars (one (position, yaw) per compared run)."""
         for k, (pos, yaw) in enumerate(poses[:self.n_ghosts]):
-            h = self.handles[f"ghost{k}"]
-            h.position = (float(pos[0]), float(pos[1]), 0.45)
-            h.wxyz = quat_z(yaw)
+            set_pose(self.handles[f"ghost{k}"], (float(pos[0]), float(pos[1]), 0.45), quat_z(yaw))
 
     def set_run_visible(self, visible: bool) -> None:
         """Show or hide the run's car, lines and ghosts (hidden while previewing another track)."""
@@ -561,18 +560,16 @@ class RunScene:
     def update(self, fs: FrameState) -> None:
         """Move the car and refresh its per-wheel overlays (call inside ``atomic()``)."""
         h = self.handles
-        h["car"].position = fs.position_m
-        h["car"].wxyz = quat_z(fs.yaw_rad)
-        h["tyres"].batched_wxyzs = fs.wheel_wxyz
-        h["rims"].batched_wxyzs = fs.wheel_wxyz
+        # one message per node (app.sceneprops), not one per property
+        set_pose(h["car"], fs.position_m, quat_z(fs.yaw_rad))
+        set_props(h["tyres"], batched_wxyzs=fs.wheel_wxyz)
+        set_props(h["rims"], batched_wxyzs=fs.wheel_wxyz)
         pts, cols = self._circle_geometry(fs.circle_radius_m, fs.friction_use)
-        h["circles"].points = pts
-        h["circles"].colors = cols
-        h["arrows"].points = self._arrow_points(fs.force_m)
-        h["arrows"].colors = utilisation_colors(fs.friction_use)
-        h["bars"].batched_positions = self._bar_positions(fs.torque_nm)
-        h["bars"].batched_scales = self._bar_scales(fs.torque_nm)
-        h["bars"].batched_colors = self._bar_colors(fs.torque_nm, fs.faulted)
+        set_props(h["circles"], points=pts, colors=cols)
+        set_props(h["arrows"], points=self._arrow_points(fs.force_m), colors=utilisation_colors(fs.friction_use))
+        set_props(h["bars"], batched_positions=self._bar_positions(fs.torque_nm),
+                  batched_scales=self._bar_scales(fs.torque_nm),
+                  batched_colors=self._bar_colors(fs.torque_nm, fs.faulted))
         faulted = np.asarray(fs.faulted, bool)
         if not np.array_equal(faulted, self._faulted):  # only when a fault starts (or playback goes back)
             self._faulted = faulted.copy()

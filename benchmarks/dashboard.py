@@ -32,9 +32,12 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 import urllib.request
 from pathlib import Path
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -237,6 +240,35 @@ def bench_startup(res: dict, reps: int = 2) -> None:
           f"floor: a bare viser page shows its text {res['bare_gui_s']:.2f} s after it was opened")
 
 
+def _update_with_setters(self, fs) -> None:
+    """``RunScene.update`` as it was before ``app.sceneprops``: viser's setters, one message per
+    property (the baseline of the scene-update figure; same values, same end state)."""
+    from app.scene import _shares_text, utilisation_colors
+    from app.visual import quat_z
+
+    h = self.handles
+    h["car"].position = fs.position_m
+    h["car"].wxyz = quat_z(fs.yaw_rad)
+    h["tyres"].batched_wxyzs = fs.wheel_wxyz
+    h["rims"].batched_wxyzs = fs.wheel_wxyz
+    pts, cols = self._circle_geometry(fs.circle_radius_m, fs.friction_use)
+    h["circles"].points = pts
+    h["circles"].colors = cols
+    h["arrows"].points = self._arrow_points(fs.force_m)
+    h["arrows"].colors = utilisation_colors(fs.friction_use)
+    h["bars"].batched_positions = self._bar_positions(fs.torque_nm)
+    h["bars"].batched_scales = self._bar_scales(fs.torque_nm)
+    h["bars"].batched_colors = self._bar_colors(fs.torque_nm, fs.faulted)
+    faulted = np.asarray(fs.faulted, bool)
+    if not np.array_equal(faulted, self._faulted):
+        self._faulted = faulted.copy()
+        h["fault_rings"].points = self._fault_ring_points(faulted)
+    text = _shares_text(fs.torque_nm)
+    if text != self._label_text:
+        h["gamma_label"].text = text
+        self._label_text = text
+
+
 def bench_frame_micro(runs, res: dict) -> None:
     import viser
 
@@ -262,17 +294,86 @@ def bench_frame_micro(runs, res: dict) -> None:
     try:
         rs = RunScene(srv.scene)
         rs.show_run(data, [PlaybackData(runs[1])] if len(runs) > 1 else None)
-        times = []
-        for x in ts[:300]:
+        times, setters = [], []
+        for k, x in enumerate(ts[:600]):  # interleaved: RunScene.update, then the same with viser's setters
             fs = data.frame(x)
             t = time.perf_counter()
             with srv.atomic():
-                rs.update(fs)
-            times.append(time.perf_counter() - t)
+                (rs.update if k % 2 == 0 else _update_with_setters.__get__(rs))(fs)
+            (times if k % 2 == 0 else setters).append(time.perf_counter() - t)
         res["scene"] = summary(times)
+        res["scene_setters"] = summary(setters)
         print(f"   scene update (RunScene.update)       {fmt(res['scene'])}")
+        print(f"   the same with viser's setters        {fmt(res['scene_setters'])}  (baseline: one message per property)")
     finally:
         srv.stop()
+
+
+class _FrameProbe:
+    """Per ``Session.render`` call: wall time, the calling thread's CPU time and its time waiting
+    for a CPU (``/proc/self/task/TID/schedstat``: runnable, another task running)."""
+
+    def __init__(self, sess) -> None:
+        self.samples: list[tuple[float, float, float]] = []
+        self.sess, real = sess, sess.render
+
+        def runq() -> float:
+            try:
+                with open(f"/proc/self/task/{threading.get_native_id()}/schedstat") as f:
+                    return int(f.read().split()[1]) * 1e-9
+            except (OSError, IndexError, ValueError):
+                return float("nan")
+
+        def render(*a, **kw):
+            w, c, q = time.perf_counter(), time.thread_time(), runq()
+            try:
+                return real(*a, **kw)
+            finally:
+                self.samples.append((time.perf_counter() - w, time.thread_time() - c, runq() - q))
+
+        sess.render = render
+
+    def clear(self) -> None:
+        self.samples.clear()
+
+    def close(self) -> None:
+        del self.sess.render  # the class's method again
+
+
+class _Confinement:
+    """Put the browser (every process but this one: Chromium and Playwright's driver) on CPU 1 and
+    this process's threads on CPU 0, or give everything both CPUs again: the server's core then
+    is not shared with the browser, as when the browser runs on another machine."""
+
+    def __init__(self, pid: int) -> None:
+        self.pid = pid
+
+    def _tasks(self, pid: int) -> list[int]:
+        try:
+            return [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+        except OSError:
+            return []
+
+    def _others(self) -> set[int]:
+        out: set[int] = set()
+        for d in os.listdir("/proc"):
+            if d.isdigit() and int(d) != self.pid:
+                try:
+                    cmd = Path(f"/proc/{d}/cmdline").read_bytes()
+                except OSError:
+                    continue
+                if b"chrom" in cmd or b"playwright" in cmd:
+                    out.add(int(d))
+        return out
+
+    def apply(self, confined: bool) -> None:
+        every = set(range(os.cpu_count() or 1))
+        for pid, cpus in [(self.pid, {0} if confined else every)] + [(p, {1} if confined else every) for p in self._others()]:
+            for t in self._tasks(pid):
+                try:
+                    os.sched_setaffinity(t, cpus)
+                except OSError:
+                    pass
 
 
 def bench_live(runs, res: dict) -> None:
@@ -300,21 +401,40 @@ def bench_live(runs, res: dict) -> None:
                 sess = next(iter(dash.sessions.values()))
                 page.wait_for_timeout(1500)
                 real_cursor = sess.bridge.cursor
-                with_c, without_c = [], []
+                frames = _FrameProbe(sess)
+                pin = _Confinement(os.getpid()) if (os.cpu_count() or 1) >= 2 else None
+                variants = [("shared", True), ("shared", False)] + ([("confined", True)] if pin else [])
+                got: dict = {v: [] for v in variants}
                 sess.toggle_play()
-                for k in range(8):  # interleaved: 0.75 s with the plot cursor, 0.75 s without
-                    on = k % 2 == 0
-                    sess.bridge.cursor = real_cursor if on else (lambda *a, **kw: None)
-                    sess.frame_times.clear()
-                    page.wait_for_timeout(750)
-                    (with_c if on else without_c).extend(sess.frame_times[2:])
-                sess.toggle_play()
-                sess.bridge.cursor = real_cursor
-                res["render"] = summary(with_c)
-                res["render_nocursor"] = summary(without_c)
-                print(f"   Session.render, cursor on  (30 Hz)  {fmt(res['render'])}")
-                print(f"   Session.render, cursor off (30 Hz)  {fmt(res['render_nocursor'])}")
-                print(f"   ratio of medians on/off             {res['render']['median'] / res['render_nocursor']['median']:8.2f}")
+                try:
+                    for k in range(4 * len(variants)):  # interleaved blocks of 0.75 s
+                        v = variants[k % len(variants)]
+                        if pin:
+                            pin.apply(v[0] == "confined")
+                        sess.bridge.cursor = real_cursor if v[1] else (lambda *a, **kw: None)
+                        frames.clear()
+                        page.wait_for_timeout(750)
+                        got[v].extend(frames.samples[2:])
+                finally:
+                    if pin:
+                        pin.apply(False)
+                    sess.toggle_play()
+                    sess.bridge.cursor = real_cursor
+                    frames.close()
+                for key, v in (("render", ("shared", True)), ("render_nocursor", ("shared", False)),
+                               ("render_confined", ("confined", True))):
+                    if v in got:
+                        res[key] = summary([x[0] for x in got[v]])
+                        res[key + "_cpu"] = summary([x[1] for x in got[v]])
+                        res[key + "_runq"] = summary([x[2] for x in got[v]])
+                for key, label in (("render", "cursor on, browser sharing the 2 cores"),
+                                   ("render_nocursor", "cursor off (baseline), sharing     "),
+                                   ("render_confined", "cursor on, browser on the other core")):
+                    if key in res:
+                        print(f"   Session.render, {label} {fmt(res[key])}")
+                        print(f"       the frame thread's CPU time          {fmt(res[key + '_cpu'])}")
+                        print(f"       waiting for a CPU (run queue)        {fmt(res[key + '_runq'])}")
+                print(f"   ratio of medians cursor on/off                {res['render']['median'] / res['render_nocursor']['median']:8.2f}")
                 if len(stored) >= 2:
                     a, b = stored[0], stored[1]
                     page.wait_for_timeout(500)  # let the background pre-build finish, then drop it
@@ -381,13 +501,26 @@ def write(res: dict, m0: dict, m1: dict, runs) -> None:
              f"| floor: a bare viser page (one line of text) from opening to the text shown | {res['bare_gui_s']:.2f} s | |",
              f"| one frame: interpolation (`PlaybackData.frame`) | {res['interp_ms']:.3f} ms | |",
              f"| one frame: building the plot-cursor message | {res['cursor_js_ms']:.3f} ms | |",
-             f"| one frame: scene update with a ghost car, no client (`RunScene.update`) | {1e3 * res['scene']['median']:.2f} ms "
-             f"median, {1e3 * res['scene']['p95']:.2f} ms p95 | |",
+             f"| one frame: scene update with a ghost car, no client (`RunScene.update`, one message per node: "
+             f"`app/sceneprops.py`) | {1e3 * res['scene']['median']:.2f} ms median, {1e3 * res['scene']['p95']:.2f} ms p95 | |",
+             f"| the same with viser's setters (one message per property; same run, interleaved: the baseline) "
+             f"| {1e3 * res['scene_setters']['median']:.2f} ms median, {1e3 * res['scene_setters']['p95']:.2f} ms p95 "
+             f"| ratio of medians {res['scene']['median'] / res['scene_setters']['median']:.2f} |",
              f"| one frame: whole `Session.render` (scene, ghost, cursor in every plot, readout), browser playing at 30 Hz "
-             f"| {1e3 * r['median']:.2f} ms median, {1e3 * r['p95']:.2f} ms p95, {1e3 * r['max']:.1f} ms max | "
-             f"< {FRAME_TARGET_MS:g} ms: median {ok(1e3 * r['median'], FRAME_TARGET_MS)}, p95 {ok(1e3 * r['p95'], FRAME_TARGET_MS)} |",
-             f"| the same with the plot cursor off (same run, interleaved: the baseline) | {1e3 * r0['median']:.2f} ms median, "
-             f"{1e3 * r0['p95']:.2f} ms p95 | ratio of medians {r['median'] / r0['median']:.2f} |"]
+             f"on the same 2 cores | {1e3 * r['median']:.2f} ms median, {1e3 * r['p95']:.2f} ms p95, {1e3 * r['max']:.1f} ms max "
+             f"(its thread's CPU {1e3 * res['render_cpu']['median']:.2f} / {1e3 * res['render_cpu']['p95']:.2f} ms, "
+             f"waiting for a CPU {1e3 * res['render_runq']['median']:.2f} / {1e3 * res['render_runq']['p95']:.2f} ms; median / p95) | "
+             f"< {FRAME_TARGET_MS:g} ms: median {ok(1e3 * r['median'], FRAME_TARGET_MS)}, p95 {ok(1e3 * r['p95'], FRAME_TARGET_MS)} |"]
+    if "render_confined" in res:
+        rc = res["render_confined"]
+        lines += [f"| the same with the browser on the other core (the server's core not shared with it, as with a "
+                  f"browser on another machine; same run, interleaved) | {1e3 * rc['median']:.2f} ms median, "
+                  f"{1e3 * rc['p95']:.2f} ms p95, {1e3 * rc['max']:.1f} ms max (CPU {1e3 * res['render_confined_cpu']['median']:.2f} / "
+                  f"{1e3 * res['render_confined_cpu']['p95']:.2f} ms, waiting {1e3 * res['render_confined_runq']['median']:.2f} / "
+                  f"{1e3 * res['render_confined_runq']['p95']:.2f} ms) | < {FRAME_TARGET_MS:g} ms: median "
+                  f"{ok(1e3 * rc['median'], FRAME_TARGET_MS)}, p95 {ok(1e3 * rc['p95'], FRAME_TARGET_MS)} |"]
+    lines += [f"| the same as the first with the plot cursor off (same run, interleaved: the cursor's baseline) "
+              f"| {1e3 * r0['median']:.2f} ms median, {1e3 * r0['p95']:.2f} ms p95 | ratio of medians {r['median'] / r0['median']:.2f} |"]
     if "switch_new_ms" in res:
         sc = res["switch_cached"]
         lines += [f"| switch to a new run pair ({len(plots.PANEL_LIST)} figures built and sent) | {res['switch_new_ms']:.0f} ms | |",
@@ -405,8 +538,14 @@ def write(res: dict, m0: dict, m1: dict, runs) -> None:
               f"frame {res['frame_from_page_s']:.2f} s (without any 3D scene, 2.3-2.9 s in the probes of "
               "`app/dashboard/firstscreen.py`).",
               "", "The plot cursor is a DOM overlay moved by a ~100-byte message per frame (`app/dashboard/browser.py`); "
-              "the figures are never resent during playback. The p95 of a frame is set by the GIL (viser's websocket "
-              "thread serialising messages) and by the load of the shared machine.", END]
+              "the figures are never resent during playback. A frame queues one message per scene node "
+              "(`app/sceneprops.py`: about 13 per frame instead of 15, each cast without viser's per-call type-hint "
+              "checks). What is left of the p95 when the browser shares the server's two cores is time the frame's "
+              "thread spends runnable but waiting for a CPU (the run-queue column, from `/proc/self/task/*/schedstat`): "
+              "headless Chromium draws WebGL in software at 30 Hz and takes most of both cores. With the browser's "
+              "processes confined to the other core (`os.sched_setaffinity`, interleaved in the same run) that wait "
+              "goes away; what remains is the frame's own work and viser's event-loop thread, which serialises the "
+              "frame's messages under the same GIL once the frame's atomic block ends.", END]
     replace_doc_section(path, "\n".join(lines) + "\n", BEGIN, END)
     print(f"wrote the dashboard section of {path}")
 

@@ -65,6 +65,11 @@ def table(page: str) -> str:
     p95 = m.group(2)
     rows.append(("dashboard frame p95 (`Session.render`, one browser playing, cursor on)", "-", f"{p95} ms", "-",
                  "<= 5 ms: " + ("met" if float(p95) <= 5.0 else "**not met**")))
+    m = re.search(r"the browser on the other core[^|]*\| ([\d.]+) ms median, ([\d.]+) ms p95", da)
+    if m:
+        p95 = m.group(2)
+        rows.append(("the same, the browser on the other core (not sharing the server's)", "-", f"{p95} ms", "-",
+                     "<= 5 ms: " + ("met" if float(p95) <= 5.0 else "**not met**")))
     c = dict(re.findall(r"\| (old|new) \| ([\d.]+) \|", cl))
     if set(c) != {"old", "new"}:
         raise SummaryError("docs/benchmarks.md: closed-loop old/new rates not found")

@@ -176,3 +176,24 @@ def test_benchmarks_page_states_the_first_screen_it_measured():
                                                                                   abs=0.006)
     floor = re.search(r"\| floor: a bare viser page [^|]*\| ([\d.]+) s \|", sec)
     assert floor and 0 < float(floor.group(1)) < from_page
+
+
+def test_benchmarks_page_states_the_frame_cost_it_measured():
+    """The dashboard section's frame rows: the scene update against viser's setters measured in the
+    same run (ratio consistent), each Session.render row's verdict consistent with its figures, the
+    thread's CPU and run-queue wait never above the frame's wall time at the median."""
+    page = (ROOT / "docs" / "benchmarks.md").read_text()
+    sec = page.split("<!-- dashboard:begin -->", 1)[1].split("<!-- dashboard:end -->", 1)[0]
+    new = re.search(r"\| one frame: scene update [^|]*\| ([\d.]+) ms median", sec)
+    old = re.search(r"\| the same with viser's setters [^|]*\| ([\d.]+) ms median, [\d.]+ ms p95 \| ratio of medians "
+                    r"([\d.]+) \|", sec)
+    assert new and old, "no scene-update rows"
+    assert float(old.group(2)) == pytest.approx(float(new.group(1)) / float(old.group(1)), abs=0.03)
+    rows = re.findall(r"\| (one frame: whole `Session.render`|the same with the browser on the other core)[^|]*\| "
+                      r"([\d.]+) ms median, ([\d.]+) ms p95, [\d.]+ ms max \((?:its thread's )?CPU ([\d.]+) / [\d.]+ ms, "
+                      r"waiting(?: for a CPU)? ([\d.]+) / [\d.]+ ms[^|]*\| < 5 ms: median (met|\*\*missed\*\*), "
+                      r"p95 (met|\*\*missed\*\*) \|", sec)
+    assert len(rows) == 2, "the shared and the confined Session.render rows"
+    for _, med, p95, cpu, runq, v_med, v_p95 in rows:
+        assert (v_med == "met") == (float(med) < 5.0) and (v_p95 == "met") == (float(p95) < 5.0)
+        assert float(cpu) <= float(med) * 1.05 and float(runq) <= float(med)
