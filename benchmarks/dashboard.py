@@ -407,7 +407,7 @@ def bench_live(runs, res: dict) -> None:
                 got: dict = {v: [] for v in variants}
                 sess.toggle_play()
                 try:
-                    for k in range(4 * len(variants)):  # interleaved blocks of 0.75 s
+                    for k in range(8 * len(variants)):  # interleaved blocks of 0.75 s
                         v = variants[k % len(variants)]
                         if pin:
                             pin.apply(v[0] == "confined")
