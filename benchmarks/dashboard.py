@@ -295,16 +295,31 @@ def bench_frame_micro(runs, res: dict) -> None:
         rs = RunScene(srv.scene)
         rs.show_run(data, [PlaybackData(runs[1])] if len(runs) > 1 else None)
         times, setters = [], []
+        counted = [0, 0]
+        iface = srv.scene._websock_interface
+        real_queue = iface.queue_message
+        which = [0]
+
+        def queue(message):
+            counted[which[0]] += 1
+            return real_queue(message)
+
+        iface.queue_message = queue
         for k, x in enumerate(ts[:600]):  # interleaved: RunScene.update, then the same with viser's setters
             fs = data.frame(x)
+            which[0] = k % 2
             t = time.perf_counter()
             with srv.atomic():
                 (rs.update if k % 2 == 0 else _update_with_setters.__get__(rs))(fs)
             (times if k % 2 == 0 else setters).append(time.perf_counter() - t)
+        del iface.queue_message
         res["scene"] = summary(times)
         res["scene_setters"] = summary(setters)
-        print(f"   scene update (RunScene.update)       {fmt(res['scene'])}")
-        print(f"   the same with viser's setters        {fmt(res['scene_setters'])}  (baseline: one message per property)")
+        res["scene_messages"] = counted[0] / len(times)
+        res["scene_setters_messages"] = counted[1] / len(setters)
+        print(f"   scene update (RunScene.update)       {fmt(res['scene'])}  {res['scene_messages']:.1f} messages")
+        print(f"   the same with viser's setters        {fmt(res['scene_setters'])}  {res['scene_setters_messages']:.1f} "
+              "messages (baseline: one message per property)")
     finally:
         srv.stop()
 
@@ -315,7 +330,19 @@ class _FrameProbe:
 
     def __init__(self, sess) -> None:
         self.samples: list[tuple[float, float, float]] = []
+        self.messages = 0  # queued for the browser by the frames
         self.sess, real = sess, sess.render
+        conn = sess.client._websock_connection
+        real_queue = conn.queue_message
+        frame_thread: list[int] = []
+
+        def queue(message):
+            if frame_thread and threading.get_ident() == frame_thread[0]:
+                self.messages += 1
+            return real_queue(message)
+
+        conn.queue_message = queue
+        self._conn = conn
 
         def runq() -> float:
             try:
@@ -325,6 +352,7 @@ class _FrameProbe:
                 return float("nan")
 
         def render(*a, **kw):
+            frame_thread[:] = [threading.get_ident()]
             w, c, q = time.perf_counter(), time.thread_time(), runq()
             try:
                 return real(*a, **kw)
@@ -335,9 +363,11 @@ class _FrameProbe:
 
     def clear(self) -> None:
         self.samples.clear()
+        self.messages = 0
 
     def close(self) -> None:
         del self.sess.render  # the class's method again
+        del self._conn.queue_message
 
 
 class _Confinement:
@@ -405,6 +435,7 @@ def bench_live(runs, res: dict) -> None:
                 pin = _Confinement(os.getpid()) if (os.cpu_count() or 1) >= 2 else None
                 variants = [("shared", True), ("shared", False)] + ([("confined", True)] if pin else [])
                 got: dict = {v: [] for v in variants}
+                per_frame: list[float] = []
                 sess.toggle_play()
                 try:
                     for k in range(8 * len(variants)):  # interleaved blocks of 0.75 s
@@ -415,6 +446,8 @@ def bench_live(runs, res: dict) -> None:
                         frames.clear()
                         page.wait_for_timeout(750)
                         got[v].extend(frames.samples[2:])
+                        if v == ("shared", True) and frames.samples:
+                            per_frame.append(frames.messages / len(frames.samples))
                 finally:
                     if pin:
                         pin.apply(False)
@@ -435,6 +468,8 @@ def bench_live(runs, res: dict) -> None:
                         print(f"       the frame thread's CPU time          {fmt(res[key + '_cpu'])}")
                         print(f"       waiting for a CPU (run queue)        {fmt(res[key + '_runq'])}")
                 print(f"   ratio of medians cursor on/off                {res['render']['median'] / res['render_nocursor']['median']:8.2f}")
+                res["messages_per_frame"] = statistics.mean(per_frame) if per_frame else float("nan")
+                print(f"   messages queued per frame (cursor on)         {res['messages_per_frame']:8.1f}")
                 if len(stored) >= 2:
                     a, b = stored[0], stored[1]
                     page.wait_for_timeout(500)  # let the background pre-build finish, then drop it
@@ -539,8 +574,9 @@ def write(res: dict, m0: dict, m1: dict, runs) -> None:
               "`app/dashboard/firstscreen.py`).",
               "", "The plot cursor is a DOM overlay moved by a ~100-byte message per frame (`app/dashboard/browser.py`); "
               "the figures are never resent during playback. A frame queues one message per scene node "
-              "(`app/sceneprops.py`: about 13 per frame instead of 15, each cast without viser's per-call type-hint "
-              "checks). What is left of the p95 when the browser shares the server's two cores is time the frame's "
+              f"(`app/sceneprops.py`): {res['messages_per_frame']:.1f} messages per frame while playing in this run; the "
+              f"scene update alone queues {res['scene_messages']:.1f} per frame, {res['scene_setters_messages']:.1f} with "
+              "viser's setters, each also cast without viser's per-call type-hint checks. What is left of the p95 when the browser shares the server's two cores is time the frame's "
               "thread spends runnable but waiting for a CPU (the run-queue column, from `/proc/self/task/*/schedstat`): "
               "headless Chromium draws WebGL in software at 30 Hz and takes most of both cores. With the browser's "
               "processes confined to the other core (`os.sched_setaffinity`, interleaved in the same run) that wait "
