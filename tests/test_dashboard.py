@@ -254,6 +254,10 @@ def test_a_browser_gone_while_it_waited_for_the_start_leaves_no_session(monkeypa
             def tick(self, t):
                 pass
 
+            def close(self):
+                closed.append(self.client_id)
+
+        closed: list[int] = []
         dash._Session = FakeSession
         gone, here = SimpleNamespace(client_id=10**6), SimpleNamespace(client_id=10**6 + 1)
         monkeypatch.setattr(dash.server, "get_clients", lambda: {here.client_id: here})
@@ -266,6 +270,7 @@ def test_a_browser_gone_while_it_waited_for_the_start_leaves_no_session(monkeypa
         t.join(10)
         assert not t.is_alive()
         assert gone.client_id not in dash.sessions and gone.client_id not in started
+        assert closed == [gone.client_id]
         dash._on_connect(here)
         assert here.client_id in dash.sessions and started == [here.client_id]
     finally:

@@ -197,3 +197,53 @@ def test_benchmarks_page_states_the_frame_cost_it_measured():
     for _, med, p95, cpu, runq, v_med, v_p95 in rows:
         assert (v_med == "met") == (float(med) < 5.0) and (v_p95 == "met") == (float(p95) < 5.0)
         assert float(cpu) <= float(med) * 1.05 and float(runq) <= float(med)
+
+
+def test_a_browser_gone_before_its_first_frame_is_sent_nothing_more(monkeypatch, tmp_path):
+    """A browser that disconnects while its plots are held (it never reported a frame): the
+    fallback timer is cancelled and a late timer or report sends nothing, so viser never warns of
+    messages queued on a closed connection (it did, from the timer's thread, during later tests)."""
+    import time
+    import warnings
+
+    import viser
+    from viser import _messages
+    from websockets.sync.client import connect
+
+    from app.dashboard import Dashboard
+    from tests.helpers import free_port
+    from tests.test_dashboard_camera import _send
+
+    monkeypatch.delenv(firstscreen.ENV, raising=False)
+    monkeypatch.setattr(firstscreen, "PLOTS_FALLBACK_S", 0.5)
+    dash = Dashboard(port=free_port(), example=None, cache_dir=tmp_path / "cache", verbose=False)
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            with connect(f"ws://127.0.0.1:{dash.port}", subprotocols=[f"viser-v{viser.__version__}"],
+                         open_timeout=10, max_size=None) as ws:
+                _send(ws, _messages.ViewerCameraMessage(
+                    wxyz=(1.0, 0.0, 0.0, 0.0), position=(1.0, -2.0, 10.0), fov=1.0, near=0.1, far=1000.0,
+                    image_height=600, image_width=800, look_at=(0.0, 0.0, 0.0), up_direction=(0.0, 0.0, 1.0)))
+                end = time.monotonic() + 60
+                def started() -> bool:  # the first screen sent, the plots held behind the fallback timer
+                    return any(getattr(s, "_plots_timer", None) is not None for s in list(dash.sessions.values()))
+
+                while time.monotonic() < end and not started():
+                    try:
+                        ws.recv(timeout=0.05)
+                    except TimeoutError:
+                        pass
+                (sess,) = dash.sessions.values()
+                assert sess._plots_held and sess._plots_timer is not None
+            end = time.monotonic() + 10
+            while time.monotonic() < end and dash.sessions:
+                time.sleep(0.05)
+            assert not dash.sessions and sess.closed
+            time.sleep(1.5 * firstscreen.PLOTS_FALLBACK_S + 0.3)  # past the fallback
+            sess.release_plots("painted")  # a report arriving late
+        assert sess.plots_released_by == ""
+        closed = [w for w in caught if "closed connection" in str(w.message)]
+        assert not closed, [str(w.message) for w in closed]
+    finally:
+        dash.stop()

@@ -369,7 +369,9 @@ class Dashboard:
 
     def _on_disconnect(self, client) -> None:
         with self._sessions_lock:
-            self.sessions.pop(client.client_id, None)
+            s = self.sessions.pop(client.client_id, None)
+        if s is not None:
+            s.close()
 
     def _tick_loop(self) -> None:
         period = 1.0 / FRAME_RATE_HZ

@@ -77,6 +77,9 @@ class Session:
         """The plots wait for the browser's first frame (see :meth:`start`)."""
         self.plots_released_by = ""
         """Why the held plots were sent: ``"painted"``, ``"fallback"`` ("": not held, or not yet)."""
+        self.closed = False
+        """The browser has gone (:meth:`close`): nothing more is sent to it."""
+        self._plots_timer: threading.Timer | None = None
         self.front = FrontPanel(self)
 
     @property
@@ -106,16 +109,24 @@ class Session:
             self.on_runs_changed(select_latest=True)
             if self._plots_held:
                 self.bridge.report_painted()  # queued behind the first frame
-                timer = threading.Timer(firstscreen.PLOTS_FALLBACK_S, self.release_plots, args=("fallback",))
-                timer.daemon = True
-                timer.start()
+                self._plots_timer = threading.Timer(firstscreen.PLOTS_FALLBACK_S, self.release_plots, args=("fallback",))
+                self._plots_timer.daemon = True
+                self._plots_timer.start()
+
+    def close(self) -> None:
+        """The browser has disconnected: stop the plots' fallback timer; a late first-frame report
+        or timer sends nothing (viser would warn of messages queued on a closed connection)."""
+        with self.lock:
+            self.closed = True
+            if self._plots_timer is not None:
+                self._plots_timer.cancel()
 
     def release_plots(self, reason: str) -> None:
         """Show the scene's per-wheel overlays and send plotly.js and the plots, once: ``reason``
         ``"painted"`` (the browser drew its first frame) or ``"fallback"`` (it has not said so
         within :data:`~app.dashboard.firstscreen.PLOTS_FALLBACK_S`)."""
         with self.lock:
-            if not self._plots_held:
+            if not self._plots_held or self.closed:
                 return
             self._plots_held = False
             self.plots_released_by = reason
