@@ -237,6 +237,10 @@ def test_real_worker_solves_and_cancels(tmp_path):
         assert traj.label == ok.request.label
         assert traj.scenario["powertrain"] == "4wim-2ws" and traj.scenario["ds_m"] == 10.0
         assert ok.iteration > 0  # progress arrived from IPOPT's iterations
+        # the worker solves at a lower CPU priority than the dashboard (playback frames come first)
+        from app.dashboard.worker import NICE_INCREMENT
+
+        assert os.getpriority(os.PRIO_PROCESS, r._proc.pid) == min(19, os.getpriority(os.PRIO_PROCESS, 0) + NICE_INCREMENT)
         long = r.submit(SolveRequest(track="hairpin", allocation="causal", ds_m=2.5), owner=1)
         end = time.time() + 120
         while long.iteration < 3 and not long.final and time.time() < end:

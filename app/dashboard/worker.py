@@ -89,7 +89,28 @@ def _send(obj: dict) -> None:
     sys.stdout.flush()
 
 
+NICE_INCREMENT = 10
+"""How much lower the worker's CPU priority is than the dashboard's (``os.nice``, relative to the
+niceness it inherits; raising it needs no privilege). A solve fills the machine's cores (IPOPT
+and its BLAS threads) while the dashboard's process draws every browser's playback at 30 Hz: at
+the same priority a frame waited for a CPU behind the solve, at +10 it comes first. Probe of
+2026-12-24 (vm, 2 cores; a Norisring solve on the server's core, the browser on the other, 122
+frames each, two runs each): ``Session.render`` median 3.34 / 3.50 ms and p95 6.06 / 6.78 ms
+with the solve at the server's priority, 1.33 / 1.50 ms and 3.54 / 3.41 ms at +10; the frame's
+own CPU time 1.5 ms in both. An idle machine solves as fast either way."""
+
+
+def _lower_priority() -> None:
+    nice = getattr(os, "nice", None)
+    if nice is not None:
+        try:
+            nice(NICE_INCREMENT)
+        except OSError:  # pragma: no cover - refused by the platform: solve at the dashboard's priority
+            pass
+
+
 def main() -> int:
+    _lower_priority()
     # The solver (or casadi) may print: keep our protocol on a private copy of stdout.
     proto = os.fdopen(os.dup(1), "w", buffering=1)
     os.dup2(2, 1)
