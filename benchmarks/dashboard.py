@@ -406,6 +406,69 @@ class _Confinement:
                     pass
 
 
+def _bench_with_a_solve(dash, sess, page, pin: _Confinement, res: dict) -> None:
+    """2c. Frames while a solve runs in the dashboard's worker on the server's core (the browser on
+    the other): the worker at its shipped priority (``app.dashboard.worker.NICE_INCREMENT`` below
+    the dashboard) and, interleaved, at the dashboard's own (the baseline; renicing back up needs
+    the privilege to raise a priority, else the baseline is skipped)."""
+    from app.dashboard.solvejob import SolveRequest
+    from app.dashboard.worker import NICE_INCREMENT
+
+    print("2c. Session.render while a solve runs in the worker (server and worker on one core, the browser on the other)")
+    job = dash.jobs.submit(SolveRequest(track="norisring", ds_m=2.0, limits="motors"), owner=None)
+    end = time.time() + 120
+    while job.iteration < 2 and not job.final and time.time() < end:
+        time.sleep(0.05)
+    proc = dash.jobs._proc
+    if job.final or proc is None:
+        print(f"   skipped: the solve did not start ({job.state}: {job.message})")
+        return
+    own = os.getpriority(os.PRIO_PROCESS, 0)
+    shipped = os.getpriority(os.PRIO_PROCESS, proc.pid)
+    frames = _FrameProbe(sess)
+    got: dict[str, list] = {"shipped": [], "same": []}
+    sess.toggle_play()
+    try:
+        for k in range(16):
+            v = ("shipped", "same")[k % 2]
+            pin.apply(True)
+            for t in pin._tasks(proc.pid):
+                os.sched_setaffinity(t, {0})
+            try:
+                for t in pin._tasks(proc.pid):
+                    os.setpriority(os.PRIO_PROCESS, t, shipped if v == "shipped" else own)
+            except PermissionError:
+                if v == "same":
+                    print("   (no privilege to raise the worker's priority: the baseline is skipped)")
+                    got.pop("same")
+                    break
+            frames.clear()
+            page.wait_for_timeout(750)
+            if job.final:
+                break
+            got[v].extend(frames.samples[2:])
+    finally:
+        sess.toggle_play()
+        frames.close()
+        pin.apply(False)
+        for t in pin._tasks(proc.pid):
+            try:
+                os.sched_setaffinity(t, set(range(os.cpu_count() or 1)))
+                os.setpriority(os.PRIO_PROCESS, t, shipped)
+            except OSError:
+                pass
+        dash.jobs.cancel(job.id)
+    res["solve_nice"] = shipped - own
+    assert shipped - own == min(NICE_INCREMENT, 19 - own), (shipped, own)
+    for v, key, label in (("shipped", "render_solving", f"worker at +{shipped - own} (as shipped)"),
+                          ("same", "render_solving_same", "worker at the server's priority")):
+        if got.get(v):
+            res[key] = summary([x[0] for x in got[v]])
+            res[key + "_runq"] = summary([x[2] for x in got[v]])
+            print(f"   Session.render, {label:32s} {fmt(res[key])}")
+            print(f"       waiting for a CPU (run queue)                {fmt(res[key + '_runq'])}")
+
+
 def bench_live(runs, res: dict) -> None:
     from playwright.sync_api import sync_playwright
 
@@ -470,6 +533,8 @@ def bench_live(runs, res: dict) -> None:
                 print(f"   ratio of medians cursor on/off                {res['render']['median'] / res['render_nocursor']['median']:8.2f}")
                 res["messages_per_frame"] = statistics.mean(per_frame) if per_frame else float("nan")
                 print(f"   messages queued per frame (cursor on)         {res['messages_per_frame']:8.1f}")
+                if pin:
+                    _bench_with_a_solve(dash, sess, page, pin, res)
                 if len(stored) >= 2:
                     a, b = stored[0], stored[1]
                     page.wait_for_timeout(500)  # let the background pre-build finish, then drop it
@@ -554,6 +619,21 @@ def write(res: dict, m0: dict, m1: dict, runs) -> None:
                   f"{1e3 * res['render_confined_cpu']['p95']:.2f} ms, waiting {1e3 * res['render_confined_runq']['median']:.2f} / "
                   f"{1e3 * res['render_confined_runq']['p95']:.2f} ms) | < {FRAME_TARGET_MS:g} ms: median "
                   f"{ok(1e3 * rc['median'], FRAME_TARGET_MS)}, p95 {ok(1e3 * rc['p95'], FRAME_TARGET_MS)} |"]
+    if "render_solving" in res:
+        rs_ = res["render_solving"]
+        lines += [f"| the same, the browser on the other core, while a solve runs in the worker on the server's core "
+                  f"(the worker {res['solve_nice']} nice levels below the server, as shipped) | {1e3 * rs_['median']:.2f} ms "
+                  f"median, {1e3 * rs_['p95']:.2f} ms p95, {1e3 * rs_['max']:.1f} ms max (waiting for a CPU "
+                  f"{1e3 * res['render_solving_runq']['median']:.2f} / {1e3 * res['render_solving_runq']['p95']:.2f} ms) "
+                  f"| < {FRAME_TARGET_MS:g} ms: median {ok(1e3 * rs_['median'], FRAME_TARGET_MS)}, p95 "
+                  f"{ok(1e3 * rs_['p95'], FRAME_TARGET_MS)} |"]
+        if "render_solving_same" in res:
+            b_ = res["render_solving_same"]
+            lines += [f"| the same with the worker at the server's priority (same run, interleaved: the baseline) "
+                      f"| {1e3 * b_['median']:.2f} ms median, {1e3 * b_['p95']:.2f} ms p95, {1e3 * b_['max']:.1f} ms max "
+                      f"(waiting {1e3 * res['render_solving_same_runq']['median']:.2f} / "
+                      f"{1e3 * res['render_solving_same_runq']['p95']:.2f} ms) | ratio of p95s "
+                      f"{rs_['p95'] / b_['p95']:.2f} |"]
     lines += [f"| the same as the first with the plot cursor off (same run, interleaved: the cursor's baseline) "
               f"| {1e3 * r0['median']:.2f} ms median, {1e3 * r0['p95']:.2f} ms p95 | ratio of medians {r['median'] / r0['median']:.2f} |"]
     if "switch_new_ms" in res:

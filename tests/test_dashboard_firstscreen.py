@@ -247,3 +247,22 @@ def test_a_browser_gone_before_its_first_frame_is_sent_nothing_more(monkeypatch,
         assert not closed, [str(w.message) for w in closed]
     finally:
         dash.stop()
+
+
+def test_benchmarks_page_states_the_frames_during_a_solve():
+    """The dashboard section's frames while a solve runs in the worker: the shipped priority's row
+    (its verdict consistent) and the same run's baseline at the server's priority (ratio consistent)."""
+    from app.dashboard.worker import NICE_INCREMENT
+
+    page = (ROOT / "docs" / "benchmarks.md").read_text()
+    sec = page.split("<!-- dashboard:begin -->", 1)[1].split("<!-- dashboard:end -->", 1)[0]
+    m = re.search(r"\| the same, the browser on the other core, while a solve runs in the worker [^|]*\(the worker (\d+) "
+                  r"nice levels below the server, as shipped\) \| ([\d.]+) ms median, ([\d.]+) ms p95[^|]*\| < 5 ms: "
+                  r"median (met|\*\*missed\*\*), p95 (met|\*\*missed\*\*) \|", sec)
+    assert m, "no row for the frames during a solve"
+    assert int(m.group(1)) == NICE_INCREMENT
+    assert (m.group(4) == "met") == (float(m.group(2)) < 5.0) and (m.group(5) == "met") == (float(m.group(3)) < 5.0)
+    b = re.search(r"\| the same with the worker at the server's priority [^|]*\| ([\d.]+) ms median, ([\d.]+) ms p95"
+                  r"[^|]*\| ratio of p95s ([\d.]+) \|", sec)
+    assert b, "no baseline row for the frames during a solve"
+    assert float(b.group(3)) == pytest.approx(float(m.group(3)) / float(b.group(2)), abs=0.01)

@@ -89,15 +89,17 @@ def _send(obj: dict) -> None:
     sys.stdout.flush()
 
 
-NICE_INCREMENT = 10
+NICE_INCREMENT = 19
 """How much lower the worker's CPU priority is than the dashboard's (``os.nice``, relative to the
-niceness it inherits; raising it needs no privilege). A solve fills the machine's cores (IPOPT
-and its BLAS threads) while the dashboard's process draws every browser's playback at 30 Hz: at
-the same priority a frame waited for a CPU behind the solve, at +10 it comes first. Probe of
-2026-12-24 (vm, 2 cores; a Norisring solve on the server's core, the browser on the other, 122
-frames each, two runs each): ``Session.render`` median 3.34 / 3.50 ms and p95 6.06 / 6.78 ms
-with the solve at the server's priority, 1.33 / 1.50 ms and 3.54 / 3.41 ms at +10; the frame's
-own CPU time 1.5 ms in both. An idle machine solves as fast either way."""
+niceness it inherits, capped at 19 by the system; lowering one's own priority needs no
+privilege). A solve fills the machine's cores (IPOPT and its BLAS threads) while the dashboard's
+process draws every browser's playback at 30 Hz: at the same priority a frame waited for a CPU
+behind the solve. Probes of 2026-12-24 (vm, 2 cores; a Norisring solve on the server's core, the
+browser on the other, about 122 frames per run, two runs each): ``Session.render`` p95 6.1 and
+6.8 ms with the solve at the server's priority, 5.5-6.1 ms at +10 (median 2.2-2.3 ms), 2.4 and
+2.5 ms at +19 (median 1.6-2.0 ms); ``benchmarks/dashboard.py`` measures the shipped value against
+the server's priority in the same run. The solve still gets every cycle the dashboard does not use
+(an idle machine solves as fast); other work at normal priority on the same machine comes first."""
 
 
 def _lower_priority() -> None:
