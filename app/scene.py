@@ -570,6 +570,11 @@ class RunScene:
         set_props(h["bars"], batched_positions=self._bar_positions(fs.torque_nm),
                   batched_scales=self._bar_scales(fs.torque_nm),
                   batched_colors=self._bar_colors(fs.torque_nm, fs.faulted))
+        self._update_fault_rings_and_label(fs)
+
+    def _update_fault_rings_and_label(self, fs: FrameState) -> None:
+        """The parts of a frame that change rarely: fault rings and the torque-share label."""
+        h = self.handles
         faulted = np.asarray(fs.faulted, bool)
         if not np.array_equal(faulted, self._faulted):  # only when a fault starts (or playback goes back)
             self._faulted = faulted.copy()

@@ -37,8 +37,6 @@ import time
 import urllib.request
 from pathlib import Path
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -243,7 +241,7 @@ def bench_startup(res: dict, reps: int = 2) -> None:
 def _update_with_setters(self, fs) -> None:
     """``RunScene.update`` as it was before ``app.sceneprops``: viser's setters, one message per
     property (the baseline of the scene-update figure; same values, same end state)."""
-    from app.scene import _shares_text, utilisation_colors
+    from app.scene import utilisation_colors
     from app.visual import quat_z
 
     h = self.handles
@@ -259,14 +257,7 @@ def _update_with_setters(self, fs) -> None:
     h["bars"].batched_positions = self._bar_positions(fs.torque_nm)
     h["bars"].batched_scales = self._bar_scales(fs.torque_nm)
     h["bars"].batched_colors = self._bar_colors(fs.torque_nm, fs.faulted)
-    faulted = np.asarray(fs.faulted, bool)
-    if not np.array_equal(faulted, self._faulted):
-        self._faulted = faulted.copy()
-        h["fault_rings"].points = self._fault_ring_points(faulted)
-    text = _shares_text(fs.torque_nm)
-    if text != self._label_text:
-        h["gamma_label"].text = text
-        self._label_text = text
+    self._update_fault_rings_and_label(fs)
 
 
 def bench_frame_micro(runs, res: dict) -> None:
@@ -577,6 +568,16 @@ def write(res: dict, m0: dict, m1: dict, runs) -> None:
     def vs(key: str) -> str:
         return f"(old {old[key]:.2f} s, ratio {res[key] / old[key]:.2f})"
 
+    def spread(x: dict) -> str:  # one frame measure: median, p95 and max
+        return f"{1e3 * x['median']:.2f} ms median, {1e3 * x['p95']:.2f} ms p95, {1e3 * x['max']:.1f} ms max"
+
+    def mp(key: str) -> str:  # median / p95 of a per-frame figure
+        return f"{1e3 * res[key]['median']:.2f} / {1e3 * res[key]['p95']:.2f} ms"
+
+    def verdict(x: dict) -> str:
+        return (f"< {FRAME_TARGET_MS:g} ms: median {ok(1e3 * x['median'], FRAME_TARGET_MS)}, "
+                f"p95 {ok(1e3 * x['p95'], FRAME_TARGET_MS)}")
+
     lines = [BEGIN, "## Dashboard (`benchmarks/dashboard.py`)", "",
              f"Measured {m0['date']} on `{m0['host']}`: {m0['cpu']}, {m0['cores']} cores, "
              f"{machine_use(m0['load'][0], m1['load'][0])}; python {m0['python']}, "
@@ -607,32 +608,22 @@ def write(res: dict, m0: dict, m1: dict, runs) -> None:
              f"| {1e3 * res['scene_setters']['median']:.2f} ms median, {1e3 * res['scene_setters']['p95']:.2f} ms p95 "
              f"| ratio of medians {res['scene']['median'] / res['scene_setters']['median']:.2f} |",
              f"| one frame: whole `Session.render` (scene, ghost, cursor in every plot, readout), browser playing at 30 Hz "
-             f"on the same 2 cores | {1e3 * r['median']:.2f} ms median, {1e3 * r['p95']:.2f} ms p95, {1e3 * r['max']:.1f} ms max "
-             f"(its thread's CPU {1e3 * res['render_cpu']['median']:.2f} / {1e3 * res['render_cpu']['p95']:.2f} ms, "
-             f"waiting for a CPU {1e3 * res['render_runq']['median']:.2f} / {1e3 * res['render_runq']['p95']:.2f} ms; median / p95) | "
-             f"< {FRAME_TARGET_MS:g} ms: median {ok(1e3 * r['median'], FRAME_TARGET_MS)}, p95 {ok(1e3 * r['p95'], FRAME_TARGET_MS)} |"]
+             f"on the same 2 cores | {spread(r)} (its thread's CPU {mp('render_cpu')}, waiting for a CPU "
+             f"{mp('render_runq')}; median / p95) | {verdict(r)} |"]
     if "render_confined" in res:
         rc = res["render_confined"]
         lines += [f"| the same with the browser on the other core (the server's core not shared with it, as with a "
-                  f"browser on another machine; same run, interleaved) | {1e3 * rc['median']:.2f} ms median, "
-                  f"{1e3 * rc['p95']:.2f} ms p95, {1e3 * rc['max']:.1f} ms max (CPU {1e3 * res['render_confined_cpu']['median']:.2f} / "
-                  f"{1e3 * res['render_confined_cpu']['p95']:.2f} ms, waiting {1e3 * res['render_confined_runq']['median']:.2f} / "
-                  f"{1e3 * res['render_confined_runq']['p95']:.2f} ms) | < {FRAME_TARGET_MS:g} ms: median "
-                  f"{ok(1e3 * rc['median'], FRAME_TARGET_MS)}, p95 {ok(1e3 * rc['p95'], FRAME_TARGET_MS)} |"]
+                  f"browser on another machine; same run, interleaved) | {spread(rc)} (CPU {mp('render_confined_cpu')}, "
+                  f"waiting {mp('render_confined_runq')}) | {verdict(rc)} |"]
     if "render_solving" in res:
         rs_ = res["render_solving"]
         lines += [f"| the same, the browser on the other core, while a solve runs in the worker on the server's core "
-                  f"(the worker {res['solve_nice']} nice levels below the server, as shipped) | {1e3 * rs_['median']:.2f} ms "
-                  f"median, {1e3 * rs_['p95']:.2f} ms p95, {1e3 * rs_['max']:.1f} ms max (waiting for a CPU "
-                  f"{1e3 * res['render_solving_runq']['median']:.2f} / {1e3 * res['render_solving_runq']['p95']:.2f} ms) "
-                  f"| < {FRAME_TARGET_MS:g} ms: median {ok(1e3 * rs_['median'], FRAME_TARGET_MS)}, p95 "
-                  f"{ok(1e3 * rs_['p95'], FRAME_TARGET_MS)} |"]
+                  f"(the worker {res['solve_nice']} nice levels below the server, as shipped) | {spread(rs_)} (waiting "
+                  f"for a CPU {mp('render_solving_runq')}) | {verdict(rs_)} |"]
         if "render_solving_same" in res:
             b_ = res["render_solving_same"]
             lines += [f"| the same with the worker at the server's priority (same run, interleaved: the baseline) "
-                      f"| {1e3 * b_['median']:.2f} ms median, {1e3 * b_['p95']:.2f} ms p95, {1e3 * b_['max']:.1f} ms max "
-                      f"(waiting {1e3 * res['render_solving_same_runq']['median']:.2f} / "
-                      f"{1e3 * res['render_solving_same_runq']['p95']:.2f} ms) | ratio of p95s "
+                      f"| {spread(b_)} (waiting {mp('render_solving_same_runq')}) | ratio of p95s "
                       f"{rs_['p95'] / b_['p95']:.2f} |"]
     lines += [f"| the same as the first with the plot cursor off (same run, interleaved: the cursor's baseline) "
               f"| {1e3 * r0['median']:.2f} ms median, {1e3 * r0['p95']:.2f} ms p95 | ratio of medians {r['median'] / r0['median']:.2f} |"]

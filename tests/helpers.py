@@ -467,3 +467,46 @@ def block_text(page, prefix: str, needle: str = "") -> str | None:
 def text_box(page, label: str):
     """viser's text input ``label`` (its label is not tied to the input: the nearest input beside it)."""
     return page.locator(f"xpath=//label[normalize-space()='{label}']/ancestor::div[.//input][1]//input").first
+
+
+def viser_send(ws, message) -> None:
+    """Send a viser message from a raw websocket client (msgpack, as viser's browser client)."""
+    import msgspec
+
+    ws.send(msgspec.msgpack.encode(message.as_serializable_dict()))
+
+
+def viser_received(ws, seconds: float = 0.3) -> list[dict]:
+    """Every message a viser server sent a raw websocket client within ``seconds``: bundles opened,
+    binary arrays resolved to numpy (viser's wire format: the msgpack's size and its zstd-compressed
+    size, 8 bytes each, the compressed msgpack, then the raw arrays, each 8-byte aligned)."""
+    import msgspec
+    import zstandard
+
+    def resolve(obj, bufs):
+        if isinstance(obj, dict):
+            if "__binary_index" in obj and "dtype" in obj:
+                return np.frombuffer(bufs[obj["__binary_index"]], dtype=obj["dtype"])
+            return {k: resolve(v, bufs) for k, v in obj.items()}
+        if isinstance(obj, list):
+            return [resolve(v, bufs) for v in obj]
+        return obj
+
+    out: list[dict] = []
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        try:
+            raw = ws.recv(timeout=0.05)
+        except TimeoutError:
+            continue
+        if isinstance(raw, str):
+            continue
+        size, csize = int.from_bytes(raw[:8], "little"), int.from_bytes(raw[8:16], "little")
+        inner = msgspec.msgpack.decode(zstandard.ZstdDecompressor().decompress(raw[16:16 + csize], max_output_size=size))
+        off, bufs = 16 + csize, []
+        for n in inner.get("binaryBufferLengths", ()):
+            off += (8 - off % 8) % 8
+            bufs.append(raw[off:off + n])
+            off += n
+        out += [resolve(m, bufs) for m in inner["messages"] if isinstance(m, dict)]
+    return out

@@ -13,35 +13,10 @@ import numpy as np
 import pytest
 
 from tests.helpers import free_port
+from tests.helpers import viser_received as _received
+from tests.helpers import viser_send as _send
 
 viser = pytest.importorskip("viser")
-
-
-def _send(ws, message) -> None:
-    import msgspec
-
-    ws.send(msgspec.msgpack.encode(message.as_serializable_dict()))
-
-
-def _received(ws, seconds: float = 0.3) -> list[dict]:
-    """Every message the server sent this client within ``seconds`` (decoded, bundles opened)."""
-    import msgspec
-    import zstandard
-
-    out: list[dict] = []
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        try:
-            raw = ws.recv(timeout=0.05)
-        except TimeoutError:
-            continue
-        if isinstance(raw, str):
-            continue
-        # viser's wire format: decompressed and compressed sizes (8 bytes each), zstd-compressed msgpack
-        size = int.from_bytes(raw[8:16], "little")
-        inner = msgspec.msgpack.decode(zstandard.ZstdDecompressor().decompress(raw[16:16 + size]))
-        out += [m for m in inner["messages"] if isinstance(m, dict)]
-    return out
 
 
 def _last(msgs: list[dict], kind: str, field: str):

@@ -212,7 +212,7 @@ def test_a_browser_gone_before_its_first_frame_is_sent_nothing_more(monkeypatch,
 
     from app.dashboard import Dashboard
     from tests.helpers import free_port
-    from tests.test_dashboard_camera import _send
+    from tests.helpers import viser_send as _send
 
     monkeypatch.delenv(firstscreen.ENV, raising=False)
     monkeypatch.setattr(firstscreen, "PLOTS_FALLBACK_S", 0.5)

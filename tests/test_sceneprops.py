@@ -14,44 +14,10 @@ import numpy as np
 import pytest
 
 from tests.helpers import free_port
-from tests.test_dashboard_camera import _send
+from tests.helpers import viser_received as _received
+from tests.helpers import viser_send as _send
 
 viser = pytest.importorskip("viser")
-
-
-def _received(ws, seconds: float = 0.3) -> list[dict]:
-    """Every message the server sent within ``seconds``, binary arrays resolved (viser's wire format:
-    two sizes, zstd-compressed msgpack, then the raw arrays, each 8-byte aligned)."""
-    import msgspec
-    import zstandard
-
-    def resolve(obj, bufs):
-        if isinstance(obj, dict):
-            if "__binary_index" in obj and "dtype" in obj:
-                return np.frombuffer(bufs[obj["__binary_index"]], dtype=obj["dtype"])
-            return {k: resolve(v, bufs) for k, v in obj.items()}
-        if isinstance(obj, list):
-            return [resolve(v, bufs) for v in obj]
-        return obj
-
-    out: list[dict] = []
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        try:
-            raw = ws.recv(timeout=0.05)
-        except TimeoutError:
-            continue
-        if isinstance(raw, str):
-            continue
-        size, csize = int.from_bytes(raw[:8], "little"), int.from_bytes(raw[8:16], "little")
-        inner = msgspec.msgpack.decode(zstandard.ZstdDecompressor().decompress(raw[16:16 + csize], max_output_size=size))
-        off, bufs = 16 + csize, []
-        for n in inner.get("binaryBufferLengths", ()):
-            off += (8 - off % 8) % 8
-            bufs.append(raw[off:off + n])
-            off += n
-        out += [resolve(m, bufs) for m in inner["messages"] if isinstance(m, dict)]
-    return out
 
 
 @pytest.fixture()
