@@ -4,8 +4,10 @@ viser 1.1 queues one ``SceneNodeUpdateMessage`` per property assignment and cast
 value against the props' type hints (``typing`` subscripts built per call), and its pose setters
 compare with ``np.allclose``. A playback frame of the dashboard assigns about a dozen properties
 (car pose, tyres, rims, friction circles, force arrows, torque bars), so that machinery was half
-of ``Session.render``'s own time, and each message is serialised again by viser's event-loop
-thread, which shares the GIL with the frame (``benchmarks/dashboard.py``).
+of ``Session.render``'s own time (a cProfile probe of 2026-12-24 on the 2-core ``vm``: viser's
+``props_setattr`` 0.43 s of the frames' 0.84 s), and each message is serialised again by viser's
+event-loop thread, which shares the GIL with the frame. ``benchmarks/dashboard.py`` measures the
+scene update against viser's setters in the same run (docs/benchmarks.md, dashboard section).
 
 :func:`set_props` assigns several array properties of one node and queues **one** update message
 carrying all of them; :func:`set_pose` moves a node with viser's own messages but scalar
