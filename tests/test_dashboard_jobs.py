@@ -159,6 +159,8 @@ def test_progress_never_runs_backwards_and_speaks_plainly():
     assert "eps" not in job.summary() and "iteration 10" in job.summary()
     assert stage_words("point mass 0.85 mu") == "optimal allocation, starting from a speed guess at 0.85 × μ"
     assert stage_words("closed loop, qp12") == "closed-loop simulation (qp12 allocator)"
+    assert stage_words("from the least energy run") == "optimal allocation, starting from the least-energy run"
+    assert stage_words("checking the energy budget: least energy") == "checking the energy budget: least energy"
 
 
 def test_a_stubborn_worker_is_killed_and_replaced(runner):

@@ -8,6 +8,7 @@ unconstrained use. Hairpin (open, 5 m) and a small oval (closed) keep it short.
 from __future__ import annotations
 
 import math
+import time
 from pathlib import Path
 
 import casadi as ca
@@ -265,9 +266,58 @@ def test_closed_lap_budget_and_refusal():
     b = MinTimeProblem(Scenario(track=oval, limits="motors", ds_m=5.0, energy_kwh=0.8 * e0)).solve(warm_start=acct)
     assert b.stats.status in mintime.OK_STATUSES
     assert b.stats.extra["energy_kwh"] <= 0.8 * e0 * (1 + 1e-6) and b.duration_s > acct.duration_s
-    few = mintime.SolveOptions(max_iter=400, guess_mu_scales=(1.0,))  # the infeasible attempt stops sooner
+    # the shipped options: the first start is stopped at the bound check's cap, not at max_iter per start
+    t0 = time.monotonic()
     with pytest.raises(EnergyError, match=r"below the least energy found .*: 0\.0\d{3} kWh"):
-        MinTimeProblem(Scenario(track=oval, limits="motors", ds_m=5.0, energy_kwh=1e-4, options=few)).solve()
+        MinTimeProblem(Scenario(track=oval, limits="motors", ds_m=5.0, energy_kwh=1e-4)).solve()
+    assert time.monotonic() - t0 < 120.0
+
+
+def test_a_time_bound_below_the_minimum_time_is_refused_with_it(hairpin_runs):
+    """--time-s below any run's time: one line with the minimum time found (not IPOPT's
+    Infeasible_Problem_Detected), after at most the check's cap of iterations on the first start."""
+    _, acct = hairpin_runs
+    for t in (1.0, 0.98 * acct.duration_s):
+        with pytest.raises(EnergyError, match=r"^time bound .* s is below the minimum time found for hairpin "
+                                              r"4wim-2ws optimal motors: (\d+\.\d{3}) s$") as info:
+            MinTimeProblem(Scenario(**HAIRPIN, time_s=t)).solve()
+        found = float(str(info.value).rsplit(": ", 1)[1].rstrip(" s"))
+        assert found == pytest.approx(acct.duration_s, rel=1e-4)
+
+
+def test_a_start_that_cannot_reach_the_bound_goes_on_from_the_check_run(hairpin_runs, monkeypatch):
+    """A feasible bound the first start does not reach within the cap: the check's run (here the
+    minimum time, which meets the time bound) is the next start, and the result meets the bound."""
+    _, acct = hairpin_runs
+    monkeypatch.setattr(MinTimeProblem, "BOUND_CHECK_ITER", 5)
+    t1 = 1.01 * acct.duration_s
+    seen = []
+    r = MinTimeProblem(Scenario(**HAIRPIN, time_s=t1)).solve(progress=lambda p: seen.append((p.stage, p.stage_number, p.n_stages)))
+    assert r.stats.status in mintime.OK_STATUSES and r.duration_s <= t1 * (1 + 1e-6)
+    att = r.stats.extra["attempts"]
+    assert [a["label"] for a in att] == ["point mass 1.00 mu", "from the minimum time run"]
+    assert att[0]["status"] == "failed" and "not converged in 5 iterations" in att[0]["message"]
+    check = r.stats.extra["bound_check"]
+    assert check["kind"] == "minimum time" and check["status"] in mintime.OK_STATUSES
+    assert check["time_s"] == pytest.approx(acct.duration_s, rel=1e-4)
+    assert r.stats.iterations == sum(a["iterations"] for a in att) + check["iterations"]
+    stages = [s for s, _, _ in seen]
+    assert "checking the time bound: minimum time" in stages
+    assert [n for _, n, _ in seen] == sorted(n for _, n, _ in seen)  # stage numbers never go back
+    assert seen[-1][1] == seen[-1][2] == 3
+
+
+def test_no_bound_check_when_the_bound_is_known_to_be_met(hairpin_runs, monkeypatch):
+    """A warm start that meets the bound proves it feasible, and the least-energy problem's
+    generous time is feasible by construction: neither is stopped at the check's cap."""
+    _, acct = hairpin_runs
+    monkeypatch.setattr(MinTimeProblem, "BOUND_CHECK_ITER", 1)
+    r = MinTimeProblem(Scenario(**HAIRPIN, time_s=1.05 * acct.duration_s)).solve(warm_start=acct)
+    assert r.stats.status in mintime.OK_STATUSES and "bound_check" not in r.stats.extra
+    assert [a["label"] for a in r.stats.extra["attempts"]] == ["warm start"]
+    low = MinTimeProblem(Scenario(**HAIRPIN, energy_kwh=0.05)).minimum_energy_problem()
+    assert low.bound_known_feasible
+    assert low.solve().stats.extra.get("bound_check") is None
 
 
 # -- outputs ---------------------------------------------------------------------------------

@@ -141,6 +141,13 @@ class _Context:
     stage_index: int = 0
     cancelled: bool = False
     timed_out: bool = False
+    bound_checked: set[int] = field(default_factory=set)
+    """``id`` of each problem whose energy budget or time bound has been checked in this solve
+    (:meth:`MinTimeProblem._check_bound`: once per problem, the causal one's optimal reference is another)."""
+    extra_iterations: int = 0
+    """IPOPT iterations of the bound checks' sub-solves (counted in the result's iterations)."""
+    bound_check: dict | None = None
+    """What the last bound check found (``stats.extra["bound_check"]``)."""
 
     def stopped(self) -> bool:
         return self.cancelled or self.timed_out
@@ -213,6 +220,9 @@ class MinTimeProblem:
         if not isinstance(scenario, Scenario):
             raise MinTimeError(f"expected a Scenario, got {type(scenario).__name__}")
         self.scenario = scenario
+        self.bound_known_feasible = False
+        """Skip the bound check (:meth:`_check_bound`): the bound is known to be met by some run
+        (:meth:`minimum_energy_problem`'s generous time)."""
         self.params = scenario.vehicle_params()
         self.powertrain = scenario.powertrain_obj()
         self.wheel_limits = limit_set(scenario.limits, self.params)
@@ -292,7 +302,9 @@ class MinTimeProblem:
 
     # -- one IPOPT run ---------------------------------------------------------------------
     def _run(self, label: str, z0: np.ndarray, eps: float, ctx: _Context, lam: tuple | None = None,
-             weight: float | None = None) -> _Attempt:
+             weight: float | None = None, iter_cap: int | None = None) -> _Attempt:
+        """One IPOPT run from ``z0`` (multipliers ``lam`` for a warm start); ``iter_cap`` stops it
+        after that many iterations as ``failed`` (the bound check of :meth:`_solve_optimal`)."""
         tr = self.transcription
         w = self.scenario.options.smoothing_weight if weight is None else weight
         pval = tr.parameters(self.params, eps, w)
@@ -310,7 +322,12 @@ class MinTimeProblem:
         cb.lbg, cb.ubg = lbg, ubg
         cb.iteration = 0
 
+        capped = []
+
         def hook(it: int, obj: float, inf: float) -> bool:
+            if iter_cap is not None and it >= iter_cap:
+                capped.append(it)
+                return True
             if ctx.progress is not None:
                 frac = (stage + min(it / 80.0, 0.95)) / max(ctx.n_stages, 1)
                 try:
@@ -339,7 +356,9 @@ class MinTimeProblem:
             _SOLVING.discard(me)
             cb.hook = None
         ret = st.get("return_status", "unknown")
-        if ret == "User_Requested_Stop" or ctx.stopped():
+        if ret == "User_Requested_Stop" and capped and not ctx.stopped():
+            status, ret = "failed", f"not converged in {iter_cap} iterations (the bound is checked)"
+        elif ret == "User_Requested_Stop" or ctx.stopped():
             status = "cancelled" if ctx.cancelled else "timeout" if ctx.timed_out else "failed"
         else:
             status = _IPOPT_STATUS.get(ret, "failed")
@@ -409,6 +428,8 @@ class MinTimeProblem:
             n_stages = 1 if warm_start is not None else len(opt.guess_mu_scales)
         ctx = _Context(_progress_adapter(progress), cancel, deadline, t0, n_stages)
         attempts: list[_Attempt] = []
+        if self.bounded and (self.bound_known_feasible or self._meets_bound(warm_start)):
+            ctx.bound_checked.add(id(self))  # nothing to check: a run meets the bound
         tb = time.monotonic()
         try:
             tr = self.transcription
@@ -448,8 +469,13 @@ class MinTimeProblem:
             # objective is the NLP's (manoeuvre time, any run-in, plus the smoothing penalty)
             extra["d_objective_d_param"] = {name: float(-best.lam_p[i]) for i, name in enumerate(NLP_PARAMETERS)
                                             if name not in ("gamma0_eps", "smoothing_weight")}
+        if self.bounded and not best.ok and not ctx.stopped() and id(self) not in ctx.bound_checked:
+            self._check_bound(ctx)  # raises for a bound no run can meet
+        if ctx.bound_check is not None:
+            extra["bound_check"] = ctx.bound_check
         stats = SolverStats(
-            status=best.status, message=best.message, iterations=sum(a.iterations for a in attempts),
+            status=best.status, message=best.message,
+            iterations=sum(a.iterations for a in attempts) + ctx.extra_iterations,
             wall_s=wall, n_variables=tr.n_variables, n_constraints=tr.n_constraints, objective=best.time_s,
             extra=extra,
         )
@@ -458,8 +484,6 @@ class MinTimeProblem:
         traj = trajectory_from_solution(self, best.z, best.eps, stats)
         if best.ok and best.lam_x is not None:
             _DUALS[traj] = (self._key, best.z, best.lam_x, best.lam_g)
-        if sc.energy_kwh is not None and not best.ok and not ctx.stopped():
-            self._refuse_budget(traj, progress, cancel, deadline)
         return traj
 
     # -- energy: a budget no run can meet --------------------------------------------------
@@ -470,22 +494,82 @@ class MinTimeProblem:
     def minimum_energy_problem(self) -> MinTimeProblem:
         """The minimum-energy problem of this scenario, with a generous time bound."""
         t_pm = float(np.sum(self.point_mass_guess()["dt"][self.grid.timed_from:]))
-        return MinTimeProblem(self.scenario.replace(energy_kwh=None, time_s=self.GENEROUS_TIME_FACTOR * t_pm))
+        sub = MinTimeProblem(self.scenario.replace(energy_kwh=None, time_s=self.GENEROUS_TIME_FACTOR * t_pm))
+        sub.bound_known_feasible = True
+        return sub
 
-    def _refuse_budget(self, failed: Trajectory, progress, cancel, deadline) -> None:
-        """After a failed budget solve: if the budget is below the least energy found, raise
-        :class:`~core.energy.EnergyError` with that figure (not IPOPT's message)."""
-        sub = self.minimum_energy_problem()
-        left = None if not math.isfinite(deadline) else max(deadline - time.monotonic(), 1.0)
-        low = sub.solve(progress=progress, cancel=cancel, max_wall_s=left)
-        if low.stats.status not in OK_STATUSES:
-            return
-        e_min = float(low.stats.extra.get("energy_kwh", math.nan))
-        if math.isfinite(e_min) and self.scenario.energy_kwh < e_min:
+    BOUND_CHECK_ITER = 250
+    """A start of a run with an energy budget or a time bound that has not converged after this
+    many IPOPT iterations is stopped and the bound checked (:meth:`_check_bound`). A bound no run
+    can meet otherwise makes IPOPT iterate to ``max_iter`` once per start: minutes on a lap
+    (docs/pitfalls.md "Energy"); feasible bounds converge in well under 250 (57-63 cold on the
+    Norisring at 3 m)."""
+
+    @property
+    def bounded(self) -> bool:
+        """Whether the scenario has an energy budget or a time bound (a bound a run may not meet)."""
+        return self.scenario.energy_kwh is not None or self.scenario.time_s is not None
+
+    def _meets_bound(self, traj: Trajectory | None) -> bool:
+        """Whether ``traj`` (a warm start) is a solved run that meets this scenario's bound."""
+        if traj is None or traj.stats.status not in OK_STATUSES:
+            return False
+        sc = self.scenario
+        if sc.energy_kwh is not None:
+            e = float(traj.stats.extra.get("energy_kwh", math.nan))
+            return math.isfinite(e) and e <= sc.energy_kwh
+        return sc.time_s is not None and float(traj.duration_s) <= sc.time_s
+
+    def _check_bound(self, ctx: _Context) -> Trajectory | None:
+        """After a failed start of a bounded run: solve the least energy (for a budget, within
+        :attr:`GENEROUS_TIME_FACTOR` times the point-mass time) or the minimum time (for a time
+        bound) of the same scenario.
+
+        Returns
+        -------
+        Trajectory or None
+            That run when it solved: it meets the bound, so it is a start for the bounded run;
+            ``None`` if it did not solve (nothing can be said of the bound).
+
+        Raises
+        ------
+        EnergyError
+            The bound is below the least energy or the minimum time found (one line, with the figure).
+        """
+        ctx.bound_checked.add(id(self))
+        sc = self.scenario
+        budget = sc.energy_kwh is not None
+        sub = self.minimum_energy_problem() if budget else MinTimeProblem(sc.replace(time_s=None, energy=True))
+        what = "least energy" if budget else "minimum time"
+        stage = ctx.stage_index
+        ctx.n_stages = max(ctx.n_stages, stage + 2)  # the check and a start from its run
+
+        def report(p: SolveProgress) -> None:
+            if ctx.progress is not None:
+                frac = (stage + min(p.iteration / 80.0, 0.95)) / max(ctx.n_stages, 1)
+                ctx.progress(replace(p, stage=f"checking the {'energy budget' if budget else 'time bound'}: {what}",
+                                     fraction=min(frac, 1.0), elapsed_s=time.monotonic() - ctx.t0,
+                                     stage_number=stage + 1, n_stages=ctx.n_stages))
+
+        left = None if not math.isfinite(ctx.deadline) else max(ctx.deadline - time.monotonic(), 1.0)
+        run = sub.solve(progress=report, cancel=ctx.cancel, max_wall_s=left)
+        ctx.stage_index += 1
+        ctx.check()
+        ctx.extra_iterations += run.stats.iterations
+        ok = run.stats.status in OK_STATUSES
+        figure = float(run.stats.extra.get("energy_kwh", math.nan)) if budget else float(run.duration_s)
+        ctx.bound_check = {"kind": what, "status": run.stats.status, "iterations": run.stats.iterations,
+                           "wall_s": round(run.stats.wall_s, 4), ("energy_kwh" if budget else "time_s"): figure}
+        if not ok or not math.isfinite(figure):
+            return None
+        name = sc.label().split(",")[0]
+        if budget and sc.energy_kwh < figure:
             raise EnergyError(
-                f"energy budget {self.scenario.energy_kwh:g} kWh is below the least energy found for "
-                f"{self.scenario.label().split(',')[0]}: {e_min:.4f} kWh (minimum energy within "
-                f"{sub.scenario.time_s:.1f} s, {self.GENEROUS_TIME_FACTOR:g}x the point-mass time)")
+                f"energy budget {sc.energy_kwh:g} kWh is below the least energy found for {name}: {figure:.4f} kWh "
+                f"(minimum energy within {sub.scenario.time_s:.1f} s, {self.GENEROUS_TIME_FACTOR:g}x the point-mass time)")
+        if not budget and sc.time_s < figure:
+            raise EnergyError(f"time bound {sc.time_s:g} s is below the minimum time found for {name}: {figure:.3f} s")
+        return run
 
     def _warm_point(self, traj: Trajectory) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
         """Start point and multipliers for a warm start from ``traj``: exact (with IPOPT's
@@ -504,13 +588,24 @@ class MinTimeProblem:
         for _i, s in enumerate(opt.guess_mu_scales):
             starts.append((f"point mass {s:.2f} mu", lambda s=s: (self._pack(self.point_mass_guess(s)), None)))
         finals: list[_Attempt] = []
-        for label, make in starts:
+        i = 0
+        while i < len(starts):
+            label, make = starts[i]
+            i += 1
             z0, lam = make()
-            a = self._run(label, z0, opt.gamma0_eps, ctx, lam)
+            checking = self.bounded and id(self) not in ctx.bound_checked
+            a = self._run(label, z0, opt.gamma0_eps, ctx, lam, iter_cap=self.BOUND_CHECK_ITER if checking else None)
             attempts.append(a)
             finals.append(a)
             if ctx.stopped() or (a.ok and not opt.keep_best):
                 break
+            if checking and not a.ok:
+                # a bound no run can meet is refused here (EnergyError); else the run that meets it is the next start
+                run = self._check_bound(ctx)
+                if ctx.stopped():
+                    break
+                if run is not None:
+                    starts.insert(i, (f"from the {ctx.bound_check['kind']} run", lambda r=run: self._warm_point(r)))
         return finals
 
     def _solve_causal(self, ctx: _Context, warm_start, attempts) -> list[_Attempt]:
