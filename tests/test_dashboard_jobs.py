@@ -14,6 +14,7 @@ from helpers import circle_run
 from app.dashboard.jobs import CANCELLED, DONE, FAILED, QUEUED, RUNNING, Job, JobPermissionError, JobRunner, stage_words
 from app.dashboard.runs import RunStore
 from app.dashboard.solvejob import RequestError, SolveRequest
+from core.mintime import MinTimeProblem
 
 TESTS = Path(__file__).resolve().parent
 
@@ -159,6 +160,8 @@ def test_progress_never_runs_backwards_and_speaks_plainly():
     assert "eps" not in job.summary() and "iteration 10" in job.summary()
     assert stage_words("point mass 0.85 mu") == "optimal allocation, starting from a speed guess at 0.85 × μ"
     assert stage_words("closed loop, qp12") == "closed-loop simulation (qp12 allocator)"
+    assert stage_words(MinTimeProblem.BUDGET_GUESS_LABEL) == \
+        "optimal allocation, starting from a speed guess within the energy budget"
     assert stage_words("from the least energy run") == "optimal allocation, starting from the least-energy run"
     assert stage_words("checking the energy budget: least energy") == "checking the energy budget: least energy"
 

@@ -273,6 +273,25 @@ def test_closed_lap_budget_and_refusal():
     assert time.monotonic() - t0 < 120.0
 
 
+def test_a_far_budget_on_a_lap_starts_from_a_speed_guess_within_it():
+    """A closed lap with a budget its point-mass guess exceeds starts from that guess capped at the
+    speed whose estimated lap energy meets the budget; the lap solves and meets the budget. An open
+    manoeuvre, or a budget the guess meets, keeps the point-mass start."""
+    oval = _oval()
+    free = MinTimeProblem(Scenario(track=oval, limits="motors", ds_m=5.0, energy=True))
+    e_guess = float(free.point_mass_guess()["e_lap"][0, 0]) / em.J_PER_KWH
+    prob = MinTimeProblem(Scenario(track=oval, limits="motors", ds_m=5.0, energy_kwh=0.4 * e_guess))
+    g = prob.budget_guess()
+    assert g is not None and float(g["e_lap"][0, 0]) <= 0.4 * e_guess * em.J_PER_KWH
+    assert float(g["e_lap"][0, 0]) > 0.39 * e_guess * em.J_PER_KWH  # the fastest cap that meets it
+    assert np.max(g["vx"]) < np.max(free.point_mass_guess()["vx"])
+    r = prob.solve()
+    assert r.stats.status in mintime.OK_STATUSES and r.stats.extra["energy_kwh"] <= 0.4 * e_guess * (1 + 1e-6)
+    assert r.stats.extra["attempts"][0]["label"] == MinTimeProblem.BUDGET_GUESS_LABEL
+    assert MinTimeProblem(Scenario(track=oval, limits="motors", ds_m=5.0, energy_kwh=2 * e_guess)).budget_guess() is None
+    assert MinTimeProblem(Scenario(**HAIRPIN, energy_kwh=0.01)).budget_guess() is None
+
+
 def test_a_time_bound_below_the_minimum_time_is_refused_with_it(hairpin_runs):
     """--time-s below any run's time: one line with the minimum time found (not IPOPT's
     Infeasible_Problem_Detected), after at most the check's cap of iterations on the first start."""

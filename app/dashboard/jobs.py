@@ -54,6 +54,8 @@ def stage_words(stage: str) -> str:
         out = "causal allocation from a speed guess"
     elif base == "continuation":
         out = "causal allocation, gradual tightening"
+    elif base == "speed guess within the budget":  # core.mintime.problem.MinTimeProblem.BUDGET_GUESS_LABEL
+        out = "optimal allocation, starting from a speed guess within the energy budget"
     elif base == "warm start":
         out = "starting from the previous run"
     elif re.match(r"from the (least energy|minimum time) run$", base):  # after a bound check (core.mintime.problem)

@@ -268,6 +268,45 @@ class MinTimeProblem:
         v = point_mass_speed(self.grid, self.params, self.wheel_limits, mu_scale, self.v0_mps)
         return self._with_energy(guess_from_speed(self.grid, self.params, v))
 
+    BUDGET_GUESS_LABEL = "speed guess within the budget"
+    """Label of the start :meth:`budget_guess` gives."""
+
+    def budget_guess(self) -> dict[str, np.ndarray] | None:
+        """A closed lap with an energy budget its point-mass guess exceeds: that guess capped at the
+        speed (found by bisection) at which the guess's own estimate of the lap energy
+        (:func:`~core.mintime.guess.energy_guess`) meets the budget; ``None`` otherwise.
+
+        A far budget otherwise starts from a lap much faster than it allows: on the Norisring at
+        10 m, 0.3 kWh took 469 iterations from the point-mass guess and 181 from this one, 1.0 kWh
+        125 and 110 (docs/pitfalls.md "Energy"). Open manoeuvres keep the point-mass start: they
+        can spend their entry speed instead (the hairpin took more iterations from a capped guess).
+        """
+        if "_budget_guess" not in self.__dict__:  # computed once per problem (n_stages and the start)
+            self._budget_guess = self._capped_guess()
+        return self._budget_guess
+
+    def _capped_guess(self) -> dict[str, np.ndarray] | None:
+        sc = self.scenario
+        if sc.energy_kwh is None or not self.grid.closed or self.structure.energy is None:
+            return None
+        budget_j = sc.energy_kwh * J_PER_KWH
+        v = point_mass_speed(self.grid, self.params, self.wheel_limits, 1.0, self.v0_mps)
+
+        def capped(v_cap: float) -> tuple[dict[str, np.ndarray], float]:
+            g = self._with_energy(guess_from_speed(self.grid, self.params, np.minimum(v, v_cap)))
+            return g, float(g["e_lap"][0, 0])
+
+        if capped(float(np.max(v)))[1] <= budget_j:
+            return None
+        lo, hi = 1.0, float(np.max(v))  # m/s: the estimate falls with the cap
+        for _ in range(25):
+            mid = 0.5 * (lo + hi)
+            if capped(mid)[1] > budget_j:
+                hi = mid
+            else:
+                lo = mid
+        return capped(lo)[0]
+
     def _with_energy(self, guess: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """Energy model: add the brake torques and the battery state to a guess (``guess.energy_guess``)."""
         if self.structure.energy is not None:
@@ -425,7 +464,7 @@ class MinTimeProblem:
             n_stages = len(opt.causal_starts) + (1 if "from-optimal" in opt.causal_starts else 0) \
                 + (len(opt.gamma0_continuation) if "continuation" in opt.causal_starts else 0) + (warm_start is not None)
         else:
-            n_stages = 1 if warm_start is not None else len(opt.guess_mu_scales)
+            n_stages = 1 if warm_start is not None else len(opt.guess_mu_scales) + (self.budget_guess() is not None)
         ctx = _Context(_progress_adapter(progress), cancel, deadline, t0, n_stages)
         attempts: list[_Attempt] = []
         if self.bounded and (self.bound_known_feasible or self._meets_bound(warm_start)):
@@ -585,6 +624,8 @@ class MinTimeProblem:
         starts: list[tuple[str, Callable[[], tuple]]] = []
         if warm_start is not None:
             starts.append(("warm start", lambda: self._warm_point(warm_start)))
+        elif (capped := self.budget_guess()) is not None:
+            starts.append((self.BUDGET_GUESS_LABEL, lambda: (self._pack(capped), None)))
         for _i, s in enumerate(opt.guess_mu_scales):
             starts.append((f"point mass {s:.2f} mu", lambda s=s: (self._pack(self.point_mass_guess(s)), None)))
         finals: list[_Attempt] = []
