@@ -15,7 +15,12 @@
 3. **solve**: every IPOPT iteration calls the progress hook (iteration, objective,
    infeasibility), checks the cancel event and the wall-time limit; IPOPT's return status is
    mapped to ``solved``, ``acceptable``, ``infeasible``, ``failed``, ``cancelled`` or
-   ``timeout``, never raised.
+   ``timeout``, never raised;
+4. **bounds** (an energy budget or a time bound): a closed lap whose budget its point-mass guess
+   exceeds starts from that guess capped in speed (:meth:`MinTimeProblem.budget_guess`); a first
+   start that has not converged after :attr:`MinTimeProblem.BOUND_CHECK_ITER` iterations is
+   stopped and the least energy (or the minimum time) solved: a bound below it raises
+   :class:`~core.energy.EnergyError` with that figure, otherwise its run is the next start.
 
 The NLP of a structure (grid, vehicle, powertrain, allocation, limits, scheme, options) is
 cached in the process, so repeated solves (warm starts, other mu or v0) skip the build.
@@ -436,7 +441,7 @@ class MinTimeProblem:
     # -- the solve ---------------------------------------------------------------------------
     def solve(self, progress: ProgressFn | None = None, cancel: threading.Event | None = None,
               warm_start: Trajectory | None = None, max_wall_s: float | None = None) -> Trajectory:
-        """Solve and return the :class:`~core.trajectory.Trajectory` (never raises for a failed solve).
+        """Solve and return the :class:`~core.trajectory.Trajectory` (a failed solve is a status, not an exception).
 
         Parameters
         ----------
@@ -455,6 +460,12 @@ class MinTimeProblem:
         Trajectory
             ``stats.status`` is one of :data:`STATUSES`; for anything but ``solved`` and
             ``acceptable`` the samples are the solver's last iterate (or the initial guess).
+
+        Raises
+        ------
+        EnergyError
+            An energy budget below the least energy found, or a time bound below the minimum
+            time found (one line with that figure; :meth:`_check_bound`).
         """
         t0 = time.monotonic()
         sc, opt = self.scenario, self.scenario.options
