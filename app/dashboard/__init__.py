@@ -368,10 +368,14 @@ class Dashboard:
             tab.upload_refused(filename, size)
 
     def _on_disconnect(self, client) -> None:
+        # closed before it leaves ``sessions``: a session no longer listed is always closed
+        # (``close`` takes the session's lock, so not under the sessions' lock)
         with self._sessions_lock:
-            s = self.sessions.pop(client.client_id, None)
+            s = self.sessions.get(client.client_id)
         if s is not None:
             s.close()
+        with self._sessions_lock:
+            self.sessions.pop(client.client_id, None)
 
     def _tick_loop(self) -> None:
         period = 1.0 / FRAME_RATE_HZ
