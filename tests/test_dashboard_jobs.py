@@ -162,7 +162,8 @@ def test_progress_never_runs_backwards_and_speaks_plainly():
     assert stage_words("closed loop, qp12") == "closed-loop simulation (qp12 allocator)"
     assert stage_words(MinTimeProblem.BUDGET_GUESS_LABEL) == \
         "optimal allocation, starting from a speed guess within the energy budget"
-    assert stage_words("from the least energy run") == "optimal allocation, starting from the least-energy run"
+    assert stage_words("from the least energy run") == "starting from the least-energy run"
+    assert stage_words("from the minimum time run, eps 0.25") == "starting from the minimum-time run"
     assert stage_words("checking the energy budget: least energy") == "checking the energy budget: least energy"
 
 

@@ -304,6 +304,20 @@ def test_a_time_bound_below_the_minimum_time_is_refused_with_it(hairpin_runs):
         assert found == pytest.approx(acct.duration_s, rel=1e-4)
 
 
+def test_a_causal_time_bound_only_the_optimal_allocation_meets_is_refused_soon(hairpin_runs):
+    """Between the optimal and the causal minimum time: the optimal reference solves, the causal
+    start is stopped at the check's cap and the causal minimum time is the figure (it took 233 s
+    to the same refusal with every causal start and retry iterating to max_iter)."""
+    _, acct = hairpin_runs
+    t = 1.008 * acct.duration_s  # the optimal lap meets it, no causal lap does (about 2 % slower)
+    t0 = time.monotonic()
+    with pytest.raises(EnergyError, match=r"^time bound .* s is below the minimum time found for hairpin "
+                                          r"4wim-2ws causal motors: (\d+\.\d{3}) s$") as info:
+        MinTimeProblem(Scenario(**HAIRPIN, allocation="causal", time_s=t)).solve()
+    assert time.monotonic() - t0 < 60.0
+    assert float(str(info.value).rsplit(": ", 1)[1].rstrip(" s")) > t
+
+
 def test_a_start_that_cannot_reach_the_bound_goes_on_from_the_check_run(hairpin_runs, monkeypatch):
     """A feasible bound the first start does not reach within the cap: the check's run (here the
     minimum time, which meets the time bound) is the next start, and the result meets the bound."""

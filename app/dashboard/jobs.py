@@ -59,7 +59,8 @@ def stage_words(stage: str) -> str:
     elif base == "warm start":
         out = "starting from the previous run"
     elif re.match(r"from the (least energy|minimum time) run$", base):  # after a bound check (core.mintime.problem)
-        out = "optimal allocation, starting from the " + base[len("from the "):].replace("least energy", "least-energy")
+        out = "starting from the " + base[len("from the "):].replace("least energy", "least-energy").replace(
+            "minimum time", "minimum-time")
     elif base.startswith("closed loop"):
         name = base.split(",", 1)[1].strip() if "," in base else ""
         out = f"closed-loop simulation ({name} allocator)" if name else "closed-loop simulation"

@@ -423,12 +423,12 @@ class MinTimeProblem:
         return np.zeros(tr.n_variables), np.zeros(tr.n_constraints)
 
     def _continuation(self, label: str, z0: np.ndarray, ctx: _Context, eps_seq, attempts: list,
-                      lam0: tuple | None = None) -> _Attempt:
+                      lam0: tuple | None = None, iter_cap: int | None = None) -> _Attempt:
         """Causal: solve along the eps sequence, each stage warm-started from the previous one
-        (the first from ``lam0`` if given, else cold)."""
+        (the first from ``lam0`` if given, else cold); ``iter_cap`` as in :meth:`_run`."""
         z, lam, last = z0, lam0, None
         for eps in eps_seq:
-            a = self._run(f"{label}, eps {eps:g}", z, eps, ctx, lam)
+            a = self._run(f"{label}, eps {eps:g}", z, eps, ctx, lam, iter_cap=iter_cap)
             attempts.append(a)
             last = a
             if ctx.stopped():
@@ -667,9 +667,18 @@ class MinTimeProblem:
         final = (opt.gamma0_eps,)
         chain = tuple(opt.gamma0_continuation) + final
 
+        def cap() -> int | None:  # the bound check's cap until this problem's bound is checked
+            return self.BOUND_CHECK_ITER if self.bounded and id(self) not in ctx.bound_checked else None
+
         def start(label: str, guess, lam=None, seq=final) -> _Attempt | None:
             z0 = guess if isinstance(guess, np.ndarray) else self._pack(guess)
-            a = self._continuation(label, z0, ctx, seq, attempts, lam)
+            a = self._continuation(label, z0, ctx, seq, attempts, lam, iter_cap=cap())
+            if a is not None and not a.ok and not ctx.stopped() and cap() is not None:
+                run = self._check_bound(ctx)  # raises for a bound no causal run can meet
+                if run is None or ctx.stopped():
+                    return a
+                return self._continuation(f"from the {ctx.bound_check['kind']} run", self._pack(self._guess_from(run)),
+                                          ctx, final, attempts)
             if a is not None and not a.ok and len(seq) == 1 and not ctx.stopped():  # retry by continuation
                 a = self._continuation(f"{label} (retry)", z0, ctx, chain, attempts, lam)
             return a
