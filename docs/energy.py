@@ -23,7 +23,7 @@ sys.path.insert(0, str(ROOT))
 
 from app.energy_plots import write_pareto_html  # noqa: E402
 from core.energy import EnergyParams  # noqa: E402
-from core.mintime import Scenario  # noqa: E402
+from core.mintime import MinTimeProblem, Scenario  # noqa: E402
 from core.study.pareto import pareto_fronts  # noqa: E402
 from core.trajectory import atomic_write  # noqa: E402
 
@@ -149,8 +149,13 @@ def main() -> int:
         "`tests/test_energy.py` checks battery = kinetic energy + resistance work + tyre slip + friction braking +",
         "losses to 1e-4). A row per step makes the tyres pay for the kinetic energy the discrete dynamics gain",
         "(without it, slow runs with long steps harvested the scheme's O(h^2 a^2) error: negative lap energies).",
-        "A budget that fails is checked against the least energy within 3x the point-mass time and refused with",
-        "that figure. Outputs along s: `battery_energy_j`, `state_of_energy_kwh`, per wheel `motor_torque_nm`,",
+        f"A budget or time bound whose first start has not converged after {MinTimeProblem.BOUND_CHECK_ITER} "
+        "iterations is checked: the least",
+        f"energy within {MinTimeProblem.GENEROUS_TIME_FACTOR:g}x the point-mass time (or the minimum time) is solved, "
+        "a bound below it is refused with",
+        "that figure, otherwise the solve goes on from that run; a closed lap whose budget its point-mass guess",
+        "exceeds starts from that guess capped in speed (docs/pitfalls.md \"Energy\").",
+        "Outputs along s: `battery_energy_j`, `state_of_energy_kwh`, per wheel `motor_torque_nm`,",
         "`brake_torque_nm`, `traction_energy_j`, `regen_energy_j`, `loss_energy_j`, `brake_energy_j`.",
         "",
         "## Pareto fronts",

@@ -44,3 +44,10 @@ def test_headline_resolved():
     traj = MinTimeProblem(Scenario(track="hairpin", ds_m=5.0, limits="motors", energy=True)).solve()
     assert traj.duration_s == pytest.approx(t_page, abs=2e-3)
     assert traj.stats.extra["energy_kwh"] == pytest.approx(e_page, rel=2e-3)
+
+
+def test_the_bound_check_the_page_describes_is_the_codes():
+    """The page's account of refused budgets states the solver's cap and generous-time factor."""
+    text = " ".join(PAGE.read_text().split())
+    assert f"has not converged after {MinTimeProblem.BOUND_CHECK_ITER} iterations is checked" in text
+    assert f"the least energy within {MinTimeProblem.GENEROUS_TIME_FACTOR:g}x the point-mass time" in text
