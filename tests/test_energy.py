@@ -340,6 +340,27 @@ def test_a_start_that_cannot_reach_the_bound_goes_on_from_the_check_run(hairpin_
     assert seen[-1][1] == seen[-1][2] == 3
 
 
+def test_a_cancel_during_the_bound_check_ends_cancelled(hairpin_runs, monkeypatch):
+    """Cancelled while the check's sub-solve runs: the result is ``cancelled`` (no refusal, no
+    further start), at the check's next iteration."""
+    import threading
+
+    monkeypatch.setattr(MinTimeProblem, "BOUND_CHECK_ITER", 3)
+    cancel = threading.Event()
+    stages = []
+
+    def progress(p):
+        stages.append(p.stage)
+        if p.stage.startswith("checking the time bound") and p.iteration >= 2:
+            cancel.set()
+
+    r = MinTimeProblem(Scenario(**HAIRPIN, time_s=1.0)).solve(progress=progress, cancel=cancel)
+    assert r.stats.status == "cancelled"
+    assert "checking the time bound: minimum time" in stages
+    assert [a["label"] for a in r.stats.extra["attempts"]] == ["point mass 1.00 mu"]
+    assert r.stats.extra["bound_check"]["status"] == "cancelled"
+
+
 def test_no_bound_check_when_the_bound_is_known_to_be_met(hairpin_runs, monkeypatch):
     """A warm start that meets the bound proves it feasible, and the least-energy problem's
     generous time is feasible by construction: neither is stopped at the check's cap."""
