@@ -282,7 +282,7 @@ class MinTimeProblem:
         (:func:`~core.mintime.guess.energy_guess`) meets the budget; ``None`` otherwise.
 
         A far budget otherwise starts from a lap much faster than it allows: on the Norisring at
-        10 m, 0.3 kWh took 469 iterations from the point-mass guess and 181 from this one, 1.0 kWh
+        10 m, 0.3 kWh took 469 iterations from the point-mass guess and 186 from this one, 1.0 kWh
         125 and 110 (docs/pitfalls.md "Energy"). Open manoeuvres keep the point-mass start: they
         can spend their entry speed instead (the hairpin took more iterations from a capped guess).
         """
@@ -348,7 +348,8 @@ class MinTimeProblem:
     def _run(self, label: str, z0: np.ndarray, eps: float, ctx: _Context, lam: tuple | None = None,
              weight: float | None = None, iter_cap: int | None = None) -> _Attempt:
         """One IPOPT run from ``z0`` (multipliers ``lam`` for a warm start); ``iter_cap`` stops it
-        after that many iterations as ``failed`` (the bound check of :meth:`_solve_optimal`)."""
+        after that many iterations as ``failed`` (the bound check of :meth:`_solve_optimal` and
+        :meth:`_solve_causal`)."""
         tr = self.transcription
         w = self.scenario.options.smoothing_weight if weight is None else weight
         pval = tr.parameters(self.params, eps, w)
