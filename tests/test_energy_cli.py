@@ -57,6 +57,20 @@ def test_solve_budget_json(tmp_path):
     assert doc["manoeuvre_time_s"] > 9.13  # slower than the unconstrained 9.128 s (it used 0.150 kWh)
 
 
+def test_a_time_bound_below_the_minimum_is_one_line_and_nothing_cached(tmp_path):
+    """--time-s below any run's time: exit 1, one line naming the minimum time found, ``ok`` false
+    in the JSON line, nothing in the cache."""
+    r = cli("solve", "--track", "hairpin", "--limits", "motors", "--time-s", "8.5", "--json", tmp_path=tmp_path,
+            timeout=120)
+    assert r.returncode == 1
+    doc = json.loads(r.stdout.strip().splitlines()[-1])
+    assert doc["ok"] is False
+    assert doc["error"].startswith("time bound 8.5 s is below the minimum time found for hairpin")
+    assert r.stderr.strip().splitlines()[-1] == f"torquelab: error: {doc['error']}"
+    assert "Infeasible" not in r.stdout + r.stderr
+    assert not (tmp_path / "cache").exists() or not list((tmp_path / "cache").glob("*.npz"))
+
+
 @pytest.mark.slow
 def test_pareto_hairpin_front(tmp_path):
     html = tmp_path / "front.html"
