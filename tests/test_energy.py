@@ -8,7 +8,6 @@ unconstrained use. Hairpin (open, 5 m) and a small oval (closed) keep it short.
 from __future__ import annotations
 
 import math
-import time
 from pathlib import Path
 
 import casadi as ca
@@ -44,6 +43,16 @@ def hairpin_runs():
     acct = MinTimeProblem(Scenario(**HAIRPIN, energy=True)).solve()
     assert base.stats.status in mintime.OK_STATUSES and acct.stats.status in mintime.OK_STATUSES
     return base, acct
+
+
+def _stages_until_refused(seen: list[tuple[str, int]]) -> list[str]:
+    """The stage labels a refused solve reported, in order; every stage before the bound check
+    stopped within the check's cap of iterations, and the check was the last stage."""
+    order = list(dict.fromkeys(stage for stage, _ in seen))
+    checks = [i for i, st in enumerate(order) if st.startswith("checking the ")]
+    assert checks and checks[0] == len(order) - 1, order
+    assert max(it for stage, it in seen if not stage.startswith("checking the ")) <= MinTimeProblem.BOUND_CHECK_ITER
+    return order
 
 
 # -- parameters ----------------------------------------------------------------------------
@@ -266,11 +275,13 @@ def test_closed_lap_budget_and_refusal():
     b = MinTimeProblem(Scenario(track=oval, limits="motors", ds_m=5.0, energy_kwh=0.8 * e0)).solve(warm_start=acct)
     assert b.stats.status in mintime.OK_STATUSES
     assert b.stats.extra["energy_kwh"] <= 0.8 * e0 * (1 + 1e-6) and b.duration_s > acct.duration_s
-    # the shipped options: the first start is stopped at the bound check's cap, not at max_iter per start
-    t0 = time.monotonic()
+    # the shipped options: the first start is stopped at the bound check's cap, not at max_iter per
+    # start, and no other start runs before the refusal
+    seen: list[tuple[str, int]] = []
     with pytest.raises(EnergyError, match=r"below the least energy found .*: 0\.0\d{3} kWh"):
-        MinTimeProblem(Scenario(track=oval, limits="motors", ds_m=5.0, energy_kwh=1e-4)).solve()
-    assert time.monotonic() - t0 < 120.0
+        MinTimeProblem(Scenario(track=oval, limits="motors", ds_m=5.0, energy_kwh=1e-4)).solve(
+            progress=lambda p: seen.append((p.stage, p.iteration)))
+    assert _stages_until_refused(seen) == [MinTimeProblem.BUDGET_GUESS_LABEL, "checking the energy budget: least energy"]
 
 
 def test_a_far_budget_on_a_lap_starts_from_a_speed_guess_within_it():
@@ -310,11 +321,14 @@ def test_a_causal_time_bound_only_the_optimal_allocation_meets_is_refused_soon(h
     to the same refusal with every causal start and retry iterating to max_iter)."""
     _, acct = hairpin_runs
     t = 1.008 * acct.duration_s  # the optimal lap meets it, no causal lap does (about 2 % slower)
-    t0 = time.monotonic()
+    seen: list[tuple[str, int]] = []
     with pytest.raises(EnergyError, match=r"^time bound .* s is below the minimum time found for hairpin "
                                           r"4wim-2ws causal motors: (\d+\.\d{3}) s$") as info:
-        MinTimeProblem(Scenario(**HAIRPIN, allocation="causal", time_s=t)).solve()
-    assert time.monotonic() - t0 < 60.0
+        MinTimeProblem(Scenario(**HAIRPIN, allocation="causal", time_s=t)).solve(
+            progress=lambda p: seen.append((p.stage, p.iteration)))
+    # the optimal reference solved, the first causal start was stopped: no retry, no other start
+    assert _stages_until_refused(seen) == ["point mass 1.00 mu", "from optimal, eps 0.25",
+                                           "checking the time bound: minimum time"]
     assert float(str(info.value).rsplit(": ", 1)[1].rstrip(" s")) > t
 
 
