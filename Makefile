@@ -36,6 +36,7 @@ repro: $(STAMP)
 	$(BIN)/python docs/allocation.py
 	$(BIN)/python docs/faultcost.py
 	$(BIN)/python docs/closedloop.py
+	$(BIN)/python docs/energy.py
 
 image-check: $(STAMP)
 	bash .ci/image-check

@@ -100,3 +100,16 @@ def test_compiled_section_shows_the_same_solves_and_a_gain():
     for case in {r[0].strip() for r in rows}:
         by_run = {r[1].strip(): float(r[3]) for r in rows if r[0].strip() == case}  # wall / interpreted
         assert by_run["interpreted"] == 1.0 and by_run["compiled"] < 1.0, (case, by_run)
+
+
+def test_bounds_section_headlines():
+    """benchmarks/bounds.py: this code refuses the three bounds no run meets with the figure and
+    solves the far budget; every case of the baseline code is on the page beside it."""
+    sec = _sections()["bounds"]
+    rows = [ln.split(" | ") for ln in sec.splitlines() if ln.startswith("| ") and " | this checkout | " in ln]
+    assert len(rows) == 4
+    answers = {r[0].lstrip("| "): r[3] for r in rows}
+    for case in ("hairpin, time bound 8.5 s", "hairpin causal, time bound 9.2 s", "norisring 10 m, budget 0.05 kWh"):
+        assert re.match(r"refused: .* below the (minimum time|least energy) found .*: [0-9.]+ (s|kWh)", answers[case])
+    assert answers["norisring 10 m, budget 0.3 kWh"].startswith("solved: ")
+    assert len([ln for ln in sec.splitlines() if ln.startswith("| ") and "---" not in ln]) == 1 + 8  # header + both codes
