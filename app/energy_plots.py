@@ -24,11 +24,11 @@ from app.plots import (
     RUN_COLORS,
     WHEEL_LABELS,
     _figure,
-    _legend_entry,
     _line,
     _names,
     _run_legend,
     _runs,
+    _style_legend,
     _xaxis,
 )
 from core.trajectory import Trajectory, atomic_write
@@ -102,11 +102,13 @@ def energy_figure(runs: Trajectory | Sequence[Trajectory], x: str = "s", names: 
                                 RUN_COLORS[k] if multi else color, dash if multi else "solid", 1.8,
                                 {"run": k, "quantity": fld}, unit="kWh", fmt=".4f",
                                 legendgroup=f"run{k}" if multi else fld, showlegend=not multi))
+    layout: dict = {}
     if multi:
-        traces += _run_legend(rs, nm)
-        traces += [_legend_entry(name, "#555", dash, {"quantity": "legend"}) for name, _, _, dash in ENERGY_QUANTITIES]
+        traces += _run_legend(rs, nm, [has_energy(r) for r in rs])
+        key, layout = _style_legend([(name, dash, {"quantity": "legend"}) for name, _, _, dash in ENERGY_QUANTITIES])
+        traces += key
     return _figure(traces, "Energy along the road (cumulated)", xtitle, "energy [kWh]",
-                   meta={"panel": "energy", "cursor": "x"}, annotations=_no_energy_note(rs))
+                   meta={"panel": "energy", "cursor": "x"}, annotations=_no_energy_note(rs), **layout)
 
 
 def battery_power_w(traj: Trajectory) -> np.ndarray:
@@ -125,24 +127,30 @@ def battery_power_figure(runs: Trajectory | Sequence[Trajectory], x: str = "s",
     rs = _runs(runs)
     nm = _names(rs, names)
     col, xtitle, _ = _xaxis(x)
-    traces, shapes = [], []
+    traces, limits = [], []
+    span = [math.inf, -math.inf]
     for k, r in enumerate(rs):
         if not has_energy(r):
             continue
         pw = battery_power_w(r) / 1000.0
         xs = np.asarray(r[col], float)
+        span = [min(span[0], float(xs[0])), max(span[1], float(xs[-1]))]
         traces.append(_line(xs, np.append(pw, pw[-1:]), nm[k], RUN_COLORS[k], "solid", 1.6,
                             {"run": k, "quantity": "battery_power_kw"}, unit="kW", fmt=".1f"))
         traces[-1]["line"]["shape"] = "hv"  # the power is the step's (held over the step)
-        if not shapes:
+        if not limits:
             en = getattr(r.vehicle(), "energy", None)
             if en is not None:
-                for lim, text in ((en.battery_discharge_max_w, "discharge limit"), (-en.battery_charge_max_w, "charge limit")):
-                    shapes.append(dict(type="line", xref="paper", x0=0, x1=1, yref="y", y0=lim / 1000.0,
-                                       y1=lim / 1000.0, line=dict(color="#888", dash="dot", width=1),
-                                       label=dict(text=text, font=dict(size=9, color="#777"), textposition="end")))
+                limits = [(en.battery_discharge_max_w, "discharge limit"), (-en.battery_charge_max_w, "charge limit")]
+    # the limits as dotted lines named in the legend (labels on the lines were clipped by the
+    # title or drawn over the data)
+    for lim, text in limits:
+        kw = lim / 1000.0
+        traces.append(_line(span, [kw, kw], f"{text} {abs(kw):.0f} kW", "#888", "dot", 1.0,
+                            {"quantity": "battery_limit_kw"}, unit="kW", fmt=".0f", hoverinfo="skip"))
+        traces[-1].pop("hovertemplate")
     return _figure(traces, "Battery power (> 0: discharging)", xtitle, "power [kW]",
-                   meta={"panel": "battery_power", "cursor": "x"}, shapes=shapes, annotations=_no_energy_note(rs),
+                   meta={"panel": "battery_power", "cursor": "x"}, annotations=_no_energy_note(rs),
                    showlegend=len(traces) > 1)
 
 

@@ -56,6 +56,16 @@ class Outcome:
         return f"{_SYMBOL[self.kind]} {self.label}{at}"
 
     @property
+    def detail(self) -> str:
+        """:attr:`message` without a leading outcome token (``left_road: CoG +6.5 m off`` gives
+        ``CoG +6.5 m off``): the badge says the outcome already."""
+        m = self.message.strip()
+        for token in (self.kind, self.label):
+            if m.lower().startswith(token + ":"):
+                return m[len(token) + 1:].strip()
+        return m
+
+    @property
     def color(self) -> str:
         return COLOR[self.kind]
 

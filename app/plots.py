@@ -117,18 +117,42 @@ def _legend_entry(name: str, color: str, dash: str, meta: dict) -> dict:
                 line=dict(color=color, dash=dash, width=1.6), hoverinfo="skip", meta=meta)
 
 
-def _run_legend(rs: list[Trajectory], names: list[str]) -> list[dict]:
-    """Legend-only entries naming each run's colour (when there are several)."""
-    if len(rs) < 2:
+def _run_legend(rs: list[Trajectory], names: list[str], keep: Sequence[bool] | None = None) -> list[dict]:
+    """Legend-only entries naming each run's colour (when there are several; ``keep``: only the
+    runs drawn in the plot)."""
+    ks = [k for k in range(len(rs)) if keep is None or keep[k]]
+    if len(ks) < 2:
         return []
-    return [_legend_entry(names[k], RUN_COLORS[k], "solid", {"run": k, "quantity": "legend"})
-            for k in range(len(rs))]
+    return [_legend_entry(names[k], RUN_COLORS[k], "solid", {"run": k, "quantity": "legend"}) for k in ks]
 
 
-def _events(rs: list[Trajectory], x: str) -> list[dict]:
-    """Vertical lines where a run stopped being valid (spun, left the road), in its colour."""
+STYLE_LEGEND = dict(orientation="v", x=1.0, xanchor="left", y=1.0, yanchor="top", font=dict(size=9),
+                    bgcolor="rgba(255,255,255,0.85)")
+"""The second legend (line styles: wheels, energy quantities) at the right of a plot of several
+runs; the runs' colours keep the legend under the plot (in one legend the styles scrolled out of sight)."""
+STYLE_LEGEND_MARGIN_PX = 118
+
+
+def _style_legend(items: Sequence[tuple[str, str, dict]]) -> tuple[list[dict], dict]:
+    """Legend-only traces of ``(name, dash, meta)`` line styles in the second legend, and the
+    layout for it (:data:`STYLE_LEGEND`, the plot's right margin widened to hold it)."""
+    traces = [{**_legend_entry(name, "#555", dash, meta), "legend": "legend2"} for name, dash, meta in items]
+    return traces, dict(legend2=STYLE_LEGEND, margin=dict(r=STYLE_LEGEND_MARGIN_PX))
+
+
+def with_outcome(name: str, traj: Trajectory) -> str:
+    """``name (left the road)`` for a run that did not complete, once (a name may carry it already)."""
+    o = outcome_of(traj)
+    if o.completed or o.label in name:
+        return name
+    return f"{name} ({o.label})"
+
+
+def _events(rs: list[Trajectory], x: str, first: int = 0) -> list[dict]:
+    """Vertical lines where a run stopped being valid (spun, left the road), in its colour
+    (``rs[0]`` is run number ``first`` of the plot's runs, whose colour it has)."""
     shapes = []
-    for k, r in enumerate(rs):
+    for k, r in enumerate(rs, start=first):
         o = outcome_of(r)
         where = o.where_s_m if x == "s" else o.where_t_s
         if o.completed or where is None:
@@ -137,7 +161,7 @@ def _events(rs: list[Trajectory], x: str) -> list[dict]:
         shapes.append(dict(type="line", xref="x", yref="paper", x0=where, x1=where, y0=0, y1=1,
                            line=dict(color=color, dash="dash", width=1.5),
                            label=dict(text=o.label, font=dict(size=10, color=color), textposition="end")))
-    return shapes + _fault_marks(rs, x)
+    return shapes + _fault_marks(rs, x, first)
 
 
 def fault_times(traj: Trajectory) -> list[tuple[float, float, str]]:
@@ -145,10 +169,10 @@ def fault_times(traj: Trajectory) -> list[tuple[float, float, str]]:
     return [(m.t_s, m.s_m, f"fault {m.text}") for m in fault_marks(traj) if m.timed]
 
 
-def _fault_marks(rs: list[Trajectory], x: str) -> list[dict]:
+def _fault_marks(rs: list[Trajectory], x: str, first: int = 0) -> list[dict]:
     """Vertical dotted lines at the motor-fault times of closed-loop runs, in the run's colour."""
     shapes = []
-    for k, r in enumerate(rs):
+    for k, r in enumerate(rs, start=first):
         color = RUN_COLORS[k % len(RUN_COLORS)]
         for tf, sf, label in fault_times(r):
             where = sf if x == "s" else tf
@@ -172,17 +196,19 @@ def speed_figure(runs, x: str = "s", names: Sequence[str] | None = None) -> go.F
     col, xtitle, _ = _xaxis(x)
     traces = [
         _line(r[col], 3.6 * r["speed_mps"], f"{nm[k]} ({r.duration_s:.2f} s)" if outcome_of(r).completed
-              else f"{nm[k]} ({outcome_of(r).label})", RUN_COLORS[k], "solid", 2,
+              else with_outcome(nm[k], r), RUN_COLORS[k], "solid", 2,
               {"run": k, "quantity": "speed_kmh"}, unit="km/h", fmt=".1f")
         for k, r in enumerate(rs)
     ]
     v = np.concatenate([3.6 * np.asarray(r["speed_mps"], float) for r in rs]) if rs else np.zeros(1)
     v = v[np.isfinite(v)] if np.any(np.isfinite(v)) else np.zeros(1)
     lo, hi = float(np.min(v)), float(np.max(v))
-    yaxis = {}
+    # autorange said explicitly: plotly.js keeps a figure's explicit range when the next figure
+    # in the same plot gives none, which left varying runs on a constant run's 10 km/h window
+    yaxis = dict(autorange=True)
     if hi - lo < 10.0:
         mid = 0.5 * (lo + hi)
-        yaxis = dict(range=[mid - 5.0, mid + 5.0])
+        yaxis = dict(range=[mid - 5.0, mid + 5.0], autorange=False)
     return _figure(traces, "Speed", xtitle, "speed [km/h]", meta={"panel": "speed", "cursor": "x"},
                    shapes=_events(rs, x), yaxis=yaxis)
 
@@ -205,15 +231,23 @@ def delta_t_figure(runs, x: str = "s", names: Sequence[str] | None = None) -> go
         for k, r in enumerate(rs[1:], start=1):
             o = outcome_of(r)
             if not o_ref.completed:
-                notes.append(f"{nm[0]} {o_ref.label}: no reference time")
+                notes.append(f"{with_outcome(nm[0], ref)}: no reference time")
                 break
             if not o.completed:
-                notes.append(f"{nm[k]} {o.label}: not compared as a time")
+                notes.append(f"{with_outcome(nm[k], r)}: not compared as a time")
                 continue
             s_k = np.maximum.accumulate(np.asarray(r["s_m"], float))
-            inside = (s_ref >= s_k[0]) & (s_ref <= s_k[-1])
-            dt = np.interp(s_ref, s_k, np.asarray(r["t_s"], float)) - t_ref
-            traces.append(_line(xref[inside], dt[inside], f"{nm[k]} − {nm[0]}", RUN_COLORS[k], "solid", 1.8,
+            # the reference's grid over the distance both cover, with that span's two ends (a
+            # closed-loop run can end a few metres short of the reference's last node: its last
+            # difference is then still drawn, next to the gap the run info quotes)
+            a, b = max(s_ref[0], s_k[0]), min(s_ref[-1], s_k[-1])
+            if b < a:
+                notes.append(f"{nm[k]}: no distance in common with {nm[0]}")
+                continue
+            s_at = np.unique(np.concatenate([[a], s_ref[(s_ref > a) & (s_ref < b)], [b]]))
+            dt = np.interp(s_at, s_k, np.asarray(r["t_s"], float)) - np.interp(s_at, s_ref, t_ref)
+            x_at = s_at if col == "s_m" else np.interp(s_at, s_ref, xref)
+            traces.append(_line(x_at, dt, f"{nm[k]} − {nm[0]}", RUN_COLORS[k], "solid", 1.8,
                                 {"run": k, "quantity": "delta_t"}, unit="s", fmt="+.3f"))
     title = "Time difference against the reference (positive: slower)"
     ann = []
@@ -223,7 +257,7 @@ def delta_t_figure(runs, x: str = "s", names: Sequence[str] | None = None) -> go
                     font=dict(size=11, color="#777"))]
     zero = dict(type="line", xref="paper", x0=0, x1=1, yref="y", y0=0.0, y1=0.0, line=dict(color="#888", width=1))
     return _figure(traces, title, xtitle, "Δt [s]", meta={"panel": "delta_t", "cursor": "x"},
-                   shapes=[zero] + _events(rs[1:], x), annotations=ann)
+                   shapes=[zero] + _events(rs[1:], x, first=1), annotations=ann)
 
 
 def gg_figure(runs, mu: Sequence[float] | float | None = None, g_mps2: float = 9.81, x: str = "s",
@@ -299,10 +333,12 @@ def _per_wheel(runs, field: str, scale: float, title: str, ytitle: str, x: str, 
             traces.append(_line(r[col], scale * r[field][:, i], name, color, dash, 1.6,
                                 {"run": k, "quantity": field, "wheel": i}, unit=unit, fmt=fmt,
                                 legendgroup=f"run{k}" if multi else WHEEL_LABELS[i], showlegend=not multi))
-    if multi:  # legend: one entry per run colour, one per wheel line style
+    if multi:  # legends: one entry per run colour under the plot, one per wheel line style at the right
         traces += _run_legend(rs, nm)
-        traces += [_legend_entry(WHEEL_LABELS[i], "#555", WHEEL_DASHES[i], {"quantity": "legend", "wheel": i})
-                   for i in range(4)]
+        key, lay = _style_legend([(WHEEL_LABELS[i], WHEEL_DASHES[i], {"quantity": "legend", "wheel": i})
+                                  for i in range(4)])
+        traces += key
+        layout = {**lay, **layout}
     shapes = list(layout.pop("shapes", [])) + _events(rs, x)
     return _figure(traces, title, xtitle, ytitle, meta={"panel": panel or field, "cursor": "x"},
                    shapes=shapes, **layout)

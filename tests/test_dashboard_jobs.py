@@ -158,6 +158,12 @@ def test_progress_never_runs_backwards_and_speaks_plainly():
     job.stage_number, job.n_stages = 2, 3
     assert job.stage_text() == "stage 2 of 3: causal allocation from the optimal run (smoothing 0.25)"
     assert "eps" not in job.summary() and "iteration 10" in job.summary()
+    # the objective at the current iterate, named as such and in its unit (it is not the time elapsed)
+    job.objective = 9.2567
+    assert job.summary().endswith("iteration 10, current estimate 9.257 s of manoeuvre time")
+    job.objective, job.objective_unit = 0.02043, "kWh"
+    assert job.summary().endswith("iteration 10, current estimate 0.0204 kWh of battery energy")
+    assert "so far" not in job.summary()
     assert stage_words("point mass 0.85 mu") == "optimal allocation, starting from a speed guess at 0.85 × μ"
     assert stage_words("closed loop, qp12") == "closed-loop simulation (qp12 allocator)"
     assert stage_words(MinTimeProblem.BUDGET_GUESS_LABEL) == \
@@ -243,6 +249,7 @@ def test_real_worker_solves_and_cancels(tmp_path):
         assert traj.label == ok.request.label
         assert traj.scenario["powertrain"] == "4wim-2ws" and traj.scenario["ds_m"] == 10.0
         assert ok.iteration > 0  # progress arrived from IPOPT's iterations
+        assert ok.objective_unit == "s" and 5.0 < ok.objective < 20.0  # the manoeuvre time at the last iterate
         # the worker solves at a lower CPU priority than the dashboard (playback frames come first)
         from app.dashboard.worker import NICE_INCREMENT
 
@@ -383,3 +390,54 @@ def test_a_worker_whose_dashboard_died_mid_solve_stops_the_solve(tmp_path):
     assert waited < 5.0, f"the worker solved on for {waited:.1f} s"
     assert proc.returncode == 0, err.decode()[-2000:]
     assert b"Traceback" not in err, err.decode()[-2000:]
+
+
+def test_a_refused_request_is_one_line_in_the_server_log_a_bug_keeps_its_traceback(tmp_path):
+    """The worker's stderr is the server log: the project's own one-line errors (a refused
+    request, an energy budget below the least energy) are one line there too; an unexpected
+    error still gets its traceback for the developer."""
+    import os
+    import subprocess
+
+    root = Path(__file__).resolve().parent.parent
+    msgs = [{"cmd": "solve", "job": 1, "request": {"track": "hairpin", "ds_m": -3.0}, "out": str(tmp_path / "1.npz")},
+            {"cmd": "solve", "job": 2, "kind": "sensitivity", "request": {"track": "hairpin", "ds_m": 10.0}},
+            {"cmd": "quit"}]
+    proc = subprocess.run([sys.executable, "-m", "app.dashboard.worker"], cwd=root, capture_output=True, timeout=240,
+                          input="".join(json.dumps(m) + "\n" for m in msgs).encode(),
+                          env=dict(os.environ, PYTHONPATH=str(root), TORQUELAB_CACHE=str(tmp_path / "cache")))
+    events = [json.loads(x) for x in proc.stdout.decode().splitlines() if x.startswith("{")]
+    errors = {e["job"]: e["message"] for e in events if e.get("event") == "error"}
+    assert "ds_m" in errors[1] and "internal error" not in errors[1], errors
+    err = proc.stderr.decode()
+    refused = [ln for ln in err.splitlines() if "job 1:" in ln]
+    assert len(refused) == 1 and "ds_m" in refused[0], err[-2000:]
+    # job 2 lacks its "out" (a KeyError: a bug of the caller, not a one-line error of ours)
+    assert "internal error" in errors[2], errors
+    assert err.count("Traceback") == 1, err[-3000:]
+
+
+def test_a_failed_upload_job_names_the_track_as_the_user_does(tmp_path):
+    """The core names an uploaded track by its stored file (``86745e63bd-oval``); the status line
+    says ``oval.csv``, the name the user gave it."""
+    req = SolveRequest(track=str(tmp_path / "86745e63bd-oval.csv"), track_label="oval.csv", energy="budget",
+                       energy_kwh=0.01)
+    job = Job(id=1, request=req, owner=1, state=FAILED,
+              message="energy budget 0.01 kWh is below the least energy found for 86745e63bd-oval 4wim-2ws "
+                      "optimal friction: 0.0201 kWh")
+    assert job.summary() == ("failed: energy budget 0.01 kWh is below the least energy found for oval.csv 4wim-2ws "
+                             "optimal friction: 0.0201 kWh")
+    plain = Job(id=2, request=SolveRequest(track="hairpin"), owner=1, state=FAILED, message="hairpin: refused")
+    assert plain.summary() == "failed: hairpin: refused"
+
+
+def test_an_outcome_token_is_not_repeated_after_its_badge():
+    from dataclasses import replace
+
+    from app.outcome import outcome_of
+
+    r = circle_run(speed_mps=15.0)
+    left = replace(r, stats=replace(r.stats, extra={"outcome": "left_road"}, message="left_road: CoG +6.5 m off the road"))
+    assert outcome_of(left).detail == "CoG +6.5 m off the road"
+    spun = replace(r, stats=replace(r.stats, extra={"outcome": "spun"}, message="heading +91 deg off"))
+    assert outcome_of(spun).detail == "heading +91 deg off"

@@ -338,9 +338,17 @@ def test_a_start_that_cannot_reach_the_bound_goes_on_from_the_check_run(hairpin_
     _, acct = hairpin_runs
     monkeypatch.setattr(MinTimeProblem, "BOUND_CHECK_ITER", 5)
     t1 = 1.01 * acct.duration_s
-    seen = []
-    r = MinTimeProblem(Scenario(**HAIRPIN, time_s=t1)).solve(progress=lambda p: seen.append((p.stage, p.stage_number, p.n_stages)))
+    seen, objective = [], []
+    r = MinTimeProblem(Scenario(**HAIRPIN, time_s=t1)).solve(
+        progress=lambda p: (seen.append((p.stage, p.stage_number, p.n_stages)), objective.append((p.objective, p.objective_unit))))
     assert r.stats.status in mintime.OK_STATUSES and r.duration_s <= t1 * (1 + 1e-6)
+    # the progress reports the objective in its unit: kWh of battery energy for the bounded run, s
+    # of manoeuvre time for the minimum-time check (the dashboard words the two apart)
+    units = [u for (s, _, _), (_, u) in zip(seen, objective)]
+    assert units == ["s" if s == "checking the time bound: minimum time" else "kWh" for s, _, _ in seen]
+    assert objective[-1][0] == pytest.approx(r.stats.extra["energy_kwh"], rel=0.02)  # (plus the smoothing penalty)
+    t_check = [o for (s, _, _), (o, _) in zip(seen, objective) if s.startswith("checking")][-1]
+    assert t_check == pytest.approx(acct.duration_s, rel=0.01)
     att = r.stats.extra["attempts"]
     assert [a["label"] for a in att] == ["point mass 1.00 mu", "from the minimum time run"]
     assert att[0]["status"] == "failed" and "not converged in 5 iterations" in att[0]["message"]

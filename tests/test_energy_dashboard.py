@@ -71,8 +71,11 @@ def test_energy_panels_agree_with_the_runs_account(fam):
     assert np.nanmax(p_w) <= en.battery_discharge_max_w * (1 + 1e-6)  # the OCP's battery-power rows
     assert np.nanmin(p_w) >= -en.battery_charge_max_w * (1 + 1e-6)
     pfig = energy_plots.battery_power_figure(r)
-    assert sorted(sh.y0 for sh in pfig.layout.shapes) == pytest.approx(
-        [-en.battery_charge_max_w / 1000, en.battery_discharge_max_w / 1000])
+    lims = [t for t in pfig.data if t.meta.get("quantity") == "battery_limit_kw"]
+    assert sorted(t.y[0] for t in lims) == pytest.approx([-en.battery_charge_max_w / 1000, en.battery_discharge_max_w / 1000])
+    assert all(t.y[0] == t.y[1] and t.x[0] <= r["s_m"][0] and t.x[1] >= r["s_m"][-1] for t in lims)  # across the run
+    assert sorted(t.name for t in lims) == [f"charge limit {en.battery_charge_max_w / 1000:.0f} kW",
+                                            f"discharge limit {en.battery_discharge_max_w / 1000:.0f} kW"]
     # per wheel: traction - regenerated + losses = the net battery energy
     bars = {t.meta["quantity"]: np.asarray(t.y, float) for t in energy_plots.energy_split_figure(r).data}
     net = bars["traction_energy_j"].sum() - bars["regen_energy_j"].sum() + bars["loss_energy_j"].sum()

@@ -173,3 +173,65 @@ def test_dashboard_figures_and_html(runs, tmp_path):
     assert text.count("plotly-graph-div") >= sum(p.applies([a, b]) for p in plots.PANEL_LIST)
     with pytest.raises(ValueError):
         plots.write_html([], tmp_path / "x.html")
+
+
+def test_speed_axis_autoranges_after_a_constant_run():
+    """A varying run says autorange outright: plotly.js keeps the previous figure's explicit range
+    (a constant run's 10 km/h window) when the next figure in the same plot gives none."""
+    const = plots.speed_figure(circle_run(speed_mps=27.78)).layout.yaxis
+    assert const.autorange is False and const.range is not None
+    a, b = circle_run(speed_mps=12.0), circle_run(speed_mps=20.0)
+    varying = plots.speed_figure([a, b]).layout.yaxis
+    assert varying.autorange is True and varying.range is None
+
+
+def test_time_difference_reaches_the_end_both_runs_cover():
+    """A compared run that ends between two of the reference's nodes (a closed-loop run a few
+    metres short): the difference is drawn up to its end, where it is t_B(s_end) - t_A(s_end)."""
+    a = circle_run(speed_mps=12.0, n=150, label="A")
+    b = circle_run(speed_mps=15.0, n=97, arc_rad=0.973 * np.pi, label="B")
+    s_end = float(b["s_m"][-1])
+    assert not np.any(np.isclose(a["s_m"], s_end))  # between two of A's nodes
+    for x in ("s", "t"):
+        fig = plots.delta_t_figure([a, b], x=x)
+        (tr,) = [t for t in fig.data if t.meta["quantity"] == "delta_t"]
+        assert tr.y[-1] == pytest.approx(s_end * (1 / 15.0 - 1 / 12.0), abs=1e-6)
+        assert tr.x[-1] == pytest.approx(s_end if x == "s" else s_end / 12.0, rel=1e-6)
+
+
+def test_marks_in_the_time_difference_plot_have_their_runs_colours():
+    """The reference is run 0: a compared run's outcome mark has that run's colour, not its neighbour's."""
+    from dataclasses import replace
+
+    a, b = circle_run(speed_mps=12.0, label="A"), circle_run(speed_mps=13.0, label="B")
+    c = circle_run(speed_mps=15.0, label="C")
+    c = replace(c, stats=replace(c.stats, extra={"outcome": "spun"}, message="spun"))
+    for fig in (plots.delta_t_figure([a, b, c]), plots.speed_figure([a, b, c])):
+        (mark,) = [sh for sh in fig.layout.shapes if sh.label and sh.label.text == "spun"]
+        assert mark.line.color == plots.RUN_COLORS[2]
+
+
+def test_an_outcome_already_in_a_runs_name_is_not_repeated():
+    from dataclasses import replace
+
+    a = circle_run(speed_mps=12.0, label="A")
+    b = circle_run(speed_mps=15.0, label="B")
+    b = replace(b, stats=replace(b.stats, extra={"outcome": "spun"}, message="spun"))
+    spd = plots.speed_figure([a, b], names=["#1 optimal", "#2 online causal (spun)"])
+    assert spd.data[1].name == "#2 online causal (spun)"
+    assert plots.speed_figure([a, b], names=["#1 optimal", "#2 online causal"]).data[1].name == "#2 online causal (spun)"
+    note = plots.delta_t_figure([b, a], names=["#2 online causal (spun)", "#1 optimal"]).layout.annotations[0].text
+    assert note.count("spun") == 1
+
+
+def test_line_styles_have_a_legend_of_their_own_with_several_runs(runs):
+    """With several runs the wheels' line styles sit in a second legend at the right (the runs'
+    colours stay under the plot): in one legend the styles scrolled out of sight."""
+    a, b = runs
+    for fig in (plots.torque_figure([a, b]), plots.friction_use_figure([a, b])):
+        key = [t for t in fig.data if t.legend == "legend2"]
+        assert [t.name for t in key] == list(plots.WHEEL_LABELS)
+        assert all(t.line.dash == d for t, d in zip(key, plots.WHEEL_DASHES))
+        assert fig.layout.legend2.x == 1.0 and fig.layout.margin.r >= plots.STYLE_LEGEND_MARGIN_PX
+    one = plots.torque_figure(a)
+    assert not [t for t in one.data if t.legend == "legend2"] and one.layout.margin.r < plots.STYLE_LEGEND_MARGIN_PX

@@ -2,7 +2,8 @@
 
 A :class:`CheckedNumber` is a viser number input without viser's own min/max (which would
 clamp silently in the browser) and a message line right under it. A value outside the valid
-range (or not a number) is refused: the box keeps what the user typed, the line under it says
+range (or not a number) is refused: the box keeps what the user typed (to
+:data:`TYPED_DECIMALS` decimals, whatever the step of its arrows), the line under it says
 what is wrong and gives the range, and :attr:`CheckedNumber.value` keeps the last valid value
 while :attr:`CheckedNumber.error` is set (the Solve button refuses to run then).
 """
@@ -11,6 +12,11 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from typing import Any
+
+TYPED_DECIMALS = 6
+"""Decimals a number box keeps as typed. (viser derives a box's precision from its step, and its
+browser widget rounds what is typed to it: with a step of 0.01 kWh a budget of 0.001 became 0
+and 0.015 became 0.01 without a word.)"""
 
 
 def esc(s: str) -> str:
@@ -52,6 +58,7 @@ class CheckedNumber:
                                          hint=hint or rng)
         else:
             self.handle = gui.add_number(label, initial, step=step, hint=(f"{hint} ({rng})" if hint else rng))
+            self.handle.precision = max(int(self.handle.precision), TYPED_DECIMALS)
         self.msg = gui.add_markdown("", visible=False)
         self.handle.on_update(self._on_update)
 

@@ -82,6 +82,9 @@ class Job:
     state: str = QUEUED
     iteration: int = 0
     objective: float = float("nan")
+    objective_unit: str = "s"
+    """Unit of :attr:`objective` (the solver's objective at its current iterate): ``"s"``, or
+    ``"kWh"`` in a minimum-energy stage (a time bound, a budget's least-energy check)."""
     infeasibility: float = float("nan")
     message: str = ""
     result_path: str | None = None
@@ -155,7 +158,10 @@ class Job:
             stage = self.stage_text()
             if self.request.closed_loop:
                 return f"{what} {self.request.label}: {100 * self.fraction:.0f} %"
-            obj = f", time so far {self.objective:.3f} s" if math.isfinite(self.objective) else ""
+            obj = ""  # the objective at the current iterate (not the time elapsed)
+            if math.isfinite(self.objective):
+                obj = (f", current estimate {self.objective:.4f} kWh of battery energy" if self.objective_unit == "kWh"
+                       else f", current estimate {self.objective:.3f} s of manoeuvre time")
             return f"{what} {self.request.label}" + (f" · {stage}" if stage else "") + \
                 f" · iteration {self.iteration}{obj}"
         took = f" in {self.t_end - self.t_start:.1f} s" if self.t_start else ""
@@ -164,7 +170,14 @@ class Job:
             return f"{self.status or 'done'}{took}: {self.request.label}{note}"
         if self.state == CANCELLED:
             return f"cancelled: {self.request.label}"
-        return f"failed: {self.message}"
+        return f"failed: {self._user_track_name(self.message)}"
+
+    def _user_track_name(self, text: str) -> str:
+        """``text`` with an upload's stored file name (``86745e63bd-oval``, from the core's messages)
+        replaced by the name the user gave it (``oval.csv``)."""
+        label, track = getattr(self.request, "track_label", ""), str(getattr(self.request, "track", ""))
+        stem = Path(track).stem if label and track else ""
+        return text.replace(stem, label) if stem and stem != label else text
 
 
 class JobRunner:
@@ -377,6 +390,7 @@ class JobRunner:
             if kind == "progress":
                 job.iteration = int(ev.get("iteration", 0))
                 job.objective = float(ev.get("objective", float("nan")))
+                job.objective_unit = "kWh" if ev.get("objective_unit") == "kWh" else "s"
                 job.infeasibility = float(ev.get("infeasibility", float("nan")))
                 job.stage = str(ev.get("stage", ""))
                 job.solver_fraction = float(ev.get("fraction", float("nan")))

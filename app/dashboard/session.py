@@ -185,7 +185,9 @@ class Session:
             if self.run is not None:
                 d = self.run.data
                 if not d.t0 - 1e-9 <= v <= d.t1 + 0.01:
-                    self.w_time_msg.content = error_md(f"time {v:g} s refused: this run lasts {d.t0:.2f} to {d.t1:.2f} s")
+                    # the span as the slider shows it (its ends rounded outwards to 0.01 s)
+                    self.w_time_msg.content = error_md(f"time {v:g} s refused: this run lasts {self.w_time.min:.2f} "
+                                                       f"to {self.w_time.max:.2f} s")
                     self.w_time_msg.visible = True
                     self.w_time.value = round(self.t, 2)
                     return

@@ -423,6 +423,8 @@ class StudyProgressReport:
     objective: float
     infeasibility: float
     fraction: float
+    objective_unit: str = "s"
+    """The case's objective unit (``SolveProgress.objective_unit``)."""
 
 
 def run_study(request: dict[str, Any] | StudyRequest, *, progress: Callable[[Any], None], cancel: threading.Event,
@@ -462,7 +464,8 @@ def run_study(request: dict[str, Any] | StudyRequest, *, progress: Callable[[Any
         progress(StudyProgressReport(f"case {k} of {n}", int(getattr(p, "iteration", 0)),
                                      float(getattr(p, "objective", float("nan"))),
                                      float(getattr(p, "infeasibility", float("nan"))),
-                                     (state["done"] + min(max(frac, 0.0), 1.0)) / max(n, 1)))
+                                     (state["done"] + min(max(frac, 0.0), 1.0)) / max(n, 1),
+                                     str(getattr(p, "objective_unit", "s"))))
 
     res = core_run_study(study, req.out, executor="serial", progress=on_progress, cancel=cancel,
                          case_progress=on_case_progress, max_case_wall_s=max_case_wall_s)

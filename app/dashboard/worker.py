@@ -157,7 +157,8 @@ def main() -> int:
                        "infeasibility": float(getattr(p, "infeasibility", float("nan"))),
                        "fraction": float(getattr(p, "fraction", float("nan"))),
                        "stage_number": int(getattr(p, "stage_number", 0)),
-                       "n_stages": int(getattr(p, "n_stages", 0))})
+                       "n_stages": int(getattr(p, "n_stages", 0)),
+                       "objective_unit": str(getattr(p, "objective_unit", "s"))})
 
             def on_case(row: dict, job: Any = job) -> None:
                 poll_cancel()
@@ -182,13 +183,17 @@ def main() -> int:
                 _send({"event": "error", "job": job, "message": "cancelled", "cancelled": True})
             except Exception as exc:  # reported to the GUI as one line
                 mod = (type(exc).__module__ or "").split(".")[0]
-                if isinstance(exc, ValueError) and mod in ("core", "app"):  # the project's one-line errors
+                expected = isinstance(exc, ValueError) and mod in ("core", "app")  # the project's one-line errors
+                if expected:
                     one_line = " ".join(str(exc).split())[:300] or type(exc).__name__
                 else:  # a bug or a library's text: details in the server log (stderr below), not the GUI
                     one_line = f"internal error in the solver ({type(exc).__name__}; see the server log)"
                 _send({"event": "error", "job": job, "message": one_line,
                        "cancelled": cancel.is_set()})
-                traceback.print_exc(file=sys.stderr)
+                if expected:  # a refused input (a budget below the least energy): one line, no traceback
+                    print(f"torquelab worker: job {job}: {one_line}", file=sys.stderr, flush=True)
+                else:
+                    traceback.print_exc(file=sys.stderr)
             pending.extend(msgs[i + 1:])
             break
 

@@ -44,7 +44,7 @@ from core.trajectory import SolverStats, Trajectory
 
 from .grid import Grid, make_grid
 from .guess import energy_guess, guess_from_speed, guess_from_trajectory, point_mass_speed
-from .ocp import NLP_PARAMETERS, Structure, Transcription
+from .ocp import ENERGY_OBJECTIVE_SCALE_J, NLP_PARAMETERS, Structure, Transcription
 from .scenario import MinTimeError, Scenario
 
 STATUSES = ("solved", "acceptable", "infeasible", "failed", "cancelled", "timeout")
@@ -70,7 +70,8 @@ class SolveProgress:
     iteration: int
     """IPOPT iteration within the stage."""
     objective: float
-    """Current objective (manoeuvre time plus the small smoothing penalty), s."""
+    """Current objective in :attr:`objective_unit`: the manoeuvre time plus the small smoothing
+    penalty (s), or for minimum energy (``Scenario.time_s``) the battery energy plus that penalty (kWh)."""
     infeasibility: float
     """Largest violation of the (scaled) constraints."""
     fraction: float
@@ -81,12 +82,16 @@ class SolveProgress:
     """Which stage this is (1, 2, ...): every IPOPT run (start, continuation step) is one."""
     n_stages: int = 1
     """How many stages the solve plans (a progress display shows "stage n of m")."""
+    objective_unit: str = "s"
+    """``"s"`` (minimum time) or ``"kWh"`` (minimum energy: a time-bounded run or the least-energy
+    check of a budget)."""
 
 
     @property
     def message(self) -> str:
         """One line for a progress bar: stage, iteration, objective and infeasibility."""
-        return f"{self.stage}: it {self.iteration}, {self.objective:.3f} s, inf {self.infeasibility:.1e}"
+        obj = f"{self.objective:.4f} kWh" if self.objective_unit == "kWh" else f"{self.objective:.3f} s"
+        return f"{self.stage}: it {self.iteration}, {obj}, inf {self.infeasibility:.1e}"
 
 
 ProgressFn = Callable[..., None]
@@ -368,6 +373,8 @@ class MinTimeProblem:
         cb.iteration = 0
 
         capped = []
+        # IPOPT's objective of minimum energy is the battery energy in units of ENERGY_OBJECTIVE_SCALE_J
+        to_kwh = ENERGY_OBJECTIVE_SCALE_J / J_PER_KWH if self.scenario.objective == "energy" else None
 
         def hook(it: int, obj: float, inf: float) -> bool:
             if iter_cap is not None and it >= iter_cap:
@@ -376,8 +383,9 @@ class MinTimeProblem:
             if ctx.progress is not None:
                 frac = (stage + min(it / 80.0, 0.95)) / max(ctx.n_stages, 1)
                 try:
-                    ctx.progress(SolveProgress(label, it, obj, inf, min(frac, 1.0), time.monotonic() - ctx.t0,
-                                               stage + 1, max(ctx.n_stages, stage + 1)))
+                    ctx.progress(SolveProgress(label, it, obj if to_kwh is None else obj * to_kwh, inf, min(frac, 1.0),
+                                               time.monotonic() - ctx.t0, stage + 1, max(ctx.n_stages, stage + 1),
+                                               "s" if to_kwh is None else "kWh"))
                 except Exception:  # a broken progress display must not kill the solve
                     ctx.progress = None
             return ctx.check()

@@ -155,8 +155,8 @@ def run_info(run: Run, compares: list[Run]) -> str:
     chip = f'<span style="color:{RUN_COLORS[0]}">■</span>'
     time_txt = f"time **{run.traj.duration_s:.3f} s**" if o.completed else "no manoeuvre time (did not complete)"
     lines = [f"{chip} **{esc(run.name)}**", f"{o.badge_html()} {time_txt} · {how}"]
-    if st.message and not o.completed:
-        lines.append(esc(st.message))
+    if o.detail and not o.completed:
+        lines.append(esc(o.detail))
     if run.origin == "example":
         lines.append("(bundled example, solved by `assets/examples/make_examples.py`)")
     elif run.origin == "loaded":

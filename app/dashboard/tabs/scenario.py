@@ -107,7 +107,7 @@ class ScenarioTab(Tab):
                                          hint="off: no energy model; account: motor losses, regeneration and battery "
                                               "energy (docs/energy.md); budget: minimum time with at most the budget")
         self.f_energy = CheckedNumber(gui, "Energy budget [kWh]", 0.5, *ENERGY_RANGE_KWH, 0.01, "kWh",
-                                      hint="net battery energy of the manoeuvre or lap")
+                                      hint="net battery energy of the manoeuvre or lap", on_change=self._field_fixed)
         self.f_energy.disabled = True
         self.w_solve = gui.add_button("Solve", icon="player-play", color="red")
         self.w_cancel = gui.add_button("Cancel", icon="x", disabled=True, hint="cancel this browser's job")
@@ -127,9 +127,10 @@ class ScenarioTab(Tab):
         budget = self.w_energy.value == "budget" and not self.w_allocation.value.startswith(ONLINE_PREFIX)
         return [self.f_width, self.f_v0, self.f_mu, self.f_ds] + ([self.f_energy] if budget else [])
 
-    def _field_fixed(self, value: float) -> None:
-        """A field took a valid value: a "not solved: <field> refused" status no longer applies once
-        no field is refused (like an upload error once a good track is chosen)."""
+    def _field_fixed(self, value: float | None = None) -> None:
+        """A field took a valid value (or a refused one stopped applying: the energy budget once
+        the energy mode is not "budget"): a "not solved: <field> refused" status no longer applies
+        once no field in use is refused (like an upload error once a good track is chosen)."""
         if self._refused_status and not any(f.error for f in self.fields):
             self._refused_status = False
             self.w_status.content = ""
@@ -140,6 +141,7 @@ class ScenarioTab(Tab):
         self.f_ds.disabled = online
         self.w_energy.disabled = online  # the energy options are the minimum-time problem's
         self.f_energy.disabled = online or self.w_energy.value != "budget"
+        self._field_fixed()
         for w in (self.w_plant, self.w_controller, self.w_fault):
             w.disabled = not online
         if online:
@@ -323,7 +325,7 @@ class ScenarioTab(Tab):
             if run is not None:
                 o = run.outcome
                 self.w_status.content = f"{o.badge_html()} {esc(j.summary())}" if o.completed else \
-                    f"{o.badge_html()} {esc(j.request.label)}: {esc(o.message)}"
+                    f"{o.badge_html()} {esc(j.request.label)}" + (f" · {esc(o.detail)}" if o.detail else "")
             else:
                 self.w_status.content = error_md(j.summary())
         elif j.state == FAILED:
