@@ -109,3 +109,39 @@ def test_drive_runs_in_the_worker_and_compares_with_the_optimum(tmp_path):
     assert gap.y[-1] == pytest.approx(traj["time_gap_s"][-1])
     with pytest.raises(ValueError, match="follow"):
         plots.follow_figure(Trajectory.load(OPTIMUM))
+
+
+def _with_energy(traj: Trajectory, net_kwh: float, scenario: dict) -> Trajectory:
+    """``traj`` with a battery account spending ``net_kwh`` evenly in time (vehicle mintime2014)."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    t = np.asarray(traj["t_s"], float)
+    smp = dict(traj.samples)
+    smp["battery_energy_j"] = net_kwh * 3.6e6 * t / t[-1]
+    smp["loss_energy_j"] = np.zeros((t.size, 4))
+    return replace(traj, samples=smp, scenario={**traj.scenario, "vehicle": "mintime2014", **scenario})
+
+
+def test_a_driven_energy_optimum_says_what_the_closed_loop_left_out():
+    """The closed loop applies no energy budget and no battery power limit: driving a budget run,
+    the Drive tab states the energy used against the budget and the peak battery power against
+    the limit, in red when either is exceeded; nothing for runs without the energy model."""
+    from helpers import circle_run
+
+    from app.dashboard.tabs.drive import energy_caveat
+    from core.params import load_vehicle
+
+    lim_kw = load_vehicle("mintime2014").energy.battery_discharge_max_w / 1000
+    base = circle_run(speed_mps=15.0)
+    opt = Run(key="o", traj=_with_energy(base, 0.01, {"energy": {"objective": "time", "budget_kwh": 0.01, "time_s": None}}))
+    hot = Run(key="d", traj=_with_energy(base, 0.053, {"kind": "closedloop"}))
+    text = energy_caveat(hot, opt)
+    peak = 0.053 * 3.6e6 / float(base["t_s"][-1]) / 1000
+    assert "no energy budget and no battery power limit" in text and "it used 0.0530 kWh" in text
+    assert "within its budget of 0.01 kWh" in text and f"up to {peak:.0f} kW (limit {lim_kw:.0f} kW)" in text
+    assert "color:#c0392b" in text  # over the budget: shown as a warning
+    cool = Run(key="c", traj=_with_energy(base, 0.005, {"kind": "closedloop"}))
+    assert "color:#c0392b" not in energy_caveat(cool, opt)
+    assert energy_caveat(hot, Run(key="p", traj=base)) is None and energy_caveat(Run(key="q", traj=base), opt) is None

@@ -441,3 +441,28 @@ def test_an_outcome_token_is_not_repeated_after_its_badge():
     assert outcome_of(left).detail == "CoG +6.5 m off the road"
     spun = replace(r, stats=replace(r.stats, extra={"outcome": "spun"}, message="heading +91 deg off"))
     assert outcome_of(spun).detail == "heading +91 deg off"
+
+
+def test_runs_under_other_conditions_are_compared_with_a_caveat():
+    """Entry speed, friction and an energy bound are conditions of a run's time: a time compared
+    across them says so; the same conditions compare plainly (the car and its allocation are
+    what is compared)."""
+    from app.dashboard.runs import Run
+    from app.dashboard.tabs.runs import time_difference_text
+
+    def run(i, v=15.0, mu=1.0, energy=None):
+        t = circle_run(speed_mps=v, mu=mu)
+        sc = dict(t.scenario, kind="mintime", v0_kmh=100.0 if v == 15.0 else 87.0)
+        if energy is not None:
+            sc["energy"] = {"objective": "time", "budget_kwh": energy, "time_s": None}
+        from dataclasses import replace
+
+        return Run(key=f"k{i}", traj=replace(t, scenario=sc), index=i)
+
+    a, b = run(1), run(2, v=15.0)
+    assert a.conditions == {"entry speed": "100 km/h", "μ": "1"} and a.conditions_against(b) == ""
+    assert "not like for like" not in time_difference_text(a, b)
+    c = run(3, v=14.0, mu=0.8, energy=0.01)
+    assert a.conditions_against(c) == "entry speed 87 km/h against 100 km/h; μ 0.8 against 1; energy budget ≤ 0.01 kWh against none"
+    text = time_difference_text(a, c)
+    assert "slower than #1" in text and text.endswith("(not like for like: " + a.conditions_against(c) + ")")

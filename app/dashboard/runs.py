@@ -82,6 +82,44 @@ class Run:
         return f"#{self.index} {alloc}".strip()
 
     @property
+    def conditions(self) -> dict[str, str]:
+        """What the run's time depends on besides the car and its allocation, in words: the entry
+        speed (open roads; a closed-loop run's speed), the friction μ, an energy budget or a time
+        bound, the speed scale of a driven optimum. Runs are ranked together, and compared as
+        times without a caveat, only under the same conditions."""
+        sc = self.traj.scenario or {}
+        num = (int, float)
+        out: dict[str, str] = {}
+        if sc.get("kind") == "closedloop":
+            if sc.get("follow"):
+                if isinstance(sc.get("speed_scale"), num):
+                    out["speed"] = f"{float(sc['speed_scale']):g} × the optimum's"
+            elif isinstance(sc.get("speed_kmh"), num):  # it enters at the speed it holds
+                out["entry speed"] = f"{float(sc['speed_kmh']):g} km/h"
+            mu = sc.get("mu_true")
+        else:
+            if not getattr(self.track, "closed", False) and isinstance(sc.get("v0_kmh"), num):
+                out["entry speed"] = f"{float(sc['v0_kmh']):g} km/h"
+            mu = sc.get("mu")
+            if not isinstance(mu, num):  # the vehicle's own
+                mu = getattr(self.traj.vehicle(), "mu_max", None)
+        if isinstance(mu, num):
+            out["μ"] = f"{float(mu):g}"
+        en = sc.get("energy") if isinstance(sc.get("energy"), dict) else {}
+        if isinstance(en.get("budget_kwh"), num):
+            out["energy budget"] = f"≤ {float(en['budget_kwh']):g} kWh"
+        if isinstance(en.get("time_s"), num):
+            out["time bound"] = f"≤ {float(en['time_s']):g} s"
+        return out
+
+    def conditions_against(self, other: Run) -> str:
+        """How ``other``'s conditions differ from this run's (``entry speed 87 km/h against 100
+        km/h``), empty when they are the same."""
+        a, b = self.conditions, other.conditions
+        diff = [f"{k} {b.get(k, 'none')} against {a.get(k, 'none')}" for k in dict.fromkeys([*a, *b]) if a.get(k) != b.get(k)]
+        return "; ".join(diff)
+
+    @property
     def road_name(self) -> str:
         """The track's name (an upload's file name)."""
         if self.request is not None:

@@ -33,6 +33,28 @@ def follow_info(run: Run) -> str | None:
     return head + f" · peak path error {fol['max_path_error_m']:.2f} m"
 
 
+def energy_caveat(run: Run, optimum: Run | None) -> str | None:
+    """What the closed loop left out of an energy optimum it drove, with the figures: it applies
+    no energy budget and no battery power limit (its allocators know the motors' torque and
+    power only), so its gap to the optimum is not like for like on energy. None when the optimum
+    has no energy model or the driven run no energy account."""
+    from app.energy_plots import J_PER_KWH, battery_power_w, has_energy
+
+    if optimum is None or not has_energy(optimum.traj) or not has_energy(run.traj):
+        return None
+    used = float(run.traj["battery_energy_j"][-1]) / J_PER_KWH
+    opt = float(optimum.traj["battery_energy_j"][-1]) / J_PER_KWH
+    budget = ((optimum.traj.scenario or {}).get("energy") or {}).get("budget_kwh")
+    peak = float(max(battery_power_w(run.traj))) / 1000.0
+    en = getattr(run.traj.vehicle(), "energy", None)
+    lim = None if en is None else en.battery_discharge_max_w / 1000.0
+    over = (isinstance(budget, (int, float)) and used > budget * (1 + 1e-6)) or (lim is not None and peak > lim * (1 + 1e-6))
+    text = (f"the closed loop applies no energy budget and no battery power limit: it used {used:.4f} kWh "
+            f"(the optimum {opt:.4f} kWh" + (f", within its budget of {budget:g} kWh" if isinstance(budget, (int, float)) else "")
+            + f"), battery power up to {peak:.0f} kW" + (f" (limit {lim:.0f} kW)" if lim is not None else ""))
+    return error_md(text) if over else esc(text)
+
+
 class DriveTab(Tab):
     title = "Drive"
     icon = "steering-wheel"
@@ -76,6 +98,14 @@ class DriveTab(Tab):
         self.job = s.dash.submit(req, owner=s.client_id, track=run.track)
         s.on_job(self.job, None)
 
+    def _optimum_of(self, run: Run) -> Run | None:
+        """The minimum-time run that ``run`` drove (its file ``follow-<key>.npz`` names it)."""
+        from pathlib import Path
+
+        follow = (run.traj.scenario or {}).get("follow")
+        stem = Path(str(follow)).stem if follow else ""
+        return self.session.dash.store.get(stem[len("follow-"):]) if stem.startswith("follow-") else None
+
     # hooks ---------------------------------------------------------------------------
     def on_job(self, job: Job, run: Run | None) -> None:
         if job is not self.job or not job.final:
@@ -91,7 +121,8 @@ class DriveTab(Tab):
             if self.w_plot is not None:
                 self.w_plot.visible = False
             return
-        self.w_info.content = info
+        caveat = energy_caveat(run, self._optimum_of(run))
+        self.w_info.content = info + (f"  \n{caveat}" if caveat else "")
         fig = plots.follow_figure(run.traj)
         if self.w_plot is None:
             from app.dashboard.runs import PLOT_CONFIG
@@ -103,4 +134,4 @@ class DriveTab(Tab):
             self.w_plot.visible = True
 
 
-__all__ = ["DriveTab", "follow_info"]
+__all__ = ["DriveTab", "energy_caveat", "follow_info"]

@@ -27,10 +27,12 @@ def time_difference_text(ref: Run, other: Run) -> str:
     ta, tb = ref.traj.duration_s, other.traj.duration_s
     d = tb - ta
     rel = 100.0 * abs(d) / ta if ta > 0 else float("nan")
+    diff = ref.conditions_against(other)
+    caveat = f" (not like for like: {diff})" if diff else ""
     if abs(d) < 0.0005:
-        return f"{other.short} is as fast as {ref.short} ({tb:.3f} s)"
+        return f"{other.short} is as fast as {ref.short} ({tb:.3f} s){caveat}"
     word = "slower" if d > 0 else "quicker"
-    return f"{other.short} is {abs(d):.3f} s {word} than {ref.short} ({tb:.3f} s against {ta:.3f} s, {rel:.2f} %)"
+    return f"{other.short} is {abs(d):.3f} s {word} than {ref.short} ({tb:.3f} s against {ta:.3f} s, {rel:.2f} %){caveat}"
 
 
 class RunsTab(Tab):
@@ -81,12 +83,19 @@ class RunsTab(Tab):
         if s.run is None:
             self.w_ranking.content = ""
             return
-        same = [r for r in s.dash.store.list() if r.track_key == s.run.track_key]
-        done = sorted((r for r in same if r.outcome.completed), key=lambda r: r.traj.duration_s)
+        road = [r for r in s.dash.store.list() if r.track_key == s.run.track_key]
+        cond = s.run.conditions
+        completed = [r for r in road if r.outcome.completed]
+        done = sorted((r for r in completed if r.conditions == cond), key=lambda r: r.traj.duration_s)
         rows = [f"{i + 1}. {r.traj.duration_s:.3f} s · #{r.index} {esc(r.name)}" for i, r in enumerate(done[:8])]
-        n_bad = len(same) - len(done)
+        n_bad, n_other = len(road) - len(completed), len(completed) - len(done)
         tail = f"  \n({n_bad} run{'s' if n_bad != 1 else ''} on this road did not complete: not ranked)" if n_bad else ""
-        self.w_ranking.content = (f"**Fastest on {esc(s.run.road_name)}**  \n" + "  \n".join(rows) + tail) if rows or tail else ""
+        if n_other:  # ranked only under the shown run's conditions
+            tail += (f"  \n({n_other} completed run{'s' if n_other != 1 else ''} on this road under other "
+                     f"conditions: not ranked with these)")
+        where = " · ".join(f"{k} {v}" for k, v in cond.items())
+        head = f"**Fastest on {esc(s.run.road_name)}**" + (f" ({esc(where)})" if where else "")
+        self.w_ranking.content = (head + "  \n" + "  \n".join(rows) + tail) if rows or tail else ""
 
     # widgets -------------------------------------------------------------------------
     def _on_run_select(self, event) -> None:
