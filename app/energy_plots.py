@@ -105,7 +105,9 @@ def energy_figure(runs: Trajectory | Sequence[Trajectory], x: str = "s", names: 
     layout: dict = {}
     if multi:
         traces += _run_legend(rs, nm, [has_energy(r) for r in rs])
-        key, layout = _style_legend([(name, dash, {"quantity": "legend"}) for name, _, _, dash in ENERGY_QUANTITIES])
+        # (the longest name on two lines: the key fits the plot's right margin)
+        key, layout = _style_legend([(name.replace("inverter losses", "inverter<br>losses"), dash, {"quantity": "legend"})
+                                     for name, _, _, dash in ENERGY_QUANTITIES])
         traces += key
     return _figure(traces, "Energy along the road (cumulated)", xtitle, "energy [kWh]",
                    meta={"panel": "energy", "cursor": "x"}, annotations=_no_energy_note(rs), **layout)
