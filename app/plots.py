@@ -160,7 +160,8 @@ def _events(rs: list[Trajectory], x: str, first: int = 0) -> list[dict]:
         color = RUN_COLORS[k % len(RUN_COLORS)]
         shapes.append(dict(type="line", xref="x", yref="paper", x0=where, x1=where, y0=0, y1=1,
                            line=dict(color=color, dash="dash", width=1.5),
-                           label=dict(text=o.label, font=dict(size=10, color=color), textposition="end")))
+                           label=dict(text=o.label, font=dict(size=10, color=color), textposition="end", textangle=0,
+                                      xanchor="right", yanchor="top")))  # inside the plot, clear of its title
     return shapes + _fault_marks(rs, x, first)
 
 
