@@ -172,7 +172,9 @@ def main(argv: list[str] | None = None) -> int:
             except cliutil.Cancelled:
                 continue
     finally:
-        if installed:
+        if installed and as_program:  # the process exits now: its status is the one reported
+            cliutil.ignore_signals_until_exit()
+        elif installed:
             cliutil.restore_signal_handlers()
 
 

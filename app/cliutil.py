@@ -193,6 +193,18 @@ def restore_signal_handlers() -> None:
     SIGNALS.previous = {}
 
 
+def ignore_signals_until_exit() -> None:
+    """The command has reported its result and the program exits now: SIGINT and SIGTERM are
+    ignored from here on (``app.cli.main`` run as the program). Python's default handler, put back
+    for the interpreter's teardown, turned a signal arriving just after an ``"ok": true`` line into
+    exit 130 (seen with ``pareto`` under ``timeout -s INT``)."""
+    if hasattr(signal, "setitimer"):
+        signal.setitimer(signal.ITIMER_REAL, 0)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_IGN)
+    SIGNALS.previous = {}
+
+
 @contextlib.contextmanager
 def cancellable(*, polls: bool = False):
     """A section whose work polls a cancel event (``core.mintime``'s ``cancel=``): yields the

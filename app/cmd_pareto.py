@@ -10,6 +10,7 @@ object holding every front's points. Exit 1 if any front has no solved point bey
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 
 from app import cliutil
@@ -22,6 +23,9 @@ def _fronts(text: str) -> tuple[str, ...]:
     bad = [n for n in names if n not in FRONT_NAMES]
     if bad or not names:
         raise argparse.ArgumentTypeError(f"unknown front {bad[0] if bad else text!r}; choose from {', '.join(FRONT_NAMES)}")
+    twice = [n for i, n in enumerate(names) if n in names[:i]]
+    if twice:  # the same front solved twice, its runs saved over each other
+        raise argparse.ArgumentTypeError(f"front {twice[0]!r} named twice")
     return names
 
 
@@ -73,16 +77,16 @@ def register(subparsers) -> None:
     p.add_argument("--html", metavar="FILE.html", help="write the front chart (self-contained HTML)")
     p.add_argument("--save-runs", metavar="DIR",
                    help="save every run of the fronts in DIR (FRONT-NN.npz + .json; `torquelab serve --example DIR` "
-                        "shows them with their front)")
+                        "shows them with their front); an earlier front's runs there are replaced, a directory "
+                        "holding other files is refused")
     cliutil.add_json_flag(p)
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, _parser=p)
 
 
 def run(args: argparse.Namespace) -> int:
     out = cliutil.Output(args)
     if args.html is not None and not str(args.html).lower().endswith(".html"):
-        print(f"{cliutil.PROG} pareto: error: --html must name a .html file, got {args.html!r}", file=sys.stderr)
-        return cliutil.EXIT_USAGE
+        args._parser.error(f"--html must name a .html file, got {args.html!r}")  # exit 2 (+ the JSON line)
     from core import mintime
     from core.study.pareto import pareto_fronts
 
@@ -95,10 +99,13 @@ def run(args: argparse.Namespace) -> int:
 
         save_dir = Path(args.save_runs)
         if save_dir.exists() and not save_dir.is_dir():
-            print(f"{cliutil.PROG} pareto: error: --save-runs must name a directory, got {args.save_runs!r}",
-                  file=sys.stderr)
-            return cliutil.EXIT_USAGE
+            args._parser.error(f"--save-runs must name a directory, got {args.save_runs!r}")
+        earlier = _earlier_runs(save_dir, args._parser)
         save_dir.mkdir(parents=True, exist_ok=True)
+        for f in earlier:  # an earlier front's runs: replaced, none left beside the new ones
+            f.unlink(missing_ok=True)
+        if earlier:
+            out.info(f"replacing the {len(earlier)} files of an earlier front in {save_dir}")
 
         def save(front: str, index: int, traj) -> None:
             traj.save(save_dir / f"{front}-{index:02d}.npz", force=True)
@@ -135,3 +142,21 @@ def run(args: argparse.Namespace) -> int:
         return cliutil.EXIT_FAILURE
     out.result(fields, text="\n".join(lines))
     return cliutil.EXIT_OK
+
+
+SAVED_RUN = re.compile(r"^(?:[a-z0-9-]+)-\d{2}\.(?:npz|json)$")
+"""The name of a run ``--save-runs`` writes (``optimal-03.npz`` and its ``.json``)."""
+
+
+def _earlier_runs(save_dir, parser) -> list:
+    """The files of an earlier front in ``save_dir`` (to be replaced); a directory holding anything
+    else is refused (a usage error naming one of those files): the runs never overwrite or mix
+    with other files."""
+    if not save_dir.is_dir():
+        return []
+    files = sorted(save_dir.iterdir())
+    other = [f for f in files if not (f.is_file() and SAVED_RUN.match(f.name))]
+    if other:
+        parser.error(f"--save-runs {str(save_dir)!r} holds other files ({other[0].name}"
+                     f"{f' and {len(other) - 1} more' if len(other) > 1 else ''}): name a new or empty directory")
+    return files

@@ -49,10 +49,13 @@ def run(args: argparse.Namespace) -> int:
     try:
         names = parse_parameters(args.param)
     except StudyError as exc:
-        raise SystemExit(_usage_error(str(exc))) from None
+        args._parser.error(str(exc))  # exit 2, and the usage JSON line under --json (app.cli)
     from core.study.sensitivity import sensitivities
 
     scenario = scenario_from_args(args)
+    if scenario.objective != "time":
+        args._parser.error("sensitivities are of the minimum time, and --time-s makes the run minimise energy at "
+                           "that time instead; leave out --time-s (an energy budget, --energy-kwh, is fine)")
     cliutil.check_run_output(args._parser, args.out, force=args.force, out=out)  # before the solve
     out.info(f"solving {scenario.label()} ...")
     # SIGINT / SIGTERM set `cancel`: IPOPT stops at its next iteration; leaving the block raises
@@ -82,10 +85,3 @@ def run(args: argparse.Namespace) -> int:
         fields["out"] = saved
     out.result(fields, "\n".join(lines))
     return cliutil.EXIT_OK
-
-
-def _usage_error(msg: str) -> int:
-    import sys
-
-    print(f"{cliutil.PROG}: error: {msg}", file=sys.stderr)
-    return cliutil.EXIT_USAGE

@@ -264,6 +264,31 @@ def test_minimum_energy_for_a_time(hairpin_runs):
     assert a.stats.extra["energy_kwh"] < acct.stats.extra["energy_kwh"]
 
 
+def test_a_time_bound_run_reports_energy_sensitivities_in_kwh(hairpin_runs):
+    """A time bound minimises energy: its lam_p is of the energy, reported in kWh per SI unit
+    (it was the NLP's energy/1e5 J, read as seconds by the sensitivity command), and equal to a
+    central finite difference of the least energy in the mass; ``sensitivities`` refuses it."""
+    from dataclasses import replace
+
+    from core.study.sensitivity import sensitivities
+    from core.study.spec import StudyError
+
+    _, acct = hairpin_runs
+    sc = Scenario(**HAIRPIN, time_s=1.05 * acct.duration_s)
+    a = MinTimeProblem(sc).solve(warm_start=acct)
+    assert a.stats.extra["objective"] == "energy" and acct.stats.extra["objective"] == "time"
+    d_kwh_per_kg = a.stats.extra["d_objective_d_param"]["mass_kg"]
+    veh = load_vehicle("mintime2014")
+    e = {dm: MinTimeProblem(replace(sc, vehicle=veh.replace(mass_kg=veh.mass_kg + dm))).solve(warm_start=a)
+         .stats.extra["energy_kwh"] for dm in (-5.0, 5.0)}
+    assert d_kwh_per_kg == pytest.approx((e[5.0] - e[-5.0]) / 10.0, rel=0.05)
+    with pytest.raises(StudyError, match="sensitivities are of the minimum time"):
+        sensitivities(sc, ["mass"])
+    from core.study.run import _mintime_fields  # a study's d_time_* columns: empty for it, not energy read as time
+
+    assert _mintime_fields(a)["d_time_d_mass_kg"] is None and _mintime_fields(acct)["d_time_d_mass_kg"] is not None
+
+
 @pytest.mark.slow
 def test_closed_lap_budget_and_refusal():
     """A closed lap: the lap energy meets a binding budget; a budget below the least found is refused with the figure."""

@@ -129,3 +129,40 @@ def test_save_runs_must_name_a_directory(tmp_path):
     r = cli("pareto", "--track", "hairpin", "--save-runs", str(f), tmp_path=tmp_path)
     assert r.returncode == 2 and "--save-runs must name a directory" in r.stderr
     assert f.read_text() == "x"
+
+
+@pytest.mark.parametrize("argv,match", [
+    (["pareto", "--track", "hairpin", "--html", "out.txt"], "--html must name a .html file, got 'out.txt'"),
+    (["pareto", "--track", "hairpin", "--fronts", "optimal,optimal"], "front 'optimal' named twice"),
+    (["sensitivity", "--track", "hairpin", "--limits", "motors", "--time-s", "9.5", "--param", "mass"],
+     "sensitivities are of the minimum time"),
+    (["sensitivity", "--track", "hairpin", "--param", "warp"], "has no NLP sensitivity"),
+])
+def test_usage_errors_end_with_their_json_line(tmp_path, argv, match):
+    """Checked before any solve: exit 2, the message on stderr and in the JSON line (status usage)."""
+    r = cli(*argv, "--json", tmp_path=tmp_path)
+    assert r.returncode == 2 and match in r.stderr, r.stderr
+    doc = json.loads(r.stdout.strip().splitlines()[-1])
+    assert doc == {"ok": False, "status": "usage", "error": doc["error"]} and match in doc["error"]
+    assert not (tmp_path / "cache").exists() or not list((tmp_path / "cache").glob("*.npz"))
+
+
+def test_save_runs_never_overwrites_other_files_and_replaces_an_earlier_front(tmp_path):
+    """--save-runs refuses a directory holding anything but an earlier front's runs (before any
+    solve); an earlier front's runs are replaced, none left beside the new ones."""
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("precious")
+    r = cli("pareto", "--track", "hairpin", "--ds", "10", "--points", "2", "--fronts", "optimal", "--save-runs",
+            str(mine), "--json", tmp_path=tmp_path)
+    assert r.returncode == 2 and "holds other files (notes.txt)" in r.stderr
+    assert sorted(p.name for p in mine.iterdir()) == ["notes.txt"]
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    for stale in ("optimal-07.npz", "optimal-07.json", "axle-diff-00.npz"):  # an earlier, longer front
+        (runs / stale).write_bytes(b"old")
+    r = cli("pareto", "--track", "hairpin", "--ds", "10", "--points", "2", "--fronts", "optimal", "--save-runs",
+            str(runs), "--json", tmp_path=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert sorted(p.name for p in runs.glob("*.npz")) == ["optimal-00.npz", "optimal-01.npz", "optimal-02.npz"]
+    assert not (runs / "optimal-07.json").exists()

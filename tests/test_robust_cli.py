@@ -242,6 +242,27 @@ def test_a_signal_while_the_program_loads_is_a_clean_stop(tmp_path):
     assert "Traceback" not in r.stderr and not (tmp_path / "cache").exists()  # nothing ran
 
 
+def test_a_signal_after_the_result_line_does_not_change_the_exit_status(tmp_path):
+    """A command that reported its result exits with the status that agrees with it even if SIGINT /
+    SIGTERM arrives while the interpreter tears down: once main() has returned, the program ignores
+    them. (A Python handler left in place is reset to the default action by the interpreter's
+    finalisation, so a late signal killed the process: exit 130 after an ``"ok": true`` line,
+    seen with ``pareto`` under ``timeout -s INT``.) Only ignored signals stay ignored through the
+    finalisation, which is what is checked, then a signal is sent."""
+    env = {**os.environ, "TORQUELAB_CACHE": str(tmp_path / "cache")}
+    for argv, status in ((["--version"], 0), (["pareto", "--track", "nowhere", "--json"], 1)):
+        code = (f"import os, signal, sys; sys.argv = ['torquelab', *{argv!r}]; import app.cli; rc = app.cli.main(); "
+                "print('ignored', all(signal.getsignal(s) is signal.SIG_IGN for s in (signal.SIGINT, signal.SIGTERM)), "
+                "file=sys.stderr); os.kill(os.getpid(), signal.SIGINT); os.kill(os.getpid(), signal.SIGTERM); sys.exit(rc)")
+        r = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True,
+                           timeout=120)
+        assert r.returncode == status and "ignored True" in r.stderr, (argv, r)
+        assert "Traceback" not in r.stderr and "KeyboardInterrupt" not in r.stderr
+        if status:
+            doc = json.loads(r.stdout.strip().splitlines()[-1])
+            assert doc["ok"] is False and "nowhere" in doc["error"]
+
+
 def test_killed_workers_leave_no_partial_run_files(tmp_path):
     """What a study removes after killing its workers: temporary files of an atomic write and an npz
     whose sidecar never came; whole pairs and other files stay."""

@@ -523,10 +523,14 @@ class MinTimeProblem:
             "ds_m": self.grid.ds_m, "closed": self.grid.closed, "timed_from_node": self.grid.timed_from,
             "build_s": round(build_s, 4), "timing": _sum_timing(attempts), "gamma0_eps": best.eps,
         }
+        extra["objective"] = sc.objective
         if best.ok and best.lam_p is not None:
             # IPOPT's lam_p is MINUS d(optimal objective)/dp (docs/pitfalls.md "Sensitivities"); the
-            # objective is the NLP's (manoeuvre time, any run-in, plus the smoothing penalty)
-            extra["d_objective_d_param"] = {name: float(-best.lam_p[i]) for i, name in enumerate(NLP_PARAMETERS)
+            # objective is the NLP's (manoeuvre time, any run-in, plus the smoothing penalty), or for
+            # minimum energy the battery energy in units of ENERGY_OBJECTIVE_SCALE_J, given here in kWh
+            # (extra["objective"] says which: "time", s per SI unit, or "energy", kWh per SI unit)
+            unit = ENERGY_OBJECTIVE_SCALE_J / J_PER_KWH if sc.objective == "energy" else 1.0
+            extra["d_objective_d_param"] = {name: float(-best.lam_p[i]) * unit for i, name in enumerate(NLP_PARAMETERS)
                                             if name not in ("gamma0_eps", "smoothing_weight")}
         if self.bounded and not best.ok and not ctx.stopped() and id(self) not in ctx.bound_checked:
             self._check_bound(ctx)  # raises for a bound no run can meet

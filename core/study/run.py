@@ -118,7 +118,9 @@ def _mintime_fields(traj) -> dict[str, Any]:
 
     st = traj.stats
     ok = st.status in OK_STATUSES
-    d = st.extra.get("d_objective_d_param", {}) if ok else {}
+    # lam_p is of the objective: the time's derivatives only when the time was minimised (a time
+    # bound minimises energy: no d_time_* then, the time is the bound)
+    d = st.extra.get("d_objective_d_param", {}) if ok and st.extra.get("objective", "time") == "time" else {}
     return {
         "status": st.status, "ok": ok, "time_s": float(st.extra.get("manoeuvre_time_s", traj.duration_s)) if ok else None,
         "iterations": int(st.iterations), "wall_s": float(st.wall_s), "message": st.message,

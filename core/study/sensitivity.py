@@ -149,14 +149,18 @@ def sensitivities(scenario, params: list[str], *, warm_start=None, max_wall_s: f
     ``warm_start``, ``max_wall_s``, ``progress`` and ``cancel`` go to
     :meth:`core.mintime.MinTimeProblem.solve` (a cancelled solve is a result with status ``cancelled``).
 
-    Raises :class:`~core.study.spec.StudyError` for a name without an NLP parameter; a solve that
-    does not succeed gives a result with that status and NaN derivatives.
+    Raises :class:`~core.study.spec.StudyError` for a name without an NLP parameter, or for a
+    scenario with a time bound (``time_s``: its objective is the energy, its time the bound); a
+    solve that does not succeed gives a result with that status and NaN derivatives.
     """
     from core.mintime import OK_STATUSES, MinTimeProblem
     from core.mintime.ocp import NLP_PARAMETERS
     from core.mintime.problem import nlp_solution
 
     names = parse_parameters(params)
+    if scenario.objective != "time":
+        raise StudyError("sensitivities are of the minimum time, and a time bound (--time-s) makes the run minimise "
+                         "energy at that time instead; leave out the time bound (an energy budget, --energy-kwh, is fine)")
     prob = MinTimeProblem(scenario)
     t0 = time.monotonic()
     traj = prob.solve(warm_start=warm_start, max_wall_s=max_wall_s, progress=progress, cancel=cancel)
