@@ -79,7 +79,8 @@ def add_scenario_arguments(parser) -> None:
     parser.add_argument("--v0-kmh", type=_v0, default=100.0, metavar="KMH",
                         help="speed at the start of an open manoeuvre, km/h, or 'free' (default: %(default)s)")
     parser.add_argument("--limits", default="friction", choices=("friction", "motors"),
-                        help="tyres only, or 777 N m / 36 kW per motor too (default: %(default)s)")
+                        help="tyres only, or 777 N m / 36 kW per motor too; with the energy model the battery's power "
+                             "limits apply as well (default: %(default)s)")
     parser.add_argument("--vehicle", default="mintime2014", metavar="NAME|TOML",
                         help="vehicle preset or TOML file (default: %(default)s)")
     parser.add_argument("--mu", type=cliutil.positive_float, help="peak friction coefficient (default: the vehicle's)")

@@ -24,7 +24,7 @@ sys.path.insert(0, str(ROOT))
 from app.energy_plots import write_pareto_html  # noqa: E402
 from core.energy import EnergyParams  # noqa: E402
 from core.mintime import MinTimeProblem, Scenario  # noqa: E402
-from core.study.pareto import pareto_fronts  # noqa: E402
+from core.study.pareto import FAST_END_TIME_REL, pareto_fronts  # noqa: E402
 from core.trajectory import atomic_write  # noqa: E402
 
 FIG = ROOT / "docs" / "figures"
@@ -38,7 +38,7 @@ def _table(fronts) -> str:
             "|---|---|---|---|---|---|---|---|"]
     for f in fronts:
         for p in f.points:
-            b = "none (minimum time)" if p.budget_kwh is None else f"{p.budget_kwh:.4f}"
+            b = "none (fast end)" if p.budget_kwh is None else f"{p.budget_kwh:.4f}"
             rows.append(f"| {f.name} | {b} | {p.time_s:.3f} | {p.energy_kwh:.4f} | {p.regen_kwh:.4f} | "
                         f"{p.losses_kwh:.4f} | {p.iterations} | {p.status} |")
     return "\n".join(rows)
@@ -54,7 +54,10 @@ def _summary(fronts) -> list[str]:
         a, b = s[0], s[-1]
         low = (f"least energy within {f.slow_time_s:.2f} s: {f.minimum_energy_kwh:.4f} kWh"
                if f.minimum_energy_kwh == f.minimum_energy_kwh else "budgets as fractions of the unconstrained use")
-        out.append(f"- **{f.name}**: {a.time_s:.3f} s with {a.energy_kwh:.4f} kWh (no budget) to {b.time_s:.3f} s "
+        m = f.extra.get("minimum_time_run") or {}
+        raw = (f" (the minimum-time run itself: {m['energy_kwh']:.4f} kWh)" if isinstance(m.get("energy_kwh"), float)
+               and m["energy_kwh"] > a.energy_kwh * (1 + 1e-3) else "")
+        out.append(f"- **{f.name}**: {a.time_s:.3f} s with {a.energy_kwh:.4f} kWh (fast end){raw} to {b.time_s:.3f} s "
                    f"with {b.energy_kwh:.4f} kWh: {100 * (1 - b.energy_kwh / a.energy_kwh):.0f} % less energy for "
                    f"{100 * (b.time_s / a.time_s - 1):.2f} % more time; {len(s)}/{len(f.points)} points solved, "
                    f"monotone: {'yes' if f.monotone else 'NO'}; {low}; {f.wall_s:.0f} s wall.")
@@ -66,7 +69,7 @@ def _gap(fronts) -> str:
     if "optimal" not in d or "axle-diff" not in d or not d["optimal"].solved or not d["axle-diff"].solved:
         return ""
     o, a = d["optimal"].solved[0], d["axle-diff"].solved[0]
-    return (f"Torque vectoring against axle motors at the unconstrained end: {a.time_s - o.time_s:.3f} s "
+    return (f"Torque vectoring against axle motors at the fast end: {a.time_s - o.time_s:.3f} s "
             f"({o.energy_kwh:.4f} kWh against {a.energy_kwh:.4f} kWh).")
 
 
@@ -162,7 +165,11 @@ def main() -> int:
         "",
         f"Generated {now} on `{platform.node()}` (load average {load0:.1f} at the start, a machine shared by many jobs).",
         "`torquelab pareto` (`core/study/pareto.py`): minimum time, the least energy within 1.3x that time, and",
-        "budgets evenly between, each warm-started from its neighbour. On an open manoeuvre that starts at speed the",
+        "budgets evenly between, each warm-started from its neighbour. The fast end is the least energy within",
+        f"(1 + {FAST_END_TIME_REL:g}) x the minimum time: the minimum time fixes the time, not the energy (runs of equal",
+        "time differ in how much they brake by friction and how they split the torque), so the minimum-time run's",
+        "own energy, which `torquelab solve --energy` reports, is one of many and may exceed the fast end's.",
+        "On an open manoeuvre that starts at speed the",
         "least energy is negative (the car can end slower and harvest); budgets must be positive, so the hairpin",
         "fronts stop at 2 % of the unconstrained use. The Norisring fronts take budgets of "
         + " and ".join(f"{f:g}" for f in NORI_FRACTIONS) + " x the unconstrained use",

@@ -112,14 +112,14 @@ def test_the_speed_axis_fits_a_varying_run_shown_after_a_constant_one(page):
     pick(page, "Show run", re.compile(r"dlc"))
     const = _wait(page, lambda: (a := _axes(page, "speed")) and abs(a["hi"] - 80.0) < 0.5 and a, "the dlc run")
     assert const["range"][1] - const["range"][0] == pytest.approx(10.0, abs=1e-6)  # the constant run's window
-    pick(page, "Show run", re.compile(r"hairpin 4wim-2ws optimal motors ·"))
+    pick(page, "Show run", re.compile(r"hairpin 4wim-2ws optimal motors, energy ·"))
     a = _wait(page, lambda: (a := _axes(page, "speed")) and a["hi"] > 100.0 and a, "the hairpin run")
     assert a["range"][0] <= a["lo"] and a["range"][1] >= a["hi"], a  # the whole line is on the plot
 
 
 def test_line_styles_of_compared_energy_runs_are_drawn_inside_the_plot(page):
     open_tab(page, "Runs")
-    pick(page, "Show run", re.compile(r"hairpin 4wim-2ws optimal motors ·"))
+    pick(page, "Show run", re.compile(r"hairpin 4wim-2ws optimal motors, energy ·"))
     pick(page, "Compare with", re.compile(r"<= 0\.1"))
     a = _wait(page, lambda: (a := _axes(page, "energy")) and len(a["key"]) >= 5 and a, "the line-style key")
     assert [k["text"].replace(" ", "") for k in a["key"]] == ["battery(net)", "traction", "regenerated",

@@ -451,6 +451,23 @@ def test_closed_loop_energy_account():
     assert s["loss_energy_j"][-1].sum() == pytest.approx(lost, rel=1e-9)
 
 
+def test_the_front_starts_at_the_least_energy_at_the_minimum_time():
+    """The minimum time fixes the time, not the energy (equal-time runs brake by friction more or
+    less): the front's fast end is the least energy within (1 + FAST_END_TIME_REL) x the minimum
+    time, so no point of the front is dominated by another run of equal time. On the hairpin at
+    5 m the minimum-time run itself uses about a fifth more (0.150 against 0.123 kWh)."""
+    from core.study.pareto import FAST_END_TIME_REL, pareto_front
+
+    f = pareto_front(Scenario(**HAIRPIN), n_points=3, name="optimal")
+    m = f.extra["minimum_time_run"]
+    a = f.points[0]
+    assert a.budget_kwh is None and a.ok and m["fast_end_status"] in mintime.OK_STATUSES
+    assert m["time_s"] <= a.time_s <= m["time_s"] * (1 + FAST_END_TIME_REL) + 1e-6  # (IPOPT's constraint tolerance)
+    assert a.energy_kwh < 0.9 * m["energy_kwh"]  # the minimum-time run's own energy: a dominated point
+    assert a.iterations == m["iterations"] + m["fast_end_iterations"]
+    assert f.monotone and all(p.time_s > a.time_s and p.energy_kwh < a.energy_kwh for p in f.solved[1:])
+
+
 def test_pareto_arguments_are_checked_before_solving():
     from core.study.pareto import pareto_front, pareto_fronts
 

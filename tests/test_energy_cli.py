@@ -85,7 +85,7 @@ def test_pareto_hairpin_front(tmp_path):
         for p in pts[1:]:
             assert p["energy_kwh"] <= p["budget_kwh"] * (1 + 1e-6)
         assert pts[-1]["time_s"] > pts[0]["time_s"]
-    # at the unconstrained end torque vectoring is faster than the axle motors
+    # at the fast end torque vectoring is faster than the axle motors
     assert fronts["optimal"]["points"][0]["time_s"] < fronts["axle-diff"]["points"][0]["time_s"]
     text = html.read_text()
     assert "optimal" in text and "axle-diff" in text and "plotly" in text

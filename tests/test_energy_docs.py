@@ -13,9 +13,9 @@ DATA = ROOT / "docs" / "figures" / "energy_fronts.json"
 
 
 def _headline(front: str, text: str) -> tuple[float, float]:
-    """(time, energy) of a front's unconstrained end as the page's hairpin summary states it."""
+    """(time, energy) of a front's fast end as the page's hairpin summary states it."""
     hairpin = text.split("### hairpin", 1)[1].split("###", 1)[0]
-    m = re.search(rf"- \*\*{re.escape(front)}\*\*: ([0-9.]+) s with ([0-9.]+) kWh \(no budget\)", hairpin)
+    m = re.search(rf"- \*\*{re.escape(front)}\*\*: ([0-9.]+) s with ([0-9.]+) kWh \(fast end\)", hairpin)
     assert m, f"no {front} headline in docs/energy.md"
     return float(m.group(1)), float(m.group(2))
 
@@ -39,11 +39,17 @@ def test_page_and_data_agree():
 
 
 def test_headline_resolved():
-    """The hairpin's unconstrained optimal run of the page, solved again now."""
+    """The hairpin's optimal fast end of the page, solved again now: the minimum time, then the
+    least energy within (1 + FAST_END_TIME_REL) x that time (no more than the minimum-time run's)."""
+    from core.study.pareto import FAST_END_TIME_REL
+
     t_page, e_page = _headline("optimal", PAGE.read_text())
-    traj = MinTimeProblem(Scenario(track="hairpin", ds_m=5.0, limits="motors", energy=True)).solve()
-    assert traj.duration_s == pytest.approx(t_page, abs=2e-3)
-    assert traj.stats.extra["energy_kwh"] == pytest.approx(e_page, rel=2e-3)
+    sc = Scenario(track="hairpin", ds_m=5.0, limits="motors", energy=True)
+    fast = MinTimeProblem(sc).solve()
+    least = MinTimeProblem(sc.replace(energy=False, time_s=fast.duration_s * (1 + FAST_END_TIME_REL))).solve(warm_start=fast)
+    assert least.duration_s == pytest.approx(t_page, abs=2e-3) and fast.duration_s == pytest.approx(t_page, abs=2e-3)
+    assert least.stats.extra["energy_kwh"] == pytest.approx(e_page, rel=2e-3)
+    assert least.stats.extra["energy_kwh"] <= fast.stats.extra["energy_kwh"]
 
 
 def test_the_bound_check_the_page_describes_is_the_codes():

@@ -100,6 +100,7 @@ def test_cancel_and_timeout_are_statuses():
     assert traj.stats.status == "cancelled"
     traj = MinTimeProblem(Scenario(track="hairpin", ds_m=5.0)).solve(max_wall_s=0.0)
     assert traj.stats.status == "timeout"
+    assert traj.stats.message.startswith("wall-time limit of 0 s reached (last attempt: ")  # the limit's words
 
 
 def test_progress_reports_iterations():

@@ -514,8 +514,9 @@ class MinTimeProblem:
             best = self._stopped_attempt("initial guess", z0, opt.gamma0_eps, ctx, 0, 0.0)
         if ctx.cancelled:
             best = replace(best, status="cancelled")
-        elif ctx.timed_out and not best.ok:
-            best = replace(best, status="timeout")
+        elif ctx.timed_out and not best.ok:  # the limit's words, not the last attempt's (say, a capped first start)
+            best = replace(best, status="timeout", message=f"wall-time limit of {max_wall_s:g} s reached "
+                                                           f"(last attempt: {best.label}, {best.message})")
         wall = time.monotonic() - t0
         build_s = construct_s + tr.build_s - build0  # this solve's share: transcription and solver builds
         extra = {

@@ -130,7 +130,8 @@ class Scenario:
     allocation: Literal["optimal", "causal"] = "optimal"
     """Torque allocation, one of :data:`ALLOCATIONS`."""
     limits: Literal["friction", "motors"] = "friction"
-    """Limit set (``core.powertrain.limit_set``): tyres only, or 777 N m / 36 kW per motor too."""
+    """Limit set (``core.powertrain.limit_set``): tyres only, or 777 N m / 36 kW per motor too (with
+    the energy model the battery's discharge and charge power limits apply in either)."""
     ds_m: float = 5.0
     """Requested step along the centre line, m (adjusted so the steps divide the length)."""
     scheme: Literal["euler", "trapezoidal"] = "euler"
@@ -268,12 +269,16 @@ class Scenario:
         return self.track_obj().closed if self.closed is None else bool(self.closed)
 
     def label(self) -> str:
-        """A short human label, e.g. ``hairpin 4wim-2ws optimal friction`` (``, <= 1.2 kWh`` with a budget)."""
+        """A short human label, e.g. ``hairpin 4wim-2ws optimal friction`` (``, <= 1.2 kWh`` with a
+        budget, ``, min energy in 9.5 s`` with a time bound, ``, energy`` with the energy model alone:
+        its battery power limits apply, so it is another run than the one without)."""
         text = f"{self.track_name} {self.powertrain} {self.allocation} {self.limits}"
         if self.energy_kwh is not None:
             text += f", <= {self.energy_kwh:g} kWh"
         elif self.time_s is not None:
             text += f", min energy in {self.time_s:g} s"
+        elif self.energy:
+            text += ", energy"
         if self.faults:
             text += ", fault " + " ".join(self.faults)
         return text

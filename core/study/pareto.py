@@ -1,7 +1,7 @@
 """The time-energy Pareto front of a manoeuvre by the epsilon-constraint method (``core.energy``).
 
 For one configuration (powertrain and allocation) the front runs from the minimum-time run
-(its energy E_0, budget not binding) to a slow end (the least battery energy within
+(its energy E_0: the least energy at the minimum time, see :data:`FAST_END_TIME_REL`) to a slow end (the least battery energy within
 ``slow_factor`` times the minimum time, E_low): ``n_points`` budgets evenly spaced in
 [E_low, E_0], each solved for minimum time subject to the budget, in order of decreasing budget,
 each warm-started from its neighbour (in this process IPOPT's own primal-dual solution, since the
@@ -19,11 +19,19 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from core.energy import EnergyError
 from core.mintime import OK_STATUSES, MinTimeProblem, Scenario
 from core.trajectory import Trajectory
+
+FAST_END_TIME_REL = 1e-5
+"""The fast end of a front is the least energy within (1 + this) x the minimum time. The minimum
+time fixes the time, not the energy: runs of equal time differ in how much they brake by friction
+and how they split the torque between the wheels (on the hairpin at 5 m the minimum-time run
+used 0.150 kWh, a run 0.03 ms slower 0.123 kWh), so the minimum-time run's own energy is one of
+many and would put a dominated point at the front's fast end (lexicographic: time first, then
+energy; found by a user walkthrough, 2026-12-24)."""
 
 FRONTS = {"optimal": ("4wim-2ws", "optimal"), "causal": ("4wim-2ws", "causal"), "axle-diff": ("axle-diff", "optimal")}
 """Named configurations of a front chart: (powertrain, allocation)."""
@@ -34,7 +42,7 @@ class FrontPoint:
     """One solved budget of a front."""
 
     budget_kwh: float | None
-    """The energy budget (``None``: the unconstrained minimum-time run; the slow end is a budget too)."""
+    """The energy budget (``None``: the fast end, the least energy at the minimum time; the slow end is a budget too)."""
     time_s: float
     """Manoeuvre (lap) time, s."""
     energy_kwh: float
@@ -64,7 +72,7 @@ class ParetoFront:
     label: str
     """The base scenario's label."""
     points: tuple[FrontPoint, ...]
-    """The unconstrained run first, then decreasing budgets."""
+    """The fast end first (the least energy at the minimum time, budget ``None``), then decreasing budgets."""
     minimum_energy_kwh: float
     """E_low: the least energy found within :attr:`slow_time_s` (the front's slow end)."""
     slow_time_s: float
@@ -159,15 +167,29 @@ def pareto_front(base: Scenario, n_points: int = 10, slow_factor: float = 1.3, n
     fast = MinTimeProblem(base).solve(max_wall_s=left(), cancel=cancel)
     if stopped():
         return ParetoFront(name, base.label(), (), math.nan, math.nan, time.monotonic() - t_start)
-    points = [_point(fast, None, time.monotonic() - t0)]
+    extra: dict = {}
+    anchor = fast  # the front's fast end; `fast` (the minimum-time NLP's own solution) warm-starts the budgets
+    if fast.stats.status in OK_STATUSES:
+        # ---- the fast end: the least energy at the minimum time (FAST_END_TIME_REL) ----
+        say(0, "least energy at the minimum time")
+        least = MinTimeProblem(base.replace(energy=False, time_s=fast.duration_s * (1 + FAST_END_TIME_REL))).solve(
+            warm_start=fast, max_wall_s=left(), cancel=cancel)
+        if stopped():
+            return ParetoFront(name, base.label(), (), math.nan, math.nan, time.monotonic() - t_start)
+        extra["minimum_time_run"] = {"time_s": fast.duration_s, "energy_kwh": fast.stats.extra.get("energy_kwh"),
+                                     "iterations": fast.stats.iterations, "fast_end_status": least.stats.status,
+                                     "fast_end_iterations": least.stats.iterations}
+        if least.stats.status in OK_STATUSES and least.stats.extra["energy_kwh"] <= fast.stats.extra["energy_kwh"]:
+            anchor = replace(least, stats=replace(least.stats, iterations=least.stats.iterations + fast.stats.iterations))
+    points = [_point(anchor, None, time.monotonic() - t0)]
     if on_run is not None:
-        on_run(name, 0, fast)
+        on_run(name, 0, anchor)
     if not points[0].ok:
-        return ParetoFront(name, base.label(), tuple(points), math.nan, math.nan, time.monotonic() - t_start)
+        return ParetoFront(name, base.label(), tuple(points), math.nan, math.nan, time.monotonic() - t_start, extra)
     e0, t_fast = points[0].energy_kwh, points[0].time_s
     if fractions is not None:
         return _chain(base, name, points, fast, [f * e0 for f in sorted(fractions, reverse=True)], math.nan,
-                      math.nan, {}, t_start, deadline, say, on_run, cancel)
+                      math.nan, extra, t_start, deadline, say, on_run, cancel)
     say(1, "least energy")
     t_slow = slow_factor * t_fast
     t0 = time.monotonic()
@@ -179,8 +201,8 @@ def pareto_front(base: Scenario, n_points: int = 10, slow_factor: float = 1.3, n
     if on_run is not None:
         on_run(name, 1, slow)
     e_low = float(slow.stats.extra.get("energy_kwh", math.nan)) if slow.stats.status in OK_STATUSES else math.nan
-    extra = {"slow_run": {"status": slow.stats.status, "time_s": slow.duration_s, "energy_kwh": e_low,
-                          "iterations": slow.stats.iterations, "wall_s": slow_wall}}
+    extra["slow_run"] = {"status": slow.stats.status, "time_s": slow.duration_s, "energy_kwh": e_low,
+                         "iterations": slow.stats.iterations, "wall_s": slow_wall}
     if not math.isfinite(e_low) or e_low >= e0:
         return ParetoFront(name, base.label(), tuple(points), e_low, t_slow, time.monotonic() - t_start, extra)
     # budgets must be positive (an open manoeuvre can end slower than it started and harvest energy)
