@@ -71,8 +71,13 @@ def run(args: argparse.Namespace) -> int:
     from app import recording  # imports rerun
     from core.trajectory import Trajectory
 
-    if args.output:
-        recording.check_output_path(args.output)  # fail before a long solve
+    if args.output is not None:  # a bad name is a usage error (exit 2), before a long solve
+        if not str(args.output).strip():
+            parser.error("-o/--output: the recording file name is empty")
+        try:
+            recording.check_output_path(args.output)
+        except recording.RecordingError as exc:
+            parser.error(f"-o/--output: {exc}")
     cliutil.check_run_output(parser, args.save, force=args.force, out=out, option="--save")
     if args.from_path:
         traj = Trajectory.load(args.from_path)

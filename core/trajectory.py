@@ -340,7 +340,8 @@ def check_output(path: str | Path, *, force: bool = False) -> OutputCheck:
     ``path`` names the npz (``.npz`` is added to a name without a suffix; another suffix is an
     error, so ``results.json`` never turns into a sidecar over the user's file). Refused: an
     empty name, a directory or special file (``/dev/null``, a FIFO) at the npz or sidecar path,
-    and an existing sidecar that is not a TorqueLab trajectory sidecar (unless ``force``).
+    a file where a folder of the path should be, a folder that cannot be written, and an existing
+    sidecar that is not a TorqueLab trajectory sidecar (unless ``force``).
     """
     text = str(path)
     if not text.strip():
@@ -354,6 +355,13 @@ def check_output(path: str | Path, *, force: bool = False) -> OutputCheck:
         raise TrajectoryError(f"{p}: a run file name ends in .npz (its .json sidecar is written next to it)")
     if p.name == ".npz":
         raise TrajectoryError(f"{p}: output name is empty")
+    anc = p.parent
+    while not (anc.exists() or anc.is_symlink()) and anc != anc.parent:  # save() creates the missing folders
+        anc = anc.parent
+    if anc.exists() and not anc.is_dir():
+        raise TrajectoryError(f"{p}: {anc} is a file, not a folder")
+    if anc.is_dir() and not os.access(anc, os.W_OK | os.X_OK):
+        raise TrajectoryError(f"{p}: folder {anc} is not writable")
     jp = p.with_suffix(".json")
     replaces = []
     for q in (p, jp):

@@ -140,9 +140,8 @@ def test_record_from_corrupt_file(tmp_path):
 
 def test_record_to_missing_directory(saved_run, tmp_path):
     res = torquelab("record", "--from", str(saved_run), "-o", str(tmp_path / "nope" / "out.rrd"))
-    assert res.returncode == 1 and "Traceback" not in res.stderr
-    (err,) = error_lines(res.stderr)
-    assert "does not exist" in err
+    assert res.returncode == 2 and "Traceback" not in res.stderr  # a bad output name: a usage error
+    assert "does not exist" in error_lines(res.stderr)[-1]
 
 
 def test_record_unknown_track_to_draw(saved_run, tmp_path):

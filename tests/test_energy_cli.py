@@ -166,3 +166,13 @@ def test_save_runs_never_overwrites_other_files_and_replaces_an_earlier_front(tm
     assert r.returncode == 0, r.stderr
     assert sorted(p.name for p in runs.glob("*.npz")) == ["optimal-00.npz", "optimal-01.npz", "optimal-02.npz"]
     assert not (runs / "optimal-07.json").exists()
+
+
+@pytest.mark.parametrize("name, match", [("", "the recording file name is empty"), ("run.txt", "must end in .rrd"),
+                                         ("missing/run.rrd", "does not exist")])
+def test_a_bad_recording_name_is_a_usage_error_before_the_solve(tmp_path, name, match):
+    """record -o: exit 2 and the usage JSON line, nothing solved (nothing cached) and no file."""
+    r = cli("record", "--track", "hairpin", "--ds", "10", "-o", name, "--json", tmp_path=tmp_path)
+    assert r.returncode == 2 and match in r.stderr, r.stderr
+    assert json.loads(r.stdout.strip().splitlines()[-1])["status"] == "usage"
+    assert "solving" not in r.stderr and not list(tmp_path.rglob("*.npz")) and not list(tmp_path.rglob("*.rrd"))

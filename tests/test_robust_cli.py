@@ -290,3 +290,14 @@ def test_solver_running_is_true_only_inside_the_nlp_solve():
     assert not solver_running()
     traj = prob.solve(progress=lambda p: seen.append(solver_running()))
     assert traj.stats.status == "solved" and seen and all(seen) and not solver_running()
+
+
+def test_an_output_under_a_file_is_a_usage_error_before_solving(capsys, tmp_path, monkeypatch):
+    """--out afile/run.npz: refused before the solve, naming the file in the way (it was found by the
+    save after the solve, as 'File exists: afile')."""
+    monkeypatch.setenv("TORQUELAB_CACHE", str(tmp_path / "cache"))
+    (tmp_path / "afile").write_text("x")
+    rc, doc, err = _main(capsys, "solve", "--track", "hairpin", "--ds", "10", "--out", str(tmp_path / "afile" / "sub" / "x.npz"),
+                         "--json")
+    assert rc == 2 and doc["status"] == "usage" and f"{tmp_path / 'afile'} is a file, not a folder" in doc["error"]
+    assert not (tmp_path / "cache").exists() or not list((tmp_path / "cache").glob("*.npz"))
