@@ -215,14 +215,16 @@ class EnergyParams:
                 continue
             v = getattr(self, f.name)
             check_number(v, f"energy.{f.name}", EnergyError, what="a finite number")
-            if v < 0:
-                raise EnergyError(f"energy.{f.name} must be >= 0, got {v!r}")
+        # one rule per field, whatever the value (a negative and a zero value get the same words)
         if not 0 < self.inverter_efficiency <= 1:
             raise EnergyError(f"energy.inverter_efficiency must lie in (0, 1], got {self.inverter_efficiency!r}")
         for name in ("regen_torque_max_nm", "regen_power_max_w", "battery_discharge_max_w", "battery_charge_max_w",
                      "usable_energy_kwh"):
             if getattr(self, name) <= 0:
                 raise EnergyError(f"energy.{name} must be positive, got {getattr(self, name)!r}")
+        for name in COEFFICIENTS:
+            if getattr(self, name) < 0:
+                raise EnergyError(f"energy.{name} must be >= 0, got {getattr(self, name)!r}")
 
     @property
     def loss_free(self) -> bool:

@@ -464,5 +464,6 @@ def test_runs_under_other_conditions_are_compared_with_a_caveat():
     assert "not like for like" not in time_difference_text(a, b)
     c = run(3, v=14.0, mu=0.8, energy=0.01)
     assert a.conditions_against(c) == "entry speed 87 km/h against 100 km/h; μ 0.8 against 1; energy budget ≤ 0.01 kWh against none"
+    assert a.plot_name == "#1 optimal" and c.plot_name == "#3 optimal ≤ 0.01 kWh"  # legends tell a family apart
     text = time_difference_text(a, c)
     assert "slower than #1" in text and text.endswith("(not like for like: " + a.conditions_against(c) + ")")

@@ -66,6 +66,9 @@ def test_presets_have_an_energy_section_and_defaults_match():
 @pytest.mark.parametrize("key,value,match", [
     ("inverter_efficiency", 1.2, "inverter_efficiency must lie in"),
     ("inverter_efficiency", 0.0, "inverter_efficiency must lie in"),
+    ("inverter_efficiency", -0.2, "inverter_efficiency must lie in"),  # one rule per field, negative or zero
+    ("regen_torque_max_nm", -5.0, "regen_torque_max_nm must be positive"),
+    ("regen_torque_max_nm", 0.0, "regen_torque_max_nm must be positive"),
     ("copper_loss_w_per_nm2", -1.0, "copper_loss_w_per_nm2 must be >= 0"),
     ("regen_power_max_w", math.nan, "regen_power_max_w must be a finite number"),
     ("usable_energy_kwh", 0.0, "usable_energy_kwh must be positive"),

@@ -112,6 +112,15 @@ class Run:
             out["time bound"] = f"≤ {float(en['time_s']):g} s"
         return out
 
+    @property
+    def plot_name(self) -> str:
+        """The run in plot legends: ``#5 optimal ≤ 0.01 kWh (left the road)``: number, allocation,
+        an energy budget or time bound (runs of a family differ by it alone), the outcome."""
+        c = self.conditions
+        bound = c.get("energy budget") or (f"in {c['time bound']}" if "time bound" in c else "")
+        tail = "" if self.outcome.completed else f"({self.outcome.label})"
+        return " ".join(x for x in (self.short, bound, tail) if x)
+
     def conditions_against(self, other: Run) -> str:
         """How ``other``'s conditions differ from this run's (``entry speed 87 km/h against 100
         km/h``), empty when they are the same."""
@@ -152,7 +161,7 @@ class Run:
             cached = self._figures.get(ck)
         if cached is not None:
             return cached
-        names = [r.short + " " + ("" if r.outcome.completed else f"({r.outcome.label})") for r in [self] + cs]
+        names = [r.plot_name for r in [self] + cs]
         figs = plots.dashboard_figures(self.traj, [c.traj for c in cs], x=x, names=[n.strip() for n in names])
         out = {}
         cfg = json.dumps(PLOT_CONFIG)
