@@ -58,7 +58,8 @@ class CheckedNumber:
                                          hint=hint or rng)
         else:
             self.handle = gui.add_number(label, initial, step=step, hint=(f"{hint} ({rng})" if hint else rng))
-            self.handle.precision = max(int(self.handle.precision), TYPED_DECIMALS)
+            if hasattr(self.handle, "precision"):  # (viser 1.x: a prop of the number input)
+                self.handle.precision = max(int(self.handle.precision), TYPED_DECIMALS)
         self.msg = gui.add_markdown("", visible=False)
         self.handle.on_update(self._on_update)
 

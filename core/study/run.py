@@ -56,7 +56,7 @@ from pathlib import Path
 from typing import Any
 
 from .spec import Case, Study, StudyError
-from .table import ResultsTable, columns, compact
+from .table import ResultsTable, axis_column, columns, compact
 
 EXECUTORS = ("serial", "pool", "dask")
 """``serial``: this process; ``pool``: local worker processes (default, one per core);
@@ -121,8 +121,13 @@ def _mintime_fields(traj) -> dict[str, Any]:
     # lam_p is of the objective: the time's derivatives only when the time was minimised (a time
     # bound minimises energy: no d_time_* then, the time is the bound)
     d = st.extra.get("d_objective_d_param", {}) if ok and st.extra.get("objective", "time") == "time" else {}
+    energy = st.extra.get("objective", "time") == "energy"
+    t = float(st.extra.get("manoeuvre_time_s", traj.duration_s)) if ok else None
     return {
-        "status": st.status, "ok": ok, "time_s": float(st.extra.get("manoeuvre_time_s", traj.duration_s)) if ok else None,
+        # what the case minimised (the check continuation keeps the better of warm and cold by it;
+        # not a column): the time, or for a time bound the battery energy
+        "_objective": (float(st.extra.get("energy_kwh", math.nan)) if energy else t) if ok else None,
+        "status": st.status, "ok": ok, "time_s": t,
         "iterations": int(st.iterations), "wall_s": float(st.wall_s), "message": st.message,
         "d_time_d_mu": d.get("mu"), "d_time_d_mass_kg": d.get("mass_kg"),
         "d_time_d_motor_power_max_w": d.get("motor_power_max_w"),
@@ -159,6 +164,7 @@ def run_case(task: dict[str, Any], *, progress: Callable[[Any], None] | None = N
     row: dict[str, Any] = {"case": task["case"], "scenario_hash": h, "worker": _worker_name()}
     with _SOLVE_LOCK:
         row.update(_solve_case(task, root, runs, sc, h, progress, cancel))
+        row.pop("_objective", None)  # the check's criterion, not a column
         row["rss_mb"] = _peak_rss_mb()
     return row
 
@@ -201,10 +207,11 @@ def _solve_case(task: dict[str, Any], root: Path, runs: Path, sc, h: str, progre
         cold = MinTimeProblem(sc).solve(max_wall_s=task.get("max_wall_s"), progress=progress, cancel=cancel)
         cf = _mintime_fields(cold)
         row.update(cold_time_s=cf["time_s"], cold_iterations=cf["iterations"])
-        if cf["ok"] and (not fields["ok"] or cf["time_s"] < fields["time_s"] - 1e-6 * cf["time_s"]):
+        if cf["ok"] and (not fields["ok"] or cf["_objective"] < fields["_objective"] - 1e-6 * abs(cf["_objective"])):
             traj, fields = cold, cf  # the warm start found a worse local optimum: keep the cold one
             row["warm_from"] = None
-            fields["message"] = f"{cf['message']} (cold start kept: the warm start was slower)"
+            worse = "used more energy" if traj.stats.extra.get("objective") == "energy" else "was slower"
+            fields["message"] = f"{cf['message']} (cold start kept: the warm start {worse})"
     row.update(fields)
     if fields["ok"]:
         traj.save(path)
@@ -733,7 +740,7 @@ def run_study(study: Study, out: str | os.PathLike, *, executor: str = "pool", w
                            "message": f"{type(exc).__name__}: {' '.join(str(exc).split())}"[:300]}
                 if stopped() and row.get("status") in ("cancelled", "error"):
                     continue  # stopped (or broken while stopping), not a result: no row, a rerun runs the case
-                row.update(dict(case.values))
+                row.update({axis_column(k): v for k, v in case.values})  # (a time_s axis: axis:time_s)
                 table.append(row)
                 have[case.index] = row
                 n_run += 1

@@ -41,9 +41,16 @@ class TableError(ValueError):
     """A results table that cannot be read (one line naming the file and the problem)."""
 
 
+def axis_column(name: str) -> str:
+    """The column of axis ``name``: the name itself, or ``axis:<name>`` where the name is a result
+    column too. (A ``time_s`` axis, the time bound of minimum-energy cases, had the column of the
+    time found: the header named ``time_s`` twice and each row's bound overwrote its result.)"""
+    return f"axis:{name}" if name in RESULT_COLUMNS else name
+
+
 def columns(axis_names: list[str]) -> list[str]:
-    """The table's header: ``case``, the axes, then :data:`RESULT_COLUMNS`."""
-    return ["case", *axis_names, *RESULT_COLUMNS]
+    """The table's header: ``case``, the axes (:func:`axis_column`), then :data:`RESULT_COLUMNS`."""
+    return ["case", *(axis_column(a) for a in axis_names), *RESULT_COLUMNS]
 
 
 def _line(header: list[str], row: dict[str, Any]) -> str:
