@@ -185,7 +185,7 @@ def family_front_figure(points: Sequence[Mapping], current: str | None = None,
     ``points``: mappings with ``key`` (the run's key, returned by a click as the point's
     ``customdata``), ``config`` (line name, e.g. ``4wim-2ws · optimal``), ``time_s``,
     ``energy_kwh``, ``ok`` (only completed runs are drawn: a failed solve is no point of a
-    front) and optionally ``min_energy`` (a least-energy run within a time bound: a marker of
+    front) and optionally ``min_energy`` (a least-energy run whose time bound did not bind: a marker of
     its own, not joined to the minimum-time points, which it need not be on). ``layout.meta.cursor = "pick"`` tells the dashboard's browser script that a click
     picks the nearest point instead of seeking.
     """

@@ -111,7 +111,16 @@ def test_family_is_same_road_vehicle_grid_any_budget(fam):
     assert members == [fast, budget, least, axle]
     assert family(fam, other) == [other]
     pts = {p["key"]: p for p in front_points(members)}
-    assert pts[least.key]["min_energy"] and not pts[budget.key]["min_energy"]
+    # the least-energy run takes the time it was given (its bound binds): a point of the front
+    assert least.traj.duration_s == pytest.approx(least.traj.scenario["energy"]["time_s"], rel=1e-6)
+    assert not pts[least.key]["min_energy"] and not pts[budget.key]["min_energy"]
+    # the same run read as one whose bound did not bind (a bound twice its time): a marker of its own
+    from dataclasses import replace
+
+    loose_sc = {**least.traj.scenario, "energy": {**least.traj.scenario["energy"], "time_s": 2 * least.traj.duration_s}}
+    loose = _run(replace(least.traj, scenario=loose_sc), 9)
+    assert front_points([loose])[0]["min_energy"]
+    pts[least.key] = {**front_points([loose])[0], "key": least.key}
     assert pts[budget.key]["energy_kwh"] <= 0.6 * fast.traj.stats.extra["energy_kwh"] * (1 + 1e-4)
     assert pts[budget.key]["time_s"] > pts[fast.key]["time_s"]  # a binding budget costs time
     fig = energy_plots.family_front_figure(list(pts.values()), current=budget.key)
@@ -240,7 +249,8 @@ def test_front_in_the_browser_click_shows_that_run(tmp_path):
                 page.wait_for_function(f"""() => {{ const gd = {front_js}; const t = gd && gd._fullData.find(t => t.name === '4wim-2ws · optimal');
                     return t && t.x.length === {n + 1}; }}""", timeout=300_000)
                 ring = page.evaluate(f"() => {{ const gd = {front_js}; const r = gd._fullData.find(t => (t.meta || {{}}).quantity === 'current'); return r.x[0]; }}")
-                assert ring <= budget * (1 + 1e-6)  # the new run is shown, within its budget
+                typed = float(f"{budget:.4f}")  # the box keeps what was typed (tests/test_dashboard_walkthrough_e2e.py)
+                assert ring <= typed * (1 + 1e-6)  # the new run is shown, within its budget
                 assert not errors, errors
             finally:
                 browser.close()

@@ -54,15 +54,27 @@ def config_name(run: Run) -> str:
 
 def front_points(members: list[Run]) -> list[dict[str, Any]]:
     """The points of :func:`app.energy_plots.family_front_figure` for a family (only completed
-    runs are ``ok``: a failed or cut-short solve is never drawn as a point of the front)."""
+    runs are ``ok``: a failed or cut-short solve is never drawn as a point of the front).
+
+    A least-energy run whose time bound binds (it takes the time it was given) is a point of the
+    front like a budget's (the epsilon-constraint either way: a front's fast end, the least
+    energy at the minimum time, is one); one whose bound does not bind is a marker of its own
+    (``min_energy``)."""
     out = []
     for r in members:
         e = r.traj.stats.extra.get("energy_kwh")
         e = float(e) if isinstance(e, (int, float)) else math.nan
-        objective = ((r.traj.scenario or {}).get("energy") or {}).get("objective", "time")
-        out.append({"key": r.key, "config": config_name(r), "time_s": float(r.traj.duration_s), "energy_kwh": e,
-                    "ok": bool(r.outcome.completed), "min_energy": objective == "energy"})
+        en = (r.traj.scenario or {}).get("energy") or {}
+        bound = en.get("time_s")
+        t = float(r.traj.duration_s)
+        binding = isinstance(bound, (int, float)) and t >= float(bound) * (1 - BINDING_REL)
+        out.append({"key": r.key, "config": config_name(r), "time_s": t, "energy_kwh": e,
+                    "ok": bool(r.outcome.completed), "min_energy": en.get("objective", "time") == "energy" and not binding})
     return out
+
+
+BINDING_REL = 1e-4
+"""A time bound binds when the run takes at least (1 - this) x the bound."""
 
 
 class FrontPanel:
