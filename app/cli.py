@@ -214,8 +214,9 @@ def _main(argv: list[str], json_mode: bool) -> int:
         if debug or not cliutil.is_user_error(exc):
             raise
         msg = cliutil.error_message(exc)
-        if getattr(args, "json", False):
-            cliutil.emit_json({"ok": False, "error": msg})
+        if getattr(args, "json", False):  # (status: "refused" for a bound no run can meet, else "error")
+            status = "refused" if type(exc).__name__ == "BoundError" else "error"
+            cliutil.emit_json({"ok": False, "status": status, "error": msg})
         print(f"{cliutil.PROG}: error: {msg}", file=sys.stderr)
         return cliutil.EXIT_FAILURE
 

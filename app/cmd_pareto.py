@@ -33,7 +33,7 @@ def _points(text: str) -> int:
     try:
         n = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 2, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"must be an integer in [2, 50], got {text!r}") from None
     if not 2 <= n <= 50:
         raise argparse.ArgumentTypeError(f"must be in [2, 50], got {text!r}")
     return n

@@ -97,6 +97,8 @@ def run(args: argparse.Namespace) -> int:
         "track_drawn": track is not None,
         "status": traj.stats.status,
     }
+    ex = traj.stats.extra if isinstance(traj.stats.extra, dict) else {}
+    fields.update({k: ex[k] for k in ("energy_kwh", "regen_kwh", "losses_kwh") if k in ex})  # a run of the energy model
     if args.output:
         with cliutil.progress("recording", enabled=not args.json) as bar:
             path = recording.record_trajectory(traj, args.output, progress=bar, **opts)

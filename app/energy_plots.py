@@ -168,7 +168,7 @@ def energy_split_figure(runs: Trajectory | Sequence[Trajectory], x: str = "s",
     traces = []
     if r is not None:
         for name, fld, color, _ in ENERGY_QUANTITIES[1:]:
-            tot = np.asarray(r[fld], float)[-1] / J_PER_KWH
+            tot = np.asarray(r[fld], float)[-1] / J_PER_KWH + 0.0  # (+ 0.0: no "-0.0" in the hover)
             traces.append(dict(type="bar", x=list(WHEEL_LABELS), y=[float(v) for v in tot], name=name,
                                marker=dict(color=color), meta={"quantity": fld},
                                hovertemplate=f"{html.escape(name)}: %{{y:.4f}} kWh<extra>%{{x}}</extra>"))

@@ -41,6 +41,11 @@ class EnergyError(ValueError):
     """Bad energy parameters or an energy budget no run can meet (one-line message)."""
 
 
+class BoundError(EnergyError):
+    """An energy budget or time bound below the least energy or minimum time found (the message
+    gives that figure; ``torquelab ... --json`` reports status ``refused``)."""
+
+
 MAP_MIN_POINTS = 4
 """Grid points per axis an efficiency map needs (a cubic B-spline: CasADi's ``bspline`` interpolant)."""
 MAP_ABS_EPS = (1.0, 1e-2)

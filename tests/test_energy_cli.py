@@ -64,7 +64,7 @@ def test_a_time_bound_below_the_minimum_is_one_line_and_nothing_cached(tmp_path)
             timeout=120)
     assert r.returncode == 1
     doc = json.loads(r.stdout.strip().splitlines()[-1])
-    assert doc["ok"] is False
+    assert doc["ok"] is False and doc["status"] == "refused"
     assert doc["error"].startswith("time bound 8.5 s is below the minimum time found for hairpin")
     assert r.stderr.strip().splitlines()[-1] == f"torquelab: error: {doc['error']}"
     assert "Infeasible" not in r.stdout + r.stderr
@@ -176,3 +176,14 @@ def test_a_bad_recording_name_is_a_usage_error_before_the_solve(tmp_path, name, 
     assert r.returncode == 2 and match in r.stderr, r.stderr
     assert json.loads(r.stdout.strip().splitlines()[-1])["status"] == "usage"
     assert "solving" not in r.stderr and not list(tmp_path.rglob("*.npz")) and not list(tmp_path.rglob("*.rrd"))
+
+
+def test_record_json_reports_the_runs_energy(tmp_path):
+    """record --json of an energy run carries its energy figures, as solve --json does."""
+    rrd = tmp_path / "e.rrd"
+    r = cli("record", "--track", "hairpin", "--ds", "10", "--limits", "motors", "--energy-kwh", "0.1", "-o", str(rrd),
+            "--json", tmp_path=tmp_path)
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout.strip().splitlines()[-1])
+    assert doc["ok"] and doc["energy_kwh"] <= 0.1 * (1 + 1e-6) and doc["regen_kwh"] > 0 and doc["losses_kwh"] > 0
+    assert rrd.exists() and doc["path"] == str(rrd)

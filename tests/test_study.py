@@ -377,3 +377,15 @@ def test_a_pool_whose_second_worker_cannot_start_leaves_no_first_worker(monkeypa
         PoolExecutor(2)
     assert len(calls) == 2
     assert not multiprocessing.active_children()
+
+
+def test_an_energy_study_of_a_vehicle_without_energy_is_refused_before_running(tmp_path):
+    """Budgets swept on a vehicle without [energy]: one line before any case runs (each case failed
+    on it, one by one)."""
+    src = (Path(__file__).resolve().parents[1] / "assets" / "vehicles" / "mintime2014.toml").read_text()
+    plain = tmp_path / "plain.toml"
+    plain.write_text(src.split("\n[energy]")[0] + "\n")
+    st = study_from_dict({"name": "e", "base": {"track": "hairpin", "vehicle": str(plain)}, "axes": {"energy_kwh": [0.1, 0.05]}})
+    with pytest.raises(StudyError, match=r"case 0: vehicle .* has no \[energy\] section"):
+        run_study(st, tmp_path / "s", executor="serial")
+    assert not (tmp_path / "s" / "results.csv").exists()

@@ -38,7 +38,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from core.energy import J_PER_KWH, EnergyError
+from core.energy import J_PER_KWH, BoundError, EnergyError
 from core.powertrain import limit_set
 from core.trajectory import SolverStats, Trajectory
 
@@ -628,11 +628,11 @@ class MinTimeProblem:
             return None
         name = sc.label().split(",")[0]
         if budget and sc.energy_kwh < figure:
-            raise EnergyError(
+            raise BoundError(
                 f"energy budget {sc.energy_kwh:g} kWh is below the least energy found for {name}: {figure:.4f} kWh "
                 f"(minimum energy within {sub.scenario.time_s:.1f} s, {self.GENEROUS_TIME_FACTOR:g}x the point-mass time)")
         if not budget and sc.time_s < figure:
-            raise EnergyError(f"time bound {sc.time_s:g} s is below the minimum time found for {name}: {figure:.3f} s")
+            raise BoundError(f"time bound {sc.time_s:g} s is below the minimum time found for {name}: {figure:.3f} s")
         return run
 
     def _warm_point(self, traj: Trajectory) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:

@@ -171,6 +171,9 @@ class Study:
 
                         make_grid(sc)  # the track loads and the grid fits it
                         checked_tracks[key] = True
+                    if sc.energy_active and sc.vehicle_params().energy is None:  # (each case failed on it, one by one)
+                        raise StudyError(f"case {i}: vehicle {sc.vehicle_params().name!r} has no [energy] section: "
+                                         "an energy budget, a time bound or energy = true needs one")
             except StudyError:
                 raise
             except (ValueError, OSError) as exc:
