@@ -179,7 +179,8 @@ def _fault_marks(rs: list[Trajectory], x: str, first: int = 0) -> list[dict]:
             where = sf if x == "s" else tf
             shapes.append(dict(type="line", xref="x", yref="paper", x0=where, x1=where, y0=0, y1=1,
                                line=dict(color=color, dash="dot", width=1.5),
-                               label=dict(text=label, font=dict(size=10, color=color), textposition="start")))
+                               label=dict(text=label, font=dict(size=10, color=color), textposition="start",
+                                          textangle=0, xanchor="left", yanchor="bottom")))  # inside, at the foot
     return shapes
 
 
