@@ -77,8 +77,8 @@ def register(subparsers) -> None:
     p.add_argument("--html", metavar="FILE.html", help="write the front chart (self-contained HTML)")
     p.add_argument("--save-runs", metavar="DIR",
                    help="save every run of the fronts in DIR (FRONT-NN.npz + .json; `torquelab serve --example DIR` "
-                        "shows them with their front); an earlier front's runs there are replaced, a directory "
-                        "holding other files is refused")
+                        "shows them with their front); an earlier front's runs there are removed at the start, a "
+                        "directory holding other files is refused")
     cliutil.add_json_flag(p)
     p.set_defaults(func=run, _parser=p)
 

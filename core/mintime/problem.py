@@ -61,6 +61,11 @@ _IPOPT_STATUS = {
 }
 
 
+ENERGY_OBJECTIVE_KWH = ENERGY_OBJECTIVE_SCALE_J / J_PER_KWH
+"""kWh per unit of IPOPT's objective of minimum energy (the battery energy in units of
+``ENERGY_OBJECTIVE_SCALE_J``): for its progress reports and its multipliers."""
+
+
 @dataclass(frozen=True)
 class SolveProgress:
     """One progress report, sent at every IPOPT iteration."""
@@ -373,8 +378,7 @@ class MinTimeProblem:
         cb.iteration = 0
 
         capped = []
-        # IPOPT's objective of minimum energy is the battery energy in units of ENERGY_OBJECTIVE_SCALE_J
-        to_kwh = ENERGY_OBJECTIVE_SCALE_J / J_PER_KWH if self.scenario.objective == "energy" else None
+        to_kwh = ENERGY_OBJECTIVE_KWH if self.scenario.objective == "energy" else None
 
         def hook(it: int, obj: float, inf: float) -> bool:
             if iter_cap is not None and it >= iter_cap:
@@ -530,7 +534,7 @@ class MinTimeProblem:
             # objective is the NLP's (manoeuvre time, any run-in, plus the smoothing penalty), or for
             # minimum energy the battery energy in units of ENERGY_OBJECTIVE_SCALE_J, given here in kWh
             # (extra["objective"] says which: "time", s per SI unit, or "energy", kWh per SI unit)
-            unit = ENERGY_OBJECTIVE_SCALE_J / J_PER_KWH if sc.objective == "energy" else 1.0
+            unit = ENERGY_OBJECTIVE_KWH if sc.objective == "energy" else 1.0
             extra["d_objective_d_param"] = {name: float(-best.lam_p[i]) * unit for i, name in enumerate(NLP_PARAMETERS)
                                             if name not in ("gamma0_eps", "smoothing_weight")}
         if self.bounded and not best.ok and not ctx.stopped() and id(self) not in ctx.bound_checked:
