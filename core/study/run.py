@@ -56,7 +56,7 @@ from pathlib import Path
 from typing import Any
 
 from .spec import Case, Study, StudyError
-from .table import ResultsTable, axis_column, columns, compact
+from .table import ENERGY_COLUMNS, ResultsTable, axis_column, columns, compact
 
 EXECUTORS = ("serial", "pool", "dask")
 """``serial``: this process; ``pool``: local worker processes (default, one per core);
@@ -113,6 +113,12 @@ def _remember(path: Path, traj) -> None:
         _MEMO.popitem(last=False)
 
 
+def _energy_fields(extra: dict[str, Any], ok: bool) -> dict[str, Any]:
+    """The :data:`~core.study.table.ENERGY_COLUMNS` cells of a run from its ``stats.extra`` (None for a
+    run without the energy model and for one that did not solve or complete)."""
+    return {k: float(extra[k]) if ok and extra.get(k) is not None else None for k in ENERGY_COLUMNS}
+
+
 def _mintime_fields(traj) -> dict[str, Any]:
     from core.mintime import OK_STATUSES
 
@@ -128,8 +134,8 @@ def _mintime_fields(traj) -> dict[str, Any]:
         # not a column): the time, or for a time bound the battery energy
         "_objective": (float(st.extra.get("energy_kwh", math.nan)) if energy else t) if ok else None,
         "status": st.status, "ok": ok, "time_s": t,
-        "iterations": int(st.iterations), "wall_s": float(st.wall_s), "message": st.message,
-        "d_time_d_mu": d.get("mu"), "d_time_d_mass_kg": d.get("mass_kg"),
+        "iterations": int(st.iterations), **_energy_fields(st.extra, ok), "wall_s": float(st.wall_s),
+        "message": st.message, "d_time_d_mu": d.get("mu"), "d_time_d_mass_kg": d.get("mass_kg"),
         "d_time_d_motor_power_max_w": d.get("motor_power_max_w"),
     }
 
@@ -181,8 +187,10 @@ def _solve_case(task: dict[str, Any], root: Path, runs: Path, sc, h: str, progre
         traj = simulate(sc)
         traj.save(path)
         ex = traj.stats.extra
-        row.update(status=ex.get("outcome", traj.stats.status), ok=bool(ex.get("completed")),
+        ok = bool(ex.get("completed"))
+        row.update(status=ex.get("outcome", traj.stats.status), ok=ok,
                    time_s=float(ex.get("manoeuvre_time_s", traj.duration_s)), iterations=int(traj.stats.iterations),
+                   **_energy_fields(ex, ok),  # the closed loop accounts the energy on a vehicle with [energy]
                    wall_s=time.monotonic() - t0, message=traj.stats.message, trajectory=str(path.relative_to(root)))
         return row
     from core.mintime import MinTimeProblem, cache_path

@@ -20,16 +20,30 @@ import os
 from pathlib import Path
 from typing import Any
 
+ENERGY_COLUMNS = ("energy_kwh", "regen_kwh", "losses_kwh")
+"""The energy result columns, the keys of ``Trajectory.stats.extra`` that ``torquelab solve --json``
+reports too (``core.mintime.output``, ``core.energy.trajectory_energy``)."""
+
 RESULT_COLUMNS = (
-    "status", "ok", "time_s", "iterations", "wall_s", "worker", "rss_mb", "scenario_hash", "trajectory",
-    "warm_from", "cold_time_s", "cold_iterations", "d_time_d_mu", "d_time_d_mass_kg", "d_time_d_motor_power_max_w",
-    "message",
+    "status", "ok", "time_s", "iterations", *ENERGY_COLUMNS, "wall_s", "worker", "rss_mb", "scenario_hash",
+    "trajectory", "warm_from", "cold_time_s", "cold_iterations", "d_time_d_mu", "d_time_d_mass_kg",
+    "d_time_d_motor_power_max_w", "message",
 )
 """Columns after ``case`` and the axis columns. ``time_s``: manoeuvre time (mintime) or the
-simulated time (closed loop); ``warm_from``: the case whose solution was the start (empty: cold); ``cold_*``: the
-cold solve of a ``check`` study; ``d_time_d_*``: IPOPT's lam_p sensitivities of the objective, s
-per SI unit; ``rss_mb``: the worker process's peak resident memory after the case, MB;
-``trajectory``: the result file, relative to the study directory."""
+simulated time (closed loop); ``energy_kwh``: net energy from the battery over the manoeuvre (a
+lap), kWh; ``regen_kwh``: mechanical energy the motors regenerated, kWh; ``losses_kwh``: motor
+and inverter losses, kWh (the three empty for a case without the energy model, a closed loop on a vehicle
+without ``[energy]``, and a case that did not solve or complete); ``warm_from``: the case whose
+solution was the start (empty: cold); ``cold_*``: the cold solve of a ``check`` study;
+``d_time_d_*``: IPOPT's lam_p sensitivities of the objective, s per SI unit; ``rss_mb``: the
+worker process's peak resident memory after the case, MB; ``trajectory``: the result file,
+relative to the study directory."""
+
+LEGACY_RESULT_COLUMNS = tuple(c for c in RESULT_COLUMNS if c not in ENERGY_COLUMNS)
+"""The result columns of the tables written before :data:`ENERGY_COLUMNS` existed. Such a table is
+read as one of today's columns (:func:`read_table`; its energy cells empty, an ``energy_kwh`` axis
+column, then named ``energy_kwh``, as ``axis:energy_kwh``) and rewritten so when a study resumes in
+its directory (:class:`ResultsTable`): the resumed cases get their energy cells."""
 
 TEXT = {"status", "worker", "scenario_hash", "trajectory", "message"}
 """Columns kept as text; every other cell that reads as a number is one (axis values too)."""
@@ -51,6 +65,23 @@ def axis_column(name: str) -> str:
 def columns(axis_names: list[str]) -> list[str]:
     """The table's header: ``case``, the axes (:func:`axis_column`), then :data:`RESULT_COLUMNS`."""
     return ["case", *(axis_column(a) for a in axis_names), *RESULT_COLUMNS]
+
+
+def _upgrade(header: list[str], rows: list[dict[str, Any]]) -> tuple[list[str], list[dict[str, Any]]] | None:
+    """Today's header and rows of a table with :data:`LEGACY_RESULT_COLUMNS` (None for any other header).
+
+    Its axis columns are renamed by :func:`axis_column` (``energy_kwh``, an energy budget's axis,
+    becomes ``axis:energy_kwh``); the energy cells are empty.
+    """
+    n = len(LEGACY_RESULT_COLUMNS)
+    if len(header) <= n or tuple(header[-n:]) != LEGACY_RESULT_COLUMNS:
+        return None
+    old_axes = header[1:-n]
+    names = [c.removeprefix("axis:") for c in old_axes]
+    rename = {old: axis_column(a) for old, a in zip(old_axes, names)}
+    header = columns(names)
+    renamed = ({rename.get(c, c): v for c, v in r.items()} for r in rows)
+    return header, [{c: r.get(c) for c in header} for r in renamed]
 
 
 def _line(header: list[str], row: dict[str, Any]) -> str:
@@ -108,10 +139,10 @@ class ResultsTable:
         self.path = Path(path)
         self.header = list(header)
         if self.path.exists():
-            rows, hdr, torn = _read(self.path)
+            rows, hdr, rewrite = _read(self.path)
             if hdr != self.header:
                 raise TableError(f"{self.path}: its columns ({', '.join(hdr)}) are not this study's; use a new --out")
-            if torn:  # a row cut by a crash: keep the whole rows only
+            if rewrite:  # a row cut by a crash (keep the whole rows only), or the columns of an earlier version
                 _atomic_text(self.path, _render(self.header, rows))
         else:
             _atomic_text(self.path, _render(self.header, []))
@@ -142,6 +173,8 @@ def _render(header: list[str], rows: list[dict[str, Any]]) -> str:
 
 
 def _read(path: Path) -> tuple[list[dict[str, Any]], list[str], bool]:
+    """(rows, header, whether the file needs rewriting: a torn last row or :data:`LEGACY_RESULT_COLUMNS`);
+    the rows and header as of today's columns (:func:`_upgrade`)."""
     try:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
@@ -161,11 +194,15 @@ def _read(path: Path) -> tuple[list[dict[str, Any]], list[str], bool]:
         if len(rec) != len(header):
             raise TableError(f"{path}: line {n} has {len(rec)} fields, the header {len(header)}")
         rows.append({c: _parse(c, t) for c, t in zip(header, rec)})
-    return rows, header, torn
+    upgraded = _upgrade(header, rows)
+    if upgraded is not None:
+        header, rows = upgraded
+    return rows, header, torn or upgraded is not None
 
 
 def read_table(path: str | os.PathLike) -> tuple[list[str], list[dict[str, Any]]]:
-    """(header, one row per case in case order) of a results CSV (:class:`TableError` if unreadable)."""
+    """(header, one row per case in case order) of a results CSV (:class:`TableError` if unreadable);
+    a table of an earlier version as one of today's columns (:data:`LEGACY_RESULT_COLUMNS`)."""
     rows, header, _ = _read(Path(path))
     latest = {r["case"]: r for r in rows if isinstance(r.get("case"), int)}
     return header, [latest[k] for k in sorted(latest)]
