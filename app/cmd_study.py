@@ -109,14 +109,16 @@ def report(args: argparse.Namespace) -> int:
     out = cliutil.Output(args)
     from pathlib import Path
 
-    from app.study_report import load_results, ranking, write_report
+    from app.study_report import has_energy, load_results, ranking, write_report
+    from core.study.table import ENERGY_COLUMNS
 
     d = Path(args.dir)
     if not d.is_dir():
         raise cliutil.CliError(f"{d}: no such study directory")
     meta, axes, rows = load_results(d)
     path = write_report(d, args.html, plotlyjs=args.plotlyjs)
-    cols = ["case", *axes, "status", "time_s", "iterations", "warm_from", "wall_s"]
+    cols = ["case", *axes, "status", "time_s", *(ENERGY_COLUMNS if has_energy(rows) else ()), "iterations", "warm_from",
+            "wall_s"]
     if args.json:
         out.result({"study": meta.get("name"), "dir": str(d), "report": str(path), "axes": axes, "rows": rows,
                     "ranking": ranking(axes, rows)})

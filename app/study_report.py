@@ -1,8 +1,9 @@
 """The HTML report of a finished study directory (plotly, self-contained: plotly.js is inlined).
 
-Manoeuvre time against each numeric axis, one line per combination of the other axes' values;
-a ranking of the solved cases; the cases that did not solve, listed with their status (never
-plotted or ranked as results).
+Manoeuvre time against each numeric axis, one line per combination of the other axes' values
+(and, when the study has cases with the energy model, the battery energy they used the same way);
+a ranking of the solved cases (with their energy columns then); the cases that did not solve,
+listed with their status (never plotted or ranked as results).
 """
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from core.study.run import STUDY_NAME, TABLE_NAME
-from core.study.table import RESULT_COLUMNS, read_table
+from core.study.table import ENERGY_COLUMNS, RESULT_COLUMNS, read_table
 
 
 def load_results(directory: str | os.PathLike) -> tuple[dict[str, Any], list[str], list[dict[str, Any]]]:
@@ -37,19 +38,41 @@ def numeric_axes(axes: list[str], rows: list[dict]) -> list[str]:
     return [a for a in axes if rows and all(_is_num(r.get(a)) for r in rows)]
 
 
+def has_energy(rows: list[dict]) -> bool:
+    """Whether any solved case has its energy (a case with the energy model, or a closed loop on a
+    vehicle with ``[energy]``)."""
+    return any(r.get("ok") and _is_num(r.get("energy_kwh")) for r in rows)
+
+
 def ranking(axes: list[str], rows: list[dict]) -> list[dict]:
-    """Solved cases, fastest first, with the gap to the fastest (s)."""
+    """Solved cases, fastest first, with the gap to the fastest (s) and the energy columns
+    (:data:`core.study.table.ENERGY_COLUMNS`, None for a case without the energy model)."""
     ok = sorted((r for r in rows if r.get("ok") and _is_num(r.get("time_s"))), key=lambda r: r["time_s"])
     best = ok[0]["time_s"] if ok else 0.0
     return [{"rank": i + 1, "case": r["case"], **{a: r.get(a) for a in axes}, "time_s": r["time_s"],
-             "gap_s": r["time_s"] - best} for i, r in enumerate(ok)]
+             "gap_s": r["time_s"] - best, **{c: r.get(c) for c in ENERGY_COLUMNS}} for i, r in enumerate(ok)]
+
+
+_PLOTTED = {"time_s": ("manoeuvre time", "time, s", "time %{y:.3f} s"),
+            "energy_kwh": ("battery energy", "net battery energy, kWh", "energy %{y:.4f} kWh")}
+"""The plotted result columns: (title, y axis title, hover text)."""
 
 
 def figures(axes: list[str], rows: list[dict]) -> list:
-    """One plotly figure per numeric axis (or one bar chart when there is none)."""
+    """One plotly figure per numeric axis (or one bar chart when there is none) of the manoeuvre
+    time, then as many of the battery energy when the study has it (:func:`has_energy`)."""
+    figs = _figures(axes, rows, "time_s")
+    if has_energy(rows):
+        figs += _figures(axes, rows, "energy_kwh")
+    return figs
+
+
+def _figures(axes: list[str], rows: list[dict], col: str) -> list:
+    """The figures of result column ``col`` (one of :data:`_PLOTTED`) of the solved cases that have it."""
     import plotly.graph_objects as go
 
-    ok = [r for r in rows if r.get("ok") and _is_num(r.get("time_s"))]
+    what, y_title, hover = _PLOTTED[col]
+    ok = [r for r in rows if r.get("ok") and _is_num(r.get(col))]
     figs = []
     num = numeric_axes(axes, rows)
     for ax in num:
@@ -60,17 +83,17 @@ def figures(axes: list[str], rows: list[dict]) -> list:
         fig = go.Figure()
         for key, rs in sorted(groups.items(), key=lambda kv: str(kv[0])):
             rs = sorted(rs, key=lambda r: r[ax])
-            name = ", ".join(f"{a}={v}" for a, v in zip(others, key)) or "time"
-            fig.add_trace(go.Scatter(x=[r[ax] for r in rs], y=[r["time_s"] for r in rs], mode="lines+markers", name=name,
+            name = ", ".join(f"{a}={v}" for a, v in zip(others, key)) or what
+            fig.add_trace(go.Scatter(x=[r[ax] for r in rs], y=[r[col] for r in rs], mode="lines+markers", name=name,
                                      customdata=[r["case"] for r in rs],
-                                     hovertemplate=f"{ax}=%{{x}}<br>time %{{y:.3f}} s<br>case %{{customdata}}<extra>{html.escape(name)}</extra>"))
-        fig.update_layout(title=f"manoeuvre time against {ax}", xaxis_title=ax, yaxis_title="time, s", height=420,
+                                     hovertemplate=f"{ax}=%{{x}}<br>{hover}<br>case %{{customdata}}<extra>{html.escape(name)}</extra>"))
+        fig.update_layout(title=f"{what} against {ax}", xaxis_title=ax, yaxis_title=y_title, height=420,
                           margin=dict(l=60, r=20, t=50, b=50))
         figs.append(fig)
     if not num and ok:
         labels = [", ".join(str(r.get(a)) for a in axes) for r in ok]
-        fig = go.Figure(go.Bar(x=labels, y=[r["time_s"] for r in ok]))
-        fig.update_layout(title="manoeuvre time per case", yaxis_title="time, s", height=420)
+        fig = go.Figure(go.Bar(x=labels, y=[r[col] for r in ok]))
+        fig.update_layout(title=f"{what} per case", yaxis_title=y_title, height=420)
         figs.append(fig)
     return figs
 
@@ -115,7 +138,7 @@ td,th{{border:1px solid #ccc;padding:3px 8px;text-align:right}} th{{background:#
 <p>{len(rows)} cases: {n_ok} solved, {len(bad)} not solved (not plotted, not ranked). Axes: {html.escape(", ".join(axes))}.</p>
 {"".join(parts)}
 <h2>Ranking (solved cases)</h2>
-{_table_html(["rank", "case", *axes, "time_s", "gap_s"], rank)}
+{_table_html(["rank", "case", *axes, "time_s", "gap_s", *(ENERGY_COLUMNS if has_energy(rows) else ())], rank)}
 <h2>Cases that did not solve</h2>
 {_table_html(["case", *axes, "status", "message"], bad) if bad else "<p>none</p>"}
 </body></html>
