@@ -17,7 +17,7 @@ import pytest
 from core import energy as em
 from core import mintime
 from core.energy import EnergyError, EnergyParams, energy_from_dict
-from core.mintime import MinTimeProblem, Scenario
+from core.mintime import MinTimeProblem, Scenario, SolveOptions
 from core.params import ParameterError, load_vehicle, vehicle_from_dict
 from core.track import Track
 from core.trajectory import Trajectory, TrajectoryError
@@ -358,6 +358,44 @@ def test_a_causal_time_bound_only_the_optimal_allocation_meets_is_refused_soon(h
     assert _stages_until_refused(seen) == ["point mass 1.00 mu", "from optimal, eps 0.25",
                                            "checking the time bound: minimum time"]
     assert float(str(info.value).rsplit(": ", 1)[1].rstrip(" s")) > t
+
+
+def test_a_causal_budget_the_optimal_reference_meets_runs_the_causal_starts_uncapped(monkeypatch):
+    """A causal run with a budget: once the optimal-allocation reference (same budget) has solved,
+    the causal starts are not stopped at the check's cap and no causal least-energy lap is solved
+    (on the Norisring at 3 m still running after 6 minutes; the causal rule only constrains the optimal
+    problem further, so the optimal run has passed the only check there is)."""
+    monkeypatch.setattr(MinTimeProblem, "BOUND_CHECK_ITER", 1)
+    budget = 0.08  # binding: the causal minimum-time run uses 0.13 kWh
+    r = MinTimeProblem(Scenario(**HAIRPIN, allocation="causal", energy_kwh=budget)).solve()
+    assert r.stats.status in mintime.OK_STATUSES and r.stats.extra["energy_kwh"] <= budget * (1 + 1e-6)
+    att = [(a["label"], a["status"], a["iterations"]) for a in r.stats.extra["attempts"]]
+    # the reference's own first start is capped (1 iteration) and checked against the optimal least energy
+    assert [a[0] for a in att] == ["optimal: point mass 1.00 mu", "optimal: from the least energy run",
+                                   "from optimal, eps 0.25", "from point mass, eps 0.25"]
+    assert att[0][2] <= 1 and att[1][1] in mintime.OK_STATUSES
+    assert all(st in mintime.OK_STATUSES and its > 1 for _, st, its in att[2:])  # uncapped, both solved
+    assert r.stats.extra["bound_check"]["kind"] == "least energy"
+
+
+@pytest.mark.slow
+def test_a_causal_budget_no_run_can_meet_is_refused_for_the_causal_scenario(monkeypatch):
+    """A causal lap's budget below the optimal allocation's least energy is refused by the optimal
+    reference's check, worded for the causal scenario; with only causal starts (no reference), the
+    check is the optimal allocation's least energy too (not the causal one's)."""
+    monkeypatch.setattr(MinTimeProblem, "BOUND_CHECK_ITER", 20)  # (250 causal iterations here take a minute)
+    oval = _oval()
+    pat = (r"^energy budget 0\.0001 kWh is below the least energy found for \S+ 4wim-2ws causal motors: "
+           r"(0\.0\d{3}) kWh \(minimum energy with optimal allocation, which no causal run undercuts, within")
+    figures = []
+    for opts in (SolveOptions(), SolveOptions(causal_starts=("from-guess",))):
+        seen: list[tuple[str, int]] = []
+        with pytest.raises(EnergyError, match=pat) as info:
+            MinTimeProblem(Scenario(track=oval, limits="motors", ds_m=5.0, allocation="causal", energy_kwh=1e-4,
+                                    options=opts)).solve(progress=lambda p, seen=seen: seen.append((p.stage, p.iteration)))
+        figures.append(float(str(info.value).split(": ")[1].split(" ")[0]))
+        assert _stages_until_refused(seen)[-1] == "checking the energy budget: least energy"
+    assert figures[0] == pytest.approx(figures[1], rel=1e-3)  # the same optimal least energy both ways
 
 
 def test_a_start_that_cannot_reach_the_bound_goes_on_from_the_check_run(hairpin_runs, monkeypatch):

@@ -21,6 +21,9 @@
    start that has not converged after :attr:`MinTimeProblem.BOUND_CHECK_ITER` iterations is
    stopped and the least energy (or the minimum time) solved: a bound below it raises
    :class:`~core.energy.EnergyError` with that figure, otherwise its run is the next start.
+   A causal run's energy budget is checked against the optimal allocation's least energy (no
+   causal run needs less), so once its optimal reference has met the budget the causal starts
+   run uncapped.
 
 The NLP of a structure (grid, vehicle, powertrain, allocation, limits, scheme, options) is
 cached in the process, so repeated solves (warm starts, other mu or v0) skip the build.
@@ -238,6 +241,9 @@ class MinTimeProblem:
         self.bound_known_feasible = False
         """Skip the bound check (:meth:`_check_bound`): the bound is known to be met by some run
         (:meth:`minimum_energy_problem`'s generous time)."""
+        self.reference_of_causal = False
+        """This optimal-allocation problem is the reference of a causal one (:meth:`_optimal_reference`):
+        a bound it refuses is refused for the causal scenario, and the message says so."""
         self.params = scenario.vehicle_params()
         self.powertrain = scenario.powertrain_obj()
         self.wheel_limits = limit_set(scenario.limits, self.params)
@@ -607,7 +613,16 @@ class MinTimeProblem:
         ctx.bound_checked.add(id(self))
         sc = self.scenario
         budget = sc.energy_kwh is not None
-        sub = self.minimum_energy_problem() if budget else MinTimeProblem(sc.replace(time_s=None, energy=True))
+        # a causal budget is checked against the optimal allocation's least energy: the causal rule only
+        # constrains that problem further, so no causal run needs less, and the causal least-energy lap
+        # is a causal solve itself (the Norisring at 3 m: still in it after 6 minutes; docs/pitfalls.md "Energy")
+        via_optimal = budget and sc.allocation == "causal"
+        for_causal = via_optimal or self.reference_of_causal
+        if budget:
+            base = MinTimeProblem(sc.replace(allocation="optimal")) if via_optimal else self
+            sub = base.minimum_energy_problem()
+        else:
+            sub = MinTimeProblem(sc.replace(time_s=None, energy=True))
         what = "least energy" if budget else "minimum time"
         stage = ctx.stage_index
         ctx.n_stages = max(ctx.n_stages, stage + 2)  # the check and a start from its run
@@ -630,13 +645,16 @@ class MinTimeProblem:
                            "wall_s": round(run.stats.wall_s, 4), ("energy_kwh" if budget else "time_s"): figure}
         if not ok or not math.isfinite(figure):
             return None
-        name = sc.label().split(",")[0]
+        # (the causal scenario's name when the figure is the optimal allocation's: the user asked for that one)
+        name = (sc.replace(allocation="causal") if for_causal else sc).label().split(",")[0]
         if budget and sc.energy_kwh < figure:
             raise BoundError(
                 f"energy budget {sc.energy_kwh:g} kWh is below the least energy found for {name}: {figure:.4f} kWh "
-                f"(minimum energy within {sub.scenario.time_s:.1f} s, {self.GENEROUS_TIME_FACTOR:g}x the point-mass time)")
+                f"(minimum energy{' with optimal allocation, which no causal run undercuts,' if for_causal else ''} "
+                f"within {sub.scenario.time_s:.1f} s, {self.GENEROUS_TIME_FACTOR:g}x the point-mass time)")
         if not budget and sc.time_s < figure:
-            raise BoundError(f"time bound {sc.time_s:g} s is below the minimum time found for {name}: {figure:.3f} s")
+            raise BoundError(f"time bound {sc.time_s:g} s is below the minimum time found for {name}: {figure:.3f} s"
+                             + (" (with optimal allocation, which no causal run beats)" if for_causal else ""))
         return run
 
     def _warm_point(self, traj: Trajectory) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
@@ -692,13 +710,15 @@ class MinTimeProblem:
             z0 = guess if isinstance(guess, np.ndarray) else self._pack(guess)
             a = self._continuation(label, z0, ctx, seq, attempts, lam, iter_cap=cap())
             if a is not None and not a.ok and not ctx.stopped() and cap() is not None:
-                run = self._check_bound(ctx)  # raises for a bound no causal run can meet
+                run = self._check_bound(ctx)  # raises for a bound no run of any allocation can meet
                 if run is None or ctx.stopped():
                     return a
-                return self._continuation(f"from the {ctx.bound_check['kind']} run", self._pack(self._guess_from(run)),
-                                          ctx, final, attempts)
-            if a is not None and not a.ok and len(seq) == 1 and not ctx.stopped():  # retry by continuation
+                a = self._continuation(f"from the {ctx.bound_check['kind']} run", self._pack(self._guess_from(run)),
+                                       ctx, final, attempts)
+            elif a is not None and not a.ok and len(seq) == 1 and not ctx.stopped():  # retry by continuation
                 a = self._continuation(f"{label} (retry)", z0, ctx, chain, attempts, lam)
+            if a is not None and a.ok and self.bounded:
+                ctx.bound_checked.add(id(self))  # a causal run meets the bound: later starts are not capped
             return a
 
         finals: list[_Attempt | None] = []
@@ -714,6 +734,13 @@ class MinTimeProblem:
             if name == "from-optimal":
                 ref = self._optimal_reference(ctx, attempts)
                 if ref is not None:
+                    if self.scenario.energy_kwh is not None:
+                        # the optimal allocation meets the budget (its reference, a solved run of the same
+                        # scenario, checked it), so the causal starts run uncapped: the check of a causal
+                        # budget is the optimal allocation's least energy (_check_bound), which that run
+                        # has passed. (A time bound stays capped and checked: the causal minimum time can
+                        # lie above a bound the optimal allocation meets, and it is an ordinary causal solve.)
+                        ctx.bound_checked.add(id(self))
                     finals.append(start("from optimal", self._with_energy(guess_from_trajectory(self.grid, ref))))
             elif name == "from-guess":
                 finals.append(start("from point mass", self.point_mass_guess()))
@@ -724,6 +751,7 @@ class MinTimeProblem:
     def _optimal_reference(self, ctx: _Context, attempts: list) -> Trajectory | None:
         """The optimal-allocation solution of the same scenario (a start for the causal one)."""
         sub = MinTimeProblem(self.scenario.replace(allocation="optimal"))
+        sub.reference_of_causal = True
         sub_attempts: list[_Attempt] = []
         ref = sub._solve_optimal(ctx, None, sub_attempts)
         attempts.extend(replace(a, label=f"optimal: {a.label}") for a in sub_attempts)
