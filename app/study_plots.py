@@ -1,9 +1,11 @@
-"""Plotly figures of a study for the dashboard: manoeuvre time against a swept parameter, and
-where on the road a run's time is won or lost (:mod:`core.study.sensitivity`'s per-node split).
+"""Plotly figures of a study for the dashboard: manoeuvre time (or the battery energy used)
+against a swept parameter, and where on the road a run's time is won or lost
+(:mod:`core.study.sensitivity`'s per-node split).
 
 A case that did not solve (infeasible, failed, timeout, error; spun or left the road in a
-closed-loop study) never appears as a time: it is a cross on a separate strip under the time
-axis, labelled with its status; cases still to come are open grey circles on the same strip.
+closed-loop study) never appears as a time or an energy: it is a cross on a separate strip under
+the value axis, labelled with its status (so is, in an energy figure, a solved case without the
+energy model); cases still to come are open grey circles on the same strip.
 Every point of a case carries its case index as ``customdata`` (the dashboard's click-to-load,
 :mod:`app.dashboard.tabs.study`); the figure is marked ``layout.meta.study``.
 """
@@ -18,6 +20,7 @@ import numpy as np
 import plotly.graph_objects as go
 
 from app.outcome import COLOR
+from app.study_report import QUANTITIES
 
 OK_COLOR = "#0072B2"
 PENDING_COLOR = "#999999"
@@ -45,8 +48,9 @@ def _status_color(status: str) -> str:
 
 def sweep_figure(rows: Sequence[dict], axis: str, *, label: str | None = None, unit: str = "",
                  si_per_unit: float = 1.0, group_by: Sequence[str] = (), pending: Sequence[float] = (),
-                 title: str | None = None, height: int = 360) -> go.Figure:
-    """Manoeuvre time against ``axis`` (its values divided by ``si_per_unit``, shown in ``unit``).
+                 title: str | None = None, height: int = 360, column: str = "time_s") -> go.Figure:
+    """Manoeuvre time (or another result ``column``) against ``axis`` (its values divided by
+    ``si_per_unit``, shown in ``unit``).
 
     Parameters
     ----------
@@ -58,36 +62,48 @@ def sweep_figure(rows: Sequence[dict], axis: str, *, label: str | None = None, u
         The study's other axes: one line per combination of their values.
     pending : sequence of float
         Axis values (SI) of cases not yet finished, drawn on the strip.
+    column : str
+        The result plotted, a key of :data:`app.study_report.QUANTITIES`: ``time_s`` (manoeuvre
+        time) or ``energy_kwh`` (battery energy; a solved case without it goes on the strip as
+        ``no energy``). A point's hover names the other of the two when its case has it.
     """
+    q = QUANTITIES[column]
+    aside = QUANTITIES["energy_kwh" if column == "time_s" else "time_s"]
     label = label or axis
     xt = f"{label} [{unit}]" if unit else label
     by_case = {r.get("case"): r for r in rows}
     rows = [by_case[k] for k in sorted(by_case, key=lambda k: (not isinstance(k, int), k if isinstance(k, int) else 0))]
     others = [a for a in group_by if a != axis]
-    ok = [r for r in rows if row_ok(r) and _is_num(r.get(axis))]
+    ok = [r for r in rows if row_ok(r) and _is_num(r.get(column)) and _is_num(r.get(axis))]
     bad = [r for r in rows if not row_ok(r)]
+    lacking = [r for r in rows if row_ok(r) and not _is_num(r.get(column))]  # solved without this result
     traces: list[go.Scatter] = []
     groups: dict[tuple, list[dict]] = {}
     for r in ok:
         groups.setdefault(tuple(str(r.get(a)) for a in others), []).append(r)
     for g, (key, rs) in enumerate(sorted(groups.items())):
         rs = sorted(rs, key=lambda r: float(r[axis]))
-        name = ", ".join(f"{a} {v}" for a, v in zip(others, key)) or "manoeuvre time"
+        name = ", ".join(f"{a} {v}" for a, v in zip(others, key)) or q.title
+        beside = [f"<br>{aside.short} {aside.text(r[aside.column])}" if _is_num(r.get(aside.column)) else ""
+                  for r in rs]
         traces.append(go.Scatter(
-            x=[float(r[axis]) / si_per_unit for r in rs], y=[float(r["time_s"]) for r in rs], mode="lines+markers",
+            x=[float(r[axis]) / si_per_unit for r in rs], y=[float(r[column]) for r in rs], mode="lines+markers",
             name=name, customdata=[int(r["case"]) for r in rs], marker=dict(size=9, color=LINE_COLORS[g % len(LINE_COLORS)]),
             line=dict(color=LINE_COLORS[g % len(LINE_COLORS)]),
-            hovertemplate=f"{html.escape(xt)} %{{x:.4g}}<br>time %{{y:.3f}} s<br>case %{{customdata}} · click to show"
-                          f"<extra>{html.escape(name)}</extra>"))
-    if bad:
-        xs = [float(r[axis]) / si_per_unit if _is_num(r.get(axis)) else None for r in bad]
-        status = [str(r.get("status") or "failed") for r in bad]
+            **(dict(text=beside) if any(beside) else {}),
+            hovertemplate=f"{html.escape(xt)} %{{x:.4g}}<br>{q.hover}{'%{text}' if any(beside) else ''}"
+                          f"<br>case %{{customdata}} · click to show<extra>{html.escape(name)}</extra>"))
+    off = bad + lacking
+    if off:
+        xs = [float(r[axis]) / si_per_unit if _is_num(r.get(axis)) else None for r in off]
+        status = [str(r.get("status") or "failed") for r in bad] + [f"no {q.short}"] * len(lacking)
         traces.append(go.Scatter(
-            x=xs, y=[0.0] * len(bad), yaxis="y2", mode="markers+text", name="not solved: no time",
-            customdata=[int(r["case"]) for r in bad], text=status, textposition="top center",
+            x=xs, y=[0.0] * len(off), yaxis="y2", mode="markers+text",
+            name=f"not solved: no {q.short}" if not lacking else f"no {q.short}",
+            customdata=[int(r["case"]) for r in off], text=status, textposition="top center",
             textfont=dict(size=10, color=COLOR["failed"]),
             marker=dict(symbol="x", size=11, color=[_status_color(s) for s in status], line=dict(width=1)),
-            hovertemplate=f"{html.escape(xt)} %{{x:.4g}}<br>%{{text}}: no manoeuvre time<br>case %{{customdata}}"
+            hovertemplate=f"{html.escape(xt)} %{{x:.4g}}<br>%{{text}}: no {q.title}<br>case %{{customdata}}"
                           "<extra></extra>"))
     if len(pending):
         traces.append(go.Scatter(
@@ -95,17 +111,17 @@ def sweep_figure(rows: Sequence[dict], axis: str, *, label: str | None = None, u
             name="to come", marker=dict(symbol="circle-open", size=9, color=PENDING_COLOR),
             hovertemplate=f"{html.escape(xt)} %{{x:.4g}}: not solved yet<extra></extra>"))
     n_all = len(rows) + len(pending)
-    head = title or f"manoeuvre time against {label}"
-    sub = f"{len(ok)} solved, {len(bad)} not solved" + (f", {len(pending)} to come" if len(pending) else "") + \
-        f" of {n_all}"
+    head = title or f"{q.title} against {label}"
+    sub = f"{len(ok)} solved" + (f" with {q.short}, {len(lacking)} without" if lacking else "") + \
+        f", {len(bad)} not solved" + (f", {len(pending)} to come" if len(pending) else "") + f" of {n_all}"
     fig = go.Figure(traces)
     fig.update_layout(
         title=dict(text=f"{html.escape(head)}<br><sub>{sub}</sub>", font=dict(size=13)), height=height,
         margin=dict(l=55, r=10, t=55, b=45), template="plotly_white", hovermode="closest",
         xaxis=dict(title=xt, zeroline=False, anchor="y2"),  # ticks under the "no time" strip
-        yaxis=dict(title="time [s]", domain=[0.24, 1.0], zeroline=False),
+        yaxis=dict(title=f"{q.axis} [{q.unit}]", domain=[0.24, 1.0], zeroline=False),
         yaxis2=dict(domain=[0.0, 0.12], range=[-1, 1.6], showticklabels=False, showgrid=False, zeroline=False,
-                    title=dict(text="no time", font=dict(size=10))),
+                    title=dict(text=f"no {q.short}", font=dict(size=10))),
         legend=dict(orientation="h", y=-0.22, font=dict(size=10)), meta={"study": True}, clickmode="event")
     return fig
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import html
 import json
 import os
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -53,9 +54,47 @@ def ranking(axes: list[str], rows: list[dict]) -> list[dict]:
              "gap_s": r["time_s"] - best, **{c: r.get(c) for c in ENERGY_COLUMNS}} for i, r in enumerate(ok)]
 
 
-_PLOTTED = {"time_s": ("manoeuvre time", "time, s", "time %{y:.3f} s"),
-            "energy_kwh": ("battery energy", "net battery energy, kWh", "energy %{y:.4f} kWh")}
-"""The plotted result columns: (title, y axis title, hover text)."""
+@dataclass(frozen=True)
+class Quantity:
+    """A result column of the study table in words and units, as the study figures show it (this
+    report's and the dashboard's Study tab, :func:`app.study_plots.sweep_figure`)."""
+
+    column: str
+    """The results-table column (:data:`core.study.table.RESULT_COLUMNS`)."""
+    title: str
+    """What a figure of it is called (``manoeuvre time``)."""
+    axis: str
+    """Its axis in words, without the unit (``time``)."""
+    unit: str
+    """Its unit (``s``, ``kWh``)."""
+    short: str
+    """One word for it in hover text (``time``)."""
+    digits: int
+    """Decimals shown."""
+
+    @property
+    def y_title(self) -> str:
+        """The report's axis title (``time, s``)."""
+        return f"{self.axis}, {self.unit}"
+
+    @property
+    def hover(self) -> str:
+        """The plotly hover line of a point's y value (``time %{y:.3f} s``)."""
+        return f"{self.short} %{{y:.{self.digits}f}} {self.unit}"
+
+    def text(self, value: float) -> str:
+        """A value with its unit (``0.1200 kWh``)."""
+        return f"{float(value):.{self.digits}f} {self.unit}"
+
+
+QUANTITIES = {q.column: q for q in (
+    Quantity("time_s", "manoeuvre time", "time", "s", "time", 3),
+    Quantity("energy_kwh", "battery energy", "net battery energy", "kWh", "energy", 4),
+    Quantity("regen_kwh", "regenerated energy", "regenerated energy", "kWh", "regen", 4),
+    Quantity("losses_kwh", "motor and inverter losses", "losses", "kWh", "losses", 4),
+)}
+"""The result columns the study figures and the dashboard's case list show (the report plots
+``time_s`` and, with :func:`has_energy`, ``energy_kwh``)."""
 
 
 def figures(axes: list[str], rows: list[dict]) -> list:
@@ -68,10 +107,11 @@ def figures(axes: list[str], rows: list[dict]) -> list:
 
 
 def _figures(axes: list[str], rows: list[dict], col: str) -> list:
-    """The figures of result column ``col`` (one of :data:`_PLOTTED`) of the solved cases that have it."""
+    """The figures of result column ``col`` (a key of :data:`QUANTITIES`) of the solved cases that have it."""
     import plotly.graph_objects as go
 
-    what, y_title, hover = _PLOTTED[col]
+    q = QUANTITIES[col]
+    what, y_title, hover = q.title, q.y_title, q.hover
     ok = [r for r in rows if r.get("ok") and _is_num(r.get(col))]
     figs = []
     num = numeric_axes(axes, rows)

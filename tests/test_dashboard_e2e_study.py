@@ -5,8 +5,9 @@ A small real sweep (hairpin, three friction values, ds 10 m) runs in the dashboa
 three points arrive in the plot; a click on the μ = 0.6 point shows that run in the 3D view (the
 time slider now spans its manoeuvre time) and the run lists; "Where is the time won?" computes
 the per-node sensitivity of the shown run in the worker and plots it; a directory written by
-``torquelab study run --out`` opens and its points load their runs; a sweep of Norisring laps
-is cancelled in its first case. Screenshots go to ``$TORQUELAB_SCREENSHOT_DIR`` if set, else
+``torquelab study run --out`` (with the energy model) opens, its points load their runs, and its
+battery energy is listed in kWh and plotted when chosen (the sweep without energy offers no such
+choice); a sweep of Norisring laps is cancelled in its first case. Screenshots go to ``$TORQUELAB_SCREENSHOT_DIR`` if set, else
 pytest's tmp dir.
 """
 from __future__ import annotations
@@ -51,10 +52,11 @@ def server(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def study_dir(tmp_path_factory):
-    """A finished study written by the command line: two friction values on the hairpin at ds 10 m."""
+    """A finished study written by the command line: two friction values on the hairpin at ds 10 m,
+    with the energy model (no budget)."""
     d = tmp_path_factory.mktemp("cli-study")
     toml = d / "grip.toml"
-    toml.write_text('name = "grip"\ncontinuation = "cold"\n[base]\ntrack = "hairpin"\nds_m = 10.0\n'
+    toml.write_text('name = "grip"\ncontinuation = "cold"\n[base]\ntrack = "hairpin"\nds_m = 10.0\nenergy = true\n'
                     '[axes]\nmu = [0.7, 0.9]\n')
     env = dict(os.environ, TORQUELAB_CACHE=str(d / "cache"))
     r = subprocess.run([sys.executable, "-m", "app.cli", "study", "run", str(toml), "--executor", "serial",
@@ -125,6 +127,7 @@ def test_study_sweep_in_a_browser(server, study_dir, tmp_path):
             pts = _timed_points(page, 3)
             assert [p["x"] for p in pts] == pytest.approx([0.6, 0.8, 1.0])
             assert pts[0]["y"] > pts[1]["y"] > pts[2]["y"]
+            expect(page.get_by_label("Plot", exact=True)).to_be_hidden()  # no energy model: the times alone
             page.wait_for_timeout(500)
             dismiss_notifications(page)
             page.screenshot(path=str(shots / "dashboard-study-sweep.png"), timeout=180_000)
@@ -166,8 +169,23 @@ def test_study_sweep_in_a_browser(server, study_dir, tmp_path):
             pts = _timed_points(page, 2)
             assert [p["x"] for p in pts] == pytest.approx([0.7, 0.9]) and pts[0]["y"] > pts[1]["y"]
             page.mouse.click(pts[1]["px"], pts[1]["py"])
-            expect(page.get_by_text(re.compile(r"showing case 1 \(Friction μ 0\.9\): \d+\.\d{3} s")).first) \
-                .to_be_visible(timeout=30_000)
+            expect(page.get_by_text(re.compile(r"showing case 1 \(Friction μ 0\.9\): \d+\.\d{3} s · "
+                                               r"battery energy \d+\.\d{4} kWh")).first).to_be_visible(timeout=30_000)
+            # its battery energy: listed in kWh, and plotted when chosen (each point the table's figure)
+            from core.study.table import read_table
+
+            energy = [r["energy_kwh"] for r in read_table(study_dir / "results.csv")[1]]
+            assert all(0 < e < 1 for e in energy)
+            expect(page.get_by_text("energy [kWh]", exact=True).first).to_be_visible(timeout=10_000)
+            expect(page.get_by_text(f"{energy[1]:.4f}", exact=True).first).to_be_visible(timeout=10_000)
+            _pick(page, "Plot", "battery energy")
+            page.wait_for_function(f"() => {{ const p = ({POINTS_JS})(); return p && p.filter((q) => q.timed)"
+                                   ".every((q) => q.y < 1); }", timeout=30_000)
+            pts = _timed_points(page, 2)
+            assert [p["x"] for p in pts] == pytest.approx([0.7, 0.9])
+            assert [p["y"] for p in pts] == pytest.approx(energy, abs=1e-9)
+            dismiss_notifications(page)
+            page.screenshot(path=str(shots / "dashboard-study-energy.png"), timeout=180_000)
 
             # Cancel: a sweep of Norisring laps stopped while its first case solves
             _open_tab(page, "Scenario")
@@ -178,6 +196,7 @@ def test_study_sweep_in_a_browser(server, study_dir, tmp_path):
             page.get_by_role("button", name="Cancel sweep").click()
             expect(page.get_by_text(re.compile(r"⏹ cancelled: norisring")).first).to_be_visible(timeout=60_000)
             assert page.get_by_role("button", name="Cancel sweep").is_disabled()
+            expect(page.get_by_label("Plot", exact=True)).to_be_hidden()  # the sweep has no energy case
         finally:
             browser.close()
     assert proc.poll() is None, "the server died"

@@ -1,10 +1,13 @@
 """The dashboard's Study tab without a browser (issue 10 items 5 and 7): sweep requests and their
 refusals, the core.study run behind them (cancel, resume), the sweep plot (a case that did not
 solve is never a time), the tab's logic on stand-in widgets (rows arriving live, a click loading
-the run, opening a study directory) and the worker running a sweep and a sensitivity."""
+the run, opening a study directory; a study of energy budgets: its energy in kWh in the case list,
+the plot and the hover text, never for a case that did not solve, and nothing of it in a study
+without energy) and the worker running a sweep and a sensitivity."""
 from __future__ import annotations
 
 import contextlib
+import shutil
 import threading
 import time
 from pathlib import Path
@@ -29,6 +32,7 @@ from app.dashboard.solvejob import (
 from app.dashboard.tabs.study import (
     ShownStudy,
     StudyTab,
+    case_table,
     case_trajectory_path,
     open_study_dir,
     sweep_request,
@@ -177,6 +181,32 @@ def test_sweep_figure_units_and_groups():
     fig = sweep_figure(rows, "p", label="Motor power", unit="kW", si_per_unit=1000.0, group_by=("pt",))
     assert [list(t.x) for t in fig.data] == [[20.0, 40.0], [20.0, 40.0]]
     assert [t.name for t in fig.data] == ["pt a", "pt b"] and fig.layout.xaxis.title.text == "Motor power [kW]"
+
+
+def test_energy_figure_keeps_cases_without_an_energy_off_the_axis():
+    """The battery energy against the axis: a failed case and a solved case without the energy model
+    are on the strip (never an energy of 0), the hover names kWh and each point's time."""
+    rows = _rows()
+    rows[0]["energy_kwh"], rows[2]["energy_kwh"] = 0.1234, 0.0987
+    rows[1]["energy_kwh"] = 0.5  # a failed case never shows an energy, even with a (stray) figure
+    rows.append({"case": 3, "mu": 0.8, "ok": True, "status": "solved", "time_s": 9.5, "energy_kwh": None})
+    fig = sweep_figure(rows, "mu", label="Friction μ", column="energy_kwh")
+    (line,) = [t for t in fig.data if t.yaxis in (None, "y")]
+    assert list(line.x) == [0.6, 1.0] and list(line.y) == [0.1234, 0.0987] and list(line.customdata) == [0, 2]
+    assert "energy %{y:.4f} kWh" in line.hovertemplate and list(line.text) == ["<br>time 11.100 s", "<br>time 8.700 s"]
+    (strip,) = [t for t in fig.data if t.yaxis == "y2"]
+    assert list(strip.customdata) == [1, 3] and list(strip.text) == ["infeasible", "no energy"]
+    assert list(strip.y) == [0.0, 0.0] and "no battery energy" in strip.hovertemplate
+    assert fig.layout.yaxis.title.text == "net battery energy [kWh]" and fig.layout.yaxis2.title.text == "no energy"
+    assert "battery energy against Friction μ" in fig.layout.title.text
+    assert "2 solved with energy, 1 without, 1 not solved of 4" in fig.layout.title.text
+    # the time figure of the same rows: every solved case, its energy in the hover where it has one
+    fig = sweep_figure(rows, "mu", label="Friction μ")
+    (line,) = [t for t in fig.data if t.yaxis in (None, "y")]
+    assert list(line.customdata) == [0, 3, 2] and list(line.text) == ["<br>energy 0.1234 kWh", "", "<br>energy 0.0987 kWh"]
+    # without energy the hover is as before: no text, no kWh
+    (line,) = [t for t in sweep_figure(_rows(), "mu").data if t.yaxis in (None, "y")]
+    assert line.text is None and "kWh" not in line.hovertemplate
 
 
 def test_sensitivity_figure_integrates_to_the_whole_run():
@@ -369,6 +399,120 @@ def test_opening_a_study_directory_and_its_refusals(tmp_path, mu_study):
     tab.w_dir.value = str(tmp_path / "nope")
     tab.open_dir()
     assert "no such directory" in tab.w_open_msg.content
+
+
+# ----------------------------------------------------------------------------------------
+# a real study of energy budgets (hairpin, 5 m, the study engine) opened in the tab
+# ----------------------------------------------------------------------------------------
+ENERGY = ("energy_kwh", "regen_kwh", "losses_kwh")
+BUDGETS = {"name": "budgets", "base": {"track": "hairpin", "limits": "motors", "ds_m": 5.0},
+           "axes": {"energy_kwh": [0.12, 0.2]}}
+"""A binding budget (0.12 kWh) and a loose one (the minimum time uses about 0.150 kWh)."""
+
+
+@pytest.fixture(scope="module")
+def budget_study(tmp_path_factory):
+    """(directory, a failed case's row, its run's energy): the budgets study, and a case of the same budget axis that
+    did not solve (3 iterations; its run carries energy figures, its row none), from its own study."""
+    from core.study.run import run_study as core_run_study
+    from core.study.spec import study_from_dict
+    from core.study.table import read_table
+
+    root = tmp_path_factory.mktemp("budgets")
+    res = core_run_study(study_from_dict(BUDGETS), root / "s", executor="serial")
+    assert res.ok, read_table(res.table_path)[1]
+    bad = {**BUDGETS, "name": "bad", "base": {**BUDGETS["base"], "options": {"max_iter": 3}},
+           "axes": {"energy_kwh": [0.15]}}
+    (row,) = read_table(core_run_study(study_from_dict(bad), root / "bad", executor="serial").table_path)[1]
+    assert row["status"] == "failed" and all(row[c] is None for c in ENERGY)
+    extra = Trajectory.load(root / "bad" / row["trajectory"]).stats.extra
+    assert extra["energy_kwh"] > 0  # the run has a figure: the tab must not take it from there
+    for f in (root / "bad" / row["trajectory"]).parent.glob(Path(row["trajectory"]).name.split(".")[0] + ".*"):
+        shutil.copy(f, root / "s" / "runs")  # its run beside the others (a click on it loads it)
+    return root / "s", row, extra["energy_kwh"]
+
+
+def _cells(table: str) -> list[list[str]]:
+    return [[c.strip() for c in line.strip("|").split("|")] for line in table.splitlines()]
+
+
+def test_an_energy_study_shows_its_battery_energy_in_kwh(tmp_path, budget_study):
+    d, bad, bad_energy = budget_study
+    tab, _, selected = _tab(tmp_path)
+    tab.w_dir.value = str(d)
+    tab.open_dir()
+    sh = tab.shown
+    assert sh.axis == "axis:energy_kwh" and (sh.label, sh.unit) == ("Energy budget", "kWh")
+    extra = {k: Trajectory.load(d / r["trajectory"]).stats.extra for k, r in sh.rows.items()}
+    energy = {k: e["energy_kwh"] for k, e in extra.items()}
+    assert energy[0] == pytest.approx(0.12, rel=1e-3) and 0.13 < energy[1] < 0.19  # the budget binds, or not
+
+    # the case list: time and the three energy columns in their units, each the run's own figure
+    assert tab.w_cases.visible
+    head, rule, *lines = _cells(tab.w_cases.content)
+    assert head == ["case", "Energy budget [kWh]", "status", "time [s]", "energy [kWh]", "regen [kWh]",
+                    "losses [kWh]"] and set(rule) == {"---"}
+    for k, cells in zip((0, 1), lines):
+        assert cells[:3] == [str(k), f"{sh.rows[k]['axis:energy_kwh']:.4g}", "solved"]
+        assert cells[3] == f"{Trajectory.load(d / sh.rows[k]['trajectory']).duration_s:.3f}"
+        assert cells[4:] == [f"{extra[k][c]:.4f}" for c in ENERGY]
+
+    # the plot: the time first (each point's energy in its hover), then the battery energy chosen
+    assert tab.w_quantity.visible and tab.w_quantity.options == ("manoeuvre time", "battery energy")
+    fig = tab.gui.plots[0].figure
+    (line,) = [t for t in fig.data if t.yaxis in (None, "y")]
+    assert fig.layout.yaxis.title.text == "time [s]"
+    assert list(line.text) == [f"<br>energy {energy[k]:.4f} kWh" for k in (0, 1)]
+    tab.w_quantity.value = "battery energy"
+    tab.w_quantity.cb(None)
+    fig = tab.gui.plots[0].figure
+    (line,) = [t for t in fig.data if t.yaxis in (None, "y")]
+    assert list(line.x) == [0.12, 0.2] and list(line.y) == [energy[0], energy[1]] and list(line.customdata) == [0, 1]
+    assert fig.layout.xaxis.title.text == "Energy budget [kWh]"
+    assert fig.layout.yaxis.title.text == "net battery energy [kWh]" and "kWh" in line.hovertemplate
+    assert "budgets: battery energy against Energy budget" in fig.layout.title.text
+
+    # a click on a point: its time and energy
+    run = tab.show_case(0)
+    assert run is selected[0]
+    assert tab.w_pick_msg.content.endswith(f": {run.traj.duration_s:.3f} s · battery energy {energy[0]:.4f} kWh")
+
+    # a case that did not solve: on the strip, a dash in every figure cell, never 0 or nan
+    sh.rows[2] = {**bad, "case": 2}
+    tab._draw()
+    fig = tab.gui.plots[0].figure
+    (line,) = [t for t in fig.data if t.yaxis in (None, "y")]
+    (strip,) = [t for t in fig.data if t.yaxis == "y2"]
+    assert list(line.customdata) == [0, 1] and list(strip.customdata) == [2] and list(strip.text) == ["failed"]
+    assert list(strip.x) == [0.15]
+    failed = _cells(tab.w_cases.content)[-1]
+    assert failed == ["2", "0.15", "failed", "—", "—", "—", "—"]
+    tab.show_case(2)
+    assert tab.w_pick_msg.content == "showing case 2 (Energy budget 0.15 kWh): failed: no manoeuvre time"
+    # back to the time: the failed case is a cross there too, and its energy nowhere
+    tab.w_quantity.value = "manoeuvre time"
+    tab.w_quantity.cb(None)
+    fig = tab.gui.plots[0].figure
+    assert [list(t.customdata) for t in fig.data] == [[0, 1], [2]]
+    assert f"{bad_energy:.4f}" not in tab.w_cases.content and "nan" not in tab.w_cases.content.lower()
+
+
+def test_a_study_without_energy_shows_times_alone(tmp_path, mu_study):
+    req, _, _, _ = mu_study
+    tab, _, _ = _tab(tmp_path)
+    tab.w_dir.value = req.out
+    tab.open_dir()
+    assert not tab.w_quantity.visible and not tab.w_cases.visible and tab.w_cases.content == ""
+    fig = tab.gui.plots[0].figure
+    assert "manoeuvre time against Friction μ" in fig.layout.title.text and fig.layout.yaxis.title.text == "time [s]"
+    assert all(t.text is None and "kWh" not in t.hovertemplate for t in fig.data)
+    tab.w_quantity.value = "battery energy"  # even if chosen once: no energy, no energy plot
+    tab.w_quantity.cb(None)
+    assert tab.gui.plots[0].figure.layout.yaxis.title.text == "time [s]"
+    tab.show_case(0)
+    assert "kWh" not in tab.w_pick_msg.content
+    # the case list itself, asked for, has empty energy cells (no energy model), never 0
+    assert {c for line in _cells(case_table(tab.shown))[2:] for c in line[4:]} == {"—"}
 
 
 def test_sensitivity_button_refuses_without_a_solved_run(tmp_path):

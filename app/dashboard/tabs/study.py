@@ -8,6 +8,12 @@ see where on the road the shown run's time is won or lost.
   arrives as it finishes and the plot (:func:`app.study_plots.sweep_figure`) grows; a case that
   did not solve is a cross on the "no time" strip, never a time. Cancel stops the running solve.
 * **Open**: a directory written by ``torquelab study run --out DIR`` is shown the same way.
+* **Energy**: when a solved case has the battery energy it used (the energy model: the Scenario
+  tab's energy setting, or an opened study's ``energy`` / ``energy_kwh`` cases), a **Plot** choice
+  shows the energy against the axis instead of the time, and a list of the cases gives time and
+  energy in their units (:func:`case_table`; a case that did not solve has no energy, never 0).
+  The cases keep the study's order: energies are compared only at equal time, so there is no
+  energy ranking. Without such a case the tab shows the time alone, as before.
 * **Click a point**: that case's run is added to the run store and shown in the 3D view and
   the plots (the session's own ``select_run``). The click is read in the browser by a small
   script (:data:`PICK_SCRIPT`: viser 1.1 has no plotly events) and sent back through a hidden
@@ -39,6 +45,7 @@ from app.dashboard.solvejob import (
     sweep_values,
 )
 from app.dashboard.tabs.base import Tab
+from core.validation import is_number
 
 log = logging.getLogger(__name__)
 
@@ -46,6 +53,10 @@ PICK_LABEL = "tl-study-pick"
 SENSITIVITY_CHANNELS = ("time_density_spm", "d_time_d_mu_local")
 """The sample channels of a sensitivity result (``torquelab sensitivity --out``, ``app.recording``)."""
 OK_STATUSES = ("solved", "acceptable")
+PLOT_CHOICES = ("time_s", "energy_kwh")
+"""The result columns the plot offers (:data:`app.study_report.QUANTITIES`), the first by default."""
+RESULT_AXES = {"axis:energy_kwh": ("Energy budget", "kWh"), "axis:time_s": ("Time bound", "s")}
+"""Words and unit of an opened study's axis named like a result column (:func:`core.study.table.axis_column`)."""
 STEPS = {"mu": 0.05, "v0_kmh": 5.0, "vehicle.mass_kg": 50.0, "vehicle.motor_power_max_w": 1.0,
          "vehicle.motor_torque_max_nm": 10.0}
 """Arrow step of the From / To fields, per parameter (GUI units)."""
@@ -124,7 +135,8 @@ class ShownStudy:
     """A sweep's values (SI), to show the cases still to come."""
     rows: dict[int, dict] = field(default_factory=dict)
     """Results-table rows by case index."""
-    title: str = ""
+    name: str = ""
+    """The study's name (the track for a sweep): the plot's title starts with it."""
 
     def pending(self) -> list[float]:
         have = [r.get(self.axis) for r in self.rows.values()]
@@ -132,12 +144,47 @@ class ShownStudy:
                 if not any(isinstance(h, (int, float)) and math.isclose(float(h), v, rel_tol=1e-9, abs_tol=1e-12)
                            for h in have)]
 
-    def figure(self):
-        from app.study_plots import sweep_figure
+    def has_energy(self) -> bool:
+        """Whether a solved case has its battery energy (:func:`app.study_report.has_energy`)."""
+        from app.study_report import has_energy
 
+        return has_energy(list(self.rows.values()))
+
+    def figure(self, column: str = "time_s"):
+        """The plot of result ``column`` (one of :data:`PLOT_CHOICES`) against the axis."""
+        from app.study_plots import sweep_figure
+        from app.study_report import QUANTITIES
+
+        title = f"{self.name}: {QUANTITIES[column].title} against {self.label}" if self.name else None
         return sweep_figure(list(self.rows.values()), self.axis, label=self.label, unit=self.unit,
                             si_per_unit=self.si_per_unit, group_by=self.group_by, pending=self.pending(),
-                            title=self.title or None)
+                            title=title, column=column)
+
+    def axis_value(self, row: dict) -> str:
+        """A row's axis value in the axis's unit, without the unit (``0.6``; empty without one)."""
+        v = row.get(self.axis)
+        return f"{float(v) / self.si_per_unit:.4g}" if is_number(v) else ""
+
+
+def case_table(shown: ShownStudy) -> str:
+    """The shown study's cases as a markdown table (case order): the axis value, status, manoeuvre
+    time and the energy columns (:data:`core.study.table.ENERGY_COLUMNS`) with their units in the
+    header; a cell without a figure (a case that did not solve, or without the energy model) is
+    a dash, never 0 or nan."""
+    from app.study_report import QUANTITIES
+    from core.study.table import ENERGY_COLUMNS
+
+    axis = f"{shown.label} [{shown.unit}]" if shown.unit else shown.label
+    cols = [QUANTITIES[c] for c in ("time_s", *ENERGY_COLUMNS)]
+    head = "| case | " + " | ".join([esc(axis), "status", *(f"{q.short} [{q.unit}]" for q in cols)]) + " |"
+    lines = [head, "|" + "---|" * (3 + len(cols))]
+    for k in sorted(shown.rows):
+        r = shown.rows[k]
+        ok = bool(r.get("ok"))
+        cells = [f"{float(r[q.column]):.{q.digits}f}" if ok and is_number(r.get(q.column)) else "—" for q in cols]
+        status = esc(str(r.get("status") or "error"))
+        lines.append(f"| {k} | {shown.axis_value(r) or '—'} | {status} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def sweep_request(base, parameter_label: str, lo: float, hi: float, n: float, continuation: str,
@@ -177,9 +224,10 @@ def open_study_dir(text: str) -> ShownStudy:
     num = numeric_axes(axes, rows)
     axis = num[0] if num else "case"
     p = SWEEP_PARAMETERS.get(axis)
-    shown = ShownStudy(directory=d.resolve(), axis=axis, label=p.label if p else axis, unit=p.unit if p else "",
+    label, unit = (p.label, p.unit) if p else RESULT_AXES.get(axis, (axis, ""))
+    shown = ShownStudy(directory=d.resolve(), axis=axis, label=label, unit=unit,
                        si_per_unit=p.si_per_unit if p else 1.0, group_by=tuple(a for a in axes if a != axis),
-                       title=f"{meta.get('name') or d.name}: manoeuvre time against {p.label if p else axis}")
+                       name=str(meta.get("name") or d.name))
     shown.rows = {int(r["case"]): r for r in rows if isinstance(r.get("case"), int)}
     return shown
 
@@ -231,6 +279,8 @@ class StudyTab(Tab):
 
     # construction --------------------------------------------------------------------
     def build(self) -> None:
+        from app.study_report import QUANTITIES
+
         gui = self.gui
         gui.add_markdown("Sweep one parameter around the **Scenario** tab's settings (track, powertrain, "
                          "allocation, speed, μ, step, limits, energy). Click a point to show that run.")
@@ -247,7 +297,12 @@ class StudyTab(Tab):
         self.w_cancel = gui.add_button("Cancel sweep", icon="x", disabled=True, hint="cancel this browser's sweep")
         self.w_progress = gui.add_progress_bar(0.0, visible=False, animated=True)
         self.w_status = gui.add_markdown("")
+        self.w_quantity = gui.add_dropdown("Plot", tuple(QUANTITIES[c].title for c in PLOT_CHOICES),
+                                           initial_value=QUANTITIES[PLOT_CHOICES[0]].title, visible=False,
+                                           hint="what the plot shows against the swept parameter (offered when "
+                                                "a solved case has the energy model)")
         self.w_plots = gui.add_folder(None)
+        self.w_cases = gui.add_markdown("", visible=False)
         self.w_pick_msg = gui.add_markdown("")
         self.w_dir = gui.add_text("Study directory", "", hint="a directory written by torquelab study run --out DIR")
         self.w_open = gui.add_button("Open study", icon="folder-open")
@@ -260,6 +315,7 @@ class StudyTab(Tab):
         self.w_pick = gui.add_text(PICK_LABEL, "")
 
         self.w_param.on_update(lambda e: self._on_param())
+        self.w_quantity.on_update(lambda e: self._draw())
         self.w_run.on_click(lambda e: self.run_sweep())
         self.w_cancel.on_click(lambda e: self.cancel())
         self.w_open.on_click(lambda e: self.open_dir())
@@ -307,8 +363,7 @@ class StudyTab(Tab):
             return
         p = req.sweep
         self.shown = ShownStudy(directory=Path(req.out), axis=p.name, label=p.label, unit=p.unit,
-                                si_per_unit=p.si_per_unit, values=req.values, title=f"{req.base.track_label or req.base.track}: "
-                                f"manoeuvre time against {p.label}")
+                                si_per_unit=p.si_per_unit, values=req.values, name=req.base.track_label or req.base.track)
         joined = s.dash.jobs.join(req, s.client_id)
         self.job = joined if joined is not None else s.dash.submit(req, owner=s.client_id)
         self.w_pick_msg.content = ""
@@ -368,16 +423,29 @@ class StudyTab(Tab):
             return
         sh.rows = {int(r["case"]): r for r in rows if isinstance(r.get("case"), int)}
 
+    @property
+    def column(self) -> str:
+        """The result column the plot shows (the time unless the study has energy and it is chosen)."""
+        from app.study_report import QUANTITIES
+
+        return next((c for c in PLOT_CHOICES if QUANTITIES[c].title == self.w_quantity.value), PLOT_CHOICES[0]) \
+            if self.w_quantity.visible else PLOT_CHOICES[0]
+
     def _draw(self) -> None:
         sh = self.shown
         if sh is None:
             return
-        key = (id(sh), tuple(sorted((k, str(r.get("status")), r.get("time_s")) for k, r in sh.rows.items())),
-               tuple(sh.pending()))
+        energy = sh.has_energy()
+        self.w_quantity.visible = energy
+        column = self.column
+        key = (id(sh), column, tuple(sorted((k, str(r.get("status")), r.get("time_s"), r.get("energy_kwh"))
+                                            for k, r in sh.rows.items())), tuple(sh.pending()))
         if key == self._drawn:
             return
         self._drawn = key
-        fig = sh.figure()
+        self.w_cases.content = case_table(sh) if energy else ""
+        self.w_cases.visible = energy
+        fig = sh.figure(column)
         if self.w_plot is None:
             with self.w_plots:
                 self.w_plot = self.gui.add_plotly(fig, config=PLOT_CONFIG, aspect=1.1)
@@ -410,6 +478,7 @@ class StudyTab(Tab):
 
     def show_case(self, case: int) -> Run | None:
         """Load case ``case`` of the shown study into the run store and show it (3D view, plots)."""
+        from app.study_report import QUANTITIES
         from core.trajectory import Trajectory
 
         s = self.session
@@ -423,13 +492,16 @@ class StudyTab(Tab):
             self.w_pick_msg.content = error_md(user_message(exc))
             return None
         row = sh.rows[case]
-        v = row.get(sh.axis)
-        where = f"{sh.label} {float(v) / sh.si_per_unit:.4g} {sh.unit}".rstrip() if isinstance(v, (int, float)) else ""
+        value = sh.axis_value(row)
+        where = f"{sh.label} {value} {sh.unit}".rstrip() if value else ""
         # the run lists name the case by its value (the store keys runs by scenario, not by label)
         traj = replace(traj, label=" · ".join(x for x in (traj.label or f"case {case}", where) if x))
         run = s.dash.store.add(traj, origin="study")
-        res = f"{float(row['time_s']):.3f} s" if row.get("ok") and isinstance(row.get("time_s"), (int, float)) \
+        time_s, energy = QUANTITIES["time_s"], QUANTITIES["energy_kwh"]
+        res = time_s.text(row["time_s"]) if row.get("ok") and is_number(row.get("time_s")) \
             else f"{row.get('status') or 'failed'}: no manoeuvre time"
+        if row.get("ok") and is_number(row.get("energy_kwh")):
+            res += f" · {energy.title} {energy.text(row['energy_kwh'])}"
         self.w_pick_msg.content = f"showing case {case}" + (f" ({esc(where)})" if where else "") + f": {esc(res)}"
         s.select_run(run, s.default_compares(run))
         return run
@@ -512,4 +584,5 @@ class StudyTab(Tab):
             self._show_sens(run.key, traj)
 
 
-__all__ = ["StudyTab", "ShownStudy", "sweep_request", "open_study_dir", "case_trajectory_path", "PICK_SCRIPT"]
+__all__ = ["StudyTab", "ShownStudy", "sweep_request", "open_study_dir", "case_trajectory_path", "case_table",
+           "PICK_SCRIPT"]
