@@ -9,7 +9,10 @@ is reported as "no answer within S s" instead of stalling the run:
 * **hairpin, time bound 8.5 s** (the fastest run takes 9.128 s): refused with the minimum time found;
 * **hairpin, causal, time bound 9.2 s** (the optimal allocation meets it, the causal does not);
 * **Norisring 10 m, budget 0.05 kWh** (the least energy found is about 0.147 kWh): refused;
-* **Norisring 10 m, budget 0.3 kWh**: feasible, about a fifth of the unconstrained use.
+* **Norisring 10 m, budget 0.3 kWh**: feasible, about a fifth of the unconstrained use;
+* **Norisring 10 m, causal, budget 0.05 kWh**: refused (no causal run needs less than the optimal
+  allocation's least energy);
+* **Norisring 10 m, causal, budget 1.2 kWh**: feasible, about 0.78 x the causal lap's unconstrained use (1.54 kWh).
 
 ``--before REF`` also runs every case with the code of git revision REF (``benchmarks/_baseline.py``),
 interleaved with this code's, so the change is measured in the same run. ``--write`` records the
@@ -39,6 +42,8 @@ CASES = (
     ("hairpin causal, time bound 9.2 s", dict(track="hairpin", allocation="causal", time_s=9.2)),
     ("norisring 10 m, budget 0.05 kWh", dict(track="norisring", ds_m=10.0, energy_kwh=0.05)),
     ("norisring 10 m, budget 0.3 kWh", dict(track="norisring", ds_m=10.0, energy_kwh=0.3)),
+    ("norisring 10 m causal, budget 0.05 kWh", dict(track="norisring", ds_m=10.0, allocation="causal", energy_kwh=0.05)),
+    ("norisring 10 m causal, budget 1.2 kWh", dict(track="norisring", ds_m=10.0, allocation="causal", energy_kwh=1.2)),
 )
 
 _SOLVE = r"""
@@ -109,7 +114,8 @@ def main() -> int:
             "",
             "A budget or time bound is checked when the first start has not converged after "
             "`MinTimeProblem.BOUND_CHECK_ITER` iterations; a far budget on a closed lap starts from a speed guess "
-            "within it (docs/pitfalls.md \"Energy\").",
+            "within it; a causal run's budget is checked against the optimal allocation's least energy, and once "
+            "its optimal reference meets the budget the causal starts are not capped (docs/pitfalls.md \"Energy\").",
             END, ""])
         write_section(ROOT / "docs" / "benchmarks.md", block, BEGIN, END)
         print("wrote docs/benchmarks.md")
