@@ -378,6 +378,26 @@ def test_a_causal_budget_the_optimal_reference_meets_runs_the_causal_starts_unca
     assert r.stats.extra["bound_check"]["kind"] == "least energy"
 
 
+def test_a_causal_warm_start_stopped_at_the_cap_goes_on_once_the_optimal_reference_meets_the_budget(monkeypatch):
+    """A causal budget run warm-started from a run that uses more (a Pareto front's neighbour): its
+    start stopped at the cap is continued, uncapped, once the optimal reference has met the budget;
+    no causal start begins again from a least-energy run (on the Norisring at 8 m a front's budget
+    point took over 8 minutes that way)."""
+    acct = MinTimeProblem(Scenario(**HAIRPIN, allocation="causal", energy=True)).solve()
+    assert acct.stats.status in mintime.OK_STATUSES and acct.stats.extra["energy_kwh"] > 0.1
+    monkeypatch.setattr(MinTimeProblem, "BOUND_CHECK_ITER", 3)
+    budget = 0.08
+    r = MinTimeProblem(Scenario(**HAIRPIN, allocation="causal", energy_kwh=budget)).solve(warm_start=acct)
+    assert r.stats.status in mintime.OK_STATUSES and r.stats.extra["energy_kwh"] <= budget * (1 + 1e-6)
+    att = [(a["label"], a["status"], a["iterations"]) for a in r.stats.extra["attempts"]]
+    labels = [a[0] for a in att]
+    assert labels[0] == "warm start, eps 0.25" and att[0][2] <= 3 and att[0][1] not in mintime.OK_STATUSES
+    assert labels[-1] == "warm start (continued), eps 0.25" and att[-1][1] in mintime.OK_STATUSES and att[-1][2] > 3
+    # between them only the optimal reference (its own first start capped and checked, 3 iterations being
+    # too few for it too); no causal start from a least-energy run
+    assert all(lb.startswith("optimal: ") for lb in labels[1:-1]) and len(labels) > 2
+
+
 @pytest.mark.slow
 def test_a_causal_budget_no_run_can_meet_is_refused_for_the_causal_scenario(monkeypatch):
     """A causal lap's budget below the optimal allocation's least energy is refused by the optimal

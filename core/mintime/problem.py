@@ -23,7 +23,7 @@
    :class:`~core.energy.EnergyError` with that figure, otherwise its run is the next start.
    A causal run's energy budget is checked against the optimal allocation's least energy (no
    causal run needs less), so once its optimal reference has met the budget the causal starts
-   run uncapped.
+   run uncapped (a causal start stopped at the cap first has the reference solved, then goes on).
 
 The NLP of a structure (grid, vehicle, powertrain, allocation, limits, scheme, options) is
 cached in the process, so repeated solves (warm starts, other mu or v0) skip the build.
@@ -706,9 +706,33 @@ class MinTimeProblem:
         def cap() -> int | None:  # the bound check's cap until this problem's bound is checked
             return self.BOUND_CHECK_ITER if self.bounded and id(self) not in ctx.bound_checked else None
 
+        refs: list[Trajectory | None] = []
+
+        def reference() -> Trajectory | None:  # the optimal reference, solved once
+            if not refs:
+                refs.append(self._optimal_reference(ctx, attempts))
+                if refs[0] is not None and self.scenario.energy_kwh is not None:
+                    # the optimal allocation meets the budget (its reference, a solved run of the same
+                    # scenario, checked it), so the causal starts run uncapped: the check of a causal
+                    # budget is the optimal allocation's least energy (_check_bound), which that run
+                    # has passed. (A time bound stays capped and checked: the causal minimum time can
+                    # lie above a bound the optimal allocation meets, and it is an ordinary causal solve.)
+                    ctx.bound_checked.add(id(self))
+            return refs[0]
+
         def start(label: str, guess, lam=None, seq=final) -> _Attempt | None:
             z0 = guess if isinstance(guess, np.ndarray) else self._pack(guess)
             a = self._continuation(label, z0, ctx, seq, attempts, lam, iter_cap=cap())
+            if (a is not None and not a.ok and not ctx.stopped() and cap() is not None
+                    and self.scenario.energy_kwh is not None and not refs):
+                # a causal budget whose start stopped at the cap (a Pareto front's warm start from a
+                # neighbour with a larger budget, say; causal starts take hundreds of iterations, 346-865
+                # on the Norisring): the optimal reference decides (one optimal solve; it raises for a
+                # budget no optimal run, so no causal run, can meet) and the start goes on uncapped
+                if reference() is not None and not ctx.stopped():
+                    a = self._continuation(f"{label} (continued)", a.z, ctx, final, attempts)
+                if a is None or a.ok or ctx.stopped() or cap() is None:
+                    return a
             if a is not None and not a.ok and not ctx.stopped() and cap() is not None:
                 run = self._check_bound(ctx)  # raises for a bound no run of any allocation can meet
                 if run is None or ctx.stopped():
@@ -732,15 +756,8 @@ class MinTimeProblem:
             if ctx.stopped():
                 break
             if name == "from-optimal":
-                ref = self._optimal_reference(ctx, attempts)
+                ref = reference()
                 if ref is not None:
-                    if self.scenario.energy_kwh is not None:
-                        # the optimal allocation meets the budget (its reference, a solved run of the same
-                        # scenario, checked it), so the causal starts run uncapped: the check of a causal
-                        # budget is the optimal allocation's least energy (_check_bound), which that run
-                        # has passed. (A time bound stays capped and checked: the causal minimum time can
-                        # lie above a bound the optimal allocation meets, and it is an ordinary causal solve.)
-                        ctx.bound_checked.add(id(self))
                     finals.append(start("from optimal", self._with_energy(guess_from_trajectory(self.grid, ref))))
             elif name == "from-guess":
                 finals.append(start("from point mass", self.point_mass_guess()))
