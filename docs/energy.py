@@ -65,12 +65,15 @@ def _summary(fronts) -> list[str]:
 
 
 def _gap(fronts) -> str:
-    d = {f.name: f for f in fronts}
-    if "optimal" not in d or "axle-diff" not in d or not d["optimal"].solved or not d["axle-diff"].solved:
+    """The fast ends of the causal rule and of axle motors against the optimal allocation's."""
+    d = {f.name: f for f in fronts if f.solved}
+    if "optimal" not in d:
         return ""
-    o, a = d["optimal"].solved[0], d["axle-diff"].solved[0]
-    return (f"Torque vectoring against axle motors at the fast end: {a.time_s - o.time_s:.3f} s "
-            f"({o.energy_kwh:.4f} kWh against {a.energy_kwh:.4f} kWh).")
+    o = d["optimal"].solved[0]
+    words = {"axle-diff": "Torque vectoring against axle motors", "causal": "The causal rule against free torques"}
+    return " ".join(f"{words[n]} at the fast end: {d[n].solved[0].time_s - o.time_s:+.3f} s "
+                    f"({d[n].solved[0].energy_kwh:.4f} kWh against {o.energy_kwh:.4f} kWh)."
+                    for n in ("axle-diff", "causal") if n in d)
 
 
 def main() -> int:
@@ -85,7 +88,7 @@ def main() -> int:
                     dict(names=("optimal", "causal", "axle-diff"))),
         "norisring": (Scenario(track="norisring", ds_m=args.ds_norisring, limits="motors"), len(NORI_FRACTIONS) + 1,
                       f"Norisring lap, {args.ds_norisring:g} m steps (closed)",
-                      dict(names=("optimal", "axle-diff"), fractions=NORI_FRACTIONS)),
+                      dict(names=("optimal", "causal", "axle-diff"), fractions=NORI_FRACTIONS)),
     }
     results, data = {}, {}
     for key, (sc, n, _title, kw) in cases.items():
@@ -157,7 +160,9 @@ def main() -> int:
         f"energy within {MinTimeProblem.GENEROUS_TIME_FACTOR:g}x the point-mass time (or the minimum time) is solved, "
         "a bound below it is refused with",
         "that figure, otherwise the solve goes on from that run; a closed lap whose budget its point-mass guess",
-        "exceeds starts from that guess capped in speed (docs/pitfalls.md \"Energy\").",
+        "exceeds starts from that guess capped in speed. A causal run's budget is checked against the optimal",
+        "allocation's least energy (the causal rule only constrains that problem further): once the run's optimal",
+        "reference, solved with the same budget, meets it, the causal starts go on uncapped (docs/pitfalls.md \"Energy\").",
         "Outputs along s: `battery_energy_j`, `state_of_energy_kwh`, per wheel `motor_torque_nm`,",
         "`brake_torque_nm`, `traction_energy_j`, `regen_energy_j`, `loss_energy_j`, `brake_energy_j`.",
         "",
@@ -173,8 +178,8 @@ def main() -> int:
         "least energy is negative (the car can end slower and harvest); budgets must be positive, so the hairpin",
         "fronts stop at 2 % of the unconstrained use. The Norisring fronts take budgets of "
         + " and ".join(f"{f:g}" for f in NORI_FRACTIONS) + " x the unconstrained use",
-        "(optimal allocation and axle motors only, to keep the page's generation short; `torquelab pareto` runs",
-        "all three fronts with a minimum-energy end on any track).",
+        "(no minimum-energy end, to keep the page's generation short; `torquelab pareto` runs the fronts with one",
+        "on any track).",
         "",
     ]
     for key, (_sc, _n, title, _kw) in cases.items():

@@ -25,6 +25,8 @@ def test_page_and_data_agree():
     data = json.loads(DATA.read_text())
     for key in ("hairpin", "norisring"):
         assert f"figures/energy_front_{key}.html" in text
+        # the chart: optimal, causal and axle-differential fronts on one chart, for both tracks
+        assert [f["name"] for f in data[key]["fronts"]] == ["optimal", "causal", "axle-diff"], key
         assert (ROOT / "docs" / "figures" / f"energy_front_{key}.html").exists()
         for f in data[key]["fronts"]:
             pts = [p for p in f["points"] if p["ok"]]
