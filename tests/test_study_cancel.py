@@ -37,6 +37,8 @@ def test_cancel_stops_the_study_and_writes_no_row_for_the_stopped_case(tmp_path)
     res2 = core_run_study(st, tmp_path / "s", executor="serial", cancel=stop2, case_progress=case_progress)
     assert res2.cancelled and res2.n_run == 0 and max(its) < 10
     assert [r["case"] for r in read_table(tmp_path / "s" / "results.csv")[1]] == [0]
+    # nor a file: the stopped case left no "failed" trajectory in runs/ (it is rerun, not a failure)
+    assert not list((tmp_path / "s" / "runs").glob("*.failed.*"))
     # resumed without a cancel: the two missing cases run, none is duplicated
     res3 = core_run_study(st, tmp_path / "s", executor="serial")
     assert res3.ok and res3.n_run == 2

@@ -185,3 +185,21 @@ def test_every_result_column_is_in_the_docs_column_list():
     md = (ROOT / "docs" / "studies.md").read_text()
     listed = md.split("`results.csv` columns:", 1)[1].split("**CSV, not Parquet**", 1)[0]
     assert [c for c in RESULT_COLUMNS if f"`{c}`" not in listed] == []
+
+
+def test_a_bound_no_run_can_meet_is_a_refused_row(tmp_path):
+    """A case whose time bound is below the minimum time is 'refused' with the solver's one line
+    (as `torquelab solve --json` says), not an 'error' with an exception's class name."""
+    from core.study.run import run_study
+    from core.study.spec import Axis, Study
+    from core.study.table import read_table
+
+    st = Study(name="refused", base=(("track", "hairpin"), ("ds_m", 5.0), ("limits", "motors")),
+               axes=(Axis("time_s", (8.5, 9.3)),), continuation="cold")
+    res = run_study(st, tmp_path / "s", executor="serial")
+    assert not res.ok
+    _, rows = read_table(tmp_path / "s" / "results.csv")
+    low, ok = rows
+    assert low["status"] == "refused" and low["ok"] is False
+    assert low["message"].startswith("time bound 8.5 s is below the minimum time found for hairpin")
+    assert ok["status"] in ("solved", "acceptable") and ok["energy_kwh"] is not None

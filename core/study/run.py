@@ -55,6 +55,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from core.energy import BoundError
+
 from .spec import Case, Study, StudyError
 from .table import ENERGY_COLUMNS, ResultsTable, axis_column, columns, compact
 
@@ -225,7 +227,8 @@ def _solve_case(task: dict[str, Any], root: Path, runs: Path, sc, h: str, progre
         traj.save(path)
         _remember(path, traj)
         row["trajectory"] = str(path.relative_to(root))
-    else:  # kept for inspection, under a name the cache never reads
+    elif fields["status"] != "cancelled":  # kept for inspection, under a name the cache never reads
+        # (a cancelled case is no result: no row, no file; a rerun runs it, docs/studies.md)
         failed = path.with_name(path.stem + ".failed.npz")
         traj.save(failed)
         row["trajectory"] = str(failed.relative_to(root))
@@ -744,8 +747,12 @@ def run_study(study: Study, out: str | os.PathLike, *, executor: str = "pool", w
                     row = {"case": case.index, "status": "error", "ok": False, "scenario_hash": case.scenario_hash,
                            "message": "the worker process died"}
                 except Exception as exc:  # any failure of one case is that case's row
-                    row = {"case": case.index, "status": "error", "ok": False, "scenario_hash": case.scenario_hash,
-                           "message": f"{type(exc).__name__}: {' '.join(str(exc).split())}"[:300]}
+                    # a bound no run can meet is refused (as `torquelab solve --json` says), not an error
+                    refused = isinstance(exc, BoundError)
+                    row = {"case": case.index, "status": "refused" if refused else "error", "ok": False,
+                           "scenario_hash": case.scenario_hash,
+                           "message": (' '.join(str(exc).split()) if refused
+                                       else f"{type(exc).__name__}: {' '.join(str(exc).split())}")[:300]}
                 if stopped() and row.get("status") in ("cancelled", "error"):
                     continue  # stopped (or broken while stopping), not a result: no row, a rerun runs the case
                 row.update({axis_column(k): v for k, v in case.values})  # (a time_s axis: axis:time_s)
