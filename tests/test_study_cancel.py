@@ -62,6 +62,9 @@ def test_a_causal_solve_cancelled_in_its_optimal_reference_stage_is_a_cancelled_
         progress=progress, cancel=stop)
     assert stages and not any("eps" in s for s in stages)  # stopped in the reference stage (the causal ones have an eps)
     assert traj.stats.status == "cancelled" and len(traj["s_m"]) > 0
+    # the message says where it stopped (the reference iterated), not "before the solver started"
+    assert traj.stats.message.startswith("cancelled before any causal start, after ")
+    assert "of the optimal reference" in traj.stats.message and traj.stats.iterations >= 1
 
 
 def test_a_study_that_fails_while_a_case_runs_kills_its_pool_and_returns_at_once(tmp_path):

@@ -519,9 +519,14 @@ class MinTimeProblem:
             cands = [a for a in finals if a is not None] or \
                 [a for a in attempts if np.size(a.z) == tr.n_variables]
             best = cands[-1] if cands else None
-        if best is None:  # stopped before anything ran
+        if best is None:  # stopped before anything of this NLP ran
             z0 = self._pack(self.point_mass_guess())
             best = self._stopped_attempt("initial guess", z0, opt.gamma0_eps, ctx, 0, 0.0)
+            if attempts:  # only the causal one's optimal reference ran: say so (it did iterate)
+                its = sum(a.iterations for a in attempts)
+                best = replace(best, label=attempts[-1].label,
+                               message=f"{best.status} before any causal start, after {its} iteration{'' if its == 1 else 's'} "
+                                       "of the optimal reference; the samples are the initial guess")
         if ctx.cancelled:
             best = replace(best, status="cancelled")
         elif ctx.timed_out and not best.ok:  # the limit's words, not the last attempt's (say, a capped first start)
