@@ -121,7 +121,7 @@ def report(args: argparse.Namespace) -> int:
             "wall_s"]
     if args.json:
         out.result({"study": meta.get("name"), "dir": str(d), "report": str(path), "axes": axes, "rows": rows,
-                    "ranking": ranking(axes, rows)})
+                    "ranking": ranking(axes, rows, meta)})
         return cliutil.EXIT_OK
     widths = [max(len(c), *(len(_fmt(r.get(c))) for r in rows)) if rows else len(c) for c in cols]
     lines = ["  ".join(c.rjust(w) for c, w in zip(cols, widths))]

@@ -45,13 +45,34 @@ def has_energy(rows: list[dict]) -> bool:
     return any(r.get("ok") and _is_num(r.get("energy_kwh")) for r in rows)
 
 
-def ranking(axes: list[str], rows: list[dict]) -> list[dict]:
-    """Solved cases, fastest first, with the gap to the fastest (s) and the energy columns
-    (:data:`core.study.table.ENERGY_COLUMNS`, None for a case without the energy model)."""
-    ok = sorted((r for r in rows if r.get("ok") and _is_num(r.get("time_s"))), key=lambda r: r["time_s"])
-    best = ok[0]["time_s"] if ok else 0.0
-    return [{"rank": i + 1, "case": r["case"], **{a: r.get(a) for a in axes}, "time_s": r["time_s"],
-             "gap_s": r["time_s"] - best, **{c: r.get(c) for c in ENERGY_COLUMNS}} for i, r in enumerate(ok)]
+def minimises_energy(row: dict, meta: dict | None = None) -> bool:
+    """Whether a case minimised the battery energy (a time bound: an ``axis:time_s`` value, or a
+    ``time_s`` in the study's base) rather than the time."""
+    if "axis:time_s" in row:
+        return _is_num(row.get("axis:time_s"))
+    return _is_num(((meta or {}).get("base") or {}).get("time_s"))
+
+
+def ranking(axes: list[str], rows: list[dict], meta: dict | None = None) -> list[dict]:
+    """Solved cases by what each minimised: the minimum-time cases fastest first, with the gap to
+    the fastest (``gap_s``), then the minimum-energy cases (a time bound: their time is the bound)
+    least energy first, with the gap to the least (``gap_kwh``); ``objective`` says which. With
+    the energy columns (:data:`core.study.table.ENERGY_COLUMNS`, None for a case without the
+    energy model). ``meta``: the study's description (:func:`load_results`; its base may hold the
+    time bound)."""
+    ok = [r for r in rows if r.get("ok")]
+    t_rows = sorted((r for r in ok if not minimises_energy(r, meta) and _is_num(r.get("time_s"))),
+                    key=lambda r: r["time_s"])
+    e_rows = sorted((r for r in ok if minimises_energy(r, meta) and _is_num(r.get("energy_kwh"))),
+                    key=lambda r: r["energy_kwh"])
+    out = []
+    for kind, group, col, gap in (("time", t_rows, "time_s", "gap_s"), ("energy", e_rows, "energy_kwh", "gap_kwh")):
+        best = group[0][col] if group else 0.0
+        out += [{"rank": i + 1, "objective": kind, "case": r["case"], **{a: r.get(a) for a in axes},
+                 "time_s": r["time_s"], "gap_s": r["time_s"] - best if kind == "time" else None,
+                 "gap_kwh": r["energy_kwh"] - best if kind == "energy" else None,
+                 **{c: r.get(c) for c in ENERGY_COLUMNS}} for i, r in enumerate(group)]
+    return out
 
 
 @dataclass(frozen=True)
@@ -165,7 +186,8 @@ def write_report(directory: str | os.PathLike, path: str | os.PathLike | None = 
     parts = []
     for i, f in enumerate(figs):
         parts.append(f.to_html(full_html=False, include_plotlyjs=(i == 0) and (True if plotlyjs == "inline" else "cdn"), config={"displaylogo": False}))
-    rank = ranking(axes, rows)
+    rank = ranking(axes, rows, meta)
+    by_energy = any(r["objective"] == "energy" for r in rank)
     bad = [r for r in rows if not r.get("ok")]
     title = html.escape(str(meta.get("name", d.name)))
     n_ok = sum(1 for r in rows if r.get("ok"))
@@ -177,8 +199,9 @@ td,th{{border:1px solid #ccc;padding:3px 8px;text-align:right}} th{{background:#
 <p>{html.escape(str(meta.get("description", "")))}</p>
 <p>{len(rows)} cases: {n_ok} solved, {len(bad)} not solved (not plotted, not ranked). Axes: {html.escape(", ".join(axes))}.</p>
 {"".join(parts)}
-<h2>Ranking (solved cases)</h2>
-{_table_html(["rank", "case", *axes, "time_s", "gap_s", *(ENERGY_COLUMNS if has_energy(rows) else ())], rank)}
+<h2>Ranking (solved cases{": minimum-time cases by time, then minimum-energy cases (a time bound) by energy" if by_energy else ""})</h2>
+{_table_html(["rank", *(["objective"] if by_energy else []), "case", *axes, "time_s", "gap_s", *(["gap_kwh"] if by_energy else []),
+              *(ENERGY_COLUMNS if has_energy(rows) else ())], rank)}
 <h2>Cases that did not solve</h2>
 {_table_html(["case", *axes, "status", "message"], bad) if bad else "<p>none</p>"}
 </body></html>

@@ -103,13 +103,17 @@ def test_compiled_section_shows_the_same_solves_and_a_gain():
 
 
 def test_bounds_section_headlines():
-    """benchmarks/bounds.py: this code refuses the three bounds no run meets with the figure and
-    solves the far budget; every case of the baseline code is on the page beside it."""
+    """benchmarks/bounds.py: this code refuses the four bounds no run meets with the figure and
+    solves the far budgets (the causal one within it); every case of the baseline code is on the page beside it."""
     sec = _sections()["bounds"]
     rows = [ln.split(" | ") for ln in sec.splitlines() if ln.startswith("| ") and " | this checkout | " in ln]
-    assert len(rows) == 4
+    assert len(rows) == 6
     answers = {r[0].lstrip("| "): r[3] for r in rows}
-    for case in ("hairpin, time bound 8.5 s", "hairpin causal, time bound 9.2 s", "norisring 10 m, budget 0.05 kWh"):
+    for case in ("hairpin, time bound 8.5 s", "hairpin causal, time bound 9.2 s", "norisring 10 m, budget 0.05 kWh",
+                 "norisring 10 m causal, budget 0.05 kWh"):
         assert re.match(r"refused: .* below the (minimum time|least energy) found .*: [0-9.]+ (s|kWh)", answers[case])
+    assert "causal motors" in answers["norisring 10 m causal, budget 0.05 kWh"]  # worded for the causal scenario
     assert answers["norisring 10 m, budget 0.3 kWh"].startswith("solved: ")
-    assert len([ln for ln in sec.splitlines() if ln.startswith("| ") and "---" not in ln]) == 1 + 8  # header + both codes
+    m = re.match(r"solved: [0-9.]+ s, ([0-9.]+) kWh", answers["norisring 10 m causal, budget 1.2 kWh"])
+    assert m and float(m.group(1)) <= 1.2 + 5e-5
+    assert len([ln for ln in sec.splitlines() if ln.startswith("| ") and "---" not in ln]) == 1 + 12  # header + both codes

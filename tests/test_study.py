@@ -125,14 +125,14 @@ def _cmp(rows_a, rows_b, tol=1e-4):
 def test_a_time_bound_axis_keeps_its_bound_and_the_time_found_apart(tmp_path):
     """An axis named like a result column (``time_s``: the time bound of minimum-energy cases) has
     the column ``axis:time_s``: the header names ``time_s`` once, the row keeps the bound and the
-    time found; a refused bound is an error row with no time; no d_time_* for minimum energy."""
+    time found; a refused bound is a refused row with no time; no d_time_* for minimum energy."""
     st = study_from_dict({"name": "bounds", "base": {"track": "hairpin", "limits": "motors", "ds_m": 10.0},
                           "axes": {"time_s": [9.0, 10.5]}})
     res = run_study(st, tmp_path / "t", executor="serial")
     header, rows = read_table(res.table_path)
     assert header.count("time_s") == 1 and header[1] == "axis:time_s"
     refused, ok = rows
-    assert refused["axis:time_s"] == 9.0 and refused["status"] == "error" and refused["time_s"] is None
+    assert refused["axis:time_s"] == 9.0 and refused["status"] == "refused" and refused["time_s"] is None
     assert "below the minimum time found" in refused["message"]
     assert ok["axis:time_s"] == 10.5 and ok["ok"] and ok["time_s"] == pytest.approx(10.5, rel=1e-6)
     assert ok["d_time_d_mu"] is None and "_objective" not in ok

@@ -203,3 +203,24 @@ def test_a_bound_no_run_can_meet_is_a_refused_row(tmp_path):
     assert low["status"] == "refused" and low["ok"] is False
     assert low["message"].startswith("time bound 8.5 s is below the minimum time found for hairpin")
     assert ok["status"] in ("solved", "acceptable") and ok["energy_kwh"] is not None
+
+
+def test_a_time_bound_study_is_ranked_by_energy(tmp_path):
+    """Minimum-energy cases (a time_s axis) are ranked by the energy they minimised, not by their
+    time, which is the bound itself; the report says so."""
+    from app.study_report import load_results, ranking, write_report
+    from core.study.run import run_study
+    from core.study.spec import Axis, Study
+
+    st = Study(name="bounds", base=(("track", "hairpin"), ("ds_m", 5.0), ("limits", "motors")),
+               axes=(Axis("time_s", (9.3, 9.8)),), continuation="cold")
+    assert run_study(st, tmp_path / "s", executor="serial").ok
+    meta, axes, rows = load_results(tmp_path / "s")
+    rank = ranking(axes, rows, meta)
+    assert [r["objective"] for r in rank] == ["energy", "energy"]
+    # the looser bound needs less energy: it comes first, though its time is the longer
+    assert [r["axis:time_s"] for r in rank] == [9.8, 9.3] and rank[0]["energy_kwh"] < rank[1]["energy_kwh"]
+    assert rank[0]["gap_kwh"] == 0.0 and rank[1]["gap_kwh"] == rank[1]["energy_kwh"] - rank[0]["energy_kwh"]
+    assert rank[0]["gap_s"] is None
+    html = write_report(tmp_path / "s", tmp_path / "r.html", plotlyjs="cdn").read_text()
+    assert "then minimum-energy cases (a time bound) by energy" in html and "<th>gap_kwh</th>" in html
