@@ -66,7 +66,7 @@ def ranking(axes: list[str], rows: list[dict], meta: dict | None = None) -> list
     e_rows = sorted((r for r in ok if minimises_energy(r, meta) and _is_num(r.get("energy_kwh"))),
                     key=lambda r: r["energy_kwh"])
     out = []
-    for kind, group, col, gap in (("time", t_rows, "time_s", "gap_s"), ("energy", e_rows, "energy_kwh", "gap_kwh")):
+    for kind, group, col in (("time", t_rows, "time_s"), ("energy", e_rows, "energy_kwh")):
         best = group[0][col] if group else 0.0
         out += [{"rank": i + 1, "objective": kind, "case": r["case"], **{a: r.get(a) for a in axes},
                  "time_s": r["time_s"], "gap_s": r["time_s"] - best if kind == "time" else None,
