@@ -140,6 +140,10 @@ def main() -> int:
     if old:
         summary += (f"; with the code of {old[1]} in the same run: {_goal(runs['before', 'budget'], base)}; no budget: "
                     f"{_goal(acct, base)} against {_goal(runs['before', 'energy'], base)} before")
+    # the other reading of the "against the unconstrained lap": the lap whose energy is the
+    # unconstrained use (the same NLP without the budget), rather than the lap without the energy model
+    summary += (f". The same budget run against the lap of the energy model without a budget (the lap whose energy "
+                f"is the unconstrained use): {_goal(bud, acct)}")
     print(table)
     print(summary + f"; load {load0:.1f} -> {load1:.1f}")
     if args.write:
