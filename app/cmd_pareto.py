@@ -6,6 +6,9 @@ neighbour; one front per configuration (``--fronts``: optimal and causal allocat
 with open differentials) on one plotly chart (``--html``); ``--save-runs DIR`` keeps every run
 (``torquelab serve --example DIR`` shows them, with the front in the Plots tab). ``--json`` ends stdout with one JSON
 object holding every front's points. Exit 1 if any front has no solved point beyond its first.
+``--check`` / ``--no-check``: also solve each budget from the scenario's own default starts and
+keep the faster run (default: on for the causal and axle-diff fronts, off for optimal;
+core.study.pareto.check_by_default).
 """
 from __future__ import annotations
 
@@ -73,6 +76,13 @@ def register(subparsers) -> None:
     p.add_argument("--vehicle", default="mintime2014", metavar="NAME|TOML", help="vehicle preset or TOML (default: %(default)s)")
     p.add_argument("--v0-kmh", type=cliutil.positive_float, default=100.0, metavar="KMH",
                    help="speed at the start of an open manoeuvre, km/h (default: %(default)s)")
+    p.add_argument("--check", action=argparse.BooleanOptionalAction, default=None,
+                   help="also solve each budget from the scenario's own default starts (a plain `torquelab solve`) "
+                        "and keep the faster run, the next point's start: the warm-started chain finds local "
+                        "optima (default: on for causal and axle-diff, whose chains were up to 40 and 8 ms slower "
+                        "than plain solves on the hairpin, off for optimal; one more solve per budget: hairpin at "
+                        "5 m, 4 points 4.7 -> 11.0 s causal, 2.7 -> 4.0 s axle-diff, 2.6 -> 3.8 s optimal; "
+                        "10 points 6.1 -> 23.2 s, 3.7 -> 8.3 s, 3.7 -> 8.0 s)")
     p.add_argument("--max-wall-s", type=cliutil.positive_float, metavar="S", help="wall-time limit per front")
     p.add_argument("--html", metavar="FILE.html", help="write the front chart (self-contained HTML)")
     p.add_argument("--save-runs", metavar="DIR",
@@ -114,7 +124,8 @@ def run(args: argparse.Namespace) -> int:
     # saved after it; leaving the block raises cliutil.Cancelled (exit 130 / 143, app.cli.main)
     with cliutil.cancellable() as cancel, cliutil.progress(f"pareto {base.track_name}", enabled=not args.json) as bar:
         fronts = pareto_fronts(base, names=args.fronts, n_points=args.points, slow_factor=args.slow_factor,
-                               progress=bar, max_wall_s=args.max_wall_s, on_run=save, cancel=cancel)
+                               progress=bar, max_wall_s=args.max_wall_s, on_run=save, cancel=cancel,
+                               check=args.check)
     data = [f.to_dict() for f in fronts]
     fields = {"track": base.track_name, "ds_m": args.ds_m, "limits": args.limits, "fronts": data,
               "total_wall_s": sum(f.wall_s for f in fronts)}
@@ -128,6 +139,7 @@ def run(args: argparse.Namespace) -> int:
         pts = ", ".join(f"{p.energy_kwh:.4f} kWh {p.time_s:.3f} s" for p in f.solved)
         lines.append(f"{f.name}: {len(f.solved)}/{len(f.points)} points solved in {f.wall_s:.1f} s"
                      f"{'' if f.monotone else ' (NOT monotone)'}: {pts}")
+        lines.append(f"  {_check_text(f)}")
     if "html" in fields:
         lines.append(f"saved {fields['html']}")
     if args.save_runs is not None:
@@ -142,6 +154,24 @@ def run(args: argparse.Namespace) -> int:
         return cliutil.EXIT_FAILURE
     out.result(fields, text="\n".join(lines))
     return cliutil.EXIT_OK
+
+
+def _check_text(front) -> str:
+    """What the check did for a front (or, without it, what its points are)."""
+    c = front.extra.get("check") or {}
+    if not c.get("enabled"):
+        return ("unchecked: the budgets are local optima of a warm-started chain (each from its neighbour); "
+                "--check re-solves each from the default starts")
+    if not c["checked"]:
+        return "check: no budget point checked"
+    n = f"{c['checked']} budget point{'s' if c['checked'] != 1 else ''}"
+    if not c["improved"]:
+        return f"check: {n} re-solved from the default starts, none faster"
+    gains = ", ".join(f"{q['budget_kwh']:.4f} kWh: {q['time_s']:.3f} s, "
+                      + ("the chain's run did not solve" if q["gain_s"] is None else f"{q['gain_s']:.3f} s faster")
+                      for q in c["improved_points"])
+    return (f"check: {n} re-solved from the default starts, {c['improved']} faster "
+            f"than the warm-started chain ({gains}; the faster runs kept, each the next point's start)")
 
 
 SAVED_RUN = re.compile(r"^(?:[a-z0-9-]+)-\d{2}\.(?:npz|json)$")

@@ -527,6 +527,51 @@ def test_the_front_starts_at_the_least_energy_at_the_minimum_time():
     assert a.energy_kwh < 0.9 * m["energy_kwh"]  # the minimum-time run's own energy: a dominated point
     assert a.iterations == m["iterations"] + m["fast_end_iterations"]
     assert f.monotone and all(p.time_s > a.time_s and p.energy_kwh < a.energy_kwh for p in f.solved[1:])
+    assert f.extra["check"] == {"enabled": False} and not any(p.checked for p in f.points)  # optimal: unchecked
+    assert a.start == "minimum time" and all(p.start == "neighbour" for p in f.points[1:])
+
+
+def test_the_causal_front_is_checked_against_plain_solves():
+    """The warm-started chain finds local optima, and the causal NLP has many: on the hairpin at
+    5 m with 4 points the unchecked chain ended at 9.696 s with 0.0020 kWh where a plain solve of
+    that budget (``torquelab solve --energy-kwh``) gets 9.656 s. A causal front is checked by
+    default: each budget is also solved from the default starts and the faster run kept, so no
+    point is slower than a plain solve at its budget, and the record says which points the check
+    improved."""
+    from core.study.pareto import CHECK_TIME_REL, pareto_front
+
+    sc = Scenario(**HAIRPIN, allocation="causal")
+    f = pareto_front(sc, n_points=4, name="causal")
+    assert len(f.solved) == 4 and f.monotone
+    budgets = f.points[1:]
+    plain = [MinTimeProblem(sc.replace(energy_kwh=p.budget_kwh)).solve() for p in budgets]
+    assert all(r.stats.status in mintime.OK_STATUSES for r in plain)
+    for p, r in zip(budgets, plain):  # (unchecked: 9.489 s against 9.480 s at 0.0351 kWh, 9.696 against 9.656)
+        assert p.time_s <= r.duration_s + 1e-3, (p.budget_kwh, p.time_s, r.duration_s)
+    assert f.extra["check"]["enabled"] and f.extra["check"]["checked"] == len(budgets)
+    for p, r in zip(budgets, plain):
+        assert p.checked and p.ok
+        assert p.default_time_s == pytest.approx(r.duration_s, abs=1e-6)  # the check's run is that plain solve
+        assert p.time_s == (p.default_time_s if p.start == "default" else p.neighbour_time_s)
+        assert (p.start == "default") == (p.neighbour_time_s > p.default_time_s * (1 + CHECK_TIME_REL))
+    better = [p for p in budgets if p.start == "default"]
+    assert better  # this front has points where the chain's branch was slower (0.0351 and 0.0020 kWh)
+    rec = f.extra["check"]
+    assert rec["improved"] == len(better)
+    assert [q["budget_kwh"] for q in rec["improved_points"]] == [p.budget_kwh for p in better]
+    for q, p in zip(rec["improved_points"], better):
+        assert q["gain_s"] == pytest.approx(p.neighbour_time_s - p.time_s) and q["gain_s"] > 0
+    assert rec["max_gain_s"] == max(q["gain_s"] for q in rec["improved_points"])
+
+
+def test_the_causal_and_axle_fronts_are_checked_by_default():
+    """(The optimal chain never missed a plain solve by more than 1e-7 s on the hairpin; the causal
+    one by up to 40 ms, the axle-diff one by up to 8 ms.)"""
+    from core.study.pareto import FRONTS, check_by_default
+
+    sc = Scenario(**HAIRPIN)
+    assert {n: check_by_default(sc.replace(powertrain=pt, allocation=a)) for n, (pt, a) in FRONTS.items()} == \
+        {"optimal": False, "causal": True, "axle-diff": True}
 
 
 def test_pareto_arguments_are_checked_before_solving():

@@ -91,6 +91,32 @@ def test_pareto_hairpin_front(tmp_path):
     assert "optimal" in text and "axle-diff" in text and "plotly" in text
 
 
+@pytest.mark.slow
+def test_pareto_check_in_the_json_and_the_text(tmp_path):
+    """The causal front is checked by default (each budget also solved from the default starts, the
+    faster run kept), the optimal one not; the JSON records both, the text says what the check did
+    or that the unchecked points are local optima of a warm-started chain."""
+    r = cli("pareto", "--track", "hairpin", "--points", "3", "--fronts", "causal,optimal", "--json", tmp_path=tmp_path)
+    assert r.returncode == 0, r.stderr
+    fronts = {f["name"]: f for f in json.loads(r.stdout.strip().splitlines()[-1])["fronts"]}
+    c = fronts["causal"]
+    assert c["check"]["enabled"] and c["check"]["checked"] == 2
+    assert c["check"]["improved"] == sum(p["start"] == "default" for p in c["points"])
+    for p in c["points"][1:]:
+        assert p["ok"] and p["default_status"] in ("solved", "acceptable") and p["start"] in ("neighbour", "default")
+        assert p["time_s"] <= min(p["default_time_s"], p["neighbour_time_s"]) * (1 + 1e-6)
+    o = fronts["optimal"]
+    assert o["check"] == {"enabled": False} and all(p["default_time_s"] is None for p in o["points"])
+    text = cli("pareto", "--track", "hairpin", "--ds", "10", "--points", "2", "--fronts", "optimal", tmp_path=tmp_path)
+    assert text.returncode == 0, text.stderr
+    assert "local optima of a warm-started chain" in text.stdout and "--check re-solves" in text.stdout
+    checked = cli("pareto", "--track", "hairpin", "--ds", "10", "--points", "2", "--fronts", "optimal", "--check",
+                  "--json", tmp_path=tmp_path)
+    assert checked.returncode == 0, checked.stderr
+    f = json.loads(checked.stdout.strip().splitlines()[-1])["fronts"][0]
+    assert f["check"]["enabled"] and f["check"]["checked"] == 1 and f["points"][1]["default_time_s"] > 0
+
+
 def test_pareto_figure_draws_only_solved_points():
     from app.energy_plots import pareto_figure
 

@@ -12,6 +12,15 @@ it over (one axis ``energy_kwh`` per chain) without changing the result.
 Several configurations on one chart (:func:`pareto_fronts`): optimal and causal allocation and
 axle motors with open differentials; at equal energy the time gap between the optimal and the
 axle-differential fronts is what torque vectoring is worth.
+
+The check (``check``, on by default for causal and axle-diff fronts): the warm-started chain finds local optima,
+and the causal NLP has many; following its neighbour a point can stay on a slower branch than a
+plain solve of its budget finds (the causal hairpin at 5 m, 4 points: 9.696 s at 0.0020 kWh where
+``torquelab solve --energy-kwh 0.0020`` gets 9.656 s; the figure depended on the number of points).
+With the check each budget is also solved from the scenario's own default starts (a plain
+``MinTimeProblem(...).solve()``, as ``torquelab solve`` does: for causal, the optimal reference
+and the point-mass start) and the faster solved run is kept; the next point is warm-started from
+it. Each point records which run it is (:attr:`FrontPoint.start`) and the other run's time.
 """
 from __future__ import annotations
 
@@ -32,6 +41,25 @@ and how they split the torque between the wheels (on the hairpin at 5 m the mini
 used 0.150 kWh, a run 0.03 ms slower 0.123 kWh), so the minimum-time run's own energy is one of
 many and would put a dominated point at the front's fast end (lexicographic: time first, then
 energy; found by a user walkthrough, 2026-12-24)."""
+
+def check_by_default(scenario: Scenario) -> bool:
+    """Whether a front checks its budgets when ``check`` is ``None``: causal allocation and axle
+    motors with open differentials yes, free torques of four motors (the optimal front) no.
+
+    Measured on the hairpin at 5 m (motor limits): the unchecked causal chain was up to 40 ms slower
+    than a plain solve (4 points: 9.696 s against 9.656 s at 0.0020 kWh), the axle-diff chain up to
+    8 ms (10 points: 9.615 s against 9.607 s at 0.0386 kWh); the optimal chain never more than
+    1e-7 s (12 checked points). The check costs one plain solve per budget: 4 points 4.7 -> 11.0 s
+    causal, 2.7 -> 4.0 s axle-diff (optimal 2.6 -> 3.8 s); 10 points 6.1 -> 23.2 s, 3.7 -> 8.3 s
+    (3.7 -> 8.0 s), on a shared 2-core machine.
+    """
+    return scenario.allocation == "causal" or scenario.powertrain == "axle-diff"
+
+
+CHECK_TIME_REL = 1e-6
+"""The check keeps the plain solve's run only if it is faster than the warm-started one by more than
+this (relative; the optimal hairpin's plain and warm-started runs differ by 2e-8 to 5e-8 s: IPOPT's
+tolerance, not another branch)."""
 
 FRONTS = {"optimal": ("4wim-2ws", "optimal"), "causal": ("4wim-2ws", "causal"), "axle-diff": ("axle-diff", "optimal")}
 """Named configurations of a front chart: (powertrain, allocation)."""
@@ -56,7 +84,31 @@ class FrontPoint:
     iterations: int
     """IPOPT iterations of this point."""
     wall_s: float
-    """Wall time of this point, s."""
+    """Wall time of this point, s (with the check, both solves)."""
+    start: str = "neighbour"
+    """Which run the point is: ``"neighbour"`` (warm-started from the previous point), ``"default"``
+    (the check's plain solve from the scenario's own starts was faster, by more than
+    :data:`CHECK_TIME_REL`), ``"minimum time"`` (the
+    fast end, warm-started from the minimum-time run)."""
+    neighbour_time_s: float | None = None
+    """With the check: the warm-started run's time, s (NaN: it did not solve); ``None``: not checked."""
+    default_time_s: float | None = None
+    """With the check: the plain solve's time, s (NaN: it did not solve); ``None``: not checked."""
+    default_status: str | None = None
+    """With the check: the plain solve's status (``"refused"``: its budget check refused the budget,
+    ``"skipped"``: the wall-time limit came first); ``None``: not checked."""
+
+    @property
+    def checked(self) -> bool:
+        """The check's plain solve ran for this point (whether or not it solved)."""
+        return self.default_status not in (None, "skipped")
+
+    @property
+    def gain_s(self) -> float:
+        """Time the check saved at this point, s (0 when the neighbour's run was kept or no check ran)."""
+        if self.start != "default" or self.neighbour_time_s is None:
+            return 0.0
+        return self.neighbour_time_s - self.time_s if math.isfinite(self.neighbour_time_s) else math.nan
 
     @property
     def ok(self) -> bool:
@@ -96,20 +148,35 @@ class ParetoFront:
     def to_dict(self) -> dict:
         return {"name": self.name, "label": self.label, "minimum_energy_kwh": self.minimum_energy_kwh,
                 "slow_time_s": self.slow_time_s, "wall_s": self.wall_s, "monotone": self.monotone,
-                "points": [{**p.__dict__, "ok": p.ok} for p in self.points], **self.extra}
+                "points": [{**p.__dict__, "ok": p.ok, "gain_s": p.gain_s} for p in self.points], **self.extra}
 
 
-def _point(traj, budget, wall) -> FrontPoint:
+def _point(traj, budget, wall, **kw) -> FrontPoint:
     x = traj.stats.extra
     return FrontPoint(budget, traj.duration_s, float(x.get("energy_kwh", math.nan)), float(x.get("regen_kwh", math.nan)),
-                      float(x.get("losses_kwh", math.nan)), traj.stats.status, traj.stats.iterations, wall)
+                      float(x.get("losses_kwh", math.nan)), traj.stats.status, traj.stats.iterations, wall, **kw)
+
+
+def _ok_time(traj) -> float:
+    return traj.duration_s if traj.stats.status in OK_STATUSES else math.nan
+
+
+def _check_summary(points) -> dict:
+    """``front.extra["check"]``: how many budget points the check solved and which it improved, by how much."""
+    checked = [p for p in points if p.checked]
+    better = [p for p in checked if p.start == "default"]
+    gains = [p.gain_s for p in better if math.isfinite(p.gain_s)]
+    return {"enabled": True, "checked": len(checked), "improved": len(better),
+            "improved_points": [{"budget_kwh": p.budget_kwh, "time_s": p.time_s, "neighbour_time_s": p.neighbour_time_s,
+                                 "gain_s": p.gain_s if math.isfinite(p.gain_s) else None} for p in better],
+            "max_gain_s": max(gains, default=0.0)}
 
 
 def pareto_front(base: Scenario, n_points: int = 10, slow_factor: float = 1.3, name: str | None = None,
                  progress: Callable[[float, str], None] | None = None, max_wall_s: float | None = None,
                  fractions: tuple[float, ...] | None = None,
                  on_run: Callable[[str, int, Trajectory], None] | None = None,
-                 cancel: threading.Event | None = None) -> ParetoFront:
+                 cancel: threading.Event | None = None, check: bool | None = None) -> ParetoFront:
     """Time against energy for one scenario by the epsilon-constraint method.
 
     Parameters
@@ -134,7 +201,13 @@ def pareto_front(base: Scenario, n_points: int = 10, slow_factor: float = 1.3, n
         save them (``torquelab pareto --save-runs``); not called for a run stopped by ``cancel``.
     cancel : threading.Event, optional
         Set it to stop: the running solve stops at its next IPOPT iteration and no further point
-        is solved; the front returned holds the points solved before (the stopped run is not one).
+        is solved; the front returned holds the points solved before (the stopped run is not one;
+        a point stopped during its check is not one either).
+    check : bool, optional
+        Also solve each budget from the scenario's own default starts (a plain
+        ``MinTimeProblem(...).solve()``) and keep the faster solved run, the next point's warm
+        start (``front.extra["check"]``, :attr:`FrontPoint.start`); one more solve per budget.
+        ``None`` (default): :func:`check_by_default` (causal and axle-diff fronts on, optimal off).
 
     Returns
     -------
@@ -151,6 +224,8 @@ def pareto_front(base: Scenario, n_points: int = 10, slow_factor: float = 1.3, n
     base = base.replace(energy=True, energy_kwh=None, time_s=None)
     name = name or f"{base.powertrain}/{base.allocation}"
     total = n_points + 1
+    if check is None:
+        check = check_by_default(base)
 
     def left():
         return None if not math.isfinite(deadline) else max(deadline - time.monotonic(), 1.0)
@@ -181,15 +256,16 @@ def pareto_front(base: Scenario, n_points: int = 10, slow_factor: float = 1.3, n
                                      "fast_end_iterations": least.stats.iterations}
         if least.stats.status in OK_STATUSES and least.stats.extra["energy_kwh"] <= fast.stats.extra["energy_kwh"]:
             anchor = replace(least, stats=replace(least.stats, iterations=least.stats.iterations + fast.stats.iterations))
-    points = [_point(anchor, None, time.monotonic() - t0)]
+    points = [_point(anchor, None, time.monotonic() - t0, start="minimum time")]
     if on_run is not None:
         on_run(name, 0, anchor)
+    extra["check"] = {"enabled": False} if not check else _check_summary([])
     if not points[0].ok:
         return ParetoFront(name, base.label(), tuple(points), math.nan, math.nan, time.monotonic() - t_start, extra)
     e0, t_fast = points[0].energy_kwh, points[0].time_s
     if fractions is not None:
         return _chain(base, name, points, fast, [f * e0 for f in sorted(fractions, reverse=True)], math.nan,
-                      math.nan, extra, t_start, deadline, say, on_run, cancel)
+                      math.nan, extra, t_start, deadline, say, on_run, cancel, check)
     say(1, "least energy")
     t_slow = slow_factor * t_fast
     t0 = time.monotonic()
@@ -208,32 +284,63 @@ def pareto_front(base: Scenario, n_points: int = 10, slow_factor: float = 1.3, n
     # budgets must be positive (an open manoeuvre can end slower than it started and harvest energy)
     lo = max(e_low, 0.02 * e0) if e0 > 0 else e_low
     budgets = [e0 - (e0 - lo) * i / (n_points - 1) for i in range(1, n_points)]
-    return _chain(base, name, points, fast, budgets, e_low, t_slow, extra, t_start, deadline, say, on_run, cancel)
+    return _chain(base, name, points, fast, budgets, e_low, t_slow, extra, t_start, deadline, say, on_run, cancel,
+                  check)
 
 
 def _chain(base, name, points, fast, budgets, e_low, t_slow, extra, t_start, deadline, say, on_run=None,
-           cancel=None) -> ParetoFront:
-    """Solve the budgets in order, each warm-started from the last solved point."""
+           cancel=None, check=False) -> ParetoFront:
+    """Solve the budgets in order, each warm-started from the last solved point (with ``check``
+    also from the default starts, the faster solved run kept)."""
 
     def left():
         return None if not math.isfinite(deadline) else max(deadline - time.monotonic(), 1.0)
 
+    def stopped() -> bool:
+        return cancel is not None and cancel.is_set()
+
     warm = fast
     for i, b in enumerate(budgets):
-        if time.monotonic() > deadline or b <= 0 or (cancel is not None and cancel.is_set()):
+        if time.monotonic() > deadline or b <= 0 or stopped():
             break
         say(2 + i, f"budget {b:.4f} kWh")
         t0 = time.monotonic()
-        traj = MinTimeProblem(base.replace(energy=False, energy_kwh=b)).solve(warm_start=warm, max_wall_s=left(),
-                                                                              cancel=cancel)
-        if cancel is not None and cancel.is_set():
+        problem = MinTimeProblem(base.replace(energy=False, energy_kwh=b))
+        traj = problem.solve(warm_start=warm, max_wall_s=left(), cancel=cancel)
+        if stopped():
             break
-        points.append(_point(traj, b, time.monotonic() - t0))
+        kw = {}
+        if check:
+            say(2 + i, f"budget {b:.4f} kWh: check from the default starts")
+            kept, kw = _checked(base, b, traj, deadline, left, cancel)
+            if stopped():
+                break  # a point stopped during its check is not on the front
+            traj = kept
+        points.append(_point(traj, b, time.monotonic() - t0, **kw))
         if on_run is not None:
             on_run(name, 2 + i, traj)
         if traj.stats.status in OK_STATUSES:
             warm = traj
+    if check:
+        extra["check"] = _check_summary(points)
     return ParetoFront(name, base.label(), tuple(points), e_low, t_slow, time.monotonic() - t_start, extra)
+
+
+def _checked(base, budget, traj, deadline, left, cancel) -> tuple[Trajectory, dict]:
+    """The check of one budget: a plain solve from the scenario's default starts (as ``torquelab
+    solve`` does), the faster solved of it and the warm-started ``traj``, and the point's record."""
+    t_warm = _ok_time(traj)
+    if time.monotonic() > deadline:
+        return traj, {"neighbour_time_s": t_warm, "default_time_s": math.nan, "default_status": "skipped"}
+    try:
+        plain = MinTimeProblem(base.replace(energy=False, energy_kwh=budget)).solve(max_wall_s=left(), cancel=cancel)
+    except EnergyError:  # the plain solve's budget check refused a budget the warm start met (or did not)
+        return traj, {"neighbour_time_s": t_warm, "default_time_s": math.nan, "default_status": "refused"}
+    t_plain = _ok_time(plain)
+    rec = {"neighbour_time_s": t_warm, "default_time_s": t_plain, "default_status": plain.stats.status}
+    if math.isfinite(t_plain) and not t_warm <= t_plain * (1 + CHECK_TIME_REL):  # faster, or the warm start failed
+        return plain, {**rec, "start": "default"}
+    return traj, rec
 
 
 def pareto_fronts(base: Scenario, names=("optimal", "causal", "axle-diff"), **kw) -> list[ParetoFront]:
