@@ -24,7 +24,7 @@ sys.path.insert(0, str(ROOT))
 from app.energy_plots import write_pareto_html  # noqa: E402
 from core.energy import EnergyParams  # noqa: E402
 from core.mintime import MinTimeProblem, Scenario  # noqa: E402
-from core.study.pareto import FAST_END_TIME_REL, pareto_fronts  # noqa: E402
+from core.study.pareto import FAST_END_TIME_REL, FRONTS, check_by_default, pareto_fronts  # noqa: E402
 from core.trajectory import atomic_write  # noqa: E402
 
 FIG = ROOT / "docs" / "figures"
@@ -57,10 +57,14 @@ def _summary(fronts) -> list[str]:
         m = f.extra.get("minimum_time_run") or {}
         raw = (f" (the minimum-time run itself: {m['energy_kwh']:.4f} kWh)" if isinstance(m.get("energy_kwh"), float)
                and m["energy_kwh"] > a.energy_kwh * (1 + 1e-3) else "")
+        c = f.extra.get("check") or {}
+        chk = ("unchecked" if not c.get("enabled") else
+               f"checked: {c['improved']} of {c['checked']} budgets faster from the default starts"
+               + (f" (by up to {c['max_gain_s']:.3f} s)" if c["improved"] else ""))
         out.append(f"- **{f.name}**: {a.time_s:.3f} s with {a.energy_kwh:.4f} kWh (fast end){raw} to {b.time_s:.3f} s "
                    f"with {b.energy_kwh:.4f} kWh: {100 * (1 - b.energy_kwh / a.energy_kwh):.0f} % less energy for "
                    f"{100 * (b.time_s / a.time_s - 1):.2f} % more time; {len(s)}/{len(f.points)} points solved, "
-                   f"monotone: {'yes' if f.monotone else 'NO'}; {low}; {f.wall_s:.0f} s wall.")
+                   f"monotone: {'yes' if f.monotone else 'NO'}; {chk}; {low}; {f.wall_s:.0f} s wall.")
     return out
 
 
@@ -101,6 +105,8 @@ def main() -> int:
     blob = json.dumps(data, indent=1, default=float, allow_nan=True)
     atomic_write(FIG / "energy_fronts.json", lambda fh: fh.write(blob.encode()))
     e = EnergyParams()
+    hairpin = cases["hairpin"][0]
+    checked = [n for n, (pt, al) in FRONTS.items() if check_by_default(hairpin.replace(powertrain=pt, allocation=al))]
     now = _dt.datetime.now().strftime("%Y-%m-%d %H:%M")
     md = [
         "# Energy: losses, regeneration, energy-limited laps and the time-energy front",
@@ -180,6 +186,10 @@ def main() -> int:
         + " and ".join(f"{f:g}" for f in NORI_FRACTIONS) + " x the unconstrained use",
         "(no minimum-energy end, to keep the page's generation short; `torquelab pareto` runs the fronts with one",
         "on any track).",
+        "The warm-started chain finds local optima, and a neighbour's branch can be a slower one than a plain",
+        "solve of the same budget finds; the " + " and ".join(checked) + " fronts are checked (`torquelab pareto",
+        "--check`, the default for them): each budget is also solved from the scenario's own default starts, as",
+        "`torquelab solve --energy-kwh` does, and the faster run is kept (and starts the next point).",
         "",
     ]
     for key, (_sc, _n, title, _kw) in cases.items():
