@@ -167,11 +167,11 @@ def _check_text(front) -> str:
     n = f"{c['checked']} budget point{'s' if c['checked'] != 1 else ''}"
     if not c["improved"]:
         return f"check: {n} re-solved from the default starts, none faster"
-    gains = ", ".join(f"{q['budget_kwh']:.4f} kWh: {q['time_s']:.3f} s, "
+    gains = "; ".join(f"{q['budget_kwh']:.4f} kWh: {q['time_s']:.3f} s, "
                       + ("the chain's run did not solve" if q["gain_s"] is None else f"{q['gain_s']:.3f} s faster")
                       for q in c["improved_points"])
     return (f"check: {n} re-solved from the default starts, {c['improved']} faster "
-            f"than the warm-started chain ({gains}; the faster runs kept, each the next point's start)")
+            f"than the warm-started chain ({gains}); the faster runs kept, each the next point's start")
 
 
 SAVED_RUN = re.compile(r"^(?:[a-z0-9-]+)-\d{2}\.(?:npz|json)$")
