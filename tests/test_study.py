@@ -389,3 +389,17 @@ def test_an_energy_study_of_a_vehicle_without_energy_is_refused_before_running(t
     with pytest.raises(StudyError, match=r"case 0: vehicle .* has no \[energy\] section"):
         run_study(st, tmp_path / "s", executor="serial")
     assert not (tmp_path / "s" / "results.csv").exists()
+
+
+def test_an_explicit_case_shows_the_base_value_of_an_axis_it_leaves_out(tmp_path):
+    """[[cases]] that set different names: each row shows every axis, the base's value where the
+    case does not set it (a blank cell read as "unknown"; found by a user walkthrough)."""
+    from core.study.spec import Study
+    from core.study.table import read_table
+
+    st = Study(name="explicit", base=(("track", "hairpin"), ("ds_m", 10.0), ("v0_kmh", 100.0)),
+               cases=((("mu", 0.8),), (("mu", 0.9), ("v0_kmh", 80.0))), continuation="cold")
+    assert run_study(st, tmp_path / "s", executor="serial").ok
+    header, rows = read_table(tmp_path / "s" / "results.csv")
+    assert header[1:3] == ["mu", "v0_kmh"]
+    assert [(r["mu"], r["v0_kmh"]) for r in rows] == [(0.8, 100.0), (0.9, 80.0)]

@@ -644,6 +644,7 @@ def run_study(study: Study, out: str | os.PathLike, *, executor: str = "pool", w
         running case's solve, at every IPOPT iteration.
     """
     cases = study.build_cases()  # StudyError before anything runs
+    base_axes = tuple((k, v) for k, v in study.base if k in study.axis_names)  # (shown where a case leaves it out)
     root = Path(out)
     _prepare_directory(study, root)
     table = ResultsTable(root / TABLE_NAME, columns(study.axis_names))
@@ -755,7 +756,8 @@ def run_study(study: Study, out: str | os.PathLike, *, executor: str = "pool", w
                                        else f"{type(exc).__name__}: {' '.join(str(exc).split())}")[:300]}
                 if stopped() and row.get("status") in ("cancelled", "error"):
                     continue  # stopped (or broken while stopping), not a result: no row, a rerun runs the case
-                row.update({axis_column(k): v for k, v in case.values})  # (a time_s axis: axis:time_s)
+                # (a time_s axis: axis:time_s; an explicit case's axis it does not set: the base's value)
+                row.update({axis_column(k): v for k, v in (*base_axes, *case.values)})
                 table.append(row)
                 have[case.index] = row
                 n_run += 1
