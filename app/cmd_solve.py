@@ -197,6 +197,10 @@ def run(args: argparse.Namespace) -> int:
         "n_steps": st.extra.get("n_steps"), "ds_m": st.extra.get("ds_m"), "closed": st.extra.get("closed"),
         "cached": cached, "max_friction_use": st.extra.get("max_friction_use"),
     }
+    # starts the wall-time limit stopped (a solved result may come from an earlier start: a causal
+    # solve's from-optimal run, say, while its point-mass start was cut off)
+    stopped = [a["label"] for a in st.extra.get("attempts", []) if a.get("status") == "timeout"]
+    fields["starts_stopped_by_wall_limit"] = stopped
     if scenario.energy_active:  # net battery energy, regenerated energy and losses of the run
         fields.update({k: st.extra.get(k) for k in ("energy_kwh", "regen_kwh", "losses_kwh", "traction_kwh", "brake_kwh")})
         fields.update(energy_budget_kwh=scenario.energy_kwh, time_bound_s=scenario.time_s)
@@ -213,6 +217,9 @@ def run(args: argparse.Namespace) -> int:
     if scenario.energy_active and fields.get("energy_kwh") is not None:
         text += (f"\nenergy {fields['energy_kwh']:.4f} kWh net from the battery (regenerated {fields['regen_kwh']:.4f}, "
                  f"losses {fields['losses_kwh']:.4f} kWh)")
+    if stopped:
+        text += (f"\nthe wall-time limit stopped {len(stopped)} of the solver's starts ({', '.join(stopped)}): "
+                 "the result is the best of the others; a longer --max-wall-s may find a faster one")
     if "out" in fields:
         text += f"\nsaved {fields['out']}"
     out.result(fields, text=text)

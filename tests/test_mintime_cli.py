@@ -115,3 +115,19 @@ def test_infeasible_solve_writes_no_out_file(tmp_path):
     r = solve_cli("--track", "hairpin", "--v0-kmh", "250", "--no-cache", "--out", str(out), tmp_path=tmp_path)
     assert r.returncode == 1 and "ended infeasible" in r.stderr and "Traceback" not in r.stderr
     assert not out.exists() and not out.with_suffix(".json").exists()
+
+
+def test_the_starts_the_wall_time_limit_stopped_are_named(tmp_path):
+    """A causal solve whose limit falls after its first start: the JSON line names the starts the
+    limit stopped (a 'solved' result may then come from an earlier start), and the text says so.
+    Without a limit no start is stopped."""
+    r = solve_cli("--track", "hairpin", "--allocation", "causal", "--ds", "1", "--no-cache", "--max-wall-s", "1.0",
+                  "--json", tmp_path=tmp_path)
+    doc = json.loads(r.stdout.strip().splitlines()[-1])
+    assert doc["ok"] == (r.returncode == 0)
+    # the limit is reached either way (the whole solve takes about 5 s here): solved from the
+    # optimal reference with the point-mass start stopped, or stopped before any start solved
+    assert doc["starts_stopped_by_wall_limit"], doc
+    assert doc["status"] in ("solved", "acceptable", "timeout")
+    free = solve_cli("--track", "hairpin", "--allocation", "causal", "--ds", "2", "--no-cache", "--json", tmp_path=tmp_path)
+    assert json.loads(free.stdout.strip().splitlines()[-1])["starts_stopped_by_wall_limit"] == []
