@@ -158,6 +158,8 @@ def run(args: argparse.Namespace) -> int:
 
 def _check_text(front) -> str:
     """What the check did for a front (or, without it, what its points are)."""
+    from app.energy_plots import gain_text
+
     c = front.extra.get("check") or {}
     if not c.get("enabled"):
         return ("unchecked: the budgets are local optima of a warm-started chain (each from its neighbour); "
@@ -168,7 +170,7 @@ def _check_text(front) -> str:
     if not c["improved"]:
         return f"check: {n} re-solved from the default starts, none faster"
     gains = "; ".join(f"{q['budget_kwh']:.4f} kWh: {q['time_s']:.3f} s, "
-                      + ("the chain's run did not solve" if q["gain_s"] is None else f"{q['gain_s']:.3f} s faster")
+                      + ("the chain's run did not solve" if q["gain_s"] is None else f"{gain_text(q['gain_s'])} faster")
                       for q in c["improved_points"])
     return (f"check: {n} re-solved from the default starts, {c['improved']} faster "
             f"than the warm-started chain ({gains}); the faster runs kept, each the next point's start")

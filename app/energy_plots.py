@@ -39,6 +39,14 @@ CONFIG_FRONTS = {"4wim-2ws · optimal": "optimal", "4wim-2ws · causal": "causal
 J_PER_KWH = 3.6e6
 
 
+def gain_text(gain_s: float) -> str:
+    """A time the front check saved, in words a reader can tell from zero: milliseconds (two
+    significant figures) below 10 ms, else seconds to the millisecond (``0.009 ms``, ``0.040 s``)."""
+    if gain_s < 0.01:
+        return f"{gain_s * 1e3:.2g} ms"
+    return f"{gain_s:.3f} s"
+
+
 def pareto_figure(fronts: Sequence[Mapping], title: str = "Time against energy (Pareto fronts)") -> go.Figure:
     """Time (s) against net battery energy (kWh), one line with markers per front."""
     traces = []

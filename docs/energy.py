@@ -21,7 +21,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from app.energy_plots import write_pareto_html  # noqa: E402
+from app.energy_plots import gain_text, write_pareto_html  # noqa: E402
 from core.energy import EnergyParams  # noqa: E402
 from core.mintime import MinTimeProblem, Scenario  # noqa: E402
 from core.study.pareto import FAST_END_TIME_REL, FRONTS, check_by_default, pareto_fronts  # noqa: E402
@@ -60,7 +60,7 @@ def _summary(fronts) -> list[str]:
         c = f.extra.get("check") or {}
         chk = ("unchecked" if not c.get("enabled") else
                f"checked: {c['improved']} of {c['checked']} budgets faster from the default starts"
-               + (f" (by up to {c['max_gain_s']:.3f} s)" if c["improved"] else ""))
+               + (f" (by up to {gain_text(c['max_gain_s'])})" if c["improved"] else ""))
         out.append(f"- **{f.name}**: {a.time_s:.3f} s with {a.energy_kwh:.4f} kWh (fast end){raw} to {b.time_s:.3f} s "
                    f"with {b.energy_kwh:.4f} kWh: {100 * (1 - b.energy_kwh / a.energy_kwh):.0f} % less energy for "
                    f"{100 * (b.time_s / a.time_s - 1):.2f} % more time; {len(s)}/{len(f.points)} points solved, "

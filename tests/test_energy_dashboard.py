@@ -308,3 +308,10 @@ def test_runs_from_a_user_directory_are_not_called_bundled_examples(tmp_path, fa
     bundled = dataclasses.replace(fam[0], origin="example")
     assert "bundled example" not in run_info(loaded, []) and "torquelab serve --example" in run_info(loaded, [])
     assert "bundled example" in run_info(bundled, [])
+
+
+def test_a_check_gain_reads_apart_from_zero():
+    """The front check's gains: milliseconds below 10 ms (a 9 us gain printed as '0.000 s' read as none)."""
+    from app.energy_plots import gain_text
+
+    assert gain_text(9e-6) == "0.009 ms" and gain_text(0.0052) == "5.2 ms" and gain_text(0.040) == "0.040 s"
