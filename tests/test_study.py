@@ -42,6 +42,8 @@ def _write(tmp_path, data, name="s.toml"):
     ({"axes": {"mu_typo": [1.0]}}, "axis 'mu_typo': no such mintime scenario field"),
     ({"axes": {"mu": []}}, "axis 'mu' is empty"),
     ({"axes": {"mu": ["high"]}}, "axis 'mu': value 'high' has the wrong type"),
+    ({"axes": {"energy_kwh": [float("nan")]}}, "axis 'energy_kwh': value nan is not a finite number"),
+    ({"axes": {"energy_kwh": [float("inf")]}}, "axis 'energy_kwh': value inf is not a finite number"),
     ({"axes": {"vehicle.wings": [1.0]}}, "axis 'vehicle.wings': no such vehicle parameter"),
     ({"axes": {"vehicle.mass_kg": ["heavy"]}}, "axis 'vehicle.mass_kg': expected a number"),
     ({"axes": {"mu": 1.0}}, "axis 'mu': expected a list"),

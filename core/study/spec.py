@@ -275,6 +275,9 @@ def make_scenario(kind: str, fields: dict[str, Any]):
             veh[cname[len("vehicle."):]] = float(value)
             continue
         if not _accepts(types[cname], value):
+            if isinstance(value, float) and not math.isfinite(value) and _accepts(types[cname], 0.0):
+                # (nan, inf, or a number too large for a float: 1e400 reads as inf)
+                raise StudyError(f"axis {cname!r}: value {value!r} is not a finite number")
             raise StudyError(f"axis {cname!r}: value {value!r} has the wrong type (expected {_type_name(types[cname])})")
         takes_float = types[cname] is float or float in typing.get_args(types[cname])
         kw[cname] = float(value) if takes_float and is_number(value) else value
