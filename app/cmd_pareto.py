@@ -82,7 +82,7 @@ def register(subparsers) -> None:
                         "optima (default: on for causal and axle-diff, whose chains were up to 40 and 8 ms slower "
                         "than plain solves on the hairpin, off for optimal; one more solve per budget: hairpin at "
                         "5 m, 4 points 4.7 -> 11.0 s causal, 2.7 -> 4.0 s axle-diff, 2.6 -> 3.8 s optimal; "
-                        "10 points 6.1 -> 23.2 s, 3.7 -> 8.3 s, 3.7 -> 8.0 s)")
+                        "10 points 6.1 -> 23.2 s, 3.7 -> 8.3 s, 3.7 -> 8.0 s; one-off probes, 2026-12-24, 2 shared cores)")
     p.add_argument("--max-wall-s", type=cliutil.positive_float, metavar="S", help="wall-time limit per front")
     p.add_argument("--html", metavar="FILE.html", help="write the front chart (self-contained HTML)")
     p.add_argument("--save-runs", metavar="DIR",

@@ -118,16 +118,28 @@ def test_infeasible_solve_writes_no_out_file(tmp_path):
 
 
 def test_the_starts_the_wall_time_limit_stopped_are_named(tmp_path):
-    """A causal solve whose limit falls after its first start: the JSON line names the starts the
-    limit stopped (a 'solved' result may then come from an earlier start), and the text says so.
-    Without a limit no start is stopped."""
-    r = solve_cli("--track", "hairpin", "--allocation", "causal", "--ds", "1", "--no-cache", "--max-wall-s", "1.0",
-                  "--json", tmp_path=tmp_path)
+    """A result whose record says the wall-time limit stopped one of its starts (a 'solved' causal
+    result may come from the optimal reference while the point-mass start was cut off): the JSON
+    line names that start and the text says so; a result without one names none. Deterministic:
+    the second call is served from the cache entry of the first, its record edited."""
+    from dataclasses import replace
+
+    from core.trajectory import Trajectory
+
+    args = ("--track", "hairpin", "--allocation", "causal", "--ds", "5")
+    r = solve_cli(*args, "--json", tmp_path=tmp_path)
     doc = json.loads(r.stdout.strip().splitlines()[-1])
-    assert doc["ok"] == (r.returncode == 0)
-    # the limit is reached either way (the whole solve takes about 5 s here): solved from the
-    # optimal reference with the point-mass start stopped, or stopped before any start solved
-    assert doc["starts_stopped_by_wall_limit"], doc
-    assert doc["status"] in ("solved", "acceptable", "timeout")
-    free = solve_cli("--track", "hairpin", "--allocation", "causal", "--ds", "2", "--no-cache", "--json", tmp_path=tmp_path)
-    assert json.loads(free.stdout.strip().splitlines()[-1])["starts_stopped_by_wall_limit"] == []
+    assert r.returncode == 0 and doc["ok"] and doc["starts_stopped_by_wall_limit"] == []
+    (entry,) = (tmp_path / "cache").glob("mintime-*.npz")
+    traj = Trajectory.load(entry)
+    att = [dict(a) for a in traj.stats.extra["attempts"]]
+    assert att[-1]["label"] == "from point mass, eps 0.25"
+    att[-1]["status"] = "timeout"
+    traj = replace(traj, stats=replace(traj.stats, extra={**traj.stats.extra, "attempts": att}))
+    traj.save(entry, force=True)
+    r = solve_cli(*args, "--json", tmp_path=tmp_path)
+    doc = json.loads(r.stdout.strip().splitlines()[-1])
+    assert r.returncode == 0 and doc["ok"] and doc["cached"]
+    assert doc["starts_stopped_by_wall_limit"] == ["from point mass, eps 0.25"]
+    text = solve_cli(*args, tmp_path=tmp_path).stdout
+    assert "the wall-time limit stopped 1 of the solver's starts (from point mass, eps 0.25)" in text

@@ -51,7 +51,7 @@ def check_by_default(scenario: Scenario) -> bool:
     8 ms (10 points: 9.615 s against 9.607 s at 0.0386 kWh); the optimal chain never more than
     1e-7 s (12 checked points). The check costs one plain solve per budget: 4 points 4.7 -> 11.0 s
     causal, 2.7 -> 4.0 s axle-diff (optimal 2.6 -> 3.8 s); 10 points 6.1 -> 23.2 s, 3.7 -> 8.3 s
-    (3.7 -> 8.0 s), on a shared 2-core machine.
+    (3.7 -> 8.0 s): one-off probes of 2026-12-24 on vm (AMD EPYC, 2 shared cores), not a benchmark.
     """
     return scenario.allocation == "causal" or scenario.powertrain == "axle-diff"
 
