@@ -31,8 +31,13 @@ Entity layout (+Z up, metres, the world frame is the track's x/y plane)::
     plots/gamma/{0,1,2}                   Scalars gamma0..2 (mintime eq 22, Fig. 10)
     plots/steer/{w}                       Scalars steer_rad
     plots/accel/{ax,ay}                   Scalars ax_mps2, ay_mps2
-    plots/energy/{battery,regen,losses}   Scalars, kWh cumulated along the run (energy-model runs only:
-                                          battery_energy_j, regen_energy_j and loss_energy_j summed over wheels)
+    plots/energy/{battery,traction,regen,losses,brakes}
+                                          Scalars, kWh cumulated along the run (energy-model runs only):
+                                          battery_energy_j (net), and traction_energy_j, regen_energy_j,
+                                          loss_energy_j, brake_energy_j summed over the wheels
+    plots/energy_wheel/{traction,regen,losses,brakes}/{w}
+                                          Scalars, the same per wheel, kWh cumulated (energy-model runs only)
+    plots/state_of_energy                 Scalars state_of_energy_kwh, kWh (energy-model runs only)
     info                                  TextDocument (label, solver statistics, scenario; static)
 
 Timelines: ``time`` (a duration timeline, the Trajectory's ``t_s``) and ``distance`` (a
@@ -227,6 +232,10 @@ def blueprint() -> rrb.Blueprint:
             rrb.TimeSeriesView(origin="plots/steer", name="Steer (rad)"),
             rrb.TimeSeriesView(origin="plots/accel", name="Acceleration (m/s^2)"),
             rrb.TimeSeriesView(origin="plots/sensitivity", name="Time sensitivity"),
+            rrb.TimeSeriesView(origin="plots/energy", name="Energy (kWh, cumulated)"),
+            rrb.TimeSeriesView(origin="plots/state_of_energy", name="Battery state of energy (kWh)"),
+            rrb.Tabs(*(rrb.TimeSeriesView(origin=f"plots/energy_wheel/{leaf}", name=f"{title} per wheel (kWh)")
+                       for _, leaf, title, _ in ENERGY_SERIES[1:]), name="Energy per wheel"),
             rrb.TextDocumentView(origin="info", name="Run"),
             rrb.TextLogView(origin="events", name="Events (motor faults)"),
         ),
@@ -484,6 +493,36 @@ def _series(rec: rr.RecordingStream, path: str, values: np.ndarray, idx: list[rr
     rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=np.asarray(values, dtype=float)))
 
 
+ENERGY_SERIES = (
+    ("battery_energy_j", "battery", "Battery, net", (31, 119, 180)),
+    ("traction_energy_j", "traction", "Traction", (230, 159, 0)),
+    ("regen_energy_j", "regen", "Regenerated", (44, 160, 44)),
+    ("loss_energy_j", "losses", "Motor + inverter losses", (214, 39, 40)),
+    ("brake_energy_j", "brakes", "Friction brakes", (204, 121, 167)),
+)
+"""(Trajectory field, entity leaf, name, colour) of the energy series: the battery's (N,), the
+others (N, 4) per wheel (logged summed under ``plots/energy`` and per wheel under
+``plots/energy_wheel/<leaf>/<w>``)."""
+
+
+def _log_energy(rec: rr.RecordingStream, traj: Trajectory, idx: list[rr.TimeColumn]) -> None:
+    """The energy channels of an energy-model run (``core.energy``), kWh; nothing for other runs."""
+    kwh = 1.0 / 3.6e6
+    for fld, leaf, name, color in ENERGY_SERIES:
+        if fld not in traj.samples:
+            continue
+        a = np.asarray(traj.samples[fld], dtype=float) * kwh
+        total = a if a.ndim == 1 else a.sum(axis=1)
+        _series(rec, f"plots/energy/{leaf}", total, idx, f"{name.lower()} (kWh)", color)
+        if a.ndim == 2:
+            for i, w in enumerate(WHEELS):
+                _series(rec, f"plots/energy_wheel/{leaf}/{w}", a[:, i], idx, f"{w} {name.lower()} (kWh)",
+                        WHEEL_COLORS[w])
+    if "state_of_energy_kwh" in traj.samples:
+        _series(rec, "plots/state_of_energy", traj.samples["state_of_energy_kwh"], idx, "state of energy (kWh)",
+                (31, 119, 180))
+
+
 def _log_plots(rec: rr.RecordingStream, traj: Trajectory, idx: list[rr.TimeColumn]) -> None:
     _series(rec, "plots/speed", traj["speed_mps"], idx, "speed (m/s)", (20, 20, 20))
     for i, w in enumerate(WHEELS):
@@ -495,17 +534,22 @@ def _log_plots(rec: rr.RecordingStream, traj: Trajectory, idx: list[rr.TimeColum
         _series(rec, f"plots/gamma/{j}", traj[f"gamma{j}"], idx, f"gamma{j}", gamma_colors[j])
     _series(rec, "plots/accel/ax", traj["ax_mps2"], idx, "a_x (m/s^2)", (31, 119, 180))
     _series(rec, "plots/accel/ay", traj["ay_mps2"], idx, "a_y (m/s^2)", (214, 39, 40))
-    if "battery_energy_j" in traj.samples:  # energy-model runs (core.energy)
-        kwh = 1.0 / 3.6e6
-        _series(rec, "plots/energy/battery", traj["battery_energy_j"] * kwh, idx, "battery, net (kWh)", (31, 119, 180))
-        _series(rec, "plots/energy/regen", traj["regen_energy_j"].sum(axis=1) * kwh, idx, "regenerated (kWh)",
-                (44, 160, 44))
-        _series(rec, "plots/energy/losses", traj["loss_energy_j"].sum(axis=1) * kwh, idx, "losses (kWh)", (214, 39, 40))
+    _log_energy(rec, traj, idx)
     # channels of `torquelab sensitivity --out` (core.study.sensitivity): where the time is spent
     # and where it depends on the friction
     for name, path, label, color in SENSITIVITY_CHANNELS:
         if name in traj.samples:
             _series(rec, path, traj.samples[name], idx, label, color)
+
+
+def _energy_lines(traj: Trajectory) -> list[str]:
+    """The run's energy account for the info text (energy-model runs only), kWh over the run."""
+    if "battery_energy_j" not in traj.samples:
+        return []
+    kwh = 1.0 / 3.6e6
+    parts = [f"{name.lower()} {float(np.sum(np.asarray(traj.samples[fld], dtype=float)[-1])) * kwh:.4f}"
+             for fld, _, name, _ in ENERGY_SERIES if fld in traj.samples]
+    return ["- energy over the run (kWh): " + ", ".join(parts)]
 
 
 def _info_markdown(traj: Trajectory, mu: float, k: float) -> str:
@@ -518,6 +562,7 @@ def _info_markdown(traj: Trajectory, mu: float, k: float) -> str:
         f"- solver: {st.status} ({st.message or 'no message'}), {st.iterations} iterations, {st.wall_s:.2f} s wall",
         f"- friction circles: radius mu F_z with mu = {mu:.3f}; forces drawn at {k * 1000:.4f} mm/N",
         "- timelines: `time` (s) and `distance` (arc length in mm)",
+        *_energy_lines(traj),
         "",
         "## Scenario",
         "",

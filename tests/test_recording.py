@@ -278,3 +278,56 @@ def test_motor_faults_are_marked_from_their_time_and_where_they_happened(tmp_pat
     assert "/world/faults/posts" in entities
     clean = {c.entity_path for c in rc.RrdReader(record_trajectory(run, tmp_path / "ok.rrd")).store().stream().to_chunks()}
     assert not [e for e in clean if "fault" in e]
+
+
+def _blueprint_views(path) -> set[tuple[str, str]]:
+    """(class, origin) of every view of the recording's blueprint."""
+    reader = rc.RrdReader(path)
+    bstore = reader.store(store=reader.blueprints()[0])
+    views: set[tuple[str, str]] = set()
+    for ch in bstore.stream().to_chunks():
+        rb = ch.to_record_batch()
+        if "ViewBlueprint:class_identifier" in rb.schema.names:
+            def first(col, rb=rb):
+                return [x[0] if isinstance(x, list) else x for x in rb.column(col).to_pylist()]
+            views |= set(zip(first("ViewBlueprint:class_identifier"),
+                             ["/" + o.strip("/") for o in first("ViewBlueprint:space_origin")]))
+    return views
+
+
+def test_energy_run_logs_every_wheel_and_the_state_of_energy_and_shows_them(tmp_path, run):
+    """Issue 11, Deliver 4: per wheel traction, regenerated energy, losses (and friction brakes),
+    the battery's state of energy, in kWh, each equal to the Trajectory's; and the default layout
+    has views of them (the energy series were logged but no view of the blueprint showed them)."""
+    from core.trajectory import Trajectory
+
+    n = run.n_samples
+    ramp = np.linspace(0.0, 1.0, n)[:, None] * np.array([1.0, 2.0, 3.0, 4.0])  # a different value per wheel
+    kwh = 3.6e6
+    wheel = {"traction_energy_j": 0.05 * kwh * ramp, "regen_energy_j": 0.02 * kwh * ramp,
+             "loss_energy_j": 0.004 * kwh * ramp, "brake_energy_j": 0.01 * kwh * ramp}
+    battery = (wheel["traction_energy_j"] + wheel["loss_energy_j"] - wheel["regen_energy_j"]).sum(axis=1)
+    samples = {**run.samples, **wheel, "battery_energy_j": battery, "state_of_energy_kwh": 20.0 - battery / kwh}
+    traj = Trajectory(samples=samples, scenario=run.scenario, stats=run.stats, label="energy")
+    path = record_trajectory(traj, tmp_path / "energy.rrd", track=circle_track(30.0))
+    store = rc.RrdReader(path).store()
+    for fld, leaf in (("traction_energy_j", "traction"), ("regen_energy_j", "regen"), ("loss_energy_j", "losses"),
+                      ("brake_energy_j", "brakes")):
+        np.testing.assert_allclose(scalars(store, f"/plots/energy/{leaf}")[2], wheel[fld].sum(axis=1) / kwh)
+        for i, w in enumerate(WHEELS):
+            np.testing.assert_allclose(scalars(store, f"/plots/energy_wheel/{leaf}/{w}")[2], wheel[fld][:, i] / kwh)
+    np.testing.assert_allclose(scalars(store, "/plots/energy/battery")[2], battery / kwh)
+    np.testing.assert_allclose(scalars(store, "/plots/state_of_energy")[2], 20.0 - battery / kwh)
+    series = {o for k, o in _blueprint_views(path) if k == "TimeSeries"}
+    assert {"/plots/energy", "/plots/state_of_energy", "/plots/energy_wheel/traction", "/plots/energy_wheel/regen",
+            "/plots/energy_wheel/losses", "/plots/energy_wheel/brakes"} <= series
+    info = store.stream().filter(content="/info").to_chunks()[0].to_record_batch()
+    text = str(info.column("TextDocument:text").to_pylist())
+    # the run's totals: (0.05 + 0.004 - 0.02) kWh x (1 + 2 + 3 + 4) net, 0.05 x 10 traction
+    assert "energy over the run (kWh): battery, net 0.3400, traction 0.5000, regenerated 0.2000" in text
+
+
+def test_a_run_without_the_energy_model_logs_no_energy(rrd):
+    store = rc.RrdReader(rrd).store()
+    entities = {c.entity_path for c in store.stream().to_chunks()}
+    assert not [e for e in entities if "energy" in e]
