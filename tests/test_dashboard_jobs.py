@@ -467,3 +467,25 @@ def test_runs_under_other_conditions_are_compared_with_a_caveat():
     assert a.plot_name == "#1 optimal" and c.plot_name == "#3 optimal ≤ 0.01 kWh"  # legends tell a family apart
     text = time_difference_text(a, c)
     assert "slower than #1" in text and text.endswith("(not like for like: " + a.conditions_against(c) + ")")
+
+
+def test_a_family_run_of_another_powertrain_names_it():
+    """A run family holds several powertrains: "#1 optimal is 0.306 s slower than #2 optimal" (and
+    legends "#1 optimal", "#2 optimal") hid that #1 had axle motors. The default powertrain stays unsaid."""
+    from dataclasses import replace
+
+    from app.dashboard.runs import DEFAULT_POWERTRAIN, Run
+    from app.dashboard.tabs.runs import time_difference_text
+    from core.mintime import Scenario
+
+    assert DEFAULT_POWERTRAIN == Scenario.__dataclass_fields__["powertrain"].default
+
+    def run(i, pt, v=15.0):
+        t = circle_run(speed_mps=v)
+        sc = dict(t.scenario, kind="mintime", v0_kmh=100.0, powertrain=pt, allocation="optimal")
+        return Run(key=f"k{i}", traj=replace(t, scenario=sc), index=i)
+
+    axle, fwim, ws4 = run(1, "axle-diff", 14.0), run(2, "4wim-2ws"), run(3, "4wim-4ws")
+    assert (axle.short, fwim.short, ws4.short) == ("#1 axle-diff optimal", "#2 optimal", "#3 4wim-4ws optimal")
+    assert axle.plot_name == "#1 axle-diff optimal"
+    assert time_difference_text(fwim, axle).startswith("#1 axle-diff optimal is ")

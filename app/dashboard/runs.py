@@ -23,6 +23,9 @@ from core.trajectory import Trajectory, TrajectoryError, scenario_hash
 
 log = logging.getLogger(__name__)
 
+DEFAULT_POWERTRAIN = "4wim-2ws"
+"""``core.mintime.Scenario``'s default powertrain (the paper's 4WIM+2WS): short names leave it out
+(a test checks it is the Scenario's; core.mintime is imported lazily, it pulls in CasADi)."""
 PLOT_CONFIG = {"displaylogo": False}
 
 
@@ -74,11 +77,17 @@ class Run:
 
     @property
     def short(self) -> str:
-        """``#3 causal``: the run's number and allocation, for sentences."""
+        """``#3 causal``: the run's number and allocation, for sentences; a minimum-time run of
+        another powertrain than the default 4WIM+2WS names it (``#4 axle-diff optimal``): a run
+        family has several, and "#4 optimal is 0.3 s slower than #2 optimal" hid that #4 had
+        axle motors."""
         sc = self.traj.scenario or {}
         alloc = sc.get("allocation") or sc.get("allocator") or ""
         if sc.get("kind") == "closedloop" and alloc:
             alloc = f"online {alloc}"
+        pt = sc.get("powertrain")
+        if sc.get("kind") == "mintime" and isinstance(pt, str) and pt != DEFAULT_POWERTRAIN:
+            alloc = f"{pt} {alloc}"
         return f"#{self.index} {alloc}".strip()
 
     @property
