@@ -79,11 +79,27 @@ ENERGY_QUANTITIES = (
 """(name, Trajectory field, colour with one run, line style with several) of :func:`energy_figure`."""
 
 
-def _no_energy_note(rs: Sequence[Trajectory]) -> list[dict]:
-    if any(has_energy(r) for r in rs):
+def _no_energy_note(rs: Sequence[Trajectory], names: Sequence[str] = ()) -> list[dict]:
+    """The note of an energy panel: none of the runs has the energy model (in the middle), or
+    which of several runs have none (top right: the panel shows the others' energy only)."""
+    if not any(has_energy(r) for r in rs):
+        return [dict(text="no energy model in this run (solve with an energy budget or --energy)", xref="paper",
+                     yref="paper", x=0.5, y=0.5, showarrow=False, font=dict(size=11, color="#777"))]
+    lacking = [html.escape(str(n)) for r, n in zip(rs, names) if not has_energy(r)]
+    if not lacking:
         return []
-    return [dict(text="no energy model in this run (solve with an energy budget or --energy)", xref="paper",
-                 yref="paper", x=0.5, y=0.5, showarrow=False, font=dict(size=11, color="#777"))]
+    return [dict(text="no energy model: " + ", ".join(lacking), xref="paper", yref="paper", x=1.0, y=1.0,
+                 xanchor="right", yanchor="top", showarrow=False, bgcolor="rgba(255,255,255,0.85)",
+                 font=dict(size=9, color="#777"), name="no_energy")]
+
+
+def _single_title(title: str, rs: Sequence[Trajectory], names: Sequence[str]) -> str:
+    """``title`` naming the one run of the energy model among several (whose energy the panel
+    shows with the quantities' own colours, not the run's)."""
+    with_energy = [k for k, r in enumerate(rs) if has_energy(r)]
+    if len(rs) > 1 and len(with_energy) == 1:
+        return f"{title} ({html.escape(str(names[with_energy[0]]))})"
+    return title
 
 
 def energy_figure(runs: Trajectory | Sequence[Trajectory], x: str = "s", names: Sequence[str] | None = None) -> go.Figure:
@@ -117,8 +133,8 @@ def energy_figure(runs: Trajectory | Sequence[Trajectory], x: str = "s", names: 
         key, layout = _style_legend([(name.replace("inverter losses", "inverter<br>losses"), dash, {"quantity": "legend"})
                                      for name, _, _, dash in ENERGY_QUANTITIES])
         traces += key
-    return _figure(traces, "Energy along the road (cumulated)", xtitle, "energy [kWh]",
-                   meta={"panel": "energy", "cursor": "x"}, annotations=_no_energy_note(rs), **layout)
+    return _figure(traces, _single_title("Energy along the road (cumulated)", rs, nm), xtitle, "energy [kWh]",
+                   meta={"panel": "energy", "cursor": "x"}, annotations=_no_energy_note(rs, nm), **layout)
 
 
 def battery_power_w(traj: Trajectory) -> np.ndarray:
@@ -160,7 +176,7 @@ def battery_power_figure(runs: Trajectory | Sequence[Trajectory], x: str = "s",
                             {"quantity": "battery_limit_kw"}, unit="kW", fmt=".0f", hoverinfo="skip"))
         traces[-1].pop("hovertemplate")
     return _figure(traces, "Battery power (> 0: discharging)", xtitle, "power [kW]",
-                   meta={"panel": "battery_power", "cursor": "x"}, annotations=_no_energy_note(rs),
+                   meta={"panel": "battery_power", "cursor": "x"}, annotations=_no_energy_note(rs, nm),
                    showlegend=len(traces) > 1)
 
 
@@ -182,7 +198,7 @@ def energy_split_figure(runs: Trajectory | Sequence[Trajectory], x: str = "s",
                                hovertemplate=f"{html.escape(name)}: %{{y:.4f}} kWh<extra>%{{x}}</extra>"))
     title = "Energy per wheel over the run" + (f" ({html.escape(nm[k_ref])})" if r is not None and len(rs) > 1 else "")
     return _figure(traces, title, "wheel", "energy [kWh]", meta={"panel": "energy_split", "cursor": "none"},
-                   barmode="group", hovermode="closest", annotations=_no_energy_note(rs))
+                   barmode="group", hovermode="closest", annotations=_no_energy_note(rs, nm))
 
 
 def family_front_figure(points: Sequence[Mapping], current: str | None = None,

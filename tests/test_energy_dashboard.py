@@ -103,6 +103,22 @@ def test_energy_panels_only_for_energy_runs(fam, tmp_path):
     assert "Energy along the road" in plots.write_html([fast], tmp_path / "fast.html").read_text()
 
 
+def test_a_shown_run_without_the_energy_model_is_not_passed_off_as_the_compared_runs_energy(fam):
+    """Shown: a run without the energy model, compared: one with it. The energy panel drew the
+    compared run's energy in the quantities' colours under names without a run ("battery (net)",
+    ...), as if it were the shown run's: the panels name the run they show and the one they cannot."""
+    plain, fast = fam[4].traj, fam[0].traj
+    names = ["#5 optimal", "#1 optimal"]
+    for fn in (energy_plots.energy_figure, energy_plots.battery_power_figure, energy_plots.energy_split_figure):
+        fig = fn([plain, fast], names=names)
+        notes = [a.text for a in fig.layout.annotations]
+        assert notes == ["no energy model: #5 optimal"], (fn.__name__, notes)
+    assert energy_plots.energy_figure([plain, fast], names=names).layout.title.text.endswith("(#1 optimal)")
+    # one run, or several all of the energy model: no such note
+    assert not energy_plots.energy_figure([fast], names=names[1:]).layout.annotations
+    assert not energy_plots.energy_figure([fast, fam[1].traj], names=names).layout.annotations
+
+
 # -- the family and its front ----------------------------------------------------------------------
 def test_family_is_same_road_vehicle_grid_any_budget(fam):
     fast, budget, least, axle, plain, other = fam
