@@ -30,6 +30,8 @@ WHEEL_NAMES = ("fl", "fr", "rl", "rr")
 #: Ghost cars and lines of compared runs: :data:`app.plots.RUN_COLORS` 2-4 (Okabe-Ito) as RGB.
 GHOST_COLORS = ((213, 94, 0), (0, 158, 115), (204, 121, 167))
 
+#: Width of the racing line on the road (m).
+RACING_LINE_WIDTH_M = 0.35
 #: Height of the friction-circle "HUD" above the ground (m), above the car's roof.
 HUD_HEIGHT_M = 1.35
 #: Radius of a friction circle at the static load, in metres of scene.
@@ -171,6 +173,49 @@ def polyline_segments(points: np.ndarray, closed: bool = False) -> np.ndarray:
     if closed:
         p = np.concatenate([p, p[:1]])
     return np.stack([p[:-1], p[1:]], axis=1)
+
+
+def segment_ribbons(segments: np.ndarray, width_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Line segments ``(N, 2, 3)`` as flat quads ``width_m`` wide in the ground plane (a mesh).
+
+    Returns vertices ``(4N, 3)`` and faces ``(2N, 3)``. A zero-length segment gives a degenerate
+    quad. The dashboard draws the road's edges, centre dashes and start line, and compared runs'
+    lines, this way: one mesh program shared with the road and the car instead of viser's
+    world-unit line shader (two programs and an alpha-blended fringe pass per line), which in
+    software WebGL cost more of the first screen than the rest of the scene
+    (``app/dashboard/firstscreen.py``).
+    """
+    seg = np.asarray(segments, np.float64)
+    a, b = seg[:, 0, :], seg[:, 1, :]
+    d = b[:, :2] - a[:, :2]
+    length = np.hypot(d[:, 0], d[:, 1])
+    safe = np.where(length > 0, length, 1.0)
+    normal = np.zeros_like(a)
+    normal[:, 0], normal[:, 1] = -d[:, 1] / safe, d[:, 0] / safe
+    normal *= (0.5 * width_m) * (length > 0)[:, None]
+    v = np.stack([a - normal, b - normal, b + normal, a + normal], axis=1).reshape(-1, 3)
+    k = 4 * np.arange(len(seg), dtype=np.uint32)[:, None]
+    f = np.concatenate([k + np.array([0, 1, 2], np.uint32), k + np.array([0, 2, 3], np.uint32)], axis=1).reshape(-1, 3)
+    return v.astype(np.float32), f.astype(np.uint32)
+
+
+def segment_instances(segments: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Line segments ``(N, 2, 3)`` as instances of :func:`unit_strip` (a unit-long quad along x):
+    positions ``(N, 3)`` (each segment's start), orientations ``(N, 4)`` (wxyz, about z) and
+    scales ``(N, 3)`` (the segment's length along x, 1 across)."""
+    seg = np.asarray(segments, np.float64)
+    d = seg[:, 1, :] - seg[:, 0, :]
+    wxyz = quat_z(np.arctan2(d[:, 1], d[:, 0]))
+    length = np.hypot(d[:, 0], d[:, 1])
+    scales = np.stack([length, np.ones_like(length), np.ones_like(length)], axis=1)
+    return seg[:, 0, :].astype(np.float32), np.asarray(wxyz, np.float32).reshape(-1, 4), scales.astype(np.float32)
+
+
+def unit_strip(width_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """A quad from x = 0 to 1, ``width_m`` wide across y, in the ground plane (vertices, faces)."""
+    h = 0.5 * width_m
+    v = np.array([[0.0, -h, 0.0], [1.0, -h, 0.0], [1.0, h, 0.0], [0.0, h, 0.0]], np.float32)
+    return v, np.array([[0, 1, 2], [0, 2, 3]], np.uint32)
 
 
 def racing_line(traj: Trajectory, z_m: float = 0.04, vmin_mps: float | None = None,
@@ -347,17 +392,23 @@ class RunScene:
     """Handles of the per-wheel overlays (friction circles, force arrows, torque bars, fault rings,
     the torque-share label): built hidden when ``overlays_visible`` is False, shown by
     :meth:`show_overlays`."""
+    DEFERRED = OVERLAYS + ("ground",)
+    """What ``overlays_visible=False`` builds hidden: the :data:`OVERLAYS` and the ground grid (its
+    shader shades every pixel of the canvas)."""
 
     def __init__(self, scene, geom: carmesh.CarGeometry | None = None, prefix: str = "/tl", *,
-                 material: str = "standard", overlays_visible: bool = True) -> None:
+                 material: str = "standard", overlays_visible: bool = True, mesh_lines: bool = False) -> None:
         """``material``: viser's mesh material for the car, the road and the ghosts (``standard``,
-        ``toon3``, ``toon5``); ``overlays_visible``: False builds the :data:`OVERLAYS` hidden (a
-        hidden object's shaders are compiled when it is first shown: the first screen,
-        ``app/dashboard/firstscreen.py``)."""
+        ``toon3``, ``toon5``); ``overlays_visible``: False builds the :data:`DEFERRED` objects hidden
+        (a hidden object's shaders are compiled when it is first shown: the first screen,
+        ``app/dashboard/firstscreen.py``); ``mesh_lines``: the road's edges, centre dashes and start
+        line, the racing line and compared runs' lines as flat meshes in the car's material
+        (:func:`segment_ribbons`, :func:`segment_instances`) instead of viser's world-unit lines."""
         self.scene = scene
         self.prefix = prefix
         self.material = material
         self.overlays_visible = bool(overlays_visible)
+        self.mesh_lines = bool(mesh_lines)
         self.geom = geom or carmesh.CarGeometry()
         self.track_key: object = None
         self.handles: dict[str, object] = {}
@@ -373,7 +424,7 @@ class RunScene:
         self.handles["ground"] = sc.add_grid(
             f"{p}/ground", width=2000.0, height=2000.0, plane="xy", cell_size=10.0, section_size=50.0,
             cell_color=(200, 214, 200), section_color=(170, 190, 170), position=(0.0, 0.0, -0.15),
-            infinite_grid=True, fade_distance=600.0, shadow_opacity=0.0,
+            infinite_grid=True, fade_distance=600.0, shadow_opacity=0.0, visible=self.overlays_visible,
         )
         sc.add_light_hemisphere(f"{p}/sky", sky_color=(235, 240, 255), ground_color=(120, 130, 110), intensity=1.2)
 
@@ -431,9 +482,9 @@ class RunScene:
         self._label_text = ""
 
     def show_overlays(self) -> None:
-        """Show the per-wheel :data:`OVERLAYS` built hidden (and build any later car with them shown)."""
+        """Show the :data:`DEFERRED` objects built hidden (and build any later car with them shown)."""
         self.overlays_visible = True
-        for name in self.OVERLAYS:
+        for name in self.DEFERRED:
             h = self.handles.get(name)
             if h is not None and not h.visible:
                 h.visible = True
@@ -462,11 +513,20 @@ class RunScene:
                                                   material=self.material)
         lift = np.array([0.0, 0.0, 0.02], np.float32)
         edges = np.concatenate([polyline_segments(rg.left + lift, rg.closed), polyline_segments(rg.right + lift, rg.closed)])
-        self.handles["edges"] = sc.add_line_segments(f"{p}/edges", edges, (245, 245, 245), thickness=0.25)
         centre = polyline_segments(rg.centre + lift, rg.closed)[::2]  # dashed
-        self.handles["centre"] = sc.add_line_segments(f"{p}/centre", centre, (200, 200, 200), thickness=0.08)
         start = np.array([[rg.left[0] + lift, rg.right[0] + lift]], np.float32)
-        self.handles["start"] = sc.add_line_segments(f"{p}/start", start, (255, 255, 255), thickness=0.6)
+        for name, segs, color, width_m in (("edges", edges, (245, 245, 245), 0.25), ("centre", centre, (200, 200, 200), 0.08),
+                                           ("start", start, (255, 255, 255), 0.6)):
+            self.handles[name] = self._line(name, segs, color, width_m)
+
+    def _line(self, name: str, segments: np.ndarray, color, width_m: float):
+        """Segments ``(N, 2, 3)`` of one colour, ``width_m`` wide: a flat mesh (``mesh_lines``) or viser's line."""
+        sc, p = self.scene, self.prefix
+        if not self.mesh_lines:
+            return sc.add_line_segments(f"{p}/{name}", segments, color, thickness=width_m)
+        v, f = segment_ribbons(segments, width_m)
+        return sc.add_mesh_simple(f"{p}/{name}", v, f, color=color, side="double", cast_shadow=False,
+                                  receive_shadow=False, material=self.material)
 
     def show_run(self, data: PlaybackData, compares: Sequence[PlaybackData | Trajectory] | PlaybackData
                  | Trajectory | None = None) -> None:
@@ -479,7 +539,16 @@ class RunScene:
         vmin = float(np.min(data.traj["speed_mps"]))
         vmax = float(np.max(data.traj["speed_mps"]))
         pts, cols = racing_line(data.traj, vmin_mps=vmin, vmax_mps=vmax)
-        self.handles["line"] = sc.add_line_segments(f"{p}/line", pts, cols, thickness=0.35)
+        if self.mesh_lines:  # one flat strip per step in the colour of the speed at its middle
+            v, f = unit_strip(RACING_LINE_WIDTH_M)
+            pos, wxyz, scales = segment_instances(pts)
+            mid = np.round(0.5 * (cols[:, 0, :].astype(float) + cols[:, 1, :])).astype(np.uint8)
+            self.handles["line"] = sc.add_batched_meshes_simple(
+                f"{p}/line", v, f, batched_wxyzs=wxyz, batched_positions=pos, batched_scales=scales,
+                batched_colors=mid, side="double", cast_shadow=False, receive_shadow=False, lod="off",
+                material=self.material)
+        else:
+            self.handles["line"] = sc.add_line_segments(f"{p}/line", pts, cols, thickness=RACING_LINE_WIDTH_M)
         if compares is None:
             cs = []
         elif isinstance(compares, (PlaybackData, Trajectory)):
@@ -492,7 +561,7 @@ class RunScene:
             traj = c.traj if isinstance(c, PlaybackData) else c
             color = GHOST_COLORS[k]
             cpts, _ = racing_line(traj, z_m=0.03)
-            self.handles[f"compare_line{k}"] = sc.add_line_segments(f"{p}/compare_line{k}", cpts, color, thickness=0.2)
+            self.handles[f"compare_line{k}"] = self._line(f"compare_line{k}", cpts, color, 0.2)
             length = float(g.cog_to_front_m + g.cog_to_rear_m + 1.0)
             self.handles[f"ghost{k}"] = sc.add_box(
                 f"{p}/ghost{k}", color=color, dimensions=(length, float(g.track_width_m) + 0.3, 0.9), opacity=0.3,

@@ -266,3 +266,71 @@ def test_benchmarks_page_states_the_frames_during_a_solve():
                   r"[^|]*\| ratio of p95s ([\d.]+) \|", sec)
     assert b, "no baseline row for the frames during a solve"
     assert float(b.group(3)) == pytest.approx(float(m.group(3)) / float(b.group(2)), abs=0.01)
+
+
+def test_the_tabs_but_the_first_are_built_with_the_plots(monkeypatch, tmp_path):
+    """fast: the first screen carries the Scenario tab's widgets only (viser mounts every tab's
+    widgets, shown or not); the other tabs are built with the plots and brought up to date (the
+    runs, the shown run and its comparison), and the style that stops viser's panel ease went out
+    before any GUI element."""
+    import time
+
+    import viser
+    from viser import _messages
+    from websockets.sync.client import connect
+
+    from app.dashboard import Dashboard
+    from app.dashboard.tabs import TABS
+    from app.dashboard.tabs.runs import RunsTab
+    from tests.helpers import free_port, viser_received
+    from tests.helpers import viser_send as _send
+
+    monkeypatch.delenv(firstscreen.ENV, raising=False)
+    monkeypatch.setattr(firstscreen, "PLOTS_FALLBACK_S", 900.0)
+    dash = Dashboard(port=free_port(), example=None, cache_dir=tmp_path / "cache", verbose=False)
+    try:
+        with connect(f"ws://127.0.0.1:{dash.port}", subprotocols=[f"viser-v{viser.__version__}"],
+                     open_timeout=10, max_size=None) as ws:
+            _send(ws, _messages.ViewerCameraMessage(
+                wxyz=(1.0, 0.0, 0.0, 0.0), position=(1.0, -2.0, 10.0), fov=1.0, near=0.1, far=1000.0,
+                image_height=600, image_width=800, look_at=(0.0, 0.0, 0.0), up_direction=(0.0, 0.0, 1.0)))
+            first: list[dict] = []
+            end = time.monotonic() + 60
+            while time.monotonic() < end and not any(getattr(s, "_plots_timer", None) for s in list(dash.sessions.values())):
+                first += viser_received(ws, 0.1)
+            first += viser_received(ws, 0.5)
+            (sess,) = dash.sessions.values()
+            assert [type(t) for t in sess.tabs] == TABS[:1]
+            assert [type(t) for t, _ in sess._deferred_tabs] == TABS[1:]
+            types = [m.get("type", "") for m in first]
+            js = [i for i, m in enumerate(first) if m.get("type") == "RunJavascriptMessage"
+                  and m.get("source") == firstscreen.NO_DOCK_EASE_JS]
+            own = types.index("ReplayDoneMessage")  # the server's shared messages come before it
+            gui = [i for i, t in enumerate(types) if t.startswith("Gui") and i > own]
+            assert js and gui and js[0] < gui[0], (js[:1], gui[:1])
+            labels = {m.get("props", {}).get("label") for m in first if isinstance(m.get("props"), dict)}
+            assert "Show run" not in labels  # the Runs tab's first widget: not on the first screen
+
+            sess.release_plots("painted")
+            later = viser_received(ws, 1.0)
+        assert [type(t) for t in sess.tabs] == TABS and not sess._deferred_tabs
+        assert "Show run" in {m.get("props", {}).get("label") for m in later if isinstance(m.get("props"), dict)}
+        runs_tab = sess.tab(RunsTab)
+        titles = [r.title for r in dash.store.list()]
+        assert len(titles) >= 2 and list(runs_tab.w_run.options) == titles  # on_runs_changed replayed
+        # on_run_selected replayed: the shown pair's comparison is written out
+        assert runs_tab.w_run.value == sess.run.title and sess.compares
+        assert re.search(r"is [\d.]+ s (slower|faster) than", runs_tab.w_run_info.content), runs_tab.w_run_info.content
+    finally:
+        dash.stop()
+
+
+def test_the_former_first_screen_builds_every_tab_at_once(monkeypatch, tmp_path):
+    """TORQUELAB_FIRST_SCREEN=viser (the benchmark's baseline): every tab built with the first screen,
+    viser's world-unit lines, no ease style."""
+    from app.dashboard import firstscreen as fs
+
+    monkeypatch.setenv(fs.ENV, "viser")
+    assert fs.defer_tabs() is False and fs.mesh_lines() is False
+    monkeypatch.setenv(fs.ENV, "fast")
+    assert fs.defer_tabs() is True and fs.mesh_lines() is True

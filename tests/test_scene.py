@@ -255,3 +255,69 @@ def test_overlays_built_hidden_are_shown_once_and_meshes_take_the_material(serve
     rs2 = scene.RunScene(server.scene, prefix="/shown")
     assert all(rs2.handles[name].visible for name in scene.RunScene.OVERLAYS)
     assert {m.props.material for m in sent if hasattr(getattr(m, "props", None), "material")} == {"standard"}
+
+
+def test_segment_ribbons_are_flat_quads_of_the_width_along_each_segment():
+    rng = np.random.default_rng(3)
+    segs = rng.normal(size=(7, 2, 3)) * 10.0
+    segs[:, 1, 2] = segs[:, 0, 2]  # on a level
+    segs[3, 1] = segs[3, 0]  # a zero-length segment: a degenerate quad, no nan
+    v, f = scene.segment_ribbons(segs, 0.4)
+    assert v.shape == (28, 3) and f.shape == (14, 3) and np.all(np.isfinite(v)) and f.max() == 27
+    q = v.reshape(7, 4, 3)
+    for k in range(7):
+        a, b = segs[k]
+        np.testing.assert_allclose(0.5 * (q[k, 0] + q[k, 3]), a, atol=1e-4)  # the quad's ends straddle the segment's
+        np.testing.assert_allclose(0.5 * (q[k, 1] + q[k, 2]), b, atol=1e-4)
+        if k == 3:
+            np.testing.assert_allclose(q[k], np.repeat(a[None], 4, axis=0), atol=1e-4)
+            continue
+        across = q[k, 3] - q[k, 0]
+        assert np.linalg.norm(across) == pytest.approx(0.4, rel=1e-5)
+        assert abs(np.dot(across[:2], (b - a)[:2])) < 1e-3 * np.linalg.norm(b - a)  # square to the segment
+        # both triangles face the same way (consistent winding)
+        tri = q[k][f[2 * k] - 4 * k], q[k][f[2 * k + 1] - 4 * k]
+        n0, n1 = (np.cross(t[1] - t[0], t[2] - t[0])[2] for t in tri)
+        assert n0 * n1 > 0
+
+
+def test_segment_instances_put_the_unit_strip_on_each_segment():
+    rng = np.random.default_rng(4)
+    segs = rng.normal(size=(6, 2, 3)) * 5.0
+    segs[:, 1, 2] = segs[:, 0, 2]
+    pos, wxyz, scales = scene.segment_instances(segs)
+    v, _ = scene.unit_strip(0.35)
+    assert np.ptp(v[:, 1]) == pytest.approx(0.35)
+    for k in range(6):
+        end = pos[k] + _rot(wxyz[k]) @ (scales[k] * np.array([1.0, 0.0, 0.0]))
+        np.testing.assert_allclose(pos[k], segs[k, 0], atol=1e-4)
+        np.testing.assert_allclose(end, segs[k, 1], atol=1e-4)
+
+
+def test_mesh_lines_draw_no_line_shader_and_keep_the_colours(server, monkeypatch):
+    """mesh_lines=True (the dashboard's first screen): the road's markings and every racing line are
+    meshes in the scene's material, none of viser's line segments; the racing line's strips carry
+    the speed colours (each step's mid colour); the ground grid is deferred with the overlays."""
+    sent = spy_scene_messages(monkeypatch, server.scene)
+    a, b = circle_run(speed_mps=12.0), circle_run(speed_mps=14.0)
+    rs = scene.RunScene(server.scene, prefix="/meshlines", material="toon3", overlays_visible=False, mesh_lines=True)
+    rs.show_track(CircleTrack(), key="circle")
+    data = scene.PlaybackData(a)
+    rs.show_run(data, [scene.PlaybackData(b)])
+    kinds = {type(m).__name__ for m in sent}
+    names = {getattr(m, "name", "") for m in sent}
+    line_msgs = [m for m in sent if type(m).__name__ == "LineSegmentsMessage"]
+    # only the hidden per-wheel overlays (circles, fault rings) are still viser lines
+    assert {m.name for m in line_msgs} == {"/meshlines/car/circles", "/meshlines/car/fault_rings"}, kinds
+    for n in ("edges", "centre", "start", "line", "compare_line0"):
+        assert f"/meshlines/{n}" in names, n
+    line = rs.handles["line"]
+    pts, cols = scene.racing_line(a, vmin_mps=float(np.min(a["speed_mps"])), vmax_mps=float(np.max(a["speed_mps"])))
+    assert line.batched_positions.shape == (len(pts), 3)
+    np.testing.assert_allclose(line.batched_colors, np.round(0.5 * (cols[:, 0].astype(float) + cols[:, 1])), atol=1)
+    assert rs.handles["ground"].visible is False
+    rs.show_overlays()
+    assert rs.handles["ground"].visible is True
+    # the hidden preview toggle still covers the meshes
+    rs.set_run_visible(False)
+    assert not rs.handles["line"].visible and not rs.handles["compare_line0"].visible

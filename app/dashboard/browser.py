@@ -284,6 +284,14 @@ def move_camera(camera, position, look_at) -> None:
     conn.queue_message(_messages.SetCameraLookAtMessage((float(look[0]), float(look[1]), float(look[2]))))
 
 
+def run_js(client, source: str) -> None:
+    """Run ``source`` in ``client``'s page (viser's ``RunJavascriptMessage``, queued in order with
+    the client's other messages)."""
+    from viser._messages import RunJavascriptMessage
+
+    client._websock_connection.queue_message(RunJavascriptMessage(source=source))
+
+
 class Bridge:
     """The script in one client and its way back (a hidden text field).
 
@@ -312,9 +320,7 @@ class Bridge:
             self.run_js(f"window.__tl&&(__tl.maxUpload={int(max_upload_bytes)});")
 
     def run_js(self, source: str) -> None:
-        from viser._messages import RunJavascriptMessage
-
-        self.client._websock_connection.queue_message(RunJavascriptMessage(source=source))
+        run_js(self.client, source)
 
     def report_painted(self) -> None:
         """Ask the browser to report (``on_painted``) once it has drawn what was sent before this."""

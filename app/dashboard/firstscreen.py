@@ -37,10 +37,31 @@ profile; ``benchmarks/dashboard.py`` gives the figures), the first screen cost t
   0.5 s, the first useful frame 0.8 s sooner (4.71 -> 3.91 s from serve, median of 4 cold
   starts each, interleaved, load ~2; the same one-off probe, this commit against its parent).
 
+* **what the first frame does not need** (2026-12-24, traced with CDP, vm, AMD EPYC, 2 cores): the
+  road's edges, centre dashes and start line and the racing lines were viser's world-unit lines
+  (three.js' ``LineMaterial``: a core and an alpha-blended fringe program each, solid and with
+  vertex colours); they are now flat meshes in the car's material (:func:`mesh_lines`, one program
+  already compiled for the car). viser mounts every tab's widgets, shown or not (Mantine's tabs
+  keep their panels mounted): the tabs but the first are built with the plots (:func:`defer_tabs`).
+  The ground grid (a shader over every pixel of the canvas) is built hidden and shown with the
+  overlays. viser's 160 ms panel ease redrew the scene at each step while the controls panel
+  appeared (:data:`NO_DOCK_EASE_JS`). Together: 4.21 -> 3.94 s from serve to the first useful
+  frame (median of 8 cold starts each, interleaved, load 1.7-2.4; faster in 7 of the 8 pairs;
+  the browser's CPU time to that frame 6.25 -> 5.96 s). One at a time, the differences were
+  within the noise of 4-5 cold starts.
+
+  What is left is mostly viser's: a viser page whose one line of text is built per browser (in
+  ``on_client_connect``, as the dashboard's GUI must be: each browser has its own run, playback
+  and jobs) shows it 1.7 s after the page opened, 2.3 s after its server started (median of 5,
+  same probe), because viser calls ``on_client_connect`` only once the browser has sent its first
+  camera message, i.e. after its own bundle, React tree and 3D canvas are up. The 3 s goal leaves
+  the dashboard's GUI and scene about 0.7 s in software WebGL, where each drawn frame is read
+  back (``glReadPixels``) for the software compositor: 0.2-0.5 s per frame of the first screen.
+
 ``TORQUELAB_FIRST_SCREEN=viser`` restores the former behaviour (viser's environment map and
 shadowed lights, plotly.js first and the plots with the first frame, no icons read at start-up,
 physically based materials and the overlays drawn with the first frame, the server started
-after the solver side):
+after the solver side, world-unit lines, the grid and every tab built at once, viser's panel ease):
 the same-run baseline of the dashboard benchmark.
 """
 from __future__ import annotations
@@ -57,6 +78,19 @@ PAINTED_NOTE = "painted"
 """What the browser writes into the session's hidden field once it has drawn its first frame."""
 
 
+NO_DOCK_EASE_JS = (
+    "(function () { if (document.getElementById('tl-no-dock-ease')) return;"
+    " const st = document.createElement('style'); st.id = 'tl-no-dock-ease';"
+    " st.textContent = '[data-dock-root] > div, [data-dock-region] { transition: none !important; }';"
+    " document.head.appendChild(st); })();"
+)
+"""Sent first to each browser (``fast``): switches off viser's 160 ms ease of the panels' width and
+of the 3D canvas' insets. While it runs, viser resizes the WebGL canvas and redraws the scene on
+every animation frame, and the controls panel appearing with the first GUI starts it: in software
+WebGL, several full redraws of the first scene (``syncCanvasSize``: 0.27-0.31 s of the page's
+JavaScript in the traces). The panels now snap to their width, as with the browser's
+"reduce motion" setting, which viser honours the same way."""
+
 FAST_MESH_MATERIAL = "toon3"
 """viser's mesh material for the car, the road and the ghost cars in ``fast`` mode (three.js'
 ``MeshToonMaterial``: a smaller shader than the default ``standard``, ``MeshStandardMaterial``)."""
@@ -72,6 +106,18 @@ def mode() -> str:
     if v not in ("fast", "viser"):
         raise FirstScreenError(f"{ENV}={v!r}: use 'fast' or 'viser'")
     return v
+
+
+def mesh_lines() -> bool:
+    """Draw the road's markings and the racing lines as flat meshes in :func:`mesh_material`
+    (``fast``) instead of viser's world-unit lines (``viser``): see :class:`app.scene.RunScene`."""
+    return mode() == "fast"
+
+
+def defer_tabs() -> bool:
+    """Build the widgets of every controls tab but the first only once the browser has drawn its
+    first frame (``fast``), or all at once (``viser``): see ``Session.release_plots``."""
+    return mode() == "fast"
 
 
 def mesh_material() -> str:

@@ -23,7 +23,7 @@ import numpy as np
 
 from app import plots
 from app.dashboard import firstscreen
-from app.dashboard.browser import Bridge, move_camera
+from app.dashboard.browser import Bridge, move_camera, run_js
 from app.dashboard.fields import error_md, esc
 from app.dashboard.front import FrontPanel
 from app.dashboard.jobs import Job
@@ -80,6 +80,9 @@ class Session:
         self.closed = False
         """The browser has gone (:meth:`close`): nothing more is sent to it."""
         self._plots_timer: threading.Timer | None = None
+        self._deferred_tabs: list[tuple[Tab, Any]] = []
+        """Tabs (with their viser tab handles) whose widgets wait for the first frame, like the
+        plots: only built tabs are in :attr:`tabs` and get the ``on_*`` hooks."""
         self.front = FrontPanel(self)
 
     @property
@@ -99,12 +102,14 @@ class Session:
                 send_plotly_js(self.client)
             from app.dashboard.tabs.scenario import MAX_UPLOAD_BYTES
 
+            if self._plots_held:  # before any GUI element: the controls panel appearing would start the ease
+                run_js(self.client, firstscreen.NO_DOCK_EASE_JS)
             self.bridge = Bridge(self.client, self.seek_x, self.front.pick, max_upload_bytes=MAX_UPLOAD_BYTES,
                                  on_upload_refused=self._upload_refused_in_browser,
                                  on_painted=lambda: self.release_plots("painted"))
             # fast: the per-wheel overlays are built hidden and shown with the plots (release_plots)
             self.scene = RunScene(self.client.scene, material=firstscreen.mesh_material(),
-                                  overlays_visible=not self._plots_held)
+                                  overlays_visible=not self._plots_held, mesh_lines=firstscreen.mesh_lines())
             self._build_gui()
             self.on_runs_changed(select_latest=True)
             if self._plots_held:
@@ -138,6 +143,26 @@ class Session:
                     self._send_plots()
             except Exception:  # the browser went away meanwhile
                 log.debug("plots not sent", exc_info=True)
+            try:
+                self._build_deferred_tabs()
+            except Exception:
+                log.exception("tabs not built")
+
+    def _build_deferred_tabs(self) -> None:
+        """Build the tabs held back by :meth:`_build_gui` and bring them up to date: the runs, the
+        shown run and its comparison, the jobs queued or running."""
+        with self.lock:
+            pending, self._deferred_tabs = self._deferred_tabs, []
+            jobs = self.dash.jobs.active() if pending else []
+            for t, handle in pending:
+                with handle:
+                    t.build()
+                self.tabs.append(t)
+                t.on_runs_changed()
+                if self.run is not None:
+                    t.on_run_selected(self.run, self.compares)
+                for j in jobs:
+                    t.on_job(j, None)
 
     def _upload_refused_in_browser(self, filename: str, size: int) -> None:
         from app.dashboard.tabs.scenario import ScenarioTab
@@ -165,9 +190,14 @@ class Session:
             self.w_legend = gui.add_html("")
             self.w_scene_legend = gui.add_html(scene_legend_html())
         tabs = gui.add_tab_group()
-        for cls in TABS:
+        defer = self._plots_held and firstscreen.defer_tabs()
+        for i, cls in enumerate(TABS):
             t = cls(self)
-            with tabs.add_tab(t.title, icon=t.icon):
+            handle = tabs.add_tab(t.title, icon=t.icon)
+            if defer and i > 0:  # built with the plots (release_plots): viser mounts every tab's widgets
+                self._deferred_tabs.append((t, handle))
+                continue
+            with handle:
                 t.build()
             self.tabs.append(t)
         self.w_play.on_click(lambda e: self.toggle_play())
