@@ -284,6 +284,12 @@ def make_scenario(kind: str, fields: dict[str, Any]):
     if kind == "mintime":
         from core.mintime import SolveOptions
 
+        bound = next((n for n in ("energy_kwh", "time_s") if kw.get(n) is not None), None)
+        if kw.get("energy") is False and bound is not None:
+            # (a budget or a time bound turns the energy model on: energy = false beside one contradicts it)
+            raise StudyError(f"energy = false with {bound} = {kw[bound]:g}: a budget or a time bound needs the "
+                             "energy model; drop energy = false")
+
         opts = kw.get("options")
         if isinstance(opts, dict):
             known = {f.name for f in dataclasses.fields(SolveOptions)}
