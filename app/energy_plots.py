@@ -24,9 +24,9 @@ from app.plots import (
     RUN_COLORS,
     WHEEL_LABELS,
     _figure,
+    _legend_entry,
     _line,
     _names,
-    _run_legend,
     _runs,
     _style_legend,
     _xaxis,
@@ -79,27 +79,22 @@ ENERGY_QUANTITIES = (
 """(name, Trajectory field, colour with one run, line style with several) of :func:`energy_figure`."""
 
 
-def _no_energy_note(rs: Sequence[Trajectory], names: Sequence[str] = ()) -> list[dict]:
-    """The note of an energy panel: none of the runs has the energy model (in the middle), or
-    which of several runs have none (top right: the panel shows the others' energy only)."""
-    if not any(has_energy(r) for r in rs):
-        return [dict(text="no energy model in this run (solve with an energy budget or --energy)", xref="paper",
-                     yref="paper", x=0.5, y=0.5, showarrow=False, font=dict(size=11, color="#777"))]
-    lacking = [html.escape(str(n)) for r, n in zip(rs, names) if not has_energy(r)]
-    if not lacking:
+def _no_energy_note(rs: Sequence[Trajectory]) -> list[dict]:
+    if any(has_energy(r) for r in rs):
         return []
-    return [dict(text="no energy model: " + ", ".join(lacking), xref="paper", yref="paper", x=1.0, y=1.0,
-                 xanchor="right", yanchor="top", showarrow=False, bgcolor="rgba(255,255,255,0.85)",
-                 font=dict(size=9, color="#777"), name="no_energy")]
+    return [dict(text="no energy model in this run (solve with an energy budget or --energy)", xref="paper",
+                 yref="paper", x=0.5, y=0.5, showarrow=False, font=dict(size=11, color="#777"))]
 
 
-def _single_title(title: str, rs: Sequence[Trajectory], names: Sequence[str]) -> str:
-    """``title`` naming the one run of the energy model among several (whose energy the panel
-    shows with the quantities' own colours, not the run's)."""
-    with_energy = [k for k, r in enumerate(rs) if has_energy(r)]
-    if len(rs) > 1 and len(with_energy) == 1:
-        return f"{title} ({html.escape(str(names[with_energy[0]]))})"
-    return title
+def _no_energy_entries(rs: Sequence[Trajectory], names: Sequence[str]) -> list[dict]:
+    """Legend entries (no data) naming the runs without the energy model when others have it: the
+    panel shows the others' energy only (a note inside the plot would hide data under it)."""
+    if not any(has_energy(r) for r in rs):
+        return []
+    return [dict(type="scatter", mode="lines", x=[None], y=[None], name=f"{n}: no energy model",
+                 line=dict(color="#bbb", width=1, dash="dot"), hoverinfo="skip", showlegend=True,
+                 meta={"quantity": "no_energy", "run": k})
+            for k, (r, n) in enumerate(zip(rs, names)) if not has_energy(r)]
 
 
 def energy_figure(runs: Trajectory | Sequence[Trajectory], x: str = "s", names: Sequence[str] | None = None) -> go.Figure:
@@ -107,13 +102,15 @@ def energy_figure(runs: Trajectory | Sequence[Trajectory], x: str = "s", names: 
     regenerated, motor + inverter losses and friction-brake dissipation (summed over the wheels).
 
     With one run the quantities have their own colours; with several each run has its colour
-    (:data:`app.plots.RUN_COLORS`) and the quantities a line style. Runs without the energy
-    model are left out. The playback cursor is a vertical line (``meta.cursor = "x"``).
+    (:data:`app.plots.RUN_COLORS`) and the quantities a line style, also when only one of them
+    has the energy model (its energy in the quantities' colours under bare quantity names read
+    as the shown run's). Runs without the energy model are left out, named in the legend as
+    such. The playback cursor is a vertical line (``meta.cursor = "x"``).
     """
     rs = _runs(runs)
     nm = _names(rs, names)
     col, xtitle, _ = _xaxis(x)
-    multi = sum(has_energy(r) for r in rs) > 1
+    multi = len(rs) > 1
     traces = []
     for k, r in enumerate(rs):
         if not has_energy(r):
@@ -128,13 +125,15 @@ def energy_figure(runs: Trajectory | Sequence[Trajectory], x: str = "s", names: 
                                 legendgroup=f"run{k}" if multi else fld, showlegend=not multi))
     layout: dict = {}
     if multi:
-        traces += _run_legend(rs, nm, [has_energy(r) for r in rs])
+        traces += [_legend_entry(nm[k], RUN_COLORS[k], "solid", {"run": k, "quantity": "legend"})
+                   for k, r in enumerate(rs) if has_energy(r)]
         # (the longest name on two lines: the key fits the plot's right margin)
         key, layout = _style_legend([(name.replace("inverter losses", "inverter<br>losses"), dash, {"quantity": "legend"})
                                      for name, _, _, dash in ENERGY_QUANTITIES])
         traces += key
-    return _figure(traces, _single_title("Energy along the road (cumulated)", rs, nm), xtitle, "energy [kWh]",
-                   meta={"panel": "energy", "cursor": "x"}, annotations=_no_energy_note(rs, nm), **layout)
+    traces += _no_energy_entries(rs, nm)
+    return _figure(traces, "Energy along the road (cumulated)", xtitle, "energy [kWh]",
+                   meta={"panel": "energy", "cursor": "x"}, annotations=_no_energy_note(rs), **layout)
 
 
 def battery_power_w(traj: Trajectory) -> np.ndarray:
@@ -175,8 +174,9 @@ def battery_power_figure(runs: Trajectory | Sequence[Trajectory], x: str = "s",
         traces.append(_line(span, [kw, kw], f"{text} {abs(kw):.0f} kW", "#888", "dot", 1.0,
                             {"quantity": "battery_limit_kw"}, unit="kW", fmt=".0f", hoverinfo="skip"))
         traces[-1].pop("hovertemplate")
+    traces += _no_energy_entries(rs, nm)
     return _figure(traces, "Battery power (> 0: discharging)", xtitle, "power [kW]",
-                   meta={"panel": "battery_power", "cursor": "x"}, annotations=_no_energy_note(rs, nm),
+                   meta={"panel": "battery_power", "cursor": "x"}, annotations=_no_energy_note(rs),
                    showlegend=len(traces) > 1)
 
 
@@ -196,9 +196,10 @@ def energy_split_figure(runs: Trajectory | Sequence[Trajectory], x: str = "s",
             traces.append(dict(type="bar", x=list(WHEEL_LABELS), y=[float(v) for v in tot], name=name,
                                marker=dict(color=color), meta={"quantity": fld},
                                hovertemplate=f"{html.escape(name)}: %{{y:.4f}} kWh<extra>%{{x}}</extra>"))
+    # (the title names the run the bars are of; a legend row more would be cut off)
     title = "Energy per wheel over the run" + (f" ({html.escape(nm[k_ref])})" if r is not None and len(rs) > 1 else "")
     return _figure(traces, title, "wheel", "energy [kWh]", meta={"panel": "energy_split", "cursor": "none"},
-                   barmode="group", hovermode="closest", annotations=_no_energy_note(rs, nm))
+                   barmode="group", hovermode="closest", annotations=_no_energy_note(rs))
 
 
 def family_front_figure(points: Sequence[Mapping], current: str | None = None,

@@ -109,14 +109,21 @@ def test_a_shown_run_without_the_energy_model_is_not_passed_off_as_the_compared_
     ...), as if it were the shown run's: the panels name the run they show and the one they cannot."""
     plain, fast = fam[4].traj, fam[0].traj
     names = ["#5 optimal", "#1 optimal"]
-    for fn in (energy_plots.energy_figure, energy_plots.battery_power_figure, energy_plots.energy_split_figure):
+    assert energy_plots.energy_split_figure([plain, fast], names=names).layout.title.text.endswith("(#1 optimal)")
+    for fn in (energy_plots.energy_figure, energy_plots.battery_power_figure):
         fig = fn([plain, fast], names=names)
-        notes = [a.text for a in fig.layout.annotations]
-        assert notes == ["no energy model: #5 optimal"], (fn.__name__, notes)
-    assert energy_plots.energy_figure([plain, fast], names=names).layout.title.text.endswith("(#1 optimal)")
-    # one run, or several all of the energy model: no such note
-    assert not energy_plots.energy_figure([fast], names=names[1:]).layout.annotations
-    assert not energy_plots.energy_figure([fast, fam[1].traj], names=names).layout.annotations
+        notes = [t.name for t in fig.data if (t.meta or {}).get("quantity") == "no_energy"]
+        assert notes == ["#5 optimal: no energy model"], (fn.__name__, notes)
+        assert not fig.layout.annotations  # (a note inside the plot hid the data under it)
+    # the one run of the energy model in its run colour, named in the legend, as with several
+    fig = energy_plots.energy_figure([plain, fast], names=names)
+    drawn = [t for t in fig.data if (t.meta or {}).get("quantity") == "battery_energy_j"]
+    assert [t.line.color for t in drawn] == [plots.RUN_COLORS[1]]
+    assert [t.name for t in fig.data if (t.meta or {}).get("quantity") == "legend" and "run" in t.meta] == ["#1 optimal"]
+    # one run, or several all of the energy model: no such entry
+    for rs in ([fast], [fast, fam[1].traj]):
+        fig = energy_plots.energy_figure(rs, names=names[1:] + ["#2 optimal"])
+        assert not [t for t in fig.data if (t.meta or {}).get("quantity") == "no_energy"]
 
 
 # -- the family and its front ----------------------------------------------------------------------
