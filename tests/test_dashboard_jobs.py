@@ -202,6 +202,17 @@ def test_solve_request_validation_and_key():
     assert r.key == SolveRequest(track_label="ignored in the key").key
     assert r.key != SolveRequest(allocation="causal").key
     assert "4wim-2ws" in r.label and "optimal" in r.label
+    # the limit set named as one (it read "μ 1 motors · ≤ 0.07 kWh"), and once in the run list
+    bud = SolveRequest(limits="motors", energy="budget", energy_kwh=0.07)
+    assert bud.label == "hairpin · 4wim-2ws · optimal · 100 km/h · μ 1 · motors limits · ≤ 0.07 kWh"
+    from dataclasses import replace as _replace
+
+    from app.dashboard.runs import Run
+
+    t = circle_run()
+    run = Run(key="k", traj=_replace(t, scenario=dict(t.scenario, kind="mintime", limits="motors", ds_m=5.0)), index=1,
+              request=bud)
+    assert run.name.count("limits") == 1 and run.name.endswith("≤ 0.07 kWh · ds 5 m")
     for bad in (dict(powertrain="6wd"), dict(allocation="greedy"), dict(limits="none"), dict(mu=0.0),
                 dict(ds_m=-1.0), dict(v0_kmh=1e4)):
         with pytest.raises(RequestError):

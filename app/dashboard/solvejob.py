@@ -151,7 +151,8 @@ class SolveRequest:
     @property
     def label(self) -> str:
         name = self.track_label or self.track
-        lim = "" if self.limits == "friction" else " motors"
+        # ("μ 1 motors" read as a count of motors; the run list adds "friction limits" to the others)
+        lim = "" if self.limits == "friction" else f" · {self.limits} limits"
         if self.follow:
             alloc = self.allocation[len(ONLINE_PREFIX):]
             return f"{self.follow_label or name} · driven by {alloc} at {self.speed_scale:g} × its speed"
