@@ -30,6 +30,11 @@ WHEEL_NAMES = ("fl", "fr", "rl", "rr")
 #: Ghost cars and lines of compared runs: :data:`app.plots.RUN_COLORS` 2-4 (Okabe-Ito) as RGB.
 GHOST_COLORS = ((213, 94, 0), (0, 158, 115), (204, 121, 167))
 
+#: Side of the square ground grid (m), centred on the origin. A finite grid: viser's infinite one
+#: scales its plane by the fade distance (to about 1.2e6 m here), and at that size its depth
+#: interpolation was coarse enough for the grid, 0.15 m below the road, to show through it from
+#: the overhead camera.
+GROUND_SIZE_M = 6000.0
 #: Width of the racing line on the road (m).
 RACING_LINE_WIDTH_M = 0.35
 #: Height of the friction-circle "HUD" above the ground (m), above the car's roof.
@@ -53,6 +58,20 @@ OVER_COLOR = (204, 121, 167)
 #: Torque bars: drive blue, brake orange (Okabe-Ito), distinct from the red car and the circles.
 DRIVE_COLOR = (0, 114, 178)
 BRAKE_COLOR = (230, 159, 0)
+
+
+def vertex_rgb(rgb) -> np.ndarray:
+    """sRGB colours (0-255, as everywhere in the dashboard) as viser's per-vertex and per-instance
+    colours must be sent (line segments' ``colors``, batched meshes' and arrows' ``batched_colors``).
+
+    viser's client reads those as linear RGB (three.js' colour attributes and ``Color.setRGB``),
+    while a mesh's or a line's single ``color`` is read as sRGB, so an sRGB colour sent as is shows
+    paler: the speed colour (213, 94, 0) as pale yellow beside a mesh of the same colour
+    (screenshot, 2026-12-24), the legend's colours not those in the scene. Converted with the sRGB
+    transfer function (IEC 61966-2-1), uint8."""
+    c = np.asarray(rgb, float) / 255.0
+    lin = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    return np.round(255.0 * lin).astype(np.uint8)
 
 
 def utilisation_colors(eta2: np.ndarray) -> np.ndarray:
@@ -422,9 +441,9 @@ class RunScene:
     def _build_static(self) -> None:
         sc, p = self.scene, self.prefix
         self.handles["ground"] = sc.add_grid(
-            f"{p}/ground", width=2000.0, height=2000.0, plane="xy", cell_size=10.0, section_size=50.0,
+            f"{p}/ground", width=GROUND_SIZE_M, height=GROUND_SIZE_M, plane="xy", cell_size=10.0, section_size=50.0,
             cell_color=(200, 214, 200), section_color=(170, 190, 170), position=(0.0, 0.0, -0.15),
-            infinite_grid=True, fade_distance=600.0, shadow_opacity=0.0, visible=self.overlays_visible,
+            infinite_grid=False, fade_distance=600.0, shadow_opacity=0.0, visible=self.overlays_visible,
         )
         sc.add_light_hemisphere(f"{p}/sky", sky_color=(235, 240, 255), ground_color=(120, 130, 110), intensity=1.2)
 
@@ -444,11 +463,11 @@ class RunScene:
         ident = np.tile([1.0, 0, 0, 0], (4, 1))
         self.handles["tyres"] = sc.add_batched_meshes_simple(
             f"{p}/car/tyres", tyre.vertices, tyre.faces, batched_wxyzs=ident, batched_positions=pos,
-            batched_colors=tyre.color, flat_shading=True, cast_shadow=False, receive_shadow=False, lod="off",
+            batched_colors=vertex_rgb(tyre.color), flat_shading=True, cast_shadow=False, receive_shadow=False, lod="off",
             material=self.material)
         self.handles["rims"] = sc.add_batched_meshes_simple(
             f"{p}/car/rims", rim.vertices, rim.faces, batched_wxyzs=ident, batched_positions=pos,
-            batched_colors=rim.color, flat_shading=True, cast_shadow=False, receive_shadow=False, lod="off",
+            batched_colors=vertex_rgb(rim.color), flat_shading=True, cast_shadow=False, receive_shadow=False, lod="off",
             material=self.material)
         # Friction circles and force arrows float above each wheel, in the body frame, pushed
         # outboard so that neighbouring circles do not overlap.
@@ -457,10 +476,10 @@ class RunScene:
         self._circle = unit_circle()
         pts, cols = self._circle_geometry(np.full(4, CIRCLE_RADIUS_STATIC_M), np.zeros(4))
         shown = self.overlays_visible
-        self.handles["circles"] = sc.add_line_segments(f"{p}/car/circles", pts, cols, thickness=3.0,
+        self.handles["circles"] = sc.add_line_segments(f"{p}/car/circles", pts, vertex_rgb(cols), thickness=3.0,
                                                        thickness_units="screen", visible=shown)
         self.handles["arrows"] = sc.add_arrows(
-            f"{p}/car/forces", self._arrow_points(np.zeros((4, 2))), utilisation_colors(np.zeros(4)),
+            f"{p}/car/forces", self._arrow_points(np.zeros((4, 2))), vertex_rgb(utilisation_colors(np.zeros(4))),
             shaft_radius=0.035, head_radius=0.08, head_length=0.14, visible=shown)
         # Torque bars: outboard of each wheel, standing on the ground; green drive, red brake.
         side = np.sign(pos[:, 1])
@@ -468,7 +487,7 @@ class RunScene:
         v, f = _unit_cube()
         self.handles["bars"] = sc.add_batched_meshes_simple(
             f"{p}/car/torque_bars", v, f, batched_wxyzs=ident, batched_positions=self._bar_positions(np.zeros(4)),
-            batched_scales=self._bar_scales(np.zeros(4)), batched_colors=self._bar_colors(np.zeros(4)),
+            batched_scales=self._bar_scales(np.zeros(4)), batched_colors=vertex_rgb(self._bar_colors(np.zeros(4))),
             cast_shadow=False, receive_shadow=False, lod="off", material=self.material, visible=shown)
         # a ring on the ground around each faulted wheel (collapsed onto the wheel while it is healthy)
         self._faulted = np.zeros(4, bool)
@@ -545,10 +564,10 @@ class RunScene:
             mid = np.round(0.5 * (cols[:, 0, :].astype(float) + cols[:, 1, :])).astype(np.uint8)
             self.handles["line"] = sc.add_batched_meshes_simple(
                 f"{p}/line", v, f, batched_wxyzs=wxyz, batched_positions=pos, batched_scales=scales,
-                batched_colors=mid, side="double", cast_shadow=False, receive_shadow=False, lod="off",
+                batched_colors=vertex_rgb(mid), side="double", cast_shadow=False, receive_shadow=False, lod="off",
                 material=self.material)
         else:
-            self.handles["line"] = sc.add_line_segments(f"{p}/line", pts, cols, thickness=RACING_LINE_WIDTH_M)
+            self.handles["line"] = sc.add_line_segments(f"{p}/line", pts, vertex_rgb(cols), thickness=RACING_LINE_WIDTH_M)
         if compares is None:
             cs = []
         elif isinstance(compares, (PlaybackData, Trajectory)):
@@ -634,11 +653,11 @@ class RunScene:
         set_props(h["tyres"], batched_wxyzs=fs.wheel_wxyz)
         set_props(h["rims"], batched_wxyzs=fs.wheel_wxyz)
         pts, cols = self._circle_geometry(fs.circle_radius_m, fs.friction_use)
-        set_props(h["circles"], points=pts, colors=cols)
-        set_props(h["arrows"], points=self._arrow_points(fs.force_m), colors=utilisation_colors(fs.friction_use))
+        set_props(h["circles"], points=pts, colors=vertex_rgb(cols))
+        set_props(h["arrows"], points=self._arrow_points(fs.force_m), colors=vertex_rgb(utilisation_colors(fs.friction_use)))
         set_props(h["bars"], batched_positions=self._bar_positions(fs.torque_nm),
                   batched_scales=self._bar_scales(fs.torque_nm),
-                  batched_colors=self._bar_colors(fs.torque_nm, fs.faulted))
+                  batched_colors=vertex_rgb(self._bar_colors(fs.torque_nm, fs.faulted)))
         self._update_fault_rings_and_label(fs)
 
     def _update_fault_rings_and_label(self, fs: FrameState) -> None:

@@ -157,7 +157,7 @@ def test_run_scene_builds_and_updates(server):
     # torque bars: height proportional to |T|, blue when driving
     sc = rs.handles["bars"].batched_scales
     np.testing.assert_allclose(sc[:, 2] / sc[0, 2], np.abs(fs.torque_nm) / abs(fs.torque_nm[0]), rtol=1e-5)
-    assert fs.torque_nm.min() > 0 and np.all(rs.handles["bars"].batched_colors == scene.DRIVE_COLOR)
+    assert fs.torque_nm.min() > 0 and np.all(rs.handles["bars"].batched_colors == scene.vertex_rgb(scene.DRIVE_COLOR))
     assert "front" in rs.handles["gamma_label"].text and "%" in rs.handles["gamma_label"].text
     # the label sits ahead of the car, not over it
     assert rs.handles["gamma_label"].position[0] > rs.geom.cog_to_front_m + 1.0
@@ -215,12 +215,13 @@ def test_scene_marks_the_faulted_wheel_from_the_fault_time(server):
     with server.atomic():
         rs.update(before)
     np.testing.assert_allclose(ring_radii(), 0.0, atol=1e-6)
-    assert not np.any(np.all(rs.handles["bars"].batched_colors == scene.FAULT_COLOR, axis=1))
+    assert not np.any(np.all(rs.handles["bars"].batched_colors == scene.vertex_rgb(scene.FAULT_COLOR), axis=1))
     with server.atomic():
         rs.update(after)
     np.testing.assert_allclose(ring_radii(), [0, 0, scene.FAULT_RING_RADIUS_M, 0], atol=1e-5)
     colors = rs.handles["bars"].batched_colors
-    assert colors[2].tolist() == list(scene.FAULT_COLOR) and np.all(colors[[0, 1, 3]] != scene.FAULT_COLOR)
+    fault = scene.vertex_rgb(scene.FAULT_COLOR)
+    assert colors[2].tolist() == fault.tolist() and np.all(colors[[0, 1, 3]] != fault)
     with server.atomic():  # playing back before the fault takes the mark away again
         rs.update(before)
     np.testing.assert_allclose(ring_radii(), 0.0, atol=1e-6)
@@ -314,10 +315,35 @@ def test_mesh_lines_draw_no_line_shader_and_keep_the_colours(server, monkeypatch
     line = rs.handles["line"]
     pts, cols = scene.racing_line(a, vmin_mps=float(np.min(a["speed_mps"])), vmax_mps=float(np.max(a["speed_mps"])))
     assert line.batched_positions.shape == (len(pts), 3)
-    np.testing.assert_allclose(line.batched_colors, np.round(0.5 * (cols[:, 0].astype(float) + cols[:, 1])), atol=1)
+    mid = np.round(0.5 * (cols[:, 0].astype(float) + cols[:, 1])).astype(np.uint8)
+    np.testing.assert_array_equal(line.batched_colors, scene.vertex_rgb(mid))
     assert rs.handles["ground"].visible is False
     rs.show_overlays()
     assert rs.handles["ground"].visible is True
     # the hidden preview toggle still covers the meshes
     rs.set_run_visible(False)
     assert not rs.handles["line"].visible and not rs.handles["compare_line0"].visible
+
+
+def test_vertex_colours_are_sent_linear_as_viser_reads_them(server):
+    """viser reads per-vertex and per-instance colours as linear RGB (a mesh's single colour as sRGB):
+    vertex_rgb applies the sRGB transfer function, and every such colour the scene sends goes
+    through it (tyres, rims, circles, arrows, bars, the racing line)."""
+    np.testing.assert_array_equal(scene.vertex_rgb([[0, 10, 128], [188, 230, 255]]), [[0, 1, 55], [128, 202, 255]])
+    c = np.arange(256)
+    assert np.all(np.diff(scene.vertex_rgb(c).astype(int)) >= 0)  # monotone, ends fixed
+    rs = scene.RunScene(server.scene, prefix="/lin")
+    rs.show_track(CircleTrack(), key="circle")
+    a = circle_run(speed_mps=12.0)
+    data = scene.PlaybackData(a)
+    rs.show_run(data)
+    fs = data.frame(1.0)
+    with server.atomic():
+        rs.update(fs)
+    g = carmesh.wheel_parts(rs.geom)
+    np.testing.assert_array_equal(np.asarray(rs.handles["tyres"].batched_colors).reshape(-1, 3)[0], scene.vertex_rgb(g[0].color))
+    np.testing.assert_array_equal(rs.handles["bars"].batched_colors, scene.vertex_rgb(rs._bar_colors(fs.torque_nm, fs.faulted)))
+    np.testing.assert_array_equal(rs.handles["arrows"].colors if hasattr(rs.handles["arrows"], "colors") else
+                                  rs.handles["arrows"].batched_colors, scene.vertex_rgb(scene.utilisation_colors(fs.friction_use)))
+    pts, cols = scene.racing_line(a, vmin_mps=float(np.min(a["speed_mps"])), vmax_mps=float(np.max(a["speed_mps"])))
+    np.testing.assert_array_equal(rs.handles["line"].colors, scene.vertex_rgb(cols))
