@@ -69,6 +69,7 @@ def run(args: argparse.Namespace) -> int:
             parser.error(f"{', '.join(solve_only)}: only for a solve (--track without --from)")
 
     from app import recording  # imports rerun
+    from app.outcome import outcome_of
     from core.trajectory import Trajectory
 
     if args.output is not None:  # a bad name is a usage error (exit 2), before a long solve
@@ -98,19 +99,23 @@ def run(args: argparse.Namespace) -> int:
         "status": traj.stats.status,
     }
     ex = traj.stats.extra if isinstance(traj.stats.extra, dict) else {}
-    fields.update({k: ex[k] for k in ("energy_kwh", "regen_kwh", "losses_kwh") if k in ex})  # a run of the energy model
+    # a run of the energy model: the account `torquelab solve --json` gives
+    fields.update({k: ex[k] for k in ("energy_kwh", "regen_kwh", "losses_kwh", "traction_kwh", "brake_kwh") if k in ex})
+    o = outcome_of(traj)
+    # a run that did not complete is recorded, but its time is no manoeuvre time
+    why = "" if o.completed else f"; {o.badge} (status {traj.stats.status}): not a completed run"
     if args.output:
         with cliutil.progress("recording", enabled=not args.json) as bar:
             path = recording.record_trajectory(traj, args.output, progress=bar, **opts)
         size = path.stat().st_size
         out.result({**fields, "path": str(path), "bytes": size},
-                   text=f"wrote {path} ({traj.n_samples} samples, {traj.duration_s:.3f} s, {size / 1024:.0f} KiB)")
+                   text=f"wrote {path} ({traj.n_samples} samples, {traj.duration_s:.3f} s, {size / 1024:.0f} KiB{why})")
     else:
         rec = recording.stream_trajectory(traj, spawn=args.spawn, connect_url=args.connect, **opts)
         target = "a new Rerun viewer" if args.spawn else args.connect
         rec.disconnect()
         out.result({**fields, "streamed_to": "spawn" if args.spawn else args.connect},
-                   text=f"streamed {traj.n_samples} samples ({traj.duration_s:.3f} s) to {target}")
+                   text=f"streamed {traj.n_samples} samples ({traj.duration_s:.3f} s{why}) to {target}")
     return cliutil.EXIT_OK
 
 

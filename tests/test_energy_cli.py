@@ -213,3 +213,24 @@ def test_record_json_reports_the_runs_energy(tmp_path):
     doc = json.loads(r.stdout.strip().splitlines()[-1])
     assert doc["ok"] and doc["energy_kwh"] <= 0.1 * (1 + 1e-6) and doc["regen_kwh"] > 0 and doc["losses_kwh"] > 0
     assert rrd.exists() and doc["path"] == str(rrd)
+    # the whole account, as solve --json gives it: net = traction + losses - regenerated
+    assert doc["brake_kwh"] > 0 and doc["energy_kwh"] == pytest.approx(
+        doc["traction_kwh"] + doc["losses_kwh"] - doc["regen_kwh"], rel=1e-6)
+
+
+def test_recording_a_run_that_did_not_complete_says_so(tmp_path):
+    """record --from of a failed run writes the recording, and its line says the run did not
+    complete (it read "wrote x.rrd (42 samples, 9.173 s, ...)" as if 9.173 s were a manoeuvre time)."""
+    import dataclasses
+
+    from helpers import circle_trajectory
+
+    run = circle_trajectory(speed_mps=12.0, radius_m=30.0, n=41)
+    bad = dataclasses.replace(run, stats=dataclasses.replace(run.stats, status="infeasible",
+                                                             message="Infeasible_Problem_Detected"))
+    bad.save(tmp_path / "bad.npz")
+    r = cli("record", "--from", str(tmp_path / "bad.npz"), "-o", str(tmp_path / "bad.rrd"), tmp_path=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "(status infeasible): not a completed run" in r.stdout, r.stdout
+    r = cli("record", "--from", str(tmp_path / "bad.npz"), "-o", str(tmp_path / "bad.rrd"), "--json", tmp_path=tmp_path)
+    assert json.loads(r.stdout.strip().splitlines()[-1])["status"] == "infeasible"
