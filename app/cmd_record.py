@@ -22,7 +22,9 @@ def register(subparsers) -> None:
         description=(
             "Record a run for the Rerun viewer: the track, the racing line coloured by speed, the car\n"
             "with per-wheel friction circles and force arrows, and plots of speed, torques, friction\n"
-            "use, allocation ratios and steer, on a `time` and a `distance` timeline.\n"
+            "use, allocation ratios and steer (and, for a run of the energy model, its energy along the\n"
+            "run, per wheel and in total, and the battery's state of energy), on a `time` and a\n"
+            "`distance` timeline.\n"
             "The run is either a saved trajectory (--from) or solved here (--track ...)."
         ),
         examples=[
