@@ -474,10 +474,20 @@ def test_runs_under_other_conditions_are_compared_with_a_caveat():
     assert a.conditions == {"entry speed": "100 km/h", "μ": "1"} and a.conditions_against(b) == ""
     assert "not like for like" not in time_difference_text(a, b)
     c = run(3, v=14.0, mu=0.8, energy=0.01)
-    assert a.conditions_against(c) == "entry speed 87 km/h against 100 km/h; μ 0.8 against 1; energy budget ≤ 0.01 kWh against none"
+    assert a.conditions_against(c) == ("entry speed 87 km/h against 100 km/h; μ 0.8 against 1; energy model on against "
+                                       "none; energy budget ≤ 0.01 kWh against none")
     assert a.plot_name == "#1 optimal" and c.plot_name == "#3 optimal ≤ 0.01 kWh"  # legends tell a family apart
     text = time_difference_text(a, c)
     assert "slower than #1" in text and text.endswith("(not like for like: " + a.conditions_against(c) + ")")
+    # the energy model without a budget is a condition too: its battery power limits can set the time
+    # (hairpin, friction limits: 9.023 s with them, 8.714 s without), so a plain run is no like for like
+    from dataclasses import replace
+
+    t4 = run(4).traj
+    d = Run(key="k4", traj=replace(t4, scenario={**t4.scenario, "energy": {"objective": "time", "budget_kwh": None,
+                                                                        "time_s": None}}), index=4)
+    assert a.conditions_against(d) == "energy model on against none"
+    assert time_difference_text(a, d).endswith("(not like for like: energy model on against none)")
 
 
 def test_a_family_run_of_another_powertrain_names_it():

@@ -93,8 +93,8 @@ class Run:
     @property
     def conditions(self) -> dict[str, str]:
         """What the run's time depends on besides the car and its allocation, in words: the entry
-        speed (open roads; a closed-loop run's speed), the friction μ, an energy budget or a time
-        bound, the speed scale of a driven optimum. Runs are ranked together, and compared as
+        speed (open roads; a closed-loop run's speed), the friction μ, the energy model (its
+        battery power limits), an energy budget or a time bound, the speed scale of a driven optimum. Runs are ranked together, and compared as
         times without a caveat, only under the same conditions."""
         sc = self.traj.scenario or {}
         num = (int, float)
@@ -115,6 +115,10 @@ class Run:
         if isinstance(mu, num):
             out["μ"] = f"{float(mu):g}"
         en = sc.get("energy") if isinstance(sc.get("energy"), dict) else {}
+        if isinstance(sc.get("energy"), dict) and sc.get("kind") != "closedloop":
+            # the battery's power limits apply (the hairpin under friction limits: 9.023 s with them,
+            # 8.714 s without); the closed loop applies none, whatever it accounts
+            out["energy model"] = "on"
         if isinstance(en.get("budget_kwh"), num):
             out["energy budget"] = f"≤ {float(en['budget_kwh']):g} kWh"
         if isinstance(en.get("time_s"), num):
