@@ -10,7 +10,7 @@
    shadowed lights, icons read on the first connect, standard materials, the overlays, plotly.js
    and the plots sent with the first frame, the server started after the solver side: the
    dashboard before ``app/dashboard/firstscreen.py``), interleaved; and the floor, a
-   bare viser page with one line of text.
+   bare viser page with one line of text, shared and built per browser (as the dashboard's GUI).
 2. Server-side cost of one playback frame (target < 5 ms): interpolation alone, the scene
    update alone (no client), building the cursor message, and the whole ``Session.render``
    while a browser is connected and playing with a compared run (ghost car, cursors in every
@@ -187,15 +187,20 @@ def _startup_once(variant: str) -> dict:
     return out
 
 
-def _bare_viser_gui_s() -> float:
+def _bare_viser_gui_s(per_client: bool = False) -> float:
     """The floor: a viser server with one markdown line and nothing else, page opened to text drawn
-    (timed in the page as the dashboard's milestones are)."""
+    (timed in the page as the dashboard's milestones are). ``per_client``: the line is built for each
+    browser in viser's ``on_client_connect``, as the dashboard's GUI is (viser calls it once the
+    browser has sent its first camera message, i.e. after its 3D canvas is up)."""
     import viser
     from playwright.sync_api import sync_playwright
 
     port = free_port()
     srv = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
-    srv.gui.add_markdown("bare viser page")
+    if per_client:
+        srv.on_client_connect(lambda client: client.gui.add_markdown("bare viser page"))
+    else:
+        srv.gui.add_markdown("bare viser page")
     try:
         with sync_playwright() as pw:
             browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
@@ -225,7 +230,8 @@ def bench_startup(res: dict, reps: int = 2) -> None:
     res["startup_old"] = med["viser"]
     res["startup_runs"] = runs
     res["startup_reps"] = reps
-    res["bare_gui_s"] = _bare_viser_gui_s()
+    res["bare_gui_s"] = statistics.median(_bare_viser_gui_s() for _ in range(reps))
+    res["bare_client_gui_s"] = statistics.median(_bare_viser_gui_s(per_client=True) for _ in range(reps))
     n_shown = int(med["fast"]["n_shown"])
     for label, key in (("HTTP answering", "http_s"), ("page opened", "open_s"), ("GUI with the hint drawn", "gui_s"),
                        ("first useful frame (GUI, readout, 3D scene)", "frame_s"),
@@ -235,7 +241,8 @@ def bench_startup(res: dict, reps: int = 2) -> None:
               f"(new: {' '.join(f'{r[key]:.2f}' for r in runs['fast'])}; old: {' '.join(f'{r[key]:.2f}' for r in runs['viser'])})")
     print(f"   new: first useful frame {med['fast']['frame_from_page_s']:.2f} s after the page was opened, every plot "
           f"{med['fast']['plots_from_page_s']:.2f} s (goal < {FIRST_SCREEN_GOAL_S:g} s from torquelab serve); "
-          f"floor: a bare viser page shows its text {res['bare_gui_s']:.2f} s after it was opened")
+          f"floor: a bare viser page shows its text {res['bare_gui_s']:.2f} s after it was opened, "
+          f"{res['bare_client_gui_s']:.2f} s when the text is built per browser")
 
 
 def _update_with_setters(self, fs) -> None:
@@ -600,6 +607,8 @@ def write(res: dict, m0: dict, m1: dict, runs) -> None:
              f"({res['plots_from_page_s']:.2f} s after the page was opened; old {old['plots_s']:.2f} s, ratio "
              f"{res['plots_s'] / old['plots_s']:.2f}) | |",
              f"| floor: a bare viser page (one line of text) from opening to the text shown | {res['bare_gui_s']:.2f} s | |",
+             f"| floor: the same line built per browser (in viser's `on_client_connect`, as the dashboard's GUI; viser "
+             f"calls it after the browser's first camera message) | {res['bare_client_gui_s']:.2f} s | |",
              f"| one frame: interpolation (`PlaybackData.frame`) | {res['interp_ms']:.3f} ms | |",
              f"| one frame: building the plot-cursor message | {res['cursor_js_ms']:.3f} ms | |",
              f"| one frame: scene update with a ghost car, no client (`RunScene.update`, one message per node: "
@@ -639,10 +648,15 @@ def write(res: dict, m0: dict, m1: dict, runs) -> None:
               "shadow maps, reads viser's icons at start-up, draws the meshes with the toon material (a smaller shader "
               "for SwiftShader to compile), builds the per-wheel overlays hidden and shows them, with plotly.js and the "
               "plots, once the browser reports its first frame drawn; `torquelab serve` starts viser's server before "
-              "the solver side, which starts while the browser loads the page. The floor says what is left to viser: "
-              f"its bare page takes {res['bare_gui_s']:.2f} s from opening to text drawn, the dashboard's first useful "
-              f"frame {res['frame_from_page_s']:.2f} s (without any 3D scene, 2.3-2.9 s in the probes of "
-              "`app/dashboard/firstscreen.py`).",
+              "the solver side, which starts while the browser loads the page; it draws the road's markings and the "
+              "racing lines as meshes in the car's material instead of viser's world-unit line shader, builds the "
+              "ground grid and the tabs but the first with the plots, and stops viser's 160 ms panel ease (which "
+              "redrew the scene at every step). The floor says what is left to viser: its bare page takes "
+              f"{res['bare_gui_s']:.2f} s from opening to text drawn, {res['bare_client_gui_s']:.2f} s when the text "
+              "is built per browser as the dashboard's GUI must be (each browser its own run, playback and jobs); the "
+              f"dashboard's first useful frame {res['frame_from_page_s']:.2f} s, of which "
+              f"{res['frame_from_page_s'] - res['bare_client_gui_s']:.2f} s is its own GUI and scene drawn in software "
+              "WebGL.",
               "", "The plot cursor is a DOM overlay moved by a ~100-byte message per frame (`app/dashboard/browser.py`); "
               "the figures are never resent during playback. A frame queues one message per scene node "
               f"(`app/sceneprops.py`): {res['messages_per_frame']:.1f} messages per frame while playing in this run; the "

@@ -176,6 +176,11 @@ def test_benchmarks_page_states_the_first_screen_it_measured():
                                                                                   abs=0.006)
     floor = re.search(r"\| floor: a bare viser page [^|]*\| ([\d.]+) s \|", sec)
     assert floor and 0 < float(floor.group(1)) < from_page
+    per = re.search(r"\| floor: the same line built per browser [^|]*\| ([\d.]+) s \|", sec)
+    assert per and 0 < float(per.group(1)) < from_page
+    own = re.search(r"first useful frame ([\d.]+) s, of which ([\d.]+) s is its own GUI and scene", sec)
+    assert own and float(own.group(1)) == from_page
+    assert float(own.group(2)) == pytest.approx(from_page - float(per.group(1)), abs=0.011)
 
 
 def test_benchmarks_page_states_the_frame_cost_it_measured():
