@@ -510,3 +510,49 @@ def test_a_family_run_of_another_powertrain_names_it():
     assert (axle.short, fwim.short, ws4.short) == ("#1 axle-diff optimal", "#2 optimal", "#3 4wim-4ws optimal")
     assert axle.plot_name == "#1 axle-diff optimal"
     assert time_difference_text(fwim, axle).startswith("#1 axle-diff optimal is ")
+
+
+def test_least_energy_runs_are_ranked_and_compared_by_energy():
+    """Runs under a time bound (``--time-s``) all take the bound's time: they are ranked by the energy
+    they used ("Least energy on ..."), and compared by it ("uses 0.0040 kWh more"), not as times
+    ("as fast as" every one of them); minimum-time runs keep their time ranking."""
+    from dataclasses import replace
+    from types import SimpleNamespace
+
+    from app.dashboard.runs import Run
+    from app.dashboard.tabs.runs import RunsTab, energy_used_kwh, minimises_energy, time_difference_text
+
+    def run(i, energy_kwh, time_s=None, duration=9.3):
+        t = circle_run(speed_mps=15.0)
+        sc = dict(t.scenario, kind="mintime", v0_kmh=100.0,
+                  energy={"objective": "energy" if time_s else "time", "budget_kwh": None, "time_s": time_s})
+        st = replace(t.stats, extra={**(t.stats.extra or {}), "energy_kwh": energy_kwh})
+        tr = replace(t, scenario=sc, stats=st)
+        tr = replace(tr, samples={**tr.samples, "t_s": tr.samples["t_s"] * (duration / tr.duration_s)})
+        return Run(key=f"k{i}", traj=tr, index=i, track=road)
+
+    from helpers import CircleTrack
+
+    road = CircleTrack()
+    a, b, c = run(1, 0.0871, 9.3), run(2, 0.0831, 9.3), run(3, 0.0950, 9.3)
+    fast = run(4, 0.1500, None, duration=8.9)
+    assert minimises_energy(a) and not minimises_energy(fast) and energy_used_kwh(b) == 0.0831
+    text = time_difference_text(a, b)
+    assert text.startswith("#2 optimal uses 0.0040 kWh less than #1 optimal (0.0831 kWh against 0.0871 kWh, 4.59 %")
+    assert "as fast as" not in text
+    assert time_difference_text(a, run(5, 0.08712, 9.3)).startswith("#5 optimal uses as much energy as #1 optimal")
+    assert "not like for like" in time_difference_text(a, fast)  # a time bound against none: times, with the caveat
+
+    store = SimpleNamespace(list=lambda: [a, b, c, fast])
+    tab = RunsTab.__new__(RunsTab)
+    tab.session = SimpleNamespace(run=a, dash=SimpleNamespace(store=store))
+    tab.w_ranking = SimpleNamespace(content="")
+    tab._show_ranking()
+    lines = tab.w_ranking.content.split("  \n")
+    assert lines[0].startswith("**Least energy on") and "time bound ≤ 9.3 s" in lines[0]
+    assert [ln.split(" · #")[1].split()[0] for ln in lines[1:4]] == ["2", "1", "3"]  # least energy first
+    assert lines[1].startswith("1. 0.0831 kWh · 9.300 s")
+    assert "1 completed run on this road under other conditions" in tab.w_ranking.content
+    tab.session.run = fast
+    tab._show_ranking()
+    assert tab.w_ranking.content.startswith("**Fastest on")

@@ -7,6 +7,8 @@ runs on the same road can be compared; only completed runs are compared as times
 """
 from __future__ import annotations
 
+import math
+
 from app.dashboard.fields import error_md, esc
 from app.dashboard.guard import check_rerun_url, user_message
 from app.dashboard.runs import Run
@@ -17,8 +19,20 @@ NO_RUN = "(no runs yet)"
 NO_COMPARE = "(none)"
 
 
+def energy_used_kwh(run: Run) -> float | None:
+    """The battery energy a run used (net, kWh; ``stats.extra["energy_kwh"]``), None without the energy model."""
+    e = (run.traj.stats.extra or {}).get("energy_kwh") if run.traj.stats is not None else None
+    return float(e) if isinstance(e, (int, float)) and math.isfinite(e) else None
+
+
+def minimises_energy(run: Run) -> bool:
+    """A least-energy run (``--time-s``): its time is the bound, its energy the result."""
+    return "time bound" in run.conditions
+
+
 def time_difference_text(ref: Run, other: Run) -> str:
-    """``B is 0.065 s slower than A (+0.70 %)``, or why the two are not compared as times."""
+    """``B is 0.065 s slower than A (+0.70 %)``, or why the two are not compared as times. Two
+    least-energy runs under the same time bound are compared by the energy they used."""
     a, b = ref.outcome, other.outcome
     if not b.completed:
         return f"{other.short} {b.badge}: not compared as a time"
@@ -29,6 +43,15 @@ def time_difference_text(ref: Run, other: Run) -> str:
     rel = 100.0 * abs(d) / ta if ta > 0 else float("nan")
     diff = ref.conditions_against(other)
     caveat = f" (not like for like: {diff})" if diff else ""
+    ea, eb = energy_used_kwh(ref), energy_used_kwh(other)
+    if not diff and minimises_energy(ref) and ea is not None and eb is not None:
+        de = eb - ea
+        if abs(de) < 5e-5:
+            return f"{other.short} uses as much energy as {ref.short} ({eb:.4f} kWh, both in {tb:.3f} s)"
+        word = "more" if de > 0 else "less"
+        pct = f", {100.0 * abs(de) / abs(ea):.2f} %" if abs(ea) > 1e-9 else ""
+        return (f"{other.short} uses {abs(de):.4f} kWh {word} than {ref.short} ({eb:.4f} kWh against {ea:.4f} kWh{pct}; "
+                f"{tb:.3f} s against {ta:.3f} s)")
     if abs(d) < 0.0005:
         return f"{other.short} is as fast as {ref.short} ({tb:.3f} s){caveat}"
     word = "slower" if d > 0 else "quicker"
@@ -86,15 +109,23 @@ class RunsTab(Tab):
         road = [r for r in s.dash.store.list() if r.track_key == s.run.track_key]
         cond = s.run.conditions
         completed = [r for r in road if r.outcome.completed]
-        done = sorted((r for r in completed if r.conditions == cond), key=lambda r: r.traj.duration_s)
-        rows = [f"{i + 1}. {r.traj.duration_s:.3f} s · #{r.index} {esc(r.name)}" for i, r in enumerate(done[:8])]
+        by_energy = minimises_energy(s.run)  # under a time bound the energy is the result, the time the bound
+        if by_energy:
+            done = sorted((r for r in completed if r.conditions == cond and energy_used_kwh(r) is not None),
+                          key=energy_used_kwh)
+            rows = [f"{i + 1}. {energy_used_kwh(r):.4f} kWh · {r.traj.duration_s:.3f} s · #{r.index} {esc(r.name)}"
+                    for i, r in enumerate(done[:8])]
+        else:
+            done = sorted((r for r in completed if r.conditions == cond), key=lambda r: r.traj.duration_s)
+            rows = [f"{i + 1}. {r.traj.duration_s:.3f} s · #{r.index} {esc(r.name)}" for i, r in enumerate(done[:8])]
         n_bad, n_other = len(road) - len(completed), len(completed) - len(done)
         tail = f"  \n({n_bad} run{'s' if n_bad != 1 else ''} on this road did not complete: not ranked)" if n_bad else ""
         if n_other:  # ranked only under the shown run's conditions
             tail += (f"  \n({n_other} completed run{'s' if n_other != 1 else ''} on this road under other "
                      f"conditions: not ranked with these)")
         where = " · ".join(f"{k} {v}" for k, v in cond.items())
-        head = f"**Fastest on {esc(s.run.road_name)}**" + (f" ({esc(where)})" if where else "")
+        title = "Least energy on" if by_energy else "Fastest on"
+        head = f"**{title} {esc(s.run.road_name)}**" + (f" ({esc(where)})" if where else "")
         self.w_ranking.content = (head + "  \n" + "  \n".join(rows) + tail) if rows or tail else ""
 
     # widgets -------------------------------------------------------------------------
