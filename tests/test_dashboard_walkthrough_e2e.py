@@ -10,7 +10,10 @@ energy model and one with a budget of 0.8 times its energy (10 m steps, a few se
   drawn inside the plot's box in its own legend (in one legend with the runs it scrolled away);
 * number boxes keep typed decimals: a budget of 0.001 kWh (the documented minimum) is accepted
   as typed (it was rounded to 0 and refused), an entry speed of 87.3 km/h stays 87.3;
-* a refused budget's "not solved" status line goes once the budget is valid.
+* a refused budget's "not solved" status line goes once the budget is valid;
+* an emptied number box is refused when it loses the focus (viser sends nothing for it: Solve
+  ran with the last value while the box was empty), and the refusal goes when the value kept is
+  typed back.
 """
 from __future__ import annotations
 
@@ -148,3 +151,25 @@ def test_number_boxes_keep_typed_decimals_and_a_fixed_budget_clears_the_refusal(
     set_number(page, "Energy budget [kWh]", "0.015")
     expect(refused).to_have_count(0)
     assert budget.input_value() == "0.015"
+
+
+def test_an_emptied_number_box_is_refused_not_solved_with_the_last_value(page):
+    from playwright.sync_api import expect
+
+    open_tab(page, "Scenario")
+    pick(page, "Energy", "budget")
+    set_number(page, "Energy budget [kWh]", "0.02")
+    box = page.get_by_label("Energy budget [kWh]", exact=True)
+    box.fill("")
+    box.press("Tab")  # the focus leaves the box
+    empty = page.get_by_text("Energy budget [kWh]: the box is empty: type a number from 0.001 to 100 kWh")
+    expect(empty).to_be_visible()
+    page.get_by_role("button", name="Solve").click()
+    expect(page.get_by_text(re.compile(r"not solved: Energy budget \[kWh\]: the box is empty"))).to_be_visible()
+    box.fill("0.02")  # the value the server kept: viser sends no update for it
+    box.press("Tab")
+    expect(empty).to_have_count(0)
+    speed = page.get_by_label("Entry speed [km/h]", exact=True)
+    speed.fill("")
+    speed.press("Tab")
+    expect(page.get_by_text(re.compile(r"Entry speed \[km/h\]: the box is empty: type a number from"))).to_be_visible()

@@ -19,6 +19,8 @@ that
 * reports the first frame drawn (``__tl.painted()``, queued by the server behind the first
   frame's messages: two animation frames after it ran, ``painted|n`` in the hidden field), so
   the session sends the plots only then (:mod:`app.dashboard.firstscreen`);
+* reports what a number box holds when it loses the focus (``number-left|ID|TEXT|n``): viser
+  sends nothing for an emptied box, so :func:`app.dashboard.fields.number_left` refuses it;
 * refuses a file chosen for upload that is larger than the server's limit before a byte is sent
   (``__tl.maxUpload``): the choice never reaches viser's upload code, and the refusal goes back
   through the same hidden field (``upload-refused|SIZE|NAME|n``), so the Scenario tab says so. A
@@ -124,6 +126,13 @@ SCRIPT = r"""
     const go = () => { if (findSeek()) tl.note("painted", []); else if (++k < 600) requestAnimationFrame(go); };
     requestAnimationFrame(() => requestAnimationFrame(go));
   };
+  // viser's number boxes send nothing for an emptied box or text that is not a number: say what a
+  // number box holds when it loses the focus, so the server can refuse it (app/dashboard/fields.py)
+  window.addEventListener("focusout", (ev) => {
+    const t = ev.target;
+    if (!t || t.tagName !== "INPUT" || !t.id || !t.closest(".mantine-NumberInput-root")) return;
+    tl.note("number-left", [encodeURIComponent(t.id), encodeURIComponent(String(t.value).slice(0, 64))]);
+  }, true);
   // capture phase on window: runs before React's listeners on its root, so an oversized file never
   // reaches viser's upload code (which would queue every part on the websocket at once)
   window.addEventListener("change", (ev) => {
@@ -340,6 +349,13 @@ class Bridge:
         if value.startswith(PAINTED_NOTE + "|"):
             if self.on_painted is not None:
                 self.on_painted()
+            return
+        if value.startswith("number-left|"):
+            parts = value.split("|")
+            if len(parts) >= 3:
+                from app.dashboard.fields import number_left
+
+                number_left(unquote(parts[1])[:100], unquote(parts[2])[:64])
             return
         if value.startswith("upload-refused|"):
             parts = value.split("|")

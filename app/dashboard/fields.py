@@ -5,11 +5,15 @@ clamp silently in the browser) and a message line right under it. A value outsid
 range (or not a number) is refused: the box keeps what the user typed (to
 :data:`TYPED_DECIMALS` decimals, whatever the step of its arrows), the line under it says
 what is wrong and gives the range, and :attr:`CheckedNumber.value` keeps the last valid value
-while :attr:`CheckedNumber.error` is set (the Solve button refuses to run then).
+while :attr:`CheckedNumber.error` is set (the Solve button refuses to run then). A box emptied
+or holding text that is not a number, which viser's box never sends, is refused the same way
+when it loses the focus (the browser reports it: :func:`number_left`).
 """
 from __future__ import annotations
 
 import math
+import threading
+import weakref
 from collections.abc import Callable
 from typing import Any
 
@@ -27,6 +31,22 @@ def esc(s: str) -> str:
 def error_md(msg: str) -> str:
     """A one-line error in red with a warning sign."""
     return f'<span style="color:#c0392b">⚠ {esc(msg)}</span>'
+
+
+_BY_ID: weakref.WeakValueDictionary[str, CheckedNumber] = weakref.WeakValueDictionary()
+_BY_ID_LOCK = threading.Lock()
+
+
+def number_left(element_id: str, text: str) -> bool:
+    """The browser's report that the number box ``element_id`` (viser's element uuid, the input's
+    id) lost the focus holding ``text`` (:mod:`app.dashboard.browser`): the box's field checks it
+    (:meth:`CheckedNumber.typed`). False if no field has that id."""
+    with _BY_ID_LOCK:
+        field = _BY_ID.get(str(element_id))
+    if field is None:
+        return False
+    field.typed(text)
+    return True
 
 
 class CheckedNumber:
@@ -62,6 +82,10 @@ class CheckedNumber:
                 self.handle.precision = max(int(self.handle.precision), TYPED_DECIMALS)
         self.msg = gui.add_markdown("", visible=False)
         self.handle.on_update(self._on_update)
+        uuid = getattr(getattr(self.handle, "_impl", None), "uuid", None)
+        if uuid is not None:
+            with _BY_ID_LOCK:
+                _BY_ID[str(uuid)] = self
 
     @property
     def value(self) -> float:
@@ -111,6 +135,27 @@ class CheckedNumber:
         if self.on_change is not None:
             self.on_change(self._value)
         return True
+
+    def typed(self, text: str) -> None:
+        """What the box shows as it loses the focus (the browser reports it). viser's number box
+        sends nothing for an emptied box or text that is not a number, so without this the server
+        kept the last valid value while the box was empty, and Solve used it without a word. Such
+        a box is refused like a bad value; a number is checked as if entered (a refusal shown
+        for it, or the box emptied before, goes once it is valid, even if it is the value kept)."""
+        t = str(text).strip()
+        try:
+            v = float(t)
+        except ValueError:
+            v = float("nan")
+        if not math.isfinite(v):
+            u = f" {self.unit}" if self.unit else ""
+            what = "the box is empty" if not t else f"{t[:40]!r} is not a number"
+            self.error = f"{self.label}: {what}: type a number from {self.lo:g} to {self.hi:g}{u}"
+            self.msg.content = error_md(self.error)
+            self.msg.visible = True
+            return
+        if self.error is not None or v != self._value:
+            self.submit(v)
 
     def set(self, v: float) -> None:
         """Set a valid value from the program (clears a refusal)."""
