@@ -100,7 +100,11 @@ def test_drive_runs_in_the_worker_and_compares_with_the_optimum(tmp_path):
     from app.dashboard.tabs.drive import follow_info
 
     fol = traj.stats.extra["follow"]
-    assert "gap to the optimum" in follow_info(Run(key="f", traj=traj))
+    info = follow_info(Run(key="f", traj=traj))
+    assert "gap to the optimum" in info
+    # the time the gap is taken against is quoted: the optimum's over the distance driven
+    assert f"the optimum {fol['optimum_time_s']:.2f} s over the same distance, to 0.5 m before the road's end" in info
+    assert fol["time_s"] - fol["gap_s"] == pytest.approx(fol["optimum_time_s"])
     assert traj.stats.extra["outcome"] == "completed"
     assert traj.label == _drive_request().label
     assert fol["speed_scale"] == 0.95 and fol["gap_s"] > 0

@@ -18,7 +18,8 @@ from helpers import CHROMIUM, CHROMIUM_ARGS, dashboard_server, first_screen, ope
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
 T = 240_000
-FOLLOW = re.compile(r"completed · time (\d+\.\d\d) s, gap to the optimum ([+-]\d+\.\d\d) s \(([+-]\d+\.\d) %\) · "
+FOLLOW = re.compile(r"completed · time (\d+\.\d\d) s, gap to the optimum ([+-]\d+\.\d\d) s \(([+-]\d+\.\d) %; the "
+                    r"optimum (\d+\.\d\d) s over the same distance, to 0\.5 m before the road's end\) · "
                     r"peak path error (\d+\.\d\d) m")
 
 
@@ -50,8 +51,9 @@ def test_drive_this_run_follows_the_shown_optimum(tmp_path):
             # the result: outcome, time, gap to the optimum, path error
             info = page.get_by_text(FOLLOW)
             expect(info).to_be_visible(timeout=600_000)
-            time_s, gap_s, gap_pct, err_m = (float(g) for g in FOLLOW.search(info.inner_text()).groups())
-            assert time_s - gap_s == pytest.approx(t_opt, abs=0.016)        # the gap is to the shown optimum
+            time_s, gap_s, gap_pct, t_same, err_m = (float(g) for g in FOLLOW.search(info.inner_text()).groups())
+            assert time_s - gap_s == pytest.approx(t_same, abs=0.011)       # the gap is to the optimum's time quoted
+            assert t_same == pytest.approx(t_opt, abs=0.016) and t_same <= t_opt + 0.005  # the shown optimum, 0.5 m short
             assert gap_pct == pytest.approx(100 * gap_s / t_opt, abs=0.06)
             assert gap_s > 0                                                 # 0.95 of its speed is slower
             assert time_s == pytest.approx(t_opt / 0.95, rel=0.12)          # issue 16: within 12 % of t*/F

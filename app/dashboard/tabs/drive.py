@@ -28,8 +28,15 @@ def follow_info(run: Run) -> str | None:
         return None
     head = f"**{esc(str(ex.get('outcome', '')))}**"
     if fol.get("gap_s") is not None:
+        t_opt = fol.get("optimum_time_s")
+        # the optimum's time over the distance the run drove: an open run ends 0.5 m before the
+        # road's end, so it is not the optimum's manoeuvre time in its label
+        against = ""
+        if isinstance(t_opt, (int, float)):
+            against = (f"; the optimum's lap {t_opt:.2f} s" if fol.get("closed") else
+                       f"; the optimum {t_opt:.2f} s over the same distance, to 0.5 m before the road's end")
         head += (f" · time {fol['time_s']:.2f} s, gap to the optimum **{fol['gap_s']:+.2f} s** "
-                 f"({fol['gap_pct']:+.1f} %)")
+                 f"({fol['gap_pct']:+.1f} %{against})")
     return head + f" · peak path error {fol['max_path_error_m']:.2f} m"
 
 
