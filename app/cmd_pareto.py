@@ -133,12 +133,10 @@ def run(args: argparse.Namespace) -> int:
         from app.energy_plots import write_pareto_html
 
         fields["html"] = str(write_pareto_html(data, args.html, title=f"Pareto fronts: {base.track_name}"))
-    failed = [f.name for f in fronts if len(f.solved) < 2]
+    failed = [f for f in fronts if len(f.solved) < 2]
     lines = []
     for f in fronts:
-        pts = ", ".join(f"{p.energy_kwh:.4f} kWh {p.time_s:.3f} s" for p in f.solved)
-        lines.append(f"{f.name}: {len(f.solved)}/{len(f.points)} points solved in {f.wall_s:.1f} s"
-                     f"{'' if f.monotone else ' (NOT monotone)'}: {pts}")
+        lines.append(front_line(f, args.max_wall_s))
         lines.append(f"  {_check_text(f)}")
     if "html" in fields:
         lines.append(f"saved {fields['html']}")
@@ -146,7 +144,7 @@ def run(args: argparse.Namespace) -> int:
         fields["runs_dir"] = str(args.save_runs)
         lines.append(f"runs saved in {args.save_runs} (torquelab serve --example {args.save_runs})")
     if failed:
-        msg = f"no front for {', '.join(failed)} (the minimum-time or the minimum-energy solve failed)"
+        msg = "no front for " + "; ".join(f"{f.name} ({failure_reason(f)})" for f in failed)
         if args.json:
             cliutil.emit_json({"ok": False, "error": msg, **fields})
         print("\n".join(lines), file=sys.stderr)
@@ -154,6 +152,44 @@ def run(args: argparse.Namespace) -> int:
         return cliutil.EXIT_FAILURE
     out.result(fields, text="\n".join(lines))
     return cliutil.EXIT_OK
+
+
+def front_line(front, max_wall_s: float | None = None) -> str:
+    """A front's line: its solved points of the ``--points`` asked for, and why any were not
+    solved (a budget stopped by the wall-time limit is not a point of the front: a front cut
+    short covers only its fast part and must say so)."""
+    pts = ", ".join(f"{p.energy_kwh:.4f} kWh {p.time_s:.3f} s" for p in front.solved)
+    asked = front.extra.get("points_requested", len(front.points))
+    line = (f"{front.name}: {len(front.solved)}/{asked} points solved in {front.wall_s:.1f} s"
+            f"{'' if front.monotone else ' (NOT monotone)'}: {pts}")
+    gone = front.extra.get("not_solved")
+    if gone:
+        n = gone["budgets"]
+        why = gone["reason"]
+        if why == "wall-time limit" and max_wall_s is not None:
+            why = f"the wall-time limit (--max-wall-s {max_wall_s:g}) was reached"
+        line += f"; {n} budget{'s' if n != 1 else ''} not solved: {why}"
+    return line
+
+
+def failure_reason(front) -> str:
+    """Which solve of a front with fewer than 2 solved points did not give a point, with its status."""
+    from core.mintime import OK_STATUSES
+
+    first = front.points[0] if front.points else None
+    if first is None or not first.ok:
+        return f"the minimum-time run ended {first.status if first else 'without a run'}"
+    slow = front.extra.get("slow_run")
+    if slow is not None and slow.get("status") not in OK_STATUSES:
+        return f"the least-energy run within {front.slow_time_s:.3f} s ended {slow.get('status')}"
+    if slow is not None and not front.minimum_energy_kwh < first.energy_kwh:
+        return (f"the least energy within {front.slow_time_s:.3f} s ({front.minimum_energy_kwh:.4f} kWh) is not below "
+                f"the fast end's {first.energy_kwh:.4f} kWh: no budget between")
+    gone = front.extra.get("not_solved")
+    if len(front.points) < 2 and gone:
+        return f"no budget solved: {gone['reason']}"
+    bad = sorted({p.status for p in front.points[1:] if not p.ok})
+    return f"no budget solved ({', '.join(bad) or 'none run'})"
 
 
 def _check_text(front) -> str:

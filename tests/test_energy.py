@@ -574,6 +574,29 @@ def test_the_causal_and_axle_fronts_are_checked_by_default():
         {"optimal": False, "causal": True, "axle-diff": True}
 
 
+def test_a_front_cut_short_by_its_wall_time_limit_says_so(monkeypatch):
+    """``max_wall_s`` stops a front before its last budgets: those are no points of it, and the
+    front records how many of the ``n_points`` asked for were not solved and why (a front cut
+    short covers only its fast part; `torquelab pareto` printed "4/4 points solved" for 8 asked).
+    The clock is pareto's own, moved past the deadline once the first budget is solved."""
+    from core.study import pareto
+
+    now = [0.0]
+    monkeypatch.setattr(pareto, "time", type("Clock", (), {"monotonic": staticmethod(lambda: now[0])}))
+
+    def on_run(name, index, traj):
+        if index == 2:  # the first budget: the wall-time limit is passed after it
+            now[0] += 1e7
+
+    f = pareto.pareto_front(Scenario(track="hairpin", limits="motors", ds_m=10.0), n_points=5, name="optimal",
+                            max_wall_s=1e6, on_run=on_run)
+    assert len(f.points) == 2 and len(f.solved) == 2  # the fast end and the first budget
+    assert f.extra["points_requested"] == 5
+    assert f.extra["not_solved"] == {"budgets": 3, "reason": "wall-time limit"}
+    whole = pareto.pareto_front(Scenario(track="hairpin", limits="motors", ds_m=10.0), n_points=2, name="optimal")
+    assert len(whole.solved) == 2 and "not_solved" not in whole.extra and whole.extra["points_requested"] == 2
+
+
 def test_pareto_arguments_are_checked_before_solving():
     from core.study.pareto import pareto_front, pareto_fronts
 

@@ -117,6 +117,37 @@ def test_pareto_check_in_the_json_and_the_text(tmp_path):
     assert f["check"]["enabled"] and f["check"]["checked"] == 1 and f["points"][1]["default_time_s"] > 0
 
 
+def _front(points, **extra):
+    from core.study.pareto import FrontPoint, ParetoFront
+
+    pts = tuple(FrontPoint(b, t, e, 0.1, 0.02, st, 20, 0.5) for b, t, e, st in points)
+    return ParetoFront("optimal", "hairpin", pts, extra.pop("e_low", -0.08), 11.87, 3.0, extra)
+
+
+def test_pareto_text_counts_the_points_asked_for_and_says_why_some_are_missing():
+    """A front cut short by --max-wall-s printed '4/4 points solved' for --points 8 (the budgets
+    the limit stopped were not counted), and a front that failed named no run ('the minimum-time
+    or the minimum-energy solve failed')."""
+    from app.cmd_pareto import failure_reason, front_line
+
+    cut = _front([(None, 9.128, 0.1231, "solved"), (0.1058, 9.149, 0.1058, "solved")], points_requested=8,
+                 not_solved={"budgets": 6, "reason": "wall-time limit"}, slow_run={"status": "solved"})
+    line = front_line(cut, max_wall_s=4.0)
+    assert line.startswith("optimal: 2/8 points solved in 3.0 s: 0.1231 kWh 9.128 s, 0.1058 kWh 9.149 s")
+    assert line.endswith("; 6 budgets not solved: the wall-time limit (--max-wall-s 4) was reached")
+    whole = _front([(None, 9.128, 0.1231, "solved"), (0.0025, 9.555, 0.0025, "solved")], points_requested=2,
+                   slow_run={"status": "solved"})
+    assert front_line(whole) == "optimal: 2/2 points solved in 3.0 s: 0.1231 kWh 9.128 s, 0.0025 kWh 9.555 s"
+    slow = _front([(None, 9.331, 0.1012, "solved")], points_requested=3, e_low=float("nan"),
+                  slow_run={"status": "timeout"})
+    assert failure_reason(slow) == "the least-energy run within 11.870 s ended timeout"
+    fast = _front([(None, 9.1, float("nan"), "infeasible")], points_requested=3)
+    assert failure_reason(fast) == "the minimum-time run ended infeasible"
+    budgets = _front([(None, 9.128, 0.1231, "solved"), (0.06, 9.3, 0.07, "failed")], points_requested=2,
+                     slow_run={"status": "solved"})
+    assert failure_reason(budgets) == "no budget solved (failed)"
+
+
 def test_pareto_figure_draws_only_solved_points():
     from app.energy_plots import pareto_figure
 

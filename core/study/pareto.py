@@ -190,7 +190,8 @@ def pareto_front(base: Scenario, n_points: int = 10, slow_factor: float = 1.3, n
     progress : callable(fraction, message), optional
         Called before every solve.
     max_wall_s : float, optional
-        Wall-time limit of the whole front (remaining points are not solved; the front says so).
+        Wall-time limit of the whole front (remaining points are not solved; the front says so:
+        ``extra["not_solved"]``, and ``extra["points_requested"]`` is ``n_points``).
     fractions : tuple of float, optional
         Budgets as fractions in (0, 1) of the unconstrained use E_0 instead of the even spacing
         down to E_low; the minimum-energy solve is then skipped (its figure is NaN): a cheaper
@@ -242,7 +243,7 @@ def pareto_front(base: Scenario, n_points: int = 10, slow_factor: float = 1.3, n
     fast = MinTimeProblem(base).solve(max_wall_s=left(), cancel=cancel)
     if stopped():
         return ParetoFront(name, base.label(), (), math.nan, math.nan, time.monotonic() - t_start)
-    extra: dict = {}
+    extra: dict = {"points_requested": n_points}
     anchor = fast  # the front's fast end; `fast` (the minimum-time NLP's own solution) warm-starts the budgets
     if fast.stats.status in OK_STATUSES:
         # ---- the fast end: the least energy at the minimum time (FAST_END_TIME_REL) ----
@@ -272,7 +273,7 @@ def pareto_front(base: Scenario, n_points: int = 10, slow_factor: float = 1.3, n
     slow = MinTimeProblem(base.replace(energy=False, time_s=t_slow)).solve(warm_start=fast, max_wall_s=left(),
                                                                            cancel=cancel)
     if stopped():
-        return ParetoFront(name, base.label(), tuple(points), math.nan, t_slow, time.monotonic() - t_start)
+        return ParetoFront(name, base.label(), tuple(points), math.nan, t_slow, time.monotonic() - t_start, extra)
     slow_wall = time.monotonic() - t0
     if on_run is not None:
         on_run(name, 1, slow)
@@ -301,20 +302,25 @@ def _chain(base, name, points, fast, budgets, e_low, t_slow, extra, t_start, dea
 
     warm = fast
     for i, b in enumerate(budgets):
-        if time.monotonic() > deadline or b <= 0 or stopped():
+        why = "wall-time limit" if time.monotonic() > deadline else "cancelled" if stopped() else \
+            "budget not positive" if b <= 0 else None
+        if why is not None:  # the budgets left are not on the front: the front says so
+            extra["not_solved"] = {"budgets": len(budgets) - i, "reason": why}
             break
         say(2 + i, f"budget {b:.4f} kWh")
         t0 = time.monotonic()
         problem = MinTimeProblem(base.replace(energy=False, energy_kwh=b))
         traj = problem.solve(warm_start=warm, max_wall_s=left(), cancel=cancel)
         if stopped():
+            extra["not_solved"] = {"budgets": len(budgets) - i, "reason": "cancelled"}
             break
         kw = {}
         if check:
             say(2 + i, f"budget {b:.4f} kWh: check from the default starts")
             kept, kw = _checked(base, b, traj, deadline, left, cancel)
-            if stopped():
-                break  # a point stopped during its check is not on the front
+            if stopped():  # a point stopped during its check is not on the front
+                extra["not_solved"] = {"budgets": len(budgets) - i, "reason": "cancelled"}
+                break
             traj = kept
         points.append(_point(traj, b, time.monotonic() - t0, **kw))
         if on_run is not None:
