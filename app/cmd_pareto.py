@@ -102,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
 
     base = mintime.Scenario(track=args.track, vehicle=args.vehicle, limits=args.limits, ds_m=args.ds_m,
                             scheme=args.scheme, v0_kmh=args.v0_kmh, energy=True)
-    mintime.MinTimeProblem(base)  # bad input (track, vehicle without [energy]) fails here, before any solve
+    closed = mintime.MinTimeProblem(base).grid.closed  # bad input (track, vehicle without [energy]) fails here
     save = None
     if args.save_runs is not None:
         from pathlib import Path
@@ -132,7 +132,8 @@ def run(args: argparse.Namespace) -> int:
     if args.html:
         from app.energy_plots import write_pareto_html
 
-        fields["html"] = str(write_pareto_html(data, args.html, title=f"Pareto fronts: {base.track_name}"))
+        fields["html"] = str(write_pareto_html(data, args.html, title=pareto_title(args, base.track_name, closed),
+                                               y_title="lap time (s)" if closed else "manoeuvre time (s)"))
     failed = [f for f in fronts if len(f.solved) < 2]
     lines = []
     for f in fronts:
@@ -152,6 +153,16 @@ def run(args: argparse.Namespace) -> int:
         return cliutil.EXIT_FAILURE
     out.result(fields, text="\n".join(lines))
     return cliutil.EXIT_OK
+
+
+def pareto_title(args: argparse.Namespace, track: str, closed: bool) -> str:
+    """The chart's title: what is plotted and of which scenario (the track alone did not say the
+    step, the limits, the entry speed or the vehicle the fronts are of)."""
+    what = "Minimum lap time" if closed else "Minimum manoeuvre time"
+    start = "closed lap" if closed else f"{args.v0_kmh:g} km/h at the start"
+    return (f"{what} against net battery energy: {track}, {args.ds_m:g} m {args.scheme} steps, "
+            f"{ {'motors': 'motor limits'}.get(args.limits, f'{args.limits} limits')}, "
+            f"{start}, vehicle {args.vehicle}")
 
 
 def front_line(front, max_wall_s: float | None = None) -> str:

@@ -47,21 +47,34 @@ def gain_text(gain_s: float) -> str:
     return f"{gain_s:.3f} s"
 
 
-def pareto_figure(fronts: Sequence[Mapping], title: str = "Time against energy (Pareto fronts)") -> go.Figure:
-    """Time (s) against net battery energy (kWh), one line with markers per front."""
+FRONT_LABELS = {"optimal": "4WIM+2WS, optimal allocation", "causal": "4WIM+2WS, causal (γ) allocation",
+                "axle-diff": "axle motors, open differentials"}
+"""The named fronts (``core.study.pareto.FRONTS``) in words: ``optimal`` alone does not say it is
+the four-motor car (the ``axle-diff`` front is optimal allocation too)."""
+PARETO_NOTE = ("each point: the minimum time within an energy budget; the fast end: the least energy at the "
+               "minimum time; budgets that did not solve are not drawn")
+
+
+def pareto_figure(fronts: Sequence[Mapping], title: str = "Minimum time against net battery energy (Pareto fronts)",
+                  y_title: str = "time (s)", note: str | None = PARETO_NOTE) -> go.Figure:
+    """Time (s) against net battery energy (kWh), one line with markers per front (named in words,
+    :data:`FRONT_LABELS`); ``title`` should say what is plotted and of which scenario, ``note``
+    (a line under it) which points are drawn."""
     traces = []
     for k, f in enumerate(fronts):
         pts = sorted((p for p in f["points"] if p.get("ok")), key=lambda p: p["energy_kwh"])
         color = FRONT_COLORS.get(f["name"], ("#9467bd", "#8c564b", "#e377c2")[k % 3])
+        name = FRONT_LABELS.get(f["name"], f["name"])
         traces.append(dict(
-            type="scatter", mode="lines+markers", name=f["name"], x=[p["energy_kwh"] for p in pts],
+            type="scatter", mode="lines+markers", name=name, x=[p["energy_kwh"] for p in pts],
             y=[p["time_s"] for p in pts], line=dict(color=color, width=2), marker=dict(size=7),
-            hovertemplate="%{x:.4f} kWh, %{y:.3f} s<extra>" + html.escape(f["name"]) + "</extra>",
+            hovertemplate="%{x:.4f} kWh, %{y:.3f} s<extra>" + html.escape(name) + "</extra>",
             meta={"front": f["name"]},
         ))
-    return _figure(traces, title, "net battery energy (kWh)", "time (s)", height=420, hovermode="closest",
-                   legend=dict(orientation="v", x=0.99, xanchor="right", y=0.99, yanchor="top",
-                               bgcolor="rgba(255,255,255,0.8)"), showlegend=True)
+    text = html.escape(title) + (f"<br><sub>{html.escape(note)}</sub>" if note else "")
+    return _figure(traces, text, "net battery energy (kWh)", y_title, height=440, hovermode="closest",
+                   margin=dict(t=64), legend=dict(orientation="v", x=0.99, xanchor="right", y=0.99, yanchor="top",
+                                                  bgcolor="rgba(255,255,255,0.8)"), showlegend=True)
 
 
 def has_energy(traj: Trajectory | None) -> bool:
@@ -250,10 +263,12 @@ def family_front_figure(points: Sequence[Mapping], current: str | None = None,
                    legend=dict(y=-0.22), showlegend=True)
 
 
-def write_pareto_html(fronts: Sequence[Mapping], path: str | Path, title: str = "TorqueLab Pareto fronts") -> Path:
-    """The front chart as a self-contained HTML file (plotly.js embedded), written atomically."""
+def write_pareto_html(fronts: Sequence[Mapping], path: str | Path, title: str = "TorqueLab Pareto fronts",
+                      **kw) -> Path:
+    """The front chart as a self-contained HTML file (plotly.js embedded), written atomically;
+    ``kw``: :func:`pareto_figure`'s ``y_title`` and ``note``."""
     path = Path(path)
-    fig = pareto_figure(fronts, title)
+    fig = pareto_figure(fronts, title, **kw)
     doc = (f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title></head><body>"
            f"<div style='max-width:900px'>{fig.to_html(full_html=False, include_plotlyjs=True)}</div></body></html>")
     path.parent.mkdir(parents=True, exist_ok=True)

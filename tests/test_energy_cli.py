@@ -159,6 +159,33 @@ def test_pareto_figure_draws_only_solved_points():
     assert list(fig.data[0].x) == [0.1, 0.2] and list(fig.data[0].y) == [9.5, 9.0]
 
 
+def test_pareto_chart_says_what_it_plots_of_which_scenario_and_names_the_cars():
+    """The chart's title named only the track ('Pareto fronts: hairpin'), its y axis 'time (s)',
+    and its legend 'optimal' beside 'axle-diff' (both are optimal allocation: the first is the
+    four-motor car)."""
+    import argparse
+
+    from app.cmd_pareto import pareto_title
+    from app.energy_plots import pareto_figure
+
+    args = argparse.Namespace(ds_m=5.0, scheme="euler", limits="motors", v0_kmh=100.0, vehicle="mintime2014")
+    assert pareto_title(args, "hairpin", closed=False) == (
+        "Minimum manoeuvre time against net battery energy: hairpin, 5 m euler steps, motor limits, "
+        "100 km/h at the start, vehicle mintime2014")
+    lap = pareto_title(argparse.Namespace(**{**vars(args), "limits": "friction"}), "norisring", closed=True)
+    assert lap.startswith("Minimum lap time against net battery energy: norisring, 5 m euler steps, friction limits, "
+                          "closed lap") and "km/h" not in lap
+    pt = [{"ok": True, "energy_kwh": 0.1, "time_s": 9.0}]
+    fig = pareto_figure([{"name": n, "points": pt} for n in ("optimal", "causal", "axle-diff")],
+                        title=lap, y_title="lap time (s)")
+    assert [t.name for t in fig.data] == ["4WIM+2WS, optimal allocation", "4WIM+2WS, causal (γ) allocation",
+                                          "axle motors, open differentials"]
+    assert [t.meta["front"] for t in fig.data] == ["optimal", "causal", "axle-diff"]
+    assert fig.layout.title.text.startswith("Minimum lap time against net battery energy: norisring")
+    assert "budgets that did not solve are not drawn" in fig.layout.title.text
+    assert fig.layout.yaxis.title.text == "lap time (s)" and fig.layout.xaxis.title.text == "net battery energy (kWh)"
+
+
 def test_recording_logs_energy_channels(tmp_path):
     """An energy-model run's battery energy, regeneration and losses are Rerun series (kWh)."""
     import numpy as np
