@@ -118,6 +118,17 @@ QUANTITIES = {q.column: q for q in (
 ``time_s`` and, with :func:`has_energy`, ``energy_kwh``)."""
 
 
+AXIS_WORDS = {"axis:energy_kwh": ("energy budget", "kWh"), "axis:time_s": ("time bound", "s")}
+"""Words and unit of an axis named like a result column (:func:`core.study.table.axis_column`):
+the figures name it so, not by its column name (the dashboard's Study tab says the same,
+``app.dashboard.tabs.study.RESULT_AXES``)."""
+
+
+def axis_words(axis: str) -> tuple[str, str]:
+    """(words, unit) of a study axis on a figure: a result-named axis in words, any other by its name."""
+    return AXIS_WORDS.get(axis, (axis, ""))
+
+
 def figures(axes: list[str], rows: list[dict]) -> list:
     """One plotly figure per numeric axis (or one bar chart when there is none) of the manoeuvre
     time, then as many of the battery energy when the study has it (:func:`has_energy`)."""
@@ -137,6 +148,8 @@ def _figures(axes: list[str], rows: list[dict], col: str) -> list:
     figs = []
     num = numeric_axes(axes, rows)
     for ax in num:
+        words, unit = axis_words(ax)
+        x_title = f"{words}, {unit}" if unit else words
         others = [a for a in axes if a != ax]
         groups: dict[tuple, list[dict]] = {}
         for r in ok:
@@ -144,11 +157,12 @@ def _figures(axes: list[str], rows: list[dict], col: str) -> list:
         fig = go.Figure()
         for key, rs in sorted(groups.items(), key=lambda kv: str(kv[0])):
             rs = sorted(rs, key=lambda r: r[ax])
-            name = ", ".join(f"{a}={v}" for a, v in zip(others, key)) or what
+            name = ", ".join(f"{axis_words(a)[0]}={v}" for a, v in zip(others, key)) or what
             fig.add_trace(go.Scatter(x=[r[ax] for r in rs], y=[r[col] for r in rs], mode="lines+markers", name=name,
                                      customdata=[r["case"] for r in rs],
-                                     hovertemplate=f"{ax}=%{{x}}<br>{hover}<br>case %{{customdata}}<extra>{html.escape(name)}</extra>"))
-        fig.update_layout(title=f"{what} against {ax}", xaxis_title=ax, yaxis_title=y_title, height=420,
+                                     hovertemplate=f"{html.escape(words)} %{{x}} {unit}<br>{hover}<br>case %{{customdata}}"
+                                                   f"<extra>{html.escape(name)}</extra>"))
+        fig.update_layout(title=f"{what} against {words}", xaxis_title=x_title, yaxis_title=y_title, height=420,
                           margin=dict(l=60, r=20, t=50, b=50))
         figs.append(fig)
     if not num and ok:

@@ -142,9 +142,12 @@ def test_the_report_shows_energy_as_results_beside_the_times(budgets, tmp_path):
     assert list(trace.y) == [rows[0]["energy_kwh"], rows[1]["energy_kwh"]] and list(trace.x)[0].startswith("0.12")
     # the budget cases alone: the energy used against the budget
     figs = figures(axes, rows[:2])
-    assert [f.layout.title.text for f in figs] == ["manoeuvre time against axis:energy_kwh",
-                                                   "battery energy against axis:energy_kwh"]
+    # the budget axis in words and its unit, not its column name "axis:energy_kwh"
+    assert [f.layout.title.text for f in figs] == ["manoeuvre time against energy budget",
+                                                   "battery energy against energy budget"]
+    assert [f.layout.xaxis.title.text for f in figs] == ["energy budget, kWh"] * 2
     (trace,) = figs[1].data
+    assert trace.hovertemplate.startswith("energy budget %{x} kWh<br>")
     assert list(trace.x) == [0.12, 0.2] and list(trace.y) == [rows[0]["energy_kwh"], rows[1]["energy_kwh"]]
     rank = ranking(axes, rows)
     assert [r["case"] for r in rank][-1] == 0  # the binding budget is the slowest
