@@ -497,6 +497,24 @@ def test_an_energy_study_shows_its_battery_energy_in_kwh(tmp_path, budget_study)
     assert f"{bad_energy:.4f}" not in tab.w_cases.content and "nan" not in tab.w_cases.content.lower()
 
 
+def test_the_case_list_of_a_study_of_several_axes_names_the_other_axes():
+    """A study of allocation x energy budget opened in the tab listed its cases by the budget alone:
+    "0.05 | solved | 9.285" and "0.05 | solved | 9.419" with no word of which was causal; the list
+    and a click's line name the other axes (in the GUI's units: a mass axis in kg, power in kW)."""
+    rows = {k: {"case": k, "allocation": a, "axis:energy_kwh": b, "vehicle.motor_power_max_w": 36000.0, "ok": True,
+                "status": "solved", "time_s": t, "energy_kwh": b, "regen_kwh": 0.1, "losses_kwh": 0.02}
+            for k, (a, b, t) in enumerate((("optimal", 0.05, 9.285), ("causal", 0.05, 9.419)))}
+    sh = ShownStudy(directory=Path("."), axis="axis:energy_kwh", label="Energy budget", unit="kWh",
+                    group_by=("allocation", "vehicle.motor_power_max_w"), rows=rows)
+    head, _, first, second = _cells(case_table(sh))
+    assert head[:5] == ["case", "Energy budget [kWh]", "allocation", "Motor power (each) [kW]", "status"]
+    assert first[:6] == ["0", "0.05", "optimal", "36", "solved", "9.285"]
+    assert second[:6] == ["1", "0.05", "causal", "36", "solved", "9.419"]
+    assert sh.where(rows[1]) == "Energy budget 0.05 kWh, allocation causal, Motor power (each) 36 kW"
+    single = ShownStudy(directory=Path("."), axis="mu", label="Friction μ", rows={0: {"case": 0, "mu": 0.6}})
+    assert single.where(single.rows[0]) == "Friction μ 0.6"
+
+
 def test_a_study_without_energy_shows_times_alone(tmp_path, mu_study):
     req, _, _, _ = mu_study
     tab, _, _ = _tab(tmp_path)

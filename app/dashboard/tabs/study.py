@@ -165,6 +165,31 @@ class ShownStudy:
         v = row.get(self.axis)
         return f"{float(v) / self.si_per_unit:.4g}" if is_number(v) else ""
 
+    def others(self, row: dict) -> list[tuple[str, str, str]]:
+        """(words, unit, value) of each other axis of an opened study for ``row`` (the
+        allocation, the track, ...: cases of equal x value differ by these)."""
+        out = []
+        for a in self.group_by:
+            label, unit, per = _axis_words(a)
+            v = row.get(a)
+            out.append((label, unit, f"{float(v) / per:.4g}" if is_number(v) else "—" if v is None else str(v)))
+        return out
+
+    def where(self, row: dict) -> str:
+        """A case in words: its axis value, then the other axes' (``Energy budget 0.05 kWh, allocation causal``)."""
+        value = self.axis_value(row)
+        parts = [f"{self.label} {value} {self.unit}".rstrip()] if value else []
+        return ", ".join(parts + [f"{label} {v} {unit}".rstrip() for label, unit, v in self.others(row)])
+
+
+def _axis_words(axis: str) -> tuple[str, str, float]:
+    """(words, unit, SI per unit) of a study axis: a sweep parameter's, a result-named axis's or its name."""
+    p = SWEEP_PARAMETERS.get(axis)
+    if p is not None:
+        return p.label, p.unit, p.si_per_unit
+    label, unit = RESULT_AXES.get(axis, (axis, ""))
+    return label, unit, 1.0
+
 
 def case_table(shown: ShownStudy) -> str:
     """The shown study's cases as a markdown table (case order): the axis value, status, manoeuvre
@@ -176,14 +201,17 @@ def case_table(shown: ShownStudy) -> str:
 
     axis = f"{shown.label} [{shown.unit}]" if shown.unit else shown.label
     cols = [QUANTITIES[c] for c in ("time_s", *ENERGY_COLUMNS)]
-    head = "| case | " + " | ".join([esc(axis), "status", *(f"{q.short} [{q.unit}]" for q in cols)]) + " |"
-    lines = [head, "|" + "---|" * (3 + len(cols))]
+    others = [f"{label} [{unit}]" if unit else label for label, unit, _ in shown.others({})]  # cases of one x differ by them
+    head = "| case | " + " | ".join([esc(axis), *map(esc, others), "status", *(f"{q.short} [{q.unit}]" for q in cols)]) \
+        + " |"
+    lines = [head, "|" + "---|" * (3 + len(others) + len(cols))]
     for k in sorted(shown.rows):
         r = shown.rows[k]
         ok = bool(r.get("ok"))
         cells = [f"{float(r[q.column]):.{q.digits}f}" if ok and is_number(r.get(q.column)) else "—" for q in cols]
         status = esc(str(r.get("status") or "error"))
-        lines.append(f"| {k} | {shown.axis_value(r) or '—'} | {status} | " + " | ".join(cells) + " |")
+        lines.append(f"| {k} | {shown.axis_value(r) or '—'} | "
+                     + "".join(f"{esc(v)} | " for _, _, v in shown.others(r)) + f"{status} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -492,8 +520,7 @@ class StudyTab(Tab):
             self.w_pick_msg.content = error_md(user_message(exc))
             return None
         row = sh.rows[case]
-        value = sh.axis_value(row)
-        where = f"{sh.label} {value} {sh.unit}".rstrip() if value else ""
+        where = sh.where(row)
         # the run lists name the case by its value (the store keys runs by scenario, not by label)
         traj = replace(traj, label=" · ".join(x for x in (traj.label or f"case {case}", where) if x))
         run = s.dash.store.add(traj, origin="study")
