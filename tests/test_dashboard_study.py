@@ -401,6 +401,32 @@ def test_opening_a_study_directory_and_its_refusals(tmp_path, mu_study):
     assert "no such directory" in tab.w_open_msg.content
 
 
+def test_a_running_sweep_never_writes_into_a_study_opened_meanwhile(tmp_path, mu_study):
+    """A study directory opened while this browser's sweep runs: the sweep's next rows went into the
+    opened study's cases by case index (its case 0 then showed the sweep's time and status), and
+    the plot was redrawn from the mix. The opened study stays as read; the status line still
+    follows the sweep."""
+    req, _, _, _ = mu_study
+    tab, submitted, _ = _tab(tmp_path)
+    assert tab.f_n.submit("3") and tab.f_to.submit("1.0")
+    tab.run_sweep()
+    job = submitted[0]
+    tab.w_dir.value = req.out
+    tab.open_dir()
+    opened = {k: dict(r) for k, r in tab.shown.rows.items()}
+    drawn = tab.gui.plots[0].figure
+    job.state = RUNNING
+    job.rows.append({"case": 0, "mu": 0.6, "ok": False, "status": "infeasible", "time_s": None})
+    tab.on_job(job, None)
+    assert tab.shown.rows == opened and tab.gui.plots[0].figure is drawn
+    assert "1 of 3 cases done (0 solved)" in tab.w_status.content
+    job.state = DONE
+    tab.on_job(job, None)
+    assert tab.shown.rows == opened and tab.gui.plots[0].figure is drawn
+    tab.run_sweep()  # the sweep shown again: its own rows
+    assert tab.shown.directory != Path(req.out).resolve() and tab.shown.axis == "mu"
+
+
 # ----------------------------------------------------------------------------------------
 # a real study of energy budgets (hairpin, 5 m, the study engine) opened in the tab
 # ----------------------------------------------------------------------------------------

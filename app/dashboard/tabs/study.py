@@ -298,6 +298,9 @@ class StudyTab(Tab):
         """This browser's latest sweep (submitted or joined)."""
         self.sens_job: Job | None = None
         self.shown: ShownStudy | None = None
+        """What the plot shows: this browser's sweep or an opened directory."""
+        self.sweep: ShownStudy | None = None
+        """This browser's sweep (its rows arrive here, and are drawn only while it is the one shown)."""
         self.w_plot: Any = None
         self.w_sens_plot: Any = None
         self._sens: dict[str, Any] = {}
@@ -390,8 +393,9 @@ class StudyTab(Tab):
             self.w_status.content = error_md(user_message(exc))
             return
         p = req.sweep
-        self.shown = ShownStudy(directory=Path(req.out), axis=p.name, label=p.label, unit=p.unit,
-                                si_per_unit=p.si_per_unit, values=req.values, name=req.base.track_label or req.base.track)
+        self.shown = self.sweep = ShownStudy(directory=Path(req.out), axis=p.name, label=p.label, unit=p.unit,
+                                             si_per_unit=p.si_per_unit, values=req.values,
+                                             name=req.base.track_label or req.base.track)
         joined = s.dash.jobs.join(req, s.client_id)
         self.job = joined if joined is not None else s.dash.submit(req, owner=s.client_id)
         self.w_pick_msg.content = ""
@@ -431,7 +435,7 @@ class StudyTab(Tab):
         if job is not self.job:
             return
         self._show_job(job)
-        sh = self.shown
+        sh = self.sweep  # never the study opened meanwhile: its cases are not the sweep's
         if sh is None:
             return
         for row in list(job.rows):
@@ -439,7 +443,8 @@ class StudyTab(Tab):
                 sh.rows[row["case"]] = row
         if job.final and job.state in (DONE, CANCELLED):
             self._reload_table(sh)
-        self._draw()
+        if sh is self.shown:
+            self._draw()
 
     def _reload_table(self, sh: ShownStudy) -> None:
         """The results table as written (the authority once the sweep stopped)."""
