@@ -520,7 +520,7 @@ def test_least_energy_runs_are_ranked_and_compared_by_energy():
     from types import SimpleNamespace
 
     from app.dashboard.runs import Run
-    from app.dashboard.tabs.runs import RunsTab, energy_used_kwh, minimises_energy, time_difference_text
+    from app.dashboard.tabs.runs import RunsTab, minimises_energy, time_difference_text
 
     def run(i, energy_kwh, time_s=None, duration=9.3):
         t = circle_run(speed_mps=15.0)
@@ -536,7 +536,7 @@ def test_least_energy_runs_are_ranked_and_compared_by_energy():
     road = CircleTrack()
     a, b, c = run(1, 0.0871, 9.3), run(2, 0.0831, 9.3), run(3, 0.0950, 9.3)
     fast = run(4, 0.1500, None, duration=8.9)
-    assert minimises_energy(a) and not minimises_energy(fast) and energy_used_kwh(b) == 0.0831
+    assert minimises_energy(a) and not minimises_energy(fast) and b.energy_kwh == 0.0831
     text = time_difference_text(a, b)
     assert text.startswith("#2 optimal uses 0.0040 kWh less than #1 optimal (0.0831 kWh against 0.0871 kWh, 4.59 %")
     assert "as fast as" not in text

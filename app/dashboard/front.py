@@ -62,8 +62,7 @@ def front_points(members: list[Run]) -> list[dict[str, Any]]:
     (``min_energy``)."""
     out = []
     for r in members:
-        e = r.traj.stats.extra.get("energy_kwh")
-        e = float(e) if isinstance(e, (int, float)) else math.nan
+        e = math.nan if r.energy_kwh is None else r.energy_kwh
         en = (r.traj.scenario or {}).get("energy") or {}
         bound = en.get("time_s")
         t = float(r.traj.duration_s)

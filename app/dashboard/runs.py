@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -89,6 +90,14 @@ class Run:
         if sc.get("kind") == "mintime" and isinstance(pt, str) and pt != DEFAULT_POWERTRAIN:
             alloc = f"{pt} {alloc}"
         return f"#{self.index} {alloc}".strip()
+
+    @property
+    def energy_kwh(self) -> float | None:
+        """The net battery energy the run used (``stats.extra["energy_kwh"]``, kWh); None without
+        the energy model or a finite figure."""
+        st = self.traj.stats
+        e = (st.extra or {}).get("energy_kwh") if st is not None else None
+        return float(e) if isinstance(e, (int, float)) and math.isfinite(e) else None
 
     @property
     def conditions(self) -> dict[str, str]:

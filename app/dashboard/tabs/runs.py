@@ -7,8 +7,6 @@ runs on the same road can be compared; only completed runs are compared as times
 """
 from __future__ import annotations
 
-import math
-
 from app.dashboard.fields import error_md, esc
 from app.dashboard.guard import check_rerun_url, user_message
 from app.dashboard.runs import Run
@@ -19,14 +17,9 @@ NO_RUN = "(no runs yet)"
 NO_COMPARE = "(none)"
 
 
-def energy_used_kwh(run: Run) -> float | None:
-    """The battery energy a run used (net, kWh; ``stats.extra["energy_kwh"]``), None without the energy model."""
-    e = (run.traj.stats.extra or {}).get("energy_kwh") if run.traj.stats is not None else None
-    return float(e) if isinstance(e, (int, float)) and math.isfinite(e) else None
-
-
 def minimises_energy(run: Run) -> bool:
-    """A least-energy run (``--time-s``): its time is the bound, its energy the result."""
+    """A least-energy run (``--time-s``): its time is the bound, its energy the result (the Run
+    counterpart of :func:`app.study_report.minimises_energy`, which reads a study table's row)."""
     return "time bound" in run.conditions
 
 
@@ -43,7 +36,7 @@ def time_difference_text(ref: Run, other: Run) -> str:
     rel = 100.0 * abs(d) / ta if ta > 0 else float("nan")
     diff = ref.conditions_against(other)
     caveat = f" (not like for like: {diff})" if diff else ""
-    ea, eb = energy_used_kwh(ref), energy_used_kwh(other)
+    ea, eb = ref.energy_kwh, other.energy_kwh
     if not diff and minimises_energy(ref) and ea is not None and eb is not None:
         de = eb - ea
         if abs(de) < 5e-5:
@@ -111,9 +104,9 @@ class RunsTab(Tab):
         completed = [r for r in road if r.outcome.completed]
         by_energy = minimises_energy(s.run)  # under a time bound the energy is the result, the time the bound
         if by_energy:
-            done = sorted((r for r in completed if r.conditions == cond and energy_used_kwh(r) is not None),
-                          key=energy_used_kwh)
-            rows = [f"{i + 1}. {energy_used_kwh(r):.4f} kWh · {r.traj.duration_s:.3f} s · #{r.index} {esc(r.name)}"
+            done = sorted((r for r in completed if r.conditions == cond and r.energy_kwh is not None),
+                          key=lambda r: r.energy_kwh)
+            rows = [f"{i + 1}. {r.energy_kwh:.4f} kWh · {r.traj.duration_s:.3f} s · #{r.index} {esc(r.name)}"
                     for i, r in enumerate(done[:8])]
         else:
             done = sorted((r for r in completed if r.conditions == cond), key=lambda r: r.traj.duration_s)
