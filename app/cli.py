@@ -103,7 +103,10 @@ def _usage_error(code, json_mode: bool, message: str | None = None) -> int:
     status = code if isinstance(code, int) else (0 if code is None else cliutil.EXIT_USAGE)
     if status == cliutil.EXIT_USAGE and json_mode:
         msg = message or cliutil.ArgumentParser.last_error or "usage error"
-        cliutil.emit_json({"ok": False, "status": "usage", "error": msg})
+        try:
+            cliutil.emit_json({"ok": False, "status": "usage", "error": msg})
+        except OSError:  # stdout itself failed (`--json > /dev/full`): the usage message is on stderr
+            pass
     return status
 
 
@@ -216,7 +219,10 @@ def _main(argv: list[str], json_mode: bool) -> int:
         msg = cliutil.error_message(exc)
         if getattr(args, "json", False):  # (status: "refused" for a bound no run can meet, else "error")
             status = "refused" if type(exc).__name__ == "BoundError" else "error"
-            cliutil.emit_json({"ok": False, "status": status, "error": msg})
+            try:
+                cliutil.emit_json({"ok": False, "status": status, "error": msg})
+            except OSError:  # stdout itself failed (`--json > /dev/full`): the line below says why
+                pass
         print(f"{cliutil.PROG}: error: {msg}", file=sys.stderr)
         return cliutil.EXIT_FAILURE
 

@@ -18,15 +18,17 @@ CASES = ("normal", "limit", "unfeasible")
 #: ``qpN`` with N >= 3 too). Repeated here so that building the parser imports no solver;
 #: tests/test_allocation_eval.py checks the two lists agree.
 ALLOCATORS = ("pinv-qp", "qp6", "qp12", "socp", "causal")
+MAX_POLYGON_SIDES = 1000
+"""core.allocation.model.MAX_POLYGON_SIDES, repeated for the same reason (tests/test_allocation_eval.py)."""
 
 
 def allocator_name(text: str) -> str:
     """argparse type: an allocator name (a bad one is a usage error, exit status 2)."""
     m = re.fullmatch(r"qp(\d+)", text)
-    if text in ALLOCATORS or (m and int(m.group(1)) >= 3):
+    if text in ALLOCATORS or (m and 3 <= int(m.group(1)) <= MAX_POLYGON_SIDES):
         return text
     raise argparse.ArgumentTypeError(
-        f"unknown allocator {text!r}; choose one of: {', '.join(ALLOCATORS)} (or qpN, N >= 3)")
+        f"unknown allocator {text!r}; choose one of: {', '.join(ALLOCATORS)} (or qpN, 3 <= N <= {MAX_POLYGON_SIDES})")
 
 
 def register(subparsers) -> None:

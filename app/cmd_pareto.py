@@ -17,6 +17,7 @@ import re
 import sys
 
 from app import cliutil
+from app.cmd_solve import V0_DEFAULT_KMH, refuse_v0_on_lap, v0_from_args
 
 FRONT_NAMES = ("optimal", "causal", "axle-diff")
 
@@ -74,8 +75,8 @@ def register(subparsers) -> None:
     p.add_argument("--scheme", default="euler", choices=("euler", "trapezoidal"), help="transcription (default: euler)")
     p.add_argument("--limits", default="motors", choices=("friction", "motors"), help="limit set (default: motors)")
     p.add_argument("--vehicle", default="mintime2014", metavar="NAME|TOML", help="vehicle preset or TOML (default: %(default)s)")
-    p.add_argument("--v0-kmh", type=cliutil.positive_float, default=100.0, metavar="KMH",
-                   help="speed at the start of an open manoeuvre, km/h (default: %(default)s)")
+    p.add_argument("--v0-kmh", type=cliutil.positive_float, default=None, metavar="KMH",
+                   help=f"speed at the start of an open manoeuvre, km/h (default: {V0_DEFAULT_KMH:g}; refused for a closed lap)")
     p.add_argument("--check", action=argparse.BooleanOptionalAction, default=None,
                    help="also solve each budget from the scenario's own default starts (a plain `torquelab solve`) "
                         "and keep the faster run, the next point's start: the warm-started chain finds local "
@@ -97,42 +98,70 @@ def run(args: argparse.Namespace) -> int:
     out = cliutil.Output(args)
     if args.html is not None and not str(args.html).lower().endswith(".html"):
         args._parser.error(f"--html must name a .html file, got {args.html!r}")  # exit 2 (+ the JSON line)
+    if args.html is not None:  # checked before the fronts are solved, not when the chart is written after them
+        from pathlib import Path
+
+        html = Path(args.html)
+        anc = html.parent
+        while not anc.exists() and anc != anc.parent:  # the missing folders are created
+            anc = anc.parent
+        if html.exists() and not html.is_file():
+            args._parser.error(f"--html {args.html!r}: is a {'directory' if html.is_dir() else 'special file'}, "
+                               "not a place for the chart")
+        if not anc.is_dir():
+            args._parser.error(f"--html {args.html!r}: {anc} is a file, not a folder")
     from core import mintime
     from core.study.pareto import pareto_fronts
 
     base = mintime.Scenario(track=args.track, vehicle=args.vehicle, limits=args.limits, ds_m=args.ds_m,
-                            scheme=args.scheme, v0_kmh=args.v0_kmh, energy=True)
-    closed = mintime.MinTimeProblem(base).grid.closed  # bad input (track, vehicle without [energy]) fails here
-    save = None
+                            scheme=args.scheme, v0_kmh=v0_from_args(args), energy=True)
+    grid = mintime.MinTimeProblem(base).grid  # bad input (track, vehicle without [energy]) fails here
+    closed = grid.closed
+    refuse_v0_on_lap(args, closed)
+    save = staging = None
     if args.save_runs is not None:
+        import tempfile
         from pathlib import Path
+
+        from core.trajectory import TEMP_NAME_CHARS
 
         save_dir = Path(args.save_runs)
         if save_dir.exists() and not save_dir.is_dir():
             args._parser.error(f"--save-runs must name a directory, got {args.save_runs!r}")
         earlier = _earlier_runs(save_dir, args._parser)
-        save_dir.mkdir(parents=True, exist_ok=True)
-        for f in earlier:  # an earlier front's runs: replaced, none left beside the new ones
-            f.unlink(missing_ok=True)
-        if earlier:
-            out.info(f"replacing the {len(earlier)} files of an earlier front in {save_dir}")
+        save_dir.parent.mkdir(parents=True, exist_ok=True)
+        # the runs go to a directory beside DIR and move into it once every front is done: a
+        # signal or an error on the way leaves DIR as it was (an earlier front whole, no half front)
+        staging = Path(tempfile.mkdtemp(prefix=f".{save_dir.name[:TEMP_NAME_CHARS]}.", suffix=".tmp",
+                                        dir=save_dir.parent))
 
         def save(front: str, index: int, traj) -> None:
-            traj.save(save_dir / f"{front}-{index:02d}.npz", force=True)
+            traj.save(staging / f"{front}-{index:02d}.npz")
 
-    # SIGINT / SIGTERM set `cancel`: the running solve stops at its next IPOPT iteration, no run is
-    # saved after it; leaving the block raises cliutil.Cancelled (exit 130 / 143, app.cli.main)
-    with cliutil.cancellable() as cancel, cliutil.progress(f"pareto {base.track_name}", enabled=not args.json) as bar:
-        fronts = pareto_fronts(base, names=args.fronts, n_points=args.points, slow_factor=args.slow_factor,
-                               progress=bar, max_wall_s=args.max_wall_s, on_run=save, cancel=cancel,
-                               check=args.check)
+    try:
+        # SIGINT / SIGTERM set `cancel`: the running solve stops at its next IPOPT iteration, no run is
+        # saved after it; leaving the block raises cliutil.Cancelled (exit 130 / 143, app.cli.main)
+        with cliutil.cancellable() as cancel, cliutil.progress(f"pareto {base.track_name}", enabled=not args.json) as bar:
+            fronts = pareto_fronts(base, names=args.fronts, n_points=args.points, slow_factor=args.slow_factor,
+                                   progress=bar, max_wall_s=args.max_wall_s, on_run=save, cancel=cancel,
+                                   check=args.check)
+        if staging is not None:
+            with cliutil.cancellable(polls=True):  # a signal now: the moves finish first (milliseconds)
+                _install_runs(staging, save_dir, earlier, out)
+    finally:
+        if staging is not None:
+            import shutil
+
+            shutil.rmtree(staging, ignore_errors=True)
     data = [f.to_dict() for f in fronts]
-    fields = {"track": base.track_name, "ds_m": args.ds_m, "limits": args.limits, "fronts": data,
+    # ds_m: the grid's step, as `solve --json` reports it (the road's length over a whole number of
+    # steps: 4.993 m for --ds 5 on the hairpin); ds_requested_m: the option
+    fields = {"track": base.track_name, "ds_m": grid.ds_m, "ds_requested_m": args.ds_m, "limits": args.limits, "fronts": data,
               "total_wall_s": sum(f.wall_s for f in fronts)}
     if args.html:
         from app.energy_plots import write_pareto_html
 
-        fields["html"] = str(write_pareto_html(data, args.html, title=pareto_title(args, base.track_name, closed),
+        fields["html"] = str(write_pareto_html(data, args.html, title=pareto_title(args, base.track_name, closed, grid.ds_m),
                                                y_title="lap time (s)" if closed else "manoeuvre time (s)"))
     failed = [f for f in fronts if len(f.solved) < 2]
     lines = []
@@ -155,12 +184,14 @@ def run(args: argparse.Namespace) -> int:
     return cliutil.EXIT_OK
 
 
-def pareto_title(args: argparse.Namespace, track: str, closed: bool) -> str:
+def pareto_title(args: argparse.Namespace, track: str, closed: bool, ds_m: float | None = None) -> str:
     """The chart's title: what is plotted and of which scenario (the track alone did not say the
-    step, the limits, the entry speed or the vehicle the fronts are of)."""
+    step, the limits, the entry speed or the vehicle the fronts are of); ``ds_m`` is the grid's
+    step (default: the requested one)."""
+    ds_m = args.ds_m if ds_m is None else ds_m
     what = "Minimum lap time" if closed else "Minimum manoeuvre time"
-    start = "closed lap" if closed else f"{args.v0_kmh:g} km/h at the start"
-    return (f"{what} against net battery energy: {track}, {args.ds_m:g} m {args.scheme} steps, "
+    start = "closed lap" if closed else f"{v0_from_args(args):g} km/h at the start"
+    return (f"{what} against net battery energy: {track}, {ds_m:.4g} m {args.scheme} steps, "
             f"{ {'motors': 'motor limits'}.get(args.limits, f'{args.limits} limits')}, "
             f"{start}, vehicle {args.vehicle}")
 
@@ -225,6 +256,20 @@ def _check_text(front) -> str:
 
 SAVED_RUN = re.compile(r"^(?:[a-z0-9-]+)-\d{2}\.(?:npz|json)$")
 """The name of a run ``--save-runs`` writes (``optimal-03.npz`` and its ``.json``)."""
+
+
+def _install_runs(staging, save_dir, earlier, out) -> None:
+    """Move the new front's runs from ``staging`` into ``save_dir``, the earlier front's files
+    (``earlier``) removed first, none left beside the new ones; each npz before its sidecar."""
+    import os
+
+    save_dir.mkdir(exist_ok=True)
+    for f in earlier:
+        f.unlink(missing_ok=True)
+    if earlier:
+        out.info(f"replaced the {len(earlier)} files of an earlier front in {save_dir}")
+    for f in sorted(staging.iterdir(), key=lambda f: (f.stem, f.suffix != ".npz")):
+        os.replace(f, save_dir / f.name)
 
 
 def _earlier_runs(save_dir, parser) -> list:

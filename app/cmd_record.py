@@ -104,6 +104,7 @@ def run(args: argparse.Namespace) -> int:
     # a run of the energy model: the account `torquelab solve --json` gives
     fields.update({k: ex[k] for k in ("energy_kwh", "regen_kwh", "losses_kwh", "traction_kwh", "brake_kwh") if k in ex})
     o = outcome_of(traj)
+    fields["outcome"] = o.kind   # completed, spun, left_road, failed (a dlc with cones hit), cancelled
     # a run that did not complete is recorded, but its time is no manoeuvre time
     why = "" if o.completed else f"; {o.badge} (status {traj.stats.status}): not a completed run"
     if args.output:

@@ -41,6 +41,10 @@ def register(subparsers) -> None:
     p.set_defaults(func=run, _parser=p)
 
 
+MOTOR_LIMIT_PARAMS = ("vehicle.motor_power_max_w", "vehicle.motor_torque_max_nm")
+"""Parameters that enter the problem only through the motor limits (``--limits motors``)."""
+
+
 def run(args: argparse.Namespace) -> int:
     out = cliutil.Output(args)
     from core.study.sensitivity import parse_parameters
@@ -51,6 +55,7 @@ def run(args: argparse.Namespace) -> int:
     except StudyError as exc:
         args._parser.error(str(exc))  # exit 2, and the usage JSON line under --json (app.cli)
     from core.study.sensitivity import sensitivities
+    from core.study.spec import ALIASES
 
     scenario = scenario_from_args(args)
     if scenario.objective != "time":
@@ -75,12 +80,15 @@ def run(args: argparse.Namespace) -> int:
     lines = [f"{scenario.label()}: {res.status}, T = {res.time_s:.4f} s (solve {res.solve_s:.1f} s, "
              f"per-node analysis {res.analysis_s:.3f} s)"]
     w = max(len(n) for n in names)
+    # a motor rating under friction limits enters no row of the problem: its zero says nothing of the car
+    unlimited = [n for n in names if scenario.limits == "friction" and ALIASES.get(n, n) in MOTOR_LIMIT_PARAMS]
     for n in names:
         v, unit = res.engineering[n]
-        lines.append(f"  {n.ljust(w)}  {v:+10.3f} {unit}   ({res.d_time_d_param[n]:+.4e} s per SI unit)")
+        why = "   (no motor limits in this run: --limits motors)" if n in unlimited else ""
+        lines.append(f"  {n.ljust(w)}  {v:+10.3f} {unit}   ({res.d_time_d_param[n]:+.4e} s per SI unit){why}")
     if saved:
         lines.append(f"saved {saved} (channels time_density_spm, d_time_d_mu_local)")
-    fields = {**res.to_dict(), "label": scenario.label(), "params": names}
+    fields = {**res.to_dict(), "label": scenario.label(), "params": names, "not_in_problem": unlimited}
     if saved:
         fields["out"] = saved
     out.result(fields, "\n".join(lines))

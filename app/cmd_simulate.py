@@ -26,6 +26,9 @@ import sys
 from app import cliutil
 
 ALLOCATORS = ("qp12", "qp6", "pinv-qp", "socp", "causal")
+ACCEL_MAX_G_DEFAULT = 0.6
+"""``--accel-max-g`` when not given, g: ``core.closedloop.ClosedLoopScenario.accel_max_g``'s default
+(not imported here: it would load casadi before ``--help``)."""
 
 
 def speed_scale(text: str) -> float:
@@ -64,13 +67,15 @@ def register(subparsers) -> None:
                         "hairpin-optimal): its racing line, speed and side slip; a flying lap on a closed track")
     p.add_argument("--speed-scale", type=speed_scale, default=1.0, metavar="F",
                    help="with --follow: the run's speed times F, in (0, 1.2] (default: %(default)s)")
-    p.add_argument("--allocator", default="qp12", choices=ALLOCATORS, help="online allocator (default: %(default)s)")
+    p.add_argument("--allocator", choices=ALLOCATORS,
+                   help="online allocator of the sliding-mode controller (default: qp12)")
     p.add_argument("--speed-kmh", type=cliutil.positive_float, default=80.0, metavar="KMH",
-                   help="constant speed, or the cap of the point-mass profile, km/h (default: %(default)s)")
+                   help="constant speed, or the cap of the point-mass profile, km/h, at least 5 (default: %(default)s)")
     p.add_argument("--speed-profile", default="constant", choices=("constant", "point-mass"),
                    help="speed reference (default: %(default)s)")
-    p.add_argument("--accel-max-g", type=cliutil.positive_float, default=0.6, metavar="G",
-                   help="acceleration radius of the point-mass profile, g (default: %(default)s)")
+    p.add_argument("--accel-max-g", type=cliutil.positive_float, default=None, metavar="G",
+                   help=f"acceleration radius of the point-mass profile, g (default: {ACCEL_MAX_G_DEFAULT:g}; "
+                        "only with --speed-profile point-mass)")
     p.add_argument("--mu", type=cliutil.positive_float, help="true road friction (default: 1, or the followed run's)")
     p.add_argument("--mu-estimate", type=cliutil.positive_float,
                    help="the controller's friction estimate (default: the true value)")
@@ -143,6 +148,17 @@ def run(args: argparse.Namespace) -> int:
     from core.control import ReferenceOptions
     from core.control.follow import load_run, scenario_defaults
 
+    if args.controller == "driver-2ws":   # front steer from a pure-pursuit driver: no allocator, no F* to split
+        given = [opt for opt, v in (("--allocator", args.allocator), ("--feedforward-only", args.feedforward_only),
+                                    ("--powertrain", args.powertrain)) if v]
+        if given:
+            args._parser.error(f"{', '.join(given)}: the sliding-mode controller's option{'s' * (len(given) > 1)}; "
+                               "--controller driver-2ws steers the front wheels itself with a fixed torque split")
+    args.allocator = args.allocator or "qp12"
+    if args.accel_max_g is not None and args.speed_profile != "point-mass":
+        args._parser.error(f"--accel-max-g {args.accel_max_g:g}: the acceleration radius of the point-mass speed "
+                           f"profile; the {args.speed_profile} profile has none (--speed-profile point-mass)")
+    accel_max_g = ACCEL_MAX_G_DEFAULT if args.accel_max_g is None else args.accel_max_g
     if args.fault and args.controller == "sliding-mode" and args.allocator == "causal":
         args._parser.error("--fault: the causal gamma rule has no way to redistribute around a faulty motor; "
                            "use --allocator qp12, qp6, pinv-qp or socp")
@@ -153,13 +169,24 @@ def run(args: argparse.Namespace) -> int:
         base = scenario_defaults(run, args.follow)
     elif args.speed_scale != 1.0:
         raise cliutil.CliError("--speed-scale needs --follow (a run whose speed it scales)")
+    limits = args.limits or base["limits"]
+    derated = [f for f in args.fault if ":derated:" in f]
+    if derated and limits != "motors":
+        args._parser.error(f"--fault {derated[0]}: a derating scales the motor limits, and --limits {limits} has none; "
+                           "use --limits motors")
+    from core.faults import FaultError, FaultSchedule
+
+    try:  # two faults on one wheel: a bad --fault, a usage error as in solve (was exit 1)
+        FaultSchedule.parse(tuple(args.fault), args.fault_detect_s)
+    except FaultError as exc:
+        args._parser.error(f"--fault: {exc}")
     mu = base["mu_true"] if args.mu is None else args.mu
     policy = args.policy or ("follow-beta" if args.follow else "zero-slip")
     scenario = ClosedLoopScenario(
         track=args.track or base["track"], allocator=args.allocator, speed_kmh=args.speed_kmh,
-        speed_profile=args.speed_profile, accel_max_g=args.accel_max_g, mu_true=mu,
+        speed_profile=args.speed_profile, accel_max_g=accel_max_g, mu_true=mu,
         mu_estimate=mu if args.mu_estimate is None else args.mu_estimate,
-        vehicle=args.vehicle or base["vehicle"], limits=args.limits or base["limits"],
+        vehicle=args.vehicle or base["vehicle"], limits=limits,
         feedback=not args.feedforward_only, reference=ReferenceOptions(policy=policy),
         plant=args.plant, controller=args.controller, faults=tuple(args.fault), fault_detect_s=args.fault_detect_s,
         follow=args.follow, speed_scale=args.speed_scale,
@@ -194,14 +221,17 @@ def run(args: argparse.Namespace) -> int:
         fields["gap_s"] = fol["gap_s"]
     if args.out:
         fields["out"] = str(traj.save(args.out, force=args.force))
-    text = (f"{traj.label}: {ex['outcome']} in {traj.duration_s:.2f} s (simulated in {traj.stats.wall_s:.1f} s)\n"
+    # 'left_road in 5.96 s' read as a manoeuvre time: only a completed run has one, the others stopped then
+    when = "in" if ex["outcome"] == "completed" else "at t ="
+    text = (f"{traj.label}: {ex['outcome']} {when} {traj.duration_s:.2f} s (simulated in {traj.stats.wall_s:.1f} s)\n"
             f"  path error max {ex['max_abs_n_m']:.2f} m, yaw-rate error max {ex['max_abs_error']['yaw_rate_radps']:.3f} rad/s, "
             f"friction use max {ex['max_friction_use']:.2f}")
     if fol is not None:
         text = (f"{traj.label}: {ex['outcome']}" + (f" in {fol['time_s']:.2f} s" if fol["time_s"] is not None else "")
-                + f" (simulated in {traj.stats.wall_s:.1f} s)\n  optimum {fol['optimum_time_s']:.2f} s, "
-                + (f"gap {fol['gap_s']:+.2f} s ({fol['gap_pct']:+.1f} %; {fol['gap_to_scaled_pct']:+.1f} % against "
-                   f"the optimum / {fol['speed_scale']:g})" if fol["gap_s"] is not None else f"{ex['outcome']}: {traj.stats.message}")
+                + f" (simulated in {traj.stats.wall_s:.1f} s)\n  optimum {fol['optimum_time_s']:.2f} s"
+                + (f", gap {fol['gap_s']:+.2f} s ({fol['gap_pct']:+.1f} %; {fol['gap_to_scaled_pct']:+.1f} % against "
+                   f"the optimum / {fol['speed_scale']:g})" if fol["gap_s"] is not None
+                   else f" over the {fol['distance_m']:.1f} m of the line driven, no gap ({traj.stats.message})")
                 + f"\n  path error max {fol['max_path_error_m']:.2f} m (RMS {fol['rms_path_error_m']:.3f} m), "
                 f"friction use max {ex['max_friction_use']:.2f}")
     if ex.get("cone_hits") is not None:

@@ -17,11 +17,30 @@ from app import cliutil
 POWERTRAINS = ("4wim-2ws", "4wim-4ws", "axle-diff")
 
 
-def _v0(text: str) -> float | None:
-    """argparse type for --v0-kmh: a speed in km/h, or ``free``."""
+V0_DEFAULT_KMH = 100.0
+"""Speed at the start of an open manoeuvre when ``--v0-kmh`` is not given, km/h (Section 5.1)."""
+
+
+def _v0(text: str) -> float | str:
+    """argparse type for --v0-kmh: a speed in km/h, or ``free`` (kept as the word: the option's
+    default is ``None``, so that a value given on a closed lap, which has no start, is refused)."""
     if text.strip().lower() == "free":
-        return None
+        return "free"
     return cliutil.positive_float(text)
+
+
+def v0_from_args(args: argparse.Namespace) -> float | None:
+    """The scenario's ``v0_kmh`` from ``--v0-kmh``: the default when not given, ``None`` for ``free``."""
+    v0 = getattr(args, "v0_kmh", None)
+    return V0_DEFAULT_KMH if v0 is None else None if v0 == "free" else float(v0)
+
+
+def refuse_v0_on_lap(args: argparse.Namespace, closed: bool) -> None:
+    """A usage error (exit 2) when ``--v0-kmh`` was given for a periodic lap, which has no start
+    speed (it was ignored without a word)."""
+    if closed and getattr(args, "v0_kmh", None) is not None and getattr(args, "_parser", None) is not None:
+        args._parser.error(f"--v0-kmh {args.v0_kmh}: a closed lap is periodic and has no start speed "
+                           "(--open solves the track as an open manoeuvre from that speed)")
 
 
 def register(subparsers) -> None:
@@ -76,8 +95,9 @@ def add_scenario_arguments(parser) -> None:
                         help="step along the centre line, m (default: %(default)s)")
     parser.add_argument("--scheme", default="euler", choices=("euler", "trapezoidal"),
                         help="transcription: forward Euler (the paper) or trapezoidal (default: %(default)s)")
-    parser.add_argument("--v0-kmh", type=_v0, default=100.0, metavar="KMH",
-                        help="speed at the start of an open manoeuvre, km/h, or 'free' (default: %(default)s)")
+    parser.add_argument("--v0-kmh", type=_v0, default=None, metavar="KMH",
+                        help=f"speed at the start of an open manoeuvre, km/h, or 'free' (default: {V0_DEFAULT_KMH:g}; "
+                             "refused for a closed lap)")
     parser.add_argument("--limits", default="friction", choices=("friction", "motors"),
                         help="tyres only, or 777 N m / 36 kW per motor too; with the energy model the battery's power "
                              "limits apply as well (default: %(default)s)")
@@ -122,9 +142,9 @@ def scenario_from_args(args: argparse.Namespace):
     from core import mintime  # imports casadi
 
     try:
-        return mintime.Scenario(
+        sc = mintime.Scenario(
             track=args.track, vehicle=args.vehicle, powertrain=args.powertrain, allocation=args.allocation,
-            limits=args.limits, ds_m=args.ds_m, scheme=args.scheme, v0_kmh=args.v0_kmh, mu=args.mu,
+            limits=args.limits, ds_m=args.ds_m, scheme=args.scheme, v0_kmh=v0_from_args(args), mu=args.mu,
             closed=args.closed, run_in_m=args.run_in_m, energy=bool(getattr(args, "energy", False)),
             energy_kwh=getattr(args, "energy_kwh", None), time_s=getattr(args, "time_s", None),
             faults=tuple(getattr(args, "fault", ()) or ()),
@@ -133,6 +153,9 @@ def scenario_from_args(args: argparse.Namespace):
         if str(exc).startswith("fault:") and getattr(args, "_parser", None) is not None:
             args._parser.error(f"--{exc}")      # a usage error: exit 2
         raise
+    if getattr(args, "v0_kmh", None) is not None:  # (loads the track: a bad one fails here, as it would below)
+        refuse_v0_on_lap(args, sc.is_closed())
+    return sc
 
 
 def _road(scenario: dict) -> object:

@@ -42,6 +42,8 @@ def register(subparsers) -> None:
                    help="worker processes of the pool or of a LocalCluster (default: the number of cores)")
     r.add_argument("--retry-failed", action="store_true", help="run again the cases whose row is a failure")
     r.add_argument("--case-timeout", type=cliutil.positive_float, metavar="S", help="wall-time limit per case, s")
+    r.add_argument("--no-worker-timeout", type=cliutil.positive_float, default=300.0, metavar="S",
+                   help="with --scheduler: stop once the scheduler has had no worker this long, s (default: %(default)g)")
     cliutil.add_json_flag(r)
     rep = sub.add_parser("report", help="print a study's table and write its HTML report",
                          formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -82,7 +84,7 @@ def run_study_command(args: argparse.Namespace) -> int:
     with cliutil.cancellable(polls=True) as cancel, bar:  # run_study polls `cancel` 10 times a second
         res = run_study(study, args.out, executor=executor, workers=args.workers, scheduler=args.scheduler,
                         retry_failed=args.retry_failed, max_case_wall_s=args.case_timeout, progress=progress,
-                        cancel=cancel)
+                        cancel=cancel, no_worker_timeout_s=args.no_worker_timeout)
     fields = {
         "study": study.name, "dir": str(res.directory), "table": str(res.table_path), "cases": res.n_cases,
         "run": res.n_run, "solved": res.n_ok, "failed": res.n_failed, "wall_s": res.wall_s, "executor": res.executor,

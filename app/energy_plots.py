@@ -73,7 +73,7 @@ def pareto_figure(fronts: Sequence[Mapping], title: str = "Minimum time against 
         ))
     text = html.escape(title) + (f"<br><sub>{html.escape(note)}</sub>" if note else "")
     return _figure(traces, text, "net battery energy (kWh)", y_title, height=440, hovermode="closest",
-                   margin=dict(t=64), legend=dict(orientation="v", x=0.99, xanchor="right", y=0.99, yanchor="top",
+                   margin=dict(t=64), legend=dict(orientation="v", x=0.99, xanchor="right", yref="paper", y=0.99, yanchor="top",
                                                   bgcolor="rgba(255,255,255,0.8)"), showlegend=True)
 
 
@@ -209,9 +209,11 @@ def energy_split_figure(runs: Trajectory | Sequence[Trajectory], x: str = "s",
             traces.append(dict(type="bar", x=list(WHEEL_LABELS), y=[float(v) for v in tot], name=name,
                                marker=dict(color=color), meta={"quantity": fld},
                                hovertemplate=f"{html.escape(name)}: %{{y:.4f}} kWh<extra>%{{x}}</extra>"))
-    # (the title names the run the bars are of; a legend row more would be cut off)
-    title = "Energy per wheel over the run" + (f" ({html.escape(nm[k_ref])})" if r is not None and len(rs) > 1 else "")
-    return _figure(traces, title, "wheel", "energy [kWh]", meta={"panel": "energy_split", "cursor": "none"},
+    # (the axis title names the run the bars are of: a legend row more would be cut off, and in
+    # the title a run's name ran under the plot's tool bar)
+    xtitle = "wheel" + (f" ({html.escape(nm[k_ref])})" if r is not None and len(rs) > 1 else "")
+    return _figure(traces, "Energy per wheel over the run", xtitle, "energy [kWh]",
+                   meta={"panel": "energy_split", "cursor": "none"},
                    barmode="group", hovermode="closest", annotations=_no_energy_note(rs))
 
 
@@ -260,7 +262,7 @@ def family_front_figure(points: Sequence[Mapping], current: str | None = None,
                         font=dict(size=9, color="#777")))
     return _figure(traces, title, "net battery energy [kWh]", "time [s]", height=400, hovermode="closest",
                    meta={"panel": "front", "cursor": "pick"}, annotations=ann, margin=dict(t=44, b=120),
-                   legend=dict(y=-0.22), showlegend=True)
+                   legend=dict(yref="paper", y=-0.22, yanchor="top"), showlegend=True)
 
 
 def write_pareto_html(fronts: Sequence[Mapping], path: str | Path, title: str = "TorqueLab Pareto fronts",

@@ -27,6 +27,7 @@ Panels (:data:`PANELS`, in display order; add one by appending a :class:`Panel`)
 from __future__ import annotations
 
 import html
+import re
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -45,6 +46,10 @@ RUN_COLORS = ("#0072B2", "#D55E00", "#009E73", "#CC79A7")
 """One colour per run (reference first), also used for its ghost car in the scene."""
 RUN_DASHES = ("solid", "dash", "dot", "dashdot")
 GAMMA_COLORS = ("#6a3d9a", "#0072B2", "#D55E00")
+GAMMA_MULTI_COLORS = ("#6a3d9a", "#E69F00", "#000000")
+"""The raw gammas with several runs: none a run's colour (in :data:`GAMMA_COLORS`, the one-run
+colours of the shares, raw gamma 1 and 2 were drawn dotted in the first two runs' colours, as
+their rear left shares)."""
 MAX_RUNS = 4
 """A reference and up to three compared runs."""
 X_AXES = {"s": ("s_m", "distance s [m]", "m"), "t": ("t_s", "time t [s]", "s")}
@@ -70,6 +75,13 @@ def _names(rs: list[Trajectory], names: Sequence[str] | None) -> list[str]:
     return [run_label(r, k) for k, r in enumerate(rs)]
 
 
+UNDER_PLOT_LEGEND = dict(orientation="h", x=0.0, xanchor="left", yref="container", y=0.0, yanchor="bottom",
+                         traceorder="normal", font=dict(size=10))
+"""The runs' legend, at the foot of the figure in its bottom margin whatever the plot's height (at
+``y = -0.3`` of the plot area it was cut off in a taller plot: the gg diagram's, or any plot in a
+wide plots panel), the entries side by side (plotly's "grouped" order, taken when a figure has
+legend groups, stacked them one per row: a third and fourth run fell out of the figure)."""
+
 _AXIS = dict(gridcolor="#e5e5e5", zerolinecolor="#c8c8c8", linecolor="#c8c8c8", showline=True)
 
 
@@ -87,7 +99,7 @@ def _figure(traces: list[dict], title: str, xtitle: str, ytitle: str, height: in
         title=dict(text=title, x=0.02, font=dict(size=13)),
         height=height,
         margin=dict(l=56, r=12, t=34, b=96, autoexpand=False),
-        legend=dict(orientation="h", x=0.0, xanchor="left", y=-0.3, yanchor="top", font=dict(size=10)),
+        legend=UNDER_PLOT_LEGEND,
         hovermode="x unified",
         dragmode=False,
         paper_bgcolor="white",
@@ -97,6 +109,9 @@ def _figure(traces: list[dict], title: str, xtitle: str, ytitle: str, height: in
         yaxis=dict(title=dict(text=ytitle, standoff=4), automargin=False, **_AXIS),
         meta=meta or {"cursor": "x"},
     )
+    m = re.fullmatch(r"(.+?)\s*\[(.+)\]", xtitle)
+    if m:  # the unified hover's header names the x value and its unit ("distance s = 180.3 m", not "180.3")
+        lay["xaxis"]["unifiedhovertitle"] = dict(text=f"{html.escape(m.group(1))} = %{{x:.1f}} {html.escape(m.group(2))}")
     for k, v in layout.items():
         if isinstance(v, dict) and isinstance(lay.get(k), dict):
             lay[k] = {**lay[k], **v}
@@ -251,14 +266,14 @@ def delta_t_figure(runs, x: str = "s", names: Sequence[str] | None = None) -> go
             x_at = s_at if col == "s_m" else np.interp(s_at, s_ref, xref)
             traces.append(_line(x_at, dt, f"{nm[k]} − {nm[0]}", RUN_COLORS[k], "solid", 1.8,
                                 {"run": k, "quantity": "delta_t"}, unit="s", fmt="+.3f"))
-    title = "Time difference against the reference (positive: slower)"
+    title = "Time difference to the reference"  # (a longer title ran under the plot's tool bar)
     ann = []
     if not traces:
         text = "; ".join(notes) if notes else "compare runs (Runs tab) to see where time is gained or lost"
         ann = [dict(text=html.escape(text), xref="paper", yref="paper", x=0.5, y=0.5, showarrow=False,
                     font=dict(size=11, color="#777"))]
     zero = dict(type="line", xref="paper", x0=0, x1=1, yref="y", y0=0.0, y1=0.0, line=dict(color="#888", width=1))
-    return _figure(traces, title, xtitle, "Δt [s]", meta={"panel": "delta_t", "cursor": "x"},
+    return _figure(traces, title, xtitle, "Δt [s], > 0: slower", meta={"panel": "delta_t", "cursor": "x"},
                    shapes=[zero] + _events(rs[1:], x, first=1), annotations=ann)
 
 
@@ -313,11 +328,12 @@ def map_figure(runs, x: str = "s", names: Sequence[str] | None = None) -> go.Fig
         traces.append(dict(type="scatter", x=[float(r["x_m"][0])], y=[float(r["y_m"][0])], mode="markers",
                            marker=dict(symbol="triangle-up", size=9, color="#333"), name="start",
                            meta={"run": k, "quantity": "start"}, hoverinfo="skip", showlegend=False))
-    return _figure(traces, "Track map", "x [m]", "y [m]", height=230, hovermode=False,
+    # (no room for axis titles in its 230 px: the ticks carry the unit; the title names the marks)
+    return _figure(traces, "Track map (▲ start, ● car)", "x [m]", "y [m]", height=230, hovermode=False,
                    meta={"panel": "map", "cursor": "xy", "keys": ["mx", "my"]}, showlegend=False,
                    margin=dict(l=40, r=8, t=28, b=30),
-                   yaxis=dict(scaleanchor="x", scaleratio=1, showgrid=False, title=dict(text="")),
-                   xaxis=dict(showgrid=False, title=dict(text="")))
+                   yaxis=dict(scaleanchor="x", scaleratio=1, showgrid=False, title=dict(text=""), ticksuffix=" m"),
+                   xaxis=dict(showgrid=False, title=dict(text=""), ticksuffix=" m"))
 
 
 def _per_wheel(runs, field: str, scale: float, title: str, ytitle: str, x: str, names, unit: str,
@@ -401,19 +417,24 @@ def shares_figure(runs, x: str = "s", names=None) -> go.Figure:
             traces.append(_line(r[col], sh[key], name, RUN_COLORS[k] if multi else GAMMA_COLORS[j],
                                 WHEEL_DASHES[j] if multi else "solid", 1.6, {"run": k, "quantity": f"share_{key}"},
                                 fmt=".2f", legendgroup=f"run{k}" if multi else key, showlegend=not multi))
-        if k == 0:
+        if k == 0:  # the reference's raw gammas; with several runs in colours no run has, by the style key
             for j in range(3):
-                traces.append(_line(r[col], r[f"gamma{j}"], f"raw γ{j} (eq 22)", GAMMA_COLORS[j], "dot", 1.0,
-                                    {"run": k, "quantity": f"gamma{j}"}, fmt=".2f", visible="legendonly"))
-    if multi:
+                traces.append(_line(r[col], r[f"gamma{j}"], f"raw γ{j} (eq 22)",
+                                    (GAMMA_MULTI_COLORS if multi else GAMMA_COLORS)[j], "dot", 1.0,
+                                    {"run": k, "quantity": f"gamma{j}"}, fmt=".2f", visible="legendonly",
+                                    **({"legend": "legend2"} if multi else {})))
+    layout = {}
+    if multi:  # the runs' colours under the plot; the line styles (and the raw gammas) at the right
         traces += _run_legend(rs, nm)
-        traces += [_legend_entry(lab, "#555", WHEEL_DASHES[j], {"quantity": "legend"}) for j, (_, lab) in enumerate(labels)]
-    note = dict(text="shares of |T|; gaps: no torque. Raw γ0 = T_front/T_total is undefined near T_total = 0 "
-                     "(spikes), γ1, γ2 likewise per axle",
+        key, layout = _style_legend([(lab, WHEEL_DASHES[j], {"quantity": "legend"}) for j, (_, lab) in enumerate(labels)])
+        traces = [t for t in traces if t.get("legend") != "legend2"] + key + [t for t in traces if t.get("legend") == "legend2"]
+    # (one line over the plot: a longer note ran out of the figure at the right)
+    note = dict(text="shares of |T| (gaps: no torque); raw γ (eq 22): signed ratios, spikes near ΣT = 0",
                 xref="paper", yref="paper", x=0.0, y=1.0, xanchor="left", yanchor="bottom", showarrow=False,
                 font=dict(size=9, color="#777"))
     fig = _figure(traces, "Torque shares", xtitle, "share [-]", meta={"panel": "shares", "cursor": "x"},
-                  yaxis=dict(range=[-0.05, 1.05]), annotations=[note], shapes=_events(rs, x), margin=dict(t=44))
+                  yaxis=dict(range=[-0.05, 1.05]), annotations=[note], shapes=_events(rs, x),
+                  **{**layout, "margin": {**layout.get("margin", {}), "t": 44}})
     return fig
 
 

@@ -60,7 +60,7 @@ import rerun.blueprint as rrb
 from app.visual import FAULT_COLOR, fault_marks, quat_z, speed_colors
 from core.params import VehicleParams
 from core.track import road_edges
-from core.trajectory import WHEELS, Trajectory, json_default
+from core.trajectory import TEMP_NAME_CHARS, WHEELS, Trajectory, json_default
 
 APPLICATION_ID = "torquelab"
 """Rerun application id of every TorqueLab recording (the viewer groups recordings by it)."""
@@ -144,7 +144,7 @@ def record_trajectory(
     """
     path = Path(path)
     check_output_path(path)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name[:TEMP_NAME_CHARS]}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
     tmp = Path(tmp_name)
     rec = rr.RecordingStream(APPLICATION_ID)
@@ -559,7 +559,9 @@ def _info_markdown(traj: Trajectory, mu: float, k: float) -> str:
         "",
         f"- duration: {traj.duration_s:.3f} s over {float(traj['s_m'][-1] - traj['s_m'][0]):.1f} m "
         f"({traj.n_samples} samples)",
-        f"- solver: {st.status} ({st.message or 'no message'}), {st.iterations} iterations, {st.wall_s:.2f} s wall",
+        (f"- closed loop: {st.message or 'no message'}, {st.iterations} plant steps, {st.wall_s:.2f} s wall"
+         if st.status == "simulated" else   # a simulation has steps, not solver iterations (as the dashboard says)
+         f"- solver: {st.status} ({st.message or 'no message'}), {st.iterations} iterations, {st.wall_s:.2f} s wall"),
         f"- friction circles: radius mu F_z with mu = {mu:.3f}; forces drawn at {k * 1000:.4f} mm/N",
         "- timelines: `time` (s) and `distance` (arc length in mm)",
         *_energy_lines(traj),

@@ -14,6 +14,7 @@ Wheel order (fl, fr, rl, rr) = (1l, 1r, 2l, 2r).
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -47,6 +48,12 @@ HUD_OUTBOARD_M = 0.45
 BAR_M_PER_NM = 1.0e-3
 CIRCLE_SEGMENTS = 40
 #: Radius of the ring on the ground around a faulted wheel (m) and height of the fault's post on the track (m).
+LABEL_AHEAD_M = 8.0
+"""Distance of the torque-share label ahead of the front axle, on the ground, m. Seen from the
+follow camera (11 m behind, 4.5 m up) the road 2.2 m ahead of the car lies behind the car's body
+and its friction circles, so a label there was drawn over the car; 8 m ahead it is seen above
+the car's roof (the sight line passes about 1.8 m over the front wheels, the circles float at
+1.35 m)."""
 FAULT_RING_RADIUS_M = 0.55
 FAULT_POST_HEIGHT_M = 2.5
 
@@ -494,10 +501,12 @@ class RunScene:
         self.handles["fault_rings"] = sc.add_line_segments(
             f"{p}/car/fault_rings", self._fault_ring_points(self._faulted), FAULT_COLOR, thickness=5.0,
             thickness_units="screen", visible=shown)
-        # the torque-share label sits on the ground ahead of the front axle, never over the car
+        # the torque-share label sits on the ground ahead of the front axle, its text running away
+        # from the car on the screen (:meth:`face_label`), so it is never drawn over the car
+        self._label_local = np.array([float(np.max(pos[:, 0])) + LABEL_AHEAD_M, 0.0, 0.1])
         self.handles["gamma_label"] = sc.add_label(
-            f"{p}/car/gamma", "", position=(float(np.max(pos[:, 0])) + 2.2, 0.0, 0.1),
-            font_screen_scale=0.8, anchor="center-left", visible=shown)
+            f"{p}/car/gamma", "", position=tuple(self._label_local), font_screen_scale=0.8, anchor="center-left",
+            visible=shown)
         self._label_text = ""
 
     def show_overlays(self) -> None:
@@ -660,6 +669,19 @@ class RunScene:
                   batched_colors=vertex_rgb(self._bar_colors(fs.torque_nm, fs.faulted)))
         self._update_fault_rings_and_label(fs)
 
+    def face_label(self, fs: FrameState, camera_position, camera_look_at) -> None:
+        """Anchor the torque-share label so that its text runs away from the car on the screen of
+        a camera at ``camera_position`` looking at ``camera_look_at`` (:func:`label_anchor`)."""
+        h = self.handles.get("gamma_label")
+        if h is None:
+            return
+        c, s_ = math.cos(fs.yaw_rad), math.sin(fs.yaw_rad)
+        lx, ly, lz = self._label_local
+        label = np.asarray(fs.position_m, float) + np.array([c * lx - s_ * ly, s_ * lx + c * ly, lz])
+        anchor = label_anchor(fs.position_m, label, camera_position, camera_look_at, h.anchor)
+        if anchor != h.anchor:
+            h.anchor = anchor
+
     def _update_fault_rings_and_label(self, fs: FrameState) -> None:
         """The parts of a frame that change rarely: fault rings and the torque-share label."""
         h = self.handles
@@ -687,6 +709,34 @@ def _shares_text(torque_nm: np.ndarray) -> str:
 def _unit_cube() -> tuple[np.ndarray, np.ndarray]:
     b = carmesh.box((0.0, 0.0, 0.0), (1.0, 1.0, 1.0), (0, 0, 0))
     return b.vertices, b.faces
+
+
+def label_anchor(car_m, label_m, camera_position, camera_look_at, current: str = "center-left",
+                 margin: float = 0.02) -> str:
+    """``center-left`` (the text runs to the right of its point) when the label's point is to
+    the right of the car on the screen of a camera at ``camera_position`` looking at
+    ``camera_look_at``, ``center-right`` when it is to the left, so that the text never runs
+    across the car; ``current`` while the two are within ``margin`` (a fraction of the screen's
+    half width at 90 degrees of view) of each other, as when the car is seen from straight behind
+    and the label above it (no flicker while it drives)."""
+    # plain floats: called with every playback frame (numpy's small-array calls cost 78 us here)
+    cx, cy, cz = (float(v) for v in camera_position[:3])
+    fx, fy, fz = (float(a) - b for a, b in zip(camera_look_at[:3], (cx, cy, cz)))
+    rx, ry = fy, -fx  # fwd x (0, 0, 1): the screen's right, horizontal
+    n = math.hypot(rx, ry)
+    if n < 1e-9 or not math.isfinite(n):  # looking straight down (or no camera): keep it
+        return current
+    fn = math.sqrt(fx * fx + fy * fy + fz * fz)
+
+    def screen_x(px: float, py: float, pz: float) -> float:
+        dx_, dy_, dz_ = px - cx, py - cy, pz - cz
+        depth = (dx_ * fx + dy_ * fy + dz_ * fz) / fn
+        return (dx_ * rx + dy_ * ry) / n / max(depth, 1e-6)
+
+    dx = screen_x(float(label_m[0]), float(label_m[1]), float(label_m[2])) - screen_x(float(car_m[0]), float(car_m[1]), 0.6)
+    if abs(dx) < margin:
+        return current
+    return "center-left" if dx > 0 else "center-right"
 
 
 def follow_camera(fs: FrameState, heading_rad: float, distance_m: float = 11.0,

@@ -16,6 +16,8 @@ from typing import Any
 
 from core.study.run import STUDY_NAME, TABLE_NAME
 from core.study.table import ENERGY_COLUMNS, RESULT_COLUMNS, read_table
+from core.trajectory import TEMP_NAME_CHARS
+from core.validation import is_number
 
 
 def load_results(directory: str | os.PathLike) -> tuple[dict[str, Any], list[str], list[dict[str, Any]]]:
@@ -24,14 +26,16 @@ def load_results(directory: str | os.PathLike) -> tuple[dict[str, Any], list[str
     header, rows = read_table(d / TABLE_NAME)
     try:
         meta = json.loads((d / STUDY_NAME).read_text(encoding="utf-8")).get("study", {})
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError):
+        if not isinstance(meta, dict):
+            meta = {}
+    except (OSError, ValueError, RecursionError, AttributeError):  # not JSON, not an object, 4300+ digits
         meta = {}
     axes = [c for c in header[1:] if c not in RESULT_COLUMNS]
     return meta, axes, rows
 
 
 def _is_num(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
+    return is_number(v)  # finite: a NaN time ranked first (sorting by it), an infinite one last
 
 
 def numeric_axes(axes: list[str], rows: list[dict]) -> list[str]:
@@ -220,7 +224,7 @@ td,th{{border:1px solid #ccc;padding:3px 8px;text-align:right}} th{{background:#
 {_table_html(["case", *axes, "status", "message"], bad) if bad else "<p>none</p>"}
 </body></html>
 """
-    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
+    tmp = out.with_name(f".{out.name[:TEMP_NAME_CHARS]}.{os.getpid()}.tmp")
     tmp.write_text(doc, encoding="utf-8")
     os.replace(tmp, out)
     return out

@@ -173,8 +173,9 @@ class ClosedLoopScenario:
         for name in ("speed_kmh", "accel_max_g", "mu_true", "mu_estimate", "plant_dt_s", "control_dt_s",
                      "body_front_m", "body_rear_m", "body_width_m"):
             pos(name)
-        if self.mu_true > 2 or self.mu_estimate > 2:
-            raise ClosedLoopError("mu_true and mu_estimate must not exceed 2")
+        for name in ("mu_true", "mu_estimate"):
+            if getattr(self, name) > 2:
+                raise ClosedLoopError(f"{name} must not exceed 2, got {getattr(self, name):g}")
         if self.speed_profile not in ("constant", "point-mass"):
             raise ClosedLoopError(f"speed_profile must be 'constant' or 'point-mass', got {self.speed_profile!r}")
         if self.limits not in ("motors", "friction"):
@@ -208,6 +209,10 @@ class ClosedLoopScenario:
             sched = FaultSchedule.parse(self.faults, self.fault_detect_s)
         except ValueError as exc:
             raise ClosedLoopError(str(exc)) from None
+        derated = [f.spec() for f in sched.faults if f.kind == "derated"]
+        if derated and self.limits != "motors":   # F x an unlimited motor: no derating at all
+            raise ClosedLoopError(f"fault {derated[0]}: a derating scales the motor limits, and limits "
+                                  f"{self.limits!r} has none; use limits 'motors' (--limits motors)")
         if sched and self.controller == "sliding-mode" and self.allocator == "causal":
             raise ClosedLoopError("the causal gamma rule (eqs 22-26) has no way to redistribute around a faulty motor; "
                                   "use qp12, qp6, pinv-qp or socp")
@@ -239,12 +244,13 @@ class ClosedLoopScenario:
 
     def label(self) -> str:
         fb = "" if self.feedback else " FF-only"
+        ctl = self.allocator if self.controller == "sliding-mode" else self.controller
         if self.follow is not None:
             run = self.follow if len(self.follow) <= 40 else "..." + self.follow[-37:]
-            pt = " 2WS" if CLOSED_LOOP_POWERTRAINS[self.powertrain] == "zero" else ""
-            return f"{self.track} following {run} x{self.speed_scale:g} {self.allocator}{pt} {self.reference.policy}{fb}"
+            pt = " 2WS" if CLOSED_LOOP_POWERTRAINS[self.powertrain] == "zero" and self.controller == "sliding-mode" else ""
+            extra = ("" if self.plant == "design" else f" plant {Path(self.plant).stem}") + "".join(f" {f}" for f in self.faults)
+            return f"{self.track} following {run} x{self.speed_scale:g} {ctl}{pt} {self.reference.policy}{fb}{extra}"
         mu = f"mu {self.mu_true:g}" + ("" if self.mu_estimate == self.mu_true else f" (est. {self.mu_estimate:g})")
-        ctl = self.allocator if self.controller == "sliding-mode" else self.controller
         extra = ("" if self.plant == "design" else f" plant {Path(self.plant).stem}") + "".join(f" {f}" for f in self.faults)
         if CLOSED_LOOP_POWERTRAINS[self.powertrain] == "zero" and self.controller == "sliding-mode":
             extra += " 2WS"
@@ -552,6 +558,12 @@ def _speed_profile(sc: ClosedLoopScenario, track: Track, params: VehicleParams) 
     return point_mass_profile(track, v, a, a, a, v_start_mps=v0)
 
 
+SPEED_MIN_KMH = 5.0
+"""Lowest reference speed (and initial speed) a closed-loop run accepts, km/h (the dashboard's
+lowest entry speed): near standstill the slips and the allocator's tyre inversion lose their
+meaning (the dlc at 0.5 km/h ran at 0.7 km/h and crossed 71 cones, with no slip anywhere)."""
+
+
 def top_speed_mps(params: VehicleParams, limits: str, mu: float) -> float:
     """The highest steady speed on a level road: drive force = rolling resistance + drag.
 
@@ -583,7 +595,8 @@ def check_reference(scenario: ClosedLoopScenario, track: Track | None = None,
 
     Raises :class:`ClosedLoopLimitError` when the reference speed (the constant speed, the
     highest speed of the point-mass profile on this track, or the initial speed) is above the
-    car's top speed on this road (:func:`top_speed_mps` at ``mu_true``), or when the point-mass
+    car's top speed on this road (:func:`top_speed_mps` at ``mu_true``) or its lowest speed below
+    :data:`SPEED_MIN_KMH`, or when the point-mass
     profile is planned with an acceleration radius above the controller's friction estimate
     (``accel_max_g > mu_estimate``: the plan asks for grip the controller itself does not
     expect). A reference the car can reach but the road's true friction cannot hold (the safety
@@ -601,11 +614,17 @@ def check_reference(scenario: ClosedLoopScenario, track: Track | None = None,
     v_top = top_speed_mps(params, sc.limits, sc.mu_true)
     if profile is None:
         profile = _speed_profile(sc, track, params)
-        v_max = float(np.max(profile(track.s_m)))
+        v_ref = profile(track.s_m)
     else:
-        v_max = float(np.max(profile.v_mps))
+        v_ref = profile.v_mps
+    v_max, v_min = float(np.max(v_ref)), float(np.min(v_ref))
     if sc.initial_speed_kmh is not None:
         v_max = max(v_max, sc.initial_speed_kmh / 3.6)
+        v_min = min(v_min, sc.initial_speed_kmh / 3.6)
+    if v_min < SPEED_MIN_KMH / 3.6 * (1 - 1e-9):
+        raise ClosedLoopLimitError(
+            f"reference speed {3.6 * v_min:.3g} km/h is below the closed loop's lowest, {SPEED_MIN_KMH:g} km/h "
+            "(near standstill its slips and the allocator's tyre inversion lose their meaning)")
     if v_max > v_top * (1 + 1e-9):
         raise ClosedLoopLimitError(
             f"reference speed {3.6 * v_max:.0f} km/h is above the car's top speed of {3.6 * v_top:.0f} km/h "
@@ -699,8 +718,12 @@ def simulate(scenario: ClosedLoopScenario, *, progress: Callable[[float], None] 
     dt = sc.control_dt_s
     t_max = sc.duration_s if sc.duration_s is not None else 1.5 * float(np.trapezoid(1.0 / profile(path.s_m), path.s_m)) + 2.0
     n_max = int(math.ceil(t_max / dt)) + 1
+    # a fault after the reference reaches the end (not the time limit, 1.5 x that + 2 s) would never act
+    s_done = L if follow and follow.closed else L - 0.5
+    s_ref = np.append(path.s_m[path.s_m < s_done], s_done)
+    t_done = min(t_max, float(np.trapezoid(1.0 / profile(s_ref), s_ref)))
     try:
-        faults.check_within(t_max)
+        faults.check_within(t_done)
     except ValueError as exc:
         raise FaultTimeError(str(exc)) from None
     wheel_limits = (np.ones(4), np.zeros(4))
@@ -934,5 +957,5 @@ def controller_ratio(params: VehicleParams) -> np.ndarray:
 __all__ = [
     "ClosedLoopError", "ClosedLoopLimitError", "ClosedLoopScenario", "EXTRA_FIELDS", "EXTRA_WHEEL_FIELDS", "INPUT",
     "Plant", "STATE", "STATE_NAMES", "body_corners", "check_reference", "closed_loop_summary", "dlc_check", "dlc_cones",
-    "road_margin", "simulate", "top_speed_mps",
+    "road_margin", "SPEED_MIN_KMH", "simulate", "top_speed_mps",
 ]

@@ -29,6 +29,7 @@ import hashlib
 import logging
 import os
 import shutil
+import struct
 import subprocess
 import tempfile
 import threading
@@ -149,6 +150,43 @@ def _build(src: str, cc: str, target: Path) -> None:
             out.unlink(missing_ok=True)
 
 
+def truncated(path: Path) -> bool:
+    """Whether an ELF library ends before its own headers say it does (a file cut short: copied or
+    written in part). ``dlopen`` maps such a file and the process dies of SIGBUS when it touches the
+    missing pages: a hairpin solve exited 135 with no message. A file that is not ELF is left to
+    ``dlopen`` (it refuses it with an error)."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(64)
+            size = os.fstat(fh.fileno()).st_size
+            if len(head) < 52 or head[:4] != b"\x7fELF" or head[4] not in (1, 2) or head[5] not in (1, 2):
+                return head[:4] == b"\x7fELF"  # an ELF file too short for its own header
+            end = "<" if head[5] == 1 else ">"
+            if head[4] == 2:  # 64-bit
+                if len(head) < 64:
+                    return True
+                phoff, shoff = struct.unpack_from(end + "QQ", head, 32)
+                phsize, phnum, shsize, shnum = struct.unpack_from(end + "HHHH", head, 54)
+                ph_fmt, ph_off, ph_filesz = end + "IIQQQQQQ", 2, 5
+            else:
+                phoff, shoff = struct.unpack_from(end + "II", head, 28)
+                phsize, phnum, shsize, shnum = struct.unpack_from(end + "HHHH", head, 42)
+                ph_fmt, ph_off, ph_filesz = end + "IIIIIIII", 1, 4
+            if phoff + phnum * phsize > size or shoff + shnum * shsize > size:
+                return True
+            fh.seek(phoff)
+            for _ in range(phnum):
+                rec = fh.read(phsize)
+                if len(rec) < struct.calcsize(ph_fmt):
+                    return True
+                ph = struct.unpack_from(ph_fmt, rec)
+                if ph[0] == 1 and ph[ph_off] + ph[ph_filesz] > size:  # PT_LOAD past the end
+                    return True
+    except (OSError, struct.error):
+        return True
+    return False
+
+
 def compile_function(fn: ca.Function) -> ca.Function:
     """``fn`` compiled and loaded (from the cache when built before); ``fn`` itself when that fails.
 
@@ -165,6 +203,8 @@ def compile_function(fn: ca.Function) -> ca.Function:
             if not path.exists():
                 _build(src, cc, path)
             try:
+                if truncated(path):
+                    raise RuntimeError("the file is cut short of its ELF headers")
                 return ca.external(fn.name(), str(path))
             except RuntimeError as exc:  # an unreadable library (not one of ours, a damaged disk)
                 if attempt:

@@ -107,6 +107,11 @@ class EfficiencyMap:
                 if not 0 < v <= 1:
                     raise EnergyError(f"energy.efficiency_map.efficiency[{i}][{j}] must lie in (0, 1], got {v!r}")
             eta.append(tuple(float(v) for v in row))
+        for i, tv in enumerate(t):  # the losses the spline interpolates: finite (1 / 5e-324 or 1e308 * 1e308 are not)
+            for j, wv in enumerate(w):
+                check_number(tv * wv * (1.0 / eta[i][j] - 1.0),
+                             f"energy.efficiency_map: the loss at torque_nm[{i}] = {tv!r}, speed_radps[{j}] = {wv!r} "
+                             f"and efficiency {eta[i][j]!r}", EnergyError, what="a finite number of watts")
         object.__setattr__(self, "torque_nm", t)
         object.__setattr__(self, "speed_radps", w)
         object.__setattr__(self, "efficiency", tuple(eta))

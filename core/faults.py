@@ -6,13 +6,13 @@ and four steered wheels make it possible. A fault is written ``WHEEL:KIND@T_S``:
 * ``lost``: the motor gives no torque (neither drive nor regeneration); the wheel's friction
   brake still works;
 * ``derated:F``: the motor's torque and power limits times F, 0 <= F <= 1;
-* ``stuck:NM``: the motor holds NM newton-metres whatever it is asked (the brake can still add
-  braking torque).
+* ``stuck:NM``: the motor holds NM newton-metres whatever it is asked, within what it can give
+  at its speed (its torque and power limits, either sign; the brake can still add braking torque).
 
 In the closed loop (:mod:`core.closedloop`) the fault acts in the plant from ``T_S`` on; the
 allocator is told ``detect_s`` later (``inf``: never) and from then on re-allocates with the
 remaining actuators: per-wheel drive bounds F_x,i <= scale_i min(T/r, P/v_x) (eq 40f; a stuck
-motor: F_x,i <= NM / r, the brake may take it lower). In the minimum-time OCP
+motor: F_x,i <= NM / r within the motor's limits, the brake may take it lower). In the minimum-time OCP
 (:mod:`core.mintime`) the same faults, without a time, are limits for the whole run.
 """
 from __future__ import annotations
@@ -134,8 +134,10 @@ class FaultSchedule:
 
     def __post_init__(self) -> None:
         wheels = [f.wheel for f in self.faults]
-        if len(set(wheels)) != len(wheels):
-            raise FaultError("at most one fault per wheel")
+        for w in dict.fromkeys(wheels):
+            if wheels.count(w) > 1:
+                both = ", ".join(f.spec() for f in self.faults if f.wheel == w)
+                raise FaultError(f"at most one fault per wheel: {w} has {wheels.count(w)} ({both})")
         d = self.detect_s
         if isinstance(d, bool) or not isinstance(d, (int, float)) or math.isnan(d) or d < 0:
             raise FaultError(f"fault detection delay must be a non-negative number of seconds or inf, got {d!r}")
@@ -148,10 +150,17 @@ class FaultSchedule:
         return bool(self.faults)
 
     def check_within(self, duration_s: float) -> None:
-        """Refuse fault times at or after the end of the manoeuvre."""
+        """Refuse fault times at or after the end of the manoeuvre.
+
+        Parameters
+        ----------
+        duration_s : float
+            When the reference reaches the end of the track, s (a later fault would never act).
+        """
         for f in self.faults:
             if f.time_s >= duration_s:
-                raise FaultError(f"fault {f.spec()} happens at or after the end of the manoeuvre ({duration_s:.2f} s)")
+                raise FaultError(f"fault {f.spec()} happens at or after the end of the manoeuvre (reached at "
+                                 f"{duration_s:.2f} s at the reference speed): it would never act")
 
     def active(self, t_s: float, *, told: bool = False) -> list[MotorFault]:
         """Faults acting at ``t_s`` (``told``: those the allocator knows of)."""

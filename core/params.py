@@ -123,6 +123,8 @@ class VehicleParams:
             "lateral_area_m2", "air_density_kgm3", "tyre_b", "tyre_c", "max_steer_rad",
             "motor_torque_max_nm", "motor_power_max_w", "gravity_mps2",
         )
+        if not isinstance(self.name, str):  # `name = 5` in a vehicle file was taken as the name
+            raise ParameterError(f"name must be a string, got {self.name!r}")
         for f in fields(self):
             v = getattr(self, f.name)
             if f.name in ("name", "controller", "energy"):
@@ -219,7 +221,9 @@ def vehicle_from_dict(data: dict, *, source: str = "<dict>", complete: bool = Fa
         if key in _DEG_KEYS:
             if _DEG_KEYS[key] in data:
                 raise ParameterError(f"{source}: give either {key} or {_DEG_KEYS[key]}, not both")
-            check_number(value, f"{source}: {key}", ParameterError)
+            # checked in the file's degrees (the radian field's message read 'got 3.124' for 179)
+            check_number(value, f"{source}: {key}", ParameterError, lo=0.0, lo_open=True,
+                         hi=math.nextafter(90.0, 0.0), what="positive and below 90 (degrees)")
             kwargs[_DEG_KEYS[key]] = math.radians(value)
         elif key in known:
             kwargs[key] = value
@@ -275,7 +279,9 @@ def load_vehicle(name_or_path: str | Path) -> VehicleParams:
         if not cand.exists() and p.is_dir():
             raise ParameterError(f"{p}: is a directory, not a vehicle file (a preset name or a .toml file)")
         if not cand.exists():
-            raise ParameterError(f"unknown vehicle {str(name_or_path)!r}; presets: {', '.join(vehicle_presets())}")
+            # (none: $TORQUELAB_ASSETS names a folder without vehicles/; the message said only 'presets:')
+            raise ParameterError(f"unknown vehicle {str(name_or_path)!r}; presets: "
+                                 f"{', '.join(vehicle_presets()) or f'none in {VEHICLES_DIR}'}")
         p = cand
     if p.is_dir():
         raise ParameterError(f"{p}: is a directory, not a vehicle file")
@@ -286,8 +292,10 @@ def load_vehicle(name_or_path: str | Path) -> VehicleParams:
         if size > MAX_VEHICLE_FILE_BYTES:
             raise ParameterError(f"{p.name}: {size} bytes, more than a vehicle file's {MAX_VEHICLE_FILE_BYTES}")
         data = tomllib.loads(p.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ParameterError(f"{p.name}: not valid TOML ({' '.join(str(exc).split())})") from None
+    except ParameterError:
+        raise
+    except ValueError as exc:  # TOMLDecodeError, UnicodeDecodeError, an integer of more than 4300 digits
+        raise ParameterError(f"{p.name}: not valid TOML ({' '.join(str(exc).split(';')[0].split())})") from None
     except RecursionError:
         raise ParameterError(f"{p.name}: not valid TOML (nested too deeply)") from None
     return vehicle_from_dict(data, source=p.name, complete=True)

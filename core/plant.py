@@ -237,6 +237,12 @@ class PlantSpec:
     """Plant parameters that differ from the controller's, as (name, value) pairs."""
     source: str = "built in: the design plant (every extra off)"
     """Where the spec came from."""
+    vehicle_written_for: str | None = None
+    """The vehicle preset the :attr:`vehicle` values were written for (``[vehicle] written_for``
+    in the file): with another controller vehicle each value is scaled by its ratio to that
+    preset's (the bundled rich plant's +60 kg on safety2014's 1100 kg is +5.5 % of any car's
+    mass; taken as they are, its safety2014 values gave a mintime2014 controller a plant with
+    58 % of its yaw inertia). ``None``: the values are taken as they are, whatever the vehicle."""
 
     def __post_init__(self) -> None:
         for k, v in self.vehicle:
@@ -253,8 +259,17 @@ class PlantSpec:
         """The plant's vehicle: the controller's with the ``[vehicle]`` overrides."""
         if not self.vehicle:
             return controller_params
+        values = dict(self.vehicle)
+        if self.vehicle_written_for is not None:
+            from .params import load_vehicle
+
+            ref = load_vehicle(self.vehicle_written_for)
+            # the same ratio to the controller's value as to the preset's (exactly the file's value
+            # when the controller's equals the preset's)
+            values = {k: v if getattr(controller_params, k) == getattr(ref, k)
+                      else v / getattr(ref, k) * getattr(controller_params, k) for k, v in values.items()}
         try:
-            return controller_params.replace(name=f"{controller_params.name}+{self.name}", **dict(self.vehicle))
+            return controller_params.replace(name=f"{controller_params.name}+{self.name}", **values)
         except ParameterError as exc:
             raise PlantError(f"plant {self.name}: {exc}") from None
 
@@ -264,6 +279,8 @@ class PlantSpec:
             g = getattr(self, key)
             out[key] = None if g is None else {f.name: getattr(g, f.name) for f in fields(g)}
         out["vehicle"] = dict(self.vehicle)
+        if self.vehicle_written_for is not None:
+            out["vehicle_written_for"] = self.vehicle_written_for
         return out
 
 
@@ -310,6 +327,15 @@ def plant_from_dict(data: dict, *, name: str = "custom", source: str = "<dict>")
     veh = data.get("vehicle", {})
     if not isinstance(veh, dict):
         raise PlantError(f"{source}: [vehicle] must be a table")
+    veh = dict(veh)
+    written_for = veh.pop("written_for", None)
+    if written_for is not None:
+        from .params import vehicle_presets
+
+        if not isinstance(written_for, str) or written_for not in vehicle_presets():
+            raise PlantError(f"{source}: vehicle.written_for must name a vehicle preset "
+                             f"({', '.join(vehicle_presets())}), got {written_for!r}")
+        kw["vehicle_written_for"] = written_for
     try:
         return PlantSpec(vehicle=tuple(sorted(veh.items())), **kw)
     except PlantError as exc:
@@ -334,8 +360,10 @@ def load_plant(name_or_path: str | Path) -> PlantSpec:
         raise PlantError(f"{p.name}: plant file larger than 1 MB")
     try:
         data = tomllib.loads(p.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise PlantError(f"{p.name}: not valid TOML ({exc})") from None
+    except ValueError as exc:  # TOMLDecodeError, UnicodeDecodeError, an integer of more than 4300 digits
+        raise PlantError(f"{p.name}: not valid TOML ({str(exc).split(';')[0]})") from None
+    except RecursionError:
+        raise PlantError(f"{p.name}: not valid TOML (nested too deeply)") from None
     return plant_from_dict(data, name=p.stem, source=p.name)
 
 
@@ -370,14 +398,18 @@ class RichPlant(Plant):
 
     # -- symbolic pieces --------------------------------------------------------------------
     def _torque_bounds(self, om, fault):
-        """Per-wheel drive bound (motor torque and power limits times the drive scale) and stuck data."""
+        """Per-wheel drive bound (motor torque and power limits times the drive scale) and stuck data.
+
+        A stuck motor holds its torque only within what the machine can give at this wheel speed
+        (the torque and power limits, either sign): 2000 N m from a 777 N m / 36 kW motor, or
+        777 N m at 80 km/h (57 kW), would be torque from nowhere."""
         p = self.params
         if self.limits == "motors":
             t_hi = ca.fmin(p.motor_torque_max_nm, p.motor_power_max_w / ca.fmax(om, OMEGA_POWER_MIN_RADPS))
         else:
             t_hi = ca.DM.ones(4) * 1e5
         scale, stuck, t_stuck = fault[FAULT["drive_scale"]], fault[FAULT["stuck"]], fault[FAULT["stuck_torque"]]
-        return scale * t_hi, stuck, t_stuck
+        return scale * t_hi, stuck, ca.fmin(ca.fmax(t_stuck, -t_hi), t_hi)
 
     def _slip_limit(self, t, om, f_l, v_l, t_hi):
         """The design plant's ideal slip limiter (ABS / traction control) on a torque."""

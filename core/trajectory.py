@@ -349,12 +349,12 @@ def check_output(path: str | Path, *, force: bool = False) -> OutputCheck:
     p = Path(path)
     if p.exists() and not p.is_file():
         raise TrajectoryError(f"{p}: is a {'directory' if p.is_dir() else 'special file'}, not a place for a run file")
+    if p.name == ".npz":  # no suffix for pathlib (a dot file): '--out .npz' wrote .npz.npz and .npz.json
+        raise TrajectoryError(f"{p}: output name is empty")
     if p.suffix == "":
         p = p.with_suffix(".npz")
     elif p.suffix != ".npz":
         raise TrajectoryError(f"{p}: a run file name ends in .npz (its .json sidecar is written next to it)")
-    if p.name == ".npz":
-        raise TrajectoryError(f"{p}: output name is empty")
     anc = p.parent
     while not (anc.exists() or anc.is_symlink()) and anc != anc.parent:  # save() creates the missing folders
         anc = anc.parent
@@ -412,10 +412,14 @@ def _read_sidecar(jpath: Path) -> dict[str, Any]:
         if size > MAX_SIDECAR_BYTES:
             raise TrajectoryError(f"{jpath.name}: {size} bytes, more than a sidecar's {MAX_SIDECAR_BYTES}")
         meta = json.loads(jpath.read_bytes().decode("utf-8"))
+    except TrajectoryError:
+        raise
     except UnicodeDecodeError:
         raise TrajectoryError(f"{jpath.name}: not UTF-8 text") from None
     except json.JSONDecodeError as exc:
         raise TrajectoryError(f"{jpath.name}: invalid JSON ({exc})") from None
+    except ValueError as exc:  # an integer of more than 4300 digits (sys.get_int_max_str_digits)
+        raise TrajectoryError(f"{jpath.name}: invalid JSON ({str(exc).split(';')[0]})") from None
     except RecursionError:
         raise TrajectoryError(f"{jpath.name}: JSON nested too deeply") from None
     except OSError as exc:
@@ -481,6 +485,11 @@ def _unlink(path: str | Path) -> None:
         pass
 
 
+TEMP_NAME_CHARS = 48
+"""How much of a file's name its temporary name beside it keeps (48 characters are at most 192
+UTF-8 bytes, so the temporary name fits in a file system's 255 whenever the name itself does)."""
+
+
 def _write_temp(path: Path, writer) -> str:
     """Write a new temporary file beside ``path`` with ``writer(fh)``, flushed to disk; return its name.
 
@@ -488,7 +497,9 @@ def _write_temp(path: Path, writer) -> str:
     the umask (reading it would mean setting it, which races with other threads).
     """
     for _ in range(100):
-        tmp = str(path.parent / f".{path.name}.{secrets.token_hex(6)}.tmp")
+        # the name cut to TEMP_NAME_CHARS: a 245-character name (255 bytes allowed) failed after
+        # the solve with 'File name too long' for its longer temporary name
+        tmp = str(path.parent / f".{path.name[:TEMP_NAME_CHARS]}.{secrets.token_hex(6)}.tmp")
         try:
             fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0), 0o666)
             break

@@ -349,7 +349,9 @@ the trajectories agree to round-off).
 * **Sensors**: v, wheel speeds and pose read 20 ms late with noise (0.05 m/s on v_x and v_y,
   0.2 deg/s on the yaw rate; seeded, so runs repeat exactly).
 * **Car**: m = {pv.mass_kg:g} kg (controller: 1100), I_z = {pv.yaw_inertia_kgm2:g} kg m^2 (996),
-  h = {pv.cog_height_m:g} m (0.37), tyre B = {pv.tyre_b:g}, C = {pv.tyre_c:g} (7, 1.6).
+  h = {pv.cog_height_m:g} m (0.37), tyre B = {pv.tyre_b:g}, C = {pv.tyre_c:g} (7, 1.6). These are
+  safety2014's values changed (the file's `written_for`); under another controller vehicle (a
+  followed mintime2014 run) each is scaled by the same ratio to that vehicle's.
 
 ## The double lane change
 
@@ -411,7 +413,7 @@ mid-corner (peak side slip {e[l90-beta][max_beta_deg]:.1f} deg); the torque spli
 
 A fault acts in the plant from its time on; the allocator is told after the detection delay and
 then bounds that wheel's drive force (lost: F_x <= 0, the friction brake still works; derated:F:
-F x the motor limits; stuck:NM: the motor holds NM, F_x <= NM / r). Never told, the allocator keeps
+F x the motor limits; stuck:NM: the motor holds NM, within its torque and power limits, F_x <= NM / r). Never told, the allocator keeps
 asking the dead wheel for torque and the feedback has to absorb the missing force.
 
 DLC (80 km/h, mu 1, zero slip, qp12), fault at 2.0 s:

@@ -95,6 +95,10 @@ def test_cli_json(capsys):
     ["--allocator", "lp"],                       # unknown name
     ["--allocator", "magic"],
     ["--allocator", "qp2"],                      # a polygon needs N >= 3
+    # and N <= 1000: qp100000 ran 50 s in 1.5 GB, qp99999999999999999999 ended in numpy's traceback
+    # 'ValueError: Maximum allowed size exceeded' with no JSON line (found by a user walkthrough)
+    ["--allocator", "qp1001"],
+    ["--allocator", "qp99999999999999999999"],
     ["--allocator", "socp", "--backend", "osqp"],  # option of another allocator
     ["--allocator", "causal", "--polygon", "circumscribed"],
     ["--case", "extreme"],
@@ -112,11 +116,15 @@ def test_cli_usage_errors_exit_2(argv, capsys):
 
 
 def test_cli_allocator_names_match_the_library():
-    from app.cmd_allocation_bench import ALLOCATORS, allocator_name
-    from core.allocation import ALLOCATOR_NAMES
+    from app.cmd_allocation_bench import ALLOCATORS, MAX_POLYGON_SIDES, allocator_name
+    from core.allocation import ALLOCATOR_NAMES, AllocationError
+    from core.allocation.model import MAX_POLYGON_SIDES as CORE_MAX
 
     assert ALLOCATORS == ALLOCATOR_NAMES
-    assert allocator_name("qp7") == "qp7"
+    assert allocator_name("qp7") == "qp7" and allocator_name("qp1000") == "qp1000"
+    assert MAX_POLYGON_SIDES == CORE_MAX
+    with pytest.raises(AllocationError, match=r"polygon needs 3 <= N <= 1000 half-spaces .*got 1001"):
+        make_allocator("qp1001", P)
 
 
 @pytest.mark.slow

@@ -100,9 +100,9 @@ def test_hairpin_headline_reproduces(data):
 @pytest.mark.slow
 def test_rich_norisring_fails_by_its_steering_lag(tmp_path):
     """The page's explanation of the rich plant's Norisring result: with QP(12) at F = 0.90 the rich plant
-    with four free steers leaves the road before the hairpin, the same plant without the steering lag and
-    rate limit completes the lap close to the optimum's line, and so does the rich plant with the rear
-    steers at zero (the run's own 4WIM+2WS car, as in the table: only the front wheels steer through the lag)."""
+    leaves the road at the hairpin with the runs' own 4WIM+2WS car (the table's run, whose outcome the page
+    states) and with four free steers, and the same plant without the steering lag and rate limit completes
+    the lap close to the optimum's line."""
     from core.closedloop import follow_scenario, simulate
 
     bridge = _bridge()
@@ -114,18 +114,18 @@ def test_rich_norisring_fails_by_its_steering_lag(tmp_path):
     assert fast != rich
     (tmp_path / "rich-fast-steer.toml").write_text(fast)
     out = {}
-    for name, plant, pt in (("rich", "rich", "4wim-4ws"), ("fast", str(tmp_path / "rich-fast-steer.toml"), "4wim-4ws"),
-                            ("rich-2ws", "rich", "4wim-2ws")):
+    for name, plant, pt in (("rich", "rich", "4wim-4ws"), ("fast", str(tmp_path / "rich-fast-steer.toml"), None),
+                            ("rich-2ws", "rich", None)):
         t = simulate(follow_scenario(opt, 0.90, allocator="qp12", follow="norisring-optimal", plant=plant,
-                                     powertrain=pt), run=opt)
+                                     **({"powertrain": pt} if pt else {})), run=opt)
         out[name] = t.stats.extra
     assert out["rich"]["outcome"] != "completed"
+    assert out["rich-2ws"]["outcome"] != "completed"
     assert out["fast"]["outcome"] == "completed"
     assert out["fast"]["follow"]["max_path_error_m"] < 1.0
-    assert out["rich-2ws"]["outcome"] == "completed"
     data = json.loads(DATA.read_text())
     if bridge.POWERTRAIN is None:     # the table's own run is the 2WS one
-        assert data["results"]["norisring"][bridge.RICH]["runs"]["qp12@0.90"]["outcome"] == "completed"
+        assert data["results"]["norisring"][bridge.RICH]["runs"]["qp12@0.90"]["outcome"] == out["rich-2ws"]["outcome"]
 
 
 @pytest.mark.parametrize("argv, msg", [

@@ -63,6 +63,32 @@ def test_a_damaged_library_in_the_cache_is_rebuilt(caplog):
     np.testing.assert_array_equal(np.asarray(c(*args)), np.asarray(fn(*args)))
 
 
+@needs_cc
+def test_a_truncated_library_in_the_cache_is_rebuilt_not_loaded(caplog):
+    """Found by a user walkthrough: compiled libraries cut to their first 3000 bytes made `solve
+    --track hairpin --ds 10` (TORQUELAB_COMPILE=on) die of SIGBUS, exit 135 with no message: dlopen
+    maps the short file and the process touches the missing pages."""
+    fn, args = _step_hessian()
+    cc = compiled.compiler()
+    path = compiled.library_path(fn, cc)
+    compiled._build(compiled.source(fn), cc, path)  # built, not loaded: this process never maps it
+    whole = path.read_bytes()
+    assert not compiled.truncated(path)
+    path.write_bytes(whole[:3000])
+    assert compiled.truncated(path)
+    with caplog.at_level(logging.WARNING, logger="core.compiled"):
+        c = compiled.compile_function(fn)  # in this process: a SIGBUS would kill the test run
+    assert c is not fn and "does not load; rebuilding" in caplog.text
+    assert not compiled.truncated(path) and path.stat().st_size == len(whole)
+    np.testing.assert_array_equal(np.asarray(c(*args)), np.asarray(fn(*args)))
+    other = path.with_name("copy.so")  # (not the loaded file: cutting that one would kill this process)
+    for cut in (10, 63, len(whole) - 1):  # ELF header, program headers, the last byte of the section headers
+        other.write_bytes(whole[:cut])
+        assert compiled.truncated(other), cut
+    other.write_bytes(b"not a shared library")
+    assert not compiled.truncated(other)  # not ELF: dlopen refuses it (the test above)
+
+
 def test_without_a_compiler_the_interpreted_function_is_used(monkeypatch, caplog):
     fn, _ = _step_hessian()
     monkeypatch.setenv("CC", "no-such-compiler-torquelab")

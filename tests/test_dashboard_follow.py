@@ -149,3 +149,22 @@ def test_a_driven_energy_optimum_says_what_the_closed_loop_left_out():
     cool = Run(key="c", traj=_with_energy(base, 0.005, {"kind": "closedloop"}))
     assert "color:#c0392b" not in energy_caveat(cool, opt)
     assert energy_caveat(hot, Run(key="p", traj=base)) is None and energy_caveat(Run(key="q", traj=base), opt) is None
+
+
+def test_a_driven_run_that_left_the_road_says_so_in_words():
+    """The Drive tab showed '**left_road** · peak path error 10.37 m' for the hairpin at 1.2 x its
+    speed: the token, not where or why (found by a user walkthrough)."""
+    from dataclasses import replace
+
+    from app.dashboard.runs import Run
+    from app.dashboard.tabs.drive import follow_info
+    from tests.helpers import circle_run
+
+    t = circle_run(speed_mps=15.0)
+    msg = "left_road: CoG 0.9 m beyond the road edge at s = 95.5 m, t = 3.22 s"
+    fol = {"gap_s": None, "max_path_error_m": 10.37, "closed": False, "optimum_time_s": 4.06}
+    t = replace(t, stats=replace(t.stats, status="simulated", message=msg,
+                                 extra={"outcome": "left_road", "follow": fol}))
+    info = follow_info(Run(key="f", traj=t))
+    assert info == ("**left the road** (CoG 0.9 m beyond the road edge at s = 95.5 m, t = 3.22 s) "
+                    "· peak path error 10.37 m"), info

@@ -6,14 +6,15 @@ a fresh browser context per test:
 * the plots' playback cursor moves during playback (the overlay read twice) and a click in a
   plot seeks playback there, on the distance and on the time axis;
 * every refused input of issue 12 item 5: a step of 0 and an entry speed of -20 km/h refused
-  next to the field with the valid range (the box keeps what was typed, Solve refuses), a time
+  next to the field with the valid range (the box keeps what was typed, Solve refuses), a friction
+  of 5 still refused once its box loses the focus (never clamped to 1.5), a time
   past the run's end, a bad upload with one message and no success toast, the TUM header with
   and without "# ", the error cleared by a good track, closed-loop runs not offered on a closed
   track with the reason (and offered again on an open one);
 * two browsers solving at once: each ends with its own result, neither status line ever shows
   the other's job, the second (asking while the first's job runs) waited in the queue
   ("waiting: 1 job ahead");
-* four runs compared: a legend entry and a colour per run, the time-difference plot against
+* four runs compared: a legend entry (drawn inside the figure) and a colour per run, the time-difference plot against
   the reference, "B is x s slower than A" consistent with the two times and with the plot;
 * a closed-loop run that spins (a rear-left motor stuck at -700 N m at t = 1 s on the hairpin
   at mu = 0.6: a real simulation in the worker) shows its badge in the status line and the run
@@ -222,7 +223,17 @@ def test_refused_inputs_are_shown_next_to_the_field(pages, tmp_path):
     assert ds.input_value() == "0" and v0.input_value() == "-20"
     page.get_by_role("button", name="Solve").click()
     expect(page.get_by_text(re.compile(r"not solved: Entry speed \[km/h\]: -20 km/h refused"))).to_be_visible()
+    # a friction of 5 stays refused once its box loses the focus (the box beside viser's slider
+    # clamped it to 1.5 then and sent that: the refusal went and Solve ran with μ 1.5)
+    set_number(page, "Friction μ", "5")
+    mu_refused = page.get_by_text("⚠ Friction μ: 5 refused, valid range 0.2 to 1.5", exact=True)
+    expect(mu_refused).to_be_visible()
+    page.get_by_label("Friction μ", exact=True).press("Tab")
+    page.wait_for_timeout(1500)
+    expect(mu_refused).to_be_visible()
+    assert page.get_by_label("Friction μ", exact=True).input_value() == "5"
     # valid values clear the refusals
+    set_number(page, "Friction μ", "1")
     set_number(page, "Step ds [m]", "10")
     set_number(page, "Entry speed [km/h]", "100")
     expect(page.get_by_text(re.compile(r"refused, valid range"))).to_have_count(0, timeout=60_000)  # status line too
@@ -232,6 +243,12 @@ def test_refused_inputs_are_shown_next_to_the_field(pages, tmp_path):
     box = slider_box(page, "Time [s]")
     box.fill("99")
     refused_t = page.get_by_text(re.compile(r"time 99 s refused: this run lasts 0\.00 to 8\.7\d s"))
+    expect(refused_t).to_be_visible()
+    assert readout(page)[0] == pytest.approx(t_before, abs=1e-9)
+    # it stays refused once the box loses the focus (a walkthrough reported viser's box clamping
+    # 99 to the run's end then, playback jumping to 8.72 s; not reproduced with Tab, Enter or a click)
+    box.press("Tab")
+    page.wait_for_timeout(1500)
     expect(refused_t).to_be_visible()
     assert readout(page)[0] == pytest.approx(t_before, abs=1e-9)
     # the line goes once playback moves (here: a click in the speed plot)
@@ -337,6 +354,26 @@ SENTENCE = re.compile(r"(#\d+ [\w -]+?) is (\d+\.\d{3}) s (slower|quicker) than 
                       r"\((\d+\.\d{3}) s against (\d+\.\d{3}) s")
 
 
+LEGEND_OUTSIDE_JS = r"""
+() => [...document.querySelectorAll('.js-plotly-plot')].filter((g) => g._fullLayout && g._fullLayout.meta)
+  .map((g) => {
+    const b = g.getBoundingClientRect();
+    const ents = [...g.querySelectorAll('.legendtext, .legend2text')].filter((e) => {
+      const r = e.getBoundingClientRect();
+      return !(r.width > 0 && r.top >= b.top - 1 && r.bottom <= b.bottom + 1 && r.left >= b.left - 1 && r.right <= b.right + 1);
+    }).map((e) => e.textContent);
+    return [g._fullLayout.meta.panel, ents];
+  }).filter(([p, ents]) => p)
+"""
+"""(panel, legend texts drawn outside the figure's box) of every plot."""
+TITLE_UNDER_MODEBAR_JS = r"""
+() => [...document.querySelectorAll('.js-plotly-plot')].filter((g) => g.querySelector('.gtitle') && g.querySelector('.modebar'))
+  .map((g) => [g.querySelector('.gtitle').textContent,
+               g.querySelector('.gtitle').getBoundingClientRect().right - g.querySelector('.modebar').getBoundingClientRect().left])
+"""
+"""(title, px by which it reaches under the plot's tool bar) of every plot."""
+
+
 def test_four_runs_compared_with_legend_difference_plot_and_sentence(pages):
     page = pages.open()
     _solve(page, "4wim-4ws", "10")
@@ -372,6 +409,15 @@ def test_four_runs_compared_with_legend_difference_plot_and_sentence(pages):
         p = plot(page, panel)
         assert {t["meta"].get("run") for t in p["traces"]} - {None} == {0, 1, 2, 3}, panel
         assert len([x for x in p["legend"] if re.match(r"#\d+ ", x)]) >= 4, (panel, p["legend"])
+    # ... and every legend entry of every plot is drawn inside its figure (the gg diagram's legend and
+    # the per-wheel plots' third and fourth runs were cut off under the plot)
+    outside = wait_until(lambda: (o := page.evaluate(LEGEND_OUTSIDE_JS)) is not None and
+                         {p for p, _ in o} >= {"gg", "torque", "friction_use", "shares", "steering"} and o,
+                         what="the legends drawn")
+    assert not [(p, e) for p, ents in outside for e in ents], outside
+    # no plot's title runs under its tool bar ("Time difference against the reference (positive:
+    # slower)" did, by 90 px; so did "Energy per wheel over the run (#4 online qp12)")
+    assert not [t for t in page.evaluate(TITLE_UNDER_MODEBAR_JS) if t[1] > 0], page.evaluate(TITLE_UNDER_MODEBAR_JS)
     # the time-difference plot: one line per compared run against #1, ending at the time difference
     dt = plot(page, "delta_t")
     lines = [t for t in dt["traces"] if t["meta"].get("quantity") == "delta_t"]
@@ -387,9 +433,7 @@ def test_a_spun_run_shows_its_badge_and_is_never_ranked_or_timed(pages):
 
     page = pages.open()
     pick(page, "Allocation", "online qp12")
-    mu = slider_box(page, "Friction μ")
-    mu.fill("0.6")
-    mu.press("Enter")
+    set_number(page, "Friction μ", "0.6")
     fault = text_box(page, "Motor fault")
     fault.fill("rl:stuck:-700@1")
     fault.press("Enter")

@@ -720,6 +720,12 @@ def test_efficiency_map_in_the_ocp_energy_balance_and_agreement(tmp_path):
     ({"efficiency": [[0.9] * 5] * 3}, "one row per torque"),
     ({"efficiency": [[0.9] * 5] * 3 + [[0.9] * 4]}, r"efficiency\[3\] must have one value per speed"),
     ({"losses": 1}, "unknown key 'losses'"),
+    # an efficiency so small, or a grid so large, that a loss is not finite: IPOPT got
+    # Invalid_Number_Detected at iteration 0 (exit 1 as a failed solve, nothing named the map)
+    ({"efficiency": [[5e-324] + [0.9] * 4] + [[0.9] * 5] * 3},
+     r"loss at torque_nm\[0\] = 50.0, speed_radps\[0\] = 10.0 and efficiency 5e-324 must be a finite number"),
+    ({"torque_nm": [50, 100, 200, 1e308], "speed_radps": [10, 20, 50, 100, 1e308]},
+     r"loss at torque_nm\[0\] = 50.0, speed_radps\[4\] = 1e\+308 .* must be a finite number of watts, got inf"),
 ])
 def test_bad_efficiency_maps(change, match):
     good = {"torque_nm": [50, 100, 200, 400], "speed_radps": [10, 20, 50, 100, 200], "efficiency": [[0.9] * 5] * 4}

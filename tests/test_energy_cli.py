@@ -31,10 +31,31 @@ def _plain_vehicle(tmp_path) -> Path:
     (["pareto", "--track", "hairpin", "--points", "1"], "--points: must be in [2, 50]"),
     (["pareto", "--track", "hairpin", "--fronts", "optimal,warp"], "unknown front 'warp'"),
     (["pareto", "--track", "hairpin", "--slow-factor", "0.9"], "--slow-factor: must be in (1, 5]"),
+    # a start speed on a periodic lap was ignored without a word
+    (["solve", "--track", "norisring", "--v0-kmh", "80"], "--v0-kmh 80.0: a closed lap is periodic and has no start speed"),
+    (["pareto", "--track", "norisring", "--v0-kmh", "80"], "--v0-kmh 80.0: a closed lap is periodic and has no start speed"),
+    (["record", "--track", "norisring", "--v0-kmh", "free", "-o", "x.rrd"], "--v0-kmh free: a closed lap is periodic"),
+    (["sensitivity", "--track", "norisring", "--v0-kmh", "90", "--param", "mass"], "--v0-kmh 90.0: a closed lap is periodic"),
 ])
 def test_usage_errors(tmp_path, argv, match):
     r = cli(*argv, tmp_path=tmp_path)
     assert r.returncode == 2 and match in r.stderr
+
+
+def test_start_speed_default_and_open_laps():
+    """--v0-kmh: 100 km/h when not given, None for 'free', accepted on a closed track solved as an
+    open manoeuvre (--open), and a closed lap without it is a lap."""
+    from app.cli import build_parser
+    from app.cmd_solve import scenario_from_args
+
+    parser, _ = build_parser()
+    sc = lambda *argv: scenario_from_args(parser.parse_args(["solve", *argv]))  # noqa: E731
+    assert sc("--track", "hairpin").v0_kmh == 100.0
+    assert sc("--track", "hairpin", "--v0-kmh", "free").v0_kmh is None
+    assert sc("--track", "hairpin", "--v0-kmh", "72").v0_kmh == 72.0
+    opened = sc("--track", "norisring", "--open", "--v0-kmh", "80")
+    assert opened.v0_kmh == 80.0 and not opened.is_closed()
+    assert sc("--track", "norisring").is_closed()
 
 
 def test_vehicle_without_energy_section(tmp_path):
@@ -78,6 +99,11 @@ def test_pareto_hairpin_front(tmp_path):
             "--html", str(html), tmp_path=tmp_path)
     assert r.returncode == 0, r.stderr
     doc = json.loads(r.stdout.strip().splitlines()[-1])
+    # ds_m is the grid's step, as `solve --json` gives it (it was the option's 5.0)
+    from core.mintime import MinTimeProblem, Scenario
+
+    step = MinTimeProblem(Scenario(track="hairpin", ds_m=5.0, limits="motors", energy=True)).grid.ds_m
+    assert step != 5.0 and doc["ds_m"] == pytest.approx(step) and doc["ds_requested_m"] == 5.0
     fronts = {f["name"]: f for f in doc["fronts"]}
     for f in fronts.values():
         pts = [p for p in f["points"] if p["ok"]]
@@ -292,3 +318,57 @@ def test_recording_a_run_that_did_not_complete_says_so(tmp_path):
     assert "(status infeasible): not a completed run" in r.stdout, r.stdout
     r = cli("record", "--from", str(tmp_path / "bad.npz"), "-o", str(tmp_path / "bad.rrd"), "--json", tmp_path=tmp_path)
     assert json.loads(r.stdout.strip().splitlines()[-1])["status"] == "infeasible"
+
+
+@pytest.mark.parametrize("stop", ["signal", "error"])
+def test_save_runs_stopped_midway_keeps_the_earlier_front_and_writes_nothing(tmp_path, monkeypatch, capsys, stop):
+    """A pareto --save-runs stopped after some of its runs (Ctrl-C, an error) leaves DIR as it was.
+    Found by a user walkthrough: Ctrl-C 8 s into a 3-point hairpin front deleted the 24 files of
+    the earlier front at once and left 12 of the new one in DIR (exit 130), a half front that
+    ``serve --example DIR`` showed as a whole."""
+    import signal
+
+    from helpers import circle_trajectory
+
+    import core.study.pareto as pareto
+    from app import cli as app_cli
+    from app.cliutil import Cancelled
+    from core.mintime import MinTimeError
+
+    monkeypatch.setenv("TORQUELAB_CACHE", str(tmp_path / "cache"))
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    for name in ("optimal-00.npz", "optimal-00.json", "optimal-01.npz", "optimal-01.json"):
+        (runs / name).write_bytes(b"earlier front")
+
+    def stopped_midway(base, *, on_run, **kw):
+        for i in range(2):
+            on_run("optimal", i, circle_trajectory(speed_mps=10.0, n=21))
+        if stop == "signal":
+            raise Cancelled(signal.SIGINT)
+        raise MinTimeError("the third point failed")
+
+    monkeypatch.setattr(pareto, "pareto_fronts", stopped_midway)
+    rc = app_cli.main(["pareto", "--track", "hairpin", "--ds", "10", "--points", "2", "--fronts", "optimal",
+                       "--save-runs", str(runs), "--json"])
+    doc = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert rc == (130 if stop == "signal" else 1) and doc["ok"] is False
+    assert sorted(p.name for p in runs.iterdir()) == ["optimal-00.json", "optimal-00.npz", "optimal-01.json",
+                                                      "optimal-01.npz"]
+    assert all(p.read_bytes() == b"earlier front" for p in runs.iterdir())
+    assert [p.name for p in tmp_path.iterdir() if p.name != "cache"] == ["runs"]  # no staging directory left
+
+
+def test_an_html_name_that_cannot_be_written_is_a_usage_error_before_the_fronts(tmp_path):
+    """`pareto --html d.html` with d.html a directory solved every front and then failed with 'Is a
+    directory: .d.html.7732fa5d994d.tmp -> d.html' (exit 1, the fronts lost); now exit 2 at once, as
+    for a name under a file (found by a user walkthrough)."""
+    (tmp_path / "d.html").mkdir()
+    (tmp_path / "f.txt").write_text("x")
+    for name, match in ((tmp_path / "d.html", "is a directory, not a place for the chart"),
+                        (tmp_path / "f.txt" / "x.html", "f.txt is a file, not a folder")):
+        r = cli("pareto", "--track", "hairpin", "--ds", "10", "--points", "2", "--fronts", "optimal", "--html",
+                str(name), "--json", tmp_path=tmp_path)
+        assert r.returncode == 2 and match in r.stderr, r.stderr
+        assert json.loads(r.stdout.strip().splitlines()[-1])["status"] == "usage"
+        assert not (tmp_path / "cache").exists() or not list((tmp_path / "cache").glob("*.npz"))  # nothing solved

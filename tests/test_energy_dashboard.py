@@ -109,7 +109,8 @@ def test_a_shown_run_without_the_energy_model_is_not_passed_off_as_the_compared_
     ...), as if it were the shown run's: the panels name the run they show and the one they cannot."""
     plain, fast = fam[4].traj, fam[0].traj
     names = ["#5 optimal", "#1 optimal"]
-    assert energy_plots.energy_split_figure([plain, fast], names=names).layout.title.text.endswith("(#1 optimal)")
+    split = energy_plots.energy_split_figure([plain, fast], names=names).layout
+    assert split.xaxis.title.text == "wheel (#1 optimal)" and split.title.text == "Energy per wheel over the run"
     for fn in (energy_plots.energy_figure, energy_plots.battery_power_figure):
         fig = fn([plain, fast], names=names)
         notes = [t.name for t in fig.data if (t.meta or {}).get("quantity") == "no_energy"]

@@ -9,6 +9,7 @@ Both runs followed here are 4WIM+2WS optima, so they are driven with the rear st
 import dataclasses
 import json
 import math
+import re
 import subprocess
 import sys
 
@@ -169,6 +170,19 @@ def test_a_run_whose_line_is_not_on_the_track_is_refused(hairpin_run):
         build_reference(moved, load_track("hairpin"), 0.9)
 
 
+def test_a_run_whose_times_span_nothing_is_refused(hairpin_run):
+    """A solved run with every time 0 (loads: times do not decrease) ended `simulate --follow` in a
+    traceback, 'ZeroDivisionError: float division by zero' in the lap's comparison with it (found by
+    a user walkthrough)."""
+    S = dict(hairpin_run.samples)
+    S["t_s"] = np.zeros_like(S["t_s"])
+    flat = Trajectory(samples=S, scenario=hairpin_run.scenario, stats=hairpin_run.stats)
+    with pytest.raises(FollowError, match=r"run: its times span 0.0 s; a minimum-time run takes a positive time"):
+        scenario_defaults(flat)
+    with pytest.raises(FollowError, match="times span 0.0 s"):
+        simulate(follow_scenario(HAIRPIN, 0.9), run=flat)
+
+
 def test_a_non_minimum_time_run_is_refused(hairpin_follow, hairpin_run):
     with pytest.raises(FollowError, match="not a minimum-time run"):
         build_reference(hairpin_follow, load_track("hairpin"), 0.9)
@@ -220,3 +234,23 @@ def test_cli_follow_of_a_closed_loop_run_is_one_line(hairpin_follow, tmp_path, c
     assert cli.main(["simulate", "--follow", str(out)]) == 1
     lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
     assert len(lines) == 1 and "not a minimum-time run" in lines[0] and "closed-loop.npz" in lines[0]
+
+
+def test_a_driven_run_is_labelled_with_its_controller_plant_and_fault():
+    """'--follow hairpin-optimal --controller driver-2ws' was labelled '... x1 qp12 2WS follow-beta' (no
+    allocator runs) and a followed run's plant and faults were left out (found by a user walkthrough)."""
+    beta = ReferenceOptions(policy="follow-beta")
+    sc = ClosedLoopScenario(track="hairpin", follow=HAIRPIN, reference=beta, controller="driver-2ws", powertrain="4wim-2ws")
+    assert sc.label() == "hairpin following hairpin-optimal x1 driver-2ws follow-beta"
+    sc = ClosedLoopScenario(track="hairpin", follow=HAIRPIN, reference=beta, powertrain="4wim-2ws", plant="rich",
+                            faults=("rl:lost@3",))
+    assert sc.label() == "hairpin following hairpin-optimal x1 qp12 2WS follow-beta plant rich rl:lost@3"
+
+
+def test_cli_a_driven_run_that_left_the_road_says_how_far_its_optimum_is_quoted():
+    """'optimum 4.06 s, left_road: left_road: CoG ...' for the hairpin optimum of 8.70 s: the optimum
+    over the distance driven, unsaid, and the outcome twice (found by a user walkthrough)."""
+    r = _cli("--follow", HAIRPIN, "--speed-scale", "1.2")
+    assert r.returncode == 1
+    line = next(ln for ln in r.stdout.splitlines() if ln.strip().startswith("optimum"))
+    assert re.fullmatch(r"  optimum \d+\.\d\d s over the \d+\.\d m of the line driven, no gap \(left_road: CoG .*\)", line), line

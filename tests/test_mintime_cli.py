@@ -62,7 +62,7 @@ def test_solve_and_record_share_the_scenario_options():
     recorded = parser.parse_args(["record", *argv, "-o", "x.rrd"])
     for name in ("track", *cmd_solve.SCENARIO_DESTS):
         assert getattr(solved, name) == getattr(recorded, name), name
-    assert solved.v0_kmh is None and solved.ds_m == 2.5 and solved.closed is False
+    assert solved.v0_kmh == "free" and cmd_solve.v0_from_args(solved) is None and solved.ds_m == 2.5 and solved.closed is False
     assert cmd_solve.scenario_from_args(solved) == cmd_solve.scenario_from_args(recorded)
 
 
@@ -117,13 +117,16 @@ def test_infeasible_solve_writes_no_out_file(tmp_path):
     assert not out.exists() and not out.with_suffix(".json").exists()
 
 
-def test_the_starts_the_wall_time_limit_stopped_are_named(tmp_path):
+def test_the_starts_the_wall_time_limit_stopped_are_named(tmp_path, monkeypatch, capsys):
     """A result whose record says the wall-time limit stopped one of its starts (a 'solved' causal
     result may come from the optimal reference while the point-mass start was cut off): the JSON
     line names that start and the text says so; a result without one names none. Deterministic:
-    the second call is served from the cache entry of the first, its record edited."""
+    the second call's solve returns the first one's run, its record edited (such a run is not
+    served from the cache: tests/test_robust_files.py)."""
     from dataclasses import replace
 
+    from app import cli
+    from core.mintime import MinTimeProblem
     from core.trajectory import Trajectory
 
     args = ("--track", "hairpin", "--allocation", "causal", "--ds", "5")
@@ -136,10 +139,12 @@ def test_the_starts_the_wall_time_limit_stopped_are_named(tmp_path):
     assert att[-1]["label"] == "from point mass, eps 0.25"
     att[-1]["status"] = "timeout"
     traj = replace(traj, stats=replace(traj.stats, extra={**traj.stats.extra, "attempts": att}))
-    traj.save(entry, force=True)
-    r = solve_cli(*args, "--json", tmp_path=tmp_path)
-    doc = json.loads(r.stdout.strip().splitlines()[-1])
-    assert r.returncode == 0 and doc["ok"] and doc["cached"]
+    monkeypatch.setattr(MinTimeProblem, "solve", lambda self, **kw: traj)
+    monkeypatch.setenv("TORQUELAB_CACHE", str(tmp_path / "cache"))
+    rc = cli.main(["solve", *args, "--max-wall-s", "60", "--no-cache", "--json"])
+    doc = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert rc == 0 and doc["ok"] and not doc["cached"]
     assert doc["starts_stopped_by_wall_limit"] == ["from point mass, eps 0.25"]
-    text = solve_cli(*args, tmp_path=tmp_path).stdout
+    assert cli.main(["solve", *args, "--max-wall-s", "60", "--no-cache"]) == 0
+    text = capsys.readouterr().out
     assert "the wall-time limit stopped 1 of the solver's starts (from point mass, eps 0.25)" in text

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import pytest
 
@@ -154,6 +155,15 @@ def test_max_steer_deg_converted():
     assert vehicle_from_dict({"max_steer_deg": 30.0}).max_steer_rad == pytest.approx(math.pi / 6)
 
 
+@pytest.mark.parametrize("deg", [179.0, 90.0, -5.0, 0.0])
+def test_a_bad_max_steer_deg_is_named_in_degrees(deg):
+    """max_steer_deg = 179 read 'max_steer_rad must be below pi/2, got 3.12413936106985': a field the
+    file does not have, in units it did not use (found by a user walkthrough)."""
+    with pytest.raises(ParameterError, match=rf"car.toml: max_steer_deg must be positive and below 90 \(degrees\), "
+                                             rf"got {deg!r}"):
+        vehicle_from_dict({"base": "safety2014", "max_steer_deg": deg}, source="car.toml")
+
+
 def test_roll_split_balance():
     # Safety eq (9): (l2 k_f + l1 k_r) / (l1 + l2) = 1 is required; with l1 = 1.2, l2 = 1.3:
     # k_f = 1.2 gives k_r = (2.5 - 1.3 * 1.2) / 1.2 = 0.94 / 1.2 = 0.78333...
@@ -273,3 +283,20 @@ def test_directory_as_vehicle_file(tmp_path):
     (tmp_path / "car.toml").mkdir()
     with pytest.raises(ParameterError, match="is a directory"):
         load_vehicle(tmp_path / "car.toml")
+
+
+def test_an_unknown_preset_with_no_presets_names_the_folder(monkeypatch, tmp_path):
+    """TORQUELAB_ASSETS naming a folder without vehicles/ said "unknown vehicle 'mintime2014'; presets:"
+    and nothing more (found by a user walkthrough)."""
+    import core.params as params
+
+    monkeypatch.setattr(params, "VEHICLES_DIR", tmp_path / "vehicles")
+    with pytest.raises(ParameterError, match=rf"unknown vehicle 'mintime2014'; presets: none in {tmp_path}/vehicles$"):
+        params.load_vehicle("mintime2014")
+
+
+@pytest.mark.parametrize("name", [5, 1.5, True, ["a"]])
+def test_a_vehicle_name_that_is_not_a_string_is_refused(name):
+    """`name = 5` in a vehicle file was accepted as the vehicle's name (found by a user walkthrough)."""
+    with pytest.raises(ParameterError, match=rf"car.toml: name must be a string, got {re.escape(repr(name))}"):
+        vehicle_from_dict({"base": "safety2014", "name": name}, source="car.toml")

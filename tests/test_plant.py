@@ -165,6 +165,23 @@ def test_fault_parsing_and_errors():
         simulate(ClosedLoopScenario(faults=("rl:lost@100",)))
     with pytest.raises(ClosedLoopError, match="causal"):
         ClosedLoopScenario(allocator="causal", faults=("rl:lost@1",))
+    # 'derated:0.3' with friction limits scaled an unlimited motor: no effect (found by a user walkthrough)
+    with pytest.raises(ClosedLoopError, match=r"fault rr:derated:0.3@1: a derating scales the motor limits, and limits "
+                                              r"'friction' has none"):
+        ClosedLoopScenario(limits="friction", faults=("rl:lost@1", "rr:derated:0.3@1"))
+    ClosedLoopScenario(limits="friction", faults=("rl:lost@1", "rr:stuck:100@1"))
+
+
+def test_a_fault_after_the_manoeuvre_ends_is_refused_not_ignored():
+    """The dlc at 80 km/h ends at 6.30 s: a fault at 9 s (inside the 11.48 s time limit) never acted,
+    yet the run was reported completed with the fault in its label (found by a user walkthrough)."""
+    from core.closedloop import FaultTimeError, simulate
+
+    with pytest.raises(FaultTimeError, match=r"rl:lost@9 .*reached at 6\.30 s at the reference speed.*never act"):
+        simulate(ClosedLoopScenario(faults=("rl:lost@9",)))
+    traj = simulate(ClosedLoopScenario(faults=("rl:lost@6.2",), fault_detect_s=0.0))
+    assert traj.stats.extra["outcome"] == "completed" and traj.samples["t_s"][-1] >= 6.2
+    assert traj.samples["torque_nm"][traj.samples["t_s"] >= 6.2, 2].max() == 0.0
 
 
 def test_a_lost_motor_gives_no_drive_and_the_told_allocator_avoids_it():
@@ -188,6 +205,29 @@ def test_a_lost_motor_gives_no_drive_and_the_told_allocator_avoids_it():
     stuck = FaultSchedule.parse(["fr:stuck:100@0"])
     assert pl.outputs(x, u, 1.0, stuck.plant_input(0.0))["torque"][1] == pytest.approx(100)
     assert np.all(NO_FAULT == FaultSchedule().plant_input(5.0))
+
+
+
+@pytest.mark.parametrize("plant", ["design", "rich"])
+def test_a_stuck_motor_holds_its_torque_only_within_the_motors_limits(plant):
+    """Four motors 'stuck' at 2000 N m (777 N m / 36 kW motors) drove the dlc at 80 km/h as if healthy,
+    the plant giving 2000 N m (148 kW) per wheel and the allocator planning 6667 N of drive per wheel
+    (found by a user walkthrough)."""
+    v = 80 / 3.6
+    pl = RichPlant(SF, load_plant(plant))
+    x = pl.initial_state(v)
+    omega = v / SF.wheel_radius_m
+    t_cap = min(SF.motor_torque_max_nm, SF.motor_power_max_w / omega)     # 486 N m at 80 km/h
+    sched = FaultSchedule.parse(["fl:stuck:2000@0", "fr:stuck:-2000@0", "rl:stuck:300@0"])
+    u = np.array([2000.0, 2000.0, 300.0, 0.0, 0, 0, 0, 0])
+    tq = pl.outputs(x, u, 1.0, sched.plant_input(0.0))["torque"]   # the rich plant's brakes start released
+    assert tq[0] == pytest.approx(t_cap) and tq[1] == pytest.approx(-t_cap) and tq[2] == pytest.approx(300.0)
+    assert tq[0] * omega <= SF.motor_power_max_w * (1 + 1e-9)
+    alloc = make_allocator("qp12", SF)
+    alloc.set_wheel_limits(*sched.allocator_limits(0.1, SF.wheel_radius_m))
+    a = alloc.allocate(np.array([8000.0, 0.0, 0.0]), VehicleState(vx_mps=v, mu=1.0))
+    assert a.fx_n[0] <= t_cap / SF.wheel_radius_m * (1 + 1e-6)
+    assert a.fx_n[1] <= -t_cap / SF.wheel_radius_m * (1 - 1e-6)   # held braking, at most the motor's
 
 
 # ---------------------------------------------------------------------------------------------
@@ -266,3 +306,49 @@ def test_driver_steers_towards_the_path_and_holds_speed():
     assert left.steer_rad[0] < 0 and left.steer_rad[0] == left.steer_rad[1]
     slow = drv.update(x0, y0, h0, 15.0, 0.0, 0.01)
     assert np.all(slow.torque_nm > 0) and slow.torque_nm[0] == slow.torque_nm[2]
+
+
+def test_the_plant_files_roll_gradient_comment_matches_the_derived_values():
+    """rich.toml said 'the roll gradient is about 1.9 deg/g' while docs/closedloop.md derives 2.27 deg/g
+    from the file: 1.9 is Table A1's car, the plant's own car (+60 kg, CoG 30 mm higher) gives 2.27
+    (found by a user walkthrough)."""
+    import math
+    import re
+
+    from core.plant import PLANTS_DIR, load_plant
+
+    def gradient(car, derived):
+        return math.degrees(car.mass_kg * derived["e_roll_m"] * car.gravity_mps2 / derived["k_roll_eff"])
+
+    rich = RichPlant(SF, load_plant("rich"))
+    table_a1 = gradient(SF, load_plant("rich").suspension.derived(SF))
+    text = (PLANTS_DIR / "rich.toml").read_text()
+    m = re.search(r"roll gradient is about ([\d.]+) deg/g on Table A1's car and ([\d.]+) deg/g", text)
+    assert m, "rich.toml no longer quotes both roll gradients"
+    assert float(m.group(1)) == pytest.approx(table_a1, abs=0.05)
+    assert float(m.group(2)) == pytest.approx(gradient(rich.params, rich.susp), abs=0.05)
+
+
+def test_the_rich_plant_changes_any_controller_vehicle_as_it_changes_safety2014():
+    """The rich plant's [vehicle] values are safety2014's changed (+60 kg, ...). Taken as they
+    were, a followed mintime2014 run's plant had I_z 1046 kg m^2 against the controller's 1800 and
+    the CoG at 0.40 m against 0.54 m (found by a user walkthrough); they are now scaled by their
+    ratio to safety2014's, and on safety2014 itself exactly the file's values."""
+    spec = load_plant("rich")
+    assert spec.vehicle_written_for == "safety2014"
+    safety, mintime = load_vehicle("safety2014"), load_vehicle("mintime2014")
+    on_safety = spec.vehicle_params(safety)
+    for k, v in spec.vehicle:
+        assert getattr(on_safety, k) == v, k  # as written
+    on_mintime = spec.vehicle_params(mintime)
+    for k, v in spec.vehicle:
+        ratio = v / getattr(safety, k)
+        assert getattr(on_mintime, k) == pytest.approx(ratio * getattr(mintime, k), rel=1e-12), k
+    assert on_mintime.mass_kg > mintime.mass_kg and on_mintime.yaw_inertia_kgm2 > mintime.yaw_inertia_kgm2
+    assert on_mintime.cog_height_m > mintime.cog_height_m
+    # a plant file without written_for takes its values as they are, on any vehicle
+    plain = plant_from_dict({"vehicle": {"mass_kg": 1160.0}})
+    assert plain.vehicle_written_for is None and plain.vehicle_params(mintime).mass_kg == 1160.0
+    assert "vehicle_written_for" not in plain.to_dict()  # (its runs' hashes unchanged)
+    with pytest.raises(PlantError, match="vehicle.written_for must name a vehicle preset .* got 'warp'"):
+        plant_from_dict({"vehicle": {"written_for": "warp", "mass_kg": 1160.0}}, source="p.toml")

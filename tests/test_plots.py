@@ -235,3 +235,54 @@ def test_line_styles_have_a_legend_of_their_own_with_several_runs(runs):
         assert fig.layout.legend2.x == 1.0 and fig.layout.margin.r >= plots.STYLE_LEGEND_MARGIN_PX
     one = plots.torque_figure(a)
     assert not [t for t in one.data if t.legend == "legend2"] and one.layout.margin.r < plots.STYLE_LEGEND_MARGIN_PX
+
+
+def test_legends_stay_in_the_figure_whatever_its_height_and_run_count(runs):
+    """The runs' legend sits at the foot of the figure with its entries side by side (at y = -0.3 of
+    the plot area it fell out of the gg diagram's taller figure, and plotly's grouped order stacked
+    the entries one per row, so a third and fourth run were cut off in the per-wheel plots); in the
+    torque shares the line styles and the raw gammas are in the key at the right, the gammas in
+    colours no run has (raw γ1 and γ2 were drawn dotted in runs #1 and #2's colours, as their rear
+    left shares)."""
+    a, b = runs
+    c, d = circle_run(speed_mps=13.0, label="C"), circle_run(speed_mps=14.0, label="D")
+    for panel in ("speed", "delta_t", "gg", "torque", "friction_use", "shares", "steering"):
+        lg = plots.FIGURES[panel]([a, b, c, d]).layout.legend
+        assert (lg.yref, lg.y, lg.yanchor, lg.traceorder) == ("container", 0.0, "bottom", "normal"), panel
+    sh = plots.shares_figure([a, b, c, d])
+    main = [t.name for t in sh.data if t.legend in (None, "legend") and t.showlegend is not False]
+    assert main == ["A", "B", "C", "D"]
+    key = [t for t in sh.data if t.legend == "legend2"]
+    assert [t.name for t in key] == ["front share", "left share, front", "left share, rear",
+                                     "raw γ0 (eq 22)", "raw γ1 (eq 22)", "raw γ2 (eq 22)"]
+    assert not {t.line.color for t in key if t.meta["quantity"].startswith("gamma")} & set(plots.RUN_COLORS)
+    assert sh.layout.margin.r >= plots.STYLE_LEGEND_MARGIN_PX and sh.layout.margin.t == 44
+
+
+def test_titles_leave_room_for_the_plot_tool_bar(runs):
+    """A title ran under the plot's tool bar (always shown, about 216 px at the right of a 450 px
+    plot): "Time difference against the reference (positive: slower)" lost its sign convention under
+    it; the sign is in the axis title now. 34 characters at 13 px fit left of the bar."""
+    a, b = runs
+    for panel in plots.PANEL_LIST:
+        fig = panel.build([a, b, circle_run(speed_mps=13.0, label="C"), circle_run(speed_mps=14.0, label="D")])
+        assert len(fig.layout.title.text) <= 34, (panel.name, fig.layout.title.text)
+    assert "> 0: slower" in plots.delta_t_figure([a, b]).layout.yaxis.title.text
+    # the torque shares' note over the plot ran out of the figure ("... γ1, γ2 likewise per axle" cut off)
+    note = plots.shares_figure([a, b]).layout.annotations[0].text
+    assert len(note) <= 84 and "raw γ" in note and "spikes" in note, note
+
+
+def test_hover_header_names_the_x_value_and_its_unit(runs):
+    """The unified hover's header showed a bare '180.3' (#12: hover labels without names or units)."""
+    a, b = runs
+    for x, words in (("s", "= %{x:.1f} m"), ("t", "= %{x:.1f} s")):
+        for name in ("speed", "torque", "friction_use", "shares", "steering"):
+            fig = plots.FIGURES[name]([a, b], x=x)
+            assert fig.layout.hovermode == "x unified"
+            head = fig.layout.xaxis.unifiedhovertitle.text
+            assert head.endswith(words) and head.split(" =")[0] in fig.layout.xaxis.title.text, (name, head)
+    # the track map: metres on its ticks (no room for axis titles) and its marks named
+    m = plots.map_figure([a, b])
+    assert m.layout.xaxis.ticksuffix == " m" and m.layout.yaxis.ticksuffix == " m"
+    assert "start" in m.layout.title.text and "car" in m.layout.title.text

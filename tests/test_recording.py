@@ -331,3 +331,17 @@ def test_a_run_without_the_energy_model_logs_no_energy(rrd):
     store = rc.RrdReader(rrd).store()
     entities = {c.entity_path for c in store.stream().to_chunks()}
     assert not [e for e in entities if "energy" in e]
+
+
+def test_a_closed_loop_runs_info_counts_plant_steps_not_solver_iterations(run):
+    """The info of a closed-loop recording said 'solver: simulated (completed: ...), 6310 iterations'
+    (the dashboard: '6310 steps') (found by a user walkthrough)."""
+    import dataclasses
+
+    sim = dataclasses.replace(run, stats=dataclasses.replace(
+        run.stats, status="simulated", message="spun: heading -90 deg off the road at s = 129.0 m", iterations=5960))
+    text = recording._info_markdown(sim, 1.0, 1e-3)
+    assert "- closed loop: spun: heading -90 deg off the road at s = 129.0 m, 5960 plant steps," in text
+    assert "iterations" not in text and "solver:" not in text
+    solved = dataclasses.replace(run, stats=dataclasses.replace(run.stats, status="solved", iterations=41))
+    assert "- solver: solved (" in recording._info_markdown(solved, 1.0, 1e-3)

@@ -301,3 +301,20 @@ def test_an_output_under_a_file_is_a_usage_error_before_solving(capsys, tmp_path
                          "--json")
     assert rc == 2 and doc["status"] == "usage" and f"{tmp_path / 'afile'} is a file, not a folder" in doc["error"]
     assert not (tmp_path / "cache").exists() or not list((tmp_path / "cache").glob("*.npz"))
+
+
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="no /dev/full")
+def test_a_full_stdout_is_one_line_on_stderr(tmp_path):
+    """`solve --json > /dev/full` ended in two tracebacks (OSError: [Errno 28] No space left on device,
+    the result line and then the error line written to the same full stdout); found by a user walkthrough."""
+    env = {**os.environ, "TORQUELAB_CACHE": str(tmp_path / "cache")}
+    with open("/dev/full", "w") as full:
+        r = subprocess.run([sys.executable, "-m", "app.cli", "solve", "--track", "hairpin", "--ds", "10", "--json"],
+                           stdout=full, stderr=subprocess.PIPE, text=True, cwd=ROOT, env=env, timeout=300)
+    assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
+    assert r.stderr.strip().splitlines() == ["torquelab: error: No space left on device"]
+    with open("/dev/full", "w") as full:  # a usage error: exit 2 (was 1 and a traceback)
+        r = subprocess.run([sys.executable, "-m", "app.cli", "solve", "--json"], stdout=full, stderr=subprocess.PIPE,
+                           text=True, cwd=ROOT, env=env, timeout=300)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert r.stderr.strip().splitlines()[-1] == "torquelab solve: error: the following arguments are required: --track"

@@ -36,10 +36,18 @@ def test_top_speed_balances_power_and_drag():
     ({"speed_kmh": 400.0, "limits": "friction", "mu_true": 0.35}, "top speed"),
     ({"track": "l90", "speed_profile": "point-mass", "accel_max_g": 1e9, "speed_kmh": 100.0}, "mu_estimate"),
     ({"initial_speed_kmh": 900.0}, "top speed"),
+    # the dlc at 0.5 km/h ran at 0.7 km/h and crossed 71 cones (found by a user walkthrough)
+    ({"speed_kmh": 0.5}, r"reference speed 0\.5 km/h is below the closed loop's lowest, 5 km/h"),
+    ({"speed_kmh": 4.9}, "below the closed loop's lowest"),
+    ({"initial_speed_kmh": 1.0}, "1 km/h is below"),
 ])
 def test_impossible_references_are_refused(kw, needle):
     with pytest.raises(ClosedLoopLimitError, match=needle):
         check_reference(ClosedLoopScenario(**kw))
+
+
+def test_the_lowest_reference_speed_is_accepted():
+    check_reference(ClosedLoopScenario(speed_kmh=5.0))
 
 
 def test_the_papers_wrong_estimate_run_is_not_refused():

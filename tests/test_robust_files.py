@@ -132,6 +132,9 @@ def test_own_output_is_replaced_and_reported(run):
 
 @pytest.mark.parametrize("name, needle", [
     ("", "empty"), ("   ", "empty"), ("results.json", "ends in .npz"), ("/dev/null", "special file"),
+    # a bare '.npz' (or 'runs/.npz') has no suffix for pathlib: `solve --out .npz` wrote the hidden
+    # files .npz.npz and .npz.json (found by a user walkthrough)
+    (".npz", "output name is empty"), ("runs/.npz", "output name is empty"),
 ])
 def test_bad_output_names(name, needle):
     with pytest.raises(TrajectoryError, match=needle):
@@ -243,3 +246,51 @@ def test_dashboard_cache_skips_bad_entries_with_a_log_line(tmp_path, caplog):
     with caplog.at_level("WARNING"):
         assert store.load_cache() == 2
     assert sum("skipping cached run" in r.getMessage() for r in caplog.records) == 2
+
+
+def test_a_run_with_starts_stopped_by_the_wall_limit_is_neither_cached_nor_served(cache, monkeypatch):
+    """Found by a user walkthrough: `solve --track hairpin --allocation causal --limits motors
+    --max-wall-s 1.4` ended solved with its point-mass start stopped by the limit, and the same solve
+    without a limit then answered from the cache ('"cached": true', the stopped start still listed):
+    the longer limit that 'may find a faster run' was never tried."""
+    from dataclasses import replace
+
+    from core import mintime
+    from core.mintime import api
+
+    sc = mintime.Scenario(track="hairpin", ds_m=5.0)
+    t = circle_trajectory(speed_mps=10.0, n=41)
+    attempts = [{"label": "from optimal", "status": "solved"}, {"label": "from point mass", "status": "timeout"}]
+    run = Trajectory(samples=dict(t.samples), scenario=sc.to_dict(), label="hairpin",
+                     stats=replace(t.stats, status="solved", extra={"attempts": attempts}))
+    calls = []
+
+    def fake_solve(self, **kw):
+        calls.append(kw.get("max_wall_s"))
+        return run
+
+    monkeypatch.setattr(api.MinTimeProblem, "solve", fake_solve)
+    assert mintime.solve(sc, max_wall_s=1.4).stats.status == "solved"
+    assert not mintime.cache_path(sc, cache).exists()  # not written
+    run.save(mintime.cache_path(sc, cache))  # an entry written by an earlier version
+    assert mintime.load_cached(sc, cache) is None  # not served
+    mintime.solve(sc)
+    assert calls == [1.4, None]
+    whole = replace(run, stats=replace(run.stats, extra={"attempts": attempts[:1]}))
+    whole.save(mintime.cache_path(sc, cache), force=True)
+    assert mintime.load_cached(sc, cache) is not None  # a run no limit stopped is served
+
+
+def test_a_long_file_name_that_fits_is_written(tmp_path):
+    """A 245-character name fits a file system's 255 bytes, but its temporary name beside it
+    ('.NAME.HEX.tmp') did not: `solve --out` and `record -o` failed after the work with 'File name
+    too long: .yyy...' (found by a user walkthrough)."""
+    from app.recording import record_trajectory
+
+    run = circle_trajectory(speed_mps=10.0, n=21)
+    name = "y" * 245
+    p = run.save(tmp_path / f"{name}.npz")
+    assert Trajectory.load(p).n_samples == 21 and p.with_suffix(".json").exists()
+    rrd = record_trajectory(run, tmp_path / f"{name}.rrd")
+    assert Path(rrd).stat().st_size > 0
+    assert sorted(f.suffix for f in tmp_path.iterdir()) == [".json", ".npz", ".rrd"]  # no temporary file left

@@ -220,3 +220,65 @@ def test_property_run_loader_gives_a_trajectory_or_a_trajectory_error(tmp_path_f
     out, dt, peak = _bounded(lambda: Trajectory.load(npz))
     assert isinstance(out, (Trajectory, TrajectoryError)), repr(out)
     assert dt < TIME_BOUND_S and peak < MEMORY_BOUND_B
+
+
+# -- numbers too long for Python's int ---------------------------------------------------------
+HUGE_INT = "1" + "0" * 5000  # json and tomllib refuse more than 4300 digits (sys.get_int_max_str_digits) with a ValueError
+
+
+def _sidecar_with_a_huge_int(tmp_path: Path) -> Path:
+    from helpers import circle_trajectory
+
+    p = circle_trajectory(speed_mps=10.0, n=21).save(tmp_path / "run.npz")
+    j = p.with_suffix(".json")
+    j.write_text(j.read_text().replace('"format_version": 2', f'"format_version": {HUGE_INT}'))
+    return p
+
+
+@pytest.mark.parametrize("kind", ["geojson", "sidecar", "vehicle", "plant", "study", "study-dir"])
+def test_an_integer_beyond_pythons_digit_limit_is_the_loaders_error(tmp_path, kind):
+    """Found by a user walkthrough: a 5001-digit integer in a GeoJSON track, a run's sidecar, a
+    vehicle or study TOML ended `solve`, `record --from`, `study run` in a traceback ('ValueError:
+    Exceeds the limit (4300 digits) for integer string conversion'), with no JSON line under
+    --json; in a plant TOML argparse's 'invalid _plant_arg value'; a cache entry so edited stopped
+    the solve instead of being solved again. So did a study directory's study.json holding a list
+    or nesting 100 000 deep, in `study run` and `study report`."""
+    from core.plant import PlantError, load_plant
+    from core.study.spec import StudyError, load_study, study_from_dict
+
+    if kind == "geojson":
+        f = tmp_path / "t.geojson"
+        f.write_text('{"type": "LineString", "coordinates": [[' + HUGE_INT + ', 2], [3, 4]]}')
+        with pytest.raises(TrackError, match="t.geojson: invalid JSON .*4300 digits"):
+            load_track(str(f))
+    elif kind == "sidecar":
+        with pytest.raises(TrajectoryError, match="run.json: invalid JSON .*4300 digits"):
+            Trajectory.load(_sidecar_with_a_huge_int(tmp_path))
+    elif kind == "vehicle":
+        f = tmp_path / "car.toml"
+        f.write_text(f'base = "safety2014"\nmass_kg = {HUGE_INT}\n')
+        with pytest.raises(ParameterError, match="car.toml: not valid TOML .*4300 digits"):
+            load_vehicle(f)
+    elif kind == "plant":
+        f = tmp_path / "p.toml"
+        f.write_text(f'name = "p"\n[sensors]\nseed = {HUGE_INT}\n')
+        with pytest.raises(PlantError, match="p.toml: not valid TOML .*4300 digits"):
+            load_plant(f)
+    elif kind == "study":
+        f = tmp_path / "s.toml"
+        f.write_text(f'name = "s"\n[base]\ntrack = "hairpin"\n[axes]\nmu = [{HUGE_INT}]\n')
+        with pytest.raises(StudyError, match="s.toml: invalid TOML .*4300 digits"):
+            load_study(f)
+    else:
+        from app.study_report import load_results
+        from core.study.run import run_study
+
+        st = study_from_dict({"name": "s", "base": {"track": "hairpin", "ds_m": 10.0}, "axes": {"mu": [0.9]}})
+        d = tmp_path / "out"
+        d.mkdir()
+        (d / "results.csv").write_text("case,mu\n")
+        for text in (HUGE_INT, "[1]", "[" * 100_000 + "]" * 100_000, '{"study": [1]}'):
+            (d / "study.json").write_text(text)
+            with pytest.raises(StudyError, match="study.json: unreadable|holds another study"):
+                run_study(st, d, executor="serial")
+            assert load_results(d)[0] == {}

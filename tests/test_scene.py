@@ -347,3 +347,68 @@ def test_vertex_colours_are_sent_linear_as_viser_reads_them(server):
                                   rs.handles["arrows"].batched_colors, scene.vertex_rgb(scene.utilisation_colors(fs.friction_use)))
     pts, cols = scene.racing_line(a, vmin_mps=float(np.min(a["speed_mps"])), vmax_mps=float(np.max(a["speed_mps"])))
     np.testing.assert_array_equal(rs.handles["line"].colors, scene.vertex_rgb(cols))
+
+
+def _screen(points, cam, look):
+    """Perspective screen coordinates (x right, y up; tan of the angle off the view axis)."""
+    fwd = np.asarray(look, float) - cam
+    fwd /= np.linalg.norm(fwd)
+    right = np.cross(fwd, (0.0, 0.0, 1.0))
+    right /= np.linalg.norm(right)
+    up = np.cross(right, fwd)
+    d = np.atleast_2d(points) - cam
+    depth = d @ fwd
+    return np.stack([d @ right / depth, d @ up / depth], axis=1)
+
+
+def test_torque_share_label_is_never_drawn_over_the_car():
+    """From the follow camera the label 2.2 m ahead of the front axle lay behind the car's body on
+    the screen (found by a user walkthrough); now it is seen above the car's roof and its friction
+    circles, and from any other camera its text runs away from the car."""
+    geom = carmesh.CarGeometry()
+    body = np.concatenate([p.vertices for p in carmesh.body_parts(geom)])
+    pos = geom.wheel_positions_m
+    # the friction circles float at the HUD height around each wheel (front and back ends of each)
+    hud = np.array([[x + dx, y, scene.HUD_HEIGHT_M] for x, y in pos[:, :2] for dx in (-0.7, 0.7)])
+    label = np.array([float(np.max(pos[:, 0])) + scene.LABEL_AHEAD_M, 0.0, 0.1])
+    fs = type("FS", (), {"position_m": np.zeros(3), "yaw_rad": 0.0})()
+    cam, look = scene.follow_camera(fs, 0.0)
+    car_xy = _screen(np.concatenate([body, hud]), cam, look)
+    lab_xy = _screen(label, cam, look)[0]
+    # the label's point is above the highest point of the car and its circles on the screen, by
+    # more than half a line of text (0.8 x 16 px over a 720 px high view of 75 degrees: 0.012)
+    assert lab_xy[1] - car_xy[:, 1].max() > 0.012
+    assert abs(lab_xy[1]) < np.tan(np.radians(37.5))  # and in the view
+    # seen from behind, the anchor is kept (no flicker while the car weaves)
+    assert scene.label_anchor(fs.position_m, label, cam, look, "center-right") == "center-right"
+    # from the default free camera, whatever the car's heading, the text runs away from the car
+    cam = np.array([-40.0, -60.0, 45.0])
+    for yaw in np.radians(np.arange(0, 360, 15)):
+        c, s = np.cos(yaw), np.sin(yaw)
+        rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+        car_w = np.concatenate([body, hud]) @ rot.T
+        lab_w = rot @ label
+        anchor = scene.label_anchor(np.zeros(3), lab_w, cam, np.zeros(3))
+        car_xy = _screen(car_w, cam, np.zeros(3))
+        lx, ly = _screen(lab_w, cam, np.zeros(3))[0]
+        # the text's box on the screen (a long label: 0.3 wide, half a line 0.012 high) misses the car's
+        x0, x1 = (lx, lx + 0.3) if anchor == "center-left" else (lx - 0.3, lx)
+        (cx0, cy0), (cx1, cy1) = car_xy.min(0), car_xy.max(0)  # the car's box on the screen
+        assert x1 < cx0 or x0 > cx1 or ly - 0.012 > cy1 or ly + 0.012 < cy0, (np.degrees(yaw), anchor)
+
+
+def test_run_scene_faces_its_label(server):
+    from helpers import circle_trajectory
+
+    rs = scene.RunScene(server.scene)
+    rs.show_run(scene.PlaybackData(circle_trajectory()), [])
+    fs = scene.PlaybackData(circle_trajectory()).frame(0.5)
+    h = rs.handles["gamma_label"]
+    assert h.position[0] == pytest.approx(float(np.max(rs.geom.wheel_positions_m[:, 0])) + scene.LABEL_AHEAD_M)
+    c, s = np.cos(fs.yaw_rad), np.sin(fs.yaw_rad)
+    left = np.array([-s, c, 0.0])
+    # a camera to the car's left looking at it: the label (ahead) is on the screen's left
+    rs.face_label(fs, np.asarray(fs.position_m) + 30.0 * left + np.array([0, 0, 10.0]), fs.position_m)
+    assert h.anchor == "center-right"
+    rs.face_label(fs, np.asarray(fs.position_m) - 30.0 * left + np.array([0, 0, 10.0]), fs.position_m)
+    assert h.anchor == "center-left"

@@ -90,6 +90,25 @@ def test_cli_json_maps_names_as_given_to_seconds_per_si_unit(tmp_path):
     assert r.returncode == 2 and "parameter 'wings' has no NLP sensitivity" in r.stderr
 
 
+def test_cli_says_a_motor_rating_has_no_effect_under_friction_limits(tmp_path):
+    """Under --limits friction the motor power's and torque's sensitivities are exactly zero; the
+    text printed '+0.000 ms per kW per motor' as if it were a finding about the car."""
+    env_cache = {"TORQUELAB_CACHE": str(tmp_path / "cache")}
+    run = lambda *a: subprocess.run([sys.executable, "-m", "app.cli", "sensitivity", *a], capture_output=True,  # noqa: E731
+                                    text=True, timeout=600, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT), **env_cache})
+    r = run("--track", "hairpin", "--ds", "10", "--param", "mass,power,torque")
+    assert r.returncode == 0, r.stderr
+    lines = {ln.split()[0]: ln for ln in r.stdout.splitlines() if ln.startswith("  ")}
+    for n in ("power", "torque"):
+        assert "+0.000" in lines[n] and lines[n].endswith("(no motor limits in this run: --limits motors)")
+    assert "no motor limits" not in lines["mass"]
+    doc = json.loads(run("--track", "hairpin", "--ds", "10", "--param", "mass,power", "--json").stdout.splitlines()[-1])
+    assert doc["not_in_problem"] == ["power"]
+    doc = json.loads(run("--track", "hairpin", "--ds", "10", "--limits", "motors", "--param", "power", "--json")
+                     .stdout.splitlines()[-1])
+    assert doc["not_in_problem"] == [] and doc["d_time_d_param"]["power"] != 0.0
+
+
 def test_sensitivity_channels_are_logged_to_rerun(tmp_path):
     pytest.importorskip("rerun")
     import rerun.chunk as rc

@@ -117,6 +117,14 @@ def test_table_appends_whole_rows_drops_a_torn_one_and_compacts(tmp_path):
     (tmp_path / "x.csv").write_text("a,b\n1,2\n")
     with pytest.raises(TableError, match="not a study results table"):
         read_table(tmp_path / "x.csv")
+    # a field over csv's limit of 131072 characters: the table's error, not a traceback (`study run`
+    # and `study report` ended in '_csv.Error: field larger than field limit'; found by a user walkthrough)
+    (tmp_path / "long.csv").write_text("case,mu\n0," + "9" * 200_000 + "\n")
+    with pytest.raises(TableError, match=r"long.csv: line 2: field larger than field limit"):
+        read_table(tmp_path / "long.csv")
+    (tmp_path / "long.csv").write_text("c" * 200_000 + ",mu\n")
+    with pytest.raises(TableError, match=r"long.csv: not a study results table \(field larger"):
+        ResultsTable(tmp_path / "long.csv", hdr)
 
 
 # ---- running ------------------------------------------------------------------------------------
@@ -155,6 +163,12 @@ def test_serial_run_resume_retry_and_warm_starts(tmp_path):
     # a rerun finds every case in the table: nothing runs
     again = run_study(st, tmp_path / "s", executor="serial")
     assert again.ok and again.n_run == 0
+    # the table lost: every case comes from the result cache, and no iteration is counted as run now
+    # (study run --json's "iterations" summed the cached cases' iterations)
+    res.table_path.unlink()
+    cached = run_study(st, tmp_path / "s", executor="serial")
+    assert cached.ok and cached.n_run == 4 and cached.iterations == 0 < res.iterations
+    assert all(r["message"] == "from the result cache" for r in read_table(cached.table_path)[1])
     # another study in the same directory is refused
     with pytest.raises(StudyError, match="holds another study"):
         run_study(study_from_dict({**SMALL, "axes": {"mu": [0.7]}}), tmp_path / "s", executor="serial")
@@ -408,3 +422,220 @@ def test_an_explicit_case_shows_the_base_value_of_an_axis_it_leaves_out(tmp_path
     header, rows = read_table(tmp_path / "s" / "results.csv")
     assert header[1:3] == ["mu", "v0_kmh"]
     assert [(r["mu"], r["v0_kmh"]) for r in rows] == [(0.8, 100.0), (0.9, 80.0)]
+
+
+def test_a_pool_starts_no_more_workers_than_cases_to_run(tmp_path):
+    """``study run --workers 6`` of a one-case study started six worker processes (each importing the
+    solver: 440 MB after 4 s and growing; --workers 100 would start a hundred) for one case; a rerun
+    with every case done started them all again for none (found by a user walkthrough)."""
+    import multiprocessing
+
+    st = study_from_dict({**SMALL, "axes": {"mu": [0.9]}, "base": {"track": "hairpin", "ds_m": 10.0}})
+    res = run_study(st, tmp_path / "s", executor="pool", workers=6)
+    assert res.ok and res.n_run == 1 and res.executor == "process pool of 1"
+    again = run_study(st, tmp_path / "s", executor="pool", workers=6)
+    assert again.ok and again.n_run == 0 and again.executor == "process pool of 1"
+    assert not multiprocessing.active_children()
+
+
+def test_the_report_ranks_only_finite_times(tmp_path):
+    """A results row with ok true and a time of nan (a table edited or damaged by hand) was ranked
+    first by `study report` ("rank": 1, "time_s": null) and an infinite one ranked (found by a user
+    walkthrough)."""
+    from app.study_report import ranking
+
+    rows = [{"case": 0, "mu": 0.7, "ok": True, "time_s": float("nan")},
+            {"case": 1, "mu": 0.8, "ok": True, "time_s": 9.5},
+            {"case": 2, "mu": 0.9, "ok": True, "time_s": float("inf")},
+            {"case": 3, "mu": 1.0, "ok": True, "time_s": 9.2}]
+    assert [(r["rank"], r["case"]) for r in ranking(["mu"], rows)] == [(1, 3), (2, 1)]
+
+
+@pytest.mark.parametrize("out", ["file", "/dev/null"])
+def test_an_output_that_is_not_a_directory_is_named(tmp_path, out):
+    """`study run s.toml --out /dev/null` said 'torquelab: error: File exists: /dev/null' (found by a
+    user walkthrough)."""
+    st = study_from_dict({**SMALL, "axes": {"mu": [0.9]}})
+    path = tmp_path / out if out == "file" else Path(out)
+    if out == "file":
+        path.write_text("mine")
+    with pytest.raises(StudyError, match=r"is a (file|special file), not a study directory"):
+        run_study(st, path, executor="serial")
+    if out == "file":
+        assert path.read_text() == "mine"
+
+
+def test_a_scheduler_address_that_is_no_dask_scheduler_is_a_one_line_error_in_bounded_time():
+    """`--scheduler` at a port that accepts connections but never answers Dask's handshake (the
+    dashboard's HTTP port, a proxy) made `Client(addr)` wait for ever; one that answers HTTP made Dask
+    read a frame of exabytes (a MemoryError traceback); a malformed address was a ValueError traceback."""
+    import socket
+
+    from core.study.run import DaskExecutor
+
+    silent = socket.socket()
+    silent.bind(("127.0.0.1", 0))
+    silent.listen(4)
+    talker = socket.socket()
+    talker.bind(("127.0.0.1", 0))
+    talker.listen(4)
+
+    def answer_http():
+        while True:
+            try:
+                conn, _ = talker.accept()
+            except OSError:
+                return
+            conn.recv(1024)
+            conn.sendall(b"HTTP/1.1 400 Bad Request\r\nconnection: close\r\ncontent-length: 0\r\n\r\n")
+
+    threading.Thread(target=answer_http, daemon=True).start()
+    try:
+        for addr, words in [(f"tcp://127.0.0.1:{silent.getsockname()[1]}", "no Dask handshake within 3 s"),
+                            (f"tcp://127.0.0.1:{talker.getsockname()[1]}", "does not answer as a Dask scheduler"),
+                            ("http://127.0.0.1:8786", "unknown address scheme 'http'"),
+                            ("bogus", "missing port number")]:
+            t0 = time.monotonic()
+            with pytest.raises(StudyError, match=words) as err:
+                DaskExecutor(addr, connect_timeout_s=1.0)
+            assert time.monotonic() - t0 < 15 and "\n" not in str(err.value)
+    finally:
+        silent.close()
+        talker.close()
+
+
+def test_a_scheduler_that_cannot_be_reached_leaves_no_study_directory(tmp_path):
+    """The scheduler was checked after the output directory was prepared: a failed connect left
+    study.json and an empty results.csv, and a rerun with an edited study file was then refused
+    as 'holds another study' though nothing had run (found by a user walkthrough)."""
+    st = study_from_dict({**SMALL, "axes": {"mu": [0.9]}, "base": {"track": "hairpin", "ds_m": 10.0}})
+    out = tmp_path / "study"
+    with pytest.raises(StudyError, match="missing port number"):
+        run_study(st, out, scheduler="bogus")
+    assert not out.exists()
+
+
+def test_a_second_run_into_the_same_directory_at_once_is_refused(tmp_path):
+    """Two `study run`s into one directory at once both ran every case, and one's end-of-run
+    rewrite of the table could drop a row the other appended (found by a user walkthrough)."""
+    import fcntl
+
+    from core.study.run import LOCK_NAME
+
+    st = study_from_dict({**SMALL, "axes": {"mu": [0.9]}, "base": {"track": "hairpin", "ds_m": 10.0}})
+    out = tmp_path / "study"
+    out.mkdir()
+    with open(out / LOCK_NAME, "w") as held:  # what a running `study run` holds
+        fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        with pytest.raises(StudyError, match="another `torquelab study run` is writing to this directory"):
+            run_study(st, out, executor="serial")
+    assert not (out / "study.json").exists()
+    res = run_study(st, out, executor="serial")  # once released, it runs (and releases it again)
+    assert res.n_ok == 1
+    assert run_study(st, out, executor="serial").n_ok == 1
+
+
+def test_a_study_refused_before_it_ran_leaves_no_directory(tmp_path):
+    st = study_from_dict({**SMALL, "axes": {"mu": [0.9]}, "base": {"track": "hairpin", "ds_m": 10.0,
+                                                                   "energy_kwh": 0.1, "energy": False}})
+    out = tmp_path / "new" / "study"
+    with pytest.raises(StudyError):
+        run_study(st, out, executor="serial")
+    assert not (tmp_path / "new").exists()
+
+
+def _dask_study_with_a_row(tmp_path, name: str, *extra: str):
+    """A causal hairpin study of 8 cases run by `study run --scheduler` on a scheduler and one
+    worker (real processes): (the runner, its out dir, the cluster's processes), once the table
+    has its first row (or the runner ended)."""
+    p = _write(tmp_path, {"name": name, "continuation": "cold", "base": {"track": "hairpin", "ds_m": 10.0,
+                                                                        "allocation": "causal"},
+                          "axes": {"mu": [0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2, 1.3]}})
+    addr, procs = _dask_cluster(1)
+    out = tmp_path / "o"
+    try:
+        run = subprocess.Popen([sys.executable, "-m", "app.cli", "study", "run", str(p), "--scheduler", addr,
+                                "--out", str(out), *extra], cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)},
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    except BaseException:
+        for q in procs[::-1]:
+            q.kill()
+        raise
+    t_end = time.monotonic() + 120
+    while time.monotonic() < t_end and run.poll() is None:
+        if (out / "results.csv").is_file() and len((out / "results.csv").read_text().splitlines()) >= 2:
+            break
+        time.sleep(0.1)
+    return run, out, addr, procs
+
+
+def test_a_scheduler_left_without_workers_stops_with_a_one_line_error(tmp_path):
+    """Every worker gone (SLURM jobs past their walltime): the runner waited for ever, silently
+    (found by a user walkthrough); now it stops after --no-worker-timeout, exit 1, rows kept."""
+    run, out, addr, procs = _dask_study_with_a_row(tmp_path, "orphan", "--no-worker-timeout", "3")
+    try:
+        for q in procs[:0:-1]:  # the workers, not the scheduler
+            q.kill()
+            q.wait(timeout=30)
+        t_kill = time.monotonic()
+        _, err = run.communicate(timeout=90)
+        waited = time.monotonic() - t_kill
+    finally:
+        for q in procs[::-1]:
+            q.kill()
+            q.wait(timeout=30)
+    assert run.returncode == 1, err
+    assert err.strip().splitlines()[-1] == (
+        f"torquelab: error: the Dask scheduler '{addr}' has had no worker for 3 s; the finished cases keep their "
+        "rows: start workers and rerun the same command to resume"), err
+    assert waited < 60
+    rows = read_table(out / "results.csv")[1]
+    assert 1 <= len(rows) < 8 and all(r["ok"] for r in rows)
+
+
+def _dask_cluster(n_workers: int):
+    """A `dask scheduler` and n `dask worker --nthreads 1` processes on 127.0.0.1 (importing this
+    checkout): (address, [scheduler, *workers]); kill them in reverse order."""
+    dask = Path(sys.executable).parent / "dask"
+    port = free_port()
+    addr = f"tcp://127.0.0.1:{port}"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    procs = [subprocess.Popen([str(dask), "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+                              env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    procs += [subprocess.Popen([str(dask), "worker", addr, "--nthreads", "1", "--no-nanny", "--no-dashboard",
+                                "--host", "127.0.0.1", "--name", f"w{i}"], env=env, cwd=ROOT,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) for i in range(n_workers)]
+    from distributed import Client
+
+    t_end = time.monotonic() + 90
+    while time.monotonic() < t_end:
+        try:
+            with Client(addr, timeout=5) as c:
+                if len(c.scheduler_info().get("workers", {})) == n_workers:
+                    return addr, procs
+        except OSError:
+            pass
+        time.sleep(1)
+    for p in procs[::-1]:
+        p.kill()
+    raise AssertionError("the Dask cluster did not start")
+
+
+@pytest.mark.slow
+def test_a_scheduler_lost_mid_study_is_a_one_line_error_and_the_rerun_resumes(tmp_path):
+    """The scheduler killed while cases run: `study run` printed distributed's FuturesCancelledError
+    traceback (and the cancelled reconnect's); now one line, exit 1, the finished rows kept."""
+    run, out, addr, procs = _dask_study_with_a_row(tmp_path, "lost")
+    try:
+        procs[0].kill()  # the scheduler
+        _, err = run.communicate(timeout=60)
+    finally:
+        for q in procs[::-1]:
+            q.kill()
+            q.wait(timeout=30)
+    assert run.returncode == 1, err
+    assert "Traceback" not in err and err.strip().splitlines() == [
+        f"torquelab: error: lost the connection to the Dask scheduler '{addr}'; the finished cases keep their rows: "
+        "rerun the same command to resume"]
+    rows = read_table(out / "results.csv")[1]
+    assert 1 <= len(rows) < 8 and all(r["ok"] for r in rows)

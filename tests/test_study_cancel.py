@@ -96,3 +96,33 @@ def test_a_study_that_fails_while_a_case_runs_kills_its_pool_and_returns_at_once
     # the Norisring case was killed, not waited for: had close() let it finish, its worker would
     # have saved its run next to the hairpin's
     assert len(list(runs.glob("*.npz"))) == 1, sorted(p.name for p in runs.iterdir())
+
+
+def test_a_case_stopped_in_its_check_solve_leaves_no_run_file(tmp_path, monkeypatch):
+    """continuation = "check": a signal during a case's cold check solve saved the case's warm run
+    to runs/ (with no row), and the rerun took it "from the result cache", the check never done
+    (no cold_time_s). Found by a user walkthrough: SIGTERM 7 s into `study run` of three
+    Norisring laps (serial) left two run files for one row."""
+    from core.mintime import MinTimeProblem
+    from core.study.run import run_study as core_run_study
+    from core.study.table import read_table
+
+    st = Study(name="check", base=(("track", "hairpin"), ("ds_m", 10.0)), axes=(Axis("mu", (0.8, 0.9)),),
+               continuation="check")
+    stop = threading.Event()
+    real, calls = MinTimeProblem.solve, []
+
+    def solve(self, **kw):
+        calls.append(kw.get("warm_start") is not None)
+        if len(calls) == 3:  # case 1's cold check, after its warm solve
+            stop.set()
+        return real(self, **kw)
+
+    monkeypatch.setattr(MinTimeProblem, "solve", solve)
+    res = core_run_study(st, tmp_path / "s", executor="serial", cancel=stop)
+    assert calls == [False, True, False] and res.cancelled and res.n_run == 1
+    assert [r["case"] for r in read_table(tmp_path / "s" / "results.csv")[1]] == [0]
+    assert len(list((tmp_path / "s" / "runs").glob("*.npz"))) == 1  # case 0's run only
+    res2 = core_run_study(st, tmp_path / "s", executor="serial")
+    row = read_table(tmp_path / "s" / "results.csv")[1][-1]
+    assert res2.ok and row["case"] == 1 and row["cold_time_s"] is not None and "result cache" not in row["message"]

@@ -95,6 +95,24 @@ def test_a_closed_loop_study_has_the_closed_loop_s_energy(tmp_path):
     assert all(short[c] is None for c in ENERGY)
 
 
+def test_a_closed_loop_study_case_with_cones_hit_is_not_ok_and_has_no_time(tmp_path):
+    """A dlc case at 60 km/h on mu 0.35 (estimate 1.0) with 26 cones hit was 'completed', ok, with
+    its 8.40 s in time_s (torquelab simulate exits 1 on it, the dashboard shows it failed); a
+    case that stopped early had its time in time_s too (found by a user walkthrough)."""
+    st = study_from_dict({"name": "cl", "kind": "closedloop",
+                          "base": {"speed_kmh": 60.0, "mu_estimate": 1.0},
+                          "axes": {"mu_true": [0.35, 1.0]}})
+    res = run_study(st, tmp_path / "c", executor="serial")
+    low, high = read_table(res.table_path)[1]
+    assert (low["status"], low["ok"], low["time_s"]) == ("cones_hit", False, None)
+    assert low["message"].startswith("26 cones hit or passed on the wrong side (cone margin -0.83 m); completed:")
+    assert (high["status"], high["ok"], high["time_s"]) == ("completed", True, pytest.approx(8.40))
+    short = run_study(study_from_dict({"name": "cl2", "kind": "closedloop", "base": {"speed_kmh": 60.0},
+                                       "axes": {"duration_s": [2.0]}}), tmp_path / "d", executor="serial")
+    row = read_table(short.table_path)[1][0]
+    assert row["status"] == "timeout" and row["time_s"] is None
+
+
 def test_a_table_of_the_previous_version_resumes_with_the_energy_columns(budgets, tmp_path):
     """results.csv written before the energy columns (its budget axis then named ``energy_kwh``):
     the rerun keeps its rows and budgets, rewrites it with today's columns, and the resumed case

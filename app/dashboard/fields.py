@@ -66,20 +66,17 @@ class CheckedNumber:
     """
 
     def __init__(self, gui, label: str, initial: float, lo: float, hi: float, step: float, unit: str = "", *,
-                 hint: str | None = None, on_change: Callable[[float], None] | None = None,
-                 slider: bool = False) -> None:
+                 hint: str | None = None, on_change: Callable[[float], None] | None = None) -> None:
         self.label, self.lo, self.hi, self.unit = label, float(lo), float(hi), unit
         self._value = float(initial)
         self.error: str | None = None
         self.on_change = on_change
         rng = f"valid: {lo:g} to {hi:g} {unit}".rstrip()
-        if slider:
-            self.handle = gui.add_slider(label, min=lo, max=hi, step=step, initial_value=initial,
-                                         hint=hint or rng)
-        else:
-            self.handle = gui.add_number(label, initial, step=step, hint=(f"{hint} ({rng})" if hint else rng))
-            if hasattr(self.handle, "precision"):  # (viser 1.x: a prop of the number input)
-                self.handle.precision = max(int(self.handle.precision), TYPED_DECIMALS)
+        # (never viser's slider: the box beside its track clamps to the track's ends when it loses
+        # the focus and sends that, so a friction of 5 became 1.5, its refusal went and Solve ran with 1.5)
+        self.handle = gui.add_number(label, initial, step=step, hint=(f"{hint} ({rng})" if hint else rng))
+        if hasattr(self.handle, "precision"):  # (viser 1.x: a prop of the number input)
+            self.handle.precision = max(int(self.handle.precision), TYPED_DECIMALS)
         self.msg = gui.add_markdown("", visible=False)
         self.handle.on_update(self._on_update)
         uuid = getattr(getattr(self.handle, "_impl", None), "uuid", None)

@@ -84,8 +84,8 @@ class Run:
         axle motors."""
         sc = self.traj.scenario or {}
         alloc = sc.get("allocation") or sc.get("allocator") or ""
-        if sc.get("kind") == "closedloop" and alloc:
-            alloc = f"online {alloc}"
+        if sc.get("kind") == "closedloop" and alloc:   # a driver-2ws run has no allocator: it names the driver
+            alloc = "driver-2ws" if sc.get("controller") == "driver-2ws" else f"online {alloc}"
         pt = sc.get("powertrain")
         if sc.get("kind") == "mintime" and isinstance(pt, str) and pt != DEFAULT_POWERTRAIN:
             alloc = f"{pt} {alloc}"

@@ -205,6 +205,7 @@ class Session:
         self.w_speed.on_update(self._on_speed)
         self.w_camera.on_update(self._on_camera)
         self.w_xaxis.on_update(self._on_xaxis)
+        self.client.camera.on_update(self._on_browser_camera)
 
     # widgets -> state ----------------------------------------------------------------
     def _on_time(self, event) -> None:
@@ -254,6 +255,15 @@ class Session:
         self._cam_heading = None
         self._cam_applied = False
         self.dirty = True
+
+    def _on_browser_camera(self, camera) -> None:
+        """The browser moved its camera (an orbit in the free camera): keep the torque-share
+        label's text running away from the car (RunScene.face_label)."""
+        if self.camera_mode != "free":
+            return  # the follow cameras are ours: render() faces the label with each frame
+        with self.lock:
+            if self.run is not None:
+                self.scene.face_label(self.run.data.frame(self.t), camera.position, camera.look_at)
 
     def _on_xaxis(self, event) -> None:
         x = X_AXIS_CHOICES.get(self.w_xaxis.value, "s")
@@ -453,12 +463,13 @@ class Session:
                            force=force)
 
     def _update_camera(self, fs) -> None:
-        if self.camera_mode == "free":
-            return
         cam = self.client.camera
         try:
             cam.update_timestamp  # noqa: B018 - raises until the browser reported its camera
         except AssertionError:
+            return
+        if self.camera_mode == "free":
+            self.scene.face_label(fs, cam.position, cam.look_at)
             return
         if self._cam_heading is None or not self.playing:
             # paused (a scrub, a click in a plot): behind the car at once, not a smoothed turn
@@ -472,6 +483,7 @@ class Session:
             d = np.array([math.cos(self._cam_heading), math.sin(self._cam_heading), 0.0])
             pos, look = fs.position_m - 8.0 * d + np.array([0.0, 0.0, 60.0]), fs.position_m
         move_camera(cam, pos, look)
+        self.scene.face_label(fs, pos, look)
         self._cam_applied = True
 
 

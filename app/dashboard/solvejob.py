@@ -117,9 +117,12 @@ class SolveRequest:
             from core.faults import FaultError, parse_fault
 
             try:
-                parse_fault(self.fault)
+                fault = parse_fault(self.fault)
             except FaultError as exc:
                 raise RequestError(f"fault: {exc}") from None
+            if fault.kind == "derated" and self.limits != "motors":   # core.closedloop refuses it too
+                raise RequestError(f"fault {fault.spec()}: a derating scales the motor limits, and the "
+                                   f"{self.limits} limit set has none; choose Limits 'motors'")
             if self.allocation == ONLINE_PREFIX + "causal" and self.controller == "sliding-mode":
                 raise RequestError("fault: the causal gamma rule cannot redistribute around a faulty motor")
 
@@ -156,8 +159,10 @@ class SolveRequest:
         if self.follow:
             alloc = self.allocation[len(ONLINE_PREFIX):]
             return f"{self.follow_label or name} · driven by {alloc} at {self.speed_scale:g} × its speed"
-        if self.closed_loop:
-            return f"{name} · {self.allocation} · closed loop · {self.v0_kmh:g} km/h · μ {self.mu:g}{lim}"
+        if self.closed_loop:   # the plant, a driver instead of the allocator and a fault tell runs apart
+            ctl = self.allocation if self.controller == "sliding-mode" else self.controller
+            extra = ("" if self.plant == "design" else f" · {self.plant} plant") + (f" · fault {self.fault}" if self.fault else "")
+            return f"{name} · {ctl} · closed loop · {self.v0_kmh:g} km/h · μ {self.mu:g}{lim}{extra}"
         en = {"off": "", "account": " · energy", "budget": f" · ≤ {self.energy_kwh:g} kWh"}[self.energy]
         return f"{name} · {self.powertrain} · {self.allocation} · {self.v0_kmh:g} km/h · μ {self.mu:g}{lim}{en}"
 

@@ -4,7 +4,7 @@
     a = alloc.allocate([fx, fy, mz], VehicleState(vx_mps=30.0, vy_mps=0.0, yaw_rate_radps=0.2, mu=1.0))
     a.fx_n, a.fy_n, a.residual, a.status, a.torque_nm, a.steer_rad
 
-Allocators: ``pinv-qp`` (Algorithm 1), ``qpN`` for any N >= 3 (Algorithm 2; ``qp6``, ``qp12``),
+Allocators: ``pinv-qp`` (Algorithm 1), ``qpN`` for any N from 3 to 1000 (Algorithm 2; ``qp6``, ``qp12``),
 ``socp`` (the exact friction circle: Clarabel, the reference, or ``backend="cuts"``, cutting planes on
 DAQP, :mod:`.circle_cuts`) and ``causal`` (the mintime paper's gamma rule).
 """
@@ -22,14 +22,14 @@ from .socp import SocpAllocator
 from .types import STATUSES, Allocation, AllocationError, VehicleState, WheelCommands
 
 ALLOCATOR_NAMES = ("pinv-qp", "qp6", "qp12", "socp", "causal")
-"""The named allocators (any ``qpN`` with N >= 3 is accepted too)."""
+"""The named allocators (any ``qpN`` with 3 <= N <= 1000 is accepted too)."""
 
 DEFAULT_BACKEND = "daqp"
 """QP backend chosen by benchmarks/allocation.py (accuracy and speed; see docs/benchmarks.md)."""
 
 
 def make_allocator(name: str, params: VehicleParams, **options) -> Allocator:
-    """An allocator by name: ``pinv-qp``, ``qpN`` (N >= 3), ``socp`` or ``causal``.
+    """An allocator by name: ``pinv-qp``, ``qpN`` (3 <= N <= 1000), ``socp`` or ``causal``.
 
     Options are passed to the allocator's constructor (``limits``, ``q_weights``, ``backend``,
     ``polygon``, ``include_resistance``, ``solver_settings``, ...).

@@ -40,6 +40,12 @@ UNLIMITED_N = 1e9
 """Drive limit used when the limit set has no motor limit (N)."""
 
 
+MAX_POLYGON_SIDES = 1000
+"""The largest N of a ``qpN`` polygon: its inscribed loss is 5e-6 of the circle (the exact circle is
+``socp``). qp1000 took 1.8 s on allocation-bench's point-mass lap, qp100000 50 s and 1.5 GB, and a
+larger N had no bound at all."""
+
+
 def friction_polygon(n: int, kind: str = "inscribed", rotation_rad: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Half-space description C f <= D of the N-gon approximating the unit friction circle (eq 39).
 
@@ -48,7 +54,7 @@ def friction_polygon(n: int, kind: str = "inscribed", rotation_rad: float | None
     Parameters
     ----------
     n : int
-        Number of half-spaces N (>= 3).
+        Number of half-spaces N (3 to :data:`MAX_POLYGON_SIDES`).
     kind : {"inscribed", "circumscribed"}
         ``inscribed``: vertices on the circle, D = cos(pi/N) (never asks a tyre for more than its
         circle; loses up to 1 - cos(pi/N) of force mid-facet). ``circumscribed``: facets tangent
@@ -65,8 +71,9 @@ def friction_polygon(n: int, kind: str = "inscribed", rotation_rad: float | None
     C : ndarray (N, 2)
     D : ndarray (N,)
     """
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 3:
-        raise AllocationError(f"polygon needs N >= 3 half-spaces, got {n!r}")
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 3 <= n <= MAX_POLYGON_SIDES:
+        raise AllocationError(f"polygon needs 3 <= N <= {MAX_POLYGON_SIDES} half-spaces (the exact circle: socp), "
+                              f"got {n!r}")
     if kind not in ("inscribed", "circumscribed"):
         raise AllocationError(f"polygon kind must be 'inscribed' or 'circumscribed', got {kind!r}")
     t0 = (math.pi / 2 if n % 2 == 0 else 0.0) if rotation_rad is None else float(rotation_rad)
@@ -206,8 +213,9 @@ class AllocationModel:
         fz_weight = ca.fmin(ca.fmax(fz_dem, self.fz_weight_lo), self.fz_weight_hi)
         fx_max = ca.fmin(self.fx_torque_n, self.power_w / ca.fmax(vx, V_MIN_POWER_MPS)) if math.isfinite(self.power_w) \
             else ca.SX(self.fx_torque_n)
-        # Per-wheel drive bound (eq 40f); motor faults (core.faults) scale it or replace it by a held torque.
-        fx_max = fx_scale * fx_max + fx_offset
+        # Per-wheel drive bound (eq 40f); motor faults (core.faults) scale it or replace it by a held torque,
+        # which the motor holds only within its own limits (as the plant, core.plant)
+        fx_max = ca.fmin(ca.fmax(fx_scale * fx_max + fx_offset, -fx_max), fx_max)
         self.sym = {"fstar": fstar, "vx": vx, "vy": vy, "yaw_rate": yaw_rate, "mu": mu, "fz_est": fz_est, "use_est": use_est,
                     "fz_bar": fz_bar, "g": g, "fz_weight": fz_weight, "fx_max": fx_max, "b": ca.DM(self.b),
                     "rear_t0": rear_t0}
@@ -326,7 +334,8 @@ class AllocationModel:
         return min(self.fx_torque_n, self.power_w / max(vx, V_MIN_POWER_MPS))
 
     def set_wheel_limits(self, scale=None, offset_n=None) -> None:
-        """Per-wheel drive bounds F_x,i <= scale_i min(T/r, P/v_x) + offset_i (eq 40f with motor faults).
+        """Per-wheel drive bounds F_x,i <= scale_i min(T/r, P/v_x) + offset_i (eq 40f with motor faults),
+        clipped to +-min(T/r, P/v_x): a held torque is held only within the motor's limits.
 
         ``scale`` 1 and ``offset_n`` 0 (the default, a healthy car); a lost motor: scale 0; a derated
         one: scale F; a motor stuck at T_s: scale 0, offset T_s / r (:meth:`core.faults.FaultSchedule.allocator_limits`).

@@ -47,7 +47,7 @@ import numpy as np
 from ..paths import ASSETS_DIR
 from ..track import Track, TrackError
 from ..trajectory import Trajectory, TrajectoryError
-from ..validation import is_number
+from ..validation import is_number, is_positive
 from .reference import SpeedProfile, TrackTable
 from .sliding import ControlError
 
@@ -100,6 +100,8 @@ def check_run(run: Trajectory, where: str = "run") -> None:
         raise FollowError(f"{where}: its solve ended {run.stats.status!r} ({run.stats.message}); only an optimum can be followed")
     if not sc.get("track"):
         raise FollowError(f"{where} does not name its track")
+    if not is_positive(run.duration_s):  # every time 0: the comparison with it divided by zero (a traceback)
+        raise FollowError(f"{where}: its times span {run.duration_s!r} s; a minimum-time run takes a positive time")
 
 
 def scenario_defaults(run: Trajectory, where: str = "run") -> dict:

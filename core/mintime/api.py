@@ -24,7 +24,7 @@ def load_cached(scenario: Scenario, directory: str | os.PathLike | None = None) 
     An entry is used only if both files load (:meth:`Trajectory.load` checks the pair, the types,
     the format and finite samples), its scenario hashes to the entry's name and equals
     ``scenario.to_dict()`` (an entry copied under another scenario's name is not served), and its
-    status is ``solved`` or ``acceptable``. Anything else is treated as absent: the caller solves
+    status is ``solved`` or ``acceptable`` with no start stopped by a wall-time limit. Anything else is treated as absent: the caller solves
     again and the new result replaces the entry.
     """
     path = cache_path(scenario, directory)
@@ -35,9 +35,17 @@ def load_cached(scenario: Scenario, directory: str | os.PathLike | None = None) 
         traj = Trajectory.load(path, expect_hash=scenario_hash(want))
     except TrajectoryError:
         return None
-    if scenario_hash(traj.scenario) != scenario_hash(want) or traj.stats.status not in OK_STATUSES:
+    if scenario_hash(traj.scenario) != scenario_hash(want) or not _complete(traj):
         return None
     return traj
+
+
+def _complete(traj: Trajectory) -> bool:
+    """Solved or acceptable, with no start stopped by a wall-time limit: such a run is the best of
+    the starts that ran, and a longer limit (or none) may find a faster one, so it is not cached."""
+    attempts = traj.stats.extra.get("attempts") or []
+    return traj.stats.status in OK_STATUSES and not any(
+        isinstance(a, dict) and a.get("status") == "timeout" for a in attempts)
 
 
 def solve(scenario: Scenario, *, progress: ProgressFn | None = None, cancel: threading.Event | None = None,
@@ -45,7 +53,8 @@ def solve(scenario: Scenario, *, progress: ProgressFn | None = None, cancel: thr
           cache_directory: str | os.PathLike | None = None) -> Trajectory:
     """Solve a scenario (see :meth:`MinTimeProblem.solve`), reusing a cached result when present.
 
-    Only ``solved`` and ``acceptable`` results are written to the cache; a cached entry is used
+    Only ``solved`` and ``acceptable`` results none of whose starts ``max_wall_s`` stopped are
+    written to the cache; a cached entry is used
     only if it holds up (:func:`load_cached`), otherwise the scenario is solved again. ``cache=False`` always
     solves and writes nothing.
 
@@ -60,7 +69,7 @@ def solve(scenario: Scenario, *, progress: ProgressFn | None = None, cancel: thr
         if cached is not None:
             return cached
     traj = MinTimeProblem(scenario).solve(progress=progress, cancel=cancel, warm_start=warm_start, max_wall_s=max_wall_s)
-    if path is not None and traj.stats.status in OK_STATUSES:
+    if path is not None and _complete(traj):
         try:
             traj.save(path, force=True)  # replaces a bad entry of any kind
         except (OSError, TrajectoryError):

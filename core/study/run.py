@@ -37,7 +37,10 @@ one case at a time; start workers with ``--nthreads 1``).
 """
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
+import logging
 import math
 import os
 import re
@@ -48,7 +51,7 @@ import time
 import uuid
 from collections import OrderedDict
 from collections.abc import Callable
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor
+from concurrent.futures import FIRST_COMPLETED, CancelledError, Future, ProcessPoolExecutor
 from concurrent.futures import wait as _cf_wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -189,11 +192,18 @@ def _solve_case(task: dict[str, Any], root: Path, runs: Path, sc, h: str, progre
         traj = simulate(sc)
         traj.save(path)
         ex = traj.stats.extra
-        ok = bool(ex.get("completed"))
-        row.update(status=ex.get("outcome", traj.stats.status), ok=ok,
-                   time_s=float(ex.get("manoeuvre_time_s", traj.duration_s)), iterations=int(traj.stats.iterations),
+        status, message = ex.get("outcome", traj.stats.status), traj.stats.message
+        hits = ex.get("cone_hits")
+        if status == "completed" and hits:   # ISO 3888-1: no valid double lane change (as torquelab simulate)
+            status = "cones_hit"
+            message = (f"{hits} cones hit or passed on the wrong side (cone margin {ex['min_cone_margin_m']:+.2f} m); "
+                       f"{message}")
+        ok = status == "completed"
+        row.update(status=status, ok=ok,
+                   time_s=float(ex.get("manoeuvre_time_s", traj.duration_s)) if ok else None,   # as a failed solve's
+                   iterations=int(traj.stats.iterations),
                    **_energy_fields(ex, ok),  # the closed loop accounts the energy on a vehicle with [energy]
-                   wall_s=time.monotonic() - t0, message=traj.stats.message, trajectory=str(path.relative_to(root)))
+                   wall_s=time.monotonic() - t0, message=message, trajectory=str(path.relative_to(root)))
         return row
     from core.mintime import MinTimeProblem, cache_path
 
@@ -203,7 +213,7 @@ def _solve_case(task: dict[str, Any], root: Path, runs: Path, sc, h: str, progre
             traj = Trajectory.load(path)
             fields = _mintime_fields(traj)
             if fields["ok"]:
-                row.update(fields, trajectory=str(path.relative_to(root)), message="from the result cache")
+                row.update(fields, trajectory=str(path.relative_to(root)), message=FROM_CACHE)
                 return row
         except TrajectoryError:
             pass
@@ -216,6 +226,9 @@ def _solve_case(task: dict[str, Any], root: Path, runs: Path, sc, h: str, progre
     if task.get("mode") == "check" and warm is not None:
         cold = MinTimeProblem(sc).solve(max_wall_s=task.get("max_wall_s"), progress=progress, cancel=cancel)
         cf = _mintime_fields(cold)
+        if cf["status"] == "cancelled":  # the check stopped: the case did not finish (no file, no row)
+            row.update(cf)
+            return row
         row.update(cold_time_s=cf["time_s"], cold_iterations=cf["iterations"])
         if cf["ok"] and (not fields["ok"] or cf["_objective"] < fields["_objective"] - 1e-6 * abs(cf["_objective"])):
             traj, fields = cold, cf  # the warm start found a worse local optimum: keep the cold one
@@ -407,17 +420,74 @@ class PoolExecutor:
         return f"process pool of {self.n_slots}"
 
 
+def _quiet_distributed(level: int) -> None:
+    """Only ``distributed``'s log records of ``level`` and above from now on (a logger already
+    quieter stays so)."""
+    for name in [n for n in logging.root.manager.loggerDict if n.startswith("distributed")]:
+        log = logging.getLogger(name)
+        log.setLevel(max(log.level, level))
+
+
+FROM_CACHE = "from the result cache"
+"""The ``message`` of a case's row taken from the result cache (finished before, its row lost)."""
+NO_WORKER_TIMEOUT_S = 300.0
+"""How long a Dask study waits while its scheduler has no worker at all before it stops with a
+one-line error, s (a SLURM job's workers past their walltime: it waited for ever, silently; an
+adaptive cluster may have none for a moment, so not at once)."""
+SCHEDULER_CONNECT_TIMEOUT_S = 20.0
+"""How long connecting to a Dask scheduler (and its handshake) may take, s."""
+
+
+def _check_scheduler(address: str, timeout_s: float) -> None:
+    """Connect to ``address`` and complete Dask's handshake within ``timeout_s``, else a one-line
+    :class:`StudyError`. ``distributed``'s own timeout bounds the TCP connect only: a server that
+    accepts the connection but is no Dask scheduler (its dashboard's HTTP port 8787, a proxy) never
+    answers the handshake and ``Client(address)`` waits for ever (dask/distributed#8071), or it
+    answers bytes Dask reads as a frame of exabytes (a ``MemoryError``)."""
+    import asyncio
+    from concurrent.futures import ThreadPoolExecutor
+
+    from distributed.comm import connect
+
+    async def probe() -> None:
+        # (connect retries a refused or unreachable address for timeout_s itself: an OSError saying so)
+        comm = await asyncio.wait_for(connect(address, timeout=timeout_s), timeout_s + 2.0)
+        await comm.close()
+
+    where = f"the Dask scheduler {address!r}"
+    try:
+        with ThreadPoolExecutor(1) as tp:  # its own event loop (a caller may be inside one)
+            tp.submit(asyncio.run, probe()).result()
+    except ValueError as exc:  # a malformed address: unknown scheme, no port
+        raise StudyError(f"cannot connect to {where}: {' '.join(str(exc).split())} "
+                         "(an address is tcp://HOST:PORT)") from None
+    except TimeoutError:
+        raise StudyError(f"cannot connect to {where}: no Dask handshake within {timeout_s + 2.0:g} s "
+                         "(is it a Dask scheduler's port? the dashboard's, 8787, is not)") from None
+    except OSError as exc:
+        raise StudyError(f"cannot connect to {where}: {' '.join(str(exc).split())}") from None
+    except Exception as exc:  # whatever a server that is not Dask's makes the reader raise
+        raise StudyError(f"cannot connect to {where}: it does not answer as a Dask scheduler "
+                         f"({type(exc).__name__})") from None
+
+
 class DaskExecutor:
     """A ``distributed.Client``: one slot per worker; a chain prefers its worker but may move."""
 
     name = "dask"
 
-    def __init__(self, scheduler: str | None = None, workers: int | None = None, connect_timeout_s: float = 20.0):
+    def __init__(self, scheduler: str | None = None, workers: int | None = None,
+                 connect_timeout_s: float = SCHEDULER_CONNECT_TIMEOUT_S,
+                 no_worker_timeout_s: float = NO_WORKER_TIMEOUT_S):
+        self.no_worker_timeout_s = float(no_worker_timeout_s)
+        self._no_workers_since: float | None = None
         try:
             from distributed import Client, LocalCluster
         except ImportError:
             raise StudyError("the dask executor needs the 'distributed' package: pip install 'torquelab[dask]'") from None
         self._cluster = None
+        if scheduler:
+            _check_scheduler(scheduler, connect_timeout_s)
         try:
             if scheduler:
                 self.client = Client(scheduler, timeout=connect_timeout_s)
@@ -425,8 +495,8 @@ class DaskExecutor:
                 self._cluster = LocalCluster(n_workers=max(1, int(workers or os.cpu_count() or 1)), threads_per_worker=1,
                                              processes=True, host="127.0.0.1", dashboard_address=None)
                 self.client = Client(self._cluster)
-        except OSError as exc:
-            raise StudyError(f"cannot connect to the Dask scheduler {scheduler!r}: {exc}") from None
+        except (OSError, ValueError) as exc:
+            raise StudyError(f"cannot connect to the Dask scheduler {scheduler!r}: {' '.join(str(exc).split())}") from None
         t_end = time.monotonic() + connect_timeout_s
         while not self.client.scheduler_info().get("workers") and time.monotonic() < t_end:
             time.sleep(0.2)
@@ -450,7 +520,30 @@ class DaskExecutor:
                 wait(list(futures), timeout=timeout_s, return_when="FIRST_COMPLETED")
             except TimeoutError:  # nothing finished within the timeout: report none
                 pass
-        return {f for f in futures if f.done()}
+            except CancelledError:
+                if self.client.status == "running":
+                    raise
+                # the scheduler is gone: the client cancelled every future ("scheduler-connection-lost")
+                # and reconnects; its logged tracebacks (and the cancelled reconnect's at close) go too
+                _quiet_distributed(logging.CRITICAL)
+                raise StudyError(f"lost the connection to the Dask scheduler {self.scheduler!r}; the finished "
+                                 "cases keep their rows: rerun the same command to resume") from None
+        done = {f for f in futures if f.done()}
+        if futures and not done:
+            self._check_workers()
+        return done
+
+    def _check_workers(self) -> None:
+        """Stop (StudyError) once the scheduler has had no worker for :attr:`no_worker_timeout_s`."""
+        now = time.monotonic()
+        if self.client.scheduler_info().get("workers"):
+            self._no_workers_since = None
+        elif self._no_workers_since is None:
+            self._no_workers_since = now
+        elif now - self._no_workers_since > self.no_worker_timeout_s:
+            raise StudyError(f"the Dask scheduler {self.scheduler!r} has had no worker for "
+                             f"{self.no_worker_timeout_s:g} s; the finished cases keep their rows: start workers "
+                             "and rerun the same command to resume")
 
     def restart(self, slot: int) -> None:
         pass  # the scheduler reruns a task of a dead worker elsewhere
@@ -462,10 +555,7 @@ class DaskExecutor:
         """Stop the running cases: the worker processes of a ``LocalCluster`` of this executor are
         killed; on another scheduler ``futures`` are cancelled (a remote worker finishes its running
         case, whose row is dropped)."""
-        import logging
-
-        for name in [n for n in logging.root.manager.loggerDict if n.startswith("distributed")]:
-            logging.getLogger(name).setLevel(logging.ERROR)  # the lost workers and tasks are expected now
+        _quiet_distributed(logging.ERROR)  # the lost workers and tasks are expected now
         if self._cluster is not None:  # our own workers: killed first (a cancel would only log from them)
             for nanny in list(getattr(self._cluster, "workers", {}).values()):
                 proc = getattr(getattr(nanny, "process", None), "process", None)  # the nanny's AsyncProcess
@@ -493,8 +583,10 @@ class DaskExecutor:
         return f"dask at {self.scheduler} ({self.n_slots} workers)"
 
 
-def make_executor(executor: str = "pool", workers: int | None = None, scheduler: str | None = None):
-    """An executor by name (``scheduler`` implies ``dask``)."""
+def make_executor(executor: str = "pool", workers: int | None = None, scheduler: str | None = None,
+                  no_worker_timeout_s: float = NO_WORKER_TIMEOUT_S):
+    """An executor by name (``scheduler`` implies ``dask``; ``no_worker_timeout_s``: Dask's, see
+    :data:`NO_WORKER_TIMEOUT_S`)."""
     if scheduler:
         executor = "dask"
     if executor not in EXECUTORS:
@@ -505,7 +597,7 @@ def make_executor(executor: str = "pool", workers: int | None = None, scheduler:
         return SerialExecutor()
     if executor == "pool":
         return PoolExecutor(workers)
-    return DaskExecutor(scheduler, workers)
+    return DaskExecutor(scheduler, workers, no_worker_timeout_s=no_worker_timeout_s)
 
 
 # -----------------------------------------------------------------------------------------
@@ -593,16 +685,22 @@ def chains(study: Study, cases: list[Case]) -> list[list[Case]]:
 
 
 def _prepare_directory(study: Study, out: Path) -> None:
+    if out.exists() and not out.is_dir():  # mkdir said only 'File exists: /dev/null'
+        raise StudyError(f"{out}: is a {'file' if out.is_file() else 'special file'}, not a study directory")
     out.mkdir(parents=True, exist_ok=True)
     meta = out / STUDY_NAME
     desc = study.to_dict()
     if meta.exists():
         try:
             old = json.loads(meta.read_text(encoding="utf-8"))
-        except (OSError, json.JSONDecodeError, UnicodeDecodeError):
+            if not isinstance(old, dict):
+                raise ValueError("not a JSON object")
+        except (OSError, ValueError, RecursionError):  # JSONDecodeError, UnicodeDecodeError, 4300+ digits
             raise StudyError(f"{meta}: unreadable; use a new --out") from None
         if old.get("study") != json.loads(json.dumps(desc, default=str)):
-            raise StudyError(f"{out} holds another study ({old.get('study', {}).get('name')!r}); use a new --out")
+            other = old.get("study")
+            raise StudyError(f"{out} holds another study ({other.get('name') if isinstance(other, dict) else other!r}); "
+                             "use a new --out")
         return
     tmp = meta.with_name(f".{meta.name}.{os.getpid()}.tmp")
     try:
@@ -613,10 +711,63 @@ def _prepare_directory(study: Study, out: Path) -> None:
         raise
 
 
+LOCK_NAME = ".study.lock"
+"""The study directory's lock file: one :func:`run_study` writes to a directory at a time."""
+
+
+@contextlib.contextmanager
+def _directory_lock(out: Path):
+    """Hold an exclusive lock on ``out``'s :data:`LOCK_NAME` (non-blocking: a second run into the
+    same directory is refused at once). A directory made here and left holding only the lock
+    (nothing ran: a bad study, a scheduler that cannot be reached) is removed again. A path that is
+    a file is left to :func:`_prepare_directory`'s message."""
+    if out.exists() and not out.is_dir():
+        yield
+        return
+    made = [d for d in (out, *out.parents) if not d.exists()]  # (deepest first)
+    out.mkdir(parents=True, exist_ok=True)
+    fd = os.open(out / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise StudyError(f"{out}: another `torquelab study run` is writing to this directory; wait for it "
+                             "to end (a rerun then resumes) or use another --out") from None
+        yield
+    finally:
+        os.close(fd)
+        if made and {p.name for p in out.iterdir()} == {LOCK_NAME}:
+            with contextlib.suppress(OSError):
+                (out / LOCK_NAME).unlink()
+                for d in made:
+                    d.rmdir()
+
+
 def run_study(study: Study, out: str | os.PathLike, *, executor: str = "pool", workers: int | None = None,
               scheduler: str | None = None, retry_failed: bool = False, max_case_wall_s: float | None = None,
               progress: Callable[[StudyProgress], None] | None = None, executor_obj=None,
-              cancel: threading.Event | None = None, case_progress: Callable[[Any], None] | None = None) -> StudyResult:
+              cancel: threading.Event | None = None, case_progress: Callable[[Any], None] | None = None,
+              no_worker_timeout_s: float = NO_WORKER_TIMEOUT_S) -> StudyResult:
+    """Run every case of ``study`` not yet in ``out/results.csv`` (:func:`_run_study`), holding
+    the directory's lock: a second run into the same directory at the same time is refused (two
+    ran every case each, and one's end-of-run rewrite of the table could drop a row the other
+    appended meanwhile). Parameters, returns and raises: :func:`_run_study`."""
+    root = Path(out)
+    if executor_obj is None and scheduler:
+        # before the directory is made: a scheduler that cannot be reached leaves nothing behind
+        _check_scheduler(scheduler, SCHEDULER_CONNECT_TIMEOUT_S)
+    with _directory_lock(root):
+        return _run_study(study, root, executor=executor, workers=workers, scheduler=scheduler,
+                          retry_failed=retry_failed, max_case_wall_s=max_case_wall_s, progress=progress,
+                          executor_obj=executor_obj, cancel=cancel, case_progress=case_progress,
+                          no_worker_timeout_s=no_worker_timeout_s)
+
+
+def _run_study(study: Study, out: str | os.PathLike, *, executor: str = "pool", workers: int | None = None,
+               scheduler: str | None = None, retry_failed: bool = False, max_case_wall_s: float | None = None,
+               progress: Callable[[StudyProgress], None] | None = None, executor_obj=None,
+               cancel: threading.Event | None = None, case_progress: Callable[[Any], None] | None = None,
+               no_worker_timeout_s: float = NO_WORKER_TIMEOUT_S) -> StudyResult:
     """Run every case of ``study`` not yet in ``out/results.csv`` and write one row per case.
 
     Parameters
@@ -626,11 +777,15 @@ def run_study(study: Study, out: str | os.PathLike, *, executor: str = "pool", w
     out : path
         The study directory; a rerun with the same study resumes there.
     executor, workers, scheduler
-        See :data:`EXECUTORS`; ``scheduler`` (``tcp://HOST:PORT``) selects Dask.
+        See :data:`EXECUTORS`; ``scheduler`` (``tcp://HOST:PORT``) selects Dask. A pool or a
+        LocalCluster starts at most one worker per case to run.
     retry_failed : bool
         Run again the cases whose row is a failure (otherwise they are skipped too).
     max_case_wall_s : float, optional
         Wall-time limit of each solve (status ``timeout``).
+    no_worker_timeout_s : float
+        Dask: stop with a :class:`StudyError` once the scheduler has had no worker this long
+        (:data:`NO_WORKER_TIMEOUT_S`).
     progress : callable, optional
         Called with a :class:`StudyProgress` after each case.
     executor_obj : optional
@@ -673,7 +828,10 @@ def run_study(study: Study, out: str | os.PathLike, *, executor: str = "pool", w
     if own and executor == "serial" and not scheduler:
         ex = SerialExecutor(progress=case_progress, cancel=cancel)
     else:
-        ex = make_executor(executor, workers, scheduler) if own else executor_obj
+        if own and not scheduler and (workers is None or (type(workers) is int and workers >= 1)):
+            # no more worker processes than cases to run (each one imports the solver, ~100 MB)
+            workers = min(workers or os.cpu_count() or 1, max(1, todo))
+        ex = make_executor(executor, workers, scheduler, no_worker_timeout_s) if own else executor_obj
     slot_chain: dict[int, list[Case] | None] = {s: None for s in range(ex.n_slots)}
     slot_warm: dict[int, tuple[int, str] | None] = {s: None for s in range(ex.n_slots)}
     running: dict[Any, tuple[int, Case, dict, int]] = {}
@@ -762,7 +920,8 @@ def run_study(study: Study, out: str | os.PathLike, *, executor: str = "pool", w
                 have[case.index] = row
                 n_run += 1
                 n_done += 1
-                iterations += int(row.get("iterations") or 0)
+                if row.get("message") != FROM_CACHE:  # (a case taken from the result cache ran no iteration now)
+                    iterations += int(row.get("iterations") or 0)
                 if not row.get("ok"):
                     n_failed += 1
                 elif row.get("trajectory"):

@@ -381,6 +381,10 @@ def load_study(path: str | Path) -> Study:
         raise StudyError(f"{p}: no such study file") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise StudyError(f"{p}: cannot read ({exc})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise StudyError(f"{p}: invalid TOML ({exc})") from None
+    except StudyError:
+        raise
+    except ValueError as exc:  # TOMLDecodeError, an integer of more than 4300 digits
+        raise StudyError(f"{p}: invalid TOML ({str(exc).split(';')[0]})") from None
+    except RecursionError:
+        raise StudyError(f"{p}: invalid TOML (nested too deeply)") from None
     return study_from_dict(data, source=str(p))

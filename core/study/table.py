@@ -187,13 +187,18 @@ def _read(path: Path) -> tuple[list[dict[str, Any]], list[str], bool]:
         header = next(reader)
     except StopIteration:
         raise TableError(f"{path}: empty, not a results table") from None
+    except csv.Error as exc:  # a field over csv's 131072 characters, a NUL
+        raise TableError(f"{path}: not a study results table ({exc})") from None
     if not header or header[0] != "case":
         raise TableError(f"{path}: not a study results table (first column {header[:1]!r})")
     rows = []
-    for n, rec in enumerate(reader, start=2):
-        if len(rec) != len(header):
-            raise TableError(f"{path}: line {n} has {len(rec)} fields, the header {len(header)}")
-        rows.append({c: _parse(c, t) for c, t in zip(header, rec)})
+    try:
+        for n, rec in enumerate(reader, start=2):
+            if len(rec) != len(header):
+                raise TableError(f"{path}: line {n} has {len(rec)} fields, the header {len(header)}")
+            rows.append({c: _parse(c, t) for c, t in zip(header, rec)})
+    except csv.Error as exc:
+        raise TableError(f"{path}: line {reader.line_num}: {exc}") from None
     upgraded = _upgrade(header, rows)
     if upgraded is not None:
         header, rows = upgraded

@@ -186,6 +186,8 @@ def read_geojson_lonlat(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray
         doc = json.loads(text)
     except json.JSONDecodeError as exc:
         raise TrackError(f"{path}: invalid JSON (line {exc.lineno}: {exc.msg})") from None
+    except ValueError as exc:  # an integer of more than 4300 digits (sys.get_int_max_str_digits)
+        raise TrackError(f"{path}: invalid JSON ({str(exc).split(';')[0]})") from None
     except RecursionError:
         raise TrackError(f"{path}: JSON nested too deeply") from None
 

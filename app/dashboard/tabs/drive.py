@@ -26,7 +26,8 @@ def follow_info(run: Run) -> str | None:
     fol = ex.get("follow")
     if not fol:
         return None
-    head = f"**{esc(str(ex.get('outcome', '')))}**"
+    o = run.outcome   # 'left the road (CoG 0.9 m beyond the road edge at s = 95.5 m, ...)', not the token 'left_road'
+    head = f"**{esc(o.label)}**" + (f" ({esc(o.detail)})" if o.detail and not o.completed else "")
     if fol.get("gap_s") is not None:
         t_opt = fol.get("optimum_time_s")
         # the optimum's time over the distance the run drove: an open run ends 0.5 m before the

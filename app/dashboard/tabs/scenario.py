@@ -94,11 +94,11 @@ class ScenarioTab(Tab):
                                              disabled=True, hint="closed loop: 4WIM+4WS sliding mode, or front steer "
                                                                  "only from a pure-pursuit driver (driver-2ws)")
         self.w_fault = gui.add_text("Motor fault", initial_value="", disabled=True,
-                                    hint="closed loop: WHEEL:KIND@T_S, e.g. rl:lost@2, fr:derated:0.5@1, rr:stuck:300@1 "
-                                         "(allocator told 0.05 s later); empty: none")
+                                    hint="closed loop: WHEEL:KIND@T_S, e.g. rl:lost@2, fr:derated:0.5@1 (Limits motors), "
+                                         "rr:stuck:300@1 (allocator told 0.05 s later); empty: none")
         self.f_v0 = CheckedNumber(gui, "Entry speed [km/h]", 100.0, *V0_RANGE_KMH, 5.0, "km/h",
                                   on_change=self._field_fixed)
-        self.f_mu = CheckedNumber(gui, "Friction μ", 1.0, *MU_RANGE, 0.05, "", slider=True, on_change=self._field_fixed)
+        self.f_mu = CheckedNumber(gui, "Friction μ", 1.0, *MU_RANGE, 0.05, "", on_change=self._field_fixed)
         self.f_ds = CheckedNumber(gui, "Step ds [m]", 5.0, *DS_RANGE_M, 0.5, "m", on_change=self._field_fixed,
                                   hint="grid step of the minimum-time problem")
         self.w_limits = gui.add_dropdown("Limits", LIMITS, initial_value="friction",
