@@ -307,6 +307,23 @@ def positive_float(text: str) -> float:
     return v
 
 
+MU_MAX = 2.0
+"""Largest peak friction coefficient ``--mu`` takes: :data:`core.params.MU_MAX` (a copy: core.params
+imports casadi, and the command modules are imported for ``--help``; tests/test_cli.py holds them equal)."""
+MU_HELP = f"0 < mu <= {MU_MAX:g}"
+"""The range of a friction option in its ``--help`` text."""
+
+
+def friction_coefficient(text: str) -> float:
+    """argparse type: a peak friction coefficient, a finite number in (0, :data:`MU_MAX`] (refused
+    as a usage error, like any option value out of its range: mu 3 was refused only by the
+    scenario, as a failed run, exit 1, while mu 0 was a usage error, exit 2)."""
+    v = _number(text, float)
+    if not 0 < v <= MU_MAX:
+        raise argparse.ArgumentTypeError(f"must lie in (0, {MU_MAX:g}], got {text!r}")
+    return v
+
+
 def nonnegative_float(text: str) -> float:
     """argparse type: a finite number >= 0."""
     v = _number(text, float)

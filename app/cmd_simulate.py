@@ -76,9 +76,10 @@ def register(subparsers) -> None:
     p.add_argument("--accel-max-g", type=cliutil.positive_float, default=None, metavar="G",
                    help=f"acceleration radius of the point-mass profile, g (default: {ACCEL_MAX_G_DEFAULT:g}; "
                         "only with --speed-profile point-mass)")
-    p.add_argument("--mu", type=cliutil.positive_float, help="true road friction (default: 1, or the followed run's)")
-    p.add_argument("--mu-estimate", type=cliutil.positive_float,
-                   help="the controller's friction estimate (default: the true value)")
+    p.add_argument("--mu", type=cliutil.friction_coefficient, metavar="MU",
+                   help=f"true road friction, {cliutil.MU_HELP} (default: 1, or the followed run's)")
+    p.add_argument("--mu-estimate", type=cliutil.friction_coefficient, metavar="MU",
+                   help=f"the controller's friction estimate, {cliutil.MU_HELP} (default: the true value)")
     p.add_argument("--policy", choices=("zero-slip", "zero-yaw", "follow-beta"),
                    help="side-slip policy of the reference (default: zero-slip; with --follow: follow-beta, "
                         "the run's own side slip)")

@@ -103,7 +103,8 @@ def add_scenario_arguments(parser) -> None:
                              "limits apply as well (default: %(default)s)")
     parser.add_argument("--vehicle", default="mintime2014", metavar="NAME|TOML",
                         help="vehicle preset or TOML file (default: %(default)s)")
-    parser.add_argument("--mu", type=cliutil.positive_float, help="peak friction coefficient (default: the vehicle's)")
+    parser.add_argument("--mu", type=cliutil.friction_coefficient, metavar="MU",
+                        help=f"peak friction coefficient, {cliutil.MU_HELP} (default: the vehicle's)")
     lap = parser.add_mutually_exclusive_group()
     lap.add_argument("--closed", dest="closed", action="store_const", const=True,
                      help="periodic lap (default for closed tracks)")

@@ -46,7 +46,7 @@ from .allocation.rear import POWERTRAIN_REAR_STEER
 from .control import PathFollowingReference, ReferenceOptions, SlidingModeController, SpeedProfile, point_mass_profile
 from .control.follow import RoadCheck, build_reference, check_speed_scale, load_run, scenario_defaults
 from .layout import VectorLayout
-from .params import VehicleParams, load_vehicle
+from .params import MU_MAX, VehicleParams, load_vehicle
 from .samples import trajectory_samples
 from .track import Track, dlc_layout, load_track
 from .trajectory import SolverStats, Trajectory
@@ -174,8 +174,8 @@ class ClosedLoopScenario:
                      "body_front_m", "body_rear_m", "body_width_m"):
             pos(name)
         for name in ("mu_true", "mu_estimate"):
-            if getattr(self, name) > 2:
-                raise ClosedLoopError(f"{name} must not exceed 2, got {getattr(self, name):g}")
+            if getattr(self, name) > MU_MAX:
+                raise ClosedLoopError(f"{name} must not exceed {MU_MAX:g}, got {getattr(self, name):g}")
         if self.speed_profile not in ("constant", "point-mass"):
             raise ClosedLoopError(f"speed_profile must be 'constant' or 'point-mass', got {self.speed_profile!r}")
         if self.limits not in ("motors", "friction"):

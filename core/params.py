@@ -26,6 +26,10 @@ from .validation import check_number
 VEHICLES_DIR = ASSETS_DIR / "vehicles"
 MAX_VEHICLE_FILE_BYTES = 1 << 20
 """Largest vehicle TOML :func:`load_vehicle` reads (a real one is about 1 kB)."""
+MU_MAX = 2.0
+"""Largest peak friction coefficient accepted anywhere, [-]: a vehicle's ``mu_max``, a minimum-time
+scenario's ``mu``, the closed loop's true and estimated friction and the CLI's ``--mu`` all lie in
+(0, MU_MAX] (racing slicks on dry asphalt reach about 1.8; ``app.cliutil.MU_MAX`` is the CLI's copy)."""
 
 
 class ParameterError(ValueError):
@@ -135,8 +139,8 @@ class VehicleParams:
         for name in ("rolling_resistance", "drag_coeff_x", "drag_coeff_y"):
             if getattr(self, name) < 0:
                 raise ParameterError(f"{name} must be non-negative, got {getattr(self, name)!r}")
-        if not 0 < self.mu_max <= 2:
-            raise ParameterError(f"mu_max must lie in (0, 2], got {self.mu_max!r}")
+        if not 0 < self.mu_max <= MU_MAX:
+            raise ParameterError(f"mu_max must lie in (0, {MU_MAX:g}], got {self.mu_max!r}")
         if self.max_steer_rad >= math.pi / 2:
             raise ParameterError(f"max_steer_rad must be below pi/2, got {self.max_steer_rad!r}")
         if self.energy is not None and not isinstance(self.energy, EnergyParams):

@@ -92,6 +92,26 @@ def test_help_does_not_import_heavy_modules():
     assert res.stdout.strip() == "[]"
 
 
+def test_the_clis_friction_range_is_the_cores():
+    """--mu is checked while parsing against a copy of core.params.MU_MAX (the command modules do not
+    import casadi): the copy is the value the vehicle, the scenario and the closed loop refuse above."""
+    from core.closedloop import ClosedLoopError, ClosedLoopScenario
+    from core.mintime import MinTimeError, Scenario
+    from core.params import MU_MAX, ParameterError, VehicleParams
+
+    assert cliutil.MU_MAX == MU_MAX
+    assert cliutil.friction_coefficient(str(MU_MAX)) == MU_MAX
+    above = float(np.nextafter(MU_MAX, 3.0))
+    with pytest.raises(Exception, match=r"must lie in \(0, 2\], got"):
+        cliutil.friction_coefficient(repr(above))
+    Scenario(track="hairpin", mu=MU_MAX)
+    for make, err in ((lambda: Scenario(track="hairpin", mu=above), MinTimeError),
+                      (lambda: VehicleParams(mu_max=above), ParameterError),
+                      (lambda: ClosedLoopScenario(mu_true=above), ClosedLoopError)):
+        with pytest.raises(err):
+            make()
+
+
 def test_version():
     res = torquelab("--version")
     assert res.returncode == 0 and res.stdout.startswith("torquelab ")

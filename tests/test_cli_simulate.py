@@ -33,14 +33,26 @@ def test_simulate_dlc_json_and_saved_run(tmp_path):
     (("--track", "nowhere"), "nowhere"),
     # the value and the wheel named (were "mu_true and mu_estimate must not exceed 2", "at most one fault per
     # wheel"; found by a user walkthrough)
-    (("--mu", "3"), "mu_true must not exceed 2, got 3"),
-    (("--mu-estimate", "2.5"), "mu_estimate must not exceed 2, got 2.5"),
 ])
 def test_simulate_bad_input_is_one_line(args, needle):
     r = _run("simulate", *args)
     assert r.returncode == 1
     lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("torquelab: error:") and needle in lines[0], r.stderr
+
+
+@pytest.mark.parametrize("args, needle", [
+    # (were refused by the scenario, exit 1, as "mu_true must not exceed 2", while --mu 0 was a usage
+    # error without the range; found by a user walkthrough)
+    (("--mu", "3"), "argument --mu: must lie in (0, 2], got '3'"),
+    (("--mu-estimate", "2.5"), "argument --mu-estimate: must lie in (0, 2], got '2.5'"),
+    (("--mu", "0"), "argument --mu: must lie in (0, 2], got '0'"),
+])
+def test_simulate_friction_outside_its_range_is_a_usage_error(args, needle):
+    r = _run("simulate", *args, "--json")
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines()[-1] == f"torquelab simulate: error: {needle}", r.stderr
+    assert json.loads(r.stdout.strip().splitlines()[-1]) == {"ok": False, "status": "usage", "error": needle}
 
 
 def test_simulate_usage_error_exits_2():

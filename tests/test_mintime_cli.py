@@ -91,7 +91,6 @@ def _bad_files(tmp: Path) -> dict[str, Path]:
     ("toml_value", ["--track", "hairpin", "--vehicle", "{toml_value}"], "mass_kg must be positive"),
     ("toml_key", ["--track", "hairpin", "--vehicle", "{toml_key}"], "wingspan_m"),
     ("npz", ["--track", "hairpin", "--warm-start", "{npz}"], "not a trajectory"),
-    ("mu", ["--track", "hairpin", "--mu", "5"], "mu"),
     ("short_track", ["--track", "hairpin", "--ds", "150"], "shorter than two steps"),
     ("fine_grid", ["--track", "hairpin", "--ds", "0.0001"], "more than 20000"),
     ("run_in", ["--track", "monaco-last900", "--v0-kmh", "free", "--run-in-m", "1e7"], "longer than the rest"),
@@ -108,6 +107,32 @@ def test_bad_files_and_impossible_parameters_are_one_line_errors(case, argv, nee
     assert len(lines) == 1 and lines[0].startswith("torquelab: error: ") and needle in lines[0], r.stderr
     assert not out.exists() and not out.with_suffix(".json").exists()
     assert not list(tmp_path.glob("*.tmp*")) and not list(tmp_path.glob(".*"))
+
+
+@pytest.mark.parametrize("command", ["solve", "record"])
+@pytest.mark.parametrize("mu", ["3", "2.0001", "0", "-1"])
+def test_mu_outside_its_range_is_a_usage_error_naming_the_range(command, mu, tmp_path):
+    """'--mu 3' was refused by the scenario as a failed run (exit 1, "status": "error", the message
+    naming 'mu', not the option) while '--mu 0' was a usage error (exit 2) whose message gave no range:
+    both are refused while parsing now, naming the option and (0, 2], before any track is loaded."""
+    argv = ["--track", "hairpin", "--mu", mu, "--json"] + (["-o", str(tmp_path / "x.rrd")] if command == "record" else [])
+    env = {**os.environ, "TORQUELAB_CACHE": str(tmp_path / "cache")}
+    r = subprocess.run([sys.executable, "-m", "app.cli", command, *argv], capture_output=True, text=True,
+                       timeout=120, cwd=ROOT, env=env)
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    msg = f"argument --mu: must lie in (0, 2], got '{mu}'"
+    assert r.stderr.strip().splitlines()[-1] == f"torquelab {command}: error: {msg}", r.stderr
+    doc = json.loads(r.stdout.strip().splitlines()[-1])
+    assert doc == {"ok": False, "status": "usage", "error": msg}
+    assert not (tmp_path / "cache").exists() and not (tmp_path / "x.rrd").exists()
+
+
+def test_mu_at_the_top_of_its_range_solves(tmp_path):
+    """The largest legal friction (2) is a solve like any other, not a refusal or a failure."""
+    r = solve_cli("--track", "hairpin", "--mu", "2", "--json", tmp_path=tmp_path)
+    doc = json.loads(r.stdout.strip().splitlines()[-1])
+    assert r.returncode == 0 and doc["ok"] and doc["status"] == "solved", r.stderr
+    assert doc["max_friction_use"] == pytest.approx(1.0, abs=1e-3)
 
 
 def test_infeasible_solve_writes_no_out_file(tmp_path):

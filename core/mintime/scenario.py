@@ -14,7 +14,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from core.params import VehicleParams, load_vehicle
+from core.params import MU_MAX, VehicleParams, load_vehicle
 from core.powertrain import LIMIT_SETS, POWERTRAINS, Powertrain, get_powertrain
 from core.track import Track, load_track
 from core.validation import check_positive, is_number, is_positive
@@ -184,8 +184,8 @@ class Scenario:
             raise MinTimeError(f"ds_m must be a positive number, got {self.ds_m!r}")
         if self.v0_kmh is not None and not (is_number(self.v0_kmh) and 3.6 <= self.v0_kmh <= 500):
             raise MinTimeError(f"v0_kmh must lie in [3.6, 500] km/h or be None, got {self.v0_kmh!r}")
-        if self.mu is not None and not (is_number(self.mu) and 0 < self.mu <= 2):
-            raise MinTimeError(f"mu must lie in (0, 2], got {self.mu!r}")
+        if self.mu is not None and not (is_number(self.mu) and 0 < self.mu <= MU_MAX):
+            raise MinTimeError(f"mu must lie in (0, {MU_MAX:g}], got {self.mu!r}")
         if self.end not in ("free", "centre"):
             raise MinTimeError(f"unknown end condition {self.end!r}; choose free or centre")
         if not (is_number(self.run_in_m) and self.run_in_m >= 0):
