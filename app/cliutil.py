@@ -314,14 +314,21 @@ MU_HELP = f"0 < mu <= {MU_MAX:g}"
 """The range of a friction option in its ``--help`` text."""
 
 
+def float_in(text: str, lo: float, hi: float, *, lo_open: bool = False, unit: str = "", alternative: str = "") -> float:
+    """For an argparse type: ``text`` as a finite number in [lo, hi] (``(lo, hi]`` with ``lo_open``),
+    else ``ArgumentTypeError("must lie in [LO, HI] UNIT[ or be ALTERNATIVE], got 'TEXT'")``."""
+    v = _number(text, float)
+    if not ((v > lo if lo_open else v >= lo) and v <= hi):
+        rng = f"{'(' if lo_open else '['}{lo:g}, {hi:g}]" + (f" {unit}" if unit else "")
+        raise argparse.ArgumentTypeError(f"must lie in {rng}{f' or be {alternative}' if alternative else ''}, got {text!r}")
+    return v
+
+
 def friction_coefficient(text: str) -> float:
     """argparse type: a peak friction coefficient, a finite number in (0, :data:`MU_MAX`] (refused
     as a usage error, like any option value out of its range: mu 3 was refused only by the
     scenario, as a failed run, exit 1, while mu 0 was a usage error, exit 2)."""
-    v = _number(text, float)
-    if not 0 < v <= MU_MAX:
-        raise argparse.ArgumentTypeError(f"must lie in (0, {MU_MAX:g}], got {text!r}")
-    return v
+    return float_in(text, 0.0, MU_MAX, lo_open=True)
 
 
 def nonnegative_float(text: str) -> float:

@@ -17,7 +17,7 @@ import re
 import sys
 
 from app import cliutil
-from app.cmd_solve import V0_DEFAULT_KMH, refuse_v0_on_lap, v0_from_args
+from app.cmd_solve import V0_DEFAULT_KMH, V0_RANGE_KMH, refuse_v0_on_lap, v0_from_args, v0_speed
 
 FRONT_NAMES = ("optimal", "causal", "axle-diff")
 
@@ -75,8 +75,9 @@ def register(subparsers) -> None:
     p.add_argument("--scheme", default="euler", choices=("euler", "trapezoidal"), help="transcription (default: euler)")
     p.add_argument("--limits", default="motors", choices=("friction", "motors"), help="limit set (default: motors)")
     p.add_argument("--vehicle", default="mintime2014", metavar="NAME|TOML", help="vehicle preset or TOML (default: %(default)s)")
-    p.add_argument("--v0-kmh", type=cliutil.positive_float, default=None, metavar="KMH",
-                   help=f"speed at the start of an open manoeuvre, km/h (default: {V0_DEFAULT_KMH:g}; refused for a closed lap)")
+    p.add_argument("--v0-kmh", type=v0_speed, default=None, metavar="KMH",
+                   help=f"speed at the start of an open manoeuvre, {V0_RANGE_KMH[0]:g}-{V0_RANGE_KMH[1]:g} km/h "
+                        f"(default: {V0_DEFAULT_KMH:g}; refused for a closed lap)")
     p.add_argument("--check", action=argparse.BooleanOptionalAction, default=None,
                    help="also solve each budget from the scenario's own default starts (a plain `torquelab solve`) "
                         "and keep the faster run, the next point's start: the warm-started chain finds local "

@@ -19,14 +19,23 @@ POWERTRAINS = ("4wim-2ws", "4wim-4ws", "axle-diff")
 
 V0_DEFAULT_KMH = 100.0
 """Speed at the start of an open manoeuvre when ``--v0-kmh`` is not given, km/h (Section 5.1)."""
+V0_RANGE_KMH = (3.6, 500.0)
+"""The speeds ``--v0-kmh`` takes, km/h: :data:`core.mintime.scenario.V0_RANGE_KMH` (a copy, as this
+module does not import casadi; tests/test_mintime_cli.py holds them equal)."""
+
+
+def v0_speed(text: str) -> float:
+    """argparse type: a start speed in km/h within :data:`V0_RANGE_KMH`. A speed out of the range is
+    a usage error, like a negative one (1000 was refused by the scenario, as a failed run, exit 1)."""
+    return cliutil.float_in(text, *V0_RANGE_KMH, unit="km/h")
 
 
 def _v0(text: str) -> float | str:
-    """argparse type for --v0-kmh: a speed in km/h, or ``free`` (kept as the word: the option's
+    """argparse type for --v0-kmh: :func:`v0_speed`, or ``free`` (kept as the word: the option's
     default is ``None``, so that a value given on a closed lap, which has no start, is refused)."""
     if text.strip().lower() == "free":
         return "free"
-    return cliutil.positive_float(text)
+    return cliutil.float_in(text, *V0_RANGE_KMH, unit="km/h", alternative="'free'")
 
 
 def v0_from_args(args: argparse.Namespace) -> float | None:
@@ -96,8 +105,8 @@ def add_scenario_arguments(parser) -> None:
     parser.add_argument("--scheme", default="euler", choices=("euler", "trapezoidal"),
                         help="transcription: forward Euler (the paper) or trapezoidal (default: %(default)s)")
     parser.add_argument("--v0-kmh", type=_v0, default=None, metavar="KMH",
-                        help=f"speed at the start of an open manoeuvre, km/h, or 'free' (default: {V0_DEFAULT_KMH:g}; "
-                             "refused for a closed lap)")
+                        help=f"speed at the start of an open manoeuvre, {V0_RANGE_KMH[0]:g}-{V0_RANGE_KMH[1]:g} km/h, "
+                             f"or 'free' (default: {V0_DEFAULT_KMH:g}; refused for a closed lap)")
     parser.add_argument("--limits", default="friction", choices=("friction", "motors"),
                         help="tyres only, or 777 N m / 36 kW per motor too; with the energy model the battery's power "
                              "limits apply as well (default: %(default)s)")

@@ -127,6 +127,26 @@ def test_mu_outside_its_range_is_a_usage_error_naming_the_range(command, mu, tmp
     assert not (tmp_path / "cache").exists() and not (tmp_path / "x.rrd").exists()
 
 
+@pytest.mark.parametrize("command", ["solve", "pareto"])
+@pytest.mark.parametrize("v0", ["1000", "3.5", "-1"])
+def test_v0_outside_its_range_is_a_usage_error_naming_the_range(command, v0, tmp_path):
+    """'--v0-kmh 1000' was refused by the scenario as a failed run (exit 1) while '--v0-kmh -1' was a
+    usage error without the range: both are usage errors now, naming the option and [3.6, 500] km/h."""
+    from app import cmd_solve
+    from core.mintime.scenario import V0_RANGE_KMH
+
+    assert cmd_solve.V0_RANGE_KMH == V0_RANGE_KMH  # the CLI's copy of the scenario's range
+    env = {**os.environ, "TORQUELAB_CACHE": str(tmp_path / "cache")}
+    r = subprocess.run([sys.executable, "-m", "app.cli", command, "--track", "hairpin", "--v0-kmh", v0, "--json"],
+                       capture_output=True, text=True, timeout=120, cwd=ROOT, env=env)
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    alt = " or be 'free'" if command == "solve" else ""
+    msg = f"argument --v0-kmh: must lie in [3.6, 500] km/h{alt}, got '{v0}'"
+    assert r.stderr.strip().splitlines()[-1] == f"torquelab {command}: error: {msg}", r.stderr
+    assert json.loads(r.stdout.strip().splitlines()[-1]) == {"ok": False, "status": "usage", "error": msg}
+    assert not (tmp_path / "cache").exists()
+
+
 def test_mu_at_the_top_of_its_range_solves(tmp_path):
     """The largest legal friction (2) is a solve like any other, not a refusal or a failure."""
     r = solve_cli("--track", "hairpin", "--mu", "2", "--json", tmp_path=tmp_path)

@@ -31,6 +31,9 @@ SCHEMES = ("euler", "trapezoidal")
 """``euler``: forward Euler as in the paper (Section 3.3); ``trapezoidal``: second order."""
 SUPPORTED_POWERTRAINS = ("4wim-2ws", "4wim-4ws", "axle-diff")
 """Powertrains of mintime Remark 5.1 that the minimum-time problem accepts."""
+V0_RANGE_KMH = (3.6, 500.0)
+"""The start speeds :attr:`Scenario.v0_kmh` takes, km/h (inclusive; ``app.cmd_solve.V0_RANGE_KMH`` is
+the CLI's copy)."""
 CAUSAL_STARTS = ("from-optimal", "from-guess", "continuation")
 """Starts of the causal problem (:attr:`SolveOptions.causal_starts`)."""
 
@@ -182,8 +185,9 @@ class Scenario:
             raise MinTimeError(f"unknown scheme {self.scheme!r}; choose one of: {', '.join(SCHEMES)}")
         if not is_positive(self.ds_m):
             raise MinTimeError(f"ds_m must be a positive number, got {self.ds_m!r}")
-        if self.v0_kmh is not None and not (is_number(self.v0_kmh) and 3.6 <= self.v0_kmh <= 500):
-            raise MinTimeError(f"v0_kmh must lie in [3.6, 500] km/h or be None, got {self.v0_kmh!r}")
+        lo, hi = V0_RANGE_KMH
+        if self.v0_kmh is not None and not (is_number(self.v0_kmh) and lo <= self.v0_kmh <= hi):
+            raise MinTimeError(f"v0_kmh must lie in [{lo:g}, {hi:g}] km/h or be None, got {self.v0_kmh!r}")
         if self.mu is not None and not (is_number(self.mu) and 0 < self.mu <= MU_MAX):
             raise MinTimeError(f"mu must lie in (0, {MU_MAX:g}], got {self.mu!r}")
         if self.end not in ("free", "centre"):
