@@ -146,16 +146,57 @@ def test_a_solve_with_compiled_functions_is_the_interpreted_solve(monkeypatch, e
     assert len(list(compiled.compiled_dir().glob("*.so"))) >= 3  # path and step: jac, grad, hess
 
 
-def test_a_bad_setting_fails_the_solve_with_its_name_and_caches_nothing(monkeypatch, tmp_path):
+def test_a_bad_setting_is_refused_before_any_solve_and_caches_nothing(monkeypatch, tmp_path):
+    """TORQUELAB_COMPILE=fast was read only when the first NLP was built: every start ended 'failed'
+    and the run was reported as a failed solve ("solve of ... ended failed: building the NLP
+    failed: ..."). It is bad input, refused with the problem's other checks, before anything runs."""
     from core.mintime import solve
 
     monkeypatch.setenv("TORQUELAB_CACHE", str(tmp_path / "results"))
+    clear_transcription_cache()
+    sc = Scenario(track="hairpin", ds_m=5.0)
     monkeypatch.setenv(compiled.ENV, "fast")
+    for attempt in (lambda: MinTimeProblem(sc), lambda: solve(sc)):
+        with pytest.raises(compiled.CompileSettingError, match=r"^TORQUELAB_COMPILE='fast': use auto, on or off$"):
+            attempt()
+    # set after the problem was made: still the setting's error, not a failed start
+    monkeypatch.setenv(compiled.ENV, "off")
+    prob = MinTimeProblem(sc)
+    monkeypatch.setenv(compiled.ENV, "fast")
+    with pytest.raises(compiled.CompileSettingError, match="TORQUELAB_COMPILE='fast'"):
+        prob.solve()
     clear_transcription_cache()
-    t = solve(Scenario(track="hairpin", ds_m=5.0))
-    clear_transcription_cache()
-    assert t.stats.status == "failed" and "TORQUELAB_COMPILE='fast': use auto, on or off" in t.stats.message
     assert not (tmp_path / "results").exists() or not list((tmp_path / "results").glob("mintime-*"))
+
+
+def test_a_bad_setting_is_a_one_line_cli_error_naming_the_variable(tmp_path):
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "TORQUELAB_CACHE": str(tmp_path / "cache"), compiled.ENV: "fast"}
+    out = tmp_path / "run.npz"
+    r = subprocess.run([sys.executable, "-m", "app.cli", "solve", "--track", "hairpin", "--json", "--out", str(out)],
+                       capture_output=True, text=True, timeout=120, cwd=root, env=env)
+    msg = "TORQUELAB_COMPILE='fast': use auto, on or off"
+    assert r.returncode == 1 and r.stderr.strip().splitlines() == [f"torquelab: error: {msg}"], r.stderr
+    assert json.loads(r.stdout.strip().splitlines()[-1]) == {"ok": False, "status": "error", "error": msg}
+    assert not out.exists() and not (tmp_path / "cache").exists()
+
+
+def test_a_bad_setting_stops_a_study_before_its_directory_is_made(monkeypatch, tmp_path):
+    """(each case's solve refused it: the study wrote a directory of error rows, one per case)"""
+    from core.study.run import run_study
+    from core.study.spec import study_from_dict
+
+    study = study_from_dict({"base": {"track": "hairpin", "ds_m": 10.0}, "axes": {"mu": [0.8, 1.0]}})
+    monkeypatch.setenv(compiled.ENV, "fast")
+    with pytest.raises(compiled.CompileSettingError, match="TORQUELAB_COMPILE='fast'"):
+        run_study(study, tmp_path / "study", executor="serial")
+    assert not (tmp_path / "study").exists()
 
 
 @needs_cc

@@ -41,6 +41,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from core import compiled
+from core.compiled import CompileSettingError
 from core.energy import J_PER_KWH, BoundError, EnergyError
 from core.powertrain import limit_set
 from core.trajectory import SolverStats, Trajectory
@@ -237,6 +239,9 @@ class MinTimeProblem:
     def __init__(self, scenario: Scenario):
         if not isinstance(scenario, Scenario):
             raise MinTimeError(f"expected a Scenario, got {type(scenario).__name__}")
+        # a bad $TORQUELAB_COMPILE is refused here, with the other bad input: read only when the
+        # first NLP was built, it made each start 'failed' and the run a failed solve
+        compiled.mode()
         self.scenario = scenario
         self.bound_known_feasible = False
         """Skip the bound check (:meth:`_check_bound`): the bound is known to be met by some run
@@ -376,6 +381,8 @@ class MinTimeProblem:
         warm = lam is not None
         try:
             solver = tr.solver(warm, self.scenario.options.max_iter, self.scenario.options.print_level)
+        except CompileSettingError:  # the setting changed since __init__: bad input, not a failed start
+            raise
         except Exception as exc:  # casadi raises RuntimeError with its own text
             return _Attempt(label, "failed", f"building the NLP failed: {exc}", z0, None, None, 0, 0.0, math.nan, eps)
         cb = tr.callback

@@ -752,6 +752,11 @@ def run_study(study: Study, out: str | os.PathLike, *, executor: str = "pool", w
     the directory's lock: a second run into the same directory at the same time is refused (two
     ran every case each, and one's end-of-run rewrite of the table could drop a row the other
     appended meanwhile). Parameters, returns and raises: :func:`_run_study`."""
+    from core import compiled
+
+    # a bad $TORQUELAB_COMPILE: refused before the directory is made (each case's solve refuses it,
+    # which left a directory of error rows, one per case)
+    compiled.mode()
     root = Path(out)
     if executor_obj is None and scheduler:
         # before the directory is made: a scheduler that cannot be reached leaves nothing behind
