@@ -19,9 +19,22 @@ import numpy as np
 
 
 def is_number(value: Any) -> bool:
-    """True for a finite real number that is not a bool (``int``, ``float``, numpy scalars)."""
-    return (isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
-            and math.isfinite(float(value)))
+    """True for a finite real number that is not a bool (``int``, ``float``, numpy scalars); an
+    integer beyond the float range (a TOML or JSON integer of 400 digits) is not one (its float
+    conversion raised OverflowError, a traceback out of a vehicle file's check)."""
+    if not isinstance(value, numbers.Real) or isinstance(value, (bool, np.bool_)):
+        return False
+    try:
+        return math.isfinite(float(value))
+    except OverflowError:
+        return False
+
+
+def shown(value: Any, limit: int = 40) -> str:
+    """``repr(value)`` for a message, cut to about ``limit`` characters (``'99999999999999...9999 (400
+    characters)'``), so a huge value read from a file keeps the message to one readable line."""
+    r = repr(value)
+    return r if len(r) <= limit else f"{r[:limit - 16]}...{r[-4:]} ({len(r)} characters)"
 
 
 def is_positive(value: Any) -> bool:
@@ -51,7 +64,7 @@ def check_number(value: Any, name: str, error: type[ValueError] = ValueError, *,
         v = float(value)
         ok = (lo is None or (v > lo if lo_open else v >= lo)) and (hi is None or v <= hi)
     if not ok:
-        raise error(f"{name} must be {what}, got {value!r}")
+        raise error(f"{name} must be {what}, got {shown(value)}")
     return v
 
 
@@ -66,4 +79,4 @@ def check_nonnegative(value: Any, name: str, error: type[ValueError] = ValueErro
     return check_number(value, name, error, lo=0.0, what="a number >= 0")
 
 
-__all__ = ["check_nonnegative", "check_number", "check_positive", "is_number", "is_positive"]
+__all__ = ["check_nonnegative", "check_number", "check_positive", "is_number", "is_positive", "shown"]

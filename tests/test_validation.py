@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -34,6 +35,22 @@ def test_checks_raise_the_callers_error_with_the_field_name():
         check_nonnegative(math.nan, "straight_m")
     with pytest.raises(ValueError, match="mu must be a number in"):
         check_number(2.5, "mu", hi=2.0, what="a number in (0, 2]")
+
+
+def test_an_integer_beyond_the_float_range_is_not_a_number(tmp_path):
+    """float(10**400) raises OverflowError: is_number raised it (a traceback from a vehicle file with a
+    400-digit mass) instead of saying no; the message shows the value cut short, on one line."""
+    from core.params import load_vehicle
+
+    huge = 10**400
+    assert not is_number(huge) and not is_number(-huge) and is_number(10**300)
+    cut = re.escape(f"got 1{'0' * 23}...0000 (401 characters)")
+    with pytest.raises(ParameterError, match=rf"^mass_kg must be a finite number, {cut}$"):
+        VehicleParams(mass_kg=huge)
+    f = tmp_path / "big.toml"
+    f.write_text(f'base = "mintime2014"\nmass_kg = {huge}\n')
+    with pytest.raises(ParameterError, match=rf"^big\.toml: mass_kg must be a finite number, {cut}$"):
+        load_vehicle(f)
 
 
 @pytest.mark.parametrize("make, error", [
