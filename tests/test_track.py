@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -452,7 +453,12 @@ GOOD = ["# x_m,y_m,w_tr_right_m,w_tr_left_m", "0,0,5,5", "100,0,5,5", "100,100,5
         (["# x_m,y_m,w_tr_left_m,w_tr_right_m"] + GOOD[1:], "bad header"),
         (GOOD + ["5,5,5"], "line 6: expected 4 columns, got 3"),
         (GOOD + ["5,5,5,5,5"], "expected 4 columns"),
-        (GOOD + ["5,abc,5,5"], "line 6: non-numeric value 'abc'"),
+        (GOOD + ["5,abc,5,5"], "line 6: non-numeric value 'abc' in column y_m"),
+        # float() takes these, and they were read as numbers without a word
+        (GOOD + ["5,5,1_0,5"], "line 6: non-numeric value '1_0' in column w_tr_right_m"),
+        (GOOD + ["5,5,5,١٢"], "line 6: non-numeric value '١٢' in column w_tr_left_m"),
+        (GOOD + ["5,5,5,true"], "line 6: non-numeric value 'true' in column w_tr_left_m"),
+        (GOOD + ["1e400,5,5,5"], r"line 6: non-finite value \(beyond the float range\) in column x_m"),
         (GOOD + ["nan,5,5,5"], "line 6: non-finite"),
         (GOOD + ["5,inf,5,5"], "non-finite"),
         (GOOD[:4], "only 3 points, need at least 4"),
@@ -516,7 +522,11 @@ def test_crossing_normals_detected_and_clipped(tmp_path):
         ("{not json", "invalid JSON"),
         (json.dumps({"type": "FeatureCollection", "features": [{"type": "Feature", "geometry":
                      {"type": "Point", "coordinates": [7, 43]}}]}), "no GeoJSON LineString"),
-        (json.dumps({"type": "LineString", "coordinates": [[7, 43], [7.1, "x"]]}), "not lists of numbers"),
+        (json.dumps({"type": "LineString", "coordinates": [[7, 43], [7.1, "x"]]}),
+         r'coordinate 1: lat must be a number, got "x" \(a string\)'),
+        (json.dumps({"type": "LineString", "coordinates": [[7, 43], 7.1]}), r"coordinate 1 must be a \[lon, lat\] position"),
+        (json.dumps({"type": "LineString", "coordinates": [[7, 43]]}), "needs at least two positions, got 1"),
+        (json.dumps({"type": "LineString", "coordinates": {"7": 43}}), "coordinates must be a list"),
         (json.dumps({"type": "LineString", "coordinates": [[7, 43], [7.001, 43], [7.001, 43.001]]}),
          "only 3 points"),
         (json.dumps({"type": "LineString", "coordinates": [[43, 7], [43, 700], [44, 7], [44, 8]]}), "out of range"),
@@ -528,6 +538,53 @@ def test_bad_geojson(tmp_path, text, match):
     with pytest.raises(TrackError, match=match) as exc:
         load_track(f)
     assert "bad.geojson" in str(exc.value)
+
+
+_SQUARE = [[7.0, 43.0], [7.001, 43.0], [7.001, 43.001], [7.0, 43.001], [7.0, 43.0]]
+
+
+@pytest.mark.parametrize("value, words", [
+    ("7.001", '"7.001" (a string)'), ("43", '"43" (a string)'), (True, "true (a boolean)"), (False, "false (a boolean)"),
+    (None, "null"), ([7.0], "[7.0] (a list)"),
+])
+@pytest.mark.parametrize("axis", [0, 1, 2])
+def test_geojson_coordinates_must_be_json_numbers(tmp_path, value, words, axis):
+    """np.array(coordinates, dtype=float) turned ["7.001", "43"] and true into numbers: a string or a
+    bool was taken as a coordinate. Each value of a position must be a JSON number (RFC 7946 3.1.1),
+    the altitude too; the message names the coordinate, the axis, the value and its kind."""
+    coords = [list(p) for p in _SQUARE]
+    coords[2] = coords[2] + [0.0] if axis == 2 else coords[2]
+    coords[2][axis] = value
+    f = tmp_path / "bad.geojson"
+    f.write_text(json.dumps({"type": "LineString", "coordinates": coords}))
+    name = ("lon", "lat", "altitude")[axis]
+    with pytest.raises(TrackError) as exc:
+        load_track(f)
+    assert str(exc.value) == f"{f}: coordinate 2: {name} must be a number, got {words}"
+
+
+def test_geojson_bad_coordinate_names_its_feature_and_numbers_of_any_range_are_checked(tmp_path):
+    good = {"type": "Feature", "properties": {"Name": "Square"}, "geometry": {"type": "LineString", "coordinates": _SQUARE}}
+    bad = json.loads(json.dumps(good))
+    bad["properties"]["Name"] = "Oval"
+    bad["geometry"]["coordinates"][3][1] = "43.001"
+    point = {"type": "Feature", "geometry": {"type": "Point", "coordinates": [7, 43]}}
+    f = tmp_path / "fc.geojson"
+    f.write_text(json.dumps({"type": "FeatureCollection", "features": [point, bad, good]}))
+    with pytest.raises(TrackError) as exc:
+        load_track(f)
+    assert str(exc.value) == f'{f}: feature 1 ("Oval"): coordinate 3: lat must be a number, got "43.001" (a string)'
+    # NaN (Python's JSON reader takes it) and an integer beyond the float range (OverflowError traceback before)
+    for text, axis in (("NaN", "lon"), ("9" * 400, "lon"), ("-Infinity", "lon")):
+        f.write_text('{"type": "LineString", "coordinates": [[7, 43], [' + text + ', 43], [7.001, 43.001], [7, 43.001]]}')
+        with pytest.raises(TrackError, match=rf"^{re.escape(str(f))}: coordinate 1: {axis} is not a finite number, got .{{1,30}}$"):
+            load_track(f)
+    # the same square as numbers loads; ints are numbers; a properties list no longer breaks the label
+    ok = tmp_path / "ok.geojson"
+    ok.write_text(json.dumps({"type": "Feature", "properties": [1], "geometry": {"type": "LineString", "coordinates":
+                                                                             [[7, 43]] + _SQUARE[1:4] + [[7, 43]]}}))
+    lon, lat, props = T.read_geojson_lonlat(ok)
+    assert lon.dtype == float and lon.tolist() == [7.0, 7.001, 7.001, 7.0, 7.0] and props == {}
 
 
 def test_geojson_width_must_be_positive():

@@ -7,13 +7,14 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ..paths import ASSETS_DIR
-from ..validation import check_positive
+from ..validation import check_positive, is_number
 from .building import build_from_points
 from .type import DEFAULT_DS_M, TUM_SMOOTHING_M, Track, TrackError
 
@@ -71,9 +72,9 @@ def read_tum_csv(path: str | os.PathLike) -> dict[str, np.ndarray]:
     Raises
     ------
     TrackError
-        Missing or empty file, bad header, wrong column count, non-numeric or non-finite
-        value, zero or negative width, fewer than four points (the message names the file
-        and the line).
+        Missing or empty file, bad header, wrong column count, non-numeric value (anything
+        but a plain ASCII decimal number, :data:`_DECIMAL`) or non-finite one, zero or negative
+        width, fewer than four points (the message names the file, the line and the column).
     """
     path = Path(path)
     lines = _read_text(path).splitlines()
@@ -91,13 +92,17 @@ def read_tum_csv(path: str | os.PathLike) -> dict[str, np.ndarray]:
         parts = ln.split(",")
         if len(parts) != 4:
             raise TrackError(f"{path}: line {lineno}: expected 4 columns, got {len(parts)}")
-        try:
-            vals = [float(p) for p in parts]
-        except ValueError:
-            bad = next(p for p in parts if not _is_float(p))
-            raise TrackError(f"{path}: line {lineno}: non-numeric value {bad.strip()[:30]!r}") from None
-        if not all(math.isfinite(v) for v in vals):
-            raise TrackError(f"{path}: line {lineno}: non-finite value (NaN or inf)")
+        vals = []
+        for col, p in zip(TUM_HEADER, parts):
+            p = p.strip()
+            if _DECIMAL.fullmatch(p) is None:
+                if _is_float(p) and not math.isfinite(float(p)):
+                    raise TrackError(f"{path}: line {lineno}: non-finite value (NaN or inf) in column {col}")
+                raise TrackError(f"{path}: line {lineno}: non-numeric value {p[:30]!r} in column {col}")
+            v = float(p)
+            if not math.isfinite(v):  # a decimal beyond the float range: 1e400
+                raise TrackError(f"{path}: line {lineno}: non-finite value (beyond the float range) in column {col}")
+            vals.append(v)
         if vals[2] <= 0 or vals[3] <= 0:
             raise TrackError(f"{path}: line {lineno}: track widths must be > 0, got {vals[2]:g}, {vals[3]:g}")
         rows.append(vals)
@@ -105,6 +110,12 @@ def read_tum_csv(path: str | os.PathLike) -> dict[str, np.ndarray]:
         raise TrackError(f"{path}: only {len(rows)} points, need at least 4")
     a = np.array(rows)
     return {k: a[:, j].copy() for j, k in enumerate(TUM_HEADER)}
+
+
+_DECIMAL = re.compile(r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?", re.ASCII)
+"""A number as a CSV holds it: ASCII digits, an optional sign, point and exponent. ``float()`` also
+takes ``1_000`` (as 1000) and digits of other scripts (``'١٢'`` as 12), which were read as
+coordinates or widths without a word."""
 
 
 def _is_float(s: str) -> bool:
@@ -176,7 +187,10 @@ def read_geojson_lonlat(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray
     """The first LineString of a GeoJSON file as (lon, lat, properties), degrees.
 
     Accepts a FeatureCollection, a Feature or a bare geometry. Raises :class:`TrackError`
-    for invalid JSON, no LineString, or malformed or non-finite coordinates.
+    for invalid JSON, no LineString, or malformed coordinates: fewer than two positions, a
+    position that is not a list of at least two numbers, a value that is not a JSON number
+    (``"7.42"``, ``true``, ``null``) or not finite (:func:`_positions`; the message names the
+    coordinate and, in a FeatureCollection, the feature).
     """
     path = Path(path)
     text = _read_text(path)
@@ -191,42 +205,77 @@ def read_geojson_lonlat(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray
     except RecursionError:
         raise TrackError(f"{path}: JSON nested too deeply") from None
 
-    def find(obj: Any) -> tuple[Any, dict] | None:
+    def find(obj: Any, where: str) -> tuple[Any, dict, str] | None:
         if not isinstance(obj, dict):
             return None
         t = obj.get("type")
         if t == "FeatureCollection":
-            for f in obj.get("features") or []:
-                r = find(f)
+            feats = obj.get("features") or []
+            for k, f in enumerate(feats if isinstance(feats, list) else []):
+                r = find(f, f"{where} > feature {k}" if where else f"feature {k}")
                 if r:
                     return r
         elif t == "Feature":
-            r = find(obj.get("geometry"))
+            r = find(obj.get("geometry"), where)
             if r:
-                return r[0], obj.get("properties") or {}
+                props = obj.get("properties") if isinstance(obj.get("properties"), dict) else {}
+                label = props.get("Name") or props.get("name")
+                return r[0], props, f"{r[2]} ({_json_text(label)})" if r[2] and isinstance(label, str) and label else r[2]
         elif t == "LineString":
-            return obj.get("coordinates"), {}
+            return obj.get("coordinates"), {}, where
         return None
 
     try:
-        found = find(doc)
+        found = find(doc, "")
     except RecursionError:
         raise TrackError(f"{path}: GeoJSON features nested too deeply") from None
     if found is None:
         raise TrackError(f"{path}: no GeoJSON LineString found")
-    coords, props = found
-    try:
-        a = np.array(coords, dtype=float)
-    except (TypeError, ValueError, RecursionError):
-        raise TrackError(f"{path}: LineString coordinates are not lists of numbers") from None
-    if a.ndim != 2 or a.shape[1] < 2:
-        raise TrackError(f"{path}: LineString coordinates must be [lon, lat] pairs")
-    if not np.all(np.isfinite(a[:, :2])):
-        i = int(np.flatnonzero(~np.all(np.isfinite(a[:, :2]), axis=1))[0])
-        raise TrackError(f"{path}: coordinate {i} is not finite")
+    coords, props, where = found
+    a = _positions(coords, f"{path}: {where}" if where else str(path))
     if np.any(np.abs(a[:, 1]) > 90) or np.any(np.abs(a[:, 0]) > 180):
         raise TrackError(f"{path}: coordinates out of range (expected [lon, lat] in degrees)")
     return a[:, 0], a[:, 1], props
+
+
+_POSITION_AXES = ("lon", "lat", "altitude")
+
+
+def _json_text(v: Any) -> str:
+    """A JSON value as the file spells it, cut short (``"1"``, ``true``, ``null``)."""
+    try:
+        t = json.dumps(v, ensure_ascii=False)
+    except (ValueError, RecursionError):  # (nested as deep as the reader allows)
+        return f"a JSON {type(v).__name__}"
+    return t if len(t) <= 30 else t[:27] + "..."
+
+
+def _positions(coords: Any, where: str) -> np.ndarray:
+    """A LineString's ``coordinates`` as an (N, 2) float array of [lon, lat] (any altitude dropped).
+
+    Every value of a position must be a JSON number (RFC 7946 section 3.1.1): a string such as
+    ``"7.42"`` or a ``true`` was converted to a number by ``np.array(..., dtype=float)`` and taken
+    as a coordinate; NaN and infinities (Python's JSON reader accepts them) are refused too. The
+    message names the coordinate, the value and, in a FeatureCollection, the feature.
+    """
+    if not isinstance(coords, list):
+        raise TrackError(f"{where}: LineString coordinates must be a list of [lon, lat] positions, got {_json_text(coords)}")
+    if len(coords) < 2:  # (RFC 7946 3.1.4: two or more positions)
+        raise TrackError(f"{where}: a LineString needs at least two positions, got {len(coords)}")
+    out = np.empty((len(coords), 2))
+    for i, pos in enumerate(coords):
+        if not isinstance(pos, list) or len(pos) < 2:
+            raise TrackError(f"{where}: coordinate {i} must be a [lon, lat] position, got {_json_text(pos)}")
+        for j, v in enumerate(pos):
+            if type(v) is float and math.isfinite(v) or type(v) is int and is_number(v):
+                continue
+            axis = _POSITION_AXES[j] if j < len(_POSITION_AXES) else f"value {j}"
+            if type(v) in (int, float):  # NaN, an infinity, or an integer beyond the float range
+                raise TrackError(f"{where}: coordinate {i}: {axis} is not a finite number, got {_json_text(v)}")
+            kind = {str: " (a string)", bool: " (a boolean)", list: " (a list)", dict: " (an object)"}.get(type(v), "")
+            raise TrackError(f"{where}: coordinate {i}: {axis} must be a number, got {_json_text(v)}{kind}")
+        out[i] = pos[0], pos[1]
+    return out
 
 
 def load_geojson(
