@@ -35,7 +35,6 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
-from pathlib import Path
 from typing import Any
 
 import casadi as ca
@@ -205,10 +204,13 @@ class ClosedLoopScenario:
         if isinstance(self.faults, (str, list)):
             object.__setattr__(self, "faults", (self.faults,) if isinstance(self.faults, str) else tuple(self.faults))
         try:
-            load_plant(self.plant)
+            spec = load_plant(self.plant)
             sched = FaultSchedule.parse(self.faults, self.fault_detect_s)
         except ValueError as exc:
             raise ClosedLoopError(str(exc)) from None
+        # the label's plant: the file's name (its stem was shown, while the JSON "plant" field and the
+        # plant's vehicle named it by its `name`); not a field, so not in the scenario's dict or hash
+        object.__setattr__(self, "_plant_name", spec.name)
         derated = [f.spec() for f in sched.faults if f.kind == "derated"]
         if derated and self.limits != "motors":   # F x an unlimited motor: no derating at all
             raise ClosedLoopError(f"fault {derated[0]}: a derating scales the motor limits, and limits "
@@ -248,10 +250,10 @@ class ClosedLoopScenario:
         if self.follow is not None:
             run = self.follow if len(self.follow) <= 40 else "..." + self.follow[-37:]
             pt = " 2WS" if CLOSED_LOOP_POWERTRAINS[self.powertrain] == "zero" and self.controller == "sliding-mode" else ""
-            extra = ("" if self.plant == "design" else f" plant {Path(self.plant).stem}") + "".join(f" {f}" for f in self.faults)
+            extra = ("" if self.plant == "design" else f" plant {self._plant_name}") + "".join(f" {f}" for f in self.faults)
             return f"{self.track} following {run} x{self.speed_scale:g} {ctl}{pt} {self.reference.policy}{fb}{extra}"
         mu = f"mu {self.mu_true:g}" + ("" if self.mu_estimate == self.mu_true else f" (est. {self.mu_estimate:g})")
-        extra = ("" if self.plant == "design" else f" plant {Path(self.plant).stem}") + "".join(f" {f}" for f in self.faults)
+        extra = ("" if self.plant == "design" else f" plant {self._plant_name}") + "".join(f" {f}" for f in self.faults)
         if CLOSED_LOOP_POWERTRAINS[self.powertrain] == "zero" and self.controller == "sliding-mode":
             extra += " 2WS"
         return f"{self.track} {self.speed_kmh:g} km/h {mu} {ctl} {self.reference.policy}{fb}{extra}"

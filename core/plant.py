@@ -224,7 +224,8 @@ class PlantSpec:
     """Which extras the plant has, and their parameters (``None``: the extra is off)."""
 
     name: str = "design"
-    """Label (the file's stem, or ``design``)."""
+    """Label: the file's ``name``, else its stem (``design`` for the design plant); it names the
+    plant in a run's label, its JSON ``plant`` field and its vehicle (``safety2014+rich``)."""
     suspension: Suspension | None = None
     """Roll and pitch dynamics; off: quasi-static loads (eq 9)."""
     relaxation: TyreRelaxation | None = None
@@ -245,6 +246,8 @@ class PlantSpec:
     58 % of its yaw inertia). ``None``: the values are taken as they are, whatever the vehicle."""
 
     def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name.strip():
+            raise PlantError(f"name must be a non-empty string, got {self.name!r}")
         for k, v in self.vehicle:
             if k not in VEHICLE_OVERRIDES:
                 raise PlantError(f"vehicle.{k} cannot differ in the plant; allowed: {', '.join(VEHICLE_OVERRIDES)}")
@@ -291,16 +294,25 @@ def plant_from_dict(data: dict, *, name: str = "custom", source: str = "<dict>")
     """Build a :class:`PlantSpec` from a mapping as read from a plant TOML.
 
     Each of ``[suspension]``, ``[relaxation]``, ``[actuators]``, ``[sensors]`` holds ``enabled``
-    (bool) and every field of its dataclass; ``[vehicle]`` the overrides. Missing, unknown or
-    non-physical values raise :class:`PlantError` naming the field.
+    (bool) and every field of its dataclass; ``[vehicle]`` the overrides. ``name`` (a non-empty
+    string; default ``name``, the file's stem) labels the plant, ``description`` is for people (a
+    string, not read further). Missing, unknown or non-physical values raise :class:`PlantError`
+    naming the field (an unknown top-level key: with the allowed ones).
     """
     if not isinstance(data, dict):
         raise PlantError(f"{source}: a plant file must be a TOML table")
-    known = {"name", "description", "vehicle", *_GROUPS}
+    known = ("name", "description", *_GROUPS, "vehicle")
     for key in data:
         if key not in known:
-            raise PlantError(f"{source}: unknown plant table or key {key!r}")
-    kw: dict = {"name": str(data.get("name", name)), "source": source}
+            raise PlantError(f"{source}: unknown plant table or key {key!r} (allowed: {', '.join(known)})")
+    # (name = 3 was taken as the name "3", name = true as "True": refused, as a vehicle file's name is)
+    label = data.get("name", name)
+    if not isinstance(label, str) or not label.strip():
+        raise PlantError(f"{source}: name must be a non-empty string, got {label!r}")
+    desc = data.get("description", "")
+    if not isinstance(desc, str):  # (read by people only: the file's one-line summary)
+        raise PlantError(f"{source}: description must be a string, got {desc!r}")
+    kw: dict = {"name": label, "source": source}
     for key, cls in _GROUPS.items():
         tab = data.get(key)
         if tab is None:

@@ -12,6 +12,7 @@
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import replace
 
 import numpy as np
@@ -23,7 +24,17 @@ from core.control.driver import PathFollowingDriver
 from core.control.reference import SpeedProfile
 from core.faults import FaultError, FaultSchedule, parse_fault
 from core.params import load_vehicle
-from core.plant import LAYOUT, NO_FAULT, PlantError, PlantSpec, RichPlant, Sensor, load_plant, plant_from_dict
+from core.plant import (
+    LAYOUT,
+    NO_FAULT,
+    PLANTS_DIR,
+    PlantError,
+    PlantSpec,
+    RichPlant,
+    Sensor,
+    load_plant,
+    plant_from_dict,
+)
 from core.track import load_track
 
 SF = load_vehicle("safety2014")
@@ -280,6 +291,40 @@ def test_missing_and_unknown_plant_fields(tmp_path):
                               antiroll_rear_nmprad=0.0)
     with pytest.raises(PlantError, match="too soft"):
         RichPlant(SF, plant_from_dict(soft))
+
+
+def test_a_plant_files_name_labels_its_runs_and_must_be_a_string(tmp_path):
+    """A plant file's `name` named the plant in the JSON 'plant' field and in its vehicle, but a run's
+    label showed the file's stem ('plant p' for p.toml with name = "my car"); `name = 3` was taken
+    as the name "3". The name labels the runs now, must be a non-empty string, and the stem is
+    the name of a file without one; an unknown key is refused with the allowed ones listed."""
+    text = (PLANTS_DIR / "rich.toml").read_text()
+    assert '\nname = "rich"\n' in text
+    named = tmp_path / "p.toml"
+    named.write_text(text.replace('\nname = "rich"\n', '\nname = "my car"\n'))
+    assert load_plant(named).name == "my car"
+    sc = ClosedLoopScenario(plant=str(named))
+    assert sc.label().endswith(" plant my car") and "plant p" not in sc.label()
+    assert sc.to_dict()["plant_spec"]["name"] == "my car"
+    assert load_plant(named).vehicle_params(SF).name == f"{SF.name}+my car"
+    unnamed = tmp_path / "stiff.toml"
+    unnamed.write_text(text.replace('\nname = "rich"\n', "\n"))
+    assert load_plant(unnamed).name == "stiff" and ClosedLoopScenario(plant=str(unnamed)).label().endswith(" plant stiff")
+    assert ClosedLoopScenario(plant="rich").label().endswith(" plant rich")
+    for value in ("3", "true", '""', '"  "', "[1]"):
+        bad = tmp_path / "bad.toml"
+        bad.write_text(text.replace('\nname = "rich"\n', f"\nname = {value}\n"))
+        with pytest.raises(PlantError, match=r"^bad\.toml: name must be a non-empty string, got "):
+            load_plant(bad)
+    bad.write_text(re.sub(r"\ndescription = .*\n", "\ndescription = 7\n", text))
+    with pytest.raises(PlantError, match=r"^bad\.toml: description must be a string, got 7$"):
+        load_plant(bad)
+    bad.write_text(text.replace('\nname = "rich"\n', '\nname = "rich"\ncolour = "red"\n'))
+    with pytest.raises(PlantError, match=r"^bad\.toml: unknown plant table or key 'colour' \(allowed: name, description, "
+                                         r"suspension, relaxation, actuators, sensors, vehicle\)$"):
+        load_plant(bad)
+    with pytest.raises(PlantError, match="name must be a non-empty string"):
+        PlantSpec(name="")
 
 
 def test_switching_a_table_off():
