@@ -84,6 +84,14 @@ legend groups, stacked them one per row: a third and fourth run fell out of the 
 
 _AXIS = dict(gridcolor="#e5e5e5", zerolinecolor="#c8c8c8", linecolor="#c8c8c8", showline=True)
 
+MODEBAR = dict(remove=["select2d", "lasso2d"])
+"""Every figure's tool bar without box and lasso select: nothing reads a selection, a drag is the
+playback seek (``dragmode`` off), and plotly shows the two buttons only for plots of selectable
+traces (bars, markers), so there the bar was about 48 px wider and reached the title ("Energy per
+wheel over the run" ended 1 px from it, the line plots' titles 23 px or more at 450 px); with
+them gone every plot has the same bar, the one the title length rule is made for
+(tests/test_plots.py)."""
+
 
 def _figure(traces: list[dict], title: str, xtitle: str, ytitle: str, height: int = 300, *,
             meta: dict | None = None, **layout) -> go.Figure:
@@ -93,7 +101,7 @@ def _figure(traces: list[dict], title: str, xtitle: str, ytitle: str, height: in
     much, which the dashboard would pay on every new set of runs.) Margins are fixed
     (``autoexpand`` off): plotly.js's auto-margin redraws race with the dashboard replacing a
     figure and raise in the browser. ``dragmode`` is off: a drag in a plot moves the playback
-    cursor (the dashboard's seek), the wheel zooms.
+    cursor (the dashboard's seek), the wheel zooms; the tool bar has no select buttons (:data:`MODEBAR`).
     """
     lay = dict(
         title=dict(text=title, x=0.02, font=dict(size=13)),
@@ -102,6 +110,7 @@ def _figure(traces: list[dict], title: str, xtitle: str, ytitle: str, height: in
         legend=UNDER_PLOT_LEGEND,
         hovermode="x unified",
         dragmode=False,
+        modebar=MODEBAR,
         paper_bgcolor="white",
         plot_bgcolor="white",
         font=dict(size=11, color="#2a3f5f"),

@@ -192,6 +192,47 @@ def test_example_directory(tmp_path, fam):
     assert solve is None and [run_key(t) for t in trajs] == [fam[0].key, fam[1].key]
 
 
+# -- in a browser ------------------------------------------------------------------------------------
+TITLE_CLEARANCE_PX = 20.0
+"""Least room between a plot's title and its tool bar at the 450 px the title rule is made for
+(tests/test_plots.py): the line plots have 22.8 px and more."""
+
+
+@pytest.mark.browser
+def test_every_panels_title_clears_the_plot_tool_bar_in_a_browser(fam):
+    """The per-wheel energy bars' title ended 0.8 px from the tool bar in Chromium at 450 px (plotly's
+    select and lasso buttons, shown for bars, widened the bar by 48 px): every panel, one run and four,
+    is drawn with the dashboard's plotly.js and config, and its title ends at least
+    TITLE_CLEARANCE_PX left of the bar, each bar of the same buttons."""
+    from playwright.sync_api import sync_playwright
+
+    from app.dashboard.plotlyjs import basic_bundle
+    from app.dashboard.runs import PLOT_CONFIG
+
+    if not Path(CHROMIUM).exists():
+        pytest.skip(f"{CHROMIUM} is absent")
+    one, four = [fam[0].traj], [r.traj for r in fam[:4]]
+    figs = [(len(rs), p.name, p.build(rs)) for rs in (one, four) for p in plots.PANEL_LIST if p.applies(rs)]
+    assert {"energy", "battery_power", "energy_split"} <= {name for _, name, _ in figs}
+    measure = """([fig, cfg]) => { const el = document.getElementById('plot'); Plotly.purge(el);
+        return Plotly.newPlot(el, fig.data, fig.layout, cfg).then(() => {
+            const t = el.querySelector('.gtitle').getBoundingClientRect(), bar = el.querySelector('.modebar');
+            return {gap: bar.getBoundingClientRect().left - t.right, buttons: bar.querySelectorAll('.modebar-btn').length};
+        }); }"""
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox", "--headless", "--disable-gpu"])
+        try:
+            page = browser.new_page(viewport={"width": 1000, "height": 800})
+            page.set_content(f"<html><body style='margin:0'><div id='plot' style='width:450px'></div>"
+                             f"<script>{basic_bundle()}</script></body></html>")
+            got = {(n, name): page.evaluate(measure, [json.loads(fig.to_json()), PLOT_CONFIG]) for n, name, fig in figs}
+        finally:
+            browser.close()
+    tight = {k: round(v["gap"], 1) for k, v in got.items() if v["gap"] < TITLE_CLEARANCE_PX}
+    assert not tight, tight
+    assert len({v["buttons"] for v in got.values()}) == 1, got
+
+
 # -- in a browser: pareto --save-runs, serve --example DIR, click a point ------------------------------
 @pytest.mark.slow
 @pytest.mark.browser

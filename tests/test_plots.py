@@ -259,6 +259,25 @@ def test_legends_stay_in_the_figure_whatever_its_height_and_run_count(runs):
     assert sh.layout.margin.r >= plots.STYLE_LEGEND_MARGIN_PX and sh.layout.margin.t == 44
 
 
+def test_every_plot_has_the_same_tool_bar_without_the_select_buttons(runs):
+    """The title rule below holds for a tool bar of the line plots' width. plotly adds box and lasso
+    select to the bar of a plot with selectable traces (bars, markers): the bar of "Energy per wheel
+    over the run" grew about 48 px and reached its title (1 px between them at 450 px; the line
+    plots: 23 px and more). Nothing reads a selection and a drag is the playback seek, so every
+    figure, the per-wheel energy bars included, drops both buttons (measured in a browser:
+    tests/test_energy_dashboard.py)."""
+    from app import energy_plots
+
+    a, b = runs
+    figs = [p.build([a, b]) for p in plots.PANEL_LIST if p.applies([a, b])]
+    figs += [energy_plots.energy_split_figure([a]), energy_plots.family_front_figure([]),
+             energy_plots.pareto_figure([])]
+    assert len(figs) >= 10
+    for fig in figs:
+        assert set(fig.layout.modebar.remove) == {"select2d", "lasso2d"}, fig.layout.title.text
+        assert fig.layout.dragmode is False
+
+
 def test_titles_leave_room_for_the_plot_tool_bar(runs):
     """A title ran under the plot's tool bar (always shown, about 216 px at the right of a 450 px
     plot): "Time difference against the reference (positive: slower)" lost its sign convention under
