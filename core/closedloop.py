@@ -648,6 +648,20 @@ def follow_scenario(run: str | Trajectory, speed_scale: float = 1.0, **overrides
     return ClosedLoopScenario(**kw)
 
 
+def _fault_energy_inputs(faults, samples, params: VehicleParams, limits: str):
+    """Per sample and wheel, the motor faults the energy account needs (:func:`core.energy.trajectory_energy`):
+    the drive scale (0 where a motor is lost) and a stuck motor's held torque within its limits at
+    the wheel's speed, as the plant applies it (``core.plant``), NaN where no motor is stuck."""
+    t = np.asarray(samples["t_s"], float)
+    fin = np.array([faults.plant_input(float(tk)) for tk in t]).reshape(t.size, -1)
+    scale, stuck, t_stuck = fin[:, 0:4], fin[:, 4:8] > 0.5, fin[:, 8:12]
+    if limits == "motors":
+        om = np.maximum(np.asarray(samples["omega_radps"], float), OMEGA_POWER_MIN_RADPS)
+        t_hi = np.minimum(params.motor_torque_max_nm, params.motor_power_max_w / om)
+        t_stuck = np.clip(t_stuck, -t_hi, t_hi)
+    return scale, np.where(stuck, t_stuck, np.nan)
+
+
 def simulate(scenario: ClosedLoopScenario, *, progress: Callable[[float], None] | None = None,
              track: Track | None = None, params: VehicleParams | None = None,
              run: Trajectory | None = None) -> Trajectory:
@@ -896,7 +910,8 @@ def _assemble(sc, track, params, plant, rec, status_index, outcome, message, wal
     if params.energy is not None:  # energy used (core.energy, regeneration first; not a limit of this plant)
         from .energy import trajectory_energy
 
-        energy_fields, energy_totals = trajectory_energy(samples, params.energy)
+        scale, held = _fault_energy_inputs(sc.fault_schedule, samples, params, sc.limits)
+        energy_fields, energy_totals = trajectory_energy(samples, params.energy, scale, held)
         samples.update(energy_fields)
     extra = closed_loop_summary(samples, [a.status for a in alc], params, sc.control_dt_s, outcome)
     extra.update(energy_totals)

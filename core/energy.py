@@ -363,7 +363,7 @@ class EnergyAccount:
         return float(self.brake_energy_j[-1].sum() / J_PER_KWH)
 
 
-def account(dt_s, motor_torque_nm, brake_torque_nm, omega_radps, e: EnergyParams) -> EnergyAccount:
+def account(dt_s, motor_torque_nm, brake_torque_nm, omega_radps, e: EnergyParams, connected=1.0) -> EnergyAccount:
     """Cumulate the energy of a run from per-step values.
 
     Parameters
@@ -374,6 +374,9 @@ def account(dt_s, motor_torque_nm, brake_torque_nm, omega_radps, e: EnergyParams
         Per step and wheel: motor torque, friction-brake torque (<= 0) and the wheel speed at
         which the step's power is evaluated (the OCP's quadrature point: the mean velocity of the
         step under Euler; for the trapezoidal scheme pass the node values and average outside).
+    connected : scalar, (4,) or (M, 4) array of 0 / 1
+        Whether each motor's inverter is on (:func:`motor_connected`): a lost motor (0) draws
+        nothing from the battery, its losses included.
 
     Returns
     -------
@@ -385,7 +388,7 @@ def account(dt_s, motor_torque_nm, brake_torque_nm, omega_radps, e: EnergyParams
     dt = np.asarray(dt_s, float)[:, None]
     tm, tb, om = (np.asarray(a, float) for a in (motor_torque_nm, brake_torque_nm, omega_radps))
     pm = tm * om
-    loss = np.asarray(losses_w(tm, om, e), float) * np.ones_like(pm)
+    loss = np.asarray(losses_w(tm, om, e), float) * np.asarray(connected, float) * np.ones_like(pm)
 
     def cum(a):
         return np.vstack([np.zeros((1,) + a.shape[1:]), np.cumsum(a, axis=0)])
@@ -396,33 +399,69 @@ def account(dt_s, motor_torque_nm, brake_torque_nm, omega_radps, e: EnergyParams
     return EnergyAccount(trac, regen, lost, brake, batt)
 
 
-def regen_first_split(torque_nm, omega_radps, e: EnergyParams):
+def motor_connected(drive_scale):
+    """1 where a motor's inverter is on, 0 where the motor is lost (drive scale 0, :mod:`core.faults`).
+
+    A lost motor gives neither drive nor regeneration and draws nothing from the battery: its
+    inverter is off, so its copper, iron and windage losses are not the battery's (the drag of its
+    spinning rotor on the wheel is not modelled). A derated or stuck motor stays connected.
+    """
+    import numpy as np
+
+    return (np.asarray(drive_scale, float) > 0).astype(float)
+
+
+def regen_first_split(torque_nm, omega_radps, e: EnergyParams, drive_scale=1.0, held_nm=None):
     """Motor and friction-brake torques of a wheel torque, regeneration first (numpy).
 
     The closed loop's plant applies wheel torques without a brake split; its energy is accounted
     as if the motors regenerate as much as their regeneration torque and power allow and the
     friction brakes take the rest (T = T_m + T_b, T_b <= 0). Returns (T_m, T_b).
+
+    Parameters
+    ----------
+    torque_nm, omega_radps : arrays, (..., 4)
+        Applied wheel torque and wheel speed.
+    drive_scale : scalar or array broadcasting to ``torque_nm``
+        Motor faults (:mod:`core.faults`): the factor on each motor's limits, regeneration
+        included (0: a lost motor regenerates nothing; F: a derated one at most F of its limits).
+    held_nm : array like ``torque_nm`` or None
+        A stuck motor's torque as the plant applies it (within its limits at the wheel's speed),
+        NaN where the motor is not stuck: the motor gives that torque and the brake the rest.
     """
     import numpy as np
 
     t, om = np.asarray(torque_nm, float), np.asarray(omega_radps, float)
     with np.errstate(divide="ignore"):
         p_lim = np.where(om > 1e-6, e.regen_power_max_w / np.maximum(om, 1e-6), np.inf)
-    floor = -np.minimum(e.regen_torque_max_nm, p_lim)
+    floor = -np.asarray(drive_scale, float) * np.minimum(e.regen_torque_max_nm, p_lim)
     tm = np.maximum(t, floor)
+    if held_nm is not None:
+        held = np.broadcast_to(np.asarray(held_nm, float), t.shape)
+        stuck = np.isfinite(held)
+        # the brake can only add braking torque: what the wheel got above the held torque is the motor's
+        tm = np.where(stuck, t - np.minimum(t - np.where(stuck, held, 0.0), 0.0), tm)
     return tm, t - tm
 
 
-def trajectory_energy(samples, e: EnergyParams) -> tuple[dict, dict]:
+def trajectory_energy(samples, e: EnergyParams, drive_scale=1.0, held_nm=None) -> tuple[dict, dict]:
     """Energy fields (the Trajectory's optional energy arrays) and totals (kWh) of a run without a
     brake split of its own (the closed loop): regeneration first (:func:`regen_first_split`),
-    each sample's power held over the interval to the next sample."""
+    each sample's power held over the interval to the next sample.
+
+    ``drive_scale`` and ``held_nm`` ((N, 4) per sample, or broadcasting) are the motor faults
+    acting at each sample (:func:`regen_first_split`); a lost motor draws nothing (:func:`motor_connected`)."""
     import numpy as np
 
     t = np.asarray(samples["t_s"], float)
     tq, om = np.asarray(samples["torque_nm"], float), np.asarray(samples["omega_radps"], float)
-    tm, tb = regen_first_split(tq, om, e)
-    acc = account(np.diff(t), tm[:-1], tb[:-1], om[:-1], e)
+    scale = np.broadcast_to(np.asarray(drive_scale, float), tq.shape)
+    held = None if held_nm is None else np.broadcast_to(np.asarray(held_nm, float), tq.shape)
+    tm, tb = regen_first_split(tq, om, e, scale, held)
+    conn = motor_connected(scale)
+    if held is not None:  # a stuck motor (drive scale 0) is connected: it gives its held torque
+        conn = np.where(np.isfinite(held), 1.0, conn)
+    acc = account(np.diff(t), tm[:-1], tb[:-1], om[:-1], e, conn[:-1])
     fields = {"motor_torque_nm": tm, "brake_torque_nm": tb, "traction_energy_j": acc.traction_energy_j,
               "regen_energy_j": acc.regen_energy_j, "loss_energy_j": acc.loss_energy_j,
               "brake_energy_j": acc.brake_energy_j, "battery_energy_j": acc.battery_energy_j,

@@ -512,6 +512,43 @@ def test_closed_loop_energy_account():
     assert s["loss_energy_j"][-1].sum() == pytest.approx(lost, rel=1e-9)
 
 
+def test_regen_first_split_with_motor_faults():
+    """A lost motor (drive scale 0) regenerates nothing: the brake takes all of a negative wheel
+    torque; a derated one regenerates at most F of the limit; a stuck one gives its held torque and
+    the brake the rest; healthy wheels are unchanged. A lost motor draws nothing from the battery."""
+    e = EnergyParams()
+    t = np.array([[-500.0, -500.0, -500.0, 50.0]])
+    om = np.full((1, 4), 50.0)
+    tm0, tb0 = em.regen_first_split(t, om, e)
+    tm, tb = em.regen_first_split(t, om, e, drive_scale=np.array([1.0, 0.0, 0.5, 0.0]),
+                                  held_nm=np.array([np.nan, np.nan, np.nan, 100.0]))
+    lim = min(e.regen_torque_max_nm, e.regen_power_max_w / 50.0)
+    np.testing.assert_allclose(tm[0], [tm0[0, 0], 0.0, max(-500.0, -0.5 * lim), 100.0])
+    np.testing.assert_allclose(tm + tb, t)
+    assert np.all(tb <= 0) and tb[0, 1] == -500.0 and tb[0, 3] == -50.0  # the brake holds the stuck motor back
+    acc = em.account([1.0], tm, tb, om, e, connected=em.motor_connected([1.0, 0.0, 0.5, 0.0]))
+    assert acc.loss_energy_j[-1, 1] == 0.0 and acc.loss_energy_j[-1, 0] > 0 and acc.loss_energy_j[-1, 2] > 0
+
+
+@pytest.mark.slow
+def test_closed_loop_energy_with_a_lost_and_a_stuck_motor():
+    """On the dlc with the rear-left motor lost and the front-right stuck at 100 N m from 1 s: after the
+    fault the lost wheel neither regenerates nor loses energy, the stuck one's motor torque is its
+    held torque; the account still closes."""
+    from core.closedloop import ClosedLoopScenario, simulate
+
+    tr = simulate(ClosedLoopScenario(track="dlc", faults=("rl:lost@1", "fr:stuck:100@1")))
+    s, x = tr.samples, tr.stats.extra
+    after = s["t_s"] >= 1.0 + 1e-9
+    assert np.abs(s["motor_torque_nm"][after, 2]).max() < 1e-9
+    np.testing.assert_allclose(s["motor_torque_nm"][after, 1], 100.0, atol=1e-6)
+    assert np.all(s["brake_torque_nm"] <= 1e-12)
+    np.testing.assert_allclose(s["motor_torque_nm"] + s["brake_torque_nm"], s["torque_nm"], atol=1e-9)
+    lost_loss = np.diff(s["loss_energy_j"][:, 2])
+    assert np.all(lost_loss[after[:-1]] == 0.0) and s["loss_energy_j"][-1, 2] > 0   # losses before the fault only
+    assert x["energy_kwh"] == pytest.approx(x["traction_kwh"] - x["regen_kwh"] + x["losses_kwh"], rel=1e-9)
+
+
 def test_the_front_starts_at_the_least_energy_at_the_minimum_time():
     """The minimum time fixes the time, not the energy (equal-time runs brake by friction more or
     less): the front's fast end is the least energy within (1 + FAST_END_TIME_REL) x the minimum

@@ -42,3 +42,41 @@ def test_a_lost_rear_motor_costs_time_and_gives_no_drive():
     assert lost["torque_nm"][:, 2].max() <= 1e-3                # the rear-left wheel only brakes
     assert healthy["torque_nm"][:, 2].max() > 100.0
     assert same.duration_s == pytest.approx(healthy.duration_s, rel=1e-6)
+
+
+@pytest.mark.slow
+def test_faults_with_the_energy_model():
+    """A lost motor with the energy model gives neither drive nor regeneration and draws nothing (its
+    inverter is off, core.energy.motor_connected); a derated one stays within F of its torque and
+    regeneration limits; the energy balance still closes; a budget is met with the fault."""
+    import numpy as np
+
+    from core.energy import EnergyParams
+
+    en = EnergyParams()
+    base = dict(track="hairpin", limits="motors", ds_m=5.0, energy=True)
+    healthy = solve(Scenario(**base), cache=False)
+    lost = solve(Scenario(**base, faults=("rl:lost",)), cache=False)
+    half = solve(Scenario(**base, faults=("rr:derated:0.5",)), cache=False)
+    for t in (healthy, lost, half):
+        assert t.stats.status in ("solved", "acceptable")
+        s, x = t.samples, t.stats.extra
+        net = (s["traction_energy_j"][-1] - s["regen_energy_j"][-1] + s["loss_energy_j"][-1]).sum()
+        assert s["battery_energy_j"][-1] == pytest.approx(net, rel=1e-6)
+        assert x["energy_kwh"] == pytest.approx(s["battery_energy_j"][-1] / 3.6e6, rel=1e-9)
+    s = lost.samples
+    assert np.abs(s["motor_torque_nm"][:, 2]).max() < 1e-3
+    assert s["regen_energy_j"][-1, 2] < 1.0 and s["loss_energy_j"][-1, 2] == 0.0 and s["traction_energy_j"][-1, 2] < 1.0
+    assert healthy.samples["loss_energy_j"][-1, 2] > 1000.0      # the healthy rear-left motor loses energy
+    assert lost.duration_s > healthy.duration_s + 1e-3
+    tm = half.samples["motor_torque_nm"][:, 3]
+    p = lost.vehicle()
+    assert tm.max() <= 0.5 * p.motor_torque_max_nm + 1e-3 and tm.min() >= -0.5 * en.regen_torque_max_nm - 1e-3
+    assert healthy.samples["motor_torque_nm"][:, 3].max() > 0.6 * p.motor_torque_max_nm
+    # a budget with the fault: slower, at most the budget
+    e_lost = lost.stats.extra["energy_kwh"]
+    tight = solve(Scenario(**{k: v for k, v in base.items() if k != "energy"}, faults=("rl:lost",),
+                           energy_kwh=0.8 * e_lost), cache=False)
+    assert tight.stats.status in ("solved", "acceptable")
+    assert tight.stats.extra["energy_kwh"] <= 0.8 * e_lost * (1 + 1e-6) and tight.duration_s > lost.duration_s
+    assert np.abs(tight.samples["motor_torque_nm"][:, 2]).max() < 1e-3

@@ -116,7 +116,8 @@ def guess_from_speed(grid: Grid, p: VehicleParams, v: np.ndarray) -> dict[str, n
     }
 
 
-def energy_guess(grid: Grid, p: VehicleParams, en: EnergyParams, guess: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+def energy_guess(grid: Grid, p: VehicleParams, en: EnergyParams, guess: dict[str, np.ndarray],
+                 drive_scale=(1.0, 1.0, 1.0, 1.0)) -> dict[str, np.ndarray]:
     """The energy model's node values (motor torques ``motor`` (N, 4), battery energy ``e_batt``)
     from a guess with wheel torques (``torque``, (N, 4)).
 
@@ -127,24 +128,30 @@ def energy_guess(grid: Grid, p: VehicleParams, en: EnergyParams, guess: dict[str
     at node k times dt_k from the start of the timed part (node ``grid.timed_from``), and
     ``e_lap`` (closed laps) the whole lap's. Without these rows the NLP starts with every motor
     torque at zero (the friction brakes then take all the braking and drive) and a flat battery state.
+    ``drive_scale`` (fl, fr, rl, rr) are the motor faults (:attr:`core.mintime.Scenario.wheel_drive_scale`):
+    a lost motor's torque is 0 and it draws nothing; a derated one regenerates within F of its limits.
     """
     n, m = grid.n_nodes, grid.n_steps
     tq = np.asarray(guess["torque"], float)
     omega = np.maximum(np.asarray(guess["vx"], float), 0.0)[:, None] * np.ones((1, 4)) / p.wheel_radius_m
+    conn = energy_model.motor_connected(drive_scale)[None, :]
     if "brake" in guess:
         tb = np.minimum(np.asarray(guess["brake"], float), 0.0)
         tm = tq - tb
     else:
-        tm, tb = energy_model.regen_first_split(tq, omega, en)
+        scale = np.asarray(drive_scale, float)[None, :]
+        tm, tb = energy_model.regen_first_split(tq, omega, en, scale)
+        tm = np.where(scale > 0, tm, 0.0)  # a lost motor: the guess's drive on that wheel is not feasible anyway
+        tb = np.minimum(tq - tm, 0.0)
         for _ in range(3):  # the battery's charge limit: regenerate less, brake the rest
-            p_batt = np.sum(energy_model.electrical_power_w(tm, omega, en), axis=1)
+            p_batt = np.sum(conn * energy_model.electrical_power_w(tm, omega, en), axis=1)
             over = p_batt < -en.battery_charge_max_w
             if not np.any(over):
                 break
             f = np.where(over, en.battery_charge_max_w / np.maximum(-p_batt, 1.0), 1.0)[:, None]
             tm_new = np.where(tm < 0, tm * f, tm)
             tb, tm = tb + (tm - tm_new), tm_new
-    p_batt = np.sum(energy_model.electrical_power_w(tm, omega, en), axis=1)
+    p_batt = np.sum(conn * energy_model.electrical_power_w(tm, omega, en), axis=1)
     e_step = np.asarray(guess["dt"], float)[:m] * p_batt[:m]
     e = np.concatenate([[0.0], np.cumsum(e_step)])[:n]
     out = {"motor": tm, "e_batt": e - e[grid.timed_from]}

@@ -264,6 +264,13 @@ class Transcription:
         lbw = np.repeat(np.array([[box[r][1]] for r in L.rows]), N, axis=1)
         ubw = np.repeat(np.array([[box[r][2]] for r in L.rows]), N, axis=1)
         lbw[L.index["n"]], ubw[L.index["n"]] = g.n_lo_m, g.n_hi_m  # the waylines (eq 19)
+        # motor faults (core.faults): the factor on each wheel motor's limits, its regeneration included;
+        # a lost motor (0) is disconnected: no torque, no regeneration, nothing drawn (energy_model.motor_connected)
+        drive_scale = np.asarray(st.wheel_drive_scale, float) if not pt.equal_axle_torques else np.ones(4)
+        connected = ca.DM(energy_model.motor_connected(drive_scale))
+        if en is not None:
+            for i, k in enumerate(MOTOR_ROWS):
+                lbw[L.index[k]] = -drive_scale[i] * en.regen_torque_max_nm
         V = self.vars = Variables()
         V.add("w", nw, N, scale, lbw, ubw)
         V.add("dt", 1, M, dt_ref, ds / V_MAX_MPS, ds / 0.5)
@@ -330,9 +337,10 @@ class Transcription:
             if pt.equal_axle_torques:  # an open differential: equal torques, so equal motor torques and brakes
                 rows.add("motor_differential", ca.vertcat(motor_tq[0] - motor_tq[1], motor_tq[2] - motor_tq[3]),
                          scale=t_ref)
+            regen_lb = -n_axle * en.regen_power_max_w * (drive_scale if not pt.equal_axle_torques else 1.0)
             if st.scheme == "trapezoidal":  # the power checks at the nodes, like the motor power
-                p_batt = ca.sum1(energy_model.electrical_power_w(motor_tq, o["omega"], en))
-                rows.add("regen_power", axle(motor_tq * o["omega"]), lb=-n_axle * en.regen_power_max_w, ub=np.inf,
+                p_batt = ca.dot(connected, energy_model.electrical_power_w(motor_tq, o["omega"], en))
+                rows.add("regen_power", axle(motor_tq * o["omega"]), lb=regen_lb, ub=np.inf,
                          scale=en.regen_power_max_w)
                 rows.add("battery_power", p_batt, lb=-en.battery_charge_max_w, ub=en.battery_discharge_max_w,
                          scale=en.battery_discharge_max_w)
@@ -405,13 +413,14 @@ class Transcription:
             # in node k's body frame (the kinetic energy gained over a step is then exactly
             # h (m a_k + resistance) . v_mid, so the balance closes); trapezoidal: the mean of the nodes.
             def battery_power(tm, omega):
-                return ca.sum1(energy_model.electrical_power_w(tm, omega, en)), tm * omega
+                return ca.dot(connected, energy_model.electrical_power_w(tm, omega, en)), tm * omega
 
             def wheel_energies(tq_wheel, tm, omega):
                 """Per wheel: traction, regenerated, lost and friction-braked power (outputs only)."""
                 brake = tq_wheel - tm
                 pm = tm * omega
-                return ca.horzcat(ca.fmax(pm, 0), ca.fmax(-pm, 0), energy_model.losses_w(tm, omega, en), -brake * omega)
+                return ca.horzcat(ca.fmax(pm, 0), ca.fmax(-pm, 0), connected * energy_model.losses_w(tm, omega, en),
+                                  -brake * omega)
 
             ok_ = node_out_k()
             if st.scheme == "euler":
@@ -426,8 +435,7 @@ class Transcription:
                 # the wheels roll forwards at the quadrature point too (or a friction brake could drive)
                 srows.add("wheel_speed_mid", vl_e, lb=WHEEL_V_MIN_MPS, ub=np.inf, scale=10.0)
                 p_step, pm_step = battery_power(a["motor"], om_mid)
-                srows.add("regen_power", axle(pm_step), lb=-n_axle * en.regen_power_max_w, ub=np.inf,
-                          scale=en.regen_power_max_w)
+                srows.add("regen_power", axle(pm_step), lb=regen_lb, ub=np.inf, scale=en.regen_power_max_w)
                 srows.add("battery_power", p_step, lb=-en.battery_charge_max_w, ub=en.battery_discharge_max_w,
                           scale=en.battery_discharge_max_w)
                 e_step = h * p_step

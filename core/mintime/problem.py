@@ -336,7 +336,8 @@ class MinTimeProblem:
     def _with_energy(self, guess: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """Energy model: add the brake torques and the battery state to a guess (``guess.energy_guess``)."""
         if self.structure.energy is not None:
-            guess.update(energy_guess(self.grid, self.params, self.structure.energy, guess))
+            guess.update(energy_guess(self.grid, self.params, self.structure.energy, guess,
+                                      self.structure.wheel_drive_scale))
         return guess
 
     def _pack(self, guess: dict[str, np.ndarray]) -> np.ndarray:

@@ -223,8 +223,6 @@ class Scenario:
                 raise MinTimeError("fault: a motor fault scales the motor limits; use --limits motors")
             if self.powertrain == "axle-diff":
                 raise MinTimeError("fault: the axle-diff powertrain has axle motors, not wheel motors")
-            if self.energy_active:
-                raise MinTimeError("fault: motor faults with the energy model are not supported yet")
             object.__setattr__(self, "faults", tuple(f.spec(with_time=False) for f in parsed.faults))
 
     @property
