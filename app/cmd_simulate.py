@@ -204,8 +204,15 @@ def run(args: argparse.Namespace) -> int:
     except FaultTimeError as exc:
         args._parser.error(f"--fault: {exc}")
     ex = traj.stats.extra
+    from app.outcome import outcome_of
+
+    # a double lane change that reached its end with cones hit is "failed" (app/outcome.py), as
+    # `record --from` and the dashboard call it; the simulator's own word for it is "completed"
+    outcome = outcome_of(traj)
+    kind = outcome.kind if ex["outcome"] == "completed" else ex["outcome"]
+    message = outcome.message if kind != ex["outcome"] else traj.stats.message
     fields = {
-        "status": traj.stats.status, "outcome": ex["outcome"], "message": traj.stats.message, "label": traj.label,
+        "status": traj.stats.status, "outcome": kind, "message": message, "label": traj.label,
         "manoeuvre_time_s": traj.duration_s, "wall_s": traj.stats.wall_s, "final_s_m": ex["final_s_m"],
         "cone_hits": ex.get("cone_hits"), "min_cone_margin_m": ex.get("min_cone_margin_m"),
         "min_road_margin_m": ex["min_road_margin_m"], "max_abs_n_m": ex["max_abs_n_m"],
@@ -223,12 +230,12 @@ def run(args: argparse.Namespace) -> int:
     if args.out:
         fields["out"] = str(traj.save(args.out, force=args.force))
     # 'left_road in 5.96 s' read as a manoeuvre time: only a completed run has one, the others stopped then
-    when = "in" if ex["outcome"] == "completed" else "at t ="
-    text = (f"{traj.label}: {ex['outcome']} {when} {traj.duration_s:.2f} s (simulated in {traj.stats.wall_s:.1f} s)\n"
+    when = "in" if kind == "completed" else "at t ="
+    text = (f"{traj.label}: {kind} {when} {traj.duration_s:.2f} s (simulated in {traj.stats.wall_s:.1f} s)\n"
             f"  path error max {ex['max_abs_n_m']:.2f} m, yaw-rate error max {ex['max_abs_error']['yaw_rate_radps']:.3f} rad/s, "
             f"friction use max {ex['max_friction_use']:.2f}")
     if fol is not None:
-        text = (f"{traj.label}: {ex['outcome']}" + (f" in {fol['time_s']:.2f} s" if fol["time_s"] is not None else "")
+        text = (f"{traj.label}: {kind}" + (f" in {fol['time_s']:.2f} s" if fol["time_s"] is not None else "")
                 + f" (simulated in {traj.stats.wall_s:.1f} s)\n  optimum {fol['optimum_time_s']:.2f} s"
                 + (f", gap {fol['gap_s']:+.2f} s ({fol['gap_pct']:+.1f} %; {fol['gap_to_scaled_pct']:+.1f} % against "
                    f"the optimum / {fol['speed_scale']:g})" if fol["gap_s"] is not None
