@@ -338,6 +338,30 @@ def test_worker_whose_dashboard_is_gone_exits_quietly():
     assert b"Traceback" not in err and b"BrokenPipe" not in err, err.decode()[-2000:]
 
 
+def test_ctrl_c_reaching_the_worker_leaves_no_traceback(tmp_path):
+    """Ctrl-C on `torquelab serve` signals the whole process group: the worker printed a
+    KeyboardInterrupt traceback (from its wait for stdin) into the server log while the dashboard
+    stopped with 'stopped by SIGINT' (found by a user walkthrough). The dashboard stops it."""
+    import os
+    import signal
+    import subprocess
+
+    root = Path(__file__).resolve().parent.parent
+    proc = subprocess.Popen([sys.executable, "-m", "app.dashboard.worker"], cwd=root, stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            env=dict(os.environ, PYTHONPATH=str(root), TORQUELAB_CACHE=str(tmp_path / "cache")))
+    try:
+        assert json.loads(proc.stdout.readline())["event"] == "ready", proc.stderr.read().decode()[-2000:]
+        proc.send_signal(signal.SIGINT)
+        time.sleep(0.5)
+        _, err = proc.communicate(input=b'{"cmd": "quit"}\n', timeout=60)
+    finally:
+        proc.kill()
+        proc.wait(5)
+    assert proc.returncode == 0, err.decode()[-2000:]
+    assert b"Traceback" not in err and b"KeyboardInterrupt" not in err, err.decode()[-2000:]
+
+
 def test_a_worker_prestarted_while_the_runner_stops_is_not_left_running(tmp_path):
     """stop() right after prestart() (a dashboard whose start failed, or stopped at once): the
     prestart thread, descheduled before it took the runner's lock, must not start a worker after

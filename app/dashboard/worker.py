@@ -34,6 +34,7 @@ from __future__ import annotations
 import json
 import os
 import select
+import signal
 import sys
 import threading
 import traceback
@@ -112,6 +113,10 @@ def _lower_priority() -> None:
 
 
 def main() -> int:
+    # Ctrl-C in the terminal of `torquelab serve` / `make serve` reaches the whole process group, this
+    # worker too: the dashboard stops it (a "quit" line, then a kill), so the signal is not ours to
+    # act on (it was a KeyboardInterrupt traceback in the server log, found by a user walkthrough)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     _lower_priority()
     # The solver (or casadi) may print: keep our protocol on a private copy of stdout.
     proto = os.fdopen(os.dup(1), "w", buffering=1)
