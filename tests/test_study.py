@@ -465,6 +465,33 @@ def test_an_output_that_is_not_a_directory_is_named(tmp_path, out):
         assert path.read_text() == "mine"
 
 
+def test_a_local_dask_cluster_says_nothing_when_port_8787_is_taken():
+    """`study run --executor dask` printed distributed's 'UserWarning: Port 8787 is already in use.
+    Perhaps you already have a cluster running?' (four lines on stderr) when another cluster held
+    the port (found by a user walkthrough): the LocalCluster has no dashboard, its HTTP server
+    takes a free port."""
+    pytest.importorskip("distributed")
+    import socket
+    import warnings
+
+    from core.study.run import DaskExecutor
+
+    sock = socket.socket()
+    try:
+        try:
+            sock.bind(("127.0.0.1", 8787))
+            sock.listen()
+        except OSError:  # taken already: the case under test
+            pass
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            ex = DaskExecutor(workers=1)
+            ex.close()
+    finally:
+        sock.close()
+    assert not [w for w in caught if "already in use" in str(w.message)], [str(w.message) for w in caught]
+
+
 def test_a_scheduler_address_that_is_no_dask_scheduler_is_a_one_line_error_in_bounded_time():
     """`--scheduler` at a port that accepts connections but never answers Dask's handshake (the
     dashboard's HTTP port, a proxy) made `Client(addr)` wait for ever; one that answers HTTP made Dask

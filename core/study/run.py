@@ -493,7 +493,10 @@ class DaskExecutor:
                 self.client = Client(scheduler, timeout=connect_timeout_s)
             else:
                 self._cluster = LocalCluster(n_workers=max(1, int(workers or os.cpu_count() or 1)), threads_per_worker=1,
-                                             processes=True, host="127.0.0.1", dashboard_address=None)
+                                             processes=True, host="127.0.0.1", dashboard_address=None,
+                                             # no dashboard; its HTTP server (metrics) on a free port: the
+                                             # default 8787 taken (another cluster) was a UserWarning on stderr
+                                             scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
                 self.client = Client(self._cluster)
         except (OSError, ValueError) as exc:
             raise StudyError(f"cannot connect to the Dask scheduler {scheduler!r}: {' '.join(str(exc).split())}") from None
