@@ -65,8 +65,8 @@ def register(subparsers) -> None:
     p.add_argument("--follow", metavar="RUN.npz|NAME",
                    help="drive a minimum-time run (a `torquelab solve --out` file or a bundled run such as "
                         "hairpin-optimal): its racing line, speed and side slip; a flying lap on a closed track")
-    p.add_argument("--speed-scale", type=speed_scale, default=1.0, metavar="F",
-                   help="with --follow: the run's speed times F, in (0, 1.2] (default: %(default)s)")
+    p.add_argument("--speed-scale", type=speed_scale, default=None, metavar="F",
+                   help="with --follow: the run's speed times F, in (0, 1.2] (default: 1)")
     p.add_argument("--allocator", choices=ALLOCATORS,
                    help="online allocator of the sliding-mode controller (default: qp12)")
     p.add_argument("--speed-kmh", type=cliutil.positive_float, default=80.0, metavar="KMH",
@@ -168,8 +168,8 @@ def run(args: argparse.Namespace) -> int:
     if args.follow:
         run = load_run(args.follow)
         base = scenario_defaults(run, args.follow)
-    elif args.speed_scale != 1.0:
-        raise cliutil.CliError("--speed-scale needs --follow (a run whose speed it scales)")
+    elif args.speed_scale is not None:  # an option that does not apply: a usage error, as --accel-max-g's
+        args._parser.error(f"--speed-scale {args.speed_scale:g} needs --follow (a run whose speed it scales)")
     limits = args.limits or base["limits"]
     derated = [f for f in args.fault if ":derated:" in f]
     if derated and limits != "motors":
@@ -190,7 +190,7 @@ def run(args: argparse.Namespace) -> int:
         vehicle=args.vehicle or base["vehicle"], limits=limits,
         feedback=not args.feedforward_only, reference=ReferenceOptions(policy=policy),
         plant=args.plant, controller=args.controller, faults=tuple(args.fault), fault_detect_s=args.fault_detect_s,
-        follow=args.follow, speed_scale=args.speed_scale,
+        follow=args.follow, speed_scale=1.0 if args.speed_scale is None else args.speed_scale,
         powertrain=args.powertrain or base.get("powertrain", "4wim-4ws"),
     )
     cliutil.check_run_output(args._parser, args.out, force=args.force, out=out)

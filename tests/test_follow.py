@@ -215,7 +215,10 @@ def test_cli_follow_reports_time_and_gap():
     (("--follow", HAIRPIN, "--speed-scale", "0"), 2, "positive"),
     (("--follow", HAIRPIN, "--track", "l90"), 1, "not on 'l90'"),
     (("--follow", "no-such-run"), 1, "not found"),
-    (("--speed-scale", "0.9"), 1, "needs --follow"),
+    # exit 2 as every option that does not apply (--accel-max-g without the point-mass profile); it was
+    # exit 1, and '--speed-scale 1' without --follow passed without a word (found by a user walkthrough)
+    (("--speed-scale", "0.9"), 2, "--speed-scale 0.9 needs --follow"),
+    (("--speed-scale", "1"), 2, "--speed-scale 1 needs --follow"),
 ])
 def test_cli_follow_bad_input(args, code, needle, capsys):
     from app import cli
