@@ -182,6 +182,20 @@ def test_serial_run_resume_retry_and_warm_starts(tmp_path):
     assert r3.n_run == 1 and len(read_table(r3.table_path)[1]) == 1  # one row per case after the retry
 
 
+def test_a_case_solved_on_retry_leaves_no_failed_file_beside_its_result(tmp_path):
+    """A case that timed out, then solved with --retry-failed, kept its mintime-<hash>.failed.npz and
+    .failed.json next to its result in DIR/runs (found by a user walkthrough)."""
+    st = study_from_dict({"name": "retry", "base": {"track": "hairpin", "ds_m": 10.0}, "axes": {"mu": [1.0]}})
+    first = run_study(st, tmp_path / "r", executor="serial", max_case_wall_s=0.01)
+    assert not first.ok
+    runs = tmp_path / "r" / "runs"
+    assert sorted(p.suffix for p in runs.glob("*.failed.*")) == [".json", ".npz"]
+    again = run_study(st, tmp_path / "r", executor="serial", retry_failed=True)
+    assert again.ok and again.n_run == 1
+    assert not list(runs.glob("*.failed.*")), sorted(p.name for p in runs.iterdir())
+    assert (tmp_path / "r" / read_table(again.table_path)[1][0]["trajectory"]).exists()
+
+
 @pytest.mark.slow
 def test_two_threads_in_one_process_give_the_serial_results(tmp_path):
     """docs/pitfalls.md "Studies on several workers": one cached transcription per structure, one callback."""

@@ -240,6 +240,8 @@ def _solve_case(task: dict[str, Any], root: Path, runs: Path, sc, h: str, progre
         traj.save(path)
         _remember(path, traj)
         row["trajectory"] = str(path.relative_to(root))
+        for stale in (path.with_name(path.stem + ".failed.npz"), path.with_name(path.stem + ".failed.json")):
+            stale.unlink(missing_ok=True)  # an earlier failure of this case (--retry-failed): no longer its result
     elif fields["status"] != "cancelled":  # kept for inspection, under a name the cache never reads
         # (a cancelled case is no result: no row, no file; a rerun runs it, docs/studies.md)
         failed = path.with_name(path.stem + ".failed.npz")
