@@ -217,8 +217,10 @@ def _main(argv: list[str], json_mode: bool) -> int:
         if debug or not cliutil.is_user_error(exc):
             raise
         msg = cliutil.error_message(exc)
-        if getattr(args, "json", False):  # (status: "refused" for a bound no run can meet, else "error")
-            status = "refused" if type(exc).__name__ == "BoundError" else "error"
+        if getattr(args, "json", False):  # (status: "refused" for a bound no run can meet, the solver's
+            # for a solve that ended without a result, else "error")
+            status = getattr(exc, "status", None) if isinstance(exc, cliutil.CliError) else None
+            status = status or ("refused" if type(exc).__name__ == "BoundError" else "error")
             try:
                 cliutil.emit_json({"ok": False, "status": status, "error": msg})
             except OSError:  # stdout itself failed (`--json > /dev/full`): the line below says why

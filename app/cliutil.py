@@ -58,7 +58,12 @@ PROG = "torquelab"
 
 
 class CliError(ValueError):
-    """A command that cannot do what was asked; its message is shown as one line."""
+    """A command that cannot do what was asked; its message is shown as one line. ``status``: the
+    ``--json`` line's (the solver's status of a solve that ended without a result; default ``error``)."""
+
+    def __init__(self, message: str = "", *, status: str | None = None) -> None:
+        super().__init__(message)
+        self.status = status
 
 
 # ---------------------------------------------------------------------------------------

@@ -179,7 +179,7 @@ def _solve(args: argparse.Namespace, out: cliutil.Output):
         traj = mintime.solve(scenario, progress=bar, cancel=cancel, cache=not args.no_cache)
     if traj.stats.status not in mintime.OK_STATUSES:
         raise cliutil.CliError(f"solve of {scenario.label()} ended {traj.stats.status}: "
-                               f"{traj.stats.message or 'no message'}")
+                               f"{traj.stats.message or 'no message'}", status=traj.stats.status)
     out.info(f"solved {scenario.label()}: {traj.duration_s:.3f} s "
              f"({traj.stats.status}, {traj.stats.iterations} iterations, {traj.stats.wall_s:.1f} s)")
     if args.save:

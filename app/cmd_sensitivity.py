@@ -68,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
     with cliutil.cancellable() as cancel:
         res = sensitivities(scenario, names, cancel=cancel)
     if res.status not in ("solved", "acceptable"):
-        raise cliutil.CliError(f"{scenario.label()}: the solve ended {res.status}; no sensitivities")
+        raise cliutil.CliError(f"{scenario.label()}: the solve ended {res.status}; no sensitivities", status=res.status)
     saved = None
     if args.out:
         traj = res.trajectory

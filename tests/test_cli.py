@@ -254,6 +254,26 @@ def test_record_solves_when_the_solver_exists(tmp_path):
     assert "/world/track/road" in {c.entity_path for c in store.stream().to_chunks()}
 
 
+def test_record_of_a_solve_that_ended_without_a_result_gives_the_solvers_status(tmp_path):
+    """`record --track hairpin --mu 0.05 --json` ended '"status": "error"' where `solve --json` of the
+    same scenario says '"status": "infeasible"' (docs/cli.md: the solver's status for a solve that
+    ended without a result; found by a user walkthrough). Nothing is written."""
+    _require("core.mintime", "solve", "record --track (solve, then record) untested")
+    out = tmp_path / "inf.rrd"
+    res = torquelab("record", "--track", "hairpin", "--mu", "0.05", "--ds-m", "20", "-o", str(out), "--json",
+                    timeout=600, env_extra={"TORQUELAB_CACHE": str(tmp_path / "cache")})
+    assert res.returncode == 1, res.stderr
+    doc = json.loads(res.stdout.strip().splitlines()[-1])
+    assert not doc["ok"] and doc["status"] == "infeasible", doc
+    assert len(error_lines(res.stderr)) == 1 and "ended infeasible" in res.stderr
+    assert not out.exists() and list(tmp_path.glob("*.rrd*")) == []
+
+
+def test_cli_error_carries_an_optional_status():
+    assert cliutil.CliError("x").status is None and cliutil.CliError("x", status="timeout").status == "timeout"
+    assert str(cliutil.CliError("one line", status="failed")) == "one line"
+
+
 # -- serve -----------------------------------------------------------------------------------
 @pytest.mark.slow
 def test_serve_answers_http(tmp_path):
