@@ -144,6 +144,7 @@ def run(args: argparse.Namespace) -> int:
         ClosedLoopScenario,
         FaultTimeError,
         check_reference,
+        run_outcome,
         simulate,  # imports casadi
     )
     from core.control import ReferenceOptions
@@ -206,11 +207,10 @@ def run(args: argparse.Namespace) -> int:
     ex = traj.stats.extra
     from app.outcome import outcome_of
 
-    # a double lane change that reached its end with cones hit is "failed" (app/outcome.py), as
-    # `record --from` and the dashboard call it; the simulator's own word for it is "completed"
-    outcome = outcome_of(traj)
-    kind = outcome.kind if ex["outcome"] == "completed" else ex["outcome"]
-    message = outcome.message if kind != ex["outcome"] else traj.stats.message
+    # a double lane change that reached its end with cones hit is "cones_hit", as the study table
+    # says (core.closedloop.run_outcome); the simulator's own word for it is "completed"
+    kind = run_outcome(ex)
+    message = outcome_of(traj).message if kind == "cones_hit" else traj.stats.message
     fields = {
         "status": traj.stats.status, "outcome": kind, "message": message, "label": traj.label,
         "manoeuvre_time_s": traj.duration_s, "wall_s": traj.stats.wall_s, "final_s_m": ex["final_s_m"],

@@ -965,6 +965,16 @@ def closed_loop_summary(samples: dict[str, np.ndarray], statuses: list[str], par
     }
 
 
+def run_outcome(extra: dict) -> str:
+    """How a closed-loop run ended, as `torquelab simulate`, the study table (``status``) and
+    docs/closedloop.md give it: the simulator's ``stats.extra["outcome"]`` (``completed``, ``spun``,
+    ``left_road``, ``diverged``, ``timeout``), except that a double lane change that reached its end
+    with cones hit or passed on the wrong side is ``cones_hit`` (ISO 3888-1: no valid run)."""
+    out = extra.get("outcome")
+    hits = extra.get("cone_hits")
+    return "cones_hit" if out == "completed" and isinstance(hits, int) and hits > 0 else out
+
+
 def controller_ratio(params: VehicleParams) -> np.ndarray:
     """k_eta / eps per channel: |eta| times this is <= 1 by Proposition 4.1, claim 1."""
     g = params.controller
@@ -974,5 +984,5 @@ def controller_ratio(params: VehicleParams) -> np.ndarray:
 __all__ = [
     "ClosedLoopError", "ClosedLoopLimitError", "ClosedLoopScenario", "EXTRA_FIELDS", "EXTRA_WHEEL_FIELDS", "INPUT",
     "Plant", "STATE", "STATE_NAMES", "body_corners", "check_reference", "closed_loop_summary", "dlc_check", "dlc_cones",
-    "road_margin", "SPEED_MIN_KMH", "simulate", "top_speed_mps",
+    "road_margin", "run_outcome", "SPEED_MIN_KMH", "simulate", "top_speed_mps",
 ]

@@ -20,7 +20,7 @@ from plotly.subplots import make_subplots
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from core.closedloop import ClosedLoopScenario, dlc_cones, simulate  # noqa: E402
+from core.closedloop import ClosedLoopScenario, dlc_cones, run_outcome, simulate  # noqa: E402
 from core.control import ReferenceOptions, linear_regime, reaching_margin  # noqa: E402
 from core.params import load_vehicle  # noqa: E402
 from core.plant import RichPlant, load_plant  # noqa: E402
@@ -72,7 +72,7 @@ def table(res, keys) -> str:
         st = ", ".join(f"{k} {v}" for k, v in e["allocator_status_counts"].items()) or "- (no allocator)"
         margin = e.get("min_cone_margin_m", e["min_road_margin_m"])
         rows.append(
-            f"| `{key}`: {label} | {e['outcome']} | {e.get('cone_hits', '-')} | {fmt(margin)} | {fmt(e['max_abs_n_m'])} "
+            f"| `{key}`: {label} | {run_outcome(e)} | {e.get('cone_hits', '-')} | {fmt(margin)} | {fmt(e['max_abs_n_m'])} "
             f"| {fmt(e['max_abs_error']['vy_mps'])} | {fmt(e['max_yaw_rate_error_degps'], 1)} "
             f"| {fmt(e['max_abs_beta_deg'], 1)} | {fmt(e['max_friction_use'])} | {fmt(e['time_at_friction_limit_s'])} "
             f"| {st} | {fmt(res[key].stats.wall_s, 1)} |")
@@ -90,11 +90,11 @@ def fault_table(res, base: str) -> str:
         told = "never" if not math.isfinite(sc.fault_detect_s) else f"after {sc.fault_detect_s:g} s"
         kind = f["kind"] + ("" if f["value"] is None else f":{f['value']:g}")
         margin = e.get("min_cone_margin_m", e["min_road_margin_m"])
-        rows.append(f"| {f['wheel']} {kind} | {f['time_s']:g} | {told} | {e['outcome']} | {fmt(e['max_abs_n_m'])} "
+        rows.append(f"| {f['wheel']} {kind} | {f['time_s']:g} | {told} | {run_outcome(e)} | {fmt(e['max_abs_n_m'])} "
                     f"| {fmt(e['max_beta_deg'], 1)} | {e.get('cone_hits', '-')} | {fmt(margin)} |")
     healthy = res["dlc-fb" if base == "dlc" else "l90"].stats.extra
     margin = healthy.get("min_cone_margin_m", healthy["min_road_margin_m"])
-    rows.append(f"| none (healthy) | - | - | {healthy['outcome']} | {fmt(healthy['max_abs_n_m'])} "
+    rows.append(f"| none (healthy) | - | - | {run_outcome(healthy)} | {fmt(healthy['max_abs_n_m'])} "
                 f"| {fmt(healthy['max_beta_deg'], 1)} | {healthy.get('cone_hits', '-')} | {fmt(margin)} |")
     return "\n".join(rows)
 
@@ -261,6 +261,13 @@ def main() -> None:
     for k in paper.HEADLINE:
         head.append(paper.headline_row(k, RUNS[k][0], paper.summary(res[k])))
     spin = res["low-2ws"].stats.message
+
+    x = e["design-dlc-ff"]  # what feedforward alone did on the design plant (the page said "clears the DLC")
+    design_ff = (f"clears the cones (margin {x['min_cone_margin_m']:.2f} m)" if not x.get("cone_hits") else
+                 f"still hits {x['cone_hits']} cones (margin {x['min_cone_margin_m']:.2f} m, up to "
+                 f"{x['max_abs_n_m']:.2f} m off the path)")
+    arcs_ff = ("" if not e["design-arcs-ff"].get("cone_hits") else
+               f" (feedforward alone there: {e['design-arcs-ff']['cone_hits']} cones hit)")
     text = TEMPLATE.format(
         headline="\n".join(head), rich_table=table(res, list(paper.RUNS)), design_table=table(res, list(DESIGN_RUNS)),
         dlc_faults=fault_table(res, "dlc"), l90_faults=fault_table(res, "l90"), figs=figs, e=e,
@@ -269,7 +276,7 @@ def main() -> None:
         marg={k: f"{v:+.2f}" for k, v in marg.items()}, total=time.perf_counter() - t0,
         susp=susp, roll_grad=roll_grad, dlc_r=1 / float(np.max(np.abs(dlc.curvature_1pm))),
         dlc_ay=float(np.max(np.abs(dlc.curvature_1pm))) * v80 ** 2, arcs_ay=float(np.max(np.abs(arcs.curvature_1pm))) * v80 ** 2,
-        spin=spin, pv=pr, mt_table=mt_table, norisring_faults=_faultcost().render(_faultcost().load_data()), dlc_ay_g=float(np.max(np.abs(dlc.curvature_1pm))) * v80 ** 2 / 9.81,
+        spin=spin, design_ff=design_ff, arcs_ff=arcs_ff, pv=pr, mt_table=mt_table, norisring_faults=_faultcost().render(_faultcost().load_data()), dlc_ay_g=float(np.max(np.abs(dlc.curvature_1pm))) * v80 ** 2 / 9.81,
     )
     atomic_write(MD, lambda fh: fh.write(text.encode()))
     MD.chmod(0o644)
@@ -316,17 +323,21 @@ torquelab simulate --plant rich --fault rl:lost@2 --fault-detect-s 0.05 --json
   them (margins {e[dlc-fb][min_cone_margin_m]:.2f} m and {e[dlc-fb-zy][min_cone_margin_m]:.2f} m). The cause is
   the paper's: unmodelled dynamics (the roll and pitch lag of the load transfer, the tyre lag, the
   20 ms sensor delay, the steering lag) and a car 60 kg heavier with a softer tyre than the
-  controller believes. On the design plant feedforward alone still gets through (table below):
-  there the controller's model is nearly exact.
+  controller believes. On the design plant, whose model is the controller's up to the wheel
+  dynamics, feedforward alone {design_ff}, against {e[dlc-ff][cone_hits]} cones here (table below).
 * **Fig. 10 (agrees).** At 80 km/h on mu = 0.35 with the controller assuming 1.0, the front-steer-only
-  car with a pure-pursuit driver spins ({spin}); the 4WIM + 4WS sliding-mode car completes with side
-  slip <= {e[low-4ws][max_beta_deg]:.1f} deg and yaw-rate error <= {e[low-4ws][max_yaw_rate_error_degps]:.1f} deg/s.
+  car with a pure-pursuit driver spins ({spin}); the 4WIM + 4WS sliding-mode car reaches the end
+  without spinning, with side slip <= {e[low-4ws][max_beta_deg]:.1f} deg and yaw-rate error <= {e[low-4ws][max_yaw_rate_error_degps]:.1f} deg/s.
   It does not follow the path: the demand is infeasible (the path needs {dlc_ay:.1f} m/s^2 at
   80 km/h, the road gives 3.4), so it runs wide ({e[low-4ws][cone_hits]} cones, {e[low-4ws][max_abs_n_m]:.2f} m
   off the line). The paper shows the 4WS car inside the lanes at low friction; its speed for this
   test is not given (ours is the high-friction test's).
 * **Fault (beyond the paper).** The rear-left motor lost at 2.0 s (end of the first lane change),
   the allocator told 0.05 s later: the sliding-mode car completes without touching a cone.
+
+Outcome `cones_hit`: a DLC run that reached its end with cones hit or passed on the wrong side, not a
+valid run (ISO 3888-1); `torquelab simulate` exits 1 on it and the study table gives the same status
+(`core.closedloop.run_outcome`).
 
 ## The rich plant (`core/plant.py`, `assets/plants/rich.toml`)
 
@@ -395,7 +406,7 @@ with zero side slip the rear ones are smaller (Figs 8b, 9b).
 The four tyres of the 4WS car reach 90 % friction use at {first} (spread {spread:.2f} s): the
 "(almost) equal distribution of the friction usage" of the paper's Fig. 11(b). The driver-2ws car,
 steering only its front wheels from the path geometry, first ploughs, then loses the rear in the
-second lane change and spins; on mu = 1 the same driver completes but hits {e[high-2ws][cone_hits]}
+second lane change and spins; on mu = 1 the same driver reaches the end but hits {e[high-2ws][cone_hits]}
 cones (pure pursuit cuts the lane changes; CarSim's driver model is better tuned than ours).
 
 ### L90 (section 6.3)
@@ -440,9 +451,8 @@ this page's generator renders it from `docs/faultcost.json`):
 {design_table}
 
 On the design plant the controller's model is exact up to the wheel dynamics, the 10 ms hold and
-the allocator's approximations, so feedforward alone clears the DLC (the paper's Fig. 7 claim
-cannot be tested there), and on the arcs layout the car clears the cones with its tyres at the
-limit.
+the allocator's approximations; feedforward alone {design_ff}, and on the arcs layout the car with
+feedback clears the cones with its tyres at the limit{arcs_ff}.
 
 ## Findings on the paper's equations
 

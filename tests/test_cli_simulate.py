@@ -93,17 +93,17 @@ def test_recording_a_closed_loop_run_that_hit_cones_says_so_in_json(tmp_path):
 
 def test_a_double_lane_change_with_cones_hit_is_not_called_completed():
     """'dlc 60 km/h mu 0.35 (est. 1) ...: completed in 8.40 s' and '"outcome": "completed"' beside
-    '"ok": false' and 26 cones hit, while `record --from` of the same run says 'failed' (found by a
-    user walkthrough)."""
+    '"ok": false' and 26 cones hit; the study table's word for it is 'cones_hit' (found by a user
+    walkthrough)."""
     args = ("simulate", "--speed-kmh", "60", "--mu", "0.35", "--mu-estimate", "1.0")
     r = _run(*args)
     assert r.returncode == 1
     first = r.stdout.splitlines()[0]
-    assert re.search(r": failed at t = 8\.40 s \(simulated in", first), first
+    assert re.search(r": cones_hit at t = 8\.40 s \(simulated in", first), first
     r = _run(*args, "--json")
     assert r.returncode == 1
     doc = json.loads(r.stdout.strip().splitlines()[-1])
-    assert not doc["ok"] and doc["outcome"] == "failed" and doc["cone_hits"] > 0
+    assert not doc["ok"] and doc["outcome"] == "cones_hit" and doc["cone_hits"] > 0
     assert "cones hit" in doc["message"] and not doc["message"].startswith("completed"), doc["message"]
 
 

@@ -32,12 +32,15 @@ def test_feedforward_only_leaves_the_cones_feedback_does_not(headline):
         assert headline[fb]["outcome"] == "completed" and headline[fb]["cone_hits"] == 0, fb
         assert headline[fb]["min_margin_m"] > 0.0, fb
         assert headline[ff]["cone_hits"] > 0 and headline[ff]["min_margin_m"] < -0.2, ff
+        assert headline[ff]["outcome"] == "cones_hit", ff
 
 
 def test_low_mu_front_steer_driver_spins_and_4ws_completes(headline):
     assert headline["low-2ws"]["outcome"] == "spun"
     s = headline["low-4ws"]
-    assert s["outcome"] == "completed"
+    # it reaches the end without spinning, running wide through the cones: "cones_hit", as torquelab
+    # simulate and the study table say (the page said "completed" beside 27 cones hit)
+    assert s["outcome"] == "cones_hit" and s["cone_hits"] > 0
     assert s["max_beta_deg"] < 10.0
 
 

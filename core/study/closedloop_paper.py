@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from ..closedloop import ClosedLoopScenario
+from ..closedloop import ClosedLoopScenario, run_outcome
 from ..control import ReferenceOptions
 
 ZERO_YAW = ReferenceOptions(policy="zero-yaw")
@@ -67,7 +67,7 @@ HEADLINE = ("dlc-fb", "dlc-ff", "dlc-fb-zy", "dlc-ff-zy", "low-4ws", "low-2ws", 
 def summary(traj) -> dict[str, Any]:
     """The headline figures of a closed-loop run."""
     e = traj.stats.extra
-    return {"outcome": e["outcome"], "cone_hits": e.get("cone_hits"), "min_margin_m": e.get("min_cone_margin_m",
+    return {"outcome": run_outcome(e), "cone_hits": e.get("cone_hits"), "min_margin_m": e.get("min_cone_margin_m",
                                                                                           e["min_road_margin_m"]),
             "max_abs_n_m": e["max_abs_n_m"], "max_beta_deg": e["max_beta_deg"],
             "max_yaw_rate_error_degps": e["max_yaw_rate_error_degps"], "max_friction_use": e["max_friction_use"]}

@@ -185,17 +185,16 @@ def _solve_case(task: dict[str, Any], root: Path, runs: Path, sc, h: str, progre
 
     row: dict[str, Any] = {}
     if task["kind"] == "closedloop":
-        from core.closedloop import simulate
+        from core.closedloop import run_outcome, simulate
 
         path = runs / f"closedloop-{h}.npz"
         t0 = time.monotonic()
         traj = simulate(sc)
         traj.save(path)
         ex = traj.stats.extra
-        status, message = ex.get("outcome", traj.stats.status), traj.stats.message
+        status, message = run_outcome(ex) or traj.stats.status, traj.stats.message
         hits = ex.get("cone_hits")
-        if status == "completed" and hits:   # ISO 3888-1: no valid double lane change (as torquelab simulate)
-            status = "cones_hit"
+        if status == "cones_hit":   # ISO 3888-1: no valid double lane change (as torquelab simulate)
             message = (f"{hits} cones hit or passed on the wrong side (cone margin {ex['min_cone_margin_m']:+.2f} m); "
                        f"{message}")
         ok = status == "completed"
