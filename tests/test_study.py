@@ -680,3 +680,51 @@ def test_a_scheduler_lost_mid_study_is_a_one_line_error_and_the_rerun_resumes(tm
         "rerun the same command to resume"]
     rows = read_table(out / "results.csv")[1]
     assert 1 <= len(rows) < 8 and all(r["ok"] for r in rows)
+
+
+@pytest.mark.slow
+def test_a_scheduler_lost_between_two_cases_is_the_same_one_line_error_and_the_rerun_runs_the_rest(tmp_path, capfd):
+    """The scheduler gone and the client reconnecting by the time the runner submits the next case
+    (the kill landing as a row is written: under load): the next case was queued on the
+    reconnecting client, outside the futures it cancelled, so it waited for ever until the client gave
+    up after 20 s ('Failed to reconnect') and `distributed.wait` raised a 'No clients found'
+    traceback; a case cancelled between two waits got an error row (FutureCancelledError) that a
+    rerun skips. Now the one error at once, no row but the finished ones, and a rerun runs the rest."""
+    from core.study.run import DaskExecutor, SchedulerLost
+
+    st = study_from_dict({"name": "lost2", "continuation": "cold",
+                          "base": {"track": "hairpin", "ds_m": 10.0, "allocation": "causal"},
+                          "axes": {"mu": [0.8, 0.9, 1.0]}})
+    addr, procs = _dask_cluster(1)
+    try:
+        ex = DaskExecutor(addr, connect_timeout_s=5)
+        seen = []
+
+        def progress(p):  # after the first row is in, before the next case is submitted
+            if p.done >= 1 and not seen:
+                procs[0].kill()
+                procs[0].wait(timeout=30)
+                t_end = time.monotonic() + 30
+                while ex.client.status == "running" and time.monotonic() < t_end:
+                    time.sleep(0.05)
+                seen.append(ex.client.status)
+
+        t0 = time.monotonic()
+        try:
+            with pytest.raises(SchedulerLost) as info:
+                run_study(st, tmp_path / "o", executor_obj=ex, progress=progress)
+        finally:
+            ex.close()
+        assert seen and seen[0] != "running"
+        assert time.monotonic() - t0 < 60
+    finally:
+        for q in procs[::-1]:
+            q.kill()
+            q.wait(timeout=30)
+    assert str(info.value) == (f"lost the connection to the Dask scheduler '{addr}'; the finished cases keep their "
+                               "rows: rerun the same command to resume")
+    assert "Traceback" not in capfd.readouterr().err
+    rows = read_table(tmp_path / "o" / "results.csv")[1]
+    assert [r["case"] for r in rows] == [0] and rows[0]["ok"]
+    res = run_study(st, tmp_path / "o", executor="serial")  # the rerun (on another executor here)
+    assert res.ok and res.n_run == 2 and res.n_ok == 3

@@ -30,6 +30,9 @@ dropped). Every row of a case that finished before stays in the table (appended 
 table compacted atomically), and the temporary files of a killed worker are removed from
 ``DIR/runs``. A case stopped that way gets no row, so a rerun of the study runs it.
 
+**A lost scheduler.** A Dask scheduler gone mid-study stops it with one :class:`SchedulerLost`
+line whatever the moment it goes (see :class:`DaskExecutor`); the cases it held get no row.
+
 **Thread safety.** The transcription cached per structure holds one iteration callback, so two
 solves of one structure in two threads of one process would overwrite each other's hooks: every
 solve in :func:`run_case` holds a process-wide lock (a Dask worker with several threads then runs
@@ -275,6 +278,9 @@ class SerialExecutor:
     def wait(self, futures, timeout_s: float = POLL_S) -> set:
         return {f for f in futures if f.done()}
 
+    def result(self, future: Future) -> dict:
+        return future.result()
+
     def restart(self, slot: int) -> None:
         pass
 
@@ -349,6 +355,9 @@ class PoolExecutor:
     def wait(self, futures, timeout_s: float = POLL_S) -> set:
         done, _ = _cf_wait(list(futures), timeout=timeout_s, return_when=FIRST_COMPLETED)
         return set(done)
+
+    def result(self, future: Future) -> dict:
+        return future.result()
 
     def _let_go(self, pool: ProcessPoolExecutor) -> None:
         """Tell ``pool``'s worker to exit without waiting; :meth:`close` waits for the worker and for
@@ -437,6 +446,37 @@ one-line error, s (a SLURM job's workers past their walltime: it waited for ever
 adaptive cluster may have none for a moment, so not at once)."""
 SCHEDULER_CONNECT_TIMEOUT_S = 20.0
 """How long connecting to a Dask scheduler (and its handshake) may take, s."""
+WORKER_CHECK_S = 1.0
+"""How often a Dask study asks its scheduler for its workers while no case finishes, s."""
+WORKER_CHECK_TIMEOUT_S = 5.0
+"""How long that question may take before it is asked again at the next check, s (a scheduler
+that died during it would hold the runner for the connect timeout, 30 s, otherwise)."""
+
+
+class SchedulerLost(StudyError):
+    """The connection to a study's Dask scheduler is lost: the study stops (no case's row), the
+    finished cases keep theirs."""
+
+
+class _SchedulerLossRecords(logging.Filter):
+    """Drops the log records of a lost scheduler connection that ``distributed`` and tornado print
+    on their own, traceback and all, before or while :class:`DaskExecutor` reports the loss in one
+    line: a message the client sent on the closed connection (``Exception in callback``, a
+    ``CommClosedError``: the client's event loop sees the closed comm before it marks itself
+    disconnected) and its failed reconnect (``Failed to reconnect to scheduler``)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        from distributed.comm import CommClosedError
+
+        exc = record.exc_info[1] if record.exc_info else None
+        if isinstance(exc, CommClosedError):
+            return False
+        return not (record.name == "distributed.client" and str(record.msg).startswith("Failed to reconnect"))
+
+
+_LOSS_FILTER = _SchedulerLossRecords()
+_LOSS_LOGGERS = ("distributed.client", "tornado.application", "asyncio")
+"""The loggers those records are made on (a logger's filters see only its own records)."""
 
 
 def _check_scheduler(address: str, timeout_s: float) -> None:
@@ -473,7 +513,12 @@ def _check_scheduler(address: str, timeout_s: float) -> None:
 
 
 class DaskExecutor:
-    """A ``distributed.Client``: one slot per worker; a chain prefers its worker but may move."""
+    """A ``distributed.Client``: one slot per worker; a chain prefers its worker but may move.
+
+    A lost scheduler (killed, its machine gone) is one :class:`SchedulerLost` whatever the moment:
+    a case's future cancelled by the client ("scheduler-connection-lost") as :meth:`wait` waits or
+    between two waits, a result not gathered, a case submitted or the workers asked for while the
+    client reconnects or after it gave up; no case gets a row from it (a rerun runs the case)."""
 
     name = "dask"
 
@@ -482,10 +527,14 @@ class DaskExecutor:
                  no_worker_timeout_s: float = NO_WORKER_TIMEOUT_S):
         self.no_worker_timeout_s = float(no_worker_timeout_s)
         self._no_workers_since: float | None = None
+        self._workers_checked = -math.inf
+        self.lost = False
         try:
             from distributed import Client, LocalCluster
         except ImportError:
             raise StudyError("the dask executor needs the 'distributed' package: pip install 'torquelab[dask]'") from None
+        for name in _LOSS_LOGGERS:
+            logging.getLogger(name).addFilter(_LOSS_FILTER)  # (once: a logger holds a filter once)
         self._cluster = None
         if scheduler:
             _check_scheduler(scheduler, connect_timeout_s)
@@ -511,36 +560,86 @@ class DaskExecutor:
         self.n_slots = len(self.workers)
         self.scheduler = scheduler or self.client.scheduler.address
 
+    def _lost(self) -> SchedulerLost:
+        """The error of a lost scheduler (raise it); distributed's own records of the loss, its
+        cancelled reconnect's at close among them, are not printed from now on."""
+        self.lost = True
+        _quiet_distributed(logging.CRITICAL)
+        return SchedulerLost(f"lost the connection to the Dask scheduler {self.scheduler!r}; the finished "
+                             "cases keep their rows: rerun the same command to resume")
+
+    def _connected(self) -> bool:
+        return not self.lost and self.client.status == "running"
+
     def submit(self, slot: int, task: dict):
+        # (while the client reconnects it would hold the case back, and once it gave up refuse it:
+        # a case submitted after the futures were cancelled would wait for ever)
+        if not self._connected():
+            raise self._lost()
         key = f"torquelab-case-{task['case']}-{uuid.uuid4().hex[:8]}"
-        return self.client.submit(run_case, task, key=key, workers=[self.workers[slot]], allow_other_workers=True,
-                                  pure=False, retries=MAX_TASK_RETRIES)
+        try:
+            return self.client.submit(run_case, task, key=key, workers=[self.workers[slot]], allow_other_workers=True,
+                                      pure=False, retries=MAX_TASK_RETRIES)
+        except Exception:
+            if not self._connected():
+                raise self._lost() from None
+            raise
 
     def wait(self, futures, timeout_s: float = POLL_S) -> set:
         from distributed import wait
 
-        if futures:
-            try:
-                wait(list(futures), timeout=timeout_s, return_when="FIRST_COMPLETED")
-            except TimeoutError:  # nothing finished within the timeout: report none
-                pass
-            except CancelledError:
-                if self.client.status == "running":
-                    raise
-                # the scheduler is gone: the client cancelled every future ("scheduler-connection-lost")
-                # and reconnects; its logged tracebacks (and the cancelled reconnect's at close) go too
-                _quiet_distributed(logging.CRITICAL)
-                raise StudyError(f"lost the connection to the Dask scheduler {self.scheduler!r}; the finished "
-                                 "cases keep their rows: rerun the same command to resume") from None
+        futures = list(futures)
+        if not futures:
+            return set()
+        if not self._connected():  # (a closed client has no wait: "No clients found")
+            raise self._lost()
+        try:
+            wait(futures, timeout=timeout_s, return_when="FIRST_COMPLETED")
+        except TimeoutError:  # nothing finished within the timeout: report none
+            pass
+        except CancelledError:  # only the client cancels a running case's future: it lost the scheduler
+            raise self._lost() from None
+        # the loss may come after the wait: a future cancelled since is done, and no case's result
+        if not self._connected() or any(f.cancelled() for f in futures):
+            raise self._lost()
         done = {f for f in futures if f.done()}
-        if futures and not done:
+        if not done:
             self._check_workers()
         return done
 
+    def result(self, future) -> dict:
+        """The case's row, or the case's own exception (its error row); a row that cannot be
+        gathered (the scheduler gone meanwhile) is the lost scheduler, not the case's error."""
+        try:
+            return future.result()
+        except (CancelledError, OSError):
+            if future.status == "error":  # the case raised it
+                raise
+            raise self._lost() from None
+        except Exception:
+            if future.status != "error" and not self._connected():
+                raise self._lost() from None
+            raise
+
     def _check_workers(self) -> None:
-        """Stop (StudyError) once the scheduler has had no worker for :attr:`no_worker_timeout_s`."""
+        """Stop (StudyError) once the scheduler has had no worker for :attr:`no_worker_timeout_s`
+        (asked every :data:`WORKER_CHECK_S` at most, an answer awaited :data:`WORKER_CHECK_TIMEOUT_S`)."""
         now = time.monotonic()
-        if self.client.scheduler_info().get("workers"):
+        if now - self._workers_checked < WORKER_CHECK_S:
+            return
+        self._workers_checked = now
+        rpc = self.client.scheduler  # (None once the client gave up reconnecting)
+        if rpc is None or not self._connected():
+            raise self._lost()
+        try:
+            info = self.client.sync(rpc.identity, n_workers=-1, callback_timeout=WORKER_CHECK_TIMEOUT_S)
+        except (OSError, CancelledError):  # (TimeoutError is an OSError) no answer: asked again at the next check
+            info = None
+        if not self._connected():
+            raise self._lost()
+        if info is None:
+            return
+        if info.get("workers"):
             self._no_workers_since = None
         elif self._no_workers_since is None:
             self._no_workers_since = now
@@ -558,7 +657,7 @@ class DaskExecutor:
     def abort(self, futures=()) -> None:
         """Stop the running cases: the worker processes of a ``LocalCluster`` of this executor are
         killed; on another scheduler ``futures`` are cancelled (a remote worker finishes its running
-        case, whose row is dropped)."""
+        case, whose row is dropped; a lost scheduler has nothing to cancel)."""
         _quiet_distributed(logging.ERROR)  # the lost workers and tasks are expected now
         if self._cluster is not None:  # our own workers: killed first (a cancel would only log from them)
             for nanny in list(getattr(self._cluster, "workers", {}).values()):
@@ -570,6 +669,8 @@ class DaskExecutor:
                     except OSError:
                         pass
             return
+        if self.lost:
+            return
         try:
             if futures:
                 self.client.cancel(list(futures), force=True)
@@ -578,7 +679,11 @@ class DaskExecutor:
 
     def close(self) -> None:
         try:
-            self.client.close()
+            try:
+                self.client.close()
+            except Exception:
+                if not self.lost:  # (a lost scheduler's client may fail to close: the loss is the error)
+                    raise
         finally:
             if self._cluster is not None:
                 self._cluster.close()
@@ -904,7 +1009,9 @@ def _run_study(study: Study, out: str | os.PathLike, *, executor: str = "pool", 
             for fut in ex.wait(running.keys(), POLL_S):  # a case done as the stop came still gets its row
                 slot, case, task, tries = running.pop(fut)
                 try:
-                    row = fut.result()
+                    row = ex.result(fut)
+                except SchedulerLost:
+                    raise  # the study stops: no case's row
                 except BrokenProcessPool:
                     if stopped():
                         continue
