@@ -20,7 +20,7 @@ POWERTRAINS = ("4wim-2ws", "4wim-4ws", "axle-diff")
 V0_DEFAULT_KMH = 100.0
 """Speed at the start of an open manoeuvre when ``--v0-kmh`` is not given, km/h (Section 5.1)."""
 V0_RANGE_KMH = (3.6, 500.0)
-"""The speeds ``--v0-kmh`` takes, km/h: :data:`core.mintime.scenario.V0_RANGE_KMH` (a copy, as this
+"""The speeds ``--v0-kmh`` takes, km/h: :data:`core.params.V0_RANGE_KMH` (a copy, as this
 module does not import casadi; tests/test_mintime_cli.py holds them equal)."""
 
 

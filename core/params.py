@@ -30,6 +30,11 @@ MU_MAX = 2.0
 """Largest peak friction coefficient accepted anywhere, [-]: a vehicle's ``mu_max``, a minimum-time
 scenario's ``mu``, the closed loop's true and estimated friction and the CLI's ``--mu`` all lie in
 (0, MU_MAX] (racing slicks on dry asphalt reach about 1.8; ``app.cliutil.MU_MAX`` is the CLI's copy)."""
+V0_RANGE_KMH = (3.6, 500.0)
+"""The start speeds a minimum-time scenario takes (``core.mintime.Scenario.v0_kmh``), km/h, inclusive.
+Here beside :data:`MU_MAX` rather than in ``core.mintime`` so that the dashboard's process, which
+never loads the solver, checks its entry speed against the same range (``app.cmd_solve.V0_RANGE_KMH``
+is the CLI's copy)."""
 
 
 class ParameterError(ValueError):

@@ -116,7 +116,7 @@ def test_study_sweep_in_a_browser(server, study_dir, tmp_path):
             _fill(page, "Cases", "3")
             # a bad field is refused next to it and the sweep does not start
             _fill(page, "To", "3")
-            expect(page.get_by_text("To: 3 refused, valid range 0.2 to 1.5").first).to_be_visible(timeout=10_000)
+            expect(page.get_by_text("To: 3 refused, valid range 0 (excluded) to 2").first).to_be_visible(timeout=10_000)
             page.get_by_role("button", name="Run sweep").click()
             expect(page.get_by_text(re.compile(r"not run: To: 3 refused")).first).to_be_visible(timeout=10_000)
             _fill(page, "To", "1.0")

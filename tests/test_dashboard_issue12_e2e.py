@@ -219,14 +219,14 @@ def test_refused_inputs_are_shown_next_to_the_field(pages, tmp_path):
     set_number(page, "Step ds [m]", "0")
     expect(page.get_by_text("Step ds [m]: 0 m refused, valid range 0.5 to 20 m")).to_be_visible()
     set_number(page, "Entry speed [km/h]", "-20")
-    expect(page.get_by_text("Entry speed [km/h]: -20 km/h refused, valid range 5 to 300 km/h")).to_be_visible()
+    expect(page.get_by_text("Entry speed [km/h]: -20 km/h refused, valid range 3.6 to 500 km/h")).to_be_visible()
     assert ds.input_value() == "0" and v0.input_value() == "-20"
     page.get_by_role("button", name="Solve").click()
     expect(page.get_by_text(re.compile(r"not solved: Entry speed \[km/h\]: -20 km/h refused"))).to_be_visible()
     # a friction of 5 stays refused once its box loses the focus (the box beside viser's slider
     # clamped it to 1.5 then and sent that: the refusal went and Solve ran with μ 1.5)
     set_number(page, "Friction μ", "5")
-    mu_refused = page.get_by_text("⚠ Friction μ: 5 refused, valid range 0.2 to 1.5", exact=True)
+    mu_refused = page.get_by_text("⚠ Friction μ: 5 refused, valid range 0 (excluded) to 2", exact=True)
     expect(mu_refused).to_be_visible()
     page.get_by_label("Friction μ", exact=True).press("Tab")
     page.wait_for_timeout(1500)

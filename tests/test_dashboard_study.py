@@ -64,7 +64,8 @@ def test_study_request_refusals_are_one_line():
         (dict(parameter="vehicle.motor_power_max_w", values=(2e4, 4e4)), "only matters with the motor limits"),
         (dict(base=SolveRequest(track="hairpin", allocation="online qp12")), "minimum-time solves"),
         (dict(base=SolveRequest(track="/tmp/road.geojson")), "GeoJSON"),
-        (dict(values=(0.6, 3.0)), r"3.0 refused, valid range 0.2 to 1.5"),
+        (dict(values=(0.6, 3.0)), r"3.0 refused, valid range 0 \(excluded\) to 2"),
+        (dict(values=(0.0, 0.6)), r"0.0 refused, valid range 0 \(excluded\) to 2"),
         (dict(values=(0.6, 0.6)), "given twice"),
         (dict(values=(0.6,)), "2 to 25 cases"),
         (dict(continuation="lukewarm"), "continuation"),
@@ -308,7 +309,7 @@ def _tab(tmp_path, scenario_request=None):
 def test_tab_refuses_bad_fields_visibly_and_submits_a_sweep(tmp_path):
     tab, submitted, _ = _tab(tmp_path)
     assert not tab.f_to.submit("3")  # out of range: refused next to the field
-    assert tab.f_to.msg.visible and "To: 3 refused, valid range 0.2 to 1.5" in tab.f_to.msg.content
+    assert tab.f_to.msg.visible and "To: 3 refused, valid range 0 (excluded) to 2" in tab.f_to.msg.content
     tab.run_sweep()
     assert not submitted and "not run: To: 3 refused" in tab.w_status.content
     assert tab.f_to.submit("1.0") and tab.f_n.submit("3")

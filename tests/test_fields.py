@@ -54,3 +54,53 @@ def test_the_bridge_passes_the_report_to_the_field(gui, monkeypatch):
     bridge.w_seek = SimpleNamespace(value=f"number-left|{f.handle._impl.uuid}|{quote('')}|7")
     bridge._on_update(SimpleNamespace(client=object()))
     assert f.error == "Energy budget [kWh]: the box is empty: type a number from 0.001 to 100 kWh"
+
+
+def test_the_entry_speed_and_friction_refuse_what_the_scenario_refuses_and_nothing_else(gui):
+    """The Scenario tab and its request took their own ranges (entry speed from 1 km/h in the
+    request, 5 to 300 in the field; mu from 0.05, 0.2 in the field) while the scenario takes
+    [3.6, 500] km/h and (0, 2]: 2 km/h passed the request and failed as a solve, 400 km/h or mu 1.8
+    were refused though the solver takes them. Now both use core's constants (core.params)."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from app.dashboard.solvejob import RequestError, SolveRequest
+    from app.dashboard.tabs.scenario import ScenarioTab
+    from core.mintime.scenario import MinTimeError, Scenario
+
+    tab = ScenarioTab(SimpleNamespace(client=SimpleNamespace(gui=gui)))
+    tab.build()
+
+    def takes(make, **kw) -> bool:
+        try:
+            make(**kw)
+        except (MinTimeError, RequestError):
+            return False
+        return True
+
+    v0s = (-1.0, 1.0, 3.5, 3.6, 5.0, 300.0, 400.0, 500.0, float(np.nextafter(500.0, 600.0)), 600.0)
+    mus = (-0.1, 0.0, 1e-3, 0.05, 0.2, 1.5, 1.8, 2.0, float(np.nextafter(2.0, 3.0)), 5.0)
+    for field, name, values in ((tab.f_v0, "v0_kmh", v0s), (tab.f_mu, "mu", mus)):
+        verdicts = []
+        for v in values:
+            core = takes(Scenario, track="hairpin", **{name: v})
+            assert takes(SolveRequest, **{name: v}) == core, (name, v)
+            assert field.submit(repr(v)) == core and (field.error is None) == core and field.msg.visible != core, \
+                (name, v, field.error)
+            verdicts.append(core)
+        assert True in verdicts and False in verdicts  # both sides of each end were tried
+        assert field.submit("100" if name == "v0_kmh" else "1")
+    assert not tab.f_v0.submit("2")
+    assert tab.f_v0.error == "Entry speed [km/h]: 2 km/h refused, valid range 3.6 to 500 km/h"
+    assert not tab.f_mu.submit("0")
+    assert tab.f_mu.error == "Friction μ: 0 refused, valid range 0 (excluded) to 2"
+    assert "valid: 0 (excluded) to 2" in tab.f_mu.handle.hint
+    tab.f_mu.typed("")
+    assert tab.f_mu.error == "Friction μ: the box is empty: type a number from 0 (excluded) to 2"
+    for kw, msg in ((dict(v0_kmh=2.0), "v0_kmh must be a number from 3.6 to 500 km/h, got 2.0"),
+                    (dict(mu=True), "mu must be a number from 0 (excluded) to 2, got True"),
+                    (dict(mu=0.0), "mu must be a number from 0 (excluded) to 2, got 0.0")):
+        with pytest.raises(RequestError) as e:
+            SolveRequest(**kw)
+        assert str(e.value) == msg

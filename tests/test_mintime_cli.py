@@ -133,7 +133,7 @@ def test_v0_outside_its_range_is_a_usage_error_naming_the_range(command, v0, tmp
     """'--v0-kmh 1000' was refused by the scenario as a failed run (exit 1) while '--v0-kmh -1' was a
     usage error without the range: both are usage errors now, naming the option and [3.6, 500] km/h."""
     from app import cmd_solve
-    from core.mintime.scenario import V0_RANGE_KMH
+    from core.params import V0_RANGE_KMH
 
     assert cmd_solve.V0_RANGE_KMH == V0_RANGE_KMH  # the CLI's copy of the scenario's range
     env = {**os.environ, "TORQUELAB_CACHE": str(tmp_path / "cache")}

@@ -23,6 +23,11 @@ browser widget rounds what is typed to it: with a step of 0.01 kWh a budget of 0
 and 0.015 became 0.01 without a word.)"""
 
 
+def range_text(lo: float, hi: float, unit: str = "", lo_open: bool = False) -> str:
+    """A valid range in words: ``5 to 300 km/h``, ``0 (excluded) to 2`` (``lo`` itself refused)."""
+    return f"{lo:g}{' (excluded)' if lo_open else ''} to {hi:g} {unit}".rstrip()
+
+
 def esc(s: str) -> str:
     """Escape text for viser markdown/HTML."""
     return str(s).replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
@@ -58,20 +63,23 @@ class CheckedNumber:
     label : str
         The field's label (also used in the message).
     initial, lo, hi, step : float
-        Initial value, valid range, step of the arrows.
+        Initial value, valid range (inclusive), step of the arrows.
     unit : str
         Unit for the message (``"km/h"``).
+    lo_open : bool
+        ``lo`` itself is refused (a friction coefficient: above 0).
     on_change : callable, optional
         Called with the new value when a valid value is entered.
     """
 
     def __init__(self, gui, label: str, initial: float, lo: float, hi: float, step: float, unit: str = "", *,
-                 hint: str | None = None, on_change: Callable[[float], None] | None = None) -> None:
-        self.label, self.lo, self.hi, self.unit = label, float(lo), float(hi), unit
+                 lo_open: bool = False, hint: str | None = None,
+                 on_change: Callable[[float], None] | None = None) -> None:
+        self.label, self.lo, self.hi, self.unit, self.lo_open = label, float(lo), float(hi), unit, bool(lo_open)
         self._value = float(initial)
         self.error: str | None = None
         self.on_change = on_change
-        rng = f"valid: {lo:g} to {hi:g} {unit}".rstrip()
+        rng = f"valid: {self.range_text}"
         # (never viser's slider: the box beside its track clamps to the track's ends when it loses
         # the focus and sends that, so a friction of 5 became 1.5, its refusal went and Solve ran with 1.5)
         self.handle = gui.add_number(label, initial, step=step, hint=(f"{hint} ({rng})" if hint else rng))
@@ -83,6 +91,11 @@ class CheckedNumber:
         if uuid is not None:
             with _BY_ID_LOCK:
                 _BY_ID[str(uuid)] = self
+
+    @property
+    def range_text(self) -> str:
+        """The valid range in words (:func:`range_text`)."""
+        return range_text(self.lo, self.hi, self.unit, self.lo_open)
 
     @property
     def value(self) -> float:
@@ -105,13 +118,13 @@ class CheckedNumber:
             return f"{self.label}: {raw!r} is not a number"
         if not math.isfinite(v):
             return f"{self.label}: {raw!r} is not a number"
-        if not self.lo <= v <= self.hi:
+        if not ((v > self.lo if self.lo_open else v >= self.lo) and v <= self.hi):
             u = f" {self.unit}" if self.unit else ""
-            return f"{self.label}: {v:g}{u} refused, valid range {self.lo:g} to {self.hi:g}{u}"
+            return f"{self.label}: {v:g}{u} refused, valid range {self.range_text}"
         return None
 
-    def set_range(self, lo: float, hi: float) -> None:
-        self.lo, self.hi = float(lo), float(hi)
+    def set_range(self, lo: float, hi: float, lo_open: bool = False) -> None:
+        self.lo, self.hi, self.lo_open = float(lo), float(hi), bool(lo_open)
 
     def _on_update(self, event) -> None:
         if event is not None and getattr(event, "client", 1) is None:
@@ -145,9 +158,8 @@ class CheckedNumber:
         except ValueError:
             v = float("nan")
         if not math.isfinite(v):
-            u = f" {self.unit}" if self.unit else ""
             what = "the box is empty" if not t else f"{t[:40]!r} is not a number"
-            self.error = f"{self.label}: {what}: type a number from {self.lo:g} to {self.hi:g}{u}"
+            self.error = f"{self.label}: {what}: type a number from {self.range_text}"
             self.msg.content = error_md(self.error)
             self.msg.visible = True
             return

@@ -12,7 +12,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+from app.dashboard.fields import range_text
+from core.params import MU_MAX, V0_RANGE_KMH
 from core.trajectory import Trajectory, scenario_hash
+from core.validation import check_number
 
 POWERTRAINS = ("4wim-2ws", "4wim-4ws", "axle-diff")
 MINTIME_ALLOCATIONS = ("optimal", "causal")
@@ -54,9 +57,9 @@ class SolveRequest:
     minimum-time solve; ``online NAME`` (``online qp12``, ...): a closed-loop simulation of the
     sliding-mode controller with that online allocator at the entry speed."""
     v0_kmh: float = 100.0
-    """Entry speed."""
+    """Entry speed, km/h, in :data:`core.params.V0_RANGE_KMH` (the minimum-time scenario's range)."""
     mu: float = 1.0
-    """Peak tyre-road friction coefficient."""
+    """Peak tyre-road friction coefficient, in (0, :data:`core.params.MU_MAX`]."""
     ds_m: float = 5.0
     """Step of the spatial grid."""
     limits: str = "friction"
@@ -95,11 +98,12 @@ class SolveRequest:
             raise RequestError(f"unknown limit set {self.limits!r}; choose one of {', '.join(LIMITS)}")
         if self.follow and not self.closed_loop:
             raise RequestError("driving a run needs an online allocator (online qp12, ...)")
-        for name, lo, hi in (("v0_kmh", 1.0, 400.0), ("mu", 0.05, 2.0), ("ds_m", 0.1, 50.0),
-                             ("track_width_m", 1.0, 50.0), ("speed_scale", 1e-3, 1.2)):
-            v = getattr(self, name)
-            if not isinstance(v, (int, float)) or not lo <= v <= hi:
-                raise RequestError(f"{name} must lie in [{lo:g}, {hi:g}], got {v!r}")
+        # (v0_kmh and mu: core's ranges, so the dashboard refuses what the solver would and nothing else)
+        for name, lo, hi, lo_open, unit in (("v0_kmh", *V0_RANGE_KMH, False, "km/h"), ("mu", 0.0, MU_MAX, True, ""),
+                                            ("ds_m", 0.1, 50.0, False, "m"), ("track_width_m", 1.0, 50.0, False, "m"),
+                                            ("speed_scale", 1e-3, 1.2, False, "")):
+            check_number(getattr(self, name), name, RequestError, lo=lo, hi=hi, lo_open=lo_open,
+                         what=f"a number from {range_text(lo, hi, unit, lo_open)}")
         if self.plant not in CLOSED_LOOP_PLANTS:
             raise RequestError(f"unknown plant {self.plant!r}; choose one of {', '.join(CLOSED_LOOP_PLANTS)}")
         if self.controller not in CLOSED_LOOP_CONTROLLERS:
@@ -230,7 +234,7 @@ def closed_loop_scenario(req: SolveRequest):
     """The :class:`core.closedloop.ClosedLoopScenario` of an ``online ...`` request.
 
     The point-mass speed profile plans with the scenario's default 0.6 g, or with the road's
-    friction below mu = 0.6 (the GUI offers mu down to 0.2; planning beyond the friction the
+    friction below mu = 0.6 (the GUI offers any mu core takes, (0, 2]; planning beyond the friction the
     controller expects is refused by :mod:`core.closedloop`)."""
     from core.closedloop import ClosedLoopScenario
 
@@ -295,6 +299,23 @@ class SweepParameter:
     """The range offered first (from, to), in the GUI's unit."""
     needs_motors: bool = False
     """True for a motor limit: it only matters with the ``motors`` limit set."""
+    lo_open: bool = False
+    """``lo`` itself is refused (friction: above 0)."""
+
+    @property
+    def range_text(self) -> str:
+        """The valid range in words, in the GUI's unit (``0 (excluded) to 2``)."""
+        return range_text(self.lo, self.hi, self.unit, self.lo_open)
+
+    def accepts(self, si_value: Any) -> bool:
+        """Whether an SI value lies in the range (to 1e-9 of an end, for the unit conversion)."""
+        lo, hi, tol = self.lo * self.si_per_unit, self.hi * self.si_per_unit, 1e-9
+        try:
+            check_number(si_value, self.name, RequestError, lo=lo if self.lo_open else lo - tol, hi=hi + tol,
+                         lo_open=self.lo_open)
+        except RequestError:
+            return False
+        return True
 
     def text(self, si_value: float) -> str:
         """``0.8`` / ``120 km/h`` / ``36 kW`` of an SI value."""
@@ -303,8 +324,8 @@ class SweepParameter:
 
 
 SWEEP_PARAMETERS: dict[str, SweepParameter] = {p.name: p for p in (
-    SweepParameter("mu", "Friction μ", "", 1.0, 0.2, 1.5, (0.6, 1.2)),
-    SweepParameter("v0_kmh", "Entry speed", "km/h", 1.0, 5.0, 300.0, (60.0, 120.0)),
+    SweepParameter("mu", "Friction μ", "", 1.0, 0.0, MU_MAX, (0.6, 1.2), lo_open=True),
+    SweepParameter("v0_kmh", "Entry speed", "km/h", 1.0, *V0_RANGE_KMH, (60.0, 120.0)),
     SweepParameter("vehicle.mass_kg", "Mass", "kg", 1.0, 300.0, 5000.0, (900.0, 1300.0)),
     SweepParameter("vehicle.motor_power_max_w", "Motor power (each)", "kW", 1000.0, 1.0, 300.0, (20.0, 60.0),
                    needs_motors=True),
@@ -368,9 +389,8 @@ class StudyRequest:
         if not 2 <= len(self.values) <= MAX_SWEEP_CASES:
             raise RequestError(f"a sweep has 2 to {MAX_SWEEP_CASES} cases, got {len(self.values)}")
         for v in self.values:
-            if not isinstance(v, (int, float)) or isinstance(v, bool) or not \
-                    p.lo * p.si_per_unit - 1e-9 <= v <= p.hi * p.si_per_unit + 1e-9:
-                raise RequestError(f"{p.label}: {v!r} refused, valid range {p.lo:g} to {p.hi:g} {p.unit}".rstrip())
+            if not p.accepts(v):
+                raise RequestError(f"{p.label}: {v!r} refused, valid range {p.range_text}")
         if len(set(self.values)) != len(self.values):
             raise RequestError(f"{p.label}: a value is given twice")
 

@@ -14,7 +14,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from core.params import MU_MAX, VehicleParams, load_vehicle
+from core.params import MU_MAX, V0_RANGE_KMH, VehicleParams, load_vehicle
 from core.powertrain import LIMIT_SETS, POWERTRAINS, Powertrain, get_powertrain
 from core.track import Track, load_track
 from core.validation import check_positive, is_number, is_positive
@@ -31,9 +31,6 @@ SCHEMES = ("euler", "trapezoidal")
 """``euler``: forward Euler as in the paper (Section 3.3); ``trapezoidal``: second order."""
 SUPPORTED_POWERTRAINS = ("4wim-2ws", "4wim-4ws", "axle-diff")
 """Powertrains of mintime Remark 5.1 that the minimum-time problem accepts."""
-V0_RANGE_KMH = (3.6, 500.0)
-"""The start speeds :attr:`Scenario.v0_kmh` takes, km/h (inclusive; ``app.cmd_solve.V0_RANGE_KMH`` is
-the CLI's copy)."""
 CAUSAL_STARTS = ("from-optimal", "from-guess", "continuation")
 """Starts of the causal problem (:attr:`SolveOptions.causal_starts`)."""
 

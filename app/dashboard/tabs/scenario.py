@@ -29,13 +29,14 @@ from app.dashboard.solvejob import (
     SolveRequest,
 )
 from app.dashboard.tabs.base import Tab
+from core.params import MU_MAX, V0_RANGE_KMH
 
 UPLOAD_PREFIX = "upload: "
 MAX_UPLOAD_BYTES = 20_000_000
 GENERATOR_FIRST = ("hairpin", "corner-90", "corner-130", "corner-180", "l90", "dlc", "monaco-last900")
-#: GUI ranges (narrower than what :class:`SolveRequest` accepts: what is sensible to ask for here).
-V0_RANGE_KMH = (5.0, 300.0)
-MU_RANGE = (0.2, 1.5)
+#: GUI ranges (narrower than what :class:`SolveRequest` accepts: what is sensible to ask for here);
+#: the entry speed and the friction take the solver's own (core.params.V0_RANGE_KMH, MU_MAX), so
+#: the field refuses what the scenario would, and nothing it accepts.
 DS_RANGE_M = (0.5, 20.0)
 WIDTH_RANGE_M = (2.0, 30.0)
 
@@ -98,7 +99,8 @@ class ScenarioTab(Tab):
                                          "rr:stuck:300@1 (allocator told 0.05 s later); empty: none")
         self.f_v0 = CheckedNumber(gui, "Entry speed [km/h]", 100.0, *V0_RANGE_KMH, 5.0, "km/h",
                                   on_change=self._field_fixed)
-        self.f_mu = CheckedNumber(gui, "Friction μ", 1.0, *MU_RANGE, 0.05, "", on_change=self._field_fixed)
+        self.f_mu = CheckedNumber(gui, "Friction μ", 1.0, 0.0, MU_MAX, 0.05, "", lo_open=True,
+                                  on_change=self._field_fixed)
         self.f_ds = CheckedNumber(gui, "Step ds [m]", 5.0, *DS_RANGE_M, 0.5, "m", on_change=self._field_fixed,
                                   hint="grid step of the minimum-time problem")
         self.w_limits = gui.add_dropdown("Limits", LIMITS, initial_value="friction",

@@ -318,8 +318,8 @@ class StudyTab(Tab):
         labels = tuple(p.label for p in SWEEP_PARAMETERS.values())
         self.w_param = gui.add_dropdown("Sweep", labels, initial_value=labels[0])
         p = next(iter(SWEEP_PARAMETERS.values()))
-        self.f_from = CheckedNumber(gui, "From", p.default[0], p.lo, p.hi, STEPS[p.name], p.unit)
-        self.f_to = CheckedNumber(gui, "To", p.default[1], p.lo, p.hi, STEPS[p.name], p.unit)
+        self.f_from = CheckedNumber(gui, "From", p.default[0], p.lo, p.hi, STEPS[p.name], p.unit, lo_open=p.lo_open)
+        self.f_to = CheckedNumber(gui, "To", p.default[1], p.lo, p.hi, STEPS[p.name], p.unit, lo_open=p.lo_open)
         self.f_n = CheckedNumber(gui, "Cases", 5, 2, MAX_SWEEP_CASES, 1, "", hint="number of cases, evenly spaced")
         self.w_cont = gui.add_dropdown("Continuation", SWEEP_CONTINUATIONS, initial_value="check",
                                        hint="check: each case from its solved neighbour and cold, the faster kept "
@@ -364,11 +364,11 @@ class StudyTab(Tab):
     def _on_param(self) -> None:
         p = self.param
         for f, v in ((self.f_from, p.default[0]), (self.f_to, p.default[1])):
-            f.set_range(p.lo, p.hi)
+            f.set_range(p.lo, p.hi, p.lo_open)
             f.unit = p.unit
             f.set(v)
             f.handle.step = STEPS[p.name]
-            f.handle.hint = f"valid: {p.lo:g} to {p.hi:g} {p.unit}".rstrip()
+            f.handle.hint = f"valid: {p.range_text}"
 
     # sweep ---------------------------------------------------------------------------
     def request(self) -> StudyRequest:
