@@ -20,6 +20,7 @@ import numpy as np
 import plotly.graph_objects as go
 
 from app.outcome import COLOR
+from app.plots import _AXIS, _figure
 from app.study_report import QUANTITIES
 
 OK_COLOR = "#0072B2"
@@ -100,7 +101,7 @@ def sweep_figure(rows: Sequence[dict], axis: str, *, label: str | None = None, u
         traces.append(go.Scatter(
             x=xs, y=[0.0] * len(off), yaxis="y2", mode="markers+text",
             name=f"not solved: no {q.short}" if not lacking else f"no {q.short}",
-            customdata=[int(r["case"]) for r in off], text=status, textposition="top center",
+            customdata=[int(r["case"]) for r in off], text=status, textposition="top center", cliponaxis=False,
             textfont=dict(size=10, color=COLOR["failed"]),
             marker=dict(symbol="x", size=11, color=[_status_color(s) for s in status], line=dict(width=1)),
             hovertemplate=f"{html.escape(xt)} %{{x:.4g}}<br>%{{text}}: no {q.title}<br>case %{{customdata}}"
@@ -114,16 +115,14 @@ def sweep_figure(rows: Sequence[dict], axis: str, *, label: str | None = None, u
     head = title or f"{q.title} against {label}"
     sub = f"{len(ok)} solved" + (f" with {q.short}, {len(lacking)} without" if lacking else "") + \
         f", {len(bad)} not solved" + (f", {len(pending)} to come" if len(pending) else "") + f" of {n_all}"
-    fig = go.Figure(traces)
-    fig.update_layout(
-        title=dict(text=f"{html.escape(head)}<br><sub>{sub}</sub>", font=dict(size=13)), height=height,
-        margin=dict(l=55, r=10, t=55, b=45), template="plotly_white", hovermode="closest",
-        xaxis=dict(title=xt, zeroline=False, anchor="y2"),  # ticks under the "no time" strip
-        yaxis=dict(title=f"{q.axis} [{q.unit}]", domain=[0.24, 1.0], zeroline=False),
+    # (app.plots' builder: the tool bar, legend, style and fixed margins of every other plot)
+    return _figure(
+        traces, f"{html.escape(head)}<br><sub>{sub}</sub>", xt, f"{q.axis} [{q.unit}]", height,
+        meta={"study": True}, hovermode="closest", clickmode="event", margin=dict(t=55),
+        xaxis=dict(zeroline=False, anchor="y2"),  # ticks under the "no time" strip
+        yaxis=dict(domain=[0.24, 1.0], zeroline=False),
         yaxis2=dict(domain=[0.0, 0.12], range=[-1, 1.6], showticklabels=False, showgrid=False, zeroline=False,
-                    title=dict(text=f"no {q.short}", font=dict(size=10))),
-        legend=dict(orientation="h", y=-0.22, font=dict(size=10)), meta={"study": True}, clickmode="event")
-    return fig
+                    automargin=False, title=dict(text=f"no {q.short}", font=dict(size=10))))
 
 
 def sensitivity_figure(s_m: np.ndarray, time_density_spm: np.ndarray, d_time_d_mu_local: np.ndarray, *,
@@ -131,8 +130,6 @@ def sensitivity_figure(s_m: np.ndarray, time_density_spm: np.ndarray, d_time_d_m
     """Where the time goes along s: dt/ds (ms per m) above, d T / d μ of the local friction (ms per
     0.01 μ per metre of road: the per-node split divided by the node's step, so its integral over s is
     the whole run's d T / d μ) below."""
-    from plotly.subplots import make_subplots
-
     s = np.asarray(s_m, float)
     dens = np.asarray(time_density_spm, float)
     local = np.asarray(d_time_d_mu_local, float)
@@ -140,20 +137,22 @@ def sensitivity_figure(s_m: np.ndarray, time_density_spm: np.ndarray, d_time_d_m
     step = np.concatenate([step, step[-1:]]) if step.size else np.ones_like(s)
     per_m = np.where(step > 0, local / np.where(step > 0, step, 1.0), 0.0) * 1e3 * 0.01
     total_ms = float(np.nansum(local)) * 1e3 * 0.01
-    fig = make_subplots(rows=2, cols=1, shared_xaxes=True, vertical_spacing=0.09,
-                        subplot_titles=("time density dt/ds [ms/m]",
-                                        f"local dT/dμ [ms per 0.01 μ per m] · Σ {total_ms:+.1f} ms"))
-    fig.add_trace(go.Scatter(x=s, y=dens * 1e3, mode="lines", name="dt/ds", line=dict(color=OK_COLOR),
-                             hovertemplate="s %{x:.0f} m<br>%{y:.2f} ms/m<extra></extra>"), row=1, col=1)
-    fig.add_trace(go.Scatter(x=s, y=per_m, mode="lines", name="d T / d μ local", line=dict(color="#D55E00"),
-                             fill="tozeroy", hovertemplate="s %{x:.0f} m<br>%{y:+.3f} ms per 0.01 μ per m<extra></extra>"),
-                  row=2, col=1)
-    fig.update_xaxes(title_text="distance s [m]", row=2, col=1)
-    fig.update_layout(title=dict(text=html.escape(title), font=dict(size=13)) if title else None, height=height,
-                      margin=dict(l=55, r=10, t=60 if title else 35, b=45), template="plotly_white", showlegend=False,
-                      meta={"sensitivity": True})
-    fig.update_annotations(font_size=11)
-    return fig
+    traces = [
+        dict(type="scatter", x=s, y=dens * 1e3, mode="lines", name="dt/ds", line=dict(color=OK_COLOR),
+             hovertemplate="dt/ds %{y:.2f} ms/m<extra></extra>"),
+        dict(type="scatter", x=s, y=per_m, mode="lines", name="d T / d μ local", line=dict(color="#D55E00"),
+             fill="tozeroy", yaxis="y2", hovertemplate="d T / d μ %{y:+.3f} ms per 0.01 μ per m<extra></extra>"),
+    ]
+    top, bottom = (0.545, 1.0), (0.0, 0.455)  # two rows on one distance axis (plotly's subplots' spacing)
+    titles = [dict(text=text, xref="paper", yref="paper", x=0.5, y=y, xanchor="center", yanchor="bottom",
+                   showarrow=False, font=dict(size=11))
+              for text, y in (("time density dt/ds [ms/m]", top[1]),
+                              (f"local dT/dμ [ms per 0.01 μ per m] · Σ {total_ms:+.1f} ms", bottom[1]))]
+    # (app.plots' builder: the tool bar, style and fixed margins of every other plot; one hover for both rows)
+    return _figure(traces, html.escape(title), "distance s [m]", "", height, meta={"sensitivity": True},
+                   showlegend=False, annotations=titles, margin=dict(t=60 if title else 35, b=45),
+                   xaxis=dict(anchor="y2"), yaxis=dict(domain=list(top)),
+                   yaxis2=dict(domain=list(bottom), automargin=False, **_AXIS))
 
 
 __all__ = ["sweep_figure", "sensitivity_figure", "row_ok"]

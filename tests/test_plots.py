@@ -266,16 +266,27 @@ def test_every_plot_has_the_same_tool_bar_without_the_select_buttons(runs):
     plots: 23 px and more). Nothing reads a selection and a drag is the playback seek, so every
     figure, the per-wheel energy bars included, drops both buttons (measured in a browser:
     tests/test_energy_dashboard.py)."""
-    from app import energy_plots
+    from app import energy_plots, study_plots
 
     a, b = runs
     figs = [p.build([a, b]) for p in plots.PANEL_LIST if p.applies([a, b])]
     figs += [energy_plots.energy_split_figure([a]), energy_plots.family_front_figure([]),
              energy_plots.pareto_figure([])]
-    assert len(figs) >= 10
+    # the Study tab's figures (built without the builder, they kept both select buttons: the sweep's
+    # markers are selectable traces)
+    rows = [{"case": 0, "mu": 0.6, "ok": True, "status": "solved", "time_s": 11.1, "energy_kwh": 0.2},
+            {"case": 1, "mu": 0.4, "ok": False, "status": "infeasible", "time_s": None},
+            {"case": 2, "mu": 1.0, "ok": True, "status": "solved", "time_s": 8.7}]
+    s = np.linspace(0.0, 100.0, 11)
+    figs += [study_plots.sweep_figure(rows, "mu", label="Friction μ", pending=[1.2]),
+             study_plots.sweep_figure(rows, "mu", label="Friction μ", column="energy_kwh"),
+             study_plots.sensitivity_figure(s, np.full(11, 0.05), np.full(11, -0.01), title="hairpin"),
+             study_plots.sensitivity_figure(s, np.full(11, 0.05), np.full(11, -0.01))]
+    assert len(figs) >= 14
     for fig in figs:
         assert set(fig.layout.modebar.remove) == {"select2d", "lasso2d"}, fig.layout.title.text
         assert fig.layout.dragmode is False
+        assert fig.layout.margin.autoexpand is False  # the builder's fixed margins (no auto-margin redraws)
 
 
 def test_titles_leave_room_for_the_plot_tool_bar(runs):
