@@ -19,8 +19,8 @@ interrupted build never leaves a half-written file that another process could lo
 Whether to compile is :envvar:`TORQUELAB_COMPILE` (:data:`ENV`): ``auto`` (default) compiles the
 functions of blocks mapped over at least :data:`MIN_INSTANCES` instances (where the saving
 outweighs a first compile), ``on`` every block's, ``off`` none; any other value is a
-:class:`CompileSettingError`, raised by :class:`core.mintime.MinTimeProblem` and ``run_study``
-before anything runs. Without a working compiler, or
+:class:`CompileSettingError`, raised by :class:`core.mintime.MinTimeProblem`, ``run_study`` and
+the dashboard's start (``app.dashboard.Dashboard``) before anything runs. Without a working compiler, or
 when a build or a load fails, the interpreted function is used (said once per reason: a warning
 for a failure, an info line for a machine without a compiler, such as a slim container), so a
 solve never fails for lack of a compiler.

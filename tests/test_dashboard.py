@@ -159,6 +159,28 @@ def test_serve_with_a_bad_example_is_a_one_line_error(example, tmp_path):
     assert line.startswith("torquelab: error: example") and example in line
 
 
+def test_serve_with_a_bad_compile_setting_is_refused_at_start(tmp_path):
+    """TORQUELAB_COMPILE=fast: `serve` started, and each solve of the dashboard failed with
+    'TORQUELAB_COMPILE='fast': use auto, on or off' (`solve` refuses it up front since 97953a0).
+    Now `serve` refuses it at start like its other start-up errors (a bad example): one line,
+    exit 1, no server started."""
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, TORQUELAB_CACHE=str(tmp_path), TORQUELAB_COMPILE="fast")
+    env.pop("TORQUELAB_DEBUG", None)
+    port = free_port()
+    res = subprocess.run([sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--no-example"],
+                         capture_output=True, text=True, timeout=60, env=env)
+    assert res.returncode == 1, (res.stdout, res.stderr)
+    assert [l for l in res.stderr.splitlines() if l.strip()] == [
+        "torquelab: error: TORQUELAB_COMPILE='fast': use auto, on or off"]
+    assert "viser" not in res.stdout  # (the server's banner)
+    with socket.socket() as s:  # the port was never taken
+        s.bind(("127.0.0.1", port))
+
+
 def _start_held_at_the_example(monkeypatch, port: int):
     """Start a Dashboard on ``port`` in a thread, held inside ``resolve_example`` (the solver side's
     first step) until the returned ``release()``; returns (release, box) with ``box["dash"]`` once built."""

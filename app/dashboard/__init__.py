@@ -177,8 +177,12 @@ class Dashboard:
         import viser
 
         from app.dashboard import guard
+        from core import compiled
 
         firstscreen.mode()  # a bad TORQUELAB_FIRST_SCREEN fails here, before anything starts
+        # so does a bad TORQUELAB_COMPILE (the worker inherits it: each solve refused it, reported
+        # on every dashboard solve while the server ran)
+        compiled.mode()
         self.t_created = time.perf_counter()
         check_port_free(host, port)
         self.sessions: dict[int, Any] = {}
