@@ -203,24 +203,11 @@ class Scenario:
             raise MinTimeError("give an energy budget (minimum time) or a time bound (minimum energy), not both")
         if isinstance(self.faults, (str, list)):
             object.__setattr__(self, "faults", (self.faults,) if isinstance(self.faults, str) else tuple(self.faults))
-        if self.faults:
-            from ..faults import FaultError, FaultSchedule, parse_fault
+        if self.faults:  # (the rules are core.faultcheck's, shared with the dashboard's request check)
+            from ..faultcheck import mintime_faults
 
-            try:
-                parsed = FaultSchedule(tuple(parse_fault(f, need_time=False) for f in self.faults))
-            except FaultError as exc:
-                raise MinTimeError(f"fault: {exc}") from None
-            if any(f.kind == "stuck" for f in parsed.faults):
-                raise MinTimeError("fault: a stuck motor is a closed-loop fault (torquelab simulate --fault); "
-                                   "the minimum-time run takes lost or derated:F")
-            if self.allocation == "causal":
-                raise MinTimeError("fault: the causal gamma rule (eqs 22-26) has no way to redistribute around a faulty "
-                                   "motor; use the optimal allocation")
-            if self.limits != "motors":
-                raise MinTimeError("fault: a motor fault scales the motor limits; use --limits motors")
-            if self.powertrain == "axle-diff":
-                raise MinTimeError("fault: the axle-diff powertrain has axle motors, not wheel motors")
-            object.__setattr__(self, "faults", tuple(f.spec(with_time=False) for f in parsed.faults))
+            object.__setattr__(self, "faults", mintime_faults(self.faults, allocation=self.allocation, limits=self.limits,
+                                                              powertrain=self.powertrain, error=MinTimeError))
 
     @property
     def wheel_drive_scale(self) -> tuple[float, float, float, float]:
