@@ -536,6 +536,29 @@ def test_a_family_run_of_another_powertrain_names_it():
     assert time_difference_text(fwim, axle).startswith("#1 axle-diff optimal is ")
 
 
+def test_a_minimum_time_run_with_a_motor_fault_names_it():
+    """A lost motor's run and the healthy one, compared: "#2 optimal is 0.4 s slower than #1 optimal"
+    did not say which had the fault; both are on the same road under the same conditions."""
+    from dataclasses import replace
+
+    from app.dashboard.runs import Run
+    from app.dashboard.solvejob import SolveRequest
+    from app.dashboard.tabs.runs import time_difference_text
+
+    def run(i, faults, v):
+        t = circle_run(speed_mps=v)
+        sc = dict(t.scenario, kind="mintime", v0_kmh=100.0, allocation="optimal", limits="motors",
+                  **({"faults": list(faults)} if faults else {}))
+        req = SolveRequest(limits="motors", fault=faults[0] if faults else "")
+        return Run(key=f"k{i}", traj=replace(t, scenario=sc), index=i, request=req)
+
+    healthy, lost = run(1, (), 15.0), run(2, ("rl:lost",), 14.0)
+    assert (healthy.short, lost.short) == ("#1 optimal", "#2 optimal (fault rl:lost)")
+    assert "· fault rl:lost" in lost.name and "fault" not in healthy.name
+    assert lost.conditions == healthy.conditions   # ranked together: the fault is the car's
+    assert time_difference_text(healthy, lost).startswith("#2 optimal (fault rl:lost) is ")
+
+
 def test_least_energy_runs_are_ranked_and_compared_by_energy():
     """Runs under a time bound (``--time-s``) all take the bound's time: they are ranked by the energy
     they used ("Least energy on ..."), and compared by it ("uses 0.0040 kWh more"), not as times

@@ -104,3 +104,123 @@ def test_the_entry_speed_and_friction_refuse_what_the_scenario_refuses_and_nothi
         with pytest.raises(RequestError) as e:
             SolveRequest(**kw)
         assert str(e.value) == msg
+
+
+_FAULT_CASES = [  # (fault, allocation, limits, powertrain)
+    ("rl:lost", "optimal", "motors", "4wim-2ws"), ("RR:Derated:0.50", "optimal", "motors", "4wim-4ws"),
+    ("rl:lost@2", "optimal", "motors", "4wim-2ws"), ("rl:stuck:300", "optimal", "motors", "4wim-2ws"),
+    ("rl:lost", "causal", "motors", "4wim-2ws"), ("rl:lost", "optimal", "friction", "4wim-2ws"),
+    ("rl:lost", "optimal", "motors", "axle-diff"), ("xx:lost", "optimal", "motors", "4wim-2ws"),
+    ("rl:derated:2", "optimal", "motors", "4wim-2ws"), ("rl:derated", "optimal", "motors", "4wim-2ws"),
+]
+
+
+def test_a_minimum_time_fault_is_refused_exactly_when_the_scenario_refuses_it():
+    """The Motor fault of a minimum-time request is checked by core's rules (core.faultcheck, which
+    core.mintime.Scenario uses too), with core's messages; the scenario the worker builds carries it,
+    its label names it and its key differs from the healthy run's."""
+    from app.dashboard.solvejob import RequestError, SolveRequest, scenario_for
+    from core.mintime.scenario import MinTimeError, Scenario
+    from core.trajectory import scenario_hash
+
+    for fault, alloc, limits, pt in _FAULT_CASES:
+        kw = dict(allocation=alloc, limits=limits, powertrain=pt)
+        try:
+            sc = Scenario(track="hairpin", faults=(fault,), **kw)
+            core_msg = None
+        except MinTimeError as exc:
+            core_msg = str(exc)
+        try:
+            req = SolveRequest(fault=fault, **kw)
+            msg = None
+        except RequestError as exc:
+            msg = str(exc)
+        assert (msg is None) == (core_msg is None), (fault, kw, msg, core_msg)
+        if msg is None:
+            assert scenario_for(req).faults == sc.faults == (req.fault,) and req.fault == fault.lower().replace("0.50", "0.5")
+        else:  # the same sentence, with the dashboard's name for the motor limits
+            assert msg == core_msg.replace("--limits motors", "Limits 'motors'"), (fault, kw)
+    assert "the minimum-time run takes lost or derated:F" in _refusal(fault="rl:stuck:300", limits="motors")
+    assert "whole run" in _refusal(fault="rl:lost@2", limits="motors")
+    healthy, lost = SolveRequest(limits="motors"), SolveRequest(limits="motors", fault="rl:lost")
+    assert lost.label == "hairpin · 4wim-2ws · optimal · 100 km/h · μ 1 · motors limits · fault rl:lost"
+    assert healthy.label == "hairpin · 4wim-2ws · optimal · 100 km/h · μ 1 · motors limits"
+    assert lost.key != healthy.key and lost.key == SolveRequest(limits="motors", fault=" RL:lost ".strip()).key
+    assert scenario_hash(scenario_for(lost).to_dict()) != scenario_hash(scenario_for(healthy).to_dict())
+    # a sweep from the Scenario tab keeps the fault in every case, and says so
+    from app.dashboard.solvejob import StudyRequest, study_of
+
+    sweep = StudyRequest(base=lost, parameter="mu", values=(0.8, 1.0))
+    assert dict(study_of(sweep).base)["faults"] == ("rl:lost",) and "fault rl:lost" in sweep.label
+    assert sweep.key != StudyRequest(base=healthy, parameter="mu", values=(0.8, 1.0)).key
+    # with the energy model too (core takes both since commit 2f6a298)
+    assert scenario_for(SolveRequest(limits="motors", fault="rl:lost", energy="budget", energy_kwh=0.2)).faults == ("rl:lost",)
+
+
+def _refusal(**kw) -> str:
+    from app.dashboard.solvejob import RequestError, SolveRequest
+
+    with pytest.raises(RequestError) as e:
+        SolveRequest(**kw)
+    return str(e.value)
+
+
+def test_checking_a_minimum_time_fault_does_not_load_the_solver():
+    """The dashboard process never imports core.mintime (tests/test_dashboard_jobs.py): the fault's
+    check goes through core.faultcheck."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = ("import json, sys\n"
+            "from app.dashboard.solvejob import RequestError, SolveRequest\n"
+            "import app.dashboard.tabs.scenario\n"
+            "assert SolveRequest(limits='motors', fault='rl:lost').fault == 'rl:lost'\n"
+            "try:\n    SolveRequest(limits='motors', fault='rl:lost@1')\nexcept RequestError:\n    pass\n"
+            "print(json.dumps(sorted(m for m in sys.modules if m.startswith(('core.mintime', 'core.closedloop')))))\n")
+    root = Path(__file__).resolve().parents[1]
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=180, cwd=root,
+                         env={**__import__("os").environ, "PYTHONPATH": str(root)})
+    assert res.returncode == 0, res.stderr
+    assert json.loads(res.stdout.strip().splitlines()[-1]) == []
+
+
+def test_the_motor_fault_field_takes_each_modes_syntax_and_refuses_next_to_it(gui):
+    from types import SimpleNamespace
+
+    from app.dashboard.solvejob import RequestError
+    from app.dashboard.tabs.scenario import FAULT_HINTS, ScenarioTab
+
+    tab = ScenarioTab(SimpleNamespace(client=SimpleNamespace(gui=gui)))
+    tab.build()
+    assert not tab.w_fault.disabled and tab.w_fault.hint == FAULT_HINTS["minimum time"]
+    assert "WHEEL:lost or WHEEL:derated:F" in tab.w_fault.hint and not tab.w_fault_msg.visible
+
+    def typed(text: str) -> str | None:
+        tab.w_fault.value = text
+        tab._check_fault()
+        assert tab.w_fault_msg.visible == (tab.fault_error is not None)
+        return tab.fault_error
+
+    assert typed("rl:lost") == "Motor fault: a motor fault scales the motor limits; use Limits 'motors'"
+    tab.w_limits.value = "motors"
+    assert typed("rl:lost") is None
+    req, _ = tab.request()
+    assert req.fault == "rl:lost" and "fault rl:lost" in req.label and not req.closed_loop
+    msg = typed("rl:lost@2")
+    assert msg.startswith("Motor fault: 'rl:lost@2': a minimum-time fault holds for the whole run") and "\n" not in msg
+    assert "Motor fault" in tab.w_fault_msg.content
+    with pytest.raises(RequestError, match="not solved: Motor fault: 'rl:lost@2'"):
+        tab.request()
+    assert typed("rl:stuck:300").endswith("the minimum-time run takes lost or derated:F")
+    assert typed("") is None and tab.request()[0].fault == ""
+    # a closed-loop run: the hint says WHEEL:KIND@T_S, and a fault without a time is refused
+    tab.w_allocation.value = "online qp12"
+    tab._on_allocation()
+    assert tab.w_fault.hint == FAULT_HINTS["closed loop"] and "WHEEL:KIND@T_S" in tab.w_fault.hint
+    assert "missing fault time" in typed("rl:lost")
+    assert typed("rl:lost@2") is None and tab.request()[0].fault == "rl:lost@2"
+    tab.w_allocation.value = "optimal"   # back: the closed-loop fault is refused under the field at once
+    tab._on_allocation()
+    assert "whole run" in tab.fault_error and tab.w_fault_msg.visible

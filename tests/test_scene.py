@@ -228,6 +228,15 @@ def test_scene_marks_the_faulted_wheel_from_the_fault_time(server):
     # the next run without faults has no post
     rs.show_run(scene.PlaybackData(a))
     assert not [n for n in rs.handles if n.startswith("fault_post")]
+    # a minimum-time run's fault (the Scenario tab's "rl:lost"): the ring from the first frame to the
+    # last, and no post (it happened nowhere in particular)
+    whole = scene.PlaybackData(_with_faults(a, ["rl:lost"]))
+    rs.show_run(whole)
+    assert not [n for n in rs.handles if n.startswith(("fault_post", "fault_label"))]
+    for t in (float(a["t_s"][0]), float(a["t_s"][-1])):
+        with server.atomic():
+            rs.update(whole.frame(t))
+        np.testing.assert_allclose(ring_radii(), [0, 0, scene.FAULT_RING_RADIUS_M, 0], atol=1e-5)
     assert "motor fault" in scene.scene_legend_html()
 
 

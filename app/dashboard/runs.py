@@ -81,7 +81,8 @@ class Run:
         """``#3 causal``: the run's number and allocation, for sentences; a minimum-time run of
         another powertrain than the default 4WIM+2WS names it (``#4 axle-diff optimal``): a run
         family has several, and "#4 optimal is 0.3 s slower than #2 optimal" hid that #4 had
-        axle motors."""
+        axle motors. A minimum-time run with motor faults names them (``#5 optimal (fault rl:lost)``):
+        "#5 optimal is 0.4 s slower than #1 optimal" did not say why."""
         sc = self.traj.scenario or {}
         alloc = sc.get("allocation") or sc.get("allocator") or ""
         if sc.get("kind") == "closedloop" and alloc:   # a driver-2ws run has no allocator: it names the driver
@@ -89,6 +90,9 @@ class Run:
         pt = sc.get("powertrain")
         if sc.get("kind") == "mintime" and isinstance(pt, str) and pt != DEFAULT_POWERTRAIN:
             alloc = f"{pt} {alloc}"
+        faults = sc.get("faults")
+        if sc.get("kind") == "mintime" and isinstance(faults, list) and faults:
+            alloc = f"{alloc} (fault {' '.join(str(f) for f in faults)})"
         return f"#{self.index} {alloc}".strip()
 
     @property

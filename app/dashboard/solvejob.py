@@ -82,7 +82,9 @@ class SolveRequest:
     controller: str = "sliding-mode"
     """Closed loop only: ``sliding-mode`` or ``driver-2ws`` (:mod:`core.control.driver`)."""
     fault: str = ""
-    """Closed loop only: one motor fault ``WHEEL:KIND@T_S`` (:mod:`core.faults`), or empty."""
+    """One motor fault, or empty. A closed-loop run: ``WHEEL:KIND@T_S`` (:mod:`core.faults`: from T_S on);
+    a minimum-time solve: ``WHEEL:lost`` or ``WHEEL:derated:F`` for the whole run (``Scenario.faults``,
+    checked by :func:`core.faultcheck.mintime_faults`, which does not load the OCP)."""
     energy: str = "off"
     """Minimum-time solves only: ``off`` (no energy model), ``account`` (losses, regeneration and the
     battery energy, no budget) or ``budget`` (minimum time with at most :attr:`energy_kwh`)."""
@@ -117,7 +119,13 @@ class SolveRequest:
         if not isinstance(self.energy_kwh, (int, float)) or isinstance(self.energy_kwh, bool) \
                 or not lo <= self.energy_kwh <= hi:
             raise RequestError(f"energy_kwh must lie in [{lo:g}, {hi:g}], got {self.energy_kwh!r}")
-        if self.fault:
+        if self.fault and not self.closed_loop:   # core.mintime.Scenario's own rules, without importing it
+            from core.faultcheck import mintime_faults
+
+            (fault,) = mintime_faults(self.fault, allocation=self.allocation, limits=self.limits,
+                                      powertrain=self.powertrain, error=RequestError, limits_choice="Limits 'motors'")
+            object.__setattr__(self, "fault", fault)   # normalised (RL:Lost -> rl:lost): one key, one label
+        elif self.fault:
             from core.faults import FaultError, parse_fault
 
             try:
@@ -168,7 +176,8 @@ class SolveRequest:
             extra = ("" if self.plant == "design" else f" · {self.plant} plant") + (f" · fault {self.fault}" if self.fault else "")
             return f"{name} · {ctl} · closed loop · {self.v0_kmh:g} km/h · μ {self.mu:g}{lim}{extra}"
         en = {"off": "", "account": " · energy", "budget": f" · ≤ {self.energy_kwh:g} kWh"}[self.energy]
-        return f"{name} · {self.powertrain} · {self.allocation} · {self.v0_kmh:g} km/h · μ {self.mu:g}{lim}{en}"
+        fault = f" · fault {self.fault}" if self.fault else ""
+        return f"{name} · {self.powertrain} · {self.allocation} · {self.v0_kmh:g} km/h · μ {self.mu:g}{lim}{en}{fault}"
 
 
 def warm_up() -> None:
@@ -193,7 +202,8 @@ def scenario_for(req: SolveRequest):
         track = load_track(req.track)
     return Scenario(track=track, vehicle=req.vehicle, powertrain=req.powertrain, allocation=req.allocation,
                     limits=req.limits, ds_m=req.ds_m, v0_kmh=req.v0_kmh, mu=req.mu, energy=req.energy == "account",
-                    energy_kwh=req.energy_kwh if req.energy == "budget" else None)
+                    energy_kwh=req.energy_kwh if req.energy == "budget" else None,
+                    faults=(req.fault,) if req.fault else ())
 
 
 def run(request: dict[str, Any] | SolveRequest, *, progress: Callable[[Any], None],
@@ -419,7 +429,8 @@ class StudyRequest:
     def label(self) -> str:
         b, p = self.base, self.sweep
         name = b.track_label or b.track
-        return (f"{name} · {b.powertrain} · {b.allocation} · sweep {p.label} {p.text(min(self.values))} to "
+        fault = f" · fault {b.fault}" if b.fault else ""
+        return (f"{name} · {b.powertrain} · {b.allocation}{fault} · sweep {p.label} {p.text(min(self.values))} to "
                 f"{p.text(max(self.values))} ({len(self.values)} cases)")
 
 
@@ -434,6 +445,8 @@ def study_of(req: StudyRequest):
         base["energy"] = True
     elif b.energy == "budget":
         base["energy_kwh"] = b.energy_kwh
+    if b.fault:  # a minimum-time fault (the Scenario tab's Motor fault) holds in every case
+        base["faults"] = (b.fault,)
     base.pop(req.parameter, None)
     return Study(name=f"dashboard-{req.parameter}", base=tuple(base.items()),
                  axes=(Axis(req.parameter, tuple(req.values)),), continuation=req.continuation,

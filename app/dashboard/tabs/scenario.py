@@ -1,5 +1,6 @@
 """The Scenario tab: track (or upload), powertrain, allocation, entry speed, μ, step, limits, the
-energy model (off / account / budget); Solve / Cancel and this browser's own job status.
+energy model (off / account / budget), a motor fault (closed loop ``WHEEL:KIND@T_S``, minimum time
+``WHEEL:lost`` / ``WHEEL:derated:F``); Solve / Cancel and this browser's own job status.
 
 Per-browser jobs: the status line and the progress bar follow only the job this browser
 submitted (or joined: the identical request already queued or running elsewhere). Other
@@ -29,6 +30,7 @@ from app.dashboard.solvejob import (
     SolveRequest,
 )
 from app.dashboard.tabs.base import Tab
+from core.faultcheck import MINTIME_FAULT_SYNTAX
 from core.params import MU_MAX, V0_RANGE_KMH
 
 UPLOAD_PREFIX = "upload: "
@@ -39,6 +41,13 @@ GENERATOR_FIRST = ("hairpin", "corner-90", "corner-130", "corner-180", "l90", "d
 #: the field refuses what the scenario would, and nothing it accepts.
 DS_RANGE_M = (0.5, 20.0)
 WIDTH_RANGE_M = (2.0, 30.0)
+FAULT_HINTS = {
+    "closed loop": "closed loop: WHEEL:KIND@T_S, e.g. rl:lost@2, fr:derated:0.5@1 (Limits motors), "
+                   "rr:stuck:300@1 (allocator told 0.05 s later); empty: none",
+    "minimum time": f"minimum time: {MINTIME_FAULT_SYNTAX} for the whole run, no @time, e.g. rl:lost, "
+                    "fr:derated:0.5 (Limits motors, optimal allocation, wheel motors); empty: none",
+}
+"""The Motor fault field's hint in each mode: the syntax that applies."""
 
 
 def track_choices() -> list[str]:
@@ -94,9 +103,10 @@ class ScenarioTab(Tab):
         self.w_controller = gui.add_dropdown("Controller", CLOSED_LOOP_CONTROLLERS, initial_value="sliding-mode",
                                              disabled=True, hint="closed loop: 4WIM+4WS sliding mode, or front steer "
                                                                  "only from a pure-pursuit driver (driver-2ws)")
-        self.w_fault = gui.add_text("Motor fault", initial_value="", disabled=True,
-                                    hint="closed loop: WHEEL:KIND@T_S, e.g. rl:lost@2, fr:derated:0.5@1 (Limits motors), "
-                                         "rr:stuck:300@1 (allocator told 0.05 s later); empty: none")
+        self.w_fault = gui.add_text("Motor fault", initial_value="", hint=FAULT_HINTS["minimum time"])
+        self.w_fault_msg = gui.add_markdown("", visible=False)
+        self.fault_error: str | None = None
+        """Why the Motor fault field is refused with the other settings (shown under it), else None."""
         self.f_v0 = CheckedNumber(gui, "Entry speed [km/h]", 100.0, *V0_RANGE_KMH, 5.0, "km/h",
                                   on_change=self._field_fixed)
         self.f_mu = CheckedNumber(gui, "Friction μ", 1.0, 0.0, MU_MAX, 0.05, "", lo_open=True,
@@ -119,6 +129,8 @@ class ScenarioTab(Tab):
         self.w_track.on_update(lambda e: self._on_track_change(preview=e.client is not None))
         self.w_allocation.on_update(lambda e: self._on_allocation())
         self.w_energy.on_update(lambda e: self._on_allocation())
+        for w in (self.w_fault, self.w_limits, self.w_powertrain, self.w_controller):
+            w.on_update(lambda e: self._check_fault())
         self.w_upload.on_upload(self._on_upload)
         self.w_solve.on_click(lambda e: self.solve())
         self.w_cancel.on_click(lambda e: self.cancel())
@@ -133,7 +145,7 @@ class ScenarioTab(Tab):
         """A field took a valid value (or a refused one stopped applying: the energy budget once
         the energy mode is not "budget"): a "not solved: <field> refused" status no longer applies
         once no field in use is refused (like an upload error once a good track is chosen)."""
-        if self._refused_status and not any(f.error for f in self.fields):
+        if self._refused_status and not any(f.error for f in self.fields) and not self.fault_error:
             self._refused_status = False
             self.w_status.content = ""
 
@@ -143,9 +155,10 @@ class ScenarioTab(Tab):
         self.f_ds.disabled = online
         self.w_energy.disabled = online  # the energy options are the minimum-time problem's
         self.f_energy.disabled = online or self.w_energy.value != "budget"
-        self._field_fixed()
-        for w in (self.w_plant, self.w_controller, self.w_fault):
+        for w in (self.w_plant, self.w_controller):
             w.disabled = not online
+        self.w_fault.hint = FAULT_HINTS["closed loop" if online else "minimum time"]
+        self._check_fault()
         if online:
             name = self.w_allocation.value[len(ONLINE_PREFIX):]
             self.w_mode_info.content = (
@@ -157,6 +170,30 @@ class ScenarioTab(Tab):
                                         "an end (hairpin, corners, l90, dlc): not offered on this closed track.")
         else:
             self.w_mode_info.content = ""
+
+    def _fault_request_fields(self) -> dict[str, Any]:
+        """What the Motor fault is checked with: the fault and the settings its rules depend on."""
+        online = self.w_allocation.value.startswith(ONLINE_PREFIX)
+        out = {"allocation": self.w_allocation.value, "limits": self.w_limits.value, "fault": self.w_fault.value.strip()}
+        if online:
+            out["controller"] = self.w_controller.value
+        else:
+            out["powertrain"] = self.w_powertrain.value
+        return out
+
+    def _check_fault(self) -> None:
+        """Check the Motor fault against the mode, allocation, limits and powertrain with the request's
+        own rules (:class:`SolveRequest`: core's for a minimum-time solve), and show a refusal under it."""
+        try:
+            SolveRequest(**self._fault_request_fields())
+        except RequestError as exc:
+            msg = str(exc)
+            self.fault_error = f"Motor {msg}" if msg.startswith("fault") else f"Motor fault: {msg}"
+        else:
+            self.fault_error = None
+        self.w_fault_msg.content = error_md(self.fault_error) if self.fault_error else ""
+        self.w_fault_msg.visible = self.fault_error is not None
+        self._field_fixed()
 
     # tracks --------------------------------------------------------------------------
     def resolve_track(self) -> tuple[str, str, Any]:
@@ -244,7 +281,8 @@ class ScenarioTab(Tab):
     # solving -------------------------------------------------------------------------
     def request(self) -> tuple[SolveRequest, Any]:
         """The request the widgets describe; raises RequestError (a refused field) or TrackError."""
-        bad = [f.error for f in self.fields if f.error]
+        self._check_fault()
+        bad = [f.error for f in self.fields if f.error] + ([self.fault_error] if self.fault_error else [])
         if bad:
             self._refused_status = True
             raise RequestError(f"not solved: {bad[0]}")
@@ -255,8 +293,8 @@ class ScenarioTab(Tab):
             track=track_str, track_label=label if track_str != label else "",
             powertrain=self.w_powertrain.value, allocation=self.w_allocation.value,
             v0_kmh=float(self.f_v0.value), mu=float(self.f_mu.value), ds_m=float(self.f_ds.value),
-            limits=self.w_limits.value, track_width_m=float(self.f_width.value),
-            **({"plant": self.w_plant.value, "controller": self.w_controller.value, "fault": self.w_fault.value.strip()}
+            limits=self.w_limits.value, track_width_m=float(self.f_width.value), fault=self.w_fault.value.strip(),
+            **({"plant": self.w_plant.value, "controller": self.w_controller.value}
                if self.w_allocation.value.startswith(ONLINE_PREFIX) else
                {"energy": self.w_energy.value, "energy_kwh": float(self.f_energy.value)}),
         )
