@@ -165,10 +165,20 @@ class TyreInverter:
         vx, vy, yaw_rate : float
             Body velocities of the CoG (eq 1).
         """
+        self.evaluate(fx, fy, fz, mu, vx, vy, yaw_rate)
+        return self.commands()
+
+    def evaluate(self, fx, fy, fz, mu, vx, vy, yaw_rate) -> dict[str, np.ndarray]:
+        """The inversion's outputs by name (the buffers, overwritten by the next call), without
+        building :class:`~.types.WheelCommands`; arguments as :meth:`invert`."""
         i = self._in
         i[0][:], i[1][:], i[2][:] = fx, fy, fz
         i[3][0], i[4][0], i[5][0], i[6][0] = mu, vx, vy, yaw_rate
         self._ev()
+        return self._out
+
+    def commands(self) -> WheelCommands:
+        """The :class:`~.types.WheelCommands` of the last :meth:`evaluate`."""
         o = self._out
         cons = float(o["consistency"][0])
         return WheelCommands(torque_nm=o["torque"], steer_rad=o["delta"], kappa=o["kappa"], alpha_rad=o["alpha"],
@@ -181,6 +191,25 @@ class TyreInverter:
     def rear_t(self) -> np.ndarray:
         """The last call's rear t = kappa / (1 + kappa) (``rear_steer='zero'``; zeros otherwise) (2,)."""
         return self._out["rear_t"]
+
+
+def drive_tangent_function(params: VehicleParams, rear_steer: str = "free") -> ca.Function:
+    """The wheel-frame longitudinal force the inversion gives a body-frame force, and its gradient.
+
+    ``(fx, fy, fz (4), mu, vx, vy, r) -> (f_l, df_l/dfx, df_l/dfy)`` (4 each, wheel i's depending on
+    its own force only): F_L,i = [1 0] W^-1(delta_i) F_xy,i (eq 3) at the steer delta_i the inversion
+    picks for that force (section 5.7), so T_i = r F_L,i (eq A2) is the torque it will ask. F_L is a
+    convex function of F_xy,i at fixed load (checked in tests/test_allocation_drive.py), so
+    F_L(F0) + grad F_L(F0) (F - F0) <= F_L(F) everywhere: the tangent at any F0 is a valid outer cut
+    of the drive bound F_L <= min(T/r, P/v_x) (eq 40f; :mod:`.model`).
+    """
+    inv = TyreInverter(params, rear_steer)
+    fx, fy, fz = ca.SX.sym("fx", 4), ca.SX.sym("fy", 4), ca.SX.sym("fz", 4)
+    mu, vx, vy, r = ca.SX.sym("mu"), ca.SX.sym("vx"), ca.SX.sym("vy"), ca.SX.sym("r")
+    f_l = inv.fn(fx=fx, fy=fy, fz=fz, mu=mu, vx=vx, vy=vy, r=r)["f_l"]
+    return ca.Function("drive_tangent", [fx, fy, fz, mu, vx, vy, r],
+                       [f_l, ca.diag(ca.jacobian(f_l, fx)), ca.diag(ca.jacobian(f_l, fy))],
+                       ["fx", "fy", "fz", "mu", "vx", "vy", "r"], ["f_l", "dfl_dfx", "dfl_dfy"])
 
 
 def invert_forces(params: VehicleParams, fx, fy, fz, mu, vx, vy, yaw_rate, rear_steer: str = "free") -> WheelCommands:
