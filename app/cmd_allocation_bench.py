@@ -3,7 +3,8 @@
 Runs an online allocator (``core.allocation``) open loop along the reference F* and speed of a
 closed lap (the Norisring minimum-time lap by default) in one of the paper's three cases and
 reports the mean and maximum allocation errors (F_x, F_y, M_z as % of the case's largest |F*_k|,
-F_x and F_y also as % of m g) and the per-call compute time.
+F_x and F_y also as % of m g) and the per-call compute time. The allocator bounds each wheel's drive
+force as the paper does (``core.study.allocation_norisring.PAPER_DRIVE_BOUND``, eq A4).
 """
 from __future__ import annotations
 
@@ -77,10 +78,10 @@ def run(args) -> int:
         parser.error(f"--polygon applies to qpN, not {args.allocator}")
     from core.allocation import AllocationError, make_allocator
     from core.params import load_vehicle
-    from core.study.allocation_norisring import evaluate, lap_reference, make_case
+    from core.study.allocation_norisring import PAPER_DRIVE_BOUND, evaluate, lap_reference, make_case
 
     params = load_vehicle(args.vehicle)
-    options = {"limits": args.limits}
+    options = {"limits": args.limits, "drive_bound": PAPER_DRIVE_BOUND}
     if args.backend is not None:
         options["backend"] = args.backend
     if args.polygon != "inscribed":

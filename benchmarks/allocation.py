@@ -47,7 +47,7 @@ from _docsection import write_section as replace_doc_section  # noqa: E402
 
 from core.allocation import TyreInverter, make_allocator  # noqa: E402
 from core.params import load_vehicle  # noqa: E402
-from core.study.allocation_norisring import lap_reference, make_case  # noqa: E402
+from core.study.allocation_norisring import PAPER_DRIVE_BOUND, lap_reference, make_case  # noqa: E402
 
 CONFIGS = [("pinv-qp", "daqp"), ("pinv-qp", "osqp"), ("qp6", "daqp"), ("qp6", "osqp"), ("qp12", "daqp"),
            ("qp12", "osqp"), ("socp", "clarabel"), ("socp", "cuts"), ("causal", "-")]
@@ -163,7 +163,9 @@ def main() -> int:
             # the same load model for old and new (the baseline's default was include_resistance=True)
             opts["include_resistance"] = make_allocator("qp6", p).model.include_resistance
             old_opts = {k: v for k, v in opts.items() if not (backend == "cuts" and k == "backend")}
-            allocs = {"new": make_allocator(name, p, **opts), "old": old_alloc.make_allocator(name, p, **old_opts)}
+            # the paper's drive bound (eq A4), the formulation the baseline had
+            allocs = {"new": make_allocator(name, p, drive_bound=PAPER_DRIVE_BOUND, **opts),
+                      "old": old_alloc.make_allocator(name, p, **old_opts)}
             states = {"new": [case.state(i) for i in range(case.n_samples)],
                       "old": [old_alloc.VehicleState(s.vx_mps, s.vy_mps, s.yaw_rate_radps, s.mu, s.fz_n)
                               for s in (case.state(i) for i in range(case.n_samples))]}
@@ -209,7 +211,7 @@ def main() -> int:
                   f"  {statuses}{devs}  [{flag}]" + (f"\n           {kkt_note}" if kkt_note else ""), flush=True)
         # tyre force inversion alone
         inv = TyreInverter(p)
-        alloc = make_allocator("qp12", p)
+        alloc = make_allocator("qp12", p, drive_bound=PAPER_DRIVE_BOUND)
         res = [alloc.allocate(case.fstar[i], case.state(i), invert=False) for i in range(case.n_samples)]
         tt = np.empty((args.reps, case.n_samples))
         for r in range(args.reps):

@@ -16,7 +16,10 @@ own full two-track model, richer than what the controller and the allocators ass
   torque so that the longitudinal theoretical slip stays within the peak of the magic formula,
   |sigma_L| <= sigma* = tan(pi / 2C) / B (kappa in [-0.176, 0.272] for B = 7, C = 1.6).
 
-The plant is integrated with classical RK4 at a fixed step (``plant_dt_s``, 1 ms), the reference,
+The allocator bounds each motor by the wheel-frame force its torque gives (T_i = r F_L,i; the
+library default, :mod:`core.allocation.model`), so a lost, derated or stuck motor is asked for no
+more than it can give even on a steered wheel. The plant is integrated with classical RK4 at a
+fixed step (``plant_dt_s``, 1 ms), the reference,
 controller and allocator run at ``control_dt_s`` (10 ms) with the commands held in between; the
 whole control period is one ``casadi.Function`` call (the RK4 steps unrolled). The controller
 and the path follower read the true state (the paper assumes v and the wheel speeds measured).
@@ -51,8 +54,9 @@ from .track import Track, dlc_layout, load_track
 from .trajectory import SolverStats, Trajectory
 from .validation import check_positive, is_number
 
-FORMULATION_VERSION = 2
-"""Bumped when the plant or the controller changes, so cached results of older code are not reused."""
+FORMULATION_VERSION = 3
+"""Bumped when the plant, the controller or the allocators change, so cached results of older code are
+not reused (3: the allocators' drive bound on the wheel-frame force, :mod:`core.allocation.model`)."""
 
 EXTRA_FIELDS = (
     "vx_ref_mps", "vy_ref_mps", "yaw_rate_ref_radps", "fx_demand_n", "fy_demand_n", "mz_demand_nm",

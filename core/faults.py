@@ -11,9 +11,11 @@ and four steered wheels make it possible. A fault is written ``WHEEL:KIND@T_S``:
 
 In the closed loop (:mod:`core.closedloop`) the fault acts in the plant from ``T_S`` on; the
 allocator is told ``detect_s`` later (``inf``: never) and from then on re-allocates with the
-remaining actuators: per-wheel drive bounds F_x,i <= scale_i min(T/r, P/v_x) (eq 40f; a stuck
-motor: F_x,i <= NM / r within the motor's limits, the brake may take it lower). In the minimum-time OCP
-(:mod:`core.mintime`) the same faults, without a time, are limits for the whole run.
+remaining actuators: per-wheel drive bounds F_L,i <= scale_i min(T/r, P/v_x) (eq 40f on the
+wheel-frame longitudinal force F_L,i = T_i / r the motor gives, :mod:`core.allocation.model`; a stuck
+motor: F_L,i <= NM / r within the motor's limits, the brake may take it lower). In the minimum-time OCP
+(:mod:`core.mintime`) the same faults, without a time, are limits for the whole run: there the motor
+bound acts on the wheel torque itself (T_i = r F_L,i, the plant's form).
 """
 from __future__ import annotations
 
@@ -179,7 +181,7 @@ class FaultSchedule:
 
     def allocator_limits(self, t_s: float, wheel_radius_m: float) -> tuple[np.ndarray, np.ndarray]:
         """(scale, offset) of the per-wheel drive bound the allocator uses at ``t_s``:
-        F_x,i <= scale_i min(T/r, P/v_x) + offset_i (a stuck motor: scale 0, offset NM / r)."""
+        F_L,i <= scale_i min(T/r, P/v_x) + offset_i (a stuck motor: scale 0, offset NM / r)."""
         scale, offset = np.ones(4), np.zeros(4)
         for f in self.active(t_s, told=True):
             i = f.index

@@ -27,7 +27,14 @@ sys.path.insert(0, str(ROOT))
 
 from core.allocation import make_allocator  # noqa: E402
 from core.params import load_vehicle  # noqa: E402
-from core.study.allocation_norisring import CASES, error_against_n, evaluate, lap_reference, make_case  # noqa: E402
+from core.study.allocation_norisring import (  # noqa: E402
+    CASES,
+    PAPER_DRIVE_BOUND,
+    error_against_n,
+    evaluate,
+    lap_reference,
+    make_case,
+)
 from core.trajectory import atomic_write  # noqa: E402
 from core.vehicle import VehicleModel  # noqa: E402
 
@@ -76,13 +83,13 @@ def main() -> int:
     res = {}
     for c, rc in cases.items():
         for name in ALLOCATORS:
-            res[(c, name)] = evaluate(make_allocator(name, p), rc, invert=True)
+            res[(c, name)] = evaluate(make_allocator(name, p, drive_bound=PAPER_DRIVE_BOUND), rc, invert=True)
             print(f"{c:10s} {name:8s} {res[(c, name)].summary['max_error']}", flush=True)
 
     # ---- load model: the paper's F / m (default) against F - R(v) ------------------------------
     load_rows = []
-    m_paper = make_allocator("qp12", p).model
-    m_res = make_allocator("qp12", p, include_resistance=True).model
+    m_paper = make_allocator("qp12", p, drive_bound=PAPER_DRIVE_BOUND).model
+    m_res = make_allocator("qp12", p, drive_bound=PAPER_DRIVE_BOUND, include_resistance=True).model
 
     def fu_under(model, f_xy, rc):
         worst = np.empty(rc.n_samples)
@@ -94,7 +101,7 @@ def main() -> int:
 
     for c in ("normal", "limit"):
         for name in ("qp12", "socp"):
-            rr = evaluate(make_allocator(name, p, include_resistance=True), cases[c], invert=False)
+            rr = evaluate(make_allocator(name, p, drive_bound=PAPER_DRIVE_BOUND, include_resistance=True), cases[c], invert=False)
             dev = np.abs(rr.f_xy - res[(c, name)].f_xy).max(axis=1)
             fu_r = fu_under(m_paper, rr.f_xy, cases[c])
             fu_p = fu_under(m_res, res[(c, name)].f_xy, cases[c])
@@ -105,14 +112,14 @@ def main() -> int:
 
     # ---- error against N, measured from the SOCP ------------------------------------------------
     vs_n = {c: error_against_n(cases[c], p, socp_result=res[(c, "socp")]) for c in ("limit", "unfeasible")}
-    circ = {c: {n: evaluate(make_allocator(f"qp{n}", p, polygon="circumscribed"), cases[c], invert=False) for n in (6, 12)}
+    circ = {c: {n: evaluate(make_allocator(f"qp{n}", p, drive_bound=PAPER_DRIVE_BOUND, polygon="circumscribed"), cases[c], invert=False) for n in (6, 12)}
             for c in ("limit", "unfeasible")}
 
     # ---- QP backends: OSQP beside DAQP, per-wheel split ---------------------------------------
     backends = {}
     for c in ("normal", "limit", "unfeasible"):
         for name in ("pinv-qp", "qp12"):
-            r = evaluate(make_allocator(name, p, backend="osqp"), cases[c], invert=False)
+            r = evaluate(make_allocator(name, p, drive_bound=PAPER_DRIVE_BOUND, backend="osqp"), cases[c], invert=False)
             dev = np.abs(r.f_xy - res[(c, name)].f_xy).max(axis=1)
             backends[(c, name)] = (r, dev)
             print(f"osqp {c} {name} dev max {dev.max():.3g} N", flush=True)
@@ -129,7 +136,7 @@ def main() -> int:
             ax = (r.achieved[:, 0] - rr[0]) / p.mass_kg
             ay = (r.achieved[:, 1] - rr[1]) / p.mass_kg
             # kappa from the allocation's own commands (re-run the inversion to get kappa per sample)
-            alloc = make_allocator(name, p)
+            alloc = make_allocator(name, p, drive_bound=PAPER_DRIVE_BOUND)
             kap = np.empty((n, 4))
             lim = np.zeros(n, dtype=bool)
             for i in range(n):
@@ -223,7 +230,10 @@ def main() -> int:
         "F* = [F_x, F_y, M_z] into four tyre forces F_xy (then torques and steers) by a QP: the friction-use "
         "metric ||R(F*) F_xy||^2 (eqs 30-31) plus the allocation error ||Q (B F_xy - F*)||^2, Q = diag(1, 1, 5), "
         "subject to the friction circle with quasi-static load transfer (eqs 29c-d, 40d) and the motor torque "
-        "and power limit F_x,i <= min(T/r, P/v_x) (eq 40f, Appendix 3). `core.allocation` implements:",
+        "and power limit F_x,i <= min(T/r, P/v_x) (eq 40f, Appendix 3). This page runs the allocators so, "
+        "on the body-frame F_x,i (`drive_bound=\"body\"`, the paper's W(delta) ~ I); by default, and in the "
+        "closed loop, they bound the wheel-frame longitudinal force whose torque the motor gives "
+        "(docs/pitfalls.md \"The drive bound of a steered wheel\"). `core.allocation` implements:",
         "",
         "| allocator | what | solver |",
         "|---|---|---|",

@@ -1,7 +1,8 @@
 """Online force allocators (safety paper section 5): physics invariants, optimality, bad input.
 
 Physics against physics: B F_xy = F* for feasible demands (eq 27b with z = 0), the friction
-circle (eq 8) with the loads of eq (40d), the drive limit of eq (40f), left/right mirror symmetry,
+circle (eq 8) with the loads of eq (40d), the drive limit of eq (40f) on the wheel-frame force the
+tyre force inversion asks the motor for (section 5.7), left/right mirror symmetry,
 the polygon's analytic loss 1 - cos(pi/N) at the lateral limit, QP solutions certified by the KKT
 conditions without trusting the solver, the per-wheel split agreeing across backends, the SOCP
 certified by its conic KKT conditions and approached by QP(N) as N grows.
@@ -16,6 +17,8 @@ import pytest
 
 from core import causal
 from core.allocation import Allocation, AllocationError, VehicleState, friction_polygon, make_allocator
+from core.allocation.inversion import invert_forces
+from core.allocation.model import DRIVE_TOL_N
 from core.allocation.qp import kkt_residuals
 from core.params import load_vehicle
 from core.vehicle import VehicleModel
@@ -57,6 +60,12 @@ def _model_loads(a: Allocation, st: VehicleState) -> np.ndarray:
     return np.array(VM.loads(ax, ay)).ravel()
 
 
+def _motor_force(a: Allocation, st: VehicleState) -> np.ndarray:
+    """F_L,i = T_i / r (4,): the wheel-frame longitudinal force the tyre force inversion (section 5.7) asks
+    each motor for, the force the drive limit of eq (40f) bounds."""
+    return invert_forces(P, a.fx_n, a.fy_n, a.fz_n, st.mu, st.vx_mps, st.vy_mps, st.yaw_rate_radps).f_l_n
+
+
 def test_resistance_variant_uses_eq_12e_loads():
     """include_resistance=True: the loads follow a = (B F - R(v)) / m (eq 12e) instead."""
     st = VehicleState(vx_mps=40.0, vy_mps=0.5, mu=1.0)
@@ -85,7 +94,7 @@ def test_feasible_demands_met(allocators, name):
         assert a.status == "exact", (name, demand, a.message, a.residual)
         np.testing.assert_allclose(P_b() @ a.f_xy, demand, atol=1e-3 * (1 + np.abs(demand).max()) * 1e-2)
         assert np.all(a.friction_use <= 1 + 1e-9)
-        assert np.all(a.fx_n <= alloc.model.drive_limit(st.vx_mps) * (1 + 1e-9) + 1e-6)
+        assert np.all(_motor_force(a, st) <= alloc.model.drive_limit(st.vx_mps) * (1 + 1e-9) + DRIVE_TOL_N)
         np.testing.assert_allclose(a.fz_n, _model_loads(a, st), rtol=0, atol=1e-6)
         assert np.isclose(a.fz_n.sum(), MG)
     assert n_met >= 30
@@ -109,7 +118,8 @@ def test_limits_hold_for_infeasible_demands(allocators, name):
         assert a.status == "saturated", (name, a.status, a.message)
         assert np.all(a.friction_use <= 1 + 1e-6), (name, a.friction_use)
         assert np.all(a.fz_n >= -1e-6)
-        assert np.all(a.fx_n <= alloc.model.drive_limit(st.vx_mps) * (1 + 1e-6))   # interior point: ~1e-7 relative
+        # interior point: ~1e-7 relative
+        assert np.all(_motor_force(a, st) <= alloc.model.drive_limit(st.vx_mps) * (1 + 1e-6) + DRIVE_TOL_N)
         assert np.linalg.norm(a.residual[:2]) > 0.1 * st.mu * MG
 
 
@@ -241,7 +251,9 @@ def test_qp_solutions_satisfy_kkt(name, backend, allocators, osqp_allocators):
         assert rep.primal_violation < (1e-9 if backend == "daqp" else 1e-6), rep   # 1e-6 scaled = 2.7 mN
         assert rep.stationarity < 1e-6, rep
         assert rep.stationarity_split < 1e-4, rep     # the per-wheel split, on its own scale
-    assert n_ok >= (30 if backend == "daqp" else 24)
+    # OSQP ends without a polished active set on 8-10 of these 30 (4-5 with the paper's body-frame drive
+    # bound: the wheel-frame bound's rows and its re-solves after a cut give ADMM more chances to stop early)
+    assert n_ok >= (30 if backend == "daqp" else 18)
 
 
 @pytest.mark.parametrize("name", ["pinv-qp", "qp6", "qp12"])
@@ -287,7 +299,9 @@ def test_socp_certified_and_matches_qp_for_interior_demands(allocators):
         assert a.extra["polish"]["ok"] and a.extra["polish"]["stationarity_null"] < 1e-5
         if a.status == "exact" and a.friction_use.max() < 0.9:
             b = qp.allocate(demand, st, invert=False)
-            np.testing.assert_allclose(a.f_xy, b.f_xy, atol=1e-2)
+            # 0.05 N: where a drive bound binds, QP(12) meets it to its cuts' tolerance (0.3 N of F_L),
+            # the polished SOCP exactly
+            np.testing.assert_allclose(a.f_xy, b.f_xy, atol=5e-2)
 
 
 def test_pinv_qp_is_the_weighted_pseudo_inverse_when_unconstrained(allocators):

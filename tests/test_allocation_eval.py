@@ -13,7 +13,7 @@ import pytest
 
 from core.allocation import make_allocator
 from core.params import load_vehicle
-from core.study.allocation_norisring import evaluate, lap_reference, make_case, summarize
+from core.study.allocation_norisring import PAPER_DRIVE_BOUND, evaluate, lap_reference, make_case, summarize
 from core.vehicle import VehicleModel
 
 P = load_vehicle("safety2014")
@@ -131,21 +131,22 @@ def test_cli_allocator_names_match_the_library():
 def test_norisring_minimum_time_lap_reproduces_the_paper():
     """On the closed Norisring minimum-time lap (core.mintime, cached): the exact circle meets every
     limit demand; the peak lateral errors are the polygon's analytic loss (paper: 14 %, 14 %, 4 %);
-    normal driving has zero error; in unfeasible driving QP(12) beats QP(6) beats PINV+QP on F_y."""
+    normal driving has zero error; in unfeasible driving QP(12) beats QP(6) beats PINV+QP on F_y. The
+    allocators as the paper poses them (PAPER_DRIVE_BOUND: the drive limit on F_x,i, its eq A4)."""
     ref = lap_reference(P, source="mintime")
     lim, nrm, unf = (make_case(ref, c, P) for c in ("limit", "normal", "unfeasible"))
-    r = {n: evaluate(make_allocator(n, P), lim, invert=False).summary for n in ("pinv-qp", "qp6", "qp12", "socp")}
+    r = {n: evaluate(make_allocator(n, P, drive_bound=PAPER_DRIVE_BOUND), lim, invert=False).summary for n in ("pinv-qp", "qp6", "qp12", "socp")}
     # The lap was solved with the plant's loads (a = (F - R) / m); under the allocators' default, the paper's
     # load model (a = F / m, eq 40d), a few limit samples are infeasible by a hair; with the resistance term
     # the exact circle meets every one of them.
     assert max(r["socp"]["max_error"].values()) < 0.05
-    exact = evaluate(make_allocator("socp", P, include_resistance=True), lim, invert=False).summary
+    exact = evaluate(make_allocator("socp", P, include_resistance=True, drive_bound=PAPER_DRIVE_BOUND), lim, invert=False).summary
     assert max(exact["max_error"].values()) < 1e-3
     assert 100 * (1 - math.cos(math.pi / 12)) - 0.5 < r["qp12"]["max_error"]["fy"] <= 100 * (1 - math.cos(math.pi / 12)) + 1e-6
     assert 100 * (1 - math.cos(math.pi / 6)) - 1.0 < r["qp6"]["max_error"]["fy"] <= 100 * (1 - math.cos(math.pi / 6)) + 1e-6
     assert 12.0 < r["pinv-qp"]["max_error"]["fy"] < 16.0
     for n in ("pinv-qp", "qp6", "qp12", "socp"):
-        s = evaluate(make_allocator(n, P), nrm, invert=False).summary
+        s = evaluate(make_allocator(n, P, drive_bound=PAPER_DRIVE_BOUND), nrm, invert=False).summary
         assert max(s["max_error"].values()) < 1e-3, n
-    u = {n: evaluate(make_allocator(n, P), unf, invert=False).summary["mean_error"]["fy"] for n in ("pinv-qp", "qp6", "qp12")}
+    u = {n: evaluate(make_allocator(n, P, drive_bound=PAPER_DRIVE_BOUND), unf, invert=False).summary["mean_error"]["fy"] for n in ("pinv-qp", "qp6", "qp12")}
     assert u["qp12"] < u["qp6"] < u["pinv-qp"]

@@ -3,7 +3,7 @@
 tests/data/allocation_norisring.npz holds the per-wheel forces and statuses that QP(12), QP(6)
 and PINV+QP gave on every third sample of the Norisring ``limit`` and ``unfeasible`` cases before
 the per-call work was cut down (written by tests/allocation_reference.py, which names the
-commit). The same inputs must give the same forces to 1e-6 N and the same statuses, in lap order
+commit). The same inputs must give the same forces to 1e-5 N and the same statuses, in lap order
 (warm starts), after a reset, and with a change of mu in between (the constraint data that depend
 only on mu are evaluated again then).
 """
@@ -29,15 +29,17 @@ def _states(case):
 
 @pytest.mark.parametrize("name", NAMES)
 def test_same_allocations_as_before(name):
-    # the reference was written with the loads from (F - R(v)) / m, the default then
-    alloc = make_allocator(name, P, include_resistance=True)
+    # the reference was written with the loads from (F - R(v)) / m, the default then, and the drive limit on
+    # the body-frame F_x,i (the paper's eq A4, drive_bound="body"; the default is now the wheel-frame F_L,i)
+    alloc = make_allocator(name, P, include_resistance=True, drive_bound="body")
     for case in CASES:
         fstar, states = REF[f"{case}/fstar"], _states(case)
         ref_f, ref_s = REF[f"{case}/{name}/f_xy"], REF[f"{case}/{name}/status"]
         alloc.reset()
         got = [alloc.allocate(fstar[i], states[i], invert=False) for i in range(len(states))]
         dev = np.max(np.abs(np.array([a.f_xy for a in got]) - ref_f))
-        assert dev <= 1e-6, (name, case, dev)
+        # 1e-5 N: the drive limit is a row of the QP now, not a bound on x (DAQP's round-off: ~1e-6 N)
+        assert dev <= 1e-5, (name, case, dev)
         assert [a.status for a in got] == list(ref_s), (name, case)
 
 

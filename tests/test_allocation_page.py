@@ -13,7 +13,7 @@ import pytest
 
 from core.allocation import make_allocator
 from core.params import load_vehicle
-from core.study.allocation_norisring import CASES, evaluate, lap_reference, make_case
+from core.study.allocation_norisring import CASES, PAPER_DRIVE_BOUND, evaluate, lap_reference, make_case
 
 PAGE = Path(__file__).resolve().parents[1] / "docs" / "allocation.md"
 LABEL = {"PINV+QP": "pinv-qp", "QP(6)": "qp6", "QP(12)": "qp12", "SOCP": "socp", "causal": "causal"}
@@ -43,7 +43,7 @@ def test_allocation_page_matches_the_code():
     for case in CASES:
         rc = make_case(ref, case, p)
         for name in LABEL.values():
-            s = evaluate(make_allocator(name, p), rc, invert=False).summary
+            s = evaluate(make_allocator(name, p, drive_bound=PAPER_DRIVE_BOUND), rc, invert=False).summary
             got = [s[a][b] for a, b in COLS]
             want = page[(case, name)]
             for (a, b), g, w in zip(COLS, got, want):

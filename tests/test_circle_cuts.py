@@ -14,6 +14,7 @@ import pytest
 
 from core.allocation import AllocationError, VehicleState, make_allocator
 from core.params import load_vehicle
+from core.study.allocation_norisring import PAPER_DRIVE_BOUND
 
 REF = np.load(Path(__file__).parent / "data" / "allocation_norisring.npz")
 P = load_vehicle("safety2014")
@@ -25,7 +26,10 @@ def _states(case):
 
 @pytest.mark.parametrize("case", ["limit", "unfeasible"])
 def test_cuts_agree_with_clarabel(case):
-    cuts, clar = make_allocator("socp", P, backend="cuts"), make_allocator("socp", P)
+    # the paper's drive bound (eq A4) on the paper's inputs; with the wheel-frame bound's cuts a few
+    # saturated demands leave Clarabel's polish a degenerate active set (then 'inaccurate', the cuts 'ok')
+    cuts = make_allocator("socp", P, backend="cuts", drive_bound=PAPER_DRIVE_BOUND)
+    clar = make_allocator("socp", P, drive_bound=PAPER_DRIVE_BOUND)
     fstar, states = REF[f"{case}/fstar"], _states(case)
     worst, n_ref = 0.0, 0
     for i, st in enumerate(states):
@@ -41,7 +45,9 @@ def test_cuts_agree_with_clarabel(case):
 
 
 def test_kkt_residual_at_the_answer():
-    cuts = make_allocator("socp", P, backend="cuts")
+    # the paper's drive bound: with the wheel-frame one the answer meets the exact bound to the cuts'
+    # tolerance (.model.DRIVE_TOL_N), not to these residuals
+    cuts = make_allocator("socp", P, backend="cuts", drive_bound=PAPER_DRIVE_BOUND)
     fstar, states = REF["limit/fstar"], _states("limit")
     for i in range(0, len(states), 20):
         k = cuts.kkt(fstar[i], states[i])

@@ -4,7 +4,9 @@ and the fallback.
 A concrete allocator declares its problem data symbolically (:meth:`Allocator._outputs`, CasADi
 expressions of the model's inputs, compiled once) and solves it (:meth:`Allocator._solve`),
 returning scaled tyre forces x = F_xy / s (s = m g / 4). Everything else (status, residual, loads,
-friction use, tyre force inversion) is shared, so all allocators report the same quantities.
+friction use, tyre force inversion, and the wheel-frame drive bound's loop: each solve's forces
+inverted, cut off where a motor is asked beyond its bound and solved again, :mod:`.model`) is
+shared, so all allocators report the same quantities.
 """
 from __future__ import annotations
 
@@ -17,7 +19,7 @@ import casadi as ca
 import numpy as np
 
 from ..params import VehicleParams
-from .model import AllocationModel, CallInput
+from .model import DRIVE_ROUNDS, DRIVE_TOL_N, AllocationModel, CallInput
 from .types import Allocation, VehicleState
 
 EXACT_RTOL = 1e-5
@@ -44,7 +46,7 @@ class ProblemData:
 
     def __init__(self, model: AllocationModel, name: str, outputs: dict):
         sym = model.sym
-        # every model input but mu and the switch (demand, speeds, yaw rate, load estimate, wheel limits, ...)
+        # every model input but mu and the switch (demand, speeds, yaw rate, load estimate, wheel limits, drive cuts, ...)
         varying = ca.vertcat(*[v for v in model._in_syms if not (v is sym["mu"] or v is sym["use_est"])])
         static = {k: e for k, e in outputs.items() if not ca.depends_on(ca.SX(e), varying)}
         per_call = {k: e for k, e in outputs.items() if k not in static}
@@ -52,7 +54,7 @@ class ProblemData:
         self._static = model.compile(name + "_static", static) if static else None
         self._call = model.compile(name, per_call) if per_call else None
         self.out = {k: (self._static.out[k] if k in static else self._call.out[k]) for k in outputs}
-        self._mu, self._use_est = model.inputs[4], model.inputs[6]
+        self._mu, self._use_est = model.input_buffers["mu"], model.input_buffers["use_est"]
         self._key = None
         self.unchanged: frozenset = frozenset()
 
@@ -111,16 +113,22 @@ class Allocator(ABC):
         step, and inverted with delta = 0; :mod:`.rear`). Every named allocator serves ``zero``;
         the OSQP backend of QP(N) and PINV+QP and the cutting-plane SOCP refuse it with an
         :class:`~.types.AllocationError`.
+    drive_bound : {"wheel", "body"}
+        The drive limit (eq 40f) on the wheel-frame longitudinal force F_L,i, whose torque the
+        motor gives (the default: tangent rows and cuts, :mod:`.model`; every solve is checked by the
+        tyre force inversion and cut again where it asks too much), or on the body-frame F_x,i as the
+        paper's eq (A4) (W(delta) ~ I), which a steered wheel's torque exceeds by about r F_y sin(delta).
     """
 
     name = "?"
 
     def __init__(self, params: VehicleParams, *, limits: str = "motors", q_weights=None,
-                 include_resistance: bool = False, fz_weight_bounds=(0.05, 3.0), rear_steer: str = "free"):
+                 include_resistance: bool = False, fz_weight_bounds=(0.05, 3.0), rear_steer: str = "free",
+                 drive_bound: str = "wheel"):
         self.params = params
         self.model = AllocationModel(params, limits=limits, q_weights=q_weights,
                                      include_resistance=include_resistance, fz_weight_bounds=fz_weight_bounds,
-                                     rear_steer=rear_steer)
+                                     rear_steer=rear_steer, drive_bound=drive_bound)
         self.rear_steer = rear_steer
         self.s = self.model.scale_n
         self._inverter = None
@@ -133,7 +141,7 @@ class Allocator(ABC):
         """Outputs every data function carries (for the fallback and diagnostics)."""
         s = self.model.sym
         return {"f0": self.model.pseudo_inverse_expr(), "fz_bar": s["fz_bar"], "g": s["g"], "fx_max": s["fx_max"],
-                "fz_weight": s["fz_weight"]}
+                "drive_a": s["drive_a"], "drive_b": s["drive_b"], "fz_weight": s["fz_weight"]}
 
     @abstractmethod
     def _outputs(self) -> dict:
@@ -163,10 +171,14 @@ class Allocator(ABC):
                                         [xs], [self._post_x])
 
     def data(self, demand, state: VehicleState) -> dict:
-        """The evaluated per-call problem data (copies), for checks and diagnostics."""
+        """The evaluated per-call problem data (copies), for checks and diagnostics: those of the last solve
+        of ``allocate(demand, state)``, with the drive cuts it found (it allocates first, so the solver's
+        warm start moves on as after that call)."""
         if self._data is None:
             self._compile()
-        self.model.load_inputs(demand, state)
+        if self.model.drive_cuts_used:
+            self.allocate(demand, state, invert=False)
+        self.model.load_inputs(demand, state, keep_cuts=True)
         out = {k: np.array(v) for k, v in self._data().items()}
         self._data.invalidate()          # the next allocate() hands the solver everything again
         return out
@@ -176,9 +188,11 @@ class Allocator(ABC):
         self.model.set_wheel_limits(scale, offset_n)
 
     def reset(self) -> None:
-        """Drop warm-start information (a new manoeuvre); the rear curve is linearised at zero slip again."""
+        """Drop warm-start information (a new manoeuvre); the rear curve is linearised at zero slip again
+        and the drive cuts are dropped."""
         if self.model.rear_fixed:
             self.model.set_rear_slip(np.zeros(2))
+        self.model.reset_drive_cuts()
         self._reset_solver()
 
     def _reset_solver(self) -> None:
@@ -188,7 +202,7 @@ class Allocator(ABC):
         """A JSON-able description of the allocator's choices."""
         m = self.model
         return {"allocator": self.name, "limits": m.limits.name, "q_weights": [float(v) for v in m.q],
-                "include_resistance": m.include_resistance, "rear_steer": m.rear_steer}
+                "include_resistance": m.include_resistance, "rear_steer": m.rear_steer, "drive_bound": m.drive_bound}
 
     # ------------------------------------------------------------------------------
     def allocate(self, demand, state: VehicleState, *, invert: bool = True) -> Allocation:
@@ -204,43 +218,77 @@ class Allocator(ABC):
             F* in N, N, N m (body frame, CoG).
         state : VehicleState
         invert : bool
-            Also run tyre force inversion (section 5.7) to wheel torques and steers.
+            Also return the tyre force inversion (section 5.7): wheel torques and steers. With the
+            wheel-frame drive bound (``drive_bound='wheel'``) the inversion runs either way: it checks
+            each solve, and ``extra["drive_rounds"]`` counts the solves.
         """
+        model = self.model
+        rear_fixed = model.rear_fixed
+        if (invert or rear_fixed or model.drive_cuts_used) and self._inverter is None:   # built once, not timed
+            from .inversion import TyreInverter
+
+            self._inverter = TyreInverter(self.params, self.rear_steer)
         t0 = time.perf_counter()
         if self._data is None:
             self._compile()
-        ci = self.model.load_inputs(demand, state)
-        if ci.mu <= 0.0:
-            out = SolveOutput(np.zeros(8), "ok", "no friction: zero forces", 0, 0.0)
-        else:
-            d = self._data()
-            try:
-                out = self._solve(d)
-            except Exception as exc:  # the contract: never an exception out of the solver
-                out = SolveOutput(np.zeros(8), "failed", f"{type(exc).__name__}: {exc}")
-            if out.status == "failed" or not math.isfinite(float(out.x @ out.x)):   # NaN/inf anywhere
-                out = SolveOutput(self.fallback(d, ci), "failed", out.message or "non-finite solution",
-                                  out.iterations, out.solver_time_s, out.extra)
-        self._post_x[:] = out.x
-        flat = self._post()["all"].copy()
-        flat.setflags(write=False)
-        p = {k: flat[sl] for k, sl in POST_SLICES}
+        ci = model.load_inputs(demand, state)
+        check = model.drive_cuts_used and ci.mu > 0.0        # the wheel-frame drive bound, checked by the inversion
+        rounds, t_inv, inv, x_prev, excess_prev = 0, 0.0, None, None, math.inf
+        while True:
+            rounds += 1
+            if ci.mu <= 0.0:
+                out = SolveOutput(np.zeros(8), "ok", "no friction: zero forces", 0, 0.0)
+            else:
+                d = self._data()
+                try:
+                    out = self._solve(d)
+                except Exception as exc:  # the contract: never an exception out of the solver
+                    out = SolveOutput(np.zeros(8), "failed", f"{type(exc).__name__}: {exc}")
+                if out.status == "failed" or not math.isfinite(float(out.x @ out.x)):   # NaN/inf anywhere
+                    out = SolveOutput(self.fallback(d, ci), "failed", out.message or "non-finite solution",
+                                      out.iterations, out.solver_time_s, out.extra)
+            self._post_x[:] = out.x
+            flat = self._post()["all"].copy()
+            flat.setflags(write=False)
+            p = {k: flat[sl] for k, sl in POST_SLICES}
+            if not (invert or rear_fixed or check):
+                break
+            t_i = time.perf_counter()
+            inv = self._inverter.evaluate(p["fx"], p["fy"], p["fz"], ci.mu, ci.vx, ci.vy, ci.yaw_rate)
+            t_inv += time.perf_counter() - t_i
+            if not check or out.status == "failed":   # a cut at any force is valid (F_L is convex), but not at a fallback
+                break
+            excess = inv["f_l"] - d["fx_max"]                      # eq (40f) on F_L, as the inversion asks it
+            over = excess > DRIVE_TOL_N
+            if not over.any():
+                break
+            # out of rounds, the last cuts did not move the answer (a tyre at its friction peak, see
+            # .model.DRIVE_CUT_USE_MAX), or an inexact solve (OSQP unpolished) that no longer halves the
+            # excess: keep it and say by how much a motor is asked too much
+            worst = float(np.max(excess))
+            inexact = out.status != "ok" and not out.extra.get("drive_pending")   # (the SOCP waits to polish)
+            if (rounds >= DRIVE_ROUNDS or (x_prev is not None and np.max(np.abs(out.x - x_prev)) < 1e-9)
+                    or (inexact and worst > 0.5 * excess_prev)):
+                out.extra["drive_excess_n"] = worst
+                break
+            excess_prev = worst
+            x_prev = out.x.copy()
+            velocity_dir = np.array([d["drive_a"][model.wheel_drive_rows(i).start, 2 * i:2 * i + 2] for i in range(4)])
+            model.add_drive_cuts(over, p["fx"], p["fy"], p["fz"], d["fx_max"], velocity_dir)   # Kelley: cut it off
+        if check:
+            out.extra["drive_rounds"] = rounds
         kw = self._assemble(ci, out, p, demand)
-        t1 = time.perf_counter()
-        commands, t_inv = None, math.nan
-        rear_fixed = self.model.rear_fixed
-        if invert or rear_fixed:
-            if self._inverter is None:
-                from .inversion import TyreInverter
-
-                self._inverter = TyreInverter(self.params, self.rear_steer)
-            wc = self._inverter.invert(kw["fx_n"], kw["fy_n"], kw["fz_n"], ci.mu, ci.vx, ci.vy, ci.yaw_rate)
+        commands = None
+        if inv is not None:
+            t_i = time.perf_counter()
             if rear_fixed:              # the next call linearises the rear curve at this step's slip
-                self.model.set_rear_slip(self._inverter.rear_t)
+                model.set_rear_slip(self._inverter.rear_t)
             if invert:
-                commands = wc
-                t_inv = time.perf_counter() - t1
-        return Allocation.trusted(allocator=self.name, solve_time_s=t1 - t0, commands=commands, inversion_time_s=t_inv, **kw)
+                commands = self._inverter.commands()
+            t_inv += time.perf_counter() - t_i
+        t1 = time.perf_counter()
+        return Allocation.trusted(allocator=self.name, solve_time_s=t1 - t0 - (t_inv if invert else 0.0),
+                                  commands=commands, inversion_time_s=t_inv if invert else math.nan, **kw)
 
     def _assemble(self, ci: CallInput, out: SolveOutput, p: dict, demand) -> dict:
         residual = p["residual"]
@@ -266,7 +314,10 @@ class Allocator(ABC):
 
     # ------------------------------------------------------------------------------
     def fallback(self, d: dict, ci: CallInput) -> np.ndarray:
-        """Best effort without a solver: eq (33), each wheel scaled into its circle and drive limit (scaled)."""
+        """Best effort without a solver: eq (33), each wheel scaled into its circle and drive limit (scaled).
+
+        The drive limit is the one of every allocator, on the wheel-frame F_L,i (eq 40f,
+        :meth:`.model.AllocationModel.drive_rows`)."""
         f0 = np.array(d["f0"], dtype=float)
         if not np.all(np.isfinite(f0)):
             return np.zeros(8)
@@ -277,10 +328,18 @@ class Allocator(ABC):
         k = np.where(mag > cap, cap / np.where(mag > 0, mag, 1.0), 1.0)
         fx *= k
         fy *= k
-        fmax = np.asarray(d["fx_max"], float).reshape(-1)
-        kk = np.where(fx > fmax, np.maximum(fmax, 0.0) / np.where(fx > fmax, fx, 1.0), 1.0)
-        fx *= kk
-        fy *= kk
+        drive_a, drive_b = d["drive_a"], d["drive_b"]
+        for i in range(4):          # the drive rows of eq (40f), as every allocator has them (.model.drive_rows)
+            rows = self.model.wheel_drive_rows(i)
+            fxy = np.empty(8)
+            fxy[0::2], fxy[1::2] = fx, fy
+            own = drive_a[rows, 2 * i] * fx[i] + drive_a[rows, 2 * i + 1] * fy[i]
+            room = drive_b[rows] - (drive_a[rows] @ fxy - own)      # the other wheels' forces held
+            over = own > room
+            if over.any():
+                k = float(np.min(np.maximum(room[over], 0.0) / own[over]))
+                fx[i] *= k
+                fy[i] *= k
         out = np.empty(8)
         out[0::2], out[1::2] = fx, fy
         return out / self.s

@@ -3,7 +3,7 @@ cone 29c) solved as a sequence of QPs, each a polygon of tangents to the circles
 
     min_F  ||R(F*) F_xy||^2 + ||Q (B F_xy - F*)||^2
     s.t.   c(theta)' E_i F_xy <= mu F_z,i,  F_z = f_z,bar(v) + G F_xy     for every kept theta   (29c-d, outer)
-           [1 0] E_i F_xy <= min(T/r, P/v_x)                                                      (29f)
+           F_L,i(E_i F_xy) <= min(T/r, P/v_x)                                                     (29f, wheel frame)
 
 Every tangent half-space c(theta)' f <= mu F_z of a circle |f| <= mu F_z contains it, so each QP is
 an outer approximation and its optimum costs no more than the SOCP's. After a solve, each wheel
@@ -81,19 +81,23 @@ class CircleCutsAllocator(SocpAllocator):
         moving = math.pi / N_FIXED + 2 * math.pi * np.arange(self.n_cuts) / self.n_cuts
         self._theta = np.tile(np.concatenate([fixed, moving]), (4, 1))          # (4, k) tangent angles
         self._next = np.zeros(4, dtype=int)                                      # ring position of the next cut
-        self._a = np.zeros((4 * k, 8))
-        self._bu = np.empty(8 + 4 * k)
-        self._bu_rows = self._bu[8:].reshape(4, k)                               # mu F_z,bar,i / s per tangent
-        self._bl = np.full(8 + 4 * k, -INF)
+        # rows: the 4 k tangents (wheel by wheel), then the drive rows (eq 29f, .model.drive_rows);
+        # DAQP's bounds: the 8 simple bounds (none), then the rows
+        nd = self.model.n_drive_rows
+        self._a = np.zeros((4 * k + nd, 8))
+        self._a_cuts = self._a[:4 * k]
+        self._a_drive = self._a[4 * k:]
+        self._bu = np.full(8 + 4 * k + nd, INF)
+        self._bu_rows = self._bu[8:8 + 4 * k].reshape(4, k)                     # mu F_z,bar,i / s per tangent
+        self._bu_drive = self._bu[8 + 4 * k:]                                   # the drive bounds / s
+        self._bl = np.full(8 + 4 * k + nd, -INF)
         self._model = None
 
     def _outputs(self) -> dict:
         sym, s = self.model.sym, self.s
-        ub = ca.SX.ones(8) * INF
-        for i in range(4):
-            ub[2 * i] = ca.fmin(sym["fx_max"][i] / s, INF)                               # eq (29f)
+        _, b_d = self.model.drive_rows(s)
         out = super()._outputs()                       # the conic data, for the reference solve
-        out.update({"ub_cut": ub, "mu_g": sym["mu"] * sym["g"], "cap0": sym["mu"] * sym["fz_bar"] / s})
+        out.update({"drive_bu": ca.fmin(b_d, INF), "mu_g": sym["mu"] * sym["g"], "cap0": sym["mu"] * sym["fz_bar"] / s})
         return out
 
     def describe(self) -> dict:
@@ -106,7 +110,7 @@ class CircleCutsAllocator(SocpAllocator):
 
     def _rows(self, mu_g: np.ndarray, wheels) -> None:
         """Rows c(theta)' x_i - mu G_i x of the given wheels' tangents into the constraint matrix."""
-        k, a, th = self.k, self._a, self._theta
+        k, a, th = self.k, self._a_cuts, self._theta
         for i in wheels:
             blk = a[i * k:(i + 1) * k]
             blk[:] = -mu_g[i]
@@ -119,8 +123,11 @@ class CircleCutsAllocator(SocpAllocator):
         rebuilt = "mu_g" not in self._data.unchanged or self._model is None
         if rebuilt:                      # mu or the load model changed: every tangent row again
             self._rows(mu_g, range(4))   # (otherwise the rows are current: cuts are written in place)
+        if not np.array_equal(self._a_drive, d["drive_a"]):     # the steers of the drive rows changed
+            self._a_drive[:] = d["drive_a"]
+            rebuilt = True
         bu = self._bu
-        bu[:8] = d["ub_cut"]
+        self._bu_drive[:] = d["drive_bu"]
         self._bu_rows[:] = cap0[:, None]
         H, f, A = d["H"], d["f"], self._a
         iters, solver_t, rounds = 0, 0.0, 0
@@ -156,7 +163,7 @@ class CircleCutsAllocator(SocpAllocator):
                     return self._reference(d, f"{rounds} cut rounds, a wheel still {worst:.1e} outside its circle",
                                            rounds, iters)
                 wheels = np.flatnonzero(out)
-                lam = np.abs(info["lam"][8:]).reshape(4, k)[:, N_FIXED:]
+                lam = np.abs(info["lam"][8:8 + 4 * k]).reshape(4, k)[:, N_FIXED:]
                 for i in wheels:
                     # the tangent at the force's angle, in place of an inactive moving cut (the oldest of them),
                     # else of the oldest: keeping only the active ones avoids piles of nearly parallel cuts
@@ -166,7 +173,7 @@ class CircleCutsAllocator(SocpAllocator):
                     self._next[i] = (j + 1) % self.n_cuts
                     j += N_FIXED
                     self._theta[i, j] = math.atan2(xy[i, 1], xy[i, 0])
-                    r = i * k + j
+                    r = i * k + j                      # the cut's row (the drive rows follow the 4 k cuts)
                     A[r] = -mu_g[i]
                     A[r, 2 * i] += math.cos(self._theta[i, j])
                     A[r, 2 * i + 1] += math.sin(self._theta[i, j])
@@ -204,7 +211,7 @@ class CircleCutsAllocator(SocpAllocator):
         act_d[:] = 1.0
         o = self._pol()
         cap = o["cap"].copy()
-        fxm = x[0::2] - o["c_d"]
+        fxm = o["drive_bound"]
         act_f[:] = (cap - np.hypot(x[0::2], x[1::2]) <= self.active_tol * np.maximum(cap, 1e-9)).astype(float)
         act_d[:] = (-o["c_d"] <= self.active_tol * np.maximum(np.abs(fxm), 1e-9)).astype(float)
         o = self._pol()

@@ -194,10 +194,10 @@ class TyreInverter:
 
 
 def drive_tangent_function(params: VehicleParams, rear_steer: str = "free") -> ca.Function:
-    """The wheel-frame longitudinal force the inversion gives a body-frame force, and its gradient.
+    """The wheel-frame longitudinal force the inversion gives a body-frame force, and its derivatives.
 
-    ``(fx, fy, fz (4), mu, vx, vy, r) -> (f_l, df_l/dfx, df_l/dfy)`` (4 each, wheel i's depending on
-    its own force only): F_L,i = [1 0] W^-1(delta_i) F_xy,i (eq 3) at the steer delta_i the inversion
+    ``(fx, fy, fz (4), mu, vx, vy, r) -> (f_l, df_l/dfx, df_l/dfy, df_l/dfz)`` (4 each, wheel i's
+    depending on its own force and load only): F_L,i = [1 0] W^-1(delta_i) F_xy,i (eq 3) at the steer delta_i the inversion
     picks for that force (section 5.7), so T_i = r F_L,i (eq A2) is the torque it will ask. F_L is a
     convex function of F_xy,i at fixed load (checked in tests/test_allocation_drive.py), so
     F_L(F0) + grad F_L(F0) (F - F0) <= F_L(F) everywhere: the tangent at any F0 is a valid outer cut
@@ -208,8 +208,8 @@ def drive_tangent_function(params: VehicleParams, rear_steer: str = "free") -> c
     mu, vx, vy, r = ca.SX.sym("mu"), ca.SX.sym("vx"), ca.SX.sym("vy"), ca.SX.sym("r")
     f_l = inv.fn(fx=fx, fy=fy, fz=fz, mu=mu, vx=vx, vy=vy, r=r)["f_l"]
     return ca.Function("drive_tangent", [fx, fy, fz, mu, vx, vy, r],
-                       [f_l, ca.diag(ca.jacobian(f_l, fx)), ca.diag(ca.jacobian(f_l, fy))],
-                       ["fx", "fy", "fz", "mu", "vx", "vy", "r"], ["f_l", "dfl_dfx", "dfl_dfy"])
+                       [f_l, ca.diag(ca.jacobian(f_l, fx)), ca.diag(ca.jacobian(f_l, fy)), ca.diag(ca.jacobian(f_l, fz))],
+                       ["fx", "fy", "fz", "mu", "vx", "vy", "r"], ["f_l", "dfl_dfx", "dfl_dfy", "dfl_dfz"])
 
 
 def invert_forces(params: VehicleParams, fx, fy, fz, mu, vx, vy, yaw_rate, rear_steer: str = "free") -> WheelCommands:

@@ -13,8 +13,9 @@ minimum-time problem's ``causal`` mode); this module only wraps it behind the al
 4. the rule says nothing about lateral forces: they are chosen to meet F_y* and M_z* exactly,
    split front/rear by the two equations of B and left/right in proportion to the loads
    (gamma1, gamma2, as Lemma 4.1 does for the whole force);
-5. limits are then applied per wheel, as a causal allocator would: F_x,i clipped to the drive
-   limit min(T/r, P/v_x), then the whole tyre force scaled into mu F_z,i, the loads iterated to
+5. limits are then applied per wheel, as a causal allocator would: the tyre force scaled down until
+   it meets the drive rows of the wheel-frame longitudinal force F_L,i (:meth:`~.model.AllocationModel.drive_rows`,
+   the drive limit min(T/r, P/v_x)), then the whole tyre force scaled into mu F_z,i, the loads iterated to
    the quasi-static loads of the allocated forces (twelve passes: the load loop gain is ~h/c, so the last pass changes the loads by ~1e-8).
 
 Whatever is left unmet is the residual; nothing is optimised, so there is no solver to fail.
@@ -88,18 +89,23 @@ class CausalAllocator(Allocator):
         else:
             lat = ca.solve(m2, fstar[1:] - ca.mtimes(b[1:, :], base))
             fxy = base + lat[0] * e_f + lat[1] * e_r
-        # Limits: drive limit on F_x, then each tyre into its friction circle at the quasi-static loads.
+        # Limits: drive limit on F_L (eq 40f, wheel frame), then each tyre into its friction circle at the
+        # quasi-static loads.
         fxl = fxy[0::2]
         fyl = fxy[1::2]
-        over = fxl > sym["fx_max"]
-        k_drive = ca.if_else(over, sym["fx_max"] / ca.fmax(fxl, 1e-9), 1)
+        k_drive = self.model.drive_scale(fxl, fyl)
         fxl, fyl = fxl * k_drive, fyl * k_drive
         fx_req, fy_req = fxl, fyl
         fz = fz_dem
+        # the drive rows are read again at each pass's forces and loads (a cut's load term couples the
+        # wheels): where one binds, a wheel keeps that factor on its request (a rear wheel on its curve
+        # keeps its F_x clip instead)
+        free = ca.DM([1.0, 1.0, 0.0, 0.0]) if rear_fixed else ca.DM.ones(4)
+        k_drive_keep = ca.SX.ones(4)
         for _ in range(self.passes):
             mag = ca.sqrt(fx_req ** 2 + fy_req ** 2)
             cap = mu * ca.fmax(fz, 0)
-            k = ca.if_else(mag > cap, cap / ca.fmax(mag, 1e-9), 1)
+            k = ca.fmin(ca.if_else(mag > cap, cap / ca.fmax(mag, 1e-9), 1), k_drive_keep)
             fxl, fyl = fx_req * k, fy_req * k
             if rear_fixed:                   # rear: F_x within the curve's reach and trust region, F_y on the curve
                 cr = cap[2:]
@@ -112,6 +118,10 @@ class CausalAllocator(Allocator):
             cur = ca.SX.zeros(8)
             cur[0::2], cur[1::2] = fxl, fyl
             fz = sym["fz_bar"] + ca.mtimes(sym["g"], cur)
+            k_d = self.model.drive_scale(fxl, fyl)
+            k_drive_keep = ca.if_else(free * k_d < free, ca.fmin(k_drive_keep, k * k_d), k_drive_keep)
+        k_last = 1 - free + free * self.model.drive_scale(fxl, fyl)
+        fxl, fyl = fxl * k_last, fyl * k_last
         xs = ca.SX.zeros(8)
         xs[0::2], xs[1::2] = fxl / self.s, fyl / self.s
         return {"xs": xs, "gamma": ca.vertcat(g0, g1, g2), "delta1": delta1}

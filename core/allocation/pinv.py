@@ -6,8 +6,10 @@ Step 2 (eq 37), with F_xy = H(theta) rho (eq 35):
 
     min_rho ||R H rho||^2 + ||Q (B H rho - F*)||^2
     s.t.    0 <= rho_i <= mu F_z,i,  F_z = f_z,bar(v) + G H rho          (37c, 37d)
-            cos(theta_i) rho_i <= min(T/r, P/v_x)                         (37e)
+            F_L,i(H_i rho_i) <= min(T/r, P/v_x)                           (37e, in the wheel frame)
 
+(37e) bounds the wheel-frame longitudinal force F_L,i, the motor's (tangent rows and cuts,
+:meth:`~.model.AllocationModel.drive_rows`; at zero steer the paper's cos(theta_i) rho_i).
 Variables scaled as rho / s (s = m g / 4). Where the pseudo-inverse gives a wheel no force its
 direction is undefined; the column of H is then (numerically) zero and that wheel stays unused.
 
@@ -47,17 +49,21 @@ class PinvQP(Allocator):
             if backend != "daqp":
                 raise AllocationError(f"pinv-qp with the rear steers fixed at zero needs the daqp backend "
                                       f"(dense cost), got {backend!r}")
-            m = 2 + 2 * REAR_SIDES + 8 + 4
+            m = 2 + 2 * REAR_SIDES + 8 + self.model.n_drive_rows
             self.backend = make_backend(backend, 4, m, np.ones((m, 4), dtype=bool), **(solver_settings or {}))
             self._compile()
             return
-        mask = np.zeros((8, 4), dtype=bool)
+        m = 4 + self.model.n_drive_rows
+        mask = np.zeros((m, 4), dtype=bool)
         mask[:4, :] = True                       # friction rows: dense through G H
-        mask[4:, :] = np.eye(4, dtype=bool)      # drive-limit rows
+        if self.model.drive_cuts_used:           # drive-limit rows: wheel i's, and its cuts' load terms (G H)
+            mask[4:, :] = True
+        else:                                    # the paper's cos(theta_i) rho_i <= fx_max_i
+            mask[4:, :] = np.eye(4, dtype=bool)
         extra = {}
         if backend == "osqp":
             extra["m_mask"] = np.ones((3, 4), dtype=bool)
-        self.backend = make_backend(backend, 4, 8, mask, **extra, **(solver_settings or {}))
+        self.backend = make_backend(backend, 4, m, mask, **extra, **(solver_settings or {}))
         self._compile()
 
     def _outputs_rear_fixed(self) -> dict:
@@ -104,9 +110,9 @@ class PinvQP(Allocator):
         a_h, b_h = self.model.rear_reach_rows(s)           # rear F_x within the curve's reach and the trust region
         rows.append(ca.mtimes(a_h, hm))
         bus.append(b_h - ca.mtimes(a_h, c))
-        for i in range(4):      # drive limits: F_x,i = hm[2i] rho + c[2i] <= fx_max   (37e)
-            rows.append(hm[2 * i, :])
-            bus.append(sym["fx_max"][i] / s - c[2 * i])
+        a_d, b_d = self.model.drive_rows(s)   # drive limits: F_L,i = a_d (hm rho + c) <= fx_max   (37e)
+        rows.append(ca.mtimes(a_d, hm))
+        bus.append(b_d - ca.mtimes(a_d, c))
         A = ca.vertcat(*rows)
         bu = ca.vertcat(*bus)
         lb = ca.vertcat(0, 0, -INF, -INF)
@@ -131,8 +137,9 @@ class PinvQP(Allocator):
         w = (s / (sym["mu"] * sym["fz_weight"])) ** 2 * (ca.sum1(hdir ** 2).T + 1e-12)
         M = ca.mtimes(sym["b"], hdir)
         a_fric = ca.SX.eye(4) - sym["mu"] * ca.mtimes(sym["g"], hdir)           # rho_i - mu G_i H rho <= mu fz_bar_i
-        a_drive = ca.diag(ca.vertcat(*[hdir[2 * i, i] for i in range(4)]))      # cos(theta_i) rho_i <= fx_max
-        bu = ca.vertcat(sym["mu"] * sym["fz_bar"] / s, sym["fx_max"] / s)
+        a_d, b_d = self.model.drive_rows(s)
+        a_drive = ca.mtimes(a_d, hdir)                                          # F_L,i(H_i rho_i) <= fx_max
+        bu = ca.vertcat(sym["mu"] * sym["fz_bar"] / s, b_d)
         out = ls_outputs(sym, s, self.model.q, w, M, ca.vertcat(a_fric, a_drive), bu, ca.DM.ones(4) * INF,
                          lb=ca.DM.zeros(4))                                        # rho >= 0 (37c)
         out["hdir"] = hdir

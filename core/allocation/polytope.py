@@ -2,9 +2,11 @@
 
     min_F  ||R(F*) F_xy||^2 + ||Q (B F_xy - F*)||^2                      (40a, 40b with z eliminated)
     s.t.   C E_i F_xy <= D mu F_z,i,  F_z = f_z,bar(v) + G F_xy           (40c, 40d)
-           [1 0] E_i F_xy <= min(T/r, P/v_x)                              (40f)
+           F_L,i(E_i F_xy) <= min(T/r, P/v_x)                              (40f, in the wheel frame)
 
-F_z > 0 (40e) is implied: a polygon around the origin with D > 0 forces mu F_z,i >= 0.
+F_z > 0 (40e) is implied: a polygon around the origin with D > 0 forces mu F_z,i >= 0. The drive
+limit bounds the wheel-frame longitudinal force F_L,i, the motor's (tangent rows and cuts,
+:meth:`~.model.AllocationModel.drive_rows`; at zero steer the paper's bound on F_x,i).
 The decision variables are scaled, x = F_xy / s with s = m g / 4, so every variable, bound and
 row is of order one; the error term of the cost is still ~1e7 times the friction-use term (the
 paper's weights), which the default DAQP backend handles exactly.
@@ -72,7 +74,7 @@ class PolytopeQP(Allocator):
         self.name = f"qp{self.n_sides}"
         self.c, self.d = c, d
         self.backend_name = backend
-        m = 4 * self.n_sides
+        m = 4 * self.n_sides + self.model.n_drive_rows     # the polygons (40c) and the drive rows (40f)
         if self.model.rear_fixed:
             if backend != "daqp":
                 raise AllocationError(f"{self.name} with the rear steers fixed at zero needs the daqp backend "
@@ -95,13 +97,14 @@ class PolytopeQP(Allocator):
             rows.append(ca.mtimes(ca.DM(self.c), sel) - sym["mu"] * ca.mtimes(ca.DM(d), sym["g"][i, :]))
             bus.append(sym["mu"] * ca.DM(d) * sym["fz_bar"][i] / s)
         ub = ca.SX.ones(8) * INF
-        for i in range(4):
-            ub[2 * i] = sym["fx_max"][i] / s                                            # eq (40f)
+        a_d, b_d = self.model.drive_rows(s)                                             # eq (40f), wheel frame
+        rows.append(a_d)
+        bus.append(b_d)
         bls = None
         if self.model.rear_fixed:          # the rear forces on their combined-slip curves (equalities), in reach
             a_r, b_r = self.model.rear_rows(s)
             a_h, b_h = self.model.rear_reach_rows(s)
-            bls = ca.vertcat(ca.DM.ones(4 * self.n_sides) * -INF, b_r, ca.DM.ones(8) * -INF)
+            bls = ca.vertcat(ca.DM.ones(4 * self.n_sides + self.model.n_drive_rows) * -INF, b_r, ca.DM.ones(8) * -INF)
             rows += [a_r, a_h]
             bus += [b_r, b_h]
         return ls_outputs(sym, s, self.model.q, w, sym["b"], ca.vertcat(*rows), ca.vertcat(*bus), ub, bl_rows=bls)

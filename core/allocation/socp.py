@@ -3,10 +3,12 @@ cone program, solved by Clarabel (interior point), the accuracy reference of the
 
     min_F  ||R(F*) F_xy||^2 + ||Q (B F_xy - F*)||^2
     s.t.   ||E_i F_xy||_2 <= mu F_z,i,  F_z = f_z,bar(v) + G F_xy       (29c, 29d)
-           [1 0] E_i F_xy <= min(T/r, P/v_x)                           (29f, read with P / v_x)
+           F_L,i(E_i F_xy) <= min(T/r, P/v_x)                          (29f, read with P / v_x, wheel frame)
 
 Clarabel's form is min 0.5 x'Px + q'x s.t. A x + s = b, s in K, with K = {0}^3 x R+^4 x (SOC_3)^4
-here (slack form, x = F_xy / s scaled as for the QPs; see :class:`SocpAllocator`). One solver object is kept and its data updated in place
+here (slack form, x = F_xy / s scaled as for the QPs; see :class:`SocpAllocator`), R+ holding the
+drive rows on the wheel-frame longitudinal force F_L,i (tangent rows and cuts,
+:meth:`~.model.AllocationModel.drive_rows`). One solver object is kept and its data updated in place
 (presolve, chordal decomposition and zero dropping off, so the sparsity pattern with its explicit
 zeros stays fixed). Clarabel can stop at ``AlmostSolved``; every answer is checked against the
 conic KKT conditions (:func:`conic_kkt`) and accepted only if they hold.
@@ -29,6 +31,11 @@ from .qp import csc_pattern
 
 BIG = 1e6
 """Stand-in for an absent drive limit in the cone data, scaled units (~2.7e9 N)."""
+
+POLISH_DRIVE_EXCESS_N = 5.0
+"""With the wheel-frame drive bound Clarabel's answer is polished (on the exact bound, see
+:meth:`SocpAllocator.polish`) once it asks no motor more than this beyond its bound (N); until then the
+base loop adds cuts and solves again."""
 
 
 @dataclass(frozen=True)
@@ -132,9 +139,10 @@ class SocpAllocator(Allocator):
                                   "use backend='clarabel'")
         ne = 2 if self.model.rear_fixed else 0
         nh = 8 if self.model.rear_fixed else 0         # the rear reach and trust rows (.model.rear_reach_rows)
+        nd = self.model.n_drive_rows                   # the drive rows (.model.drive_rows)
         self.N_ZERO = 3 + ne
-        self.N_NONNEG = 4 + nh
-        self._ne, self._nh = ne, nh
+        self.N_NONNEG = nd + nh
+        self._ne, self._nh, self._nd = ne, nh, nd
 
         self.active_tol = float(active_tol)
         self.polish_enabled = bool(polish)
@@ -142,15 +150,18 @@ class SocpAllocator(Allocator):
         self._settings = dict(self.SETTINGS)
         self._settings.update(solver_settings or {})
         self.kkt_tol = float(kkt_tol)
-        nv, m = 11, 3 + ne + 4 + nh + 12
-        k0 = 7 + ne + nh                                  # first cone row
+        nv, m = 11, 3 + ne + nd + nh + 12
+        k0 = 3 + ne + nd + nh                             # first cone row
         mask = np.zeros((m, nv), dtype=bool)
         mask[:3, :8] = True                               # M = B (scaled)
         mask[:3, 8:] = np.eye(3, dtype=bool)              # z = u / sqrt(w_z)
         mask[3:3 + ne, :8] = True                         # the rear curves (rear_steer="zero")
-        mask[7 + ne:k0, :8] = True                        # their reach and trust region
+        mask[3 + ne + nd:k0, :8] = True                   # their reach and trust region
+        if self.model.drive_cuts_used:
+            mask[3 + ne:3 + ne + nd, :8] = True           # drive limits on F_L,i (a cut's load term: G)
+        else:
+            mask[3 + ne + np.arange(4), 2 * np.arange(4)] = True    # the paper's x_x,i <= fx_max_i / s
         for i in range(4):
-            mask[3 + ne + i, 2 * i] = True                # drive limit
             mask[k0 + 3 * i, :8] = True                   # -mu G_i (explicit zeros with a load estimate)
             mask[k0 + 3 * i + 1, 2 * i] = True
             mask[k0 + 3 * i + 2, 2 * i + 1] = True
@@ -175,7 +186,10 @@ class SocpAllocator(Allocator):
         cost = ca.sum1(w * x ** 2) + ca.sum1(wz * e ** 2)
         cap = sym["mu"] * (sym["fz_bar"] / s + ca.mtimes(sym["g"], x))            # mu F_z,i / s
         c_f = 0.5 * (x[0::2] ** 2 + x[1::2] ** 2 - cap ** 2)                    # <= 0, squared cone
-        c_d = x[0::2] - sym["fx_max"] / s                                          # <= 0, drive limit
+        # <= 0, the drive limit (eq 29f) itself, not its tangent rows: on the wheel-frame F_L as the inversion
+        # asks it (.model.drive_force), so a polished answer meets it exactly whatever cuts Clarabel saw
+        b_d = sym["fx_max"] / s
+        c_d = self.model.drive_force(s * x) / s - b_d
         if self._nh:                                                               # <= 0, rear reach and trust
             a_h, b_h = self.model.rear_reach_rows(s)
             c_d = ca.vertcat(c_d, ca.mtimes(a_h, x) - b_h)
@@ -195,6 +209,7 @@ class SocpAllocator(Allocator):
         scale_null = ca.mmax(ca.fabs(2 * w * x))                                  # size of the friction-use gradient
         self._pol_in = [np.zeros(8), np.zeros(4), np.zeros(nd), np.zeros(4), np.zeros(nd), np.zeros(ne)]
         self._pol = self.model.compile("socp_polish", {"r": r, "J": ca.jacobian(r, z), "c_f": c_f, "c_d": c_d,
+                                                       "drive_bound": b_d,
                                                        "c_e": c_e if ne else ca.SX.zeros(1),
                                                        "cap": cap, "r_null": r_null, "scale_null": scale_null,
                                                        "grad_scale": ca.fmax(ca.mmax(ca.fabs(2 * w * x)),
@@ -220,7 +235,7 @@ class SocpAllocator(Allocator):
         o = self._pol()
         cap = o["cap"].copy()
         dscale = np.ones(nd)
-        dscale[:4] = np.abs(x0[0::2] - o["c_d"][:4])                       # fx_max / s (the rear rows: O(1))
+        dscale[:4] = np.abs(o["drive_bound"])                              # fx_max / s (the rear rows: O(1))
         act_f[:] = (cap - np.hypot(x0[0::2], x0[1::2]) <= self.active_tol * np.maximum(cap, 1e-9)).astype(float)
         act_d[:] = (-o["c_d"] <= self.active_tol * np.maximum(dscale, 1e-9)).astype(float)
         rep: dict = {"rounds": 0, "newton_steps": 0}
@@ -293,10 +308,10 @@ class SocpAllocator(Allocator):
         w = ca.repmat(((s / (sym["mu"] * sym["fz_weight"])) ** 2).T, 2, 1).reshape((8, 1))
         ls = ls_outputs(sym, s, self.model.q, w, sym["b"], ca.SX.zeros(0, 8), ca.SX.zeros(0, 1), ca.SX.zeros(8))
         sz = 1.0 / np.sqrt(np.array(ls["wz"]).ravel())
-        ne, nh = self._ne, self._nh
-        k0 = 7 + ne + nh
-        a = ca.SX.zeros(19 + ne + nh, 11)
-        b = ca.SX.zeros(19 + ne + nh)
+        ne, nh, nd = self._ne, self._nh, self._nd
+        k0 = 3 + ne + nd + nh
+        a = ca.SX.zeros(k0 + 12, 11)
+        b = ca.SX.zeros(k0 + 12)
         a[:3, :8] = sym["b"]
         a[:3, 8:] = ca.diag(ca.DM(sz))
         b[:3] = ls["t"]                                                     # M x + z = t
@@ -305,11 +320,12 @@ class SocpAllocator(Allocator):
             a[3:3 + ne, :8] = a_r
             b[3:3 + ne] = b_r
             a_h, b_h = self.model.rear_reach_rows(s)                        # their reach, trust region (R+)
-            a[7 + ne:k0, :8] = a_h
-            b[7 + ne:k0] = b_h
+            a[3 + ne + nd:k0, :8] = a_h
+            b[3 + ne + nd:k0] = b_h
+        a_d, b_d = self.model.drive_rows(s)
+        a[3 + ne:3 + ne + nd, :8] = a_d                                     # eq (29f) on F_L,i
+        b[3 + ne:3 + ne + nd] = ca.fmin(b_d, BIG)
         for i in range(4):
-            a[3 + ne + i, 2 * i] = 1.0
-            b[3 + ne + i] = ca.fmin(sym["fx_max"][i] / s, BIG)                # eq (29f)
             a[k0 + 3 * i, :8] = -sym["mu"] * sym["g"][i, :]                # s_0 = mu F_z,i / s   (29c-d)
             b[k0 + 3 * i] = sym["mu"] * sym["fz_bar"][i] / s
             a[k0 + 3 * i + 1, 2 * i] = -1.0                                # s_1 = x_xi
@@ -366,6 +382,17 @@ class SocpAllocator(Allocator):
             self._solver = None
             return SolveOutput(x, "failed", f"clarabel {status}", int(sol.iterations), float(sol.solve_time), extra)
         msg = f"clarabel {status}"
+        if self.polish_enabled and self.model.drive_cuts_used:
+            # Clarabel solved the drive bound's tangent rows (an outer approximation); polishing on the exact
+            # bound from far outside it can end at another KKT point (its load coupling is not convex), so
+            # the base loop cuts first and the polish starts once the exact bound is nearly met
+            xi = self._pol_in[0]
+            xi[:] = x
+            excess_n = float(np.max(self._pol()["c_d"][:4])) * self.s
+            if excess_n > POLISH_DRIVE_EXCESS_N:
+                extra["drive_pending"] = True
+                return SolveOutput(x, "inaccurate", msg + f"; not polished: a motor asked {excess_n:.1f} N beyond its "
+                                   "bound (cut again)", int(sol.iterations), float(sol.solve_time), extra)
         if self.polish_enabled:
             xp, rep = self.polish(x)
             extra["polish"] = rep

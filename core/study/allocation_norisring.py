@@ -19,6 +19,11 @@ Cases (:func:`make_case`): ``limit`` is the reference itself; ``normal`` drives 
 speeds scaled by k (accelerations and yaw acceleration by k^2, k^2 = 0.5 g / max|a|, side slip
 angle unchanged): F* = k^2 (F*_ref - R(v)) + R(k v); ``unfeasible`` is 1.5 F*_ref at the
 reference speeds, as in the paper.
+
+The allocators run here as the paper poses them, with the drive limit on the body-frame F_x,i
+(its eq A4, W(delta) ~ I): :data:`PAPER_DRIVE_BOUND`, which every caller of this study passes
+(docs/allocation.py, ``torquelab allocation-bench``); the library's default bounds the wheel-frame
+longitudinal force whose torque the motor gives (:mod:`core.allocation.model`).
 """
 from __future__ import annotations
 
@@ -44,6 +49,9 @@ NORMAL_G = 0.5
 """Peak acceleration of the ``normal`` case, in g (paper: "lower than 0.5 g")."""
 UNFEASIBLE_FACTOR = 1.5
 """Scaling of the ``unfeasible`` case (paper: F* = 1.5 F*_min-time)."""
+PAPER_DRIVE_BOUND = "body"
+"""The allocators' ``drive_bound`` in this study: the paper's eq (A4), F_x,i <= min(T/r, P/v_x)
+(:data:`core.allocation.model.DRIVE_BOUNDS`)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -274,6 +282,7 @@ def error_against_n(ref: Reference, params: VehicleParams, ns=(4, 6, 8, 12, 16, 
     |B F_xy(QP(N)) - B F_xy(SOCP)| (% of the case's largest |F*_k|), QP(N)'s own errors, its
     worst friction use and its compute time."""
 
+    options.setdefault("drive_bound", PAPER_DRIVE_BOUND)
     if socp_result is None:
         socp_result = evaluate(make_allocator("socp", params, **options), ref, invert=False)
     scale = np.max(np.abs(ref.fstar), axis=0)
