@@ -99,8 +99,9 @@ def register(subparsers) -> None:
                         "steer zero and an equal torque split (paper Fig. 10a) (default: %(default)s)")
     p.add_argument("--fault", action="append", default=[], type=_fault_arg, metavar="WHEEL:KIND@T_S",
                    help="motor fault (repeatable): WHEEL fl|fr|rl|rr, KIND lost | derated:F | stuck:NM, at T_S seconds")
-    p.add_argument("--fault-detect-s", type=_detect_arg, default=0.05, metavar="S|inf",
-                   help="delay before the allocator is told of a fault; inf = never (default: %(default)s)")
+    p.add_argument("--fault-detect-s", type=_detect_arg, default=None, metavar="S|inf",
+                   help="delay before the allocator is told of a fault; inf = never (default: 0.05, or 0 when "
+                        "following a run solved with motor faults)")
     p.add_argument("--out", metavar="RUN.npz", type=cliutil.run_file_name,
                    help="save the trajectory: RUN.npz and its RUN.json sidecar (written as a pair)")
     cliutil.add_force_flag(p)
@@ -161,9 +162,6 @@ def run(args: argparse.Namespace) -> int:
         args._parser.error(f"--accel-max-g {args.accel_max_g:g}: the acceleration radius of the point-mass speed "
                            f"profile; the {args.speed_profile} profile has none (--speed-profile point-mass)")
     accel_max_g = ACCEL_MAX_G_DEFAULT if args.accel_max_g is None else args.accel_max_g
-    if args.fault and args.controller == "sliding-mode" and args.allocator == "causal":
-        args._parser.error("--fault: the causal gamma rule has no way to redistribute around a faulty motor; "
-                           "use --allocator qp12, qp6, pinv-qp or socp")
     run = None
     base = {"track": "dlc", "vehicle": "safety2014", "limits": "motors", "mu_true": 1.0}
     if args.follow:
@@ -172,14 +170,22 @@ def run(args: argparse.Namespace) -> int:
     elif args.speed_scale is not None:  # an option that does not apply: a usage error, as --accel-max-g's
         args._parser.error(f"--speed-scale {args.speed_scale:g} needs --follow (a run whose speed it scales)")
     limits = args.limits or base["limits"]
-    derated = [f for f in args.fault if ":derated:" in f]
+    # a followed run solved with motor faults: its car has them from t = 0, known to the allocator
+    # (core.control.follow.scenario_defaults); --fault adds faults of its own
+    faults = (*base.get("faults", ()), *args.fault)
+    detect_s = args.fault_detect_s if args.fault_detect_s is not None else base.get("fault_detect_s", 0.05)
+    if faults and args.controller == "sliding-mode" and args.allocator == "causal":
+        which = "--fault" if args.fault else f"--follow {args.follow} (solved with fault {', '.join(base['faults'])})"
+        args._parser.error(f"{which}: the causal gamma rule has no way to redistribute around a faulty motor; "
+                           "use --allocator qp12, qp6, pinv-qp or socp")
+    derated = [f for f in faults if ":derated:" in f]
     if derated and limits != "motors":
         args._parser.error(f"--fault {derated[0]}: a derating scales the motor limits, and --limits {limits} has none; "
                            "use --limits motors")
     from core.faults import FaultError, FaultSchedule
 
     try:  # two faults on one wheel: a bad --fault, a usage error as in solve (was exit 1)
-        FaultSchedule.parse(tuple(args.fault), args.fault_detect_s)
+        FaultSchedule.parse(faults, detect_s)
     except FaultError as exc:
         args._parser.error(f"--fault: {exc}")
     mu = base["mu_true"] if args.mu is None else args.mu
@@ -190,7 +196,7 @@ def run(args: argparse.Namespace) -> int:
         mu_estimate=mu if args.mu_estimate is None else args.mu_estimate,
         vehicle=args.vehicle or base["vehicle"], limits=limits,
         feedback=not args.feedforward_only, reference=ReferenceOptions(policy=policy),
-        plant=args.plant, controller=args.controller, faults=tuple(args.fault), fault_detect_s=args.fault_detect_s,
+        plant=args.plant, controller=args.controller, faults=faults, fault_detect_s=detect_s,
         follow=args.follow, speed_scale=1.0 if args.speed_scale is None else args.speed_scale,
         powertrain=args.powertrain or base.get("powertrain", "4wim-4ws"),
     )

@@ -80,3 +80,36 @@ def test_faults_with_the_energy_model():
     assert tight.stats.status in ("solved", "acceptable")
     assert tight.stats.extra["energy_kwh"] <= 0.8 * e_lost * (1 + 1e-6) and tight.duration_s > lost.duration_s
     assert np.abs(tight.samples["motor_torque_nm"][:, 2]).max() < 1e-3
+
+
+@pytest.mark.slow
+def test_a_faulty_optimum_is_driven_by_the_same_faulty_car(tmp_path, capsys):
+    """'Drive this run' / `simulate --follow` of a run solved with `rl:lost` drove a healthy car along
+    it (the closed loop took no fault from the run). The run's faults now act from t = 0, known to the
+    allocator at once; --fault adds to them; the causal allocator is refused for such a run."""
+    import json
+
+    import numpy as np
+
+    from core.closedloop import follow_scenario, simulate
+    from core.control.follow import scenario_defaults
+
+    lost = solve(Scenario(track="hairpin", limits="motors", ds_m=5.0, faults=("rl:lost",)), cache=False)
+    path = tmp_path / "lost.npz"
+    lost.save(path)
+    base = scenario_defaults(lost)
+    assert base["faults"] == ("rl:lost@0",) and base["fault_detect_s"] == 0.0
+    assert "faults" not in scenario_defaults(solve(Scenario(track="hairpin", limits="motors", ds_m=5.0)))
+    sc = follow_scenario(str(path), 0.9)
+    assert sc.faults == ("rl:lost@0",) and sc.fault_detect_s == 0.0 and "rl:lost@0" in sc.label()
+    tr = simulate(sc)
+    assert tr.samples["torque_nm"][:, 2].max() <= 1e-6            # the rear-left wheel only brakes, from the start
+    assert tr.stats.extra["faults"][0]["wheel"] == "rl"
+    # the CLI: the same faults, --fault adds one, causal refused
+    assert main(["simulate", "--follow", str(path), "--speed-scale", "0.9", "--fault", "fr:derated:0.5@1",
+                 "--json"]) in (0, 1)
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert [f["wheel"] for f in out["faults"]] == ["rl", "fr"] and out["faults"][0]["detect_s"] == 0.0
+    assert main(["simulate", "--follow", str(path), "--allocator", "causal", "--json"]) == 2
+    assert "solved with fault rl:lost@0" in capsys.readouterr().err
+    assert np.isfinite(out["manoeuvre_time_s"])

@@ -105,7 +105,12 @@ def check_run(run: Trajectory, where: str = "run") -> None:
 
 
 def scenario_defaults(run: Trajectory, where: str = "run") -> dict:
-    """The closed-loop settings a run implies: its track, vehicle, powertrain, limit set and friction.
+    """The closed-loop settings a run implies: its track, vehicle, powertrain, limit set, friction and
+    motor faults.
+
+    A run solved with motor faults (``Scenario.faults``: ``rl:lost``, ``fr:derated:0.5``, limits for the
+    whole run) is driven by the same car: the faults act from t = 0 (``rl:lost@0``) and the allocator
+    knows them from the start (``fault_detect_s`` 0), as the optimum was planned with them.
 
     A ``4wim-2ws`` run is driven with the rear steers fixed at zero (the allocators' rear forces
     on their combined-slip curves, :mod:`core.allocation.rear`); a ``4wim-4ws`` run with four
@@ -120,9 +125,14 @@ def scenario_defaults(run: Trajectory, where: str = "run") -> dict:
     if powertrain not in POWERTRAIN_REAR_STEER:
         raise FollowError(f"{where}: a {powertrain} run cannot be driven in closed loop (the allocators command "
                           f"each wheel's torque); solve it with one of: {', '.join(POWERTRAIN_REAR_STEER)}")
-    return {"track": str(sc["track"]), "vehicle": str(sc.get("vehicle") or "mintime2014"),
-            "limits": str(sc.get("limits") or "friction"), "mu_true": float(mu), "mu_estimate": float(mu),
-            "powertrain": powertrain}
+    out = {"track": str(sc["track"]), "vehicle": str(sc.get("vehicle") or "mintime2014"),
+           "limits": str(sc.get("limits") or "friction"), "mu_true": float(mu), "mu_estimate": float(mu),
+           "powertrain": powertrain}
+    faults = tuple(str(f) for f in (sc.get("faults") or ()))
+    if faults:  # the run's car has these motor faults for the whole run, planned with: the allocator knows them
+        out["faults"] = tuple(f"{f}@0" for f in faults)
+        out["fault_detect_s"] = 0.0
+    return out
 
 
 @dataclass(frozen=True, eq=False)
