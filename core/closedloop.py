@@ -16,10 +16,11 @@ own full two-track model, richer than what the controller and the allocators ass
   torque so that the longitudinal theoretical slip stays within the peak of the magic formula,
   |sigma_L| <= sigma* = tan(pi / 2C) / B (kappa in [-0.176, 0.272] for B = 7, C = 1.6).
 
-The allocator bounds each motor by the wheel-frame force its torque gives (T_i = r F_L,i; the
-library default, :mod:`core.allocation.model`), so a lost, derated or stuck motor is asked for no
-more than it can give even on a steered wheel. The plant is integrated with classical RK4 at a
-fixed step (``plant_dt_s``, 1 ms), the reference,
+The allocator bounds each motor as the paper does, F_x,i <= min(T/r, P/v_x) on the body-frame force
+(eq 40f / A4), unless the run has motor faults: then by the wheel-frame force its torque gives
+(T_i = r F_L,i, :mod:`core.allocation.model`), so that a lost, derated or stuck motor is asked for no
+more than it can give even on a steered wheel (:func:`drive_bound`). The plant is integrated with
+classical RK4 at a fixed step (``plant_dt_s``, 1 ms), the reference,
 controller and allocator run at ``control_dt_s`` (10 ms) with the commands held in between; the
 whole control period is one ``casadi.Function`` call (the RK4 steps unrolled). The controller
 and the path follower read the true state (the paper assumes v and the wheel speeds measured).
@@ -54,9 +55,25 @@ from .track import Track, dlc_layout, load_track
 from .trajectory import SolverStats, Trajectory
 from .validation import check_positive, is_number
 
-FORMULATION_VERSION = 3
+FORMULATION_VERSION = 4
 """Bumped when the plant, the controller or the allocators change, so cached results of older code are
-not reused (3: the allocators' drive bound on the wheel-frame force, :mod:`core.allocation.model`)."""
+not reused (3: the allocators' drive bound on the wheel-frame force, :mod:`core.allocation.model`;
+4: that bound only for runs with motor faults, :func:`drive_bound`)."""
+
+
+def drive_bound(scenario) -> str:
+    """The allocators' per-wheel drive bound in a closed-loop run (:mod:`core.allocation.model`).
+
+    ``"body"``, the paper's F_x,i <= min(T/r, P/v_x) on the body-frame force (eq 40f, A4), for a healthy
+    car; ``"wheel"``, the bound on the wheel-frame force r F_L,i the motor gives, when the run has
+    motor faults. On a steered wheel the body-frame bound lets the allocator ask a motor for
+    F_y sin(delta) more than its bound: a lost front motor was asked for up to 64 N m on the dlc, which
+    the plant never gave. For a healthy car the difference is the plant's cut of F_x at the power
+    limit; the wheel-frame bound there costs several solves per call (socp on the dlc 0.31 -> 2.2 ms
+    mean) and, under the paper's weights Q = diag(1, 1, 5), trades lateral force for the drive, which
+    cost the bridge's margins (docs/bridge.md) more than it gained: the paper's form is kept.
+    """
+    return "wheel" if scenario.faults else "body"
 
 EXTRA_FIELDS = (
     "vx_ref_mps", "vy_ref_mps", "yaw_rate_ref_radps", "fx_demand_n", "fy_demand_n", "mz_demand_nm",
@@ -705,7 +722,7 @@ def simulate(scenario: ClosedLoopScenario, *, progress: Callable[[float], None] 
     profile = check_reference(sc, track, params, follow.speed if follow else None)
     try:
         allocator = make_allocator(sc.allocator, params, limits=sc.limits,
-                                   rear_steer=CLOSED_LOOP_POWERTRAINS[sc.powertrain])
+                                   rear_steer=CLOSED_LOOP_POWERTRAINS[sc.powertrain], drive_bound=drive_bound(sc))
     except ValueError as exc:
         raise ClosedLoopError(f"{sc.allocator} for {sc.powertrain}: {exc}") from None
     controller = SlidingModeController(params, feedback=sc.feedback)
@@ -826,6 +843,7 @@ def simulate(scenario: ClosedLoopScenario, *, progress: Callable[[float], None] 
     ex["max_beta_deg"] = ex["max_abs_beta_deg"]
     ex["max_yaw_rate_error_degps"] = math.degrees(ex["max_abs_error"]["yaw_rate_radps"])
     ex["plant"], ex["controller"], ex["faults"] = spec.name, sc.controller, faults.to_list()
+    ex["drive_bound"] = drive_bound(sc)
     if driver is not None:
         ex["allocator_status_counts"] = {}
     if follow:

@@ -124,3 +124,17 @@ def test_the_drive_cuts_leave_no_history():
     np.testing.assert_allclose(a.f_xy, b.f_xy, rtol=0, atol=1e-6)
     c = invert_forces(P, a.fx_n, a.fy_n, a.fz_n, st.mu, st.vx_mps, st.vy_mps, st.yaw_rate_radps)
     assert np.all(c.f_l_n <= make_allocator("qp12", P).model.drive_limit(st.vx_mps) + DRIVE_TOL_N)
+
+
+def test_the_closed_loop_takes_the_papers_bound_unless_a_motor_is_faulty():
+    """A healthy car's closed loop allocates with the paper's body-frame bound (eq 40f / A4: its
+    margins and speed, docs/bridge.md); a run with motor faults with the wheel-frame bound. The run
+    says which (``stats.extra["drive_bound"]``)."""
+    from core.closedloop import drive_bound
+
+    assert drive_bound(ClosedLoopScenario(track="dlc")) == "body"
+    assert drive_bound(ClosedLoopScenario(track="dlc", faults=("fl:lost@1",))) == "wheel"
+    healthy = simulate(ClosedLoopScenario(track="dlc"))
+    assert healthy.stats.extra["drive_bound"] == "body"
+    faulty = simulate(ClosedLoopScenario(track="dlc", faults=("fl:lost@0",)))
+    assert faulty.stats.extra["drive_bound"] == "wheel"
