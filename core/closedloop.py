@@ -70,7 +70,7 @@ def drive_bound(scenario) -> str:
     F_y sin(delta) more than its bound: a lost front motor was asked for up to 64 N m on the dlc, which
     the plant never gave. For a healthy car the difference is the plant's cut of F_x at the power
     limit; the wheel-frame bound there costs several solves per call (socp on the dlc 0.31 -> 2.2 ms
-    mean) and, under the paper's weights Q = diag(1, 1, 5), trades lateral force for the drive, which
+    mean in a one-off probe of ``mean_alloc_solve_us``, 2026-12-24, 2-core vm) and, under the paper's weights Q = diag(1, 1, 5), trades lateral force for the drive, which
     cost the bridge's margins (docs/bridge.md) more than it gained: the paper's form is kept.
     """
     return "wheel" if scenario.faults else "body"

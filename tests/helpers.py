@@ -340,6 +340,29 @@ def dashboard_server(tmp: Path, *args: str, timeout_s: float = 120.0):
                 proc.wait()
 
 
+@contextlib.contextmanager
+def dashboard_page(tmp: Path, *args: str, timeout_ms: float = 240_000, viewport=(1680, 1000)):
+    """:func:`dashboard_server` with one headless Chromium page on it, past its :func:`first_screen`;
+    yields the page. Its default timeout is ``timeout_ms``; on the way out the browser is closed, and
+    the server must still run and the page have raised no JavaScript error (the server's log tail in
+    the message otherwise)."""
+    from playwright.sync_api import sync_playwright
+
+    errors: list[str] = []
+    with dashboard_server(tmp, *args) as (url, proc, log), sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": viewport[0], "height": viewport[1]})
+            page.set_default_timeout(timeout_ms)
+            page.on("pageerror", lambda e: errors.append(str(e)))
+            first_screen(page, url)
+            yield page
+        finally:
+            browser.close()
+        assert proc.poll() is None, "the server died"
+    assert not errors, "\n".join(errors) + "\n--- server log ---\n" + log.read_text()[-3000:]
+
+
 def first_screen(page, url: str, timeout_ms: float = 180_000) -> None:
     """Open the dashboard and wait until a run is shown (readout) and every plot has its cursor."""
     page.goto(url)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import re
 
 import pytest
-from helpers import CHROMIUM, CHROMIUM_ARGS, dashboard_server, first_screen, open_tab, pick, text_box
+from helpers import dashboard_page, open_tab, pick, text_box
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -19,41 +19,30 @@ T = 240_000
 
 
 def test_a_lost_motor_is_solved_and_listed_with_its_fault(tmp_path):
-    from playwright.sync_api import expect, sync_playwright
+    from playwright.sync_api import expect
 
-    errors: list[str] = []
-    with dashboard_server(tmp_path) as (url, proc, log), sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        try:
-            page = browser.new_page(viewport={"width": 1680, "height": 1000})
-            page.set_default_timeout(T)
-            page.on("pageerror", lambda e: errors.append(str(e)))
-            first_screen(page, url)
-            open_tab(page, "Scenario")
-            fault = text_box(page, "Motor fault")
-            fault.fill("rl:lost@2")   # the closed-loop syntax: refused next to the field, with what it takes
-            fault.press("Enter")
-            expect(page.get_by_text("Motor fault: 'rl:lost@2': a minimum-time fault holds for the whole run; "
-                                    "write WHEEL:KIND without @T")).to_be_visible()
-            page.get_by_role("button", name="Solve").click()
-            expect(page.get_by_text(re.compile(r"not solved: Motor fault: 'rl:lost@2'"))).to_be_visible()
-            pick(page, "Limits", "motors")
-            fault.fill("rl:lost")
-            fault.press("Enter")
-            expect(page.get_by_text(re.compile(r"^⚠ Motor fault"))).to_have_count(0)
-            page.get_by_role("button", name="Solve").click()
-            label = "hairpin · 4wim-2ws · optimal · 100 km/h · μ 1 · motors limits · fault rl:lost"
-            expect(page.get_by_text(re.compile(r"^✔ completed .*" + re.escape(label)))).to_be_visible(timeout=600_000)
+    with dashboard_page(tmp_path, timeout_ms=T) as page:
+        open_tab(page, "Scenario")
+        fault = text_box(page, "Motor fault")
+        fault.fill("rl:lost@2")   # the closed-loop syntax: refused next to the field, with what it takes
+        fault.press("Enter")
+        expect(page.get_by_text("Motor fault: 'rl:lost@2': a minimum-time fault holds for the whole run; "
+                                "write WHEEL:KIND without @T")).to_be_visible()
+        page.get_by_role("button", name="Solve").click()
+        expect(page.get_by_text(re.compile(r"not solved: Motor fault: 'rl:lost@2'"))).to_be_visible()
+        pick(page, "Limits", "motors")
+        fault.fill("rl:lost")
+        fault.press("Enter")
+        expect(page.get_by_text(re.compile(r"^⚠ Motor fault"))).to_have_count(0)
+        page.get_by_role("button", name="Solve").click()
+        label = "hairpin · 4wim-2ws · optimal · 100 km/h · μ 1 · motors limits · fault rl:lost"
+        expect(page.get_by_text(re.compile(r"^✔ completed .*" + re.escape(label)))).to_be_visible(timeout=600_000)
 
-            open_tab(page, "Runs")
-            shown = page.get_by_label("Show run", exact=True)
-            expect(shown).to_have_value(re.compile(r"^#\d+ " + re.escape(label) + r" · ds 5 m · \d+\.\d\d s$"))
-            n = re.match(r"#(\d+)", shown.input_value()).group(1)
-            # compared with the healthy optimum shown before, on the same road: quicker, and said so
-            expect(page.get_by_label("Compare with", exact=True)).to_have_value(re.compile(r"^#1 hairpin · 4wim-2ws · optimal"))
-            expect(page.get_by_text(re.compile(rf"#1 optimal is \d+\.\d+ s quicker than #{n} optimal \(fault rl:lost\)")))\
-                .to_be_visible()
-        finally:
-            browser.close()
-        assert proc.poll() is None, "the server died"
-    assert not errors, "\n".join(errors) + "\n--- server log ---\n" + log.read_text()[-3000:]
+        open_tab(page, "Runs")
+        shown = page.get_by_label("Show run", exact=True)
+        expect(shown).to_have_value(re.compile(r"^#\d+ " + re.escape(label) + r" · ds 5 m · \d+\.\d\d s$"))
+        n = re.match(r"#(\d+)", shown.input_value()).group(1)
+        # compared with the healthy optimum shown before, on the same road: quicker, and said so
+        expect(page.get_by_label("Compare with", exact=True)).to_have_value(re.compile(r"^#1 hairpin · 4wim-2ws · optimal"))
+        expect(page.get_by_text(re.compile(rf"#1 optimal is \d+\.\d+ s quicker than #{n} optimal \(fault rl:lost\)")))\
+            .to_be_visible()
