@@ -124,7 +124,8 @@ ORDER_JS = r"""
 def test_the_plots_follow_the_first_frame_in_a_browser(monkeypatch, tmp_path):
     """In headless Chromium: the GUI with the hint, the readout and the 3D canvas are in the page
     before the first plot, the canvas opaque by then (no environment map fading in); the plots came because
-    the browser reported its frame (the fallback pushed out of reach), with their cursors."""
+    the browser reported its frame (the fallback pushed out of reach), with their cursors; the solver's
+    worker started once that frame was drawn."""
     from playwright.sync_api import sync_playwright
 
     from app.dashboard import Dashboard
@@ -134,6 +135,7 @@ def test_the_plots_follow_the_first_frame_in_a_browser(monkeypatch, tmp_path):
         pytest.skip(f"{CHROMIUM} is absent (install Debian's chromium: apt-get install -y chromium)")
     monkeypatch.delenv(firstscreen.ENV, raising=False)
     monkeypatch.setattr(firstscreen, "PLOTS_FALLBACK_S", 900.0)
+    monkeypatch.setattr(firstscreen, "DEFER_IDLE_S", 900.0)  # the worker waits for this browser's first frame
     dash = Dashboard(port=free_port(), example=None, cache_dir=tmp_path / "cache", verbose=False)
     try:
         with sync_playwright() as pw:
@@ -151,6 +153,9 @@ def test_the_plots_follow_the_first_frame_in_a_browser(monkeypatch, tmp_path):
                 # the per-wheel overlays, built hidden, were shown with the plots; the meshes are toon
                 assert sess.scene.material == firstscreen.FAST_MESH_MATERIAL
                 assert all(sess.scene.handles[n].visible for n in sess.scene.OVERLAYS)
+                # the solver's worker started after the first frame, not while it was drawn
+                assert _wait_for(lambda: _worker_up(dash), 60)
+                assert dash.deferred_reason == "first frame"
             finally:
                 browser.close()
     finally:
@@ -339,3 +344,113 @@ def test_the_former_first_screen_builds_every_tab_at_once(monkeypatch, tmp_path)
     assert fs.defer_tabs() is False and fs.mesh_lines() is False
     monkeypatch.setenv(fs.ENV, "fast")
     assert fs.defer_tabs() is True and fs.mesh_lines() is True
+
+
+# ---- the start-up work held back while a browser draws its first screen -------------------------
+_IDLE_WORKER = ("import sys\n"
+                "for line in sys.stdin:\n"
+                "    if 'quit' in line:\n"
+                "        break\n")
+"""A stand-in for the solver's worker: it starts at once and leaves on "quit" or end of input."""
+
+
+def _dashboard_with_idle_worker(tmp_path):
+    import sys
+
+    from app.dashboard import Dashboard
+    from tests.helpers import free_port
+
+    return Dashboard(port=free_port(), example="none", cache_dir=None, verbose=False,
+                     worker_cmd=[sys.executable, "-c", _IDLE_WORKER])
+
+
+def _wait_for(cond, timeout_s: float) -> bool:
+    import time
+
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.02)
+    return cond()
+
+
+def _worker_up(dash) -> bool:
+    proc = dash.jobs._proc
+    return proc is not None and proc.poll() is None
+
+
+def test_with_no_browser_the_worker_starts_once_the_server_is_idle(monkeypatch, tmp_path):
+    monkeypatch.delenv(firstscreen.ENV, raising=False)
+    monkeypatch.setattr(firstscreen, "DEFER_IDLE_S", 0.3)
+    monkeypatch.setattr(firstscreen, "DEFER_MAX_S", 900.0)
+    dash = _dashboard_with_idle_worker(tmp_path)
+    try:
+        assert _wait_for(lambda: _worker_up(dash), 30)
+        assert dash.deferred_reason == "idle"
+    finally:
+        dash.stop()
+    assert dash.jobs._proc is None
+
+
+def test_a_page_asked_for_holds_the_worker_until_its_first_frame(monkeypatch, tmp_path):
+    """A page requested before the server went idle: no worker while that browser draws its first
+    screen (here it never says it did), then the worker starts at its first frame."""
+    import time
+    import urllib.request
+
+    monkeypatch.delenv(firstscreen.ENV, raising=False)
+    monkeypatch.setattr(firstscreen, "DEFER_IDLE_S", 1.0)
+    monkeypatch.setattr(firstscreen, "DEFER_MAX_S", 900.0)
+    dash = _dashboard_with_idle_worker(tmp_path)
+    try:
+        with urllib.request.urlopen(f"http://127.0.0.1:{dash.port}/", timeout=10) as r:
+            assert r.status == 200
+        time.sleep(2.0)  # past DEFER_IDLE_S
+        assert dash.jobs._proc is None and dash.deferred_reason == ""
+        dash.first_screen_done()
+        assert _wait_for(lambda: _worker_up(dash), 30)
+        assert dash.deferred_reason == "first frame"
+    finally:
+        dash.stop()
+
+
+def test_a_browser_that_never_draws_holds_the_worker_at_most_defer_max(monkeypatch, tmp_path):
+    import urllib.request
+
+    monkeypatch.delenv(firstscreen.ENV, raising=False)
+    monkeypatch.setattr(firstscreen, "DEFER_IDLE_S", 900.0)
+    monkeypatch.setattr(firstscreen, "DEFER_MAX_S", 0.5)
+    dash = _dashboard_with_idle_worker(tmp_path)
+    try:
+        urllib.request.urlopen(f"http://127.0.0.1:{dash.port}/", timeout=10).close()
+        assert _wait_for(lambda: _worker_up(dash), 30)
+        assert dash.deferred_reason == "timeout"
+    finally:
+        dash.stop()
+
+
+def test_a_solve_asked_for_before_the_worker_started_starts_it(monkeypatch, tmp_path):
+    """The worker held back for a browser's first screen is started by the first job that needs it."""
+    from app.dashboard.solvejob import SolveRequest
+
+    monkeypatch.delenv(firstscreen.ENV, raising=False)
+    monkeypatch.setattr(firstscreen, "DEFER_IDLE_S", 900.0)
+    dash = _dashboard_with_idle_worker(tmp_path)
+    try:
+        assert dash.jobs._proc is None
+        dash.submit(SolveRequest(track="hairpin"), owner=None)
+        assert _wait_for(lambda: _worker_up(dash), 30)
+        assert dash.deferred_reason == ""
+    finally:
+        dash.stop()
+
+
+def test_the_former_first_screen_starts_the_worker_at_once(monkeypatch, tmp_path):
+    monkeypatch.setenv(firstscreen.ENV, "viser")
+    monkeypatch.setattr(firstscreen, "DEFER_IDLE_S", 900.0)
+    dash = _dashboard_with_idle_worker(tmp_path)
+    try:
+        assert _wait_for(lambda: _worker_up(dash), 30)
+    finally:
+        dash.stop()

@@ -192,6 +192,11 @@ class Dashboard:
         self._stop = threading.Event()
         self._ready = threading.Event()  # set once the runs, the solver and the GUI's modules are in place
         self._failed: str | None = None
+        # the start-up work held back while a browser draws its first screen (_warm_up)
+        self._first_screen_done = threading.Event()
+        self._page_asked_at: float | None = None
+        self.deferred_reason = ""
+        """Why the held-back start-up work went on (:meth:`_wait_first_screens`); empty until then."""
         self.policy = guard.OriginPolicy(allowed_origins=tuple(allowed_origins))
         self.allow_remote_rerun = bool(allow_remote_rerun)
         # The server first, with its layout, so that the browser loads viser's page while the rest
@@ -201,7 +206,7 @@ class Dashboard:
         try:
             if not server_first:
                 self._start_solver_side(example, cache_dir, worker_cmd)
-            with guard.guarded_serve(self.policy):  # Origin/Host checks and security headers (guard.py)
+            with guard.guarded_serve(self.policy, on_request=self._page_asked):  # Origin/Host checks and security headers (guard.py)
                 self.server = viser.ViserServer(host=host, port=port, label="TorqueLab", verbose=verbose)
             self._layout()
             self.server.on_client_connect(self._on_connect)
@@ -264,7 +269,8 @@ class Dashboard:
         self.uploads_dir.mkdir()
         self.store = RunStore(cdir)
         self.jobs = JobRunner(self._on_job, self.workdir / "jobs", worker_cmd=worker_cmd)
-        self.jobs.prestart()
+        if firstscreen.mode() != "fast":  # (viser: the former start, the worker at once: the benchmark's baseline)
+            self.jobs.prestart()
         self.store.on_add(self._on_run_added)
         self._load_example(example_plan, bundled=not _is_user_file(example))
         if cdir is not None:
@@ -292,20 +298,53 @@ class Dashboard:
 
     def _warm_up(self) -> None:
         """Build what the first browser will need (viser's icons, the example's car, plotly's
-        validators and the example's figures)."""
+        validators and the example's figures); in the fast first screen, start the solver's worker
+        and build the figures only once no browser is drawing its first screen
+        (:meth:`_wait_first_screens`)."""
         from app.dashboard.tabs import TABS
 
         fast = firstscreen.mode() == "fast"  # (viser: the former warm-up, the benchmark's baseline)
         if fast:
             firstscreen.warm_icons(firstscreen.GUI_ICONS + tuple(t.icon for t in TABS))
         runs = self.store.list()
-        if runs:
-            first = runs[0]
-            second = next((r for r in runs[1:] if r.origin == first.origin), None)
+        first = runs[0] if runs else None
+        if first is not None:
             first.data  # noqa: B018
             if fast:
                 first.geometry  # noqa: B018 (imports the vehicle parameters' module)
-            first.figures_json(second)
+        if fast:
+            self.deferred_reason = self._wait_first_screens()
+            if self._stop.is_set():
+                return
+            self.jobs.prestart()
+        if first is not None:
+            first.figures_json(next((r for r in runs[1:] if r.origin == first.origin), None))
+
+    def _wait_first_screens(self) -> str:
+        """Return once no browser is drawing its first screen (see
+        :data:`~app.dashboard.firstscreen.DEFER_IDLE_S`), saying why: ``"first frame"`` (a
+        browser's first frame drawn, its plots released), ``"idle"`` (no page asked for within
+        ``DEFER_IDLE_S`` of the start), ``"timeout"`` (``DEFER_MAX_S`` after the last request
+        without a first frame) or ``"stopped"``."""
+        t_start = time.monotonic()
+        while not self._stop.is_set():
+            if self._first_screen_done.wait(0.05):
+                return "first frame"
+            now, asked = time.monotonic(), self._page_asked_at
+            if asked is None and now - t_start >= firstscreen.DEFER_IDLE_S:
+                return "idle"
+            if asked is not None and now - asked >= firstscreen.DEFER_MAX_S:
+                return "timeout"
+        return "stopped"
+
+    def first_screen_done(self) -> None:
+        """A browser's first screen is drawn (``Session.release_plots``): the deferred start-up
+        work (:meth:`_warm_up`) may go on."""
+        self._first_screen_done.set()
+
+    def _page_asked(self, path: str) -> None:
+        """Any request reached viser's server (a page, its files, a websocket)."""
+        self._page_asked_at = time.monotonic()
 
     # jobs ----------------------------------------------------------------------------
     def submit(self, request: SolveRequest, owner: int | None, track: Any = None) -> Job:

@@ -50,6 +50,14 @@ profile; ``benchmarks/dashboard.py`` gives the figures), the first screen cost t
   the browser's CPU time to that frame 6.25 -> 5.96 s). One at a time, the differences were
   within the noise of 4-5 cold starts.
 
+* **the server's start-up work beside the browser** (2026-12-24, vm, AMD EPYC, 2 cores): the solver's
+  worker process (Python, numpy, casadi and the model imported at the lowest CPU priority) and the
+  example's figures were started while the browser drew the first screen. Holding both back until
+  a browser reports its first frame drawn (``Dashboard._warm_up``; :data:`DEFER_IDLE_S`,
+  :data:`DEFER_MAX_S`) moved the first useful frame from 3.06-3.55 s to 2.72 s from serve (medians
+  of 4-6 cold starts, load 0.3-1.8; every plot drawn 4.58-5.14 -> 4.16 s); without either alone
+  the frame came at 2.59 and 2.61 s. A solve asked for before then starts the worker itself.
+
   What is left is mostly viser's: a viser page whose one line of text is built per browser (in
   ``on_client_connect``, as the dashboard's GUI must be: each browser has its own run, playback
   and jobs) shows it 1.7 s after the page opened, 2.3 s after its server started (median of 5,
@@ -74,6 +82,16 @@ PLOTS_FALLBACK_S = 5.0
 """Seconds after a browser connected when its plots are sent even without its first-frame report."""
 AMBIENT_INTENSITY = 1.0
 """Strength of the ambient light that stands in for viser's default environment map (intensity 1)."""
+DEFER_IDLE_S = 2.0
+"""Seconds after the start with no page asked for after which the solver's worker starts (and the
+example's figures are built) anyway; once a page has been asked for, they wait for a browser's first
+frame drawn (its plots released), at most :data:`DEFER_MAX_S` after the last request. The worker's
+start (a Python process importing numpy, casadi and the model, at the lowest CPU priority) and the
+figures, built while the browser drew its first screen, took about 0.5 s off the first useful frame
+on 2 cores when they were held back (``benchmarks/dashboard.py``)."""
+DEFER_MAX_S = 10.0
+"""Seconds after the last request by when the deferred start-up work runs even if no browser said
+it drew its first frame (a background tab draws none)."""
 PAINTED_NOTE = "painted"
 """What the browser writes into the session's hidden field once it has drawn its first frame."""
 

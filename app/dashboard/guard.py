@@ -157,11 +157,13 @@ _PATCH_LOCK = threading.Lock()
 
 
 @contextlib.contextmanager
-def guarded_serve(policy: OriginPolicy) -> Iterator[None]:
+def guarded_serve(policy: OriginPolicy, on_request: Callable[[str], None] | None = None) -> Iterator[None]:
     """While the block runs, ``websockets.asyncio.server.serve`` (viser's server) checks every
     request with ``policy`` (a 403 with a one-line reason when refused; logged) and adds
     :data:`SECURITY_HEADERS` to every response. Create the :class:`viser.ViserServer` inside it:
-    its constructor returns once the server is listening, so the wrapper is in place for good."""
+    its constructor returns once the server is listening, so the wrapper is in place for good.
+    ``on_request(path)`` is called for every request let through (on the server's event loop:
+    it must return at once)."""
     import websockets.asyncio.server as ws_server
     from websockets.datastructures import Headers
     from websockets.http11 import Response
@@ -178,6 +180,8 @@ def guarded_serve(policy: OriginPolicy) -> Iterator[None]:
                 return Response(http.HTTPStatus.FORBIDDEN, "Forbidden",
                                 Headers({"Content-Type": "text/plain; charset=utf-8",
                                          "Content-Length": str(len(body))}), body)
+            if on_request is not None:
+                on_request(request.path)
             return process_request(connection, request) if process_request is not None else None
 
         def add_headers(connection, request, response):

@@ -147,6 +147,7 @@ class Session:
                 self._build_deferred_tabs()
             except Exception:
                 log.exception("tabs not built")
+        self.dash.first_screen_done()  # the start-up work held back for it may go on (Dashboard._warm_up)
 
     def _build_deferred_tabs(self) -> None:
         """Build the tabs held back by :meth:`_build_gui` and bring them up to date: the runs, the
