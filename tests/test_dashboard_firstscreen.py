@@ -278,11 +278,12 @@ def test_benchmarks_page_states_the_frames_during_a_solve():
     assert float(b.group(3)) == pytest.approx(float(m.group(3)) / float(b.group(2)), abs=0.01)
 
 
-def test_the_tabs_but_the_first_are_built_with_the_plots(monkeypatch, tmp_path):
-    """fast: the first screen carries the Scenario tab's widgets only (viser mounts every tab's
-    widgets, shown or not); the other tabs are built with the plots and brought up to date (the
-    runs, the shown run and its comparison), and the style that stops viser's panel ease went out
-    before any GUI element."""
+def test_the_tabs_are_built_with_the_plots(monkeypatch, tmp_path):
+    """fast: the first screen carries no controls tab's widgets (viser mounts every tab's widgets,
+    shown or not, and the Scenario tab's took 0.1-0.2 s of the first frame); the tabs are built
+    with the plots, the Scenario tab before the first figure, and brought up to date (the runs, the
+    shown run and its comparison), and the style that stops viser's panel ease went out before any
+    GUI element."""
     import time
 
     import viser
@@ -310,8 +311,8 @@ def test_the_tabs_but_the_first_are_built_with_the_plots(monkeypatch, tmp_path):
                 first += viser_received(ws, 0.1)
             first += viser_received(ws, 0.5)
             (sess,) = dash.sessions.values()
-            assert [type(t) for t in sess.tabs] == TABS[:1]
-            assert [type(t) for t, _ in sess._deferred_tabs] == TABS[1:]
+            assert sess.tabs == []
+            assert [type(t) for t, _ in sess._deferred_tabs] == TABS
             types = [m.get("type", "") for m in first]
             js = [i for i, m in enumerate(first) if m.get("type") == "RunJavascriptMessage"
                   and m.get("source") == firstscreen.NO_DOCK_EASE_JS]
@@ -320,11 +321,19 @@ def test_the_tabs_but_the_first_are_built_with_the_plots(monkeypatch, tmp_path):
             assert js and gui and js[0] < gui[0], (js[:1], gui[:1])
             labels = {m.get("props", {}).get("label") for m in first if isinstance(m.get("props"), dict)}
             assert "Show run" not in labels  # the Runs tab's first widget: not on the first screen
+            assert "Track" not in labels  # nor the Scenario tab's
 
             sess.release_plots("painted")
             later = viser_received(ws, 1.0)
         assert [type(t) for t in sess.tabs] == TABS and not sess._deferred_tabs
-        assert "Show run" in {m.get("props", {}).get("label") for m in later if isinstance(m.get("props"), dict)}
+        later_labels = [m.get("props", {}).get("label") for m in later if isinstance(m.get("props"), dict)]
+        assert "Show run" in later_labels and "Track" in later_labels
+        # the Scenario tab before the first figure, the Runs tab after the figures
+        first_plot = next(i for i, m in enumerate(later) if m.get("type") == "GuiPlotlyMessage")
+        assert later_labels and later.index(next(m for m in later if isinstance(m.get("props"), dict)
+                                                  and m["props"].get("label") == "Track")) < first_plot
+        assert later.index(next(m for m in later if isinstance(m.get("props"), dict)
+                                and m["props"].get("label") == "Show run")) > first_plot
         runs_tab = sess.tab(RunsTab)
         titles = [r.title for r in dash.store.list()]
         assert len(titles) >= 2 and list(runs_tab.w_run.options) == titles  # on_runs_changed replayed
@@ -454,3 +463,43 @@ def test_the_former_first_screen_starts_the_worker_at_once(monkeypatch, tmp_path
         assert _wait_for(lambda: _worker_up(dash), 30)
     finally:
         dash.stop()
+
+
+def test_icons_read_at_start_up_are_viser_s_own(monkeypatch):
+    """warm_icons hands viser's reader one opened zip: the texts it caches are those viser reads
+    itself, and its zipfile module is its own again afterwards."""
+    import zipfile
+
+    from viser import _icons
+
+    names = ("route", "player-play", "chart-line", "route")
+    firstscreen.warm_icons(names)
+    assert _icons.zipfile is zipfile
+    with zipfile.ZipFile(_icons.ICONS_DIR / "tabler-icons.zip") as z:
+        for n in names:
+            assert _icons.svg_from_icon(n) == z.read(f"{n}.svg").decode("utf-8")
+
+
+def test_the_dashboard_server_starts_without_scipy():
+    """The dashboard's process imports no SciPy to start (core.track fits no spline for the first
+    screen): the import took a third of a second beside the browser drawing its first screen."""
+    import subprocess
+    import sys
+
+    code = ("import sys, tempfile\n"
+            "from app.dashboard import Dashboard\n"
+            "with tempfile.TemporaryDirectory() as c:\n"
+            "    d = Dashboard(port=0, example=None, cache_dir=c, verbose=False)\n"
+            "    import time\n"
+            "    end = time.monotonic() + 60\n"
+            "    while not d.deferred_reason and time.monotonic() < end:\n"
+            "        time.sleep(0.05)\n"
+            "    runs = d.store.list()\n"
+            "    runs[0].figures_json(runs[1])  # the example's figures, as the first browser gets them\n"
+            "    d.stop()\n"
+            "    print(d.deferred_reason)\n"
+            "print(sorted(m for m in sys.modules if m == 'scipy' or m.startswith('scipy.'))[:3])\n")
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120,
+                       env={**__import__("os").environ, "PYTHONPATH": str(ROOT)})
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.strip().splitlines()[-2:] == ["idle", "[]"]

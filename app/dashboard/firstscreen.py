@@ -42,7 +42,8 @@ profile; ``benchmarks/dashboard.py`` gives the figures), the first screen cost t
   (three.js' ``LineMaterial``: a core and an alpha-blended fringe program each, solid and with
   vertex colours); they are now flat meshes in the car's material (:func:`mesh_lines`, one program
   already compiled for the car). viser mounts every tab's widgets, shown or not (Mantine's tabs
-  keep their panels mounted): the tabs but the first are built with the plots (:func:`defer_tabs`).
+  keep their panels mounted): the tabs but the first are built with the plots (:func:`defer_tabs`;
+  since 2026-12-25 the first, Scenario, too, just before the plots).
   The ground grid (a shader over every pixel of the canvas) is built hidden and shown with the
   overlays. viser's 160 ms panel ease redrew the scene at each step while the controls panel
   appeared (:data:`NO_DOCK_EASE_JS`). Together: 4.21 -> 3.94 s from serve to the first useful
@@ -50,13 +51,19 @@ profile; ``benchmarks/dashboard.py`` gives the figures), the first screen cost t
   the browser's CPU time to that frame 6.25 -> 5.96 s). One at a time, the differences were
   within the noise of 4-5 cold starts.
 
-* **the server's start-up work beside the browser** (2026-12-24, vm, AMD EPYC, 2 cores): the solver's
-  worker process (Python, numpy, casadi and the model imported at the lowest CPU priority) and the
-  example's figures were started while the browser drew the first screen. Holding both back until
-  a browser reports its first frame drawn (``Dashboard._warm_up``; :data:`DEFER_IDLE_S`,
-  :data:`DEFER_MAX_S`) moved the first useful frame from 3.06-3.55 s to 2.72 s from serve (medians
-  of 4-6 cold starts, load 0.3-1.8; every plot drawn 4.58-5.14 -> 4.16 s); without either alone
-  the frame came at 2.59 and 2.61 s. A solve asked for before then starts the worker itself.
+* **the server's start-up work beside the browser** (2026-12-24/25, vm, AMD EPYC, 2 cores): while
+  the browser loaded viser's page and drew the first screen, the server imported SciPy (0.34 s, for
+  ``core.track``'s spline fit, which the dashboard does not use to start: now imported where a
+  spline is fitted), read 13 icons opening viser's icon zip once per icon (0.32 s; now opened once:
+  :func:`warm_icons`), started the solver's worker process (numpy, casadi and the model, at the
+  lowest CPU priority) and built the example's figures (both now held back until no browser is
+  drawing its first screen: ``Dashboard._warm_up``, :data:`DEFER_IDLE_S`, :data:`DEFER_MAX_S`; a
+  solve asked for sooner starts the worker itself); and the Scenario tab's widgets were part of
+  the first screen (now built with the plots, just before them: 0.1-0.2 s of the browser's time
+  after the connect, in-process probes). All of it against the former code, cold starts
+  interleaved (10 each, load 1.2-3.2): 3.28 -> 2.76 s from serve to the first useful frame
+  (medians; every plot drawn 4.71 -> 4.03 s). The worker's deferral alone was within the noise
+  (three interleaved runs of 8: 3.72 -> 3.62, 3.51 -> 3.55, 3.36 -> 3.12 s).
 
   What is left is mostly viser's: a viser page whose one line of text is built per browser (in
   ``on_client_connect``, as the dashboard's GUI must be: each browser has its own run, playback
@@ -133,8 +140,9 @@ def mesh_lines() -> bool:
 
 
 def defer_tabs() -> bool:
-    """Build the widgets of every controls tab but the first only once the browser has drawn its
-    first frame (``fast``), or all at once (``viser``): see ``Session.release_plots``."""
+    """Build the widgets of the controls tabs only once the browser has drawn its first frame
+    (``fast``: the first tab just before the plots, the others after them), or all at once with
+    the first screen (``viser``): see ``Session.release_plots``."""
     return mode() == "fast"
 
 
@@ -159,11 +167,37 @@ GUI_ICONS = ("player-play", "player-pause", "upload", "x", "send", "steering-whe
 checks that every ``icon="..."`` in ``app/dashboard`` is here or a tab's)."""
 
 
+_ICONS_LOCK = __import__("threading").Lock()
+
+
 def warm_icons(names) -> None:
     """Read the icons ``names`` into viser's icon cache at start-up. viser opens its 1.9 MB icon zip
     (4000 entries) once per icon on first use: 10 icons took 1.5 s of a 2.0 s connect of the first
     browser under load (cProfile), before any of its GUI went out."""
+    import zipfile
+
     from viser import _icons
 
-    for name in names:
-        _icons.svg_from_icon(name)
+    names = tuple(dict.fromkeys(names))
+    # viser's reader opens the zip per icon (its central directory read each time: about 25 ms an
+    # icon, 0.3 s for the dashboard's 13, beside the browser loading the first screen): for these
+    # calls it is handed the zip opened once (viser's lru_cache then keeps each icon's text)
+    with zipfile.ZipFile(_icons.ICONS_DIR / "tabler-icons.zip") as opened:
+        class _OpenedOnce:
+            def __init__(self, *args, **kwargs) -> None:
+                pass
+
+            def __enter__(self):
+                return opened
+
+            def __exit__(self, *exc) -> bool:
+                return False
+
+        with _ICONS_LOCK:
+            real = _icons.zipfile
+            _icons.zipfile = type("_ZipModule", (), {"ZipFile": _OpenedOnce})
+            try:
+                for name in names:
+                    _icons.svg_from_icon(name)
+            finally:
+                _icons.zipfile = real

@@ -127,9 +127,10 @@ class Session:
                 self._plots_timer.cancel()
 
     def release_plots(self, reason: str) -> None:
-        """Show the scene's per-wheel overlays and send plotly.js and the plots, once: ``reason``
-        ``"painted"`` (the browser drew its first frame) or ``"fallback"`` (it has not said so
-        within :data:`~app.dashboard.firstscreen.PLOTS_FALLBACK_S`)."""
+        """Show the scene's per-wheel overlays, build the controls tabs and send plotly.js and the
+        plots, once: ``reason`` ``"painted"`` (the browser drew its first frame) or ``"fallback"``
+        (it has not said so within :data:`~app.dashboard.firstscreen.PLOTS_FALLBACK_S`). The first
+        tab (Scenario) goes out before the plots, the others after them."""
         with self.lock:
             if not self._plots_held or self.closed:
                 return
@@ -138,6 +139,13 @@ class Session:
             try:
                 if getattr(self, "scene", None) is not None:
                     self.scene.show_overlays()
+            except Exception:  # the browser went away meanwhile
+                log.debug("overlays not shown", exc_info=True)
+            try:
+                self._build_deferred_tabs(limit=1)
+            except Exception:
+                log.exception("tabs not built")
+            try:
                 send_plotly_js(self.client)
                 if self.run is not None:
                     self._send_plots()
@@ -149,11 +157,13 @@ class Session:
                 log.exception("tabs not built")
         self.dash.first_screen_done()  # the start-up work held back for it may go on (Dashboard._warm_up)
 
-    def _build_deferred_tabs(self) -> None:
-        """Build the tabs held back by :meth:`_build_gui` and bring them up to date: the runs, the
-        shown run and its comparison, the jobs queued or running."""
+    def _build_deferred_tabs(self, limit: int | None = None) -> None:
+        """Build the tabs held back by :meth:`_build_gui` (the first ``limit`` of them, default
+        all) and bring them up to date: the runs, the shown run and its comparison, the jobs queued
+        or running."""
         with self.lock:
-            pending, self._deferred_tabs = self._deferred_tabs, []
+            n = len(self._deferred_tabs) if limit is None else limit
+            pending, self._deferred_tabs = self._deferred_tabs[:n], self._deferred_tabs[n:]
             jobs = self.dash.jobs.active() if pending else []
             for t, handle in pending:
                 with handle:
@@ -192,10 +202,10 @@ class Session:
             self.w_scene_legend = gui.add_html(scene_legend_html())
         tabs = gui.add_tab_group()
         defer = self._plots_held and firstscreen.defer_tabs()
-        for i, cls in enumerate(TABS):
+        for cls in TABS:
             t = cls(self)
             handle = tabs.add_tab(t.title, icon=t.icon)
-            if defer and i > 0:  # built with the plots (release_plots): viser mounts every tab's widgets
+            if defer:  # built with the plots (release_plots): viser mounts every tab's widgets
                 self._deferred_tabs.append((t, handle))
                 continue
             with handle:

@@ -5,10 +5,16 @@ See :meth:`core.track.Track.from_points` for the fitting problem it solves.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse as sp
-import scipy.sparse.linalg as spla
+
+if TYPE_CHECKING:
+    import scipy.sparse as sp
+
+# scipy.sparse is imported where a spline is fitted, not with core.track: the dashboard's server
+# reads tracks but fits none on its first screen, and the import took a third of a second of its
+# start-up, beside the browser drawing that first screen (app/dashboard/firstscreen.py)
 
 
 def bspline_basis(t: np.ndarray, deriv: int) -> np.ndarray:
@@ -24,6 +30,9 @@ class SmoothingSpline:
     """Planar cubic B-spline c(u) with uniform knots, fitted by penalised least squares."""
 
     def __init__(self, u: np.ndarray, pts: np.ndarray, period: float | None, length: float, lam: float, h0: float):
+        import scipy.sparse as sp
+        import scipy.sparse.linalg as spla
+
         self.period = period
         self.length = length
         self.nk = max(int(round(length / h0)), 4)
@@ -56,6 +65,8 @@ class SmoothingSpline:
         return i, v - i
 
     def _design(self, u: np.ndarray, deriv: int) -> sp.csr_matrix:
+        import scipy.sparse as sp
+
         i, t = self._locate(u)
         vals = bspline_basis(t, deriv).T / self.h**deriv
         cols = (i[:, None] + np.arange(4)[None, :]) % self.nc
