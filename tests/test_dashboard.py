@@ -157,6 +157,19 @@ def test_serve_with_a_bad_example_is_a_one_line_error(example, tmp_path):
     assert "Traceback" not in res.stderr
     (line,) = [l for l in res.stderr.splitlines() if l.strip()]
     assert line.startswith("torquelab: error: example") and example in line
+    assert "viser" not in res.stdout  # refused before the server started (its banner)
+
+
+def test_which_examples_are_loaded_after_the_server_started():
+    """Only nothing or a bundled example's runs wait until viser's server listens; a user's file or
+    directory and a track to solve are resolved (or refused) before it starts."""
+    from app.dashboard import _bundled_example
+
+    assert _bundled_example(None) and _bundled_example(True) and _bundled_example("hairpin")
+    assert _bundled_example(False) and _bundled_example("none") and _bundled_example("")
+    assert not _bundled_example("no-such-track") and not _bundled_example("l90")
+    assert not _bundled_example("/nonexistent.npz") and not _bundled_example("assets/examples")
+    assert not _bundled_example("hair*")
 
 
 def test_serve_with_a_bad_compile_setting_is_refused_at_start(tmp_path):

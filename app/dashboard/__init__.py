@@ -140,6 +140,18 @@ def resolve_example(example: Any) -> tuple[list[Trajectory], str | None]:
     return [], str(example)
 
 
+def _bundled_example(example: Any) -> bool:
+    """Whether ``example`` (see :class:`Dashboard`) is nothing or a bundled example's name with its
+    runs in ``assets/examples`` (no file read: a glob)."""
+    if example is False:
+        return True
+    name = DEFAULT_EXAMPLE if example is None or example is True else str(example)
+    if name.strip().lower() in ("", "none"):
+        return True
+    plain = Path(name).name == name and not Path(name).suffix and not any(c in name for c in "*?[]")
+    return plain and bool(list(EXAMPLES_DIR.glob(f"{name}*.npz")))
+
+
 def _is_user_file(example: Any) -> bool:
     """Whether ``--example`` named a run file or a directory of runs (not a bundled example's name)."""
     if example is None or isinstance(example, bool):
@@ -204,15 +216,18 @@ class Dashboard:
         # (TORQUELAB_FIRST_SCREEN=viser: the former order, the server last, for the benchmark's baseline)
         server_first = firstscreen.mode() == "fast"
         try:
+            # a user's run file or directory, or a track to solve: loaded (or refused, in one line)
+            # before anything listens; the bundled example's runs load while the browser loads the page
+            plan = None if _bundled_example(example) else resolve_example(example)
             if not server_first:
-                self._start_solver_side(example, cache_dir, worker_cmd)
+                self._start_solver_side(example, cache_dir, worker_cmd, plan)
             with guard.guarded_serve(self.policy, on_request=self._page_asked):  # Origin/Host checks and security headers (guard.py)
                 self.server = viser.ViserServer(host=host, port=port, label="TorqueLab", verbose=verbose)
             self._layout()
             self.server.on_client_connect(self._on_connect)
             self.server.on_client_disconnect(self._on_disconnect)
             if server_first:
-                self._start_solver_side(example, cache_dir, worker_cmd)
+                self._start_solver_side(example, cache_dir, worker_cmd, plan)
             self._limit_uploads()
         except BaseException as exc:
             self._failed = " ".join(str(exc).split()) or type(exc).__name__
@@ -247,15 +262,18 @@ class Dashboard:
         self.server.initial_camera.position = (-40.0, -60.0, 45.0)
         self.server.initial_camera.look_at = (40.0, 20.0, 0.0)
 
-    def _start_solver_side(self, example: Any, cache_dir: Any, worker_cmd: list[str] | None) -> None:
-        """The example runs, the run store and cache, the solver's worker process and the session's
-        modules: imported and started while the browser loads the page."""
+    def _start_solver_side(self, example: Any, cache_dir: Any, worker_cmd: list[str] | None,
+                           plan: tuple[list[Trajectory], str | None] | None = None) -> None:
+        """The example runs (``plan``, if :func:`resolve_example` has already been called), the run
+        store and cache, the solver's worker process and the session's modules: imported and started
+        while the browser loads the page."""
         from app.dashboard.jobs import JobRunner
         from app.dashboard.runs import RunStore
         from app.dashboard.session import Session
 
         self._Session = Session
-        example_plan = resolve_example(example)  # a bad --example fails here (and the server stops)
+        # (a bundled example that does not load fails here, and the server stops)
+        example_plan = resolve_example(example) if plan is None else plan
         cdir = default_cache_dir() if cache_dir == "default" else (Path(cache_dir) if cache_dir else None)
         if cdir is not None:
             try:
