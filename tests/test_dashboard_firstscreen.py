@@ -280,10 +280,10 @@ def test_benchmarks_page_states_the_frames_during_a_solve():
 
 def test_the_tabs_are_built_with_the_plots(monkeypatch, tmp_path):
     """fast: the first screen carries no controls tab's widgets (viser mounts every tab's widgets,
-    shown or not, and the Scenario tab's took 0.1-0.2 s of the first frame); the tabs are built
-    with the plots, the Scenario tab before the first figure, and brought up to date (the runs, the
-    shown run and its comparison), and the style that stops viser's panel ease went out before any
-    GUI element."""
+    shown or not, and the Scenario tab's took 0.1-0.2 s of the first frame); the Scenario tab goes
+    out at the browser's first report, in a burst of its own, the other tabs with the plots at its
+    second, each brought up to date (the runs, the shown run and its comparison), and the style
+    that stops viser's panel ease went out before any GUI element."""
     import time
 
     import viser
@@ -323,15 +323,24 @@ def test_the_tabs_are_built_with_the_plots(monkeypatch, tmp_path):
             assert "Show run" not in labels  # the Runs tab's first widget: not on the first screen
             assert "Track" not in labels  # nor the Scenario tab's
 
-            sess.release_plots("painted")
+            # the browser's first report: the Scenario tab (and the overlays) in a burst of their
+            # own, another report asked for; no figure yet
+            sess._on_painted()
+            controls = viser_received(ws, 1.0)
+            assert [type(t) for t in sess.tabs] == TABS[:1] and sess._plots_held
+            control_labels = [m.get("props", {}).get("label") for m in controls if isinstance(m.get("props"), dict)]
+            assert "Track" in control_labels and "Show run" not in control_labels
+            assert not any(m.get("type") == "GuiPlotlyMessage" for m in controls)
+            assert any(m.get("type") == "RunJavascriptMessage" and "painted()" in m.get("source", "")
+                       for m in controls)
+            sess._on_painted()  # the second: the figures and the other tabs
             later = viser_received(ws, 1.0)
+        assert sess.plots_released_by == "painted"
         assert [type(t) for t in sess.tabs] == TABS and not sess._deferred_tabs
         later_labels = [m.get("props", {}).get("label") for m in later if isinstance(m.get("props"), dict)]
-        assert "Show run" in later_labels and "Track" in later_labels
-        # the Scenario tab before the first figure, the Runs tab after the figures
+        assert "Show run" in later_labels and "Track" not in later_labels
+        # the Runs tab after the figures
         first_plot = next(i for i, m in enumerate(later) if m.get("type") == "GuiPlotlyMessage")
-        assert later_labels and later.index(next(m for m in later if isinstance(m.get("props"), dict)
-                                                  and m["props"].get("label") == "Track")) < first_plot
         assert later.index(next(m for m in later if isinstance(m.get("props"), dict)
                                 and m["props"].get("label") == "Show run")) > first_plot
         runs_tab = sess.tab(RunsTab)

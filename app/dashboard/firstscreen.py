@@ -43,7 +43,7 @@ profile; ``benchmarks/dashboard.py`` gives the figures), the first screen cost t
   vertex colours); they are now flat meshes in the car's material (:func:`mesh_lines`, one program
   already compiled for the car). viser mounts every tab's widgets, shown or not (Mantine's tabs
   keep their panels mounted): the tabs but the first are built with the plots (:func:`defer_tabs`;
-  since 2026-12-25 the first, Scenario, too, just before the plots).
+  since 2026-12-25 the first, Scenario, at the first frame's report: see below).
   The ground grid (a shader over every pixel of the canvas) is built hidden and shown with the
   overlays. viser's 160 ms panel ease redrew the scene at each step while the controls panel
   appeared (:data:`NO_DOCK_EASE_JS`). Together: 4.21 -> 3.94 s from serve to the first useful
@@ -59,8 +59,12 @@ profile; ``benchmarks/dashboard.py`` gives the figures), the first screen cost t
   lowest CPU priority) and built the example's figures (both now held back until no browser is
   drawing its first screen: ``Dashboard._warm_up``, :data:`DEFER_IDLE_S`, :data:`DEFER_MAX_S`; a
   solve asked for sooner starts the worker itself); and the Scenario tab's widgets were part of
-  the first screen (now built with the plots, just before them: 0.1-0.2 s of the browser's time
-  after the connect, in-process probes). All of it against the former code, cold starts
+  the first screen (0.1-0.2 s of the browser's time after the connect, in-process probes). They
+  now go out, with the overlays, at the browser's report of its first frame, in a burst of their
+  own, and plotly.js, the figures and the other tabs at its next report: sent in one burst with
+  the figures, the tab appeared only 1.1-1.3 s after the first frame, once the browser had
+  evaluated plotly.js and drawn the plots; on their own 0.4 s after it (in-process probes of 4
+  cold browsers each, the plots at the same time either way). All of it against the former code, cold starts
   interleaved (10 each, load 1.2-3.2): 3.28 -> 2.76 s from serve to the first useful frame
   (medians; every plot drawn 4.71 -> 4.03 s). The worker's deferral alone was within the noise
   (three interleaved runs of 8: 3.72 -> 3.62, 3.51 -> 3.55, 3.36 -> 3.12 s).
@@ -141,8 +145,8 @@ def mesh_lines() -> bool:
 
 def defer_tabs() -> bool:
     """Build the widgets of the controls tabs only once the browser has drawn its first frame
-    (``fast``: the first tab just before the plots, the others after them), or all at once with
-    the first screen (``viser``): see ``Session.release_plots``."""
+    (``fast``: the first tab at that report, the others with the plots at the next), or all at once
+    with the first screen (``viser``): see ``Session.release_controls`` and ``release_plots``."""
     return mode() == "fast"
 
 

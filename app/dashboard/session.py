@@ -80,6 +80,7 @@ class Session:
         self.closed = False
         """The browser has gone (:meth:`close`): nothing more is sent to it."""
         self._plots_timer: threading.Timer | None = None
+        self._controls_held = False  # fast first screen: the Scenario tab and the overlays, sent at the first report
         self._deferred_tabs: list[tuple[Tab, Any]] = []
         """Tabs (with their viser tab handles) whose widgets wait for the first frame, like the
         plots: only built tabs are in :attr:`tabs` and get the ``on_*`` hooks."""
@@ -97,7 +98,7 @@ class Session:
             # plotly.js and the plots once the browser has drawn that frame. viser (the former way):
             # plotly.js first (the browser evaluates it while this thread builds the GUI), the plots
             # right behind the first frame.
-            self._plots_held = firstscreen.mode() == "fast"
+            self._plots_held = self._controls_held = firstscreen.mode() == "fast"
             if not self._plots_held:
                 send_plotly_js(self.client)
             from app.dashboard.tabs.scenario import MAX_UPLOAD_BYTES
@@ -106,7 +107,7 @@ class Session:
                 run_js(self.client, firstscreen.NO_DOCK_EASE_JS)
             self.bridge = Bridge(self.client, self.seek_x, self.front.pick, max_upload_bytes=MAX_UPLOAD_BYTES,
                                  on_upload_refused=self._upload_refused_in_browser,
-                                 on_painted=lambda: self.release_plots("painted"))
+                                 on_painted=self._on_painted)
             # fast: the per-wheel overlays are built hidden and shown with the plots (release_plots)
             self.scene = RunScene(self.client.scene, material=firstscreen.mesh_material(),
                                   overlays_visible=not self._plots_held, mesh_lines=firstscreen.mesh_lines())
@@ -126,25 +127,49 @@ class Session:
             if self._plots_timer is not None:
                 self._plots_timer.cancel()
 
+    def _on_painted(self) -> None:
+        """The browser drew what was sent before its last report: after the first frame, the
+        controls (:meth:`release_controls`, then another report asked for); after those, the plots
+        (:meth:`release_plots`)."""
+        with self.lock:
+            controls = self._controls_held
+        if controls:
+            self.release_controls()
+        else:
+            self.release_plots("painted")
+
+    def release_controls(self) -> None:
+        """Build the first controls tab (Scenario) and show the scene's per-wheel overlays, once,
+        in a message burst of their own: sent with plotly.js and the figures, they appeared only
+        once the browser had evaluated and drawn those (1.1-1.3 s after the first frame, in
+        software WebGL). The browser is asked to report again once it has drawn them."""
+        with self.lock:
+            if not self._controls_held or self.closed:
+                return
+            self._controls_held = False
+            try:
+                self._build_deferred_tabs(limit=1)
+            except Exception:
+                log.exception("tabs not built")
+            try:
+                if getattr(self, "scene", None) is not None:
+                    self.scene.show_overlays()
+                if self._plots_held:
+                    self.bridge.report_painted()
+            except Exception:  # the browser went away meanwhile
+                log.debug("overlays not shown", exc_info=True)
+
     def release_plots(self, reason: str) -> None:
-        """Show the scene's per-wheel overlays, build the controls tabs and send plotly.js and the
-        plots, once: ``reason`` ``"painted"`` (the browser drew its first frame) or ``"fallback"``
-        (it has not said so within :data:`~app.dashboard.firstscreen.PLOTS_FALLBACK_S`). The first
-        tab (Scenario) goes out before the plots, the others after them."""
+        """Send plotly.js, the plots and the other controls tabs, once (the Scenario tab and the
+        overlays first if :meth:`release_controls` has not run): ``reason`` ``"painted"`` (the
+        browser drew the controls sent after its first frame) or ``"fallback"`` (it has not said
+        so within :data:`~app.dashboard.firstscreen.PLOTS_FALLBACK_S` of its connect)."""
+        self.release_controls()
         with self.lock:
             if not self._plots_held or self.closed:
                 return
             self._plots_held = False
             self.plots_released_by = reason
-            try:
-                if getattr(self, "scene", None) is not None:
-                    self.scene.show_overlays()
-            except Exception:  # the browser went away meanwhile
-                log.debug("overlays not shown", exc_info=True)
-            try:
-                self._build_deferred_tabs(limit=1)
-            except Exception:
-                log.exception("tabs not built")
             try:
                 send_plotly_js(self.client)
                 if self.run is not None:
