@@ -372,12 +372,17 @@ _IDLE_WORKER = ("import sys\n"
 """A stand-in for the solver's worker: it starts at once and leaves on "quit" or end of input."""
 
 
-def _dashboard_with_idle_worker(tmp_path):
+def _dashboard_with_idle_worker(monkeypatch, idle_s: float = 900.0, max_s: float = 900.0, mode: str = "fast"):
+    """A dashboard with the stand-in worker, its first screen ``mode`` and the deferral's
+    :data:`~app.dashboard.firstscreen.DEFER_IDLE_S` / ``DEFER_MAX_S`` set."""
     import sys
 
     from app.dashboard import Dashboard
     from tests.helpers import free_port
 
+    monkeypatch.setenv(firstscreen.ENV, mode)
+    monkeypatch.setattr(firstscreen, "DEFER_IDLE_S", idle_s)
+    monkeypatch.setattr(firstscreen, "DEFER_MAX_S", max_s)
     return Dashboard(port=free_port(), example="none", cache_dir=None, verbose=False,
                      worker_cmd=[sys.executable, "-c", _IDLE_WORKER])
 
@@ -399,10 +404,7 @@ def _worker_up(dash) -> bool:
 
 
 def test_with_no_browser_the_worker_starts_once_the_server_is_idle(monkeypatch, tmp_path):
-    monkeypatch.delenv(firstscreen.ENV, raising=False)
-    monkeypatch.setattr(firstscreen, "DEFER_IDLE_S", 0.3)
-    monkeypatch.setattr(firstscreen, "DEFER_MAX_S", 900.0)
-    dash = _dashboard_with_idle_worker(tmp_path)
+    dash = _dashboard_with_idle_worker(monkeypatch, idle_s=0.3)
     try:
         assert _wait_for(lambda: _worker_up(dash), 30)
         assert dash.deferred_reason == "idle"
@@ -417,10 +419,7 @@ def test_a_page_asked_for_holds_the_worker_until_its_first_frame(monkeypatch, tm
     import time
     import urllib.request
 
-    monkeypatch.delenv(firstscreen.ENV, raising=False)
-    monkeypatch.setattr(firstscreen, "DEFER_IDLE_S", 1.0)
-    monkeypatch.setattr(firstscreen, "DEFER_MAX_S", 900.0)
-    dash = _dashboard_with_idle_worker(tmp_path)
+    dash = _dashboard_with_idle_worker(monkeypatch, idle_s=1.0)
     try:
         with urllib.request.urlopen(f"http://127.0.0.1:{dash.port}/", timeout=10) as r:
             assert r.status == 200
@@ -436,10 +435,7 @@ def test_a_page_asked_for_holds_the_worker_until_its_first_frame(monkeypatch, tm
 def test_a_browser_that_never_draws_holds_the_worker_at_most_defer_max(monkeypatch, tmp_path):
     import urllib.request
 
-    monkeypatch.delenv(firstscreen.ENV, raising=False)
-    monkeypatch.setattr(firstscreen, "DEFER_IDLE_S", 900.0)
-    monkeypatch.setattr(firstscreen, "DEFER_MAX_S", 0.5)
-    dash = _dashboard_with_idle_worker(tmp_path)
+    dash = _dashboard_with_idle_worker(monkeypatch, max_s=0.5)
     try:
         urllib.request.urlopen(f"http://127.0.0.1:{dash.port}/", timeout=10).close()
         assert _wait_for(lambda: _worker_up(dash), 30)
@@ -452,9 +448,7 @@ def test_a_solve_asked_for_before_the_worker_started_starts_it(monkeypatch, tmp_
     """The worker held back for a browser's first screen is started by the first job that needs it."""
     from app.dashboard.solvejob import SolveRequest
 
-    monkeypatch.delenv(firstscreen.ENV, raising=False)
-    monkeypatch.setattr(firstscreen, "DEFER_IDLE_S", 900.0)
-    dash = _dashboard_with_idle_worker(tmp_path)
+    dash = _dashboard_with_idle_worker(monkeypatch)
     try:
         assert dash.jobs._proc is None
         dash.submit(SolveRequest(track="hairpin"), owner=None)
@@ -465,9 +459,7 @@ def test_a_solve_asked_for_before_the_worker_started_starts_it(monkeypatch, tmp_
 
 
 def test_the_former_first_screen_starts_the_worker_at_once(monkeypatch, tmp_path):
-    monkeypatch.setenv(firstscreen.ENV, "viser")
-    monkeypatch.setattr(firstscreen, "DEFER_IDLE_S", 900.0)
-    dash = _dashboard_with_idle_worker(tmp_path)
+    dash = _dashboard_with_idle_worker(monkeypatch, mode="viser")
     try:
         assert _wait_for(lambda: _worker_up(dash), 30)
     finally:

@@ -117,12 +117,8 @@ def resolve_example(example: Any) -> tuple[list[Trajectory], str | None]:
             return [Trajectory.load(p)], None
         except TrajectoryError as exc:
             raise DashboardError(f"example run not loaded: {exc}") from None
-    # optimal first: it is shown, the others (causal) are its comparison
-    plain = p.name == str(example) and not p.suffix and not any(c in str(example) for c in "*?[]")
-    files = sorted(EXAMPLES_DIR.glob(f"{example}*.npz"), key=lambda f: ("optimal" not in f.stem, f.stem)) \
-        if plain else []  # a path (a track file) is never a bundled example's name
     trajs: list[Trajectory] = []
-    for f in files:
+    for f in _bundled_files(str(example)):
         try:
             trajs.append(Trajectory.load(f))
         except TrajectoryError as exc:
@@ -140,6 +136,16 @@ def resolve_example(example: Any) -> tuple[list[Trajectory], str | None]:
     return [], str(example)
 
 
+def _bundled_files(name: str) -> list[Path]:
+    """The bundled runs ``assets/examples/NAME*.npz`` of an example's name, optimal first (it is
+    shown, the others (causal) are its comparison); none for a path, a file name or a pattern (a
+    track file is never a bundled example's name)."""
+    plain = Path(name).name == name and not Path(name).suffix and not any(c in name for c in "*?[]")
+    if not plain:
+        return []
+    return sorted(EXAMPLES_DIR.glob(f"{name}*.npz"), key=lambda f: ("optimal" not in f.stem, f.stem))
+
+
 def _bundled_example(example: Any) -> bool:
     """Whether ``example`` (see :class:`Dashboard`) is nothing or a bundled example's name with its
     runs in ``assets/examples`` (no file read: a glob)."""
@@ -148,8 +154,7 @@ def _bundled_example(example: Any) -> bool:
     name = DEFAULT_EXAMPLE if example is None or example is True else str(example)
     if name.strip().lower() in ("", "none"):
         return True
-    plain = Path(name).name == name and not Path(name).suffix and not any(c in name for c in "*?[]")
-    return plain and bool(list(EXAMPLES_DIR.glob(f"{name}*.npz")))
+    return not Path(name).is_dir() and bool(_bundled_files(name))
 
 
 def _is_user_file(example: Any) -> bool:

@@ -86,6 +86,7 @@ the same-run baseline of the dashboard benchmark.
 from __future__ import annotations
 
 import os
+import threading
 
 ENV = "TORQUELAB_FIRST_SCREEN"
 """Environment variable: ``fast`` (default) or ``viser`` (the former first screen, for comparison)."""
@@ -171,7 +172,8 @@ GUI_ICONS = ("player-play", "player-pause", "upload", "x", "send", "steering-whe
 checks that every ``icon="..."`` in ``app/dashboard`` is here or a tab's)."""
 
 
-_ICONS_LOCK = __import__("threading").Lock()
+_ICONS_LOCK = threading.Lock()
+"""Held while :func:`warm_icons` lends viser's icon reader its opened zip."""
 
 
 def warm_icons(names) -> None:
