@@ -38,9 +38,9 @@ def resolve(ref: str) -> str:
     return r.stdout.strip()
 
 
-def _extract(sha: str, dest: Path, core_name: str) -> None:
+def _extract(sha: str, dest: Path, core_name: str, paths: tuple[str, ...] = ("core", "assets")) -> None:
     tmp = Path(tempfile.mkdtemp(prefix=dest.name + ".", dir=dest.parent))
-    data = subprocess.run(["git", "-C", str(ROOT), "archive", "--format=tar", sha, "core", "assets"],
+    data = subprocess.run(["git", "-C", str(ROOT), "archive", "--format=tar", sha, *paths],
                           capture_output=True, check=True).stdout
     with tarfile.open(fileobj=io.BytesIO(data)) as tf:
         tf.extractall(tmp, filter="data")
@@ -52,12 +52,13 @@ def _extract(sha: str, dest: Path, core_name: str) -> None:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def baseline_tree(ref: str = BASELINE_REF) -> Path:
-    """A directory holding ``core/`` and ``assets/`` of ``ref`` (extracted once, kept in the temp dir)."""
+def baseline_tree(ref: str = BASELINE_REF, app: bool = False) -> Path:
+    """A directory holding ``core/`` and ``assets/`` of ``ref`` (and ``app/`` with ``app``: the
+    dashboard as it was), extracted once, kept in the temp dir."""
     sha = resolve(ref)
-    dest = Path(tempfile.gettempdir()) / f"torquelab-baseline-{sha[:12]}"
+    dest = Path(tempfile.gettempdir()) / f"torquelab-baseline-{'app-' if app else ''}{sha[:12]}"
     if not dest.exists():
-        _extract(sha, dest, "core")
+        _extract(sha, dest, "core", ("core", "assets", "app") if app else ("core", "assets"))
     return dest
 
 

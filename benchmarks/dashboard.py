@@ -19,7 +19,7 @@
 3. Switching to another run (target < 200 ms): the first switch to a pair (plots built) and
    a switch to a cached pair.
 
-Usage: ``.venv/bin/python benchmarks/dashboard.py [--write]`` (needs /usr/bin/chromium for 1-3).
+Usage: ``.venv/bin/python benchmarks/dashboard.py [--write] [--startup-reps N] [--before REF]`` (needs /usr/bin/chromium for 1-3).
 """
 from __future__ import annotations
 
@@ -41,6 +41,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from _baseline import baseline_tree, resolve  # noqa: E402
 from _docsection import cpu_model, machine_use  # noqa: E402
 from _docsection import write_section as replace_doc_section  # noqa: E402
 
@@ -143,8 +144,9 @@ FIRST_SCREEN_VARIANTS = ("viser", "fast")
 """``TORQUELAB_FIRST_SCREEN`` of the baseline (the former first screen) and of the new one."""
 
 
-def _startup_once(variant: str) -> dict:
-    """One cold start: ``torquelab serve`` with ``TORQUELAB_FIRST_SCREEN=variant``, a new browser."""
+def _startup_once(variant: str, tree: Path = ROOT) -> dict:
+    """One cold start: ``torquelab serve`` with ``TORQUELAB_FIRST_SCREEN=variant``, a new browser;
+    the code under ``tree`` (this checkout, or a ``--before`` revision's ``app``/``core``/``assets``)."""
     from playwright.sync_api import sync_playwright
 
     from app import plots
@@ -157,9 +159,9 @@ def _startup_once(variant: str) -> dict:
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
         page = browser.new_page(viewport={"width": 1600, "height": 1000})
         page.add_init_script(MARKS_JS.replace("window.__tlPlots || 1e9", str(n_shown)))
-        env = dict(os.environ, TORQUELAB_CACHE=cache, TORQUELAB_FIRST_SCREEN=variant)
+        env = dict(os.environ, TORQUELAB_CACHE=cache, TORQUELAB_FIRST_SCREEN=variant, PYTHONPATH=str(tree))
         t0_wall, t0 = time.time(), time.perf_counter()
-        proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--port", str(port)], cwd=ROOT,
+        proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--port", str(port)], cwd=tree,
                                 env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
             url = f"http://127.0.0.1:{port}/"
@@ -215,17 +217,26 @@ def _bare_viser_gui_s(per_client: bool = False) -> float:
     return t
 
 
-def bench_startup(res: dict, reps: int = 2) -> None:
+def bench_startup(res: dict, reps: int = 2, before: str | None = None) -> None:
     """First screen of the new dashboard (``TORQUELAB_FIRST_SCREEN=fast``) and of the former one
     (``viser``: viser's environment map and shadows, icons read on the first connect, plotly.js
-    and the plots with the first frame; the baseline), ``reps`` cold starts each, interleaved; medians. Also the bare-viser floor."""
+    and the plots with the first frame; the baseline), ``reps`` cold starts each, interleaved; medians. Also the bare-viser floor.
+    ``before``: also the new first screen of git revision REF (its ``app``, ``core`` and ``assets``), interleaved,
+    so that a change's effect on the first screen is measured in the same run."""
     print("1. torquelab serve -> first screen (headless Chromium, software WebGL; timed in the page); "
           f"TORQUELAB_FIRST_SCREEN=fast (new) and viser (old), {reps} cold starts each, interleaved")
     runs: dict[str, list[dict]] = {v: [] for v in FIRST_SCREEN_VARIANTS}
-    for _ in range(reps):
-        for v in FIRST_SCREEN_VARIANTS:
-            runs[v].append(_startup_once(v))
+    tree = None
+    if before is not None:
+        tree = baseline_tree(before, app=True)
+        runs["before"] = []
+    for i in range(reps):
+        order = list(FIRST_SCREEN_VARIANTS) + (["before"] if tree is not None else [])
+        for v in (order if i % 2 == 0 else order[::-1]):
+            runs[v].append(_startup_once("fast", tree) if v == "before" else _startup_once(v))
     med = {v: {k: float(statistics.median([r[k] for r in rs])) for k in rs[0]} for v, rs in runs.items()}
+    if tree is not None:
+        res["startup_before"] = {**med["before"], "ref": before, "sha": resolve(before)[:12]}
     res.update(med["fast"])
     res["startup_old"] = med["viser"]
     res["startup_runs"] = runs
@@ -239,6 +250,12 @@ def bench_startup(res: dict, reps: int = 2) -> None:
         o, n = med["viser"][key], med["fast"][key]
         print(f"   {label:48s} old {o:6.2f} s  new {n:6.2f} s  ratio {n / o:.2f}   "
               f"(new: {' '.join(f'{r[key]:.2f}' for r in runs['fast'])}; old: {' '.join(f'{r[key]:.2f}' for r in runs['viser'])})")
+    if tree is not None:
+        b = med["before"]
+        for label, key in (("first useful frame", "frame_s"), ("every plot drawn", "plots_s")):
+            print(f"   {label} against {before} ({resolve(before)[:12]}, its new first screen, interleaved): "
+                  f"before {b[key]:.2f} s  this {med['fast'][key]:.2f} s  ratio {med['fast'][key] / b[key]:.2f}   "
+                  f"(before: {' '.join(f'{r[key]:.2f}' for r in runs['before'])})")
     print(f"   new: first useful frame {med['fast']['frame_from_page_s']:.2f} s after the page was opened, every plot "
           f"{med['fast']['plots_from_page_s']:.2f} s (goal < {FIRST_SCREEN_GOAL_S:g} s from torquelab serve); "
           f"floor: a bare viser page shows its text {res['bare_gui_s']:.2f} s after it was opened, "
@@ -606,6 +623,11 @@ def write(res: dict, m0: dict, m1: dict, runs) -> None:
              f"| → every plot drawn with its playback cursor | {res['plots_s']:.2f} s "
              f"({res['plots_from_page_s']:.2f} s after the page was opened; old {old['plots_s']:.2f} s, ratio "
              f"{res['plots_s'] / old['plots_s']:.2f}) | |",
+             *([f"| the same two against revision `{res['startup_before']['sha']}` ({res['startup_before']['ref']}; its "
+                f"fast first screen, interleaved in the same run) | first useful frame {res['startup_before']['frame_s']:.2f}"
+                f" s → {res['frame_s']:.2f} s (ratio {res['frame_s'] / res['startup_before']['frame_s']:.2f}), every "
+                f"plot {res['startup_before']['plots_s']:.2f} s → {res['plots_s']:.2f} s (ratio "
+                f"{res['plots_s'] / res['startup_before']['plots_s']:.2f}) | |"] if "startup_before" in res else []),
              f"| floor: a bare viser page (one line of text) from opening to the text shown | {res['bare_gui_s']:.2f} s | |",
              f"| floor: the same line built per browser (in viser's `on_client_connect`, as the dashboard's GUI; viser "
              f"calls it after the browser's first camera message) | {res['bare_client_gui_s']:.2f} s | |",
@@ -676,6 +698,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--write", action="store_true", help="record the figures in docs/benchmarks.md")
     ap.add_argument("--startup-reps", type=int, default=3, help="cold starts per plotly.js bundle (default 3)")
+    ap.add_argument("--before", metavar="REF", help="also time the first screen of git revision REF, interleaved")
     args = ap.parse_args()
     runs = example_runs()
     if not runs:
@@ -689,7 +712,9 @@ def main() -> int:
         print(f"{CHROMIUM} absent: only the server-side micro benchmark runs")
         bench_frame_micro(runs, res)
         return 0
-    bench_startup(res, reps=args.startup_reps)
+    if args.before is not None:
+        resolve(args.before)  # a revision this checkout lacks: one line, before anything runs
+    bench_startup(res, reps=args.startup_reps, before=args.before)
     bench_frame_micro(runs, res)
     bench_live(runs, res)
     if args.write:
