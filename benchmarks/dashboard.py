@@ -493,6 +493,10 @@ def bench_live(runs, res: dict) -> None:
     print("2b/3. with a browser connected (in-process server), playing with a compared run")
     port = free_port()
     with tempfile.TemporaryDirectory() as cache:
+        # the worker's solves too get a cache of their own (TORQUELAB_CACHE, inherited): a 2c solve that
+        # finished before its cancel was cached in the user's cache, and the next run's 2c was skipped
+        saved_cache = os.environ.get("TORQUELAB_CACHE")
+        os.environ["TORQUELAB_CACHE"] = cache
         dash = Dashboard(port=port, example="none", cache_dir=cache, verbose=False)
         try:
             stored = [dash.store.add(r, origin="example", persist=False) for r in runs]
@@ -576,6 +580,10 @@ def bench_live(runs, res: dict) -> None:
                 browser.close()
         finally:
             dash.stop()
+            if saved_cache is None:
+                os.environ.pop("TORQUELAB_CACHE", None)
+            else:
+                os.environ["TORQUELAB_CACHE"] = saved_cache
 
 
 def write(res: dict, m0: dict, m1: dict, runs) -> None:

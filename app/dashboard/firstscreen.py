@@ -64,9 +64,12 @@ profile; ``benchmarks/dashboard.py`` gives the figures), the first screen cost t
   own, and plotly.js, the figures and the other tabs at its next report: sent in one burst with
   the figures, the tab appeared only 1.1-1.3 s after the first frame, once the browser had
   evaluated plotly.js and drawn the plots; on their own 0.4 s after it (in-process probes of 4
-  cold browsers each, the plots at the same time either way). All of it against the former code, cold starts
-  interleaved (10 each, load 1.2-3.2): 3.28 -> 2.76 s from serve to the first useful frame
-  (medians; every plot drawn 4.71 -> 4.03 s). The worker's deferral alone was within the noise
+  cold browsers each, the plots at the same time either way). All of it but the two bursts against the former code, cold
+  starts interleaved (10 each, load 1.2-3.2, a one-off probe): 3.28 -> 2.76 s from serve to the
+  first useful frame (medians; every plot drawn 4.71 -> 4.03 s); all of it, in
+  ``benchmarks/dashboard.py --before 7ee97fa`` (6 each, 2026-12-25 01:01, a slower moment of the
+  machine: viser's bare page 1.70 s against 1.44 s in the run before): 3.79 -> 3.69 s, every plot
+  5.50 -> 6.26 s. The effect is within the noise of one run of 6. The worker's deferral alone was within the noise
   (three interleaved runs of 8: 3.72 -> 3.62, 3.51 -> 3.55, 3.36 -> 3.12 s).
 
   What is left is mostly viser's: a viser page whose one line of text is built per browser (in
