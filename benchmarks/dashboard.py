@@ -5,7 +5,9 @@
    answering, the GUI with the first-screen hint drawn, the **first useful frame** (the GUI with
    the hint, the playback readout and the 3D scene with the car: the canvas opaque, viser keeps
    it at 5 % until its environment map has faded in; goal: under 3 s on this machine with
-   software WebGL) and every plot drawn with its playback cursor. The baseline in the same run:
+   software WebGL after the page was opened, i.e. from navigation start as browsers time their
+   first paints; also given, and judged, from the server's start) and every plot drawn with its
+   playback cursor. The baseline in the same run:
    the same cold start with ``TORQUELAB_FIRST_SCREEN=viser`` (viser's environment map and
    shadowed lights, icons read on the first connect, standard materials, the overlays, plotly.js
    and the plots sent with the first frame, the server started after the solver side: the
@@ -252,12 +254,13 @@ def bench_startup(res: dict, reps: int = 2, before: str | None = None) -> None:
               f"(new: {' '.join(f'{r[key]:.2f}' for r in runs['fast'])}; old: {' '.join(f'{r[key]:.2f}' for r in runs['viser'])})")
     if tree is not None:
         b = med["before"]
-        for label, key in (("first useful frame", "frame_s"), ("every plot drawn", "plots_s")):
+        for label, key in (("first useful frame", "frame_s"), ("the same after the page was opened", "frame_from_page_s"),
+                           ("every plot drawn", "plots_s")):
             print(f"   {label} against {before} ({resolve(before)[:12]}, its new first screen, interleaved): "
                   f"before {b[key]:.2f} s  this {med['fast'][key]:.2f} s  ratio {med['fast'][key] / b[key]:.2f}   "
                   f"(before: {' '.join(f'{r[key]:.2f}' for r in runs['before'])})")
     print(f"   new: first useful frame {med['fast']['frame_from_page_s']:.2f} s after the page was opened, every plot "
-          f"{med['fast']['plots_from_page_s']:.2f} s (goal < {FIRST_SCREEN_GOAL_S:g} s from torquelab serve); "
+          f"{med['fast']['plots_from_page_s']:.2f} s (goal < {FIRST_SCREEN_GOAL_S:g} s after the page was opened); "
           f"floor: a bare viser page shows its text {res['bare_gui_s']:.2f} s after it was opened, "
           f"{res['bare_client_gui_s']:.2f} s when the text is built per browser")
 
@@ -620,20 +623,25 @@ def write(res: dict, m0: dict, m1: dict, runs) -> None:
              f"(`app/dashboard/firstscreen.py`) and the old one (`TORQUELAB_FIRST_SCREEN=viser`: viser's environment map "
              f"and shadowed lights, viser's icons read on the first connect, standard materials, the overlays and plotly.js and the plots with the first frame, "
              f"the server started after the solver side), interleaved; each milestone timed in "
-             f"the page when it is first drawn (two animation frames after it holds), from `torquelab serve`'s start.", "",
+             f"the page when it is first drawn (two animation frames after it holds), from `torquelab serve`'s start "
+             f"(the page opened as soon as the server answers HTTP, the server still starting its solver side) and from "
+             f"the page opened (navigation start, the origin of browsers' own first-paint timings: the first screen's "
+             f"goal).", "",
              "| measure | figure | target |", "|---|---|---|",
              f"| `torquelab serve` → HTTP answering | {res['http_s']:.2f} s {vs('http_s')} | |",
              f"| → GUI with the first-screen hint drawn | {res['gui_s']:.2f} s {vs('gui_s')} | |",
              f"| → first useful frame: GUI with the hint, playback readout, 3D scene with the car (canvas opaque) "
              f"| {res['frame_s']:.2f} s ({res['frame_from_page_s']:.2f} s after the page was opened; old "
              f"{old['frame_s']:.2f} s, ratio {res['frame_s'] / old['frame_s']:.2f}) "
-             f"| < {FIRST_SCREEN_GOAL_S:g} s: {ok(res['frame_s'], FIRST_SCREEN_GOAL_S)} |",
+             f"| < {FIRST_SCREEN_GOAL_S:g} s after the page was opened: {ok(res['frame_from_page_s'], FIRST_SCREEN_GOAL_S)}; "
+             f"from `torquelab serve`: {ok(res['frame_s'], FIRST_SCREEN_GOAL_S)} |",
              f"| → every plot drawn with its playback cursor | {res['plots_s']:.2f} s "
              f"({res['plots_from_page_s']:.2f} s after the page was opened; old {old['plots_s']:.2f} s, ratio "
              f"{res['plots_s'] / old['plots_s']:.2f}) | |",
              *([f"| the same two against revision `{res['startup_before']['sha']}` ({res['startup_before']['ref']}; its "
                 f"fast first screen, interleaved in the same run) | first useful frame {res['startup_before']['frame_s']:.2f}"
-                f" s → {res['frame_s']:.2f} s (ratio {res['frame_s'] / res['startup_before']['frame_s']:.2f}), every "
+                f" s → {res['frame_s']:.2f} s (ratio {res['frame_s'] / res['startup_before']['frame_s']:.2f}; after the "
+                f"page was opened {res['startup_before']['frame_from_page_s']:.2f} s → {res['frame_from_page_s']:.2f} s), every "
                 f"plot {res['startup_before']['plots_s']:.2f} s → {res['plots_s']:.2f} s (ratio "
                 f"{res['plots_s'] / res['startup_before']['plots_s']:.2f}) | |"] if "startup_before" in res else []),
              f"| floor: a bare viser page (one line of text) from opening to the text shown | {res['bare_gui_s']:.2f} s | |",

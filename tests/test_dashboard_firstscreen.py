@@ -170,11 +170,18 @@ def test_benchmarks_page_states_the_first_screen_it_measured():
     sec = page.split("<!-- dashboard:begin -->", 1)[1].split("<!-- dashboard:end -->", 1)[0]
     assert "TORQUELAB_FIRST_SCREEN=viser" in sec
     m = re.search(r"\| → first useful frame: [^|]*\| ([\d.]+) s \(([\d.]+) s after the page was opened; old ([\d.]+) s, "
-                  r"ratio ([\d.]+)\) \| < 3 s: (met|\*\*missed\*\*) \|", sec)
+                  r"ratio ([\d.]+)\) \| < 3 s after the page was opened: (met|\*\*missed\*\*); "
+                  r"from `torquelab serve`: (met|\*\*missed\*\*) \|", sec)
     assert m, "no first-useful-frame row"
     new, from_page, old, ratio = (float(x) for x in m.groups()[:4])
     assert from_page < new and ratio == pytest.approx(new / old, abs=0.006)
-    assert (m.group(5) == "met") == (new < 3.0)
+    # the goal after the page was opened (navigation start), and from the server's start as well
+    assert (m.group(5) == "met") == (from_page < 3.0) and (m.group(6) == "met") == (new < 3.0)
+    before = re.search(r"\| the same two against revision `[0-9a-f]+` [^|]*\| first useful frame ([\d.]+) s → ([\d.]+) s "
+                       r"\(ratio ([\d.]+); after the page was opened ([\d.]+) s → ([\d.]+) s\)", sec)
+    if before is not None:  # (benchmarks/dashboard.py --before REF)
+        b0, b1, br, p0, p1 = (float(x) for x in before.groups())
+        assert b1 == new and p1 == from_page and br == pytest.approx(b1 / b0, abs=0.006) and p0 < b0
     p = re.search(r"\| → every plot drawn with its playback cursor \| ([\d.]+) s \(([\d.]+) s after the page was opened; "
                   r"old ([\d.]+) s, ratio ([\d.]+)\)", sec)
     assert p and float(p.group(1)) >= new and float(p.group(4)) == pytest.approx(float(p.group(1)) / float(p.group(3)),

@@ -69,7 +69,9 @@ profile; ``benchmarks/dashboard.py`` gives the figures), the first screen cost t
   first useful frame (medians; every plot drawn 4.71 -> 4.03 s); all of it, in
   ``benchmarks/dashboard.py --before 7ee97fa`` (6 each, 2026-12-25 01:01, a slower moment of the
   machine: viser's bare page 1.70 s against 1.44 s in the run before): 3.79 -> 3.69 s, every plot
-  5.50 -> 6.26 s; again at 01:13 (bare page 1.53 s): 3.87 -> 3.41 s, every plot 5.48 -> 5.82 s.
+  5.50 -> 6.26 s; again at 01:13 (bare page 1.53 s): 3.87 -> 3.41 s, every plot 5.48 -> 5.82 s;
+  at 02:26 (bare page 1.19 s): 3.28 -> 3.18 s, from the page opened 2.81 -> 2.57 s (the goal's
+  origin: docs/dashboard.md), every plot 4.96 -> 5.16 s.
   A gain of a few tenths, near the noise of one run of 6. The worker's deferral alone was within the noise
   (three interleaved runs of 8: 3.72 -> 3.62, 3.51 -> 3.55, 3.36 -> 3.12 s).
 
