@@ -141,6 +141,55 @@ def test_a_track_preview_looks_at_the_tracks_centre():
         dash.stop()
 
 
+def test_a_follow_camera_reset_to_viasers_initial_camera_goes_back_behind_the_car():
+    """viser's client can reset its camera to the server's initial pose after the session's first
+    follow-camera move (its initial-camera setter running late in a cold start: the camera then
+    overlooked the track while the Camera box said "follow"). A browser that reports the initial
+    pose in a follow camera gets the follow pose again; one that reports any other pose (an orbit
+    while paused) keeps it."""
+    from viser import _messages
+    from websockets.sync.client import connect
+
+    from app.dashboard import Dashboard
+
+    dash = Dashboard(port=free_port(), cache_dir=None, verbose=False)  # the bundled hairpin runs
+
+    def report(position, look_at):
+        return _messages.ViewerCameraMessage(wxyz=(1.0, 0.0, 0.0, 0.0), position=tuple(position), fov=1.0, near=0.1,
+                                             far=1000.0, image_height=600, image_width=800, look_at=tuple(look_at),
+                                             up_direction=(0.0, 0.0, 1.0))
+
+    def follow_pose_sent(ws, within_s):
+        end = time.monotonic() + within_s
+        while time.monotonic() < end:
+            pos = _last(_received(ws, 0.1), "SetCameraPositionMessage", "position")
+            if pos is not None:
+                return pos
+        return None
+
+    try:
+        init = dash.server.initial_camera
+        url = f"ws://127.0.0.1:{dash.port}"
+        with connect(url, origin=f"http://127.0.0.1:{dash.port}", subprotocols=[f"viser-v{viser.__version__}"],
+                     open_timeout=10, max_size=None) as ws:
+            _send(ws, report((300.0, -200.0, 90.0), (0.0, 0.0, 0.0)))
+            first = follow_pose_sent(ws, 60)
+            assert first is not None, "the session put the follow camera behind the car"
+            sess = next(iter(dash.sessions.values()))
+            assert sess.camera_mode == "follow"
+            _send(ws, report(first, (0.0, 0.0, 0.0)))  # the browser followed
+            assert follow_pose_sent(ws, 1.0) is None
+            # the browser resets to the initial camera: the follow pose is sent again
+            _send(ws, report(init.position, init.look_at))
+            again = follow_pose_sent(ws, 5.0)
+            assert again == pytest.approx(first)
+            # an orbit while paused (any other pose) is left alone
+            _send(ws, report((again[0] + 5.0, again[1] - 3.0, again[2] + 2.0), (0.0, 0.0, 0.0)))
+            assert follow_pose_sent(ws, 1.0) is None
+    finally:
+        dash.stop()
+
+
 def test_the_orientation_is_viasers_on_every_branch():
     """``_look_at_wxyz`` against viser's ``CameraHandle._update_wxyz`` over random poses (all four
     branches of the matrix conversion); viser's degenerate cases are left to viser (None)."""

@@ -293,13 +293,30 @@ class Session:
         self.dirty = True
 
     def _on_browser_camera(self, camera) -> None:
-        """The browser moved its camera (an orbit in the free camera): keep the torque-share
-        label's text running away from the car (RunScene.face_label)."""
+        """The browser moved its camera: in the free camera (an orbit), keep the torque-share
+        label's text running away from the car (RunScene.face_label); in a follow camera, put it
+        back behind the car if the browser reset it to viser's initial camera (:meth:`_at_initial_camera`)."""
         if self.camera_mode != "free":
-            return  # the follow cameras are ours: render() faces the label with each frame
+            # the follow cameras are ours: render() faces the label with each frame
+            if self._at_initial_camera(camera):
+                with self.lock:
+                    self._cam_applied = False  # tick() (or the next frame) moves it behind the car again
+            return
         with self.lock:
             if self.run is not None:
                 self.scene.face_label(self.run.data.frame(self.t), camera.position, camera.look_at)
+
+    def _at_initial_camera(self, camera) -> bool:
+        """Whether the browser reports the server's initial camera pose (``Dashboard._layout``).
+
+        viser's client resets its camera to that pose when its initial-camera setter runs, which
+        in a cold start can be after the session's first follow-camera move: in about one cold
+        start in three the browser reported the follow pose and, 0.4-0.5 s later, the initial one,
+        and the camera stayed there, overlooking the track with the Camera box saying "follow"
+        (2026-12-25, six cold starts, headless Chromium). Its "reset view" lands there too."""
+        init = self.dash.server.initial_camera
+        return bool(np.allclose(camera.position, init.position, atol=1e-3)
+                    and np.allclose(camera.look_at, init.look_at, atol=1e-3))
 
     def _on_xaxis(self, event) -> None:
         x = X_AXIS_CHOICES.get(self.w_xaxis.value, "s")
