@@ -4,6 +4,8 @@ Two websocket clients of a real viser server on 127.0.0.1 report the same camera
 moved with viser's ``position`` and ``look_at`` setters, the other with ``move_camera``. The
 server-side state and the last position and look-at point each browser receives must agree; a
 non-finite point or a look-at point on the camera is refused and leaves the camera as it was.
+With a fake browser on a dashboard's websocket: the follow camera after viser's client reset its
+view, and the time box and readout after a pause.
 """
 from __future__ import annotations
 
@@ -186,6 +188,41 @@ def test_a_follow_camera_reset_to_viasers_initial_camera_goes_back_behind_the_ca
             # an orbit while paused (any other pose) is left alone
             _send(ws, report((again[0] + 5.0, again[1] - 3.0, again[2] + 2.0), (0.0, 0.0, 0.0)))
             assert follow_pose_sent(ws, 1.0) is None
+    finally:
+        dash.stop()
+
+
+def test_pause_leaves_the_time_box_and_the_readout_at_the_time_shown():
+    """While playing, the time box and the readout follow the car every 0.1 and 0.12 s; paused, both
+    say the time the car and the plots' cursor stopped at (they had stayed up to 0.1 s behind:
+    3.97 s in the box, t 4.03 s in the readout, in a screenshot of 2026-12-25)."""
+    from viser import _messages
+    from websockets.sync.client import connect
+
+    from app.dashboard import Dashboard
+
+    dash = Dashboard(port=free_port(), cache_dir=None, verbose=False)  # the bundled hairpin runs
+    report = _messages.ViewerCameraMessage(wxyz=(1.0, 0.0, 0.0, 0.0), position=(300.0, -200.0, 90.0), fov=1.0,
+                                           near=0.1, far=1000.0, image_height=600, image_width=800,
+                                           look_at=(0.0, 0.0, 0.0), up_direction=(0.0, 0.0, 1.0))
+    try:
+        url = f"ws://127.0.0.1:{dash.port}"
+        with connect(url, origin=f"http://127.0.0.1:{dash.port}", subprotocols=[f"viser-v{viser.__version__}"],
+                     open_timeout=10, max_size=None) as ws:
+            _send(ws, report)
+            end = time.monotonic() + 60
+            while time.monotonic() < end and not (dash.sessions and next(iter(dash.sessions.values())).run):
+                _received(ws, 0.05)
+            sess = next(iter(dash.sessions.values()))
+            for play_s in (0.37, 0.61, 0.93):
+                sess.toggle_play()
+                _received(ws, play_s)
+                sess.toggle_play()
+                assert not sess.playing and 0 < sess.t < sess.run.data.t1
+                assert sess.w_time.value == pytest.approx(round(sess.t, 2), abs=1e-9)
+                assert f"t {sess.t:.2f} s" in sess.w_readout.content
+                _received(ws, 0.2)
+                assert sess.w_time.value == pytest.approx(round(sess.t, 2), abs=1e-9)  # and stay there
     finally:
         dash.stop()
 

@@ -339,6 +339,11 @@ class Session:
             self._last_tick = time.perf_counter()
             self.w_play.label = "Pause" if self.playing else "Play"
             self.w_play.icon = "player-pause" if self.playing else "player-play"
+            if not self.playing:
+                # paused: the time box and the readout (updated every 0.1 and 0.12 s while playing)
+                # show the time the car and the plots' cursor stopped at
+                self.w_time.value = round(self.t, 2)
+                self.render(force_readout=True)
 
     # track preview -------------------------------------------------------------------
     def preview_track(self, track) -> None:
