@@ -355,8 +355,8 @@ class Session:
             same = self.run is not None and self.run.track_key == track_key(track)
             self.scene.set_run_visible(same)
             if not same:
-                c = np.array([float(np.mean(track.x_m)), float(np.mean(track.y_m)), 0.0])
-                span = float(max(np.ptp(track.x_m), np.ptp(track.y_m), 20.0))
+                cam = self.client.camera._state
+                pos, c = preview_camera(track.x_m, track.y_m, cam.fov, cam.image_width, cam.image_height)
                 if self.camera_mode != "free":
                     self._camera_before_preview = self.camera_mode
                 self.w_camera.value = "free"
@@ -364,7 +364,7 @@ class Session:
                 # (viser's position setter moves the look-at point along: set both at once, or the
                 # preview looks past the track's centre)
                 with contextlib.suppress(ValueError):  # a browser that has not reported its camera yet
-                    move_camera(self.client.camera, c + np.array([-0.3 * span, -0.6 * span, 0.8 * span]), c)
+                    move_camera(self.client.camera, pos, c)
 
     # jobs ----------------------------------------------------------------------------
     def on_job(self, job: Job, run: Run | None) -> None:
@@ -543,6 +543,31 @@ class Session:
         move_camera(cam, pos, look)
         self.scene.face_label(fs, pos, look)
         self._cam_applied = True
+
+
+PREVIEW_VIEW = np.array([-0.3, -0.6, 0.8]) / np.linalg.norm([-0.3, -0.6, 0.8])
+"""Direction from a previewed track's centre to the camera (from the south-west, 53 degrees up)."""
+PREVIEW_MARGIN = 1.08
+"""How much room the preview leaves around the track (its bounding circle's radius times this)."""
+
+
+def preview_camera(x_m, y_m, fov_rad: float, width_px: int, height_px: int) -> tuple[np.ndarray, np.ndarray]:
+    """Camera position and look-at point that show a whole track from above: the look-at point at
+    the centre of its bounding box, the camera along :data:`PREVIEW_VIEW` at the distance where the
+    box's circumscribed circle (at least 10 m across, :data:`PREVIEW_MARGIN` of room) fits the
+    narrower of the view's vertical angle ``fov_rad`` and its horizontal angle (from the canvas'
+    ``width_px`` x ``height_px``; the dashboard's canvas between its panels is taller than wide).
+    An unknown fov or canvas (0: the browser has not reported them) counts as viser's 75 degrees
+    and a square canvas."""
+    x, y = np.asarray(x_m, float), np.asarray(y_m, float)
+    lo, hi = np.array([x.min(), y.min()]), np.array([x.max(), y.max()])
+    c = np.array([*(0.5 * (lo + hi)), 0.0])
+    radius = max(0.5 * float(np.hypot(*(hi - lo))), 10.0) * PREVIEW_MARGIN
+    fov_v = float(fov_rad) if fov_rad and np.isfinite(fov_rad) and 0 < fov_rad < np.pi else np.radians(75.0)
+    aspect = float(width_px) / float(height_px) if width_px and height_px else 1.0
+    fov_h = 2.0 * math.atan(math.tan(fov_v / 2.0) * aspect)
+    dist = radius / math.sin(min(fov_v, fov_h) / 2.0)
+    return c + dist * PREVIEW_VIEW, c
 
 
 def _set_plotly_json(handle, json_str: str) -> None:
