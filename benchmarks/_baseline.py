@@ -34,7 +34,7 @@ def resolve(ref: str) -> str:
     """The full commit hash of ``ref`` (a clear error if this checkout does not have it)."""
     r = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--verify", f"{ref}^{{commit}}"], capture_output=True, text=True)
     if r.returncode != 0:
-        raise SystemExit(f"baseline revision {ref!r} not found in {ROOT} (a shallow clone? pass --baseline REF)")
+        raise SystemExit(f"baseline revision {ref!r} not found in {ROOT} (a shallow clone? pass another revision)")
     return r.stdout.strip()
 
 

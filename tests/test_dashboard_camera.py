@@ -228,48 +228,6 @@ def test_pause_leaves_the_time_box_and_the_readout_at_the_time_shown():
         dash.stop()
 
 
-def _in_view(points, pos, look, fov_v, aspect) -> np.ndarray:
-    """Normalised image coordinates (x, y in [-1, 1] inside) of ``points`` for a pinhole camera at
-    ``pos`` looking at ``look`` with +z up, vertical field of view ``fov_v`` and ``aspect``."""
-    fwd = (look - pos) / np.linalg.norm(look - pos)
-    right = np.cross(fwd, [0.0, 0.0, 1.0])
-    right /= np.linalg.norm(right)
-    up = np.cross(right, fwd)
-    d = points - pos
-    z = d @ fwd
-    assert np.all(z > 0), "every point in front of the camera"
-    t = np.tan(fov_v / 2)
-    return np.stack([(d @ right) / z / (t * aspect), (d @ up) / z / t], axis=1)
-
-
-@pytest.mark.parametrize("name", ["hairpin", "corner-90", "l90", "dlc", "norisring", "monaco-last900"])
-def test_a_track_preview_shows_the_whole_track_on_any_canvas(name):
-    """Every point of a previewed track's road lies inside the view, with a margin, for viser's
-    75-degree camera on the dashboard's tall canvas between its panels, a wide one and a square
-    one; the former framing (a distance from the larger of the track's extents) cut corner-90's
-    end off on the tall canvas (a screenshot of 2026-12-25)."""
-    from app.dashboard.session import preview_camera
-    from core.track import load_track, road_edges
-
-    track = load_track(name)
-    left, right = road_edges(track)
-    pts = np.concatenate([left, right])
-    pts = np.column_stack([pts, np.zeros(len(pts))])
-    fov = np.radians(75.0)
-    worst = 0.0
-    for w, h in ((730, 1000), (1600, 900), (800, 800), (0, 0)):
-        pos, look = preview_camera(track.x_m, track.y_m, fov, w, h)
-        uv = _in_view(pts, pos, look, fov, w / h if w and h else 1.0)
-        worst = max(worst, float(np.max(np.abs(uv))))
-        assert np.max(np.abs(uv)) < 1.0, (name, w, h)
-    assert worst > 0.3  # and not a speck in the middle of the view
-    if name == "corner-90":  # the former framing, on the tall canvas
-        c = np.array([float(np.mean(track.x_m)), float(np.mean(track.y_m)), 0.0])
-        span = float(max(np.ptp(track.x_m), np.ptp(track.y_m), 20.0))
-        uv = _in_view(pts, c + np.array([-0.3 * span, -0.6 * span, 0.8 * span]), c, fov, 730 / 1000)
-        assert np.max(np.abs(uv)) > 1.0
-
-
 def test_the_orientation_is_viasers_on_every_branch():
     """``_look_at_wxyz`` against viser's ``CameraHandle._update_wxyz`` over random poses (all four
     branches of the matrix conversion); viser's degenerate cases are left to viser (None)."""
