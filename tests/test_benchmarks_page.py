@@ -117,3 +117,14 @@ def test_bounds_section_headlines():
     m = re.match(r"solved: [0-9.]+ s, ([0-9.]+) kWh", answers["norisring 10 m causal, budget 1.2 kWh"])
     assert m and float(m.group(1)) <= 1.2 + 5e-5
     assert len([ln for ln in sec.splitlines() if ln.startswith("| ") and "---" not in ln]) == 1 + 12  # header + both codes
+
+
+def test_a_baseline_revision_that_is_not_there_is_refused_in_one_line():
+    """``--before REF`` / ``--baseline REF`` of the benchmark scripts: a revision this checkout does
+    not have is one line naming it, before anything is extracted or timed."""
+    base = load_script(ROOT / "benchmarks" / "_baseline.py")
+    with pytest.raises(SystemExit) as exc:
+        base.resolve("no-such-revision-0000")
+    msg = str(exc.value)
+    assert "'no-such-revision-0000' not found" in msg and "\n" not in msg
+    assert base.resolve("HEAD") == base.resolve("HEAD~0") and len(base.resolve("HEAD")) == 40
