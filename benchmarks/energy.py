@@ -8,8 +8,11 @@ a fresh process (cold: the NLP built, the point-mass guess), wall and CPU time o
 * **baseline**: the Norisring at 3 m, motor limits, no energy model, cold (today's lap);
 * **energy, no budget**: the same with the energy model (brake split, battery state): its lap
   energy E_0 is the unconstrained use;
-* **budget 0.9 E_0, cold**: minimum time with a binding budget, from the point-mass guess
-  (the issue's goal: <= 1.5x the baseline's iterations and wall time);
+* **budget 0.9 E_0, cold**: minimum time with a binding budget, from the point-mass guess.
+  The issue's goal (<= 1.5x the iterations and wall time of "the unconstrained lap") is judged
+  against the energy model's lap without a budget: the issue calls that lap's energy "the
+  unconstrained use", and the budget is the only constraint it lacks. The ratio against the
+  lap without the energy model is printed beside it: what the energy model itself costs;
 * **front**: a 10-point optimal-allocation front of the hairpin at 5 m (``pareto_front``: the
   minimum-time run, the least energy within 1.3x its time, 9 budgets), its total wall time.
 
@@ -81,16 +84,18 @@ def _median(results: list[dict]) -> dict:
 
 def _row(case: str, code: str, run: str, r: dict, base: dict) -> str:
     e = r["energy_kwh"]
-    return (f"| {case} | {code} | {run} | {r['wall_s']:.1f} | {r['wall_s'] / base['wall_s']:.2f} | {r['cpu_s']:.1f} | "
+    return (f"| {case} | {code} | {run} | {r['wall_s']:.2f} | {r['wall_s'] / base['wall_s']:.2f} | {r['cpu_s']:.2f} | "
             f"{r['cpu_s'] / base['cpu_s']:.2f} | {r['iterations']} | {r['iterations'] / max(base['iterations'], 1):.2f} | "
             f"{r['wall_s'] / max(r['iterations'], 1):.3f} | {r['time_s']:.4f} | {'' if e is None else f'{e:.4f}'} | "
             f"{r['jac_nnz']} / {r['hess_nnz']} | {r['status']} |")
 
 
-def _goal(r: dict, base: dict) -> str:
+def _goal(r: dict, base: dict, judge: bool = True) -> str:
+    """Wall, CPU and iteration ratios of ``r`` to ``base``; with ``judge`` the goal's verdicts (<= 1.5x)."""
     rw, rc, ri = (r[k] / max(base[k], 1e-9) for k in ("wall_s", "cpu_s", "iterations"))
-    return (f"wall x{rw:.2f} ({'met' if rw <= 1.5 else 'NOT met'}), CPU x{rc:.2f}, iterations x{ri:.2f} "
-            f"({'met' if ri <= 1.5 else 'NOT met'})")
+    def verdict(x):
+        return (" (met)" if x <= 1.5 else " (NOT met)") if judge else ""
+    return f"wall x{rw:.2f}{verdict(rw)}, CPU x{rc:.2f}, iterations x{ri:.2f}{verdict(ri)}"
 
 
 def main() -> int:
@@ -136,14 +141,14 @@ def main() -> int:
                  f"{front.solved[-1].energy_kwh:.4f}-{front.points[0].energy_kwh:.4f} | | |")
     table = "\n".join(lines)
     bud, acct = runs["this", "budget"], runs["this", "energy"]
-    summary = f"Binding budget against the baseline lap: {_goal(bud, base)} (goal <= 1.5x)"
+    # the goal: against the unconstrained lap, the same NLP without the budget (the issue's "unconstrained
+    # use" is that lap's energy); beside it, against the lap without the energy model (the model's own cost)
+    summary = (f"Binding budget against the unconstrained lap (the energy model without a budget, whose energy is the "
+               f"unconstrained use; goal <= 1.5x): {_goal(bud, acct)}. The same run against the lap without the energy "
+               f"model (what the energy model costs, not the goal): {_goal(bud, base, judge=False)}")
     if old:
-        summary += (f"; with the code of {old[1]} in the same run: {_goal(runs['before', 'budget'], base)}; no budget: "
-                    f"{_goal(acct, base)} against {_goal(runs['before', 'energy'], base)} before")
-    # the other reading of the issue's "against the unconstrained lap": the lap whose energy is the
-    # unconstrained use (the same NLP without the budget), rather than the lap without the energy model
-    summary += (f". The same budget run against the lap of the energy model without a budget (the lap whose energy "
-                f"is the unconstrained use): {_goal(bud, acct)}")
+        summary += (f"; with the code of {old[1]} in the same run: {_goal(runs['before', 'budget'], runs['before', 'energy'])} "
+                    f"against its own unconstrained lap")
     print(table)
     print(summary + f"; load {load0:.1f} -> {load1:.1f}")
     if args.write:

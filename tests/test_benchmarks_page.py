@@ -128,3 +128,31 @@ def test_a_baseline_revision_that_is_not_there_is_refused_in_one_line():
     msg = str(exc.value)
     assert "'no-such-revision-0000' not found" in msg and "\n" not in msg
     assert base.resolve("HEAD") == base.resolve("HEAD~0") and len(base.resolve("HEAD")) == 40
+
+
+def test_energy_section_headlines():
+    """benchmarks/energy.py: the binding-budget lap used at most its budget (0.9 of the unconstrained
+    use) and was no faster than the unconstrained lap; the summary's ratios and verdicts are those of
+    the table's rows, the goal judged against the unconstrained lap (the energy model without a budget)."""
+    sec = _sections()["energy"]
+    rows = {r[2].strip(): r for r in (ln.split("|")[1:-1] for ln in sec.splitlines())
+            if len(r) > 3 and r[0].strip() == "norisring-3" and r[1].strip() in ("this", "this checkout")}
+    base, free = rows["baseline (no energy model)"], rows["energy model, no budget"]
+    (label, bud), = [(k, v) for k, v in rows.items() if k.startswith("budget 0.9 E_0")]
+    col = {"wall": 3, "cpu": 5, "it": 7, "lap": 10, "energy": 11, "status": 13}
+    assert all(r[col["status"]].strip() == "solved" for r in (base, free, bud))
+    budget = float(re.search(r"= ([0-9.]+) kWh", label).group(1))
+    assert budget == pytest.approx(0.9 * float(free[col["energy"]]), abs=1e-4)
+    assert float(bud[col["energy"]]) <= budget + 1e-4
+    assert float(bud[col["lap"]]) >= float(free[col["lap"]])  # a tighter budget never gives a shorter lap
+    m = re.search(r"Binding budget against the unconstrained lap .*?: wall x(\d+\.\d+) \((met|NOT met)\), "
+                  r"CPU x(\d+\.\d+), iterations x(\d+\.\d+) \((met|NOT met)\)\. The same run against the lap without "
+                  r"the energy model \(what the energy model costs, not the goal\): wall x(\d+\.\d+), CPU x(\d+\.\d+), "
+                  r"iterations x(\d+\.\d+)", sec)
+    assert m, "no goal line in the energy section"
+    for (wall, cpu, its), ref in (((m[1], m[3], m[4]), free), ((m[6], m[7], m[8]), base)):
+        for fig, k in ((wall, "wall"), (cpu, "cpu"), (its, "it")):
+            assert float(fig) == pytest.approx(float(bud[col[k]]) / float(ref[col[k]]), rel=0.01, abs=0.006), (k, fig)
+    assert m[2] == ("met" if float(m[1]) <= 1.5 else "NOT met") and m[5] == ("met" if float(m[4]) <= 1.5 else "NOT met")
+    front = [ln for ln in sec.splitlines() if ln.startswith("| hairpin-5 ")]
+    assert len(front) == 1 and "(10/10 solved, monotone: True)" in front[0]
