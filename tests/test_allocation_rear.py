@@ -110,6 +110,29 @@ def test_solve_slip_and_reach_against_a_dense_scan(params):
         assert tt == pytest.approx(r[3], abs=1e-6) and m > 0.1
 
 
+def test_tangent_reach_stops_short_of_the_peaks_and_trust_runs_along_the_tangent(params):
+    """The reach the allocators are given is the curve's force at PEAK_FRACTION of each peak's slip
+    (within 1 % of the peak, on the rising branch where the inversion's slip follows the force), and
+    the trust region bounds the step along the tangent: |delta h| <= TRUST_H cos(theta), floored."""
+    t0, ta = ca.SX.sym("t0", 2), ca.SX.sym("ta", 2)
+    tg = rear.tangent(t0, ta, params)
+    f = ca.Function("tg", [t0, ta], [tg["h_lo"], tg["h_hi"], tg["trust"], tg["dh"], tg["dg"], tg["t0"]])
+    lo, hi, t_lo, t_hi = rear.reach(ta[0], params)
+    peaks = ca.Function("pk", [ta], [lo, hi, t_lo, t_hi])
+    for a_deg in (0.0, 2.0, -5.0, 10.0):
+        tan_a = np.tan(np.radians(a_deg))
+        p_lo, p_hi, pt_lo, pt_hi = (float(v) for v in peaks([tan_a, tan_a]))
+        for t_start in (0.0, 0.5 * pt_hi, 2.0 * pt_hi, 2.0 * pt_lo):
+            h_lo, h_hi, trust, dh, dg, t_lin = (np.array(v).ravel() for v in f([t_start, 0.0], [tan_a, tan_a]))
+            assert p_hi * 0.99 <= h_hi[0] < p_hi and p_lo < h_lo[0] <= p_lo * 0.99
+            cos = abs(dh[0]) / np.hypot(dh[0], dg[0])
+            assert trust[0] == pytest.approx(rear.TRUST_H * max(rear.TRUST_COS_MIN, cos), rel=1e-9)
+            assert rear.PEAK_FRACTION * pt_lo - 1e-12 <= t_lin[0] <= rear.PEAK_FRACTION * pt_hi + 1e-12
+    # near the traction peak the tangent turns towards F_y: the step in F_x is narrower than TRUST_H
+    *_, trust, dh, dg, _ = (np.array(v).ravel() for v in f([1.0, 0.0], [np.tan(np.radians(2.0))] * 2))
+    assert trust[0] < 0.8 * rear.TRUST_H
+
+
 @pytest.mark.parametrize("name, options, needle", [
     ("qp12", {"backend": "osqp"}, "needs the daqp backend"),
     ("pinv-qp", {"backend": "osqp"}, "needs the daqp backend"),

@@ -7,6 +7,7 @@ same optimum, the same headline margin for QP(12) and for the causal rule, and t
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 from helpers import load_script
 
@@ -98,34 +99,36 @@ def test_hairpin_headline_reproduces(data):
 
 
 @pytest.mark.slow
-def test_rich_norisring_fails_by_its_steering_lag(tmp_path):
+def test_rich_norisring_needs_the_tyre_curve_side_slip_reference(monkeypatch):
     """The page's explanation of the rich plant's Norisring result: with QP(12) at F = 0.90 the rich plant
-    leaves the road at the hairpin with the runs' own 4WIM+2WS car (the table's run, whose outcome the page
-    states) and with four free steers, and the same plant without the steering lag and rate limit completes
-    the lap close to the optimum's line."""
+    completes the lap (the table's run, whose outcome the page states) with the 2WS side-slip reference that
+    puts each rear tyre where it gives F^2 times the optimum's force; with a linear tyre's F^2 alpha_r* in its
+    place it leaves the road at the hairpin (s = 480-520 m), its rear wheels braking while the controller asks
+    for traction (the rear overloaded laterally sheds force by braking)."""
     from core.closedloop import follow_scenario, simulate
+    from core.control import follow as follow_mod
 
     bridge = _bridge()
-    kw = bridge.CASES["norisring"][1]
-    opt = bridge.optimum(kw)
-    rich = (ROOT / "assets" / "plants" / "rich.toml").read_text()
-    fast = rich.replace("steer_time_constant_s = 0.030", "steer_time_constant_s = 0.001").replace(
-        "steer_rate_radps = 1.0", "steer_rate_radps = 20.0")
-    assert fast != rich
-    (tmp_path / "rich-fast-steer.toml").write_text(fast)
-    out = {}
-    for name, plant, pt in (("rich", "rich", "4wim-4ws"), ("fast", str(tmp_path / "rich-fast-steer.toml"), None),
-                            ("rich-2ws", "rich", None)):
-        t = simulate(follow_scenario(opt, 0.90, allocator="qp12", follow="norisring-optimal", plant=plant,
-                                     **({"powertrain": pt} if pt else {})), run=opt)
-        out[name] = t.stats.extra
-    assert out["rich"]["outcome"] != "completed"
-    assert out["rich-2ws"]["outcome"] != "completed"
-    assert out["fast"]["outcome"] == "completed"
-    assert out["fast"]["follow"]["max_path_error_m"] < 1.0
+    opt = bridge.optimum(bridge.CASES["norisring"][1])
+
+    def run():
+        return simulate(follow_scenario(opt, 0.90, allocator="qp12", follow="norisring-optimal", plant="rich",
+                                        **_pt(bridge)), run=opt)
+
+    tyre_rule = run()
+    monkeypatch.setattr(follow_mod, "rear_slip_angle_at_scale", lambda kappa, alpha, F, b, c: F * F * alpha)
+    linear = run()
+    assert tyre_rule.stats.extra["outcome"] == "completed", tyre_rule.stats.message
+    assert tyre_rule.stats.extra["follow"]["max_path_error_m"] < 1.0
+    assert linear.stats.extra["outcome"] == "left_road", linear.stats.message
+    end = float(linear["s_m"][-1])
+    assert 480.0 < end < 520.0
+    late = (linear["s_m"] > end - 15.0)
+    assert np.median(linear["fx_demand_n"][late]) > 3000.0            # the controller asks for traction
+    assert np.all(np.median(linear["slip"][late][:, 2:], axis=0) < -0.05)   # the rear wheels brake
     data = json.loads(DATA.read_text())
     if bridge.POWERTRAIN is None:     # the table's own run is the 2WS one
-        assert data["results"]["norisring"][bridge.RICH]["runs"]["qp12@0.90"]["outcome"] == out["rich-2ws"]["outcome"]
+        assert data["results"]["norisring"][bridge.RICH]["runs"]["qp12@0.90"]["outcome"] == "completed"
 
 
 @pytest.mark.parametrize("argv, msg", [

@@ -3,8 +3,9 @@
 Physics checked against physics: the closed loop that follows a ``4wim-2ws`` run commands a rear
 steer of exactly 0 at every step; the rear lateral force the allocator assumes is the tyre
 model's (core.tyre.forces) at the slip the inversion commands and the slip angle the plant
-realises at that instant, within a stated tolerance; the 2WS side-slip reference keeps the rear
-slip angle at F^2 times the optimum's; a ``4wim-4ws`` choice keeps four free steers; a powertrain
+realises at that instant, within a stated tolerance; the 2WS side-slip reference puts each rear
+tyre where it gives F^2 times the optimum's force (F^2 times its slip angle in the linear range, on the
+rising branch of the curve past the peak); a ``4wim-4ws`` choice keeps four free steers; a powertrain
 the allocators cannot drive is a one-line error. The hairpin and Norisring laps at F = 0.9 with
 QP(12) (the issue's 12 % test) are in tests/test_follow.py, now driven with the rear steer at zero.
 """
@@ -18,7 +19,7 @@ import pytest
 
 from core import tyre
 from core.closedloop import ClosedLoopError, ClosedLoopScenario, follow_scenario, simulate
-from core.control.follow import FollowError, build_reference, load_run, scenario_defaults
+from core.control.follow import FollowError, build_reference, load_run, rear_slip_angle_at_scale, scenario_defaults
 from core.params import load_vehicle
 from core.track import load_track
 
@@ -74,20 +75,62 @@ def test_a_4ws_choice_keeps_four_free_steers(run):
     assert scenario_defaults(four)["powertrain"] == "4wim-4ws"
 
 
-def test_2ws_side_slip_reference_keeps_the_rear_slip_angle_at_f_squared(run):
+def _force(kappa, alpha, p):
+    """|F| / (mu F_z) and the force's direction of the controller's tyre at (kappa, alpha)."""
+    fl, fc = tyre.forces(kappa, alpha, 1.0, 1.0, p.tyre_b, p.tyre_c)
+    fl, fc = np.asarray(fl, float).ravel(), np.asarray(fc, float).ravel()
+    return np.hypot(fl, fc), np.arctan2(fc, fl)
+
+
+@pytest.mark.parametrize("F", [0.5, 0.8, 0.9, 0.98, 1.1])
+def test_rear_slip_angle_at_scale_gives_f_squared_times_the_force(F):
+    """At the returned slip angle (and the slip ratio along the same theoretical slip direction) the
+    tyre model gives F^2 times the force, in the same direction, on the rising branch of its curve
+    (a force above the peak: the peak)."""
+    p = load_vehicle("mintime2014")
+    kappa = np.array([0.0, 0.0, 0.0, -0.17, 0.12, 0.005, 0.0])
+    alpha = np.radians([0.5, -4.0, 9.0, 8.0, 11.0, 14.7, 25.0])   # linear range .. past the peak (12.2 deg)
+    a_new = rear_slip_angle_at_scale(kappa, alpha, F, p.tyre_b, p.tyre_c)
+    assert np.all(np.sign(a_new) == np.sign(alpha))
+    # the theoretical slip vector sigma = (kappa, tan alpha) / (1 + kappa) (eq 7) scaled by r: sigma_L' = r sigma_L,
+    # tan(alpha') = r sigma_C / (1 - r sigma_L), so r = tan(alpha') / (sigma_C + sigma_L tan(alpha')), kappa' from sigma_L'
+    s_l, s_c = kappa / (1 + kappa), np.tan(alpha) / (1 + kappa)
+    r = np.tan(a_new) / (s_c + s_l * np.tan(a_new))
+    k_new = r * s_l / (1 - r * s_l)
+    f0, d0 = _force(kappa, alpha, p)
+    f1, d1 = _force(k_new, a_new, p)
+    peak_sigma = np.tan(np.pi / (2 * p.tyre_c)) / p.tyre_b
+    assert np.allclose(f1, np.minimum(F * F * f0, 1.0), rtol=1e-6, atol=1e-9)
+    assert np.allclose(d1, d0, atol=1e-6)
+    assert np.all(r * np.hypot(s_l, s_c) <= peak_sigma * (1 + 1e-9))  # the rising branch
+    lin = np.abs(alpha) < np.radians(1)                               # linear range: F^2 alpha
+    assert np.allclose(a_new[lin], F * F * alpha[lin], rtol=0.02)
+
+
+def test_2ws_side_slip_reference_gives_the_rear_f_squared_times_the_force(run):
     road = load_track("hairpin")
     F = 0.8
     free = build_reference(run, road, F)
     zero = build_reference(run, road, F, rear_steer_zero=True)
     S = run.samples
-    alpha_r = np.mean(S["slip_angle_rad"][:, 2:4], axis=1)[: zero.beta_rad.size]
+    p = load_vehicle(run.scenario["vehicle"])
+    alpha = S["slip_angle_rad"][:, 2:4]
+    alpha_f = rear_slip_angle_at_scale(S["slip"][:, 2:4], alpha, F, p.tyre_b, p.tyre_c)
+    n = zero.beta_rad.size
     assert np.allclose(free.beta_rad, np.arctan2(S["vy_mps"], S["vx_mps"])[: free.beta_rad.size])
-    # beta_r = beta* + (1 - F^2) alpha_r*: the rear slip angle l_r r / v - beta_r becomes F^2 alpha_r*
-    assert np.allclose(zero.beta_rad - free.beta_rad, (1 - F * F) * alpha_r)
-    assert np.max(np.abs(alpha_r)) > np.radians(2)
+    # beta_r = beta* + alpha_r* - alpha_r(F): the rear slip angle l_r r / v - beta_r becomes alpha_r(F)
+    assert np.allclose(zero.beta_rad - free.beta_rad, (np.mean(alpha, axis=1) - np.mean(alpha_f, axis=1))[:n])
+    assert np.max(np.abs(alpha)) > np.radians(2)
+    # near the limit (the hairpin run is there almost everywhere) less than a linear tyre's F^2 alpha_r*
+    # (the linear range: test_rear_slip_angle_at_scale_gives_f_squared_times_the_force)
+    big = np.max(np.abs(alpha), axis=1) > np.radians(6)
+    assert big.any() and np.all(np.abs(alpha_f[big]) < F * F * np.abs(alpha[big]))
     assert zero.initial_state["vy"] == pytest.approx(zero.initial_state["vx"] * np.tan(zero.beta_rad[0]))
     one = build_reference(run, road, 1.0, rear_steer_zero=True)
     assert np.array_equal(one.beta_rad, build_reference(run, road, 1.0).beta_rad)
+    # the controller's tyre is the one passed (the run's vehicle's by default)
+    soft = build_reference(run, road, F, rear_steer_zero=True, tyre_bc=(p.tyre_b * 0.7, p.tyre_c))
+    assert not np.allclose(soft.beta_rad, zero.beta_rad)
 
 
 def test_a_powertrain_the_allocators_cannot_drive_is_refused(run):

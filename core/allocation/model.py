@@ -385,7 +385,7 @@ class AllocationModel:
         """The rear forces within the curve's reach and the trust region: ``a x <= b`` (8 x 8, 8), scaled.
 
         Per rear wheel i: x_x,i - h_hi,i mu (f_z,bar,i / s + G_i x) <= 0 and h_lo,i mu (...) - x_x,i <= 0
-        (:func:`.rear.reach`), and +-(x_x,i - h0,i mu (...)) <= TRUST_H mu (...) (:data:`.rear.TRUST_H`);
+        (:func:`.rear.reach`), and +-(x_x,i - h0,i mu (...)) <= trust_i mu (...) (:data:`.rear.TRUST_H` along the tangent);
         the loads by eq (40d).
         """
         sym = self.sym
@@ -398,10 +398,10 @@ class AllocationModel:
                 e[2 * i] = sgn
                 rows.append(e - sgn * bound * mg)
                 rhs.append(sgn * bound * mfz)
-            for sgn in (1.0, -1.0):        # sgn (x_x,i - h0 mu F_z,i / s) <= TRUST_H mu F_z,i / s
+            for sgn in (1.0, -1.0):        # sgn (x_x,i - h0 mu F_z,i / s) <= trust mu F_z,i / s
                 e = ca.SX.zeros(1, 8)
                 e[2 * i] = sgn
-                coef = sgn * r["h0"][j] + rear.TRUST_H
+                coef = sgn * r["h0"][j] + r["trust"][j]
                 rows.append(e - coef * mg)
                 rhs.append(coef * mfz)
         return ca.vertcat(*rows), ca.vertcat(*rhs)

@@ -32,7 +32,6 @@ import casadi as ca
 import numpy as np
 
 from .. import causal, vehicle
-from . import rear
 from .base import Allocator, SolveOutput
 
 
@@ -109,8 +108,8 @@ class CausalAllocator(Allocator):
             fxl, fyl = fx_req * k, fy_req * k
             if rear_fixed:                   # rear: F_x within the curve's reach and trust region, F_y on the curve
                 cr = cap[2:]
-                hi = ca.fmin(rr["h_hi"], rr["h0"] + rear.TRUST_H) * cr
-                lo = ca.fmax(rr["h_lo"], rr["h0"] - rear.TRUST_H) * cr
+                hi = ca.fmin(rr["h_hi"], rr["h0"] + rr["trust"]) * cr
+                lo = ca.fmax(rr["h_lo"], rr["h0"] - rr["trust"]) * cr
                 fx_r = ca.fmin(ca.fmax(fx_req[2:], lo), hi)
                 fy_r = rear_fy(fx_r, fz[2:])
                 fxl = ca.vertcat(fxl[:2], fx_r)

@@ -18,9 +18,10 @@ tangent at the current slip angle), as two affine equalities per call:
 
 with (n_x, n_y) the unit normal (-g', h') / |(h', g')| and n_0 = -(n_x h(t_0) + n_y g(t_0)).
 Each rear F_x is also kept within the curve's reach at this slip angle,
-mu F_z h_lo <= F_x,i <= mu F_z h_hi (its braking and traction peaks, :func:`reach`): the tangent
-line runs on beyond the curve's ends, and a force there cannot be produced), and within a trust
-region around the point of linearisation (:data:`TRUST_H`). QP(N) and the SOCP add the equalities as equality rows
+mu F_z h_lo <= F_x,i <= mu F_z h_hi (the forces at :data:`PEAK_FRACTION` of its braking and
+traction peaks' slips, :func:`reach`, within 1 % of the peaks: the tangent line runs on beyond the
+curve's ends, and a force there cannot be produced), and within a trust
+region around the point of linearisation (:data:`TRUST_H`, a length along the tangent). QP(N) and the SOCP add the equalities as equality rows
 and the bounds as eight inequality rows; PINV+QP and the causal rule use the explicit
 form F_y,i = m_i F_x,i + k_i mu F_z,i (m = g'/h', k = g - m h; h' > 0 on the rising part of the
 curve, see :data:`SLOPE_H_MIN`). The inversion (:class:`RearInverter`) then solves only t
@@ -56,8 +57,16 @@ REACH_BISECTIONS = 20
 """Bisection steps of :func:`reach` (a peak's slip to ~1.4e-6; h is flat there, so its value to ~1e-10)."""
 
 TRUST_H = 0.15
-"""Trust region of the linearisation: |F_x,i / (mu F_z,i) - h(t_0)| <= TRUST_H, so the
-linearisation error stays second order in a bounded step (the closed loop calls every 10 ms)."""
+"""Trust region of the linearisation, a length along its tangent in F / (mu F_z): |F_x,i / (mu F_z,i)
+- h(t_0)| <= TRUST_H cos(theta), theta the tangent's angle to the F_x axis (:data:`TRUST_COS_MIN`),
+so the linearisation error stays second order in a bounded step (the closed loop calls every 10 ms)."""
+
+TRUST_COS_MIN = 0.2
+"""Floor of cos(theta) in the trust region (at most five times narrower in F_x than TRUST_H). Near a
+traction or braking peak the tangent turns towards the F_y axis: there a step of TRUST_H in F_x moved
+F_y by several times as much along the tangent, off the curve, which bends fast there. On the hairpin
+at F = 0.9 the rear-left wheel's slip then jumped between two such tangents at every call (kappa
+0.12 <-> 0.29 every 10 ms, the F_y assumed up to 0.23 mu F_z off the curve)."""
 
 PEAK_FRACTION = 0.85
 """The linearisation point t_0 is kept within this fraction of the traction and braking peaks'
@@ -112,26 +121,31 @@ def tangent(t0, tan_a, p: VehicleParams) -> dict:
 
     Returns h0, g0, dh, dg (d/dt), the unit normal nx, ny and n0 of the equality
     nx F_x + ny F_y + n0 mu F_z = 0, and the explicit form's slope m and offset k
-    (F_y = m F_x + k mu F_z), the curve's reach h_lo, h_hi (:func:`reach`) and the point of
-    linearisation t0 (kept off the peaks, :data:`PEAK_FRACTION`).
+    (F_y = m F_x + k mu F_z), the curve's reach h_lo, h_hi (:func:`reach`), the point of
+    linearisation t0 (kept off the peaks, :data:`PEAK_FRACTION`) and the trust region's half-width
+    in h (:data:`TRUST_H`, :data:`TRUST_COS_MIN`).
     """
     ts = ca.SX.sym("t")
     ta = ca.SX.sym("ta")
     h, g = curve(ts, ta, p)
     fn = ca.Function("rear_curve", [ts, ta], [h, g, ca.jacobian(h, ts), ca.jacobian(g, ts)])
-    out: dict = {k: [] for k in ("h0", "g0", "dh", "dg", "nx", "ny", "n0", "m", "k", "h_lo", "h_hi", "t0")}
+    out: dict = {k: [] for k in ("h0", "g0", "dh", "dg", "nx", "ny", "n0", "m", "k", "h_lo", "h_hi", "t0", "trust")}
     for i in range(2):
-        h_lo, h_hi, t_lo, t_hi = reach(tan_a[i], p)
-        out["h_lo"].append(h_lo)
-        out["h_hi"].append(h_hi)
+        _, _, t_lo, t_hi = reach(tan_a[i], p)
+        # the reach asked of the allocators: the curve's force at PEAK_FRACTION of each peak's slip
+        # where the inversion's slip still follows the force (at the peak itself dh/dt = 0: a request a
+        # hair below or above it moved the slip between 0.15 and 0.29 from one call to the next)
+        out["h_lo"].append(fn(PEAK_FRACTION * t_lo, tan_a[i])[0])
+        out["h_hi"].append(fn(PEAK_FRACTION * t_hi, tan_a[i])[0])
         t_lin = ca.fmin(ca.fmax(t0[i], PEAK_FRACTION * t_lo), PEAK_FRACTION * t_hi)
         out["t0"].append(t_lin)
         h0, g0, dh, dg = fn(t_lin, tan_a[i])
         norm = ca.sqrt(dh ** 2 + dg ** 2 + 1e-30)
         nx, ny = -dg / norm, dh / norm
         m = dg / ca.fmax(dh, SLOPE_H_MIN)
+        trust = TRUST_H * ca.fmax(TRUST_COS_MIN, ca.fabs(dh) / norm)     # |delta h| within TRUST_H along the tangent
         for key, val in (("h0", h0), ("g0", g0), ("dh", dh), ("dg", dg), ("nx", nx), ("ny", ny),
-                         ("n0", -(nx * h0 + ny * g0)), ("m", m), ("k", g0 - m * h0)):
+                         ("n0", -(nx * h0 + ny * g0)), ("m", m), ("k", g0 - m * h0), ("trust", trust)):
             out[key].append(val)
     return {k: ca.vertcat(*v) for k, v in out.items()}
 

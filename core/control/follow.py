@@ -20,9 +20,14 @@ follows a path at a speed profile with a side-slip policy. :func:`build_referenc
   side slip and the path (r / v = the curvature, the same at any F), so driving the optimum's
   beta* at F < 1 would keep the rear at the optimum's slip angle and lateral force while the
   lateral acceleration is only F^2 times the optimum's. The reference is therefore
-  beta_r = beta* + (1 - F^2) alpha_r*, i.e. the rear slip angle F^2 alpha_r* (alpha_r* the run's
-  rear slip angle, the mean of its two rear wheels; proportional to the lateral force in the
-  linear range of the tyre, less than that at the limit). A four-steer car needs no such
+  beta_r = beta* + alpha_r* - alpha_r(F), with alpha_r* the run's rear slip angle and alpha_r(F)
+  the slip angle at which each rear tyre gives F^2 times the optimum's force (the mean of the two
+  rear wheels, :func:`rear_slip_angle_at_scale`): the optimum's theoretical slip vector (eq 7)
+  scaled along its own direction until the magic formula (eqs 8-9) gives F^2 times its force, on
+  the curve's rising branch. In the tyre's linear range that is F^2 alpha_r*; at the limit it is
+  much less: the Norisring optimum enters its hairpin with the rear tyres at 14-15 deg, past the
+  peak (12 deg at kappa = 0), where 0.81 of the force (F = 0.9) needs 5 deg, not the 12 deg of
+  F^2 alpha_r*. F = 1 drives the optimum's own beta*. A four-steer car needs no such
   correction (its rear steer sets the rear slip angle);
 * **the start** is the run's state at s = 0 with every speed scaled by F (a flying lap on a
   closed track, the run's entry on an open one), its v_y set by the reference's side slip there.
@@ -248,7 +253,7 @@ def _run_state(run: Trajectory, i: int, scale: float) -> dict:
 
 
 def build_reference(run: Trajectory, road: Track, speed_scale: float = 1.0, where: str = "run",
-                    rear_steer_zero: bool = False) -> RunReference:
+                    rear_steer_zero: bool = False, tyre_bc: tuple[float, float] | None = None) -> RunReference:
     """The reference of a closed loop that drives ``run`` on ``road`` at ``speed_scale`` times its speed.
 
     Parameters
@@ -264,7 +269,10 @@ def build_reference(run: Trajectory, road: Track, speed_scale: float = 1.0, wher
         How to name the run in error messages (its file or name).
     rear_steer_zero : bool
         The car that drives it has its rear steers fixed at zero (``4wim-2ws``): the side slip
-        is corrected for F != 1 (beta* + (1 - F^2) alpha_r*, see the module docstring).
+        is corrected for F != 1 (beta* + alpha_r* - alpha_r(F), see the module docstring).
+    tyre_bc : (float, float), optional
+        The magic formula's B and C for that correction (the controller's tyre); default the
+        run's vehicle's.
 
     Raises
     ------
@@ -313,9 +321,15 @@ def build_reference(run: Trajectory, road: Track, speed_scale: float = 1.0, wher
     t = np.asarray(S["t_s"], float)
     speed = np.asarray(S["speed_mps"], float) * F
     beta = np.arctan2(np.asarray(S["vy_mps"], float), np.asarray(S["vx_mps"], float))
-    if rear_steer_zero and F != 1.0:     # the rear slip angle F^2 alpha_r* (zero rear steer, mintime eq 6)
-        alpha_r = np.mean(np.asarray(S["slip_angle_rad"], float)[:, 2:4], axis=1)
-        beta = beta + (1.0 - F * F) * alpha_r
+    if rear_steer_zero and F != 1.0:     # the rear slip angle at F^2 times the force (zero rear steer, mintime eq 6)
+        if tyre_bc is None:
+            from ..params import load_vehicle
+            p = load_vehicle(scenario_defaults(run, where)["vehicle"])
+            tyre_bc = (p.tyre_b, p.tyre_c)
+        rear = slice(2, 4)
+        alpha_s = np.asarray(S["slip_angle_rad"], float)[:, rear]
+        alpha_f = rear_slip_angle_at_scale(np.asarray(S["slip"], float)[:, rear], alpha_s, F, *tyre_bc)
+        beta = beta + np.mean(alpha_s, axis=1) - np.mean(alpha_f, axis=1)
     start = _run_state(run, 0, F)
     start["vy"] = start["vx"] * math.tan(float(beta[0]))
     good = np.concatenate([[True], np.diff(s_line) > 1e-3])
@@ -333,6 +347,40 @@ def build_reference(run: Trajectory, road: Track, speed_scale: float = 1.0, wher
         beta_s_m=s_line, beta_rad=beta, optimum_time_s=t, speed_scale=F, initial_state=start,
         road=road, run_label=run.label, run_time_s=float(S["t_s"][-1] - S["t_s"][0]),
     )
+
+
+def rear_slip_angle_at_scale(kappa, alpha_rad, speed_scale: float, b: float, c: float) -> np.ndarray:
+    """Slip angles at which tyres at slip (kappa, alpha) give ``speed_scale``^2 times their force.
+
+    A car that drives a run at F times its speed needs F^2 times its accelerations, so about F^2
+    times its tyre forces. The magic formula (mintime eqs 7-9) gives a force along the theoretical
+    slip vector sigma = (kappa, tan alpha) / (1 + kappa) of magnitude mu F_z sin(C atan(B |sigma|)):
+    the slip vector scaled along its own direction to |sigma'| with sin(C atan(B |sigma'|)) =
+    F^2 sin(C atan(B |sigma|)), on the rising branch (B |sigma'| <= tan(pi / (2 C)); a force above
+    the peak is the peak), gives that force in the same direction. Returns tan alpha' =
+    sigma'_C / (1 - sigma'_L) as an angle. In the tyre's linear range alpha' = F^2 alpha.
+
+    Parameters
+    ----------
+    kappa, alpha_rad : array_like
+        Slip ratios and slip angles (rad) of the tyres at scale 1 (same shape).
+    speed_scale : float
+        F > 0.
+    b, c : float
+        The magic formula's B and C (mintime eq 9).
+
+    Returns
+    -------
+    numpy.ndarray
+        The slip angles alpha' (rad), the shape of ``alpha_rad``, with alpha's sign.
+    """
+    kappa, alpha = np.broadcast_arrays(np.asarray(kappa, float), np.asarray(alpha_rad, float))
+    s_l, s_c = kappa / (1.0 + kappa), np.tan(alpha) / (1.0 + kappa)       # eq 7
+    sig = np.hypot(s_l, s_c)
+    y = np.sin(c * np.arctan(b * sig)) * speed_scale ** 2                 # |F'| / (mu F_z), eqs 8-9
+    sig_new = np.tan(np.arcsin(np.minimum(y, 1.0)) / c) / b               # rising branch
+    ratio = np.divide(sig_new, sig, out=np.zeros_like(sig), where=sig > 0)
+    return np.arctan2(s_c * ratio, 1.0 - s_l * ratio)
 
 
 class RoadCheck:
@@ -360,5 +408,5 @@ class RoadCheck:
 
 __all__ = [
     "EXAMPLES_DIR", "FollowError", "LINE_SMOOTHING_M", "OK_RUN_STATUSES", "RoadCheck", "RunReference",
-    "SPEED_SCALE_MAX", "build_reference", "check_run", "check_speed_scale", "load_run", "scenario_defaults",
+    "SPEED_SCALE_MAX", "build_reference", "rear_slip_angle_at_scale", "check_run", "check_speed_scale", "load_run", "scenario_defaults",
 ]
