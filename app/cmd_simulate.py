@@ -83,6 +83,10 @@ def register(subparsers) -> None:
     p.add_argument("--policy", choices=("zero-slip", "zero-yaw", "follow-beta"),
                    help="side-slip policy of the reference (default: zero-slip; with --follow: follow-beta, "
                         "the run's own side slip)")
+    p.add_argument("--rear-slip-rule", choices=("tyre", "linear"), default="tyre",
+                   help="following a 4wim-2ws run at --speed-scale F != 1: each rear tyre where it gives F^2 times the "
+                        "optimum's force (tyre), or at F^2 times its slip angle (linear, a linear tyre's) "
+                        "(default: %(default)s)")
     p.add_argument("--powertrain", choices=("4wim-4ws", "4wim-4ws-indep", "4wim-2ws"),
                    help="the car the allocator drives: four free steers (4wim-4ws, the safety paper's allocation) "
                         "or the rear steers fixed at zero (4wim-2ws) (default: 4wim-4ws, or the followed run's)")
@@ -195,7 +199,7 @@ def run(args: argparse.Namespace) -> int:
         speed_profile=args.speed_profile, accel_max_g=accel_max_g, mu_true=mu,
         mu_estimate=mu if args.mu_estimate is None else args.mu_estimate,
         vehicle=args.vehicle or base["vehicle"], limits=limits,
-        feedback=not args.feedforward_only, reference=ReferenceOptions(policy=policy),
+        feedback=not args.feedforward_only, reference=ReferenceOptions(policy=policy, rear_slip_rule=args.rear_slip_rule),
         plant=args.plant, controller=args.controller, faults=faults, fault_detect_s=detect_s,
         follow=args.follow, speed_scale=1.0 if args.speed_scale is None else args.speed_scale,
         powertrain=args.powertrain or base.get("powertrain", "4wim-4ws"),

@@ -715,7 +715,7 @@ def simulate(scenario: ClosedLoopScenario, *, progress: Callable[[float], None] 
     if sc.follow is not None:
         follow = build_reference(run if run is not None else load_run(sc.follow), track, sc.speed_scale, sc.follow,
                                  rear_steer_zero=CLOSED_LOOP_POWERTRAINS[sc.powertrain] == "zero",
-                                 tyre_bc=(params.tyre_b, params.tyre_c))
+                                 tyre_bc=(params.tyre_b, params.tyre_c), rear_slip_rule=sc.reference.rear_slip_rule)
         road = RoadCheck(track)
     elif track.closed:
         raise ClosedLoopError(f"{track.name}: closed-loop runs need an open track (a manoeuvre with an end), "

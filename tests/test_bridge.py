@@ -99,25 +99,24 @@ def test_hairpin_headline_reproduces(data):
 
 
 @pytest.mark.slow
-def test_rich_norisring_needs_the_tyre_curve_side_slip_reference(monkeypatch):
+def test_rich_norisring_needs_the_tyre_curve_side_slip_reference():
     """The page's explanation of the rich plant's Norisring result: with QP(12) at F = 0.90 the rich plant
     completes the lap (the table's run, whose outcome the page states) with the 2WS side-slip reference that
     puts each rear tyre where it gives F^2 times the optimum's force; with a linear tyre's F^2 alpha_r* in its
     place it leaves the road at the hairpin (s = 480-520 m), its rear wheels braking while the controller asks
     for traction (the rear overloaded laterally sheds force by braking)."""
     from core.closedloop import follow_scenario, simulate
-    from core.control import follow as follow_mod
+    from core.control import ReferenceOptions
 
     bridge = _bridge()
     opt = bridge.optimum(bridge.CASES["norisring"][1])
 
-    def run():
+    def run(rule):
         return simulate(follow_scenario(opt, 0.90, allocator="qp12", follow="norisring-optimal", plant="rich",
+                                        reference=ReferenceOptions(policy="follow-beta", rear_slip_rule=rule),
                                         **_pt(bridge)), run=opt)
 
-    tyre_rule = run()
-    monkeypatch.setattr(follow_mod, "rear_slip_angle_at_scale", lambda kappa, alpha, F, b, c: F * F * alpha)
-    linear = run()
+    tyre_rule, linear = run("tyre"), run("linear")
     assert tyre_rule.stats.extra["outcome"] == "completed", tyre_rule.stats.message
     assert tyre_rule.stats.extra["follow"]["max_path_error_m"] < 1.0
     assert linear.stats.extra["outcome"] == "left_road", linear.stats.message

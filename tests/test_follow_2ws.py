@@ -26,10 +26,12 @@ from core.track import load_track
 HAIRPIN = "hairpin-optimal"
 REAR_FY_MEDIAN = 0.005
 """Stated tolerance: median over the run of |F_y assumed - F_C(tyre model at the realised alpha)| /
-(mu F_z) on the rear wheels (measured 1.5e-4 on the bundled hairpin run at F = 0.9)."""
+(mu F_z) on the rear wheels (measured 1.4e-4 on the bundled hairpin run at F = 0.9)."""
 REAR_FY_MAX = 0.08
-"""... and its maximum (measured 0.059, 99th percentile 0.028: the linearisation error within the
-trust region when the rear slip moves fast, e.g. at the onset of braking)."""
+"""... and its maximum (measured 0.069, 99th percentile 0.069: the linearisation error within the
+trust region when the rear slip moves fast, here the rear-left wheel at its traction reach on the
+hairpin's exit; 0.23 before the reach stopped short of the peak and the trust region ran along the
+tangent, 0.059 with the former side-slip reference, which kept that wheel off its reach)."""
 
 
 @pytest.fixture(scope="module")
@@ -131,6 +133,31 @@ def test_2ws_side_slip_reference_gives_the_rear_f_squared_times_the_force(run):
     # the controller's tyre is the one passed (the run's vehicle's by default)
     soft = build_reference(run, road, F, rear_steer_zero=True, tyre_bc=(p.tyre_b * 0.7, p.tyre_c))
     assert not np.allclose(soft.beta_rad, zero.beta_rad)
+    # the former rule, a linear tyre's: the rear slip angle F^2 alpha_r*
+    lin = build_reference(run, road, F, rear_steer_zero=True, rear_slip_rule="linear")
+    assert np.allclose(lin.beta_rad - free.beta_rad, ((1 - F * F) * np.mean(alpha, axis=1))[:n])
+    with pytest.raises(FollowError, match="unknown rear slip rule 'quadratic'"):
+        build_reference(run, road, F, rear_steer_zero=True, rear_slip_rule="quadratic")
+
+
+def test_the_rear_slip_rule_is_a_reference_option_and_a_cli_flag(run):
+    from core.control import ControlError, ReferenceOptions
+
+    with pytest.raises(ControlError, match="unknown rear slip rule 'quadratic'; choose one of: tyre, linear"):
+        ReferenceOptions(rear_slip_rule="quadratic")
+    sc = follow_scenario(HAIRPIN, 0.8, allocator="qp12", duration_s=1.0,
+                         reference=ReferenceOptions(policy="follow-beta", rear_slip_rule="linear"))
+    assert sc.to_dict()["reference"]["rear_slip_rule"] == "linear"     # part of the scenario (and its cache key)
+    runs = {rule: simulate(dataclasses.replace(sc, reference=ReferenceOptions(policy="follow-beta", rear_slip_rule=rule)),
+                           run=run) for rule in ("tyre", "linear")}
+    assert not np.allclose(runs["tyre"]["vy_ref_mps"], runs["linear"]["vy_ref_mps"])   # the side-slip references differ
+    out = subprocess.run([sys.executable, "-m", "app.cli", "simulate", "--follow", HAIRPIN, "--speed-scale", "0.8",
+                          "--rear-slip-rule", "linear", "--json"], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout.strip().splitlines()[-1])["ok"] is True
+    bad = subprocess.run([sys.executable, "-m", "app.cli", "simulate", "--follow", HAIRPIN, "--rear-slip-rule", "cubic"],
+                         capture_output=True, text=True)
+    assert bad.returncode == 2 and "--rear-slip-rule" in bad.stderr.strip().splitlines()[-1]
 
 
 def test_a_powertrain_the_allocators_cannot_drive_is_refused(run):

@@ -53,7 +53,7 @@ from ..paths import ASSETS_DIR
 from ..track import Track, TrackError
 from ..trajectory import Trajectory, TrajectoryError
 from ..validation import is_number, is_positive
-from .reference import SpeedProfile, TrackTable
+from .reference import REAR_SLIP_RULES, SpeedProfile, TrackTable
 from .sliding import ControlError
 
 SPEED_SCALE_MAX = 1.2
@@ -253,7 +253,8 @@ def _run_state(run: Trajectory, i: int, scale: float) -> dict:
 
 
 def build_reference(run: Trajectory, road: Track, speed_scale: float = 1.0, where: str = "run",
-                    rear_steer_zero: bool = False, tyre_bc: tuple[float, float] | None = None) -> RunReference:
+                    rear_steer_zero: bool = False, tyre_bc: tuple[float, float] | None = None,
+                    rear_slip_rule: str = "tyre") -> RunReference:
     """The reference of a closed loop that drives ``run`` on ``road`` at ``speed_scale`` times its speed.
 
     Parameters
@@ -273,6 +274,9 @@ def build_reference(run: Trajectory, road: Track, speed_scale: float = 1.0, wher
     tyre_bc : (float, float), optional
         The magic formula's B and C for that correction (the controller's tyre); default the
         run's vehicle's.
+    rear_slip_rule : {"tyre", "linear"}
+        ``linear``: the former correction beta* + (1 - F^2) alpha_r* (a linear tyre's,
+        :data:`.reference.REAR_SLIP_RULES`).
 
     Raises
     ------
@@ -321,7 +325,11 @@ def build_reference(run: Trajectory, road: Track, speed_scale: float = 1.0, wher
     t = np.asarray(S["t_s"], float)
     speed = np.asarray(S["speed_mps"], float) * F
     beta = np.arctan2(np.asarray(S["vy_mps"], float), np.asarray(S["vx_mps"], float))
-    if rear_steer_zero and F != 1.0:     # the rear slip angle at F^2 times the force (zero rear steer, mintime eq 6)
+    if rear_slip_rule not in REAR_SLIP_RULES:
+        raise FollowError(f"unknown rear slip rule {rear_slip_rule!r}; choose one of: {', '.join(REAR_SLIP_RULES)}")
+    if rear_steer_zero and F != 1.0 and rear_slip_rule == "linear":    # a linear tyre's F^2 alpha_r*
+        beta = beta + (1.0 - F * F) * np.mean(np.asarray(S["slip_angle_rad"], float)[:, 2:4], axis=1)
+    elif rear_steer_zero and F != 1.0:     # the rear slip angle at F^2 times the force (zero rear steer, mintime eq 6)
         if tyre_bc is None:
             from ..params import load_vehicle
             p = load_vehicle(scenario_defaults(run, where)["vehicle"])

@@ -38,6 +38,11 @@ from ..track import Track
 from ..validation import check_positive
 from .sliding import ControlError
 
+REAR_SLIP_RULES = ("tyre", "linear")
+"""How a followed 4WIM+2WS run's side slip is corrected at a speed scale F != 1 (:mod:`.follow`):
+``tyre``, each rear tyre where the magic formula gives F^2 times the optimum's force; ``linear``,
+the rear slip angle F^2 alpha_r* (a linear tyre's; the rule until 2026-12-25)."""
+
 POLICIES = ("zero-slip", "zero-yaw", "follow-beta")
 """Side-slip policies: the safety paper's section 6.1 (a side-slip window turns ``zero-slip``
 into the high-beta policy of section 6.3), and ``follow-beta``: the side slip beta*(s) of a
@@ -245,10 +250,16 @@ class ReferenceOptions:
     """beta_peak of the side-slip window (zero-slip policy only); negative = nose into a left corner."""
     sideslip_window_m: tuple[float, float] | None = None
     """(s_0, s_1) of the side-slip window, m; beta_r = beta_peak sin^2(pi (s - s_0)/(s_1 - s_0))."""
+    rear_slip_rule: str = "tyre"
+    """Following a 4WIM+2WS run at F != 1 (``follow-beta``): ``tyre`` puts each rear tyre where it gives
+    F^2 times the optimum's force on the rising branch of its curve, ``linear`` at F^2 times the
+    optimum's slip angle (:data:`REAR_SLIP_RULES`, :func:`.follow.rear_slip_angle_at_scale`)."""
 
     def __post_init__(self) -> None:
         if self.policy not in POLICIES:
             raise ControlError(f"unknown side-slip policy {self.policy!r}; choose one of: {', '.join(POLICIES)}")
+        if self.rear_slip_rule not in REAR_SLIP_RULES:
+            raise ControlError(f"unknown rear slip rule {self.rear_slip_rule!r}; choose one of: {', '.join(REAR_SLIP_RULES)}")
         for name in ("lookahead_time_s", "lookahead_min_m", "heading_gain_1ps", "model_time_constant_s"):
             check_positive(getattr(self, name), f"reference option {name}", ControlError)
         if not (math.isfinite(self.sideslip_rad) and abs(self.sideslip_rad) < math.radians(60)):
