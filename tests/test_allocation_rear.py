@@ -133,6 +133,37 @@ def test_tangent_reach_stops_short_of_the_peaks_and_trust_runs_along_the_tangent
     assert trust[0] < 0.8 * rear.TRUST_H
 
 
+SATURATED_STATE = VehicleState(vx_mps=17.94, vy_mps=1.593, yaw_rate_radps=-0.408, mu=1.0)
+SATURATED_DEMAND = [398.0, -7657.0, 8113.0]
+"""A state and demand of the Monaco chicane at F = 0.9 (QP(6), mintime2014, motor limits) where the
+demand is out of reach and a rear tyre sits near the top of its lateral force."""
+
+
+@pytest.mark.parametrize("name", ["pinv-qp", "qp6", "qp12", "socp"])
+@pytest.mark.parametrize("adaptive", [True, False])
+def test_the_rear_linearisation_settles_at_a_fixed_saturated_state(name, adaptive, monkeypatch):
+    """Called again and again with the same state and demand, the allocator's rear linearisation slip
+    settles: the adaptive trust region (rear.TRUST_SHRINK) halves a wheel's step each time it turns
+    back. Without it (TRUST_SHRINK = 1) the slip jumps to the far side of the tangent at every call."""
+    if not adaptive:
+        monkeypatch.setattr(rear, "TRUST_SHRINK", 1.0)
+    alloc = make_allocator(name, load_vehicle("mintime2014"), rear_steer="zero", limits="motors", drive_bound="body")
+    t0 = []
+    for _ in range(40):
+        a = alloc.allocate(SATURATED_DEMAND, SATURATED_STATE)
+        t0.append(alloc.model.input_buffers["rear_t0"].copy())
+    assert a.status == "saturated"
+    late = np.abs(np.diff(np.array(t0)[-11:], axis=0)).max()
+    if adaptive:
+        assert late < 2e-3
+        assert np.all(alloc.model.input_buffers["rear_trust"] < 1.0)     # it did shrink on the way
+        alloc.reset()
+        assert np.all(alloc.model.input_buffers["rear_trust"] == 1.0)
+        assert np.all(alloc.model.input_buffers["rear_t0"] == 0.0)
+    else:
+        assert late > 1e-2
+
+
 @pytest.mark.parametrize("name, options, needle", [
     ("qp12", {"backend": "osqp"}, "needs the daqp backend"),
     ("pinv-qp", {"backend": "osqp"}, "needs the daqp backend"),

@@ -26,12 +26,12 @@ from core.track import load_track
 HAIRPIN = "hairpin-optimal"
 REAR_FY_MEDIAN = 0.005
 """Stated tolerance: median over the run of |F_y assumed - F_C(tyre model at the realised alpha)| /
-(mu F_z) on the rear wheels (measured 1.4e-4 on the bundled hairpin run at F = 0.9)."""
+(mu F_z) on the rear wheels (measured 1.9e-5 on the bundled hairpin run at F = 0.9)."""
 REAR_FY_MAX = 0.08
-"""... and its maximum (measured 0.069, 99th percentile 0.069: the linearisation error within the
-trust region when the rear slip moves fast, here the rear-left wheel at its traction reach on the
-hairpin's exit; 0.23 before the reach stopped short of the peak and the trust region ran along the
-tangent, 0.059 with the former side-slip reference, which kept that wheel off its reach)."""
+"""... and its maximum (measured 0.030, 99th percentile 0.005: the linearisation error within the
+trust region when the rear slip moves fast; 0.23 with the tyre-curve side-slip reference before the
+reach stopped short of the peaks and the trust region ran along the tangent and adapted, 0.059 with
+the former reference)."""
 
 
 @pytest.fixture(scope="module")

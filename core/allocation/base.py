@@ -191,7 +191,7 @@ class Allocator(ABC):
         """Drop warm-start information (a new manoeuvre); the rear curve is linearised at zero slip again
         and the drive cuts are dropped."""
         if self.model.rear_fixed:
-            self.model.set_rear_slip(np.zeros(2))
+            self.model.reset_rear_slip()
         self.model.reset_drive_cuts()
         self._reset_solver()
 

@@ -189,8 +189,8 @@ class CallInput:
 
 INPUT_NAMES = ("fstar", "vx", "vy", "yaw_rate", "mu", "fz_est", "use_est", "fx_scale", "fx_offset",
                "cut_gx", "cut_gy", "cut_gz", "cut_c", "cut_on")
-"""The per-call inputs of every compiled function of a model, in order (``rear_t0`` follows with
-``rear_steer='zero'``); their buffers are :attr:`AllocationModel.input_buffers`."""
+"""The per-call inputs of every compiled function of a model, in order (``rear_t0`` and
+``rear_trust`` follow with ``rear_steer='zero'``); their buffers are :attr:`AllocationModel.input_buffers`."""
 
 
 class AllocationModel:
@@ -285,7 +285,7 @@ class AllocationModel:
         fstar = ca.SX.sym("fstar", 3)
         vx, vy, yaw_rate, mu = ca.SX.sym("vx"), ca.SX.sym("vy"), ca.SX.sym("yaw_rate"), ca.SX.sym("mu")
         fz_est, use_est = ca.SX.sym("fz_est", 4), ca.SX.sym("use_est")
-        rear_t0 = ca.SX.sym("rear_t0", 2)
+        rear_t0, rear_trust = ca.SX.sym("rear_t0", 2), ca.SX.sym("rear_trust", 2)
         fx_scale, fx_offset = ca.SX.sym("fx_scale", 4), ca.SX.sym("fx_offset", 4)
         nc = 4 * DRIVE_CUTS     # the cuts, wheel by wheel: entry i DRIVE_CUTS + j is wheel i's cut j
         cut_gx, cut_gy, cut_gz, cut_c, cut_on = (ca.SX.sym(n, nc) for n in ("cut_gx", "cut_gy", "cut_gz", "cut_c", "cut_on"))
@@ -344,13 +344,16 @@ class AllocationModel:
                 "fx_scale": fx_scale, "fx_offset": fx_offset, "cut_gx": cut_gx, "cut_gy": cut_gy, "cut_gz": cut_gz,
                 "cut_c": cut_c,
                 "cut_on": cut_on}
-        names = INPUT_NAMES + (("rear_t0",) if self.rear_steer == "zero" else ())
+        names = INPUT_NAMES + (("rear_t0", "rear_trust") if self.rear_steer == "zero" else ())
         if self.rear_steer == "zero":
-            self.sym["rear"] = rear.tangent(rear_t0, rear.tan_alpha(vx, vy, yaw_rate, p), p)
-            syms["rear_t0"] = rear_t0
+            self.sym["rear"] = rear.tangent(rear_t0, rear.tan_alpha(vx, vy, yaw_rate, p), p, rear_trust)
+            syms["rear_t0"], syms["rear_trust"] = rear_t0, rear_trust
         self._in_syms = [syms[k] for k in names]
         self.input_buffers = {k: np.zeros(syms[k].numel()) for k in names}
         self.input_buffers["fx_scale"][:] = 1.0
+        if self.rear_steer == "zero":
+            self.input_buffers["rear_trust"][:] = 1.0
+        self._rear_step = np.zeros(2)      # the last change of each rear wheel's linearisation slip
         self.inputs = list(self.input_buffers.values())
 
     def wheel_drive_rows(self, i: int) -> slice:
@@ -363,8 +366,23 @@ class AllocationModel:
         return self.rear_steer == "zero"
 
     def set_rear_slip(self, t) -> None:
-        """The rear wheels' t = kappa / (1 + kappa) to linearise the next call's curve at (2,)."""
-        self.input_buffers["rear_t0"][:] = t
+        """The rear wheels' t = kappa / (1 + kappa) to linearise the next call's curve at (2,), and
+        the trust region each wheel's next step gets (:data:`.rear.TRUST_SHRINK`): halved when the
+        slip turned back (its step against the previous one's sign), doubled back towards 1 otherwise."""
+        t = np.asarray(t, float)
+        t0, trust = self.input_buffers["rear_t0"], self.input_buffers["rear_trust"]
+        step = t - t0
+        back = (step * self._rear_step < 0) & (np.abs(step) > rear.TRUST_STEP_MIN)
+        trust[:] = np.where(back, np.maximum(trust * rear.TRUST_SHRINK, rear.TRUST_SCALE_MIN),
+                            np.minimum(trust / rear.TRUST_SHRINK, 1.0))
+        self._rear_step = np.where(np.abs(step) > rear.TRUST_STEP_MIN, step, self._rear_step)
+        t0[:] = t
+
+    def reset_rear_slip(self) -> None:
+        """Linearise the rear curve at zero slip with the whole trust region again (a new manoeuvre)."""
+        self.input_buffers["rear_t0"][:] = 0.0
+        self.input_buffers["rear_trust"][:] = 1.0
+        self._rear_step = np.zeros(2)
 
     def rear_rows(self, s: float):
         """The rear curve's equalities in the scaled variables x = F_xy / s: ``a x = b`` (2 x 8, 2).

@@ -73,6 +73,22 @@ PEAK_FRACTION = 0.85
 slips: at a peak the tangent turns vertical (dh/dt = 0), F_x would be pinned there and F_y free
 along it."""
 
+TRUST_SHRINK = 0.5
+"""Adaptive trust region: a rear wheel whose linearisation slip turned back since the previous call
+(its step against the previous step's sign) gets this fraction of its trust region for the next,
+and one whose slip went on gets it back (divided by it, up to the whole). Linearised at the previous
+call's slip, a saturated allocation with a rear tyre near the top of its lateral force jumped to the
+far side of the curve's tangent at every call: on Monaco at F = 0.9 (QP(6)) the rear-left slip at a
+fixed state and demand alternated between 0 and -0.02 and its F_x between 0 and -530 N for good,
+and the second differences of the torque commands exceeded 100 N m in 2228 of 3498 calls (257 with
+four free steers)."""
+
+TRUST_SCALE_MIN = 1.0 / 64.0
+"""Smallest fraction of the trust region (:data:`TRUST_SHRINK`)."""
+
+TRUST_STEP_MIN = 1e-6
+"""A change of the linearisation slip t smaller than this is no step (neither turns back nor goes on)."""
+
 SLOPE_H_MIN = 1e-3
 """Floor of dh/dt in the explicit form F_y = m F_x + k mu F_z (the curve's tangent turns
 vertical at the traction and braking peaks)."""
@@ -116,20 +132,21 @@ def reach(tan_a, p: VehicleParams):
     return out[1][0], out[0][0], out[1][1], out[0][1]
 
 
-def tangent(t0, tan_a, p: VehicleParams) -> dict:
+def tangent(t0, tan_a, p: VehicleParams, trust_scale=1.0) -> dict:
     """The curve's point and tangent at t0 (elementwise on the two rear wheels, CasADi SX).
 
     Returns h0, g0, dh, dg (d/dt), the unit normal nx, ny and n0 of the equality
     nx F_x + ny F_y + n0 mu F_z = 0, and the explicit form's slope m and offset k
     (F_y = m F_x + k mu F_z), the curve's reach h_lo, h_hi (:func:`reach`), the point of
     linearisation t0 (kept off the peaks, :data:`PEAK_FRACTION`) and the trust region's half-width
-    in h (:data:`TRUST_H`, :data:`TRUST_COS_MIN`).
+    in h (:data:`TRUST_H`, :data:`TRUST_COS_MIN`, times ``trust_scale``, per wheel: :data:`TRUST_SHRINK`).
     """
     ts = ca.SX.sym("t")
     ta = ca.SX.sym("ta")
     h, g = curve(ts, ta, p)
     fn = ca.Function("rear_curve", [ts, ta], [h, g, ca.jacobian(h, ts), ca.jacobian(g, ts)])
     out: dict = {k: [] for k in ("h0", "g0", "dh", "dg", "nx", "ny", "n0", "m", "k", "h_lo", "h_hi", "t0", "trust")}
+    scale = trust_scale if isinstance(trust_scale, (ca.SX, ca.DM)) else ca.DM([trust_scale, trust_scale])
     for i in range(2):
         _, _, t_lo, t_hi = reach(tan_a[i], p)
         # the reach asked of the allocators: the curve's force at PEAK_FRACTION of each peak's slip
@@ -143,7 +160,8 @@ def tangent(t0, tan_a, p: VehicleParams) -> dict:
         norm = ca.sqrt(dh ** 2 + dg ** 2 + 1e-30)
         nx, ny = -dg / norm, dh / norm
         m = dg / ca.fmax(dh, SLOPE_H_MIN)
-        trust = TRUST_H * ca.fmax(TRUST_COS_MIN, ca.fabs(dh) / norm)     # |delta h| within TRUST_H along the tangent
+        # |delta h| within TRUST_H along the tangent, times the wheel's adaptive scale (TRUST_SHRINK)
+        trust = TRUST_H * ca.fmax(TRUST_COS_MIN, ca.fabs(dh) / norm) * scale[i]
         for key, val in (("h0", h0), ("g0", g0), ("dh", dh), ("dg", dg), ("nx", nx), ("ny", ny),
                          ("n0", -(nx * h0 + ny * g0)), ("m", m), ("k", g0 - m * h0), ("trust", trust)):
             out[key].append(val)
