@@ -32,9 +32,17 @@ def test_drive_request_validation_and_label():
         _drive_request(allocation="optimal")
     with pytest.raises(RequestError, match="speed_scale"):
         _drive_request(speed_scale=1.5)
+    # the plant and the rear slip rule are part of the request (its label and cache key)
+    rich = _drive_request(plant="rich", rear_slip_rule="linear")
+    assert rich.key != req.key and "rich plant" in rich.label and "linear rear slip" in rich.label
+    assert "plant" not in req.label
+    with pytest.raises(RequestError, match="unknown rear slip rule 'cubic'"):
+        _drive_request(rear_slip_rule="cubic")
+    with pytest.raises(RequestError, match="unknown plant 'richer'"):
+        _drive_request(plant="richer")
 
 
-def _fake_tab(run, tmp_path, alloc="qp6", scale=0.9):
+def _fake_tab(run, tmp_path, alloc="qp6", scale=0.9, plant="design", rule="tyre"):
     """The Drive tab's handler on stand-in widgets and a stand-in session."""
     from app.dashboard.tabs.drive import DriveTab
 
@@ -44,6 +52,7 @@ def _fake_tab(run, tmp_path, alloc="qp6", scale=0.9):
     tab = DriveTab.__new__(DriveTab)
     tab.session = SimpleNamespace(run=run, dash=dash, client_id=3, on_job=lambda job, run: None)
     tab.w_alloc, tab.w_scale = SimpleNamespace(value=alloc), SimpleNamespace(value=scale)
+    tab.w_plant, tab.w_rule = SimpleNamespace(value=plant), SimpleNamespace(value=rule)
     tab.w_info, tab.w_plot, tab.job = SimpleNamespace(content=""), None, None
     tab.drive()
     return tab, submitted
@@ -57,6 +66,26 @@ def test_drive_button_submits_the_shown_optimum(tmp_path):
     assert req.allocation == "online qp6" and req.speed_scale == 0.9 and req.track == "hairpin"
     saved = Trajectory.load(req.follow)          # the worker gets the run as a file
     assert saved.duration_s == pytest.approx(run.traj.duration_s)
+    assert req.plant == "design" and req.rear_slip_rule == "tyre"
+    tab, submitted = _fake_tab(run, tmp_path, plant="rich", rule="linear")
+    assert submitted[0].plant == "rich" and submitted[0].rear_slip_rule == "linear"
+    assert "on the rich plant" in tab.w_info.content
+
+
+def test_a_drive_request_runs_on_its_plant_with_its_rear_slip_rule(monkeypatch):
+    """The worker's closed loop gets the request's plant and rear slip rule (the scenario it simulates)."""
+    import threading
+
+    from app.dashboard import solvejob
+    from core import closedloop
+
+    seen = []
+    monkeypatch.setattr(closedloop, "simulate", lambda sc, **kw: seen.append(sc) or Trajectory.load(OPTIMUM))
+    solvejob.simulate(_drive_request(plant="rich", rear_slip_rule="linear"), progress=lambda p: None,
+                      cancel=threading.Event())
+    sc = seen[0]
+    assert sc.plant == "rich" and sc.reference.rear_slip_rule == "linear" and sc.reference.policy == "follow-beta"
+    assert sc.speed_scale == 0.95 and sc.allocator == "qp12"
 
 
 def test_drive_button_refuses_a_closed_loop_run(tmp_path):

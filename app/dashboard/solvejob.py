@@ -77,6 +77,9 @@ class SolveRequest:
     """With ``follow``: the run's speed times this, in (0, 1.2]."""
     follow_label: str = ""
     """Display name of the followed run."""
+    rear_slip_rule: str = "tyre"
+    """With ``follow``: how a 2WS car's side slip is corrected at a speed scale != 1
+    (:data:`core.control.reference.REAR_SLIP_RULES`: ``tyre`` or ``linear``)."""
     plant: str = "design"
     """Closed loop only: ``design`` or ``rich`` (:mod:`core.plant`)."""
     controller: str = "sliding-mode"
@@ -106,6 +109,10 @@ class SolveRequest:
                                             ("speed_scale", 1e-3, 1.2, False, "")):
             check_number(getattr(self, name), name, RequestError, lo=lo, hi=hi, lo_open=lo_open,
                          what=f"a number from {range_text(lo, hi, unit, lo_open)}")
+        from core.control.reference import REAR_SLIP_RULES
+
+        if self.rear_slip_rule not in REAR_SLIP_RULES:
+            raise RequestError(f"unknown rear slip rule {self.rear_slip_rule!r}; choose one of {', '.join(REAR_SLIP_RULES)}")
         if self.plant not in CLOSED_LOOP_PLANTS:
             raise RequestError(f"unknown plant {self.plant!r}; choose one of {', '.join(CLOSED_LOOP_PLANTS)}")
         if self.controller not in CLOSED_LOOP_CONTROLLERS:
@@ -170,7 +177,9 @@ class SolveRequest:
         lim = "" if self.limits == "friction" else f" · {self.limits} limits"
         if self.follow:
             alloc = self.allocation[len(ONLINE_PREFIX):]
-            return f"{self.follow_label or name} · driven by {alloc} at {self.speed_scale:g} × its speed"
+            extra = ("" if self.plant == "design" else f" · {self.plant} plant") + \
+                ("" if self.rear_slip_rule == "tyre" else f" · {self.rear_slip_rule} rear slip")
+            return f"{self.follow_label or name} · driven by {alloc} at {self.speed_scale:g} × its speed{extra}"
         if self.closed_loop:   # the plant, a driver instead of the allocator and a fault tell runs apart
             ctl = self.allocation if self.controller == "sliding-mode" else self.controller
             extra = ("" if self.plant == "design" else f" · {self.plant} plant") + (f" · fault {self.fault}" if self.fault else "")
@@ -266,8 +275,10 @@ def simulate(req: SolveRequest, *, progress: Callable[[Any], None], cancel: thre
 
     if req.follow:   # "Drive this run": the closed loop follows a minimum-time run (core.control.follow)
         from core.closedloop import follow_scenario
+        from core.control import ReferenceOptions
 
-        sc = follow_scenario(req.follow, req.speed_scale, allocator=req.allocation[len(ONLINE_PREFIX):])
+        sc = follow_scenario(req.follow, req.speed_scale, allocator=req.allocation[len(ONLINE_PREFIX):], plant=req.plant,
+                             reference=ReferenceOptions(policy="follow-beta", rear_slip_rule=req.rear_slip_rule))
         track = load_track(sc.track)
     else:
         sc = closed_loop_scenario(req)

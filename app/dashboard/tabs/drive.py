@@ -14,8 +14,9 @@ from app import plots
 from app.dashboard.fields import error_md, esc
 from app.dashboard.jobs import DONE, FAILED, Job
 from app.dashboard.runs import Run
-from app.dashboard.solvejob import ONLINE_ALLOCATORS, ONLINE_PREFIX, SolveRequest
+from app.dashboard.solvejob import CLOSED_LOOP_PLANTS, ONLINE_ALLOCATORS, ONLINE_PREFIX, SolveRequest
 from app.dashboard.tabs.base import Tab
+from core.control.reference import REAR_SLIP_RULES
 
 OK_STATUSES = ("solved", "acceptable")
 
@@ -73,6 +74,12 @@ class DriveTab(Tab):
                          "online allocator follow its racing line at a fraction of its speed.")
         self.w_alloc = gui.add_dropdown("Allocator", ONLINE_ALLOCATORS, initial_value="qp12")
         self.w_scale = gui.add_slider("Speed scale", min=0.5, max=1.2, step=0.01, initial_value=0.95)
+        self.w_plant = gui.add_dropdown("Plant", CLOSED_LOOP_PLANTS, initial_value="design",
+                                        hint="design: the controller's model with wheel dynamics; rich: suspension, tyre "
+                                             "relaxation, actuator lags, sensor delay and noise, parameters off the controller's")
+        self.w_rule = gui.add_dropdown("Rear slip (2WS)", REAR_SLIP_RULES, initial_value="tyre",
+                                       hint="a 2WS car at a speed scale != 1: each rear tyre where it gives F^2 times the "
+                                            "optimum's force (tyre), or at F^2 times its slip angle (linear)")
         self.w_drive = gui.add_button("Drive this run", icon="steering-wheel")
         self.w_info = gui.add_markdown("")
         self.w_plot: Any = None
@@ -94,11 +101,13 @@ class DriveTab(Tab):
                 run.traj.save(path)
             req = SolveRequest(track=str(run.traj.scenario.get("track")), allocation=ONLINE_PREFIX + self.w_alloc.value,
                                limits=str(run.traj.scenario.get("limits") or "friction"), follow=str(path),
-                               speed_scale=round(float(self.w_scale.value), 3), follow_label=run.name)
+                               speed_scale=round(float(self.w_scale.value), 3), follow_label=run.name,
+                               plant=str(self.w_plant.value), rear_slip_rule=str(self.w_rule.value))
         except Exception as exc:  # FollowError, RequestError, TrajectoryError, OSError: shown in the GUI
             self.w_info.content = error_md(" ".join(str(exc).split()))
             return
-        self.w_info.content = f"driving {esc(run.name)} with {esc(self.w_alloc.value)} in the worker …"
+        where = "" if req.plant == "design" else f" on the {esc(req.plant)} plant"
+        self.w_info.content = f"driving {esc(run.name)} with {esc(self.w_alloc.value)}{where} in the worker …"
         cached = s.dash.store.for_request(req)
         if cached is not None:
             s.select_run(cached, [run])
