@@ -138,3 +138,32 @@ def test_the_closed_loop_takes_the_papers_bound_unless_a_motor_is_faulty():
     assert healthy.stats.extra["drive_bound"] == "body"
     faulty = simulate(ClosedLoopScenario(track="dlc", faults=("fl:lost@0",)))
     assert faulty.stats.extra["drive_bound"] == "wheel"
+
+
+def test_a_lost_motor_s_wheel_keeps_its_lateral_force_only_under_the_qps():
+    """docs/pitfalls.md "A lost motor under PINV+QP and the causal rule": asked for traction, PINV+QP and
+    the causal rule drop a lost motor's wheel altogether (Algorithm 1's direction from eq 33 has it drive;
+    the causal rule's fixed ratios), QP(N) and the SOCP keep its braked lateral force and deliver more
+    of the demand. A characterisation of the paper's methods: if PINV+QP learns to keep the wheel, this
+    test says so and the page must be changed with it."""
+    import numpy as np
+
+    from core.allocation import VehicleState, make_allocator
+    from core.params import load_vehicle
+
+    p = load_vehicle("safety2014")
+    st = VehicleState(vx_mps=20.0, vy_mps=0.0, yaw_rate_radps=0.3, mu=1.0)
+    out = {}
+    for name in ("pinv-qp", "causal", "qp12", "socp"):
+        a = make_allocator(name, p, limits="motors")
+        a.set_wheel_limits(np.array([0.0, 1.0, 1.0, 1.0]), np.zeros(4))
+        out[name] = (a.allocate([3000.0, 6000.0, 300.0], st), a.allocate([6000.0, 3000.0, 0.0], st))
+    for name in ("pinv-qp", "causal"):
+        r = out[name][0]
+        assert abs(r.fx_n[0]) < 1.0 and abs(r.fy_n[0]) < 1.0            # the lost wheel: no force at all
+    for name in ("qp12", "socp"):
+        r = out[name][0]
+        assert r.fx_n[0] <= 1.0 and r.fy_n[0] > 300.0                   # braked, and carrying lateral force
+        assert r.commands.torque_nm[0] <= 0.05                          # the lost motor gives nothing (to round-off)
+        assert np.max(np.abs(r.residual)) < 1.0
+        assert abs(out[name][1].residual[1]) < 0.5 * abs(out["pinv-qp"][1].residual[1])
