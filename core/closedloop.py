@@ -55,10 +55,12 @@ from .track import Track, dlc_layout, load_track
 from .trajectory import SolverStats, Trajectory
 from .validation import check_positive, is_number
 
-FORMULATION_VERSION = 4
+FORMULATION_VERSION = 5
 """Bumped when the plant, the controller or the allocators change, so cached results of older code are
 not reused (3: the allocators' drive bound on the wheel-frame force, :mod:`core.allocation.model`;
-4: that bound only for runs with motor faults, :func:`drive_bound`)."""
+4: that bound only for runs with motor faults, :func:`drive_bound`; 5: a 4WIM+2WS run's side-slip
+reference from the tyre curve (:func:`.control.follow.rear_slip_angle_at_scale`) and the rear
+curve's reach and adaptive trust region, :mod:`core.allocation.rear`)."""
 
 
 def drive_bound(scenario) -> str:
