@@ -59,6 +59,7 @@ def register(subparsers) -> None:
             "torquelab simulate --plant rich --fault rl:lost@1.5 --fault-detect-s 0.05",
             "torquelab simulate --follow lap.npz --speed-scale 0.95 --allocator qp12 --json",
             "torquelab simulate --follow hairpin-optimal --speed-scale 0.9",
+            "torquelab simulate --follow hairpin-optimal --speed-scale 0.9 --plant rich --rear-slip-rule linear",
         ],
     )
     p.add_argument("--track", metavar="NAME|FILE", help="open track (default: dlc, or the followed run's)")
