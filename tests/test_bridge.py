@@ -130,6 +130,25 @@ def test_rich_norisring_needs_the_tyre_curve_side_slip_reference():
         assert data["results"]["norisring"][bridge.RICH]["runs"]["qp12@0.90"]["outcome"] == "completed"
 
 
+def test_the_pages_prose_on_the_side_slip_rule_is_the_json_s(data):
+    """The page's text on the 2WS side-slip rule (written by docs/bridge.py, not computed) states
+    margins and places of runs: each is checked against the runs it describes, so a regeneration
+    that moves them fails here instead of leaving the prose behind."""
+    page = MD.read_text()
+    r = data["results"]
+    assert r["norisring"]["rich"]["headline"]["pinv-qp"] is None
+    assert "all of those laps complete at F = 0.90 but PINV+QP's on the rich plant" in page
+    for alloc in ("qp6", "qp12", "causal"):
+        assert r["norisring"]["rich"]["headline"][alloc] == 0.90
+    for alloc in ("pinv-qp", "causal"):
+        assert r["norisring"]["headline"][alloc] == 0.90
+    assert "the design plant complete at F = 0.90 instead of 0.95" in page
+    assert r["monaco"]["headline"]["qp6"] == r["monaco"]["headline"]["socp"] == 0.90
+    assert r["monaco"]["rich"]["headline"]["socp"] is None and r["monaco"]["rich"]["headline"]["qp6"] is None
+    run = r["monaco"]["rich"]["runs"]["qp6@0.90"]
+    assert run["outcome"] == "left_road" and "at s = 338." in run["where"] and "leaves the road at s = 338 m" in page
+
+
 @pytest.mark.parametrize("argv, msg", [
     (["--plants", "design,richh"], "--plants: unknown 'richh' (choose from design, rich)"),
     (["--plants", ","], "--plants: empty"),

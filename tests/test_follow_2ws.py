@@ -155,6 +155,15 @@ def test_the_rear_slip_rule_is_a_reference_option_and_a_cli_flag(run):
                           "--rear-slip-rule", "linear", "--json"], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout.strip().splitlines()[-1])["ok"] is True
+    import argparse
+
+    from app.cli import build_parser
+
+    sub = next(a for a in build_parser()[0]._actions if isinstance(a, argparse._SubParsersAction))
+    sim = next(a for a in sub.choices["simulate"]._actions if "--rear-slip-rule" in a.option_strings)
+    from core.control.reference import REAR_SLIP_RULES
+
+    assert tuple(sim.choices) == REAR_SLIP_RULES and sim.default == "tyre"   # the CLI's choices are core's
     bad = subprocess.run([sys.executable, "-m", "app.cli", "simulate", "--follow", HAIRPIN, "--rear-slip-rule", "cubic"],
                          capture_output=True, text=True)
     assert bad.returncode == 2 and "--rear-slip-rule" in bad.stderr.strip().splitlines()[-1]
